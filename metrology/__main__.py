@@ -1,0 +1,5 @@
+import sys
+
+from metrology.cli import main
+
+sys.exit(main())

@@ -1,0 +1,180 @@
+"""The `metrology` command line: argument parsing over the library, and the exit codes."""
+
+from __future__ import annotations
+
+import json
+import sys
+import tempfile
+import traceback
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from metrology import __version__
+from metrology.errors import EXIT_INTERRUPTED, EXIT_UNEXPECTED, EXIT_USAGE, JobError, MetrologyError
+
+app = typer.Typer(
+    name="metrology",
+    help="CAD-free tactile CMM: explore a part by touch, reconstruct it with ER-GPIS, measure it.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+parts_app = typer.Typer(help="The eight benchmark parts (OBJ.1-OBJ.8).", no_args_is_help=True)
+calibrate_app = typer.Typer(help="Probe qualification, F/T and arm calibration.", no_args_is_help=True)
+app.add_typer(parts_app, name="parts")
+app.add_typer(calibrate_app, name="calibrate")
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"metrology {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: Annotated[
+        bool | None, typer.Option("--version", callback=_version, is_eager=True, help="Print the version.")
+    ] = None,
+) -> None:
+    pass
+
+
+JobPath = Annotated[Path, typer.Argument(help="Job file (TOML).", show_default=False)]
+
+
+@app.command()
+def validate(job: JobPath) -> None:
+    """Check a job file: print `ok`, or one line per problem and exit 1."""
+    from metrology.job import load_job
+
+    load_job(job)
+    typer.echo("ok")
+
+
+@app.command()
+def schema() -> None:
+    """Print the JSON Schema of job files (for editor completion)."""
+    from metrology.job import Job
+
+    typer.echo(json.dumps(Job.model_json_schema(), indent=2))
+
+
+@app.command()
+def run(
+    job: JobPath,
+    out: Annotated[Path | None, typer.Option(help="Run directory (default runs/<job>/<UTC time>/).")] = None,
+    db: Annotated[Path, typer.Option(help="Results database (SQLite).")] = Path("runs/results.sqlite"),
+) -> None:
+    """Run an inspection job and write its run directory."""
+    from metrology.job import load_job
+    from metrology.runner import run_job
+
+    outcome = run_job(load_job(job), out=out)
+    typer.echo(f"run directory: {outcome.run_dir.path}  (database {db})")
+
+
+@app.command()
+def report(run_dir: Annotated[Path, typer.Argument(help="A run directory.")]) -> None:
+    """(Re)generate the HTML and PDF reports of a run directory."""
+    raise MetrologyError(f"{run_dir}: report generation is not implemented yet (the report issue)")
+
+
+@calibrate_app.command("probe")
+def calibrate_probe(job: JobPath) -> None:
+    """Probe qualification on a reference sphere (ISO 10360-5 pattern)."""
+    raise MetrologyError(f"{job}: probe qualification is not implemented yet (the calibration issue)")
+
+
+@calibrate_app.command("ft")
+def calibrate_ft(job: JobPath) -> None:
+    """Identify F/T bias, tool mass and centre of mass."""
+    raise MetrologyError(f"{job}: F/T calibration is not implemented yet (the calibration issue)")
+
+
+@calibrate_app.command("arm")
+def calibrate_arm(job: JobPath) -> None:
+    """Identify the arm's kinematic errors from a reference sphere."""
+    raise MetrologyError(f"{job}: arm calibration is not implemented yet (the calibration issue)")
+
+
+@parts_app.command("list")
+def parts_list() -> None:
+    """List the benchmark parts with their nominal section diameters."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from metrology.parts import PARTS
+
+    table = Table("name", "part", "type", "section z (mm)", "circumscribed Ø (mm)")
+    for spec in PARTS.values():
+        p = spec.params()
+        table.add_row(spec.name, spec.title, spec.type, f"{spec.section_z(p):.2f}",
+                      f"{spec.nominal_diameter_mm(p):.3f}")
+    Console().print(table)
+
+
+@parts_app.command("export")
+def parts_export(
+    name: Annotated[str, typer.Argument(help="Part name, e.g. obj1.")],
+    out: Annotated[Path, typer.Argument(help="Output mesh (.stl, .ply or .obj).")],
+) -> None:
+    """Write a benchmark part's mesh (mm) to a file."""
+    from metrology.parts import PARTS
+    from metrology.store import atomic_write_bytes
+
+    if name not in PARTS:
+        raise MetrologyError(f"unknown part {name!r} (expected one of {', '.join(PARTS)})")
+    suffix = out.suffix.lower().lstrip(".")
+    if suffix not in ("stl", "ply", "obj"):
+        raise MetrologyError(f"{out}: expected a .stl, .ply or .obj file name")
+    mesh = PARTS[name].mesh()
+    data = mesh.export(file_type=suffix)
+    atomic_write_bytes(out, data if isinstance(data, bytes) else data.encode())
+    typer.echo(f"{out}: {name}, {len(mesh.faces)} triangles, watertight, mm")
+
+
+def _crash_log(exc: BaseException) -> Path:
+    """Where the traceback of an unexpected error goes: the run log when there is one."""
+    run_dir = getattr(exc, "run_dir", None)
+    path = Path(run_dir.file("run.log")) if run_dir is not None else Path(tempfile.gettempdir()) / "metrology-crash.log"
+    with path.open("a", encoding="utf-8") as fh:
+        fh.write("".join(traceback.format_exception(exc)))
+    return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the console script; returns the exit code."""
+    command = typer.main.get_command(app)
+    try:
+        # Non-standalone, typer returns exit codes (130 for Ctrl-C) instead of raising them.
+        code = command.main(args=argv, prog_name="metrology", standalone_mode=False)
+    except JobError as exc:
+        for line in exc.problems:
+            print(line, file=sys.stderr)
+        return exc.exit_code
+    except MetrologyError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except typer.Exit as exc:
+        return exc.exit_code
+    except (KeyboardInterrupt, typer.Abort):
+        print("interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except typer.TyperException as exc:  # usage errors of typer's own click
+        exc.show()
+        return getattr(exc, "exit_code", EXIT_USAGE)
+    except Exception as exc:  # noqa: BLE001 - the last line of defence: log, do not spray tracebacks
+        log = _crash_log(exc)
+        print(f"unexpected error: {type(exc).__name__}: {exc} (traceback in {log})", file=sys.stderr)
+        return EXIT_UNEXPECTED
+    if code == EXIT_INTERRUPTED:
+        print("interrupted", file=sys.stderr)
+    return code if isinstance(code, int) else 0
+
+
+
+def console() -> None:
+    sys.exit(main())

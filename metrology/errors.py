@@ -1,0 +1,49 @@
+"""The exception types every part of metrology raises, and the exit code each maps to."""
+
+from __future__ import annotations
+
+
+class MetrologyError(Exception):
+    """Root of every error metrology raises on purpose; its message is meant for the user."""
+
+    exit_code = 1
+
+
+class JobError(MetrologyError):
+    """A job, probe or calibration file is unreadable or invalid.
+
+    ``problems`` holds one line per problem, each already prefixed with the file name, in the
+    form ``jobs/x.toml: features[2].tol_plus_mm: must be > 0 (got -0.01)``.
+    """
+
+    exit_code = 1
+
+    def __init__(self, problems: list[str] | str):
+        self.problems = [problems] if isinstance(problems, str) else list(problems)
+        super().__init__("\n".join(self.problems))
+
+
+class CalibrationError(MetrologyError):
+    """A calibration routine could not produce a trustworthy record, or a required one is missing."""
+
+    exit_code = 1
+
+
+class CellError(MetrologyError):
+    """The cell (simulated or real) reported a fault: sensor dropout, rejected setpoint, stall."""
+
+    exit_code = 3
+
+
+class SafetyStop(MetrologyError):
+    """Motion was stopped by the safety layer (force limit, workspace, velocity)."""
+
+    exit_code = 4
+
+
+EXIT_OK = 0
+EXIT_CONFIG = 1
+EXIT_USAGE = 2
+EXIT_UNEXPECTED = 3
+EXIT_SAFETY = 4
+EXIT_INTERRUPTED = 130

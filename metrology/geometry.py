@@ -1,0 +1,65 @@
+"""Small exact geometric primitives shared by the parts catalogue and the measurement code."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def check_points(points, dim: int = 3, name: str = "points") -> np.ndarray:
+    """Return ``points`` as an (n, dim) float64 array, or raise ValueError quoting the bad shape."""
+    arr = np.asarray(points, dtype=np.float64)
+    if arr.ndim != 2 or arr.shape[1] != dim:
+        raise ValueError(f"{name}: expected (n, {dim}), got {arr.shape}")
+    return arr
+
+
+def min_enclosing_circle(points, rng: np.random.Generator | None = None) -> tuple[np.ndarray, float]:
+    """Smallest circle containing all 2-D points (Welzl's algorithm, expected O(n)).
+
+    points : (n, 2) float. Returns (centre (2,), radius).
+    """
+    pts = check_points(points, 2)
+    if len(pts) == 0:
+        raise ValueError("points: need at least one point")
+    rng = rng or np.random.default_rng(0)
+    # Hull vertices suffice and make the loop short; fall back to all points when degenerate.
+    from scipy.spatial import ConvexHull, QhullError
+
+    if len(pts) >= 3:
+        try:
+            pts = pts[ConvexHull(pts).vertices]
+        except QhullError:  # collinear points: keep them all
+            pass
+    pts = pts[rng.permutation(len(pts))]
+    centre, r2 = pts[0].copy(), 0.0
+    tol = 1e-12
+    for i in range(1, len(pts)):
+        if _outside(pts[i], centre, r2, tol):
+            centre, r2 = pts[i].copy(), 0.0
+            for j in range(i):
+                if _outside(pts[j], centre, r2, tol):
+                    centre = (pts[i] + pts[j]) / 2
+                    r2 = float(np.sum((pts[i] - centre) ** 2))
+                    for k in range(j):
+                        if _outside(pts[k], centre, r2, tol):
+                            centre, r2 = _circumcircle(pts[i], pts[j], pts[k])
+    return centre, float(np.sqrt(r2))
+
+
+def _outside(p, centre, r2, tol) -> bool:
+    return float(np.sum((p - centre) ** 2)) > r2 * (1 + tol) + tol
+
+
+def _circumcircle(a, b, c) -> tuple[np.ndarray, float]:
+    bx, by = b - a
+    cx, cy = c - a
+    d = 2 * (bx * cy - by * cx)
+    if abs(d) < 1e-18:  # collinear: the circle on the farthest pair
+        pairs = [(a, b), (a, c), (b, c)]
+        p, q = max(pairs, key=lambda pq: float(np.sum((pq[0] - pq[1]) ** 2)))
+        centre = (p + q) / 2
+        return centre, float(np.sum((p - centre) ** 2))
+    ux = (cy * (bx * bx + by * by) - by * (cx * cx + cy * cy)) / d
+    uy = (bx * (cx * cx + cy * cy) - cx * (bx * bx + by * by)) / d
+    centre = a + np.array([ux, uy])
+    return centre, ux * ux + uy * uy

@@ -1,0 +1,531 @@
+"""Job and probe files: pydantic models, loading, and one-line error messages."""
+
+from __future__ import annotations
+
+import difflib
+import math
+import re
+import tomllib
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, Strict, ValidationError, model_validator
+
+from metrology.errors import JobError
+
+# Numbers are strict: TOML has real types, so "10" or true where a number belongs is a mistake.
+Number = Annotated[float, Strict()]
+Positive = Annotated[float, Strict(), Field(gt=0)]
+NonNegative = Annotated[float, Strict(), Field(ge=0)]
+Probability = Annotated[float, Strict(), Field(ge=0, le=1)]
+Count = Annotated[int, Strict(), Field(ge=1)]
+Vec3 = tuple[Number, Number, Number]
+MESH_SUFFIXES = (".stl", ".ply", ".obj")
+
+
+class Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+class PartSection(Section):
+    """The part under inspection: its reference mesh (file or generator) and the workspace."""
+
+    name: str = Field("", description="Human-readable part name shown in the report.")
+    type: Literal["cavity", "exterior"] = Field(
+        description="cavity: explored from inside (bore, pocket); exterior: a surface standing on a plate."
+    )
+    mesh: str | None = Field(
+        None, description="Reference mesh file (STL/PLY/OBJ, mm), relative to the job file."
+    )
+    generator: str | None = Field(
+        None, description="Name of a built-in benchmark part (see `metrology parts list`)."
+    )
+    params: dict[str, Number] = Field(
+        default_factory=dict, description="Generator parameters overriding its defaults (mm, deg)."
+    )
+    workspace_min_mm: Vec3 = Field(description="Lower corner of the workspace box (mm).")
+    workspace_max_mm: Vec3 = Field(description="Upper corner of the workspace box (mm).")
+    start_mm: Vec3 = Field(description="Probe-centre start position, in free space (mm).")
+    section_z_mm: Number | None = Field(
+        None, description="Height of the section for the circumscribed-diameter metric (mm)."
+    )
+
+    @model_validator(mode="after")
+    def _check(self) -> PartSection:
+        if (self.mesh is None) == (self.generator is None):
+            raise ValueError("give exactly one of 'mesh' (a file) or 'generator' (a built-in part)")
+        if self.params and self.generator is None:
+            raise ValueError("params: only applies with 'generator'")
+        if self.generator is not None:
+            from metrology.parts import PARTS
+
+            if self.generator not in PARTS:
+                names = ", ".join(sorted(PARTS))
+                raise ValueError(f"generator: unknown part {self.generator!r} (expected one of {names})")
+            unknown = sorted(set(self.params) - set(PARTS[self.generator].defaults))
+            if unknown:
+                allowed = ", ".join(sorted(PARTS[self.generator].defaults))
+                raise ValueError(f"params: unknown parameter {unknown[0]!r} (expected one of {allowed})")
+        for axis, lo, hi in zip("xyz", self.workspace_min_mm, self.workspace_max_mm, strict=True):
+            if not lo < hi:
+                raise ValueError(f"workspace_max_mm: must be above workspace_min_mm on {axis} ({hi} <= {lo})")
+        for axis, lo, p, hi in zip("xyz", self.workspace_min_mm, self.start_mm, self.workspace_max_mm, strict=True):
+            if not lo <= p <= hi:
+                raise ValueError(f"start_mm: lies outside the workspace on {axis} ({p} not in [{lo}, {hi}])")
+        return self
+
+
+class ProbeSection(Section):
+    file: str = Field(description="Probe definition (TOML), relative to the job file.")
+
+
+class FaultSection(Section):
+    """Faults the simulated cell injects; all off by default."""
+
+    ft_dropout_prob: Probability = Field(0.0, description="Chance per cycle of no new F/T sample.")
+    ft_spike_prob: Probability = Field(0.0, description="Chance per cycle of a force spike.")
+    ft_spike_n: NonNegative = Field(50.0, description="Magnitude of an injected spike (N).")
+    ft_nan_prob: Probability = Field(0.0, description="Chance per cycle of a NaN sample.")
+    setpoint_reject_prob: Probability = Field(0.0, description="Chance per cycle the arm rejects a setpoint.")
+    stall_after_s: NonNegative | None = Field(None, description="Arm stops following after this arm time (s).")
+
+
+class CellSection(Section):
+    """Which cell runs the job, and the physics of the simulated one."""
+
+    backend: Literal["sim"] = Field("sim", description="Cell backend (only the simulator exists yet).")
+    friction: NonNegative = Field(0.3, description="Coulomb friction coefficient, probe on part.")
+    force_noise_n: NonNegative = Field(0.02, description="F/T force noise, standard deviation (N).")
+    torque_noise_nmm: NonNegative = Field(0.5, description="F/T torque noise, standard deviation (N·mm).")
+    force_bias_n: Vec3 = Field((0.15, -0.08, 0.05), description="F/T force bias (N).")
+    torque_bias_nmm: Vec3 = Field((2.0, -1.5, 0.8), description="F/T torque bias (N·mm).")
+    gravity: bool = Field(True, description="Tool gravity acts on the F/T sensor.")
+    repeatability_mm: NonNegative = Field(0.05, description="Arm position noise, standard deviation (mm).")
+    tcp_offset_mm: Vec3 = Field((0.0, 0.0, 0.0), description="True TCP offset the controller does not know (mm).")
+    faults: FaultSection = Field(default_factory=FaultSection)
+
+
+class MotionSection(Section):
+    """Control rates, jerk-limited smoothing limits and the safety limits."""
+
+    control_period_s: Annotated[float, Strict(), Field(gt=0, le=0.1)] = Field(
+        0.001, description="Servo (ruckig) period (s)."
+    )
+    planning_rate_hz: Annotated[float, Strict(), Field(gt=0, le=1000)] = Field(
+        10.0, description="Planning steps per second of arm time (Hz)."
+    )
+    max_velocity_mm_s: Positive = Field(50.0, description="Cartesian velocity limit per axis (mm/s).")
+    max_acceleration_mm_s2: Positive = Field(500.0, description="Acceleration limit per axis (mm/s²).")
+    max_jerk_mm_s3: Positive = Field(10000.0, description="Jerk limit per axis (mm/s³).")
+    force_limit_n: Positive = Field(10.0, description="Safety stop above this contact force (N).")
+
+
+class ExplorationSection(Section):
+    """The planner's parameters (paper §III-B, §IV-A) and ablation switches."""
+
+    step_dt: Positive = Field(0.001, description="Paper Δt: a planning step moves |d|·Δt metres.")
+    alpha: NonNegative = Field(0.4, description="Weight of the tangential (exploration) term, eq. 10.")
+    gamma: NonNegative = Field(1.0, description="Weight of the normal (force) term, eq. 10.")
+    workspace_penalty: NonNegative = Field(1000.0, description="λ of the workspace penalty ψ_z, eq. 9.")
+    f_target_n: Positive = Field(1.0, description="Target contact force while sliding (N).")
+    contact_threshold_n: Positive = Field(0.3, description="Force above which the probe is in contact (N).")
+    max_updates: Count | None = Field(
+        None, description="ER-GPIS update budget; default 120 for cavities, 400 for exterior parts."
+    )
+    steps_per_update: Count = Field(30, description="Planning steps per ER-GPIS update.")
+    global_trigger_mm: Positive = Field(
+        2.0, description="δ: global move when the iteration's largest displacement stays below this (mm)."
+    )
+    global_policy: bool = Field(True, description="Enable the global exploration policy.")
+    recontact_policy: bool = Field(True, description="Enable the contact recovery policy.")
+
+
+class GpisSection(Section):
+    """The Gaussian process implicit surfaces."""
+
+    model: Literal["er", "single"] = Field("er", description="er: E-GPIS + R-GPIS; single: one GPIS (Driess et al.).")
+    kernel: Literal["se", "matern52", "thin_plate"] = Field("se", description="Covariance function.")
+    length_scale_mm: Positive = Field(10.0, description="Kernel length scale (mm).")
+    signal_variance: Positive = Field(1.0, description="Kernel signal variance (prior variance far from data).")
+    noise_std: Positive = Field(0.05, description="Observation noise σ_n on the labels.")
+    device: Literal["auto", "cpu", "cuda"] = Field("auto", description="auto: CUDA when present, else CPU.")
+    void_spacing_mm: Positive = Field(2.0, description="Spacing of void points along the probe path (mm).")
+    grid_resolution_mm: Positive = Field(1.0, description="Surface extraction grid step (mm).")
+    max_points: Count | None = Field(None, description="Bound on each training set (the GP point filter).")
+    point_filter: bool = Field(False, description="Keep a point only if it reduces uncertainty (seed 001).")
+
+
+class RegionSection(Section):
+    """Which reconstructed points a feature is fitted to."""
+
+    box_min_mm: Vec3 | None = Field(None, description="Lower corner of a selection box (mm).")
+    box_max_mm: Vec3 | None = Field(None, description="Upper corner of a selection box (mm).")
+    z_min_mm: Number | None = Field(None, description="Lower bound of a z band (mm).")
+    z_max_mm: Number | None = Field(None, description="Upper bound of a z band (mm).")
+    normal: Vec3 | None = Field(None, description="Keep points whose normal is near this direction.")
+    max_angle_deg: Annotated[float, Strict(), Field(gt=0, le=180)] = Field(
+        30.0, description="Largest angle to `normal` (deg)."
+    )
+
+    @model_validator(mode="after")
+    def _check(self) -> RegionSection:
+        if (self.box_min_mm is None) != (self.box_max_mm is None):
+            raise ValueError("box_max_mm: give both box_min_mm and box_max_mm, or neither")
+        if self.z_min_mm is not None and self.z_max_mm is not None and self.z_min_mm >= self.z_max_mm:
+            raise ValueError(f"z_max_mm: must be above z_min_mm ({self.z_max_mm} <= {self.z_min_mm})")
+        if self.normal is not None and math.hypot(*self.normal) == 0:
+            raise ValueError("normal: must not be the zero vector")
+        return self
+
+
+FEATURE_GEOMETRIES = {
+    "diameter": ("circle", "cylinder", "sphere"),
+    "roundness": ("circle",),
+    "cylindricity": ("cylinder",),
+    "flatness": ("plane",),
+    "sphericity": ("sphere",),
+    "cone_angle": ("cone",),
+    "depth": ("plane",),
+    "position": ("circle", "cylinder", "sphere"),
+}
+
+
+class FeatureSection(Section):
+    """One value to measure, its nominal and its tolerance."""
+
+    name: str = Field(description="Feature label in the report.")
+    type: Literal[
+        "diameter", "roundness", "cylindricity", "flatness", "sphericity", "cone_angle", "depth", "position"
+    ] = Field(description="What is measured.")
+    geometry: Literal["circle", "cylinder", "sphere", "plane", "cone"] | None = Field(
+        None, description="Geometry fitted; defaults to the first one the type allows."
+    )
+    method: Literal["lsq", "min_zone", "min_circumscribed", "max_inscribed"] = Field(
+        "lsq", description="Fit criterion."
+    )
+    nominal_mm: Number | None = Field(None, description="Nominal value (mm); form features default to 0.")
+    nominal_deg: Number | None = Field(None, description="Nominal value of cone_angle (deg).")
+    nominal_position_mm: Vec3 | None = Field(None, description="Nominal centre for position (mm).")
+    tol_plus_mm: Positive | None = Field(None, description="Upper tolerance (mm).")
+    tol_minus_mm: NonNegative | None = Field(None, description="Lower tolerance, as a magnitude (mm).")
+    tol_plus_deg: Positive | None = Field(None, description="Upper tolerance of cone_angle (deg).")
+    tol_minus_deg: NonNegative | None = Field(None, description="Lower tolerance of cone_angle (deg).")
+    region: RegionSection = Field(default_factory=RegionSection)
+    region_to: RegionSection | None = Field(None, description="Second region, for depth (plane to plane).")
+
+    @model_validator(mode="after")
+    def _check(self) -> FeatureSection:
+        allowed = FEATURE_GEOMETRIES[self.type]
+        if self.geometry is not None and self.geometry not in allowed:
+            raise ValueError(f"geometry: {self.geometry!r} does not fit type {self.type!r} (expected {' or '.join(allowed)})")
+        angular = self.type == "cone_angle"
+        given = {k for k in ("nominal_mm", "nominal_deg", "nominal_position_mm", "tol_plus_mm",
+                             "tol_minus_mm", "tol_plus_deg", "tol_minus_deg") if getattr(self, k) is not None}
+        wrong = {k for k in given if k.endswith("_deg") != angular}
+        if self.type == "position":
+            wrong = {k for k in given if k not in ("nominal_position_mm", "tol_plus_mm")}
+        elif "nominal_position_mm" in given:
+            wrong.add("nominal_position_mm")
+        if wrong:
+            raise ValueError(f"{sorted(wrong)[0]}: does not apply to type {self.type!r}")
+        if "tol_plus_mm" not in given and "tol_plus_deg" not in given:
+            raise ValueError("a tolerance is required (tol_plus_mm, or tol_plus_deg for cone_angle)")
+        needs_nominal = {"diameter": "nominal_mm", "depth": "nominal_mm", "cone_angle": "nominal_deg",
+                         "position": "nominal_position_mm"}
+        key = needs_nominal.get(self.type)
+        if key is not None and key not in given:
+            raise ValueError(f"{key}: required for type {self.type!r}")
+        if self.type == "depth" and self.region_to is None:
+            raise ValueError("region_to: required for type 'depth' (the second plane)")
+        return self
+
+    @property
+    def fit_geometry(self) -> str:
+        return self.geometry or FEATURE_GEOMETRIES[self.type][0]
+
+
+class ReportSection(Section):
+    formats: list[Literal["html", "pdf"]] = Field(["html", "pdf"], description="Report files to write.")
+    title: str | None = Field(None, description="Report title; default: the job name.")
+
+
+class CalibrationSection(Section):
+    directory: str | None = Field(
+        None, description="Folder of calibration records, relative to the job file; none: use no records."
+    )
+    max_age_days: Positive = Field(30.0, description="Warn (or refuse) when the newest record is older (days).")
+    require: bool = Field(False, description="Refuse to run without a valid, recent probe record.")
+
+
+class Probe(Section):
+    """A probe definition file (probes/*.toml)."""
+
+    name: str = Field(description="Probe name.")
+    tip_radius_mm: Positive = Field(description="Nominal radius of the spherical tip (mm).")
+    stylus_length_mm: Positive = Field(description="From the F/T sensor origin to the tip centre (mm).")
+    stiffness_n_mm: Positive = Field(description="Contact stiffness of tip + stylus + sensor (N/mm).")
+    mass_kg: NonNegative = Field(description="Mass carried by the sensor: stylus, tip, adapter (kg).")
+    com_mm: Vec3 = Field(description="Centre of mass in the sensor frame (mm).")
+    sensor: str = Field("", description="F/T sensor model.")
+    force_range_n: Positive = Field(200.0, description="Sensor force range (N).")
+
+
+class Job(Section):
+    """A whole job file."""
+
+    name: Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$", max_length=80)] = Field(
+        description="Job name; also the run folder name (letters, digits, _ . -)."
+    )
+    seed: Annotated[int, Strict(), Field(ge=0, lt=2**63)] = Field(0, description="Seed of every random stream.")
+    operator: str = Field("", description="Who ran the job (report header).")
+    part_serial: str = Field("", description="Serial number of the part (report, results database).")
+    temperature_c: Number | None = Field(None, description="Part temperature, if measured (°C).")
+    part: PartSection
+    probe: ProbeSection
+    cell: CellSection = Field(default_factory=CellSection)
+    motion: MotionSection = Field(default_factory=MotionSection)
+    exploration: ExplorationSection = Field(default_factory=ExplorationSection)
+    gpis: GpisSection = Field(default_factory=GpisSection)
+    features: list[FeatureSection] = Field(default_factory=list)
+    report: ReportSection = Field(default_factory=ReportSection)
+    calibration: CalibrationSection = Field(default_factory=CalibrationSection)
+
+    _source: Path | None = PrivateAttr(None)
+    _probe: Probe | None = PrivateAttr(None)
+
+    @property
+    def source(self) -> Path | None:
+        """The job file this job was loaded from."""
+        return self._source
+
+    @property
+    def probe_spec(self) -> Probe:
+        if self._probe is None:
+            raise JobError("job has no loaded probe; use load_job()")
+        return self._probe
+
+    @property
+    def update_budget(self) -> int:
+        if self.exploration.max_updates is not None:
+            return self.exploration.max_updates
+        return 120 if self.part.type == "cavity" else 400
+
+
+# --- loading -----------------------------------------------------------------------------
+
+
+def load_job(path: str | Path) -> Job:
+    """Read, validate and resolve a job file; raises JobError with one line per problem."""
+    path = Path(path)
+    data = _read_toml(path)
+    problems: list[str] = []
+    try:
+        job = _validate(Job, data, path)
+    except JobError as exc:  # keep going: file references are worth reporting too
+        job, problems = None, list(exc.problems)
+    resolved = _resolve_references(data, path, problems)
+    probe = None
+    if "probe.file" in resolved:
+        try:
+            probe = load_probe(resolved["probe.file"])
+        except JobError as exc:
+            problems.extend(exc.problems)
+    if problems or job is None:
+        raise JobError(problems)
+    updates = {}
+    for key, value in resolved.items():
+        section, field = key.split(".")
+        updates[section] = getattr(job, section).model_copy(update={field: str(value)})
+    job = job.model_copy(update=updates)
+    job._source = path
+    job._probe = probe
+    return job
+
+
+# (key, table, field, what it must be) of every path a job file refers to
+_REFERENCES = [
+    ("probe.file", "probe", "file", "file"),
+    ("part.mesh", "part", "mesh", "file"),
+    ("calibration.directory", "calibration", "directory", "dir"),
+]
+
+
+def _resolve_references(data: dict[str, Any], path: Path, problems: list[str]) -> dict[str, Path]:
+    """Resolve the job's paths relative to the job file; each missing one is a problem."""
+    base = path.resolve().parent
+    resolved = {}
+    for key, table, field, want in _REFERENCES:
+        section = data.get(table)
+        value = section.get(field) if isinstance(section, dict) else None
+        if not isinstance(value, str):
+            continue  # absent, or already reported as the wrong type
+        found = _resolve(base, value, key, path, problems, want)
+        if found is None:
+            continue
+        if key == "part.mesh" and found.suffix.lower() not in MESH_SUFFIXES:
+            problems.append(f"{path}: part.mesh: expected an STL, PLY or OBJ file (got {found.name!r})")
+            continue
+        resolved[key] = found
+    return resolved
+
+
+def load_probe(path: str | Path) -> Probe:
+    path = Path(path)
+    return _validate(Probe, _read_toml(path), path)
+
+
+def job_to_toml(job: Job) -> str:
+    """The resolved job, every default filled in, as TOML (for the run directory)."""
+    import tomli_w
+
+    return tomli_w.dumps(job.model_dump(mode="json", exclude_none=True))
+
+
+def _read_toml(path: Path) -> dict[str, Any]:
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise JobError(f"{path}: file not found") from None
+    except (OSError, ValueError) as exc:
+        raise JobError(f"{path}: cannot read: {exc}") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise JobError(f"{path}: not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset {exc.start})") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise JobError(f"{path}: invalid TOML: {exc}") from None
+    except RecursionError:
+        raise JobError(f"{path}: invalid TOML: nested too deeply") from None
+
+
+def _validate(model: type[Section], data: dict[str, Any], path: Path):
+    try:
+        return model.model_validate(data)
+    except ValidationError as exc:
+        raise JobError([f"{path}: {line}" for line in _format_errors(exc, model)]) from None
+    except RecursionError:
+        raise JobError(f"{path}: nested too deeply") from None
+
+
+def _resolve(base: Path, value: str, key: str, job_path: Path, problems: list[str], want: str) -> Path | None:
+    try:
+        resolved = (base / value).resolve()
+        ok = resolved.is_file() if want == "file" else resolved.is_dir()
+    except (OSError, ValueError) as exc:
+        problems.append(f"{job_path}: {key}: unusable path {value!r} ({exc})")
+        return None
+    if not ok:
+        kind = "file" if want == "file" else "directory"
+        problems.append(f"{job_path}: {key}: {kind} not found: {resolved}")
+        return None
+    return resolved
+
+
+def _format_errors(exc: ValidationError, model: type[Section]) -> list[str]:
+    lines = []
+    seen = set()
+    for err in exc.errors():
+        loc, message = _loc_path(err["loc"]), _message(err, model)
+        if err["type"] == "value_error" and re.match(r"^[a-z_]+: ", message):
+            key, message = message.split(": ", 1)  # validators name the key they reject
+            loc = f"{loc}.{key}" if loc else key
+        line = f"{loc}: {message}" if loc else message
+        if line not in seen:
+            seen.add(line)
+            lines.append(line)
+    return lines
+
+
+def _loc_path(loc: tuple) -> str:
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        else:
+            out += f".{part}" if out else str(part)
+    return out
+
+
+def _got(value: Any) -> str:
+    text = repr(value) if isinstance(value, str) else str(value).replace("True", "true").replace("False", "false")
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _message(err: dict, model: type[Section]) -> str:
+    kind, ctx, value = err["type"], err.get("ctx") or {}, err.get("input")
+    got = f" (got {_got(value)})"
+    if kind == "extra_forbidden":
+        return "unknown key" + _suggest(err["loc"], model)
+    if kind == "missing":
+        if err["loc"] and isinstance(err["loc"][-1], int):
+            return "missing value (expected 3 numbers)"
+        return "required key missing"
+    if kind in ("greater_than", "greater_than_equal", "less_than", "less_than_equal"):
+        op = {"greater_than": ">", "greater_than_equal": ">=", "less_than": "<", "less_than_equal": "<="}[kind]
+        bound = next(iter(ctx.values()))
+        if isinstance(bound, float) and bound.is_integer():
+            bound = int(bound)
+        return f"must be {op} {_got(bound)}{got}"
+    if kind == "literal_error":
+        return f"must be one of {ctx['expected']}{got}"
+    if kind in ("float_type", "float_parsing"):
+        return f"expected a number{got}"
+    if kind in ("int_type", "int_parsing", "int_from_float"):
+        return f"expected an integer{got}"
+    if kind in ("bool_type", "bool_parsing"):
+        return f"expected true or false{got}"
+    if kind == "string_type":
+        return f"expected a string{got}"
+    if kind in ("tuple_type", "list_type"):
+        return f"expected an array{got}"
+    if kind in ("model_type", "dict_type", "model_attributes_type"):
+        return f"expected a table{got}"
+    if kind == "too_long":
+        return f"expected at most {ctx.get('max_length')} values (got {ctx.get('actual_length')})"
+    if kind == "too_short":
+        return f"expected at least {ctx.get('min_length')} values (got {ctx.get('actual_length')})"
+    if kind == "finite_number":
+        return f"must be a finite number{got}"
+    if kind == "string_pattern_mismatch":
+        return f"must use only letters, digits, '_', '.', '-'{got}"
+    if kind == "string_too_long":
+        return f"must be at most {ctx.get('max_length')} characters"
+    if kind == "value_error":
+        return str(ctx.get("error", err["msg"]))
+    return f"{err['msg']}{got}"
+
+
+def _suggest(loc: tuple, model: type[Section]) -> str:
+    """For an unknown key, name the known keys of its table (and the closest one)."""
+    fields = _fields_at(model, loc[:-1])
+    if not fields:
+        return ""
+    close = difflib.get_close_matches(str(loc[-1]), fields, n=1)
+    if close:
+        return f" (did you mean {close[0]!r}?)"
+    return f" (expected one of: {', '.join(fields)})"
+
+
+def _fields_at(model: Any, loc: tuple) -> list[str]:
+    for part in loc:
+        if isinstance(part, int):
+            continue
+        field = getattr(model, "model_fields", {}).get(part)
+        if field is None:
+            return []
+        model = _section_type(field.annotation)
+        if model is None:
+            return []
+    return list(getattr(model, "model_fields", {}))
+
+
+def _section_type(annotation: Any) -> type[Section] | None:
+    if isinstance(annotation, type) and issubclass(annotation, Section):
+        return annotation
+    for arg in getattr(annotation, "__args__", ()):
+        found = _section_type(arg)
+        if found is not None:
+            return found
+    return None

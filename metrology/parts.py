@@ -1,0 +1,240 @@
+"""The eight parametric benchmark parts of the paper (OBJ.1-OBJ.8), as watertight meshes in mm.
+
+Cavities open upward with their top face at z = 0, cut into a round block; exterior parts stand
+on a round plate whose top is z = 0. Every part is a stack of star-shaped horizontal sections, so
+one ring builder makes all of them and the exact section outline gives the nominal diameters.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from metrology.geometry import min_enclosing_circle
+
+N_THETA = 360
+BLOCK_RADIUS_MM = 75.0
+PLATE_RADIUS_MM = 90.0
+PLATE_THICKNESS_MM = 10.0
+
+Params = dict[str, float]
+
+
+@dataclass(frozen=True)
+class PartSpec:
+    """One benchmark part: its parameters and the functions that describe its sections."""
+
+    name: str
+    title: str
+    type: str  # "cavity" | "exterior"
+    defaults: Params
+    outline: Callable[[Params, float, np.ndarray], np.ndarray]  # (p, z, theta) -> (n, 2) xy
+    z_levels: Callable[[Params], np.ndarray]  # ring heights along the feature surface
+    section_z: Callable[[Params], float]  # default section height for the diameter metric
+    description: str = ""
+    extent: Callable[[Params], float] = field(default=lambda p: 40.0)  # largest radius (mm)
+
+    def params(self, overrides: Params | None = None) -> Params:
+        p = dict(self.defaults)
+        p.update(overrides or {})
+        return p
+
+    def height(self, p: Params) -> float:
+        """Depth of a cavity (positive) or height of an exterior part (mm)."""
+        z = self.z_levels(p)
+        return float(abs(z[-1] - z[0])) if self.type == "cavity" else float(z[-1])
+
+    def nominal_diameter_mm(self, p: Params, z: float | None = None) -> float:
+        """Diameter of the minimum circumscribed circle of the true section at height z."""
+        z = self.section_z(p) if z is None else z
+        theta = np.linspace(0, 2 * np.pi, 7200, endpoint=False)
+        _, radius = min_enclosing_circle(self.outline(p, z, theta))
+        return 2 * radius
+
+    def mesh(self, overrides: Params | None = None):
+        """The part as a watertight trimesh.Trimesh in mm."""
+        return build_mesh(self, self.params(overrides))
+
+
+def _polar(r: np.ndarray, theta: np.ndarray, cx: float = 0.0, cy: float = 0.0) -> np.ndarray:
+    return np.column_stack([cx + r * np.cos(theta), cy + r * np.sin(theta)])
+
+
+def _bore(p, z, theta):
+    return _polar(np.full_like(theta, p["diameter_mm"] / 2), theta)
+
+
+def _inclined(p, z, theta):
+    # A cylinder whose axis leaves the top centre tilted by tilt_deg toward +x: its horizontal
+    # section is an ellipse (semi-axes r/cos(tilt) along x, r along y) whose centre drifts with depth.
+    t = np.radians(p["tilt_deg"])
+    r = p["diameter_mm"] / 2
+    return np.column_stack([-z * np.tan(t) + r / np.cos(t) * np.cos(theta), r * np.sin(theta)])
+
+
+def _irregular(p, z, theta):
+    r = p["radius_mm"] * (1 + 0.15 * np.sin(2 * theta) + 0.10 * np.cos(3 * theta) + 0.05 * np.sin(5 * theta))
+    return _polar(r, theta)
+
+
+def _emoji(p, z, theta):
+    r = np.full_like(theta, p["face_diameter_mm"] / 2)
+    ear_r, offset = p["ear_diameter_mm"] / 2, p["ear_offset_mm"]
+    for ear in np.radians([90 - p["ear_angle_deg"], 90 + p["ear_angle_deg"]]):
+        phi = theta - ear
+        s, c = np.sin(phi), np.cos(phi)
+        disc = ear_r**2 - (offset * s) ** 2
+        far = np.where((disc >= 0) & (c > 0), offset * c + np.sqrt(np.clip(disc, 0, None)), 0.0)
+        r = np.maximum(r, far)
+    return _polar(r, theta)
+
+
+def _frustum(p, z, theta):
+    frac = np.clip(z / p["height_mm"], 0, 1)
+    r = p["base_diameter_mm"] / 2 + frac * (p["top_diameter_mm"] - p["base_diameter_mm"]) / 2
+    return _polar(np.full_like(theta, r), theta)
+
+
+def _hemisphere(p, z, theta):
+    big_r = p["radius_mm"]
+    return _polar(np.full_like(theta, np.sqrt(max(big_r**2 - z**2, 0.0))), theta)
+
+
+def _dome_rho(p, z):
+    h, s, cut = p["height_mm"], p["sigma_mm"], p["rim_radius_mm"]
+    z_rim = h * np.exp(-(cut**2) / (2 * s**2))
+    if z <= z_rim:
+        return cut
+    return s * np.sqrt(2 * np.log(h / z))
+
+
+def _dome(p, z, theta):
+    return _polar(np.full_like(theta, _dome_rho(p, z)), theta)
+
+
+def _hexagon(p, z, theta):
+    frac = np.clip(z / p["height_mm"], 0, 1)
+    circ = p["base_circumradius_mm"] + frac * (p["top_circumradius_mm"] - p["base_circumradius_mm"])
+    sector = np.mod(theta, np.pi / 3) - np.pi / 6
+    return _polar(circ * np.cos(np.pi / 6) / np.cos(sector), theta)
+
+
+def _straight(depth_key: str, n: int = 2):
+    return lambda p: np.linspace(0.0, -p[depth_key], n)
+
+
+def _hemisphere_levels(p):
+    phi = np.linspace(0, np.pi / 2, 181)[:-1]
+    return p["radius_mm"] * np.sin(phi)
+
+
+def _dome_levels(p):
+    h, s, cut = p["height_mm"], p["sigma_mm"], p["rim_radius_mm"]
+    rho = np.linspace(cut, 0.5, 240)
+    return np.concatenate([[0.0], h * np.exp(-(rho**2) / (2 * s**2))])
+
+
+PARTS: dict[str, PartSpec] = {
+    spec.name: spec
+    for spec in [
+        PartSpec("obj1", "OBJ.1 cylindrical hole", "cavity", {"diameter_mm": 60.0, "depth_mm": 30.0},
+                 _bore, _straight("depth_mm"), lambda p: -p["depth_mm"] / 2,
+                 "Ø60 bore, 30 deep", lambda p: p["diameter_mm"] / 2),
+        PartSpec("obj2", "OBJ.2 inclined bore", "cavity",
+                 {"diameter_mm": 60.0, "depth_mm": 30.0, "tilt_deg": 15.0},
+                 _inclined, _straight("depth_mm"), lambda p: -p["depth_mm"] / 2,
+                 "Ø60 bore, axis tilted 15° toward +x, 30 deep",
+                 lambda p: p["diameter_mm"] / 2 / np.cos(np.radians(p["tilt_deg"]))
+                 + p["depth_mm"] * np.tan(np.radians(p["tilt_deg"]))),
+        PartSpec("obj3", "OBJ.3 irregular pocket", "cavity", {"radius_mm": 30.0, "depth_mm": 25.0},
+                 _irregular, _straight("depth_mm"), lambda p: -p["depth_mm"] / 2,
+                 "r(θ) = 30(1 + 0.15 sin2θ + 0.10 cos3θ + 0.05 sin5θ), 25 deep",
+                 lambda p: 1.3 * p["radius_mm"]),
+        PartSpec("obj4", "OBJ.4 emoji pocket", "cavity",
+                 {"face_diameter_mm": 80.0, "ear_diameter_mm": 40.0, "ear_offset_mm": 40.0,
+                  "ear_angle_deg": 45.0, "depth_mm": 20.0},
+                 _emoji, _straight("depth_mm"), lambda p: -p["depth_mm"] / 2,
+                 "Ø80 face with two Ø40 ears 40 out at ±45° from +y, 20 deep",
+                 lambda p: p["ear_offset_mm"] + p["ear_diameter_mm"] / 2),
+        PartSpec("obj5", "OBJ.5 conical frustum", "exterior",
+                 {"base_diameter_mm": 80.0, "top_diameter_mm": 40.0, "height_mm": 30.0},
+                 _frustum, lambda p: np.linspace(0, p["height_mm"], 2), lambda p: p["height_mm"] / 2,
+                 "Ø80 → Ø40 frustum, 30 high", lambda p: p["base_diameter_mm"] / 2),
+        PartSpec("obj6", "OBJ.6 hemispherical bump", "exterior", {"radius_mm": 35.0},
+                 _hemisphere, _hemisphere_levels, lambda p: p["radius_mm"] / 3.5,
+                 "R35 hemisphere", lambda p: p["radius_mm"]),
+        PartSpec("obj7", "OBJ.7 smooth dome", "exterior",
+                 {"height_mm": 25.0, "sigma_mm": 25.0, "rim_radius_mm": 60.0},
+                 _dome, _dome_levels, lambda p: p["height_mm"] / 2.5,
+                 "z = 25·exp(−ρ²/(2·25²)), truncated at ρ = 60", lambda p: p["rim_radius_mm"]),
+        PartSpec("obj8", "OBJ.8 hexagonal frustum", "exterior",
+                 {"base_circumradius_mm": 40.0, "top_circumradius_mm": 20.0, "height_mm": 25.0},
+                 _hexagon, lambda p: np.linspace(0, p["height_mm"], 2), lambda p: p["height_mm"] / 2,
+                 "hexagonal frustum, circumradius 40 → 20, 25 high", lambda p: p["base_circumradius_mm"]),
+    ]
+}
+
+
+def get_part(name: str) -> PartSpec:
+    try:
+        return PARTS[name]
+    except KeyError:
+        raise KeyError(f"unknown part {name!r} (expected one of {', '.join(PARTS)})") from None
+
+
+def build_mesh(spec: PartSpec, p: Params):
+    """Stack rings of N_THETA vertices and join neighbours; both ends close with a fan."""
+
+    theta = np.linspace(0, 2 * np.pi, N_THETA, endpoint=False)
+    levels = spec.z_levels(p)
+
+    def ring(xy, z):
+        return np.column_stack([xy, np.full(len(xy), z)])
+
+    if spec.type == "cavity":
+        depth = spec.height(p)
+        bottom = -(depth + 15.0)
+        outer = _polar(np.full_like(theta, BLOCK_RADIUS_MM), theta)
+        rings = [ring(outer, bottom), ring(outer, 0.0)]
+        rings += [ring(spec.outline(p, z, theta), z) for z in levels]
+        first_cap = np.array([0.0, 0.0, bottom])
+        floor = spec.outline(p, levels[-1], theta).mean(axis=0)
+        last_cap = np.array([floor[0], floor[1], levels[-1]])
+    else:
+        plate = _polar(np.full_like(theta, PLATE_RADIUS_MM), theta)
+        rings = [ring(plate, -PLATE_THICKNESS_MM), ring(plate, 0.0)]
+        rings += [ring(spec.outline(p, z, theta), z) for z in levels]
+        first_cap = np.array([0.0, 0.0, -PLATE_THICKNESS_MM])
+        top = levels[-1]
+        apex = spec.name in ("obj6", "obj7")
+        last_cap = np.array([0.0, 0.0, _apex_height(spec, p) if apex else top])
+    return _mesh_from_rings(rings, first_cap, last_cap)
+
+
+def _apex_height(spec: PartSpec, p: Params) -> float:
+    return p["radius_mm"] if spec.name == "obj6" else p["height_mm"]
+
+
+def _mesh_from_rings(rings: list[np.ndarray], first_cap: np.ndarray, last_cap: np.ndarray):
+    import trimesh
+
+    n = len(rings[0])
+    verts = np.vstack([first_cap[None], *rings, last_cap[None]])
+    idx = np.arange(n)
+    nxt = (idx + 1) % n
+    faces = [np.column_stack([np.zeros(n, int), 1 + nxt, 1 + idx])]
+    for k in range(len(rings) - 1):
+        a, b = 1 + k * n, 1 + (k + 1) * n
+        faces.append(np.column_stack([a + idx, a + nxt, b + nxt]))
+        faces.append(np.column_stack([a + idx, b + nxt, b + idx]))
+    last = len(verts) - 1
+    a = 1 + (len(rings) - 1) * n
+    faces.append(np.column_stack([a + idx, a + nxt, np.full(n, last)]))
+    mesh = trimesh.Trimesh(verts, np.vstack(faces), process=True)
+    mesh.remove_unreferenced_vertices()
+    trimesh.repair.fix_normals(mesh)
+    if not mesh.is_watertight:
+        raise RuntimeError("part mesh is not watertight")
+    return mesh

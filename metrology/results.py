@@ -1,0 +1,71 @@
+"""The results record of one run (results.json) as typed dataclasses."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+SCHEMA_VERSION = 1
+STATUSES = ("complete", "incomplete", "safety_stop", "failed")
+VERDICTS = ("pass", "fail", "indeterminate", "not_measured")
+
+
+@dataclass(frozen=True)
+class FeatureResult:
+    """One measured feature; values in `unit` (mm, or deg for cone angles)."""
+
+    name: str
+    type: str
+    geometry: str
+    method: str
+    unit: str
+    nominal: float | None
+    measured: float | None
+    deviation: float | None
+    tol_plus: float | None
+    tol_minus: float | None
+    uncertainty: float | None  # expanded uncertainty U (k = 2)
+    verdict: str
+
+
+@dataclass
+class RunResults:
+    """Everything a run concluded; written as results.json and indexed in the results database."""
+
+    run_id: str
+    job_name: str
+    part_name: str
+    part_serial: str
+    operator: str
+    seed: int
+    started_utc: str
+    finished_utc: str | None = None
+    status: str = "incomplete"
+    verdict: str = "not_measured"
+    software_version: str = ""
+    features: list[FeatureResult] = field(default_factory=list)
+    metrics: dict[str, float] = field(default_factory=dict)
+    stats: dict[str, Any] = field(default_factory=dict)
+    missing: list[str] = field(default_factory=list)
+    message: str = ""
+    schema_version: int = SCHEMA_VERSION
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> RunResults:
+        data = dict(data)
+        data["features"] = [FeatureResult(**f) for f in data.get("features", [])]
+        return cls(**data)
+
+
+def part_verdict(features: list[FeatureResult]) -> str:
+    """fail if any feature fails, else indeterminate if any is, else pass; not_measured if none."""
+    verdicts = [f.verdict for f in features]
+    if not verdicts:
+        return "not_measured"
+    for v in ("fail", "indeterminate", "not_measured"):
+        if v in verdicts:
+            return v
+    return "pass"

@@ -1,0 +1,86 @@
+import json
+
+import pytest
+
+from metrology.cli import main
+from metrology.job import Job
+
+
+def test_validate_ok(project, capsys):
+    assert main(["validate", str(project / "jobs" / "demo.toml")]) == 0
+    assert capsys.readouterr().out == "ok\n"
+
+
+def test_validate_broken_prints_lines_and_exits_1(project, capsys):
+    path = project / "jobs" / "demo.toml"
+    path.write_text(path.read_text().replace("tol_plus_mm = 0.2", "tol_plus_mm = -0.01"))
+    assert main(["validate", str(path)]) == 1
+    err = capsys.readouterr().err
+    assert err == f"{path}: features[0].tol_plus_mm: must be > 0 (got -0.01)\n"
+    assert "Traceback" not in err
+
+
+def test_schema_is_the_job_schema(capsys):
+    assert main(["schema"]) == 0
+    assert json.loads(capsys.readouterr().out) == Job.model_json_schema()
+
+
+def test_usage_errors_exit_2(capsys):
+    assert main(["validate"]) == 2
+    assert main(["no-such-command"]) == 2
+
+
+def test_version(capsys):
+    assert main(["--version"]) == 0
+    assert capsys.readouterr().out.startswith("metrology ")
+
+
+def test_run_writes_the_run_directory_and_says_what_is_missing(project, capsys):
+    out = project / "run"
+    assert main(["run", str(project / "jobs" / "demo.toml"), "--out", str(out)]) == 1
+    assert "not implemented yet" in capsys.readouterr().err
+    assert {p.name for p in out.iterdir()} == {"job.toml", "probe.toml", "run.log", "results.json"}
+    results = json.loads((out / "results.json").read_text())
+    assert results["status"] == "incomplete" and results["missing"]
+
+
+def test_unexpected_errors_exit_3_with_the_traceback_in_a_log(monkeypatch, capsys):
+    import metrology.job
+
+    def boom(path):
+        raise RuntimeError("kaboom")
+
+    monkeypatch.setattr(metrology.job, "load_job", boom)
+    assert main(["validate", "x.toml"]) == 3
+    err = capsys.readouterr().err
+    assert "RuntimeError: kaboom" in err and "Traceback" not in err
+
+
+def test_interrupt_exits_130(monkeypatch, capsys):
+    import metrology.job
+
+    def interrupted(path):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(metrology.job, "load_job", interrupted)
+    assert main(["validate", "x.toml"]) == 130
+
+
+@pytest.mark.parametrize("suffix", ["stl", "ply"])
+def test_parts_export(tmp_path, suffix, capsys):
+    import trimesh
+
+    out = tmp_path / f"bore.{suffix}"
+    assert main(["parts", "export", "obj1", str(out)]) == 0
+    assert trimesh.load(out).is_watertight
+
+
+def test_parts_export_unknown(tmp_path, capsys):
+    assert main(["parts", "export", "obj9", str(tmp_path / "x.stl")]) == 1
+    assert "unknown part 'obj9'" in capsys.readouterr().err
+
+
+def test_parts_list(capsys):
+    assert main(["parts", "list"]) == 0
+    out = capsys.readouterr().out
+    assert "obj8" in out and "62.117" in out

@@ -1,0 +1,202 @@
+import tomllib
+from pathlib import Path
+
+import pytest
+import tomli_w
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from metrology.errors import JobError
+from metrology.job import Job, job_to_toml, load_job
+
+ROOT = Path(__file__).resolve().parents[1]
+JOBS = sorted((ROOT / "jobs").glob("*.toml"))
+
+
+@pytest.mark.parametrize("path", JOBS, ids=lambda p: p.name)
+def test_example_jobs_load(path):
+    job = load_job(path)
+    assert job.probe_spec.tip_radius_mm == 10.0
+    assert Path(job.probe.file).is_absolute() and Path(job.probe.file).is_file()
+
+
+def test_resolved_job_round_trips(project):
+    job = load_job(project / "jobs" / "demo.toml")
+    text = job_to_toml(job)
+    again = Job.model_validate(tomllib.loads(text))
+    assert again.model_dump() == job.model_dump()
+    assert "control_period_s = 0.001" in text  # defaults are filled in
+
+
+def test_budget_defaults_follow_the_part_type(project):
+    assert load_job(project / "jobs" / "obj1-cylindrical-hole.toml").update_budget == 120
+    assert load_job(project / "jobs" / "obj6-hemispherical-bump.toml").update_budget == 400
+
+
+def _broken(project, old, new):
+    path = project / "jobs" / "demo.toml"
+    text = path.read_text()
+    assert old in text
+    path.write_text(text.replace(old, new, 1))
+    with pytest.raises(JobError) as info:
+        load_job(path)
+    return [line.removeprefix(f"{path}: ") for line in info.value.problems]
+
+
+@pytest.mark.parametrize(
+    "old, new, message",
+    [
+        ("tol_plus_mm = 0.2", "tol_plus_mm = -0.01", "features[0].tol_plus_mm: must be > 0 (got -0.01)"),
+        ('type = "cavity"', 'type = "cavty"', "part.type: must be one of 'cavity' or 'exterior' (got 'cavty')"),
+        ("friction = 0.3", "friction = 0.3\ncolour = 3", "cell.colour: unknown key (expected one of: backend, "
+         "friction, force_noise_n, torque_noise_nmm, force_bias_n, torque_bias_nmm, gravity, repeatability_mm, "
+         "tcp_offset_mm, faults)"),
+        ("force_limit_n = 10.0", "force_limt_n = 10.0", "motion.force_limt_n: unknown key (did you mean 'force_limit_n'?)"),
+        ("friction = 0.3", 'friction = "high"', "cell.friction: expected a number (got 'high')"),
+        ("friction = 0.3", "friction = true", "cell.friction: expected a number (got true)"),
+        ("seed = 7", "seed = 1.5", "seed: expected an integer (got 1.5)"),
+        ("start_mm = [0.0, 0.0, -10.0]", "start_mm = [0.0, 0.0]", "part.start_mm[2]: missing value (expected 3 numbers)"),
+        ("start_mm = [0.0, 0.0, -10.0]", "start_mm = [0.0, 0.0, 10.0]",
+         "part.start_mm: lies outside the workspace on z (10.0 not in [-18.0, -2.0])"),
+        ('generator = "obj1"', 'generator = "obj9"',
+         "part.generator: unknown part 'obj9' (expected one of obj1, obj2, obj3, obj4, obj5, obj6, obj7, obj8)"),
+        ('device = "auto"' if False else 'kernel = "se"', 'kernel = "rbf"',
+         "gpis.kernel: must be one of 'se', 'matern52' or 'thin_plate' (got 'rbf')"),
+        ('name = "demo"', 'name = "my demo"', "name: must use only letters, digits, '_', '.', '-' (got 'my demo')"),
+        ("nominal_mm = 60.0\n", "", "features[0].nominal_mm: required for type 'diameter'"),
+    ],
+)
+def test_each_mistake_gives_one_exact_line(project, old, new, message):
+    assert _broken(project, old, new) == [message]
+
+
+def test_missing_probe_file_names_key_and_resolved_path(project):
+    lines = _broken(project, "../probes/ruby-r10.toml", "../probes/nope.toml")
+    assert lines == [f"probe.file: file not found: {(project / 'probes' / 'nope.toml').resolve()}"]
+
+
+def test_missing_mesh_file(project):
+    lines = _broken(project, 'generator = "obj1"', 'mesh = "parts/bore.stl"')
+    assert lines == [f"part.mesh: file not found: {(project / 'jobs' / 'parts' / 'bore.stl').resolve()}"]
+
+
+def test_problems_in_the_probe_file_name_the_probe_file(project):
+    probe = project / "probes" / "ruby-r10.toml"
+    probe.write_text(probe.read_text().replace("tip_radius_mm = 10.0", "tip_radius_mm = 0.0"))
+    with pytest.raises(JobError) as info:
+        load_job(project / "jobs" / "demo.toml")
+    assert info.value.problems == [f"{probe.resolve()}: tip_radius_mm: must be > 0 (got 0.0)"]
+
+
+def test_every_problem_is_reported_at_once(project):
+    path = project / "jobs" / "demo.toml"
+    text = path.read_text().replace("seed = 7", "seed = -1").replace("friction = 0.3", "friction = -1.0")
+    path.write_text(text.replace("../probes/ruby-r10.toml", "missing.toml"))
+    with pytest.raises(JobError) as info:
+        load_job(path)
+    assert len(info.value.problems) == 3
+
+
+@pytest.mark.parametrize(
+    "content, message",
+    [
+        (b'name = "x"\n[part\n', "invalid TOML: Expected ']' at the end of a table declaration (at line 2, column 6)"),
+        (b"\xff\xfe", "not UTF-8 text (byte 0xff at offset 0)"),
+    ],
+)
+def test_unreadable_files(tmp_path, content, message):
+    path = tmp_path / "x.toml"
+    path.write_bytes(content)
+    with pytest.raises(JobError) as info:
+        load_job(path)
+    assert info.value.problems == [f"{path}: {message}"]
+
+
+def test_missing_job_file(tmp_path):
+    with pytest.raises(JobError, match="file not found"):
+        load_job(tmp_path / "none.toml")
+
+
+# --- fuzz: the loader accepts or raises JobError, nothing else, ever -------------------
+
+DEMO = tomllib.loads((ROOT / "jobs" / "demo.toml").read_text())
+JUNK = st.one_of(
+    st.integers(min_value=-(2**70), max_value=2**70), st.floats(allow_nan=True, allow_infinity=True),
+    st.text(max_size=20), st.booleans(), st.lists(st.integers(), max_size=4),
+    st.dictionaries(st.text(max_size=5), st.integers(), max_size=3), st.just(10**300), st.just(-1e308),
+)
+
+
+def _paths(obj, prefix=()):
+    if isinstance(obj, dict):
+        for key, value in obj.items():
+            yield prefix + (key,)
+            yield from _paths(value, prefix + (key,))
+    elif isinstance(obj, list):
+        for i, value in enumerate(obj):
+            yield prefix + (i,)
+            yield from _paths(value, prefix + (i,))
+
+
+PATHS = list(_paths(DEMO))
+
+
+@st.composite
+def mutated_jobs(draw):
+    import copy
+
+    data = copy.deepcopy(DEMO)
+    for _ in range(draw(st.integers(1, 4))):
+        path = draw(st.sampled_from(PATHS))
+        parent = data
+        try:
+            for key in path[:-1]:
+                parent = parent[key]
+            last = path[-1]
+            parent[last]
+        except (KeyError, IndexError, TypeError):
+            continue
+        if not isinstance(parent, (dict, list)):
+            continue
+        action = draw(st.sampled_from(["drop", "rename", "junk"]))
+        if action == "drop":
+            if isinstance(parent, dict):
+                del parent[last]
+            else:
+                parent.pop(last)
+        elif action == "rename" and isinstance(parent, dict):
+            parent[draw(st.text(min_size=1, max_size=12))] = parent.pop(last)
+        else:
+            parent[last] = draw(JUNK)
+    return data
+
+
+FUZZ = settings(max_examples=600, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+
+
+@FUZZ
+@given(data=mutated_jobs())
+def test_fuzz_mutated_tables(project, data):
+    path = project / "jobs" / "fuzz.toml"
+    try:
+        path.write_text(tomli_w.dumps(data))
+    except (TypeError, ValueError, OverflowError):
+        return  # not representable as TOML, so not a job file anyone can write
+    try:
+        load_job(path)
+    except JobError as exc:
+        assert exc.problems and all(line.startswith(f"{path}: ") for line in exc.problems)
+
+
+DEMO_BYTES = (ROOT / "jobs" / "demo.toml").read_bytes()
+
+
+@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(at=st.integers(0, len(DEMO_BYTES)), cut=st.integers(0, 40), junk=st.binary(max_size=30))
+def test_fuzz_junk_bytes(project, at, cut, junk):
+    path = project / "jobs" / "fuzz.toml"
+    path.write_bytes(DEMO_BYTES[:at] + junk + DEMO_BYTES[at + cut:])
+    try:
+        load_job(path)
+    except JobError as exc:
+        assert exc.problems

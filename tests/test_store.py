@@ -1,0 +1,71 @@
+import json
+import os
+
+import pytest
+
+from metrology.results import FeatureResult, RunResults, part_verdict
+from metrology.store import ResultsDatabase, RunDirectory, atomic_write_json, atomic_write_text
+
+
+def test_interrupted_write_leaves_the_previous_file_intact(tmp_path, monkeypatch):
+    path = tmp_path / "results.json"
+    atomic_write_text(path, "old")
+
+    def crash(fd):
+        raise KeyboardInterrupt  # the process dies after writing part of the new file
+
+    monkeypatch.setattr(os, "fsync", crash)
+    with pytest.raises(KeyboardInterrupt):
+        atomic_write_text(path, "new " * 100_000)
+    assert path.read_text() == "old"
+    assert [p.name for p in tmp_path.iterdir()] == ["results.json"]  # no temp file left
+
+
+def test_atomic_json_refuses_nan(tmp_path):
+    with pytest.raises(ValueError):
+        atomic_write_json(tmp_path / "x.json", {"x": float("nan")})
+
+
+def test_run_directory_default_layout(tmp_path):
+    a = RunDirectory.create("demo", root=tmp_path)
+    b = RunDirectory.create("demo", root=tmp_path)
+    assert a.path.parent == tmp_path / "demo" and a.path != b.path
+    assert a.path.name.endswith("Z") or "Z-" in a.path.name
+
+
+def _results(run_id="demo/1", verdict="fail"):
+    features = [
+        FeatureResult("bore", "diameter", "cylinder", "lsq", "mm", 60.0, 60.05, 0.05, 0.2, 0.2, 0.03, "pass"),
+        FeatureResult("round", "roundness", "circle", "lsq", "mm", 0.0, 0.2, 0.2, 0.1, None, 0.02, "fail"),
+    ]
+    return RunResults(run_id=run_id, job_name="demo", part_name="OBJ.1", part_serial="SN-1", operator="me",
+                      seed=7, started_utc="2026-12-13T20:00:00+00:00", status="complete",
+                      verdict=part_verdict(features), features=features, metrics={"cd_mm2": 1.5})
+
+
+def test_results_round_trip(tmp_path):
+    run = RunDirectory.create("demo", out=tmp_path / "run")
+    run.write_results(_results())
+    assert run.read_results() == _results()
+    assert json.loads(run.file("results.json").read_text())["schema_version"] == 1
+
+
+def test_part_verdict_rules():
+    assert _results().verdict == "fail"
+    assert part_verdict([]) == "not_measured"
+
+
+def test_database_rows_per_run_and_feature(tmp_path):
+    path = tmp_path / "results.sqlite"
+    with ResultsDatabase(path) as db:
+        db.add_run(_results("demo/1"), tmp_path)
+        db.add_run(_results("demo/2"), tmp_path)
+        db.add_run(_results("demo/2"), tmp_path)  # a resumed run replaces its rows
+        assert db.query("SELECT count(*) FROM runs") == [(2,)]
+        assert db.query("SELECT count(*) FROM features") == [(4,)]
+        assert db.query("SELECT name, measured, verdict FROM features WHERE run_id='demo/1' ORDER BY idx") == [
+            ("bore", 60.05, "pass"), ("round", 0.2, "fail")]
+        assert db.query("PRAGMA journal_mode") == [("wal",)]
+        assert db.query("SELECT version FROM schema_version") == [(1,)]
+    with ResultsDatabase(path) as db:  # reopening keeps everything
+        assert db.query("SELECT part_serial, verdict FROM runs WHERE run_id='demo/2'") == [("SN-1", "fail")]
