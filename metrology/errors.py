@@ -47,3 +47,15 @@ EXIT_USAGE = 2
 EXIT_UNEXPECTED = 3
 EXIT_SAFETY = 4
 EXIT_INTERRUPTED = 130
+
+
+class SensorFault(CellError):
+    """The F/T sensor delivered an unusable sample (NaN or infinite values)."""
+
+
+class SetpointRejected(CellError):
+    """The arm controller refused a setpoint."""
+
+
+class ArmStalled(CellError):
+    """The arm stopped following its setpoints (tracking error beyond tolerance)."""

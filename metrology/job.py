@@ -117,6 +117,7 @@ class MotionSection(Section):
     max_velocity_mm_s: Positive = Field(50.0, description="Cartesian velocity limit per axis (mm/s).")
     max_acceleration_mm_s2: Positive = Field(500.0, description="Acceleration limit per axis (mm/s²).")
     max_jerk_mm_s3: Positive = Field(10000.0, description="Jerk limit per axis (mm/s³).")
+    approach_speed_mm_s: Positive = Field(5.0, description="Speed of moves that end on contact (mm/s).")
     force_limit_n: Positive = Field(10.0, description="Safety stop above this contact force (N).")
 
 

@@ -1,0 +1,65 @@
+"""The interface every cell backend (simulated, xArm, replay) implements and the runner drives."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Wrench:
+    """One F/T sample in the sensor frame.
+
+    force_n : (3,) N; torque_nmm : (3,) N·mm; t_s : sample time (arm clock);
+    fresh : False when the sensor delivered no new sample this cycle (the last one is repeated).
+    """
+
+    force_n: np.ndarray
+    torque_nmm: np.ndarray
+    t_s: float
+    fresh: bool = True
+
+
+class Cell(ABC):
+    """A position-controlled arm with a probe on a 6-axis F/T sensor.
+
+    One `command` is one control cycle: the setpoint is taken, the arm moves, time advances by
+    `control_period_s`, and a new wrench sample becomes readable. Faults raise the CellError
+    subclasses of `metrology.errors`.
+    """
+
+    @property
+    @abstractmethod
+    def control_period_s(self) -> float: ...
+
+    @property
+    @abstractmethod
+    def time_s(self) -> float:
+        """Arm time since the cell was opened (s)."""
+
+    @abstractmethod
+    def read_pose(self) -> np.ndarray:
+        """Reported tool-centre pose, tcp2base (4, 4), translation in mm."""
+
+    @abstractmethod
+    def read_wrench(self) -> Wrench:
+        """The newest F/T sample (sensor frame)."""
+
+    @abstractmethod
+    def command(self, position_mm: np.ndarray) -> None:
+        """Stream the tool-centre setpoint (3,) mm for the next control cycle."""
+
+    @abstractmethod
+    def stop(self) -> None:
+        """Stop all motion; later commands raise CellError."""
+
+    def close(self) -> None:
+        """Release the cell (default: stop)."""
+        self.stop()
+
+    @property
+    def tool_rotation(self) -> np.ndarray:
+        """Rotation of the tool frame in the base frame (3, 3)."""
+        return self.read_pose()[:3, :3]

@@ -1,0 +1,244 @@
+"""Hybrid force-position steps, ruckig jerk-limited smoothing, and the safety layer.
+
+Everything the planner asks for passes through here before it reaches a cell: the workspace
+box clamps every setpoint, ruckig keeps velocity, acceleration and jerk within the job's limits,
+and a contact force above the limit retracts the probe along the force and raises SafetyStop.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from metrology.cell import Cell, Wrench
+from metrology.cell.sim import norm3
+from metrology.errors import ArmStalled, MetrologyError, SafetyStop
+
+RETRACT_MM = 5.0
+STALL_TOLERANCE_MM = 1.0
+STALL_CYCLES = 50
+GRAVITY_MM_S2 = 9.80665
+
+
+def hybrid_step_mm(d: np.ndarray, step_dt: float) -> np.ndarray:
+    """The paper's setpoint increment Δx = d·Δt with positions in metres, returned in mm."""
+    return 1000.0 * step_dt * np.asarray(d, dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class WrenchCompensator:
+    """Turns a raw sensor-frame wrench into the contact force on the tip in the world frame.
+
+    Subtracts the sensor bias and the tool's weight (mass and centre of mass in the sensor
+    frame). `from_tare` folds both into one bias measured in free space at a fixed orientation.
+    """
+
+    force_bias_n: np.ndarray
+    torque_bias_nmm: np.ndarray
+    mass_kg: float = 0.0
+    com_mm: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    @classmethod
+    def from_tare(cls, wrenches: list[Wrench]) -> WrenchCompensator:
+        fresh = [w for w in wrenches if w.fresh] or wrenches
+        return cls(np.mean([w.force_n for w in fresh], axis=0), np.mean([w.torque_nmm for w in fresh], axis=0))
+
+    def contact_force(self, wrench: Wrench, tool_rotation: np.ndarray) -> np.ndarray:
+        force = wrench.force_n - self.force_bias_n
+        if self.mass_kg:
+            force = force - tool_rotation.T @ (self.mass_kg * GRAVITY_MM_S2 * np.array([0.0, 0.0, -1.0]))
+        return tool_rotation @ force
+
+
+@dataclass
+class MotionChunk:
+    """What the cycles of one motion command produced, one row per control cycle."""
+
+    t_s: np.ndarray  # (n,)
+    commanded_mm: np.ndarray  # (n, 3) setpoints sent to the cell
+    reported_mm: np.ndarray  # (n, 3) positions the arm reported
+    force_n: np.ndarray  # (n, 3) compensated contact force, world frame
+    fresh: np.ndarray  # (n,) bool, a new F/T sample arrived
+
+    @property
+    def last_force_n(self) -> np.ndarray:
+        return self.force_n[-1]
+
+
+class Smoother:
+    """Online 3-DoF Cartesian ruckig: targets change every planning step without stopping."""
+
+    def __init__(self, control_period_s: float, max_velocity: float, max_acceleration: float, max_jerk: float,
+                 position_mm: np.ndarray):
+        from ruckig import InputParameter, OutputParameter, Result, Ruckig
+
+        self._result = Result
+        self.otg = Ruckig(3, control_period_s)
+        self.inp = InputParameter(3)
+        self.out = OutputParameter(3)
+        self.inp.max_velocity = [max_velocity] * 3
+        self.inp.max_acceleration = [max_acceleration] * 3
+        self.inp.max_jerk = [max_jerk] * 3
+        self.inp.current_position = list(map(float, position_mm))
+        self.inp.current_velocity = [0.0] * 3
+        self.inp.current_acceleration = [0.0] * 3
+        self.inp.target_position = list(map(float, position_mm))
+        self.inp.target_velocity = [0.0] * 3
+        self.max_velocity = max_velocity
+
+    def set_target(self, position_mm, velocity_mm_s=(0.0, 0.0, 0.0), minimum_duration_s: float | None = None,
+                   max_velocity: float | None = None):
+        limit = self.max_velocity if max_velocity is None else min(max_velocity, self.max_velocity)
+        self.inp.max_velocity = [limit] * 3
+        v = np.clip(np.asarray(velocity_mm_s, dtype=np.float64), -limit, limit)
+        self.inp.target_position = list(map(float, position_mm))
+        self.inp.target_velocity = list(map(float, v))
+        self.inp.minimum_duration = minimum_duration_s
+
+    def next(self) -> np.ndarray:
+        """Advance one control period; returns the new smoothed position (3,) mm."""
+        res = self.otg.update(self.inp, self.out)
+        if res not in (self._result.Working, self._result.Finished):
+            raise MetrologyError(f"ruckig could not plan the motion ({res}); check the [motion] limits")
+        self.out.pass_to_input(self.inp)
+        return np.array(self.out.new_position)
+
+    @property
+    def position(self) -> np.ndarray:
+        return np.array(self.inp.current_position)
+
+    @property
+    def velocity(self) -> np.ndarray:
+        return np.array(self.inp.current_velocity)
+
+    @property
+    def acceleration(self) -> np.ndarray:
+        return np.array(self.inp.current_acceleration)
+
+    def at_rest_on_target(self) -> bool:
+        inp = self.inp
+        return inp.current_position == inp.target_position and not any(inp.current_velocity)
+
+    def hold(self, position_mm) -> None:
+        """Continue from `position_mm` at rest (after the safety layer overrode the trajectory)."""
+        self.inp.current_position = list(map(float, position_mm))
+        self.inp.current_velocity = [0.0] * 3
+        self.inp.current_acceleration = [0.0] * 3
+
+
+class MotionController:
+    """Runs motion on a cell through ruckig and the safety layer, one control cycle at a time."""
+
+    def __init__(self, cell: Cell, motion, workspace_min_mm, workspace_max_mm, compensator: WrenchCompensator,
+                 start_mm=None):
+        self.cell = cell
+        self.cfg = motion
+        self.lo = np.asarray(workspace_min_mm, dtype=np.float64)
+        self.hi = np.asarray(workspace_max_mm, dtype=np.float64)
+        self.compensator = compensator
+        start = cell.read_pose()[:3, 3] if start_mm is None else np.asarray(start_mm, dtype=np.float64)
+        self.setpoint = np.clip(start, self.lo, self.hi)
+        self.smoother = Smoother(cell.control_period_s, motion.max_velocity_mm_s, motion.max_acceleration_mm_s2,
+                                 motion.max_jerk_mm_s3, self.setpoint)
+        self.target = self.setpoint.copy()
+        self._stall_count = 0
+
+    @property
+    def planning_period_s(self) -> float:
+        return 1.0 / self.cfg.planning_rate_hz
+
+    def clamp(self, position_mm) -> np.ndarray:
+        return np.clip(np.asarray(position_mm, dtype=np.float64), self.lo, self.hi)
+
+    def hybrid_step(self, d, step_dt: float) -> MotionChunk:
+        """One planning step: move the target by d·Δt (mm) and track it for one planning period."""
+        new_target = self.clamp(self.target + hybrid_step_mm(d, step_dt))
+        velocity = (new_target - self.target) / self.planning_period_s
+        velocity[(new_target <= self.lo) | (new_target >= self.hi)] = 0.0  # never aim out of the box
+        self.target = new_target
+        self.smoother.set_target(new_target, velocity, self.planning_period_s)
+        return self.run_cycles(self.planning_period_s)
+
+    def move_to(self, target_mm, until=None, timeout_s: float = 30.0) -> MotionChunk:
+        """Move to a point and stop there, or stop early when `until(force_n)` becomes true.
+
+        A move with `until` (one that may end on contact) runs at the approach speed, so braking
+        after first contact does not overload the probe.
+        """
+        self.target = self.clamp(target_mm)
+        speed = self.cfg.approach_speed_mm_s if until is not None else None
+        self.smoother.set_target(self.target, max_velocity=speed)
+        return self.run_cycles(timeout_s, until=until, stop_when_reached=True)
+
+    def run_cycles(self, duration_s: float, until=None, stop_when_reached: bool = False) -> MotionChunk:
+        n = max(1, int(round(duration_s / self.cell.control_period_s)))
+        rows = _Rows(n)
+        for _ in range(n):
+            force = self._cycle(rows)
+            if until is not None and until(force):
+                # Stop here: brake from the current state (ruckig overshoots as a real arm would).
+                self.target = self.setpoint.copy()
+                self.smoother.set_target(self.target)
+                break
+            if stop_when_reached and self.smoother.at_rest_on_target():
+                break
+        return rows.chunk()
+
+    def _cycle(self, rows: _Rows) -> np.ndarray:
+        setpoint = self.clamp(self.smoother.next())
+        self.cell.command(setpoint)
+        self.setpoint = setpoint
+        wrench = self.cell.read_wrench()
+        pose = self.cell.read_pose()
+        force = self.compensator.contact_force(wrench, pose[:3, :3])
+        rows.add(self.cell.time_s, setpoint, pose[:3, 3], force, wrench.fresh)
+        self._check_tracking(setpoint, pose[:3, 3])
+        magnitude = norm3(force)
+        if magnitude > self.cfg.force_limit_n:
+            self._safety_stop(force, magnitude)
+        return force
+
+    def _check_tracking(self, setpoint, reported) -> None:
+        if norm3(setpoint - reported) > STALL_TOLERANCE_MM:
+            self._stall_count += 1
+            if self._stall_count >= STALL_CYCLES:
+                raise ArmStalled(f"arm stopped following: setpoint {setpoint.round(3).tolist()} mm, "
+                                 f"reported {np.round(reported, 3).tolist()} mm at t = {self.cell.time_s:.3f} s")
+        else:
+            self._stall_count = 0
+
+    def _safety_stop(self, force, magnitude) -> None:
+        """Retract along the force (away from the part), then raise SafetyStop."""
+        at = self.setpoint.copy()
+        away = self.clamp(at + RETRACT_MM * force / magnitude)
+        self.smoother.hold(at)
+        self.smoother.set_target(away)
+        self.target = away
+        for _ in range(int(5.0 / self.cell.control_period_s)):
+            setpoint = self.clamp(self.smoother.next())
+            self.cell.command(setpoint)
+            self.setpoint = setpoint
+            if self.smoother.at_rest_on_target():
+                break
+        raise SafetyStop(f"contact force {magnitude:.2f} N exceeded the limit {self.cfg.force_limit_n:g} N at "
+                         f"{np.round(at, 3).tolist()} mm; retracted {RETRACT_MM:g} mm along the force")
+
+
+class _Rows:
+    def __init__(self, n: int):
+        self.t = np.empty(n)
+        self.cmd = np.empty((n, 3))
+        self.rep = np.empty((n, 3))
+        self.force = np.empty((n, 3))
+        self.fresh = np.empty(n, dtype=bool)
+        self.k = 0
+
+    def add(self, t, cmd, rep, force, fresh) -> None:
+        k = self.k
+        self.t[k], self.cmd[k], self.rep[k], self.force[k], self.fresh[k] = t, cmd, rep, force, fresh
+        self.k += 1
+
+    def chunk(self) -> MotionChunk:
+        k = self.k
+        return MotionChunk(self.t[:k], self.cmd[:k], self.rep[:k], self.force[:k], self.fresh[:k])

@@ -1,0 +1,72 @@
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from metrology.cell.sim import SimCell
+from metrology.errors import SafetyStop
+from metrology.job import CellSection, MotionSection, Probe
+from metrology.motion import MotionController, Smoother, WrenchCompensator, hybrid_step_mm
+from metrology.parts import PARTS
+
+LIMITS = dict(max_velocity=50.0, max_acceleration=500.0, max_jerk=10000.0)
+DT = 0.001
+
+
+def test_hybrid_step_is_d_millimetres_at_the_paper_dt():
+    np.testing.assert_allclose(hybrid_step_mm([0.4, 0, -0.2], 0.001), [0.4, 0, -0.2])
+
+
+directions = st.lists(st.tuples(*[st.floats(-3, 3)] * 3), min_size=1, max_size=25)
+
+
+@settings(max_examples=40, deadline=None)
+@given(stream=directions)
+def test_ruckig_never_exceeds_velocity_acceleration_jerk(stream):
+    sm = Smoother(DT, position_mm=np.zeros(3), **LIMITS)
+    target = np.zeros(3)
+    last_a = np.zeros(3)
+    for d in stream:
+        step = hybrid_step_mm(d, 0.001)
+        target = target + step
+        sm.set_target(target, step * 10.0, 0.1)
+        for _ in range(100):
+            sm.next()
+            v, a = sm.velocity, sm.acceleration
+            assert np.all(np.abs(v) <= LIMITS["max_velocity"] * (1 + 1e-9))
+            assert np.all(np.abs(a) <= LIMITS["max_acceleration"] * (1 + 1e-9))
+            assert np.all(np.abs(a - last_a) <= LIMITS["max_jerk"] * DT * (1 + 1e-6))
+            last_a = a
+
+
+BORE = PARTS["obj1"].mesh()
+PROBE = Probe(name="t", tip_radius_mm=10.0, stylus_length_mm=120.0, stiffness_n_mm=1.0, mass_kg=0.0,
+              com_mm=(0.0, 0.0, 0.0))
+BOX = (np.array([-25.0, -25.0, -18.0]), np.array([25.0, 25.0, -2.0]))
+
+
+@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(stream=st.lists(st.tuples(*[st.floats(-8, 8)] * 3), min_size=1, max_size=12), limit=st.floats(2.0, 10.0))
+def test_safety_holds_whatever_the_planner_asks(stream, limit):
+    cell = SimCell(BORE, PROBE, CellSection(), DT, np.array([0, 0, -10.0]), np.random.default_rng(0))
+    mc = MotionController(cell, MotionSection(force_limit_n=limit), *BOX, WrenchCompensator(np.zeros(3), np.zeros(3)))
+    forces = []
+    try:
+        for d in stream:
+            chunk = mc.hybrid_step(d, 0.001)
+            assert np.all(chunk.commanded_mm >= BOX[0]) and np.all(chunk.commanded_mm <= BOX[1])
+            forces.append(np.linalg.norm(chunk.force_n, axis=1))
+    except SafetyStop:
+        assert np.linalg.norm(cell.contact_force_world_n) < limit  # retracted: the load is off
+    assert np.all(mc.setpoint >= BOX[0]) and np.all(mc.setpoint <= BOX[1])
+    if forces:
+        assert np.concatenate(forces).max() <= limit + 0.2  # sensor noise above the true force
+
+
+def test_a_safety_stop_retracts_along_the_force():
+    cell = SimCell(BORE, PROBE, CellSection(), DT, np.array([0, 0, -10.0]), np.random.default_rng(0))
+    mc = MotionController(cell, MotionSection(force_limit_n=3.0), *BOX, WrenchCompensator(np.zeros(3), np.zeros(3)))
+    with pytest.raises(SafetyStop, match="retracted 5 mm"):
+        for _ in range(40):
+            mc.hybrid_step([4.0, 0, 0], 0.001)
+    assert cell.contacts == [] and mc.setpoint[0] < 20.0
