@@ -1,0 +1,210 @@
+"""ER-GPIS (paper §III-A): E-GPIS for exploration uncertainty, R-GPIS for the surface, and the
+single-GPIS baseline of Driess et al. used for both. Points are probe-centre positions (mm).
+
+E-GPIS: contacts -> 0, void points -> 1, prior mean 1; its variance σ²_E guides exploration.
+R-GPIS: contacts -> 1, auxiliary points drawn uniformly from the explored void -> 0, prior mean 0;
+S_recon = {x : μ_min <= μ_R(x) <= μ_max} with the 5th/95th percentiles of μ_R over the contacts
+(eq. 6), normals ∇μ_R / |∇μ_R| (toward the material).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from metrology.geometry import check_points
+from metrology.gpis.gp import ExactGP
+from metrology.gpis.kernels import make_kernel
+
+NEWTON_STEPS = 4
+DEDUP_FRACTION = 0.25  # contacts closer than this times the void spacing to a kept one are duplicates
+
+
+@dataclass(frozen=True)
+class ProbeQuery:
+    """What the planner needs at one probe position."""
+
+    exploration_var: float  # σ²_E(x)
+    exploration_var_grad: np.ndarray  # ∇σ²_E (3,)
+    occupancy: float  # μ_R(x) (or the single GPIS mean)
+    occupancy_grad: np.ndarray  # ∇μ_R (3,)
+    toward_surface: np.ndarray  # unit direction of increasing occupancy: the recontact direction (eq. 13)
+
+
+@dataclass(frozen=True)
+class SurfacePoints:
+    """Points of S_recon (probe-centre surface) with unit normals pointing toward the material."""
+
+    points: np.ndarray  # (n, 3)
+    normals: np.ndarray  # (n, 3)
+    band: tuple[float, float]  # (μ_min, μ_max)
+
+
+class VoxelSet:
+    """Keeps one point per voxel: the training sets stay bounded by the explored volume."""
+
+    def __init__(self, voxel_mm: float):
+        self.voxel_mm = voxel_mm
+        self._keys: set[tuple[int, int, int]] = set()
+
+    def novel(self, points: np.ndarray) -> np.ndarray:
+        """Mask of the points whose voxel is new (first come wins, also within the batch)."""
+        keys = np.floor(points / self.voxel_mm).astype(np.int64)
+        keep = np.zeros(len(points), dtype=bool)
+        for i, key in enumerate(map(tuple, keys)):
+            if key not in self._keys:
+                self._keys.add(key)
+                keep[i] = True
+        return keep
+
+
+class ERGPIS:
+    """The two GPs over one set of contacts and void points; model = 'er' or 'single'."""
+
+    def __init__(self, cfg, rng: np.random.Generator, aux_per_contact: float = 1.0):
+        self.cfg = cfg
+        self.rng = rng
+        self.aux_per_contact = aux_per_contact
+        kernel = make_kernel(cfg.kernel, cfg.length_scale_mm, cfg.signal_variance)
+        self.egpis = ExactGP(kernel, cfg.noise_std, prior_mean=1.0, device=cfg.device)
+        self.rgpis = ExactGP(kernel, cfg.noise_std, prior_mean=0.0, device=cfg.device) if cfg.model == "er" else None
+        self.contacts = np.empty((0, 3))
+        self.void = np.empty((0, 3))
+        self._contact_voxels = VoxelSet(cfg.void_spacing_mm * DEDUP_FRACTION)
+        self._void_voxels = VoxelSet(cfg.void_spacing_mm)
+        self.updates = 0
+
+    @property
+    def device(self):
+        return self.egpis.device
+
+    # --- training ---------------------------------------------------------------------
+
+    def update(self, contacts, void) -> tuple[int, int]:
+        """One ER-GPIS update with new contact (m, 3) and void (k, 3) probe-centre points.
+
+        Returns how many contacts and void points were kept after voxel de-duplication.
+        """
+        contacts = check_points(np.reshape(contacts, (-1, 3)), name="contacts")
+        void = check_points(np.reshape(void, (-1, 3)), name="void")
+        contacts = contacts[self._contact_voxels.novel(contacts)]
+        void = void[self._void_voxels.novel(void)]
+        if self.cfg.point_filter and len(contacts) and self.egpis.n:
+            contacts = contacts[self._informative(contacts)]
+        self.egpis.add(np.r_[contacts, void], np.r_[np.zeros(len(contacts)), np.ones(len(void))])
+        self.contacts = np.r_[self.contacts, contacts]
+        self.void = np.r_[self.void, void]
+        if self.rgpis is not None and len(contacts):
+            aux = self._auxiliary(len(contacts))
+            self.rgpis.add(np.r_[contacts, aux], np.r_[np.ones(len(contacts)), np.zeros(len(aux))])
+        if self.cfg.max_points is not None:
+            self._bound(self.egpis)
+            if self.rgpis is not None:
+                self._bound(self.rgpis)
+        self.updates += 1
+        return len(contacts), len(void)
+
+    def _auxiliary(self, n_contacts: int) -> np.ndarray:
+        """R-GPIS auxiliary points: drawn uniformly from the explored void, not yet used."""
+        used = getattr(self, "_aux_used", np.zeros(0, dtype=bool))
+        used = np.r_[used, np.zeros(len(self.void) - len(used), dtype=bool)]
+        free = np.flatnonzero(~used)
+        k = min(len(free), int(round(self.aux_per_contact * n_contacts)))
+        pick = self.rng.choice(free, size=k, replace=False) if k else np.zeros(0, dtype=np.int64)
+        used[pick] = True
+        self._aux_used = used
+        return self.void[pick]
+
+    def _informative(self, contacts: np.ndarray) -> np.ndarray:
+        """The GP point filter (seed 001): keep a contact the model is still unsure about."""
+        var = self.egpis.predict(contacts)["var"]
+        return var > 0.01 * self.cfg.signal_variance
+
+    def _bound(self, gp: ExactGP) -> None:
+        """Over max_points: drop the points whose leave-one-out variance is smallest (most redundant)."""
+        excess = gp.n - self.cfg.max_points
+        if excess <= 0:
+            return
+        var = gp.predict(gp.X)["var"]
+        gp.remove(np.argsort(var)[:excess])
+
+    # --- queries ----------------------------------------------------------------------
+
+    def _surface_gp(self) -> tuple[ExactGP, float]:
+        """The GP whose mean defines the surface, and the sign making its gradient point to the material."""
+        return (self.rgpis, 1.0) if self.rgpis is not None else (self.egpis, -1.0)
+
+    def query(self, x) -> ProbeQuery:
+        x = np.asarray(x, dtype=np.float64).reshape(1, 3)
+        e = self.egpis.predict(x, gradients=True)
+        gp, sign = self._surface_gp()
+        r = gp.predict(x, variance=False, gradients=True) if gp is not self.egpis else e
+        grad = r["mean_grad"][0]
+        norm = float(np.linalg.norm(grad))
+        return ProbeQuery(float(e["var"][0]), e["var_grad"][0], float(r["mean"][0]), grad,
+                          sign * grad / norm if norm > 0 else np.zeros(3))
+
+    def exploration_variance(self, points) -> np.ndarray:
+        return self.egpis.predict(check_points(points))["var"]
+
+    def band(self) -> tuple[float, float]:
+        """(μ_min, μ_max): the 5th and 95th percentiles of the surface mean over the contacts (eq. 6)."""
+        if not len(self.contacts):
+            raise ValueError("no contacts yet: the surface band is undefined")
+        gp, _ = self._surface_gp()
+        mu = gp.predict(self.contacts, variance=False)["mean"]
+        lo, hi = np.percentile(mu, [5, 95])
+        return float(lo), float(hi)
+
+    def surface(self, box_min_mm, box_max_mm, resolution_mm: float | None = None) -> SurfacePoints:
+        """Points of S_recon inside a box, with normals.
+
+        A grid at twice the resolution finds where the mean crosses the band; the grid points
+        around those are refined at the resolution and projected by Newton steps onto the
+        median contact level (inside the band); points farther than one length scale from every
+        contact are extrapolation and dropped, as are points outside the band after projection.
+        """
+        from scipy.spatial import cKDTree
+
+        res = resolution_mm or self.cfg.grid_resolution_mm
+        lo_b, hi_b = self.band()
+        gp, sign = self._surface_gp()
+        level = float(np.median(gp.predict(self.contacts, variance=False)["mean"]))
+        tree = cKDTree(self.contacts)
+        near = self.cfg.length_scale_mm
+        coarse = _grid(box_min_mm, box_max_mm, 2 * res)
+        coarse = coarse[tree.query(coarse, distance_upper_bound=near + 2 * res)[0] < np.inf]
+        if not len(coarse):
+            return SurfacePoints(np.empty((0, 3)), np.empty((0, 3)), (lo_b, hi_b))
+        mu = gp.predict(coarse, variance=False)["mean"]
+        slack = max(hi_b - lo_b, 0.5 * abs(level - gp.prior_mean))
+        seeds = coarse[np.abs(mu - level) < slack]
+        offsets = _grid(-np.full(3, res), np.full(3, res), res)
+        x = np.unique(np.round((seeds[:, None, :] + offsets[None]).reshape(-1, 3) / res * 2) * res / 2, axis=0)
+        for _ in range(NEWTON_STEPS):
+            p = gp.predict(x, variance=False, gradients=True)
+            g = p["mean_grad"]
+            g2 = np.einsum("ij,ij->i", g, g)
+            ok = g2 > 1e-12
+            x, g, g2, m = x[ok], g[ok], g2[ok], p["mean"][ok]
+            x = x - ((m - level) / g2)[:, None] * g
+        p = gp.predict(x, variance=False, gradients=True)
+        inside = np.all((x >= np.asarray(box_min_mm)) & (x <= np.asarray(box_max_mm)), axis=1)
+        keep = inside & (p["mean"] >= lo_b) & (p["mean"] <= hi_b) & (tree.query(x)[0] <= near)
+        x, g = x[keep], p["mean_grad"][keep]
+        x, idx = _dedup(x, res / 2)
+        g = g[idx]
+        normals = sign * g / np.linalg.norm(g, axis=1, keepdims=True)
+        return SurfacePoints(x, normals, (lo_b, hi_b))
+
+
+def _grid(lo, hi, step: float) -> np.ndarray:
+    axes = [np.arange(a, b + step / 2, step) for a, b in zip(np.asarray(lo, float), np.asarray(hi, float), strict=True)]
+    return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+
+
+def _dedup(points: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:
+    _, idx = np.unique(np.floor(points / voxel).astype(np.int64), axis=0, return_index=True)
+    idx = np.sort(idx)
+    return points[idx], idx

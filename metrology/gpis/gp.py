@@ -1,0 +1,209 @@
+"""Exact GP regression with incremental Cholesky updates, in torch float64 on CPU or CUDA.
+
+Plain torch rather than gpytorch.ExactGP: gpytorch has no rank-m append of the Cholesky factor,
+so every new batch of contacts would cost a refit (O(N³)); here it costs O(N² m). gpytorch's
+kernels are the reference the tests compare ours with, and ExactGP is the benchmark baseline.
+
+The factor of K + σ²I is held as a contiguous base block L0 (n0 x n0) plus a tail of the block
+rows appended since (Bᵀ: t x n0, C: t x t lower triangular):
+
+    L = [[L0, 0], [Bᵀ, C]]
+
+Appending copies only the small tail; the tail is folded into the base every `tail_limit`
+points. (A triangular solve on a strided view of one big preallocated buffer copies it first,
+which cost more than the whole append.)
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from metrology.errors import MetrologyError
+from metrology.gpis.kernels import Kernel
+
+DTYPE = torch.float64
+QUERY_CHUNK_ELEMENTS = 2_000_000  # q * N per chunk: 16 MB of float64 per working matrix
+
+
+class GPError(MetrologyError):
+    """The GP cannot be factorised or queried (not positive definite, no such device)."""
+
+
+def resolve_device(name: str = "auto") -> torch.device:
+    """'auto' picks CUDA when present, else the CPU; 'cuda' without a GPU is an error."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise GPError("gpis.device = 'cuda' but torch sees no CUDA device (use 'auto' or 'cpu')")
+    if name not in ("cpu", "cuda"):
+        raise GPError(f"unknown device {name!r} (expected auto, cpu or cuda)")
+    return torch.device(name)
+
+
+def _trsm(L: torch.Tensor, b: torch.Tensor, upper: bool = False) -> torch.Tensor:
+    return torch.linalg.solve_triangular(L, b, upper=upper)
+
+
+class ExactGP:
+    """GP posterior over a growing training set; numpy in and out, torch inside.
+
+    prior_mean is a constant m; targets y; noise σ_n; the kernel's variance is the prior variance.
+    Every `refactor_every` appended points the factor is recomputed from scratch to bound drift.
+    """
+
+    def __init__(self, kernel: Kernel, noise_std: float, prior_mean: float = 0.0, device: str = "auto",
+                 refactor_every: int = 4000, tail_limit: int = 256):
+        self.kernel = kernel
+        self.noise_var = float(noise_std) ** 2
+        self.prior_mean = float(prior_mean)
+        self.device = resolve_device(device)
+        self.refactor_every = refactor_every
+        self.tail_limit = tail_limit
+        empty = torch.empty(0, dtype=DTYPE, device=self.device)
+        self._X = torch.empty((0, 3), dtype=DTYPE, device=self.device)
+        self._y = empty
+        self._L0 = torch.empty((0, 0), dtype=DTYPE, device=self.device)
+        self._Bt = torch.empty((0, 0), dtype=DTYPE, device=self.device)
+        self._C = torch.empty((0, 0), dtype=DTYPE, device=self.device)
+        self._z = empty  # L⁻¹ (y - m)
+        self._alpha: torch.Tensor | None = None  # K⁻¹ (y - m), recomputed lazily
+        self._since_refactor = 0
+
+    # --- training set ---------------------------------------------------------------
+
+    @property
+    def n(self) -> int:
+        return len(self._X)
+
+    @property
+    def X(self) -> np.ndarray:
+        return self._X.cpu().numpy()
+
+    @property
+    def y(self) -> np.ndarray:
+        return self._y.cpu().numpy()
+
+    def _t(self, a) -> torch.Tensor:
+        return torch.as_tensor(np.asarray(a, dtype=np.float64), device=self.device)
+
+    def add(self, points, values) -> None:
+        """Append points (m, 3) with targets (m,); O(N² m)."""
+        Xn, yn = self._t(points).reshape(-1, 3), self._t(values).reshape(-1)
+        if len(Xn) != len(yn):
+            raise ValueError(f"points and values differ in length ({len(Xn)} != {len(yn)})")
+        if len(Xn) == 0:
+            return
+        if self.n == 0 or self._since_refactor + len(Xn) > self.refactor_every:
+            self._X, self._y = torch.cat([self._X, Xn]), torch.cat([self._y, yn])
+            self.refactor()
+            return
+        m = len(Xn)
+        B = self._solve_L(self.kernel(self._X, Xn))  # L⁻¹ k(X, Xn): (n, m)
+        S = self.kernel(Xn, Xn) + self.noise_var * torch.eye(m, dtype=DTYPE, device=self.device) - B.T @ B
+        Cn = self._cholesky(S, "appending points")
+        zn = _trsm(Cn, (yn - self.prior_mean - B.T @ self._z).unsqueeze(1)).squeeze(1)
+        n0, t = len(self._L0), len(self._C)
+        # The new block row [Bᵀ | Cn] splits at n0 into the tail's Bᵀ and its C.
+        self._Bt = torch.cat([self._Bt, B[:n0].T]) if t else B[:n0].T.contiguous()
+        C = torch.zeros((t + m, t + m), dtype=DTYPE, device=self.device)
+        C[:t, :t], C[t:, :t], C[t:, t:] = self._C, B[n0:].T, Cn
+        self._C = C
+        self._X, self._y, self._z = torch.cat([self._X, Xn]), torch.cat([self._y, yn]), torch.cat([self._z, zn])
+        self._since_refactor += m
+        self._alpha = None
+        if len(self._C) > self.tail_limit:
+            self._fold_tail()
+
+    def remove(self, indices) -> None:
+        """Drop training points by index; refactorises the rest (O(N³), for the point filter)."""
+        keep = np.ones(self.n, dtype=bool)
+        keep[np.asarray(indices, dtype=np.int64)] = False
+        mask = torch.as_tensor(keep, device=self.device)
+        self._X, self._y = self._X[mask], self._y[mask]
+        self.refactor()
+
+    def refactor(self) -> None:
+        """Factorise K + σ²I from scratch."""
+        n = self.n
+        K = self.kernel(self._X, self._X) + self.noise_var * torch.eye(n, dtype=DTYPE, device=self.device)
+        self._L0 = self._cholesky(K, "factorising the training set") if n else K
+        self._Bt = torch.empty((0, n), dtype=DTYPE, device=self.device)
+        self._C = torch.empty((0, 0), dtype=DTYPE, device=self.device)
+        self._z = _trsm(self._L0, (self._y - self.prior_mean).unsqueeze(1)).squeeze(1) if n else self._y
+        self._since_refactor = 0
+        self._alpha = None
+
+    def _fold_tail(self) -> None:
+        n0, n = len(self._L0), self.n
+        L = torch.zeros((n, n), dtype=DTYPE, device=self.device)
+        L[:n0, :n0], L[n0:, :n0], L[n0:, n0:] = self._L0, self._Bt, self._C
+        self._L0 = L
+        self._Bt = torch.empty((0, n), dtype=DTYPE, device=self.device)
+        self._C = torch.empty((0, 0), dtype=DTYPE, device=self.device)
+
+    def _solve_L(self, b: torch.Tensor) -> torch.Tensor:
+        """L⁻¹ b for b (n, k), forward substitution through base and tail."""
+        n0 = len(self._L0)
+        x0 = _trsm(self._L0, b[:n0])
+        if not len(self._C):
+            return x0
+        return torch.cat([x0, _trsm(self._C, b[n0:] - self._Bt @ x0)])
+
+    def _solve_Lt(self, b: torch.Tensor) -> torch.Tensor:
+        """L⁻ᵀ b for b (n, k)."""
+        n0 = len(self._L0)
+        if not len(self._C):
+            return _trsm(self._L0.T, b, upper=True)
+        xt = _trsm(self._C.T, b[n0:], upper=True)
+        return torch.cat([_trsm(self._L0.T, b[:n0] - self._Bt.T @ xt, upper=True), xt])
+
+    def _cholesky(self, A: torch.Tensor, doing: str) -> torch.Tensor:
+        L, info = torch.linalg.cholesky_ex(A)
+        if int(info) != 0:
+            raise GPError(f"{self.kernel!r}: the kernel matrix is not positive definite while {doing} "
+                          f"(noise σ_n = {self.noise_var ** 0.5:g}); raise gpis.noise_std or change the kernel")
+        return L
+
+    @property
+    def alpha(self) -> torch.Tensor:
+        if self._alpha is None:
+            self._alpha = self._solve_Lt(self._z.unsqueeze(1)).squeeze(1)
+        return self._alpha
+
+    # --- queries --------------------------------------------------------------------
+
+    def predict(self, points, variance: bool = True, gradients: bool = False) -> dict[str, np.ndarray]:
+        """Posterior at query points (q, 3): 'mean' (q,), and as asked 'var' (q,),
+        'mean_grad' (q, 3), 'var_grad' (q, 3). Chunked so any q fits in memory."""
+        Xq = self._t(points).reshape(-1, 3)
+        chunk = max(1, QUERY_CHUNK_ELEMENTS // max(self.n, 1))
+        parts = [self._predict(Xq[i: i + chunk], variance, gradients) for i in range(0, len(Xq), chunk)]
+        if not parts:
+            return {}
+        return {key: torch.cat([p[key] for p in parts]).cpu().numpy() for key in parts[0]}
+
+    def _predict(self, Xq: torch.Tensor, variance: bool, gradients: bool) -> dict[str, torch.Tensor]:
+        q = len(Xq)
+        if self.n == 0:
+            out = {"mean": torch.full((q,), self.prior_mean, dtype=DTYPE, device=self.device)}
+            if variance:
+                out["var"] = torch.full((q,), self.kernel.variance, dtype=DTYPE, device=self.device)
+            if gradients:
+                out["mean_grad"] = torch.zeros((q, 3), dtype=DTYPE, device=self.device)
+                if variance:
+                    out["var_grad"] = torch.zeros((q, 3), dtype=DTYPE, device=self.device)
+            return out
+        X = self._X
+        K, G = self.kernel.with_gradient_factor(Xq, X)  # (q, N)
+        out = {"mean": self.prior_mean + K @ self.alpha}
+        if gradients:
+            Ga = G * self.alpha  # d mean / dx = Σ_j g_j α_j (x - x_j)
+            out["mean_grad"] = Xq * Ga.sum(1, keepdim=True) - Ga @ X
+        if variance:
+            V = self._solve_L(K.T)  # L⁻¹ k_x: (N, q)
+            out["var"] = (self.kernel.variance - (V * V).sum(0)).clamp_min_(0.0)
+            if gradients:
+                Gw = G * self._solve_Lt(V).T  # K⁻¹ k_x; d var / dx = -2 Σ_j g_j w_j (x - x_j)
+                out["var_grad"] = -2.0 * (Xq * Gw.sum(1, keepdim=True) - Gw @ X)
+        return out

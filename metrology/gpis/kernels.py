@@ -1,0 +1,100 @@
+"""Radial covariance functions for implicit surfaces, in torch, with their spatial derivative.
+
+Every kernel here is k(x, x') = f(r), r = |x - x'|. Besides the kernel matrix each returns
+g(r) = f'(r) / r, so that d k / d x = g(r) (x - x'): the gradients of the posterior mean and
+variance then reduce to matrix products and never build a (q, n, 3) tensor.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+
+class Kernel:
+    """Base of the radial kernels; `variance` is the signal variance k(x, x)."""
+
+    name = ""
+
+    def __init__(self, length_scale_mm: float, variance: float = 1.0):
+        if length_scale_mm <= 0 or variance <= 0:
+            raise ValueError(f"{self.name}: length scale and variance must be > 0 "
+                             f"(got {length_scale_mm}, {variance})")
+        self.length_scale_mm = float(length_scale_mm)
+        self.variance = float(variance)
+
+    def profile(self, d2: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(f(r), f'(r)/r) elementwise, from squared distances d2 = r²."""
+        raise NotImplementedError
+
+    def __call__(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+        return self.profile(squared_distances(a, b))[0]
+
+    def with_gradient_factor(self, a: torch.Tensor, b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.profile(squared_distances(a, b))
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(length_scale_mm={self.length_scale_mm}, variance={self.variance})"
+
+
+class SquaredExponentialKernel(Kernel):
+    """f(r) = s² exp(-r² / (2 l²))."""
+
+    name = "se"
+
+    def profile(self, d2):
+        inv = 1.0 / self.length_scale_mm**2
+        k = torch.exp(d2.mul(-0.5 * inv))
+        if self.variance != 1.0:
+            k.mul_(self.variance)
+        return k, k * -inv
+
+
+class Matern52Kernel(Kernel):
+    """f(r) = s² (1 + √5 r/l + 5 r²/(3 l²)) exp(-√5 r/l)."""
+
+    name = "matern52"
+
+    def profile(self, d2):
+        s = d2.sqrt().mul_(math.sqrt(5.0) / self.length_scale_mm)
+        e = torch.exp(-s)
+        k = self.variance * (1 + s + s * s / 3) * e
+        g = -self.variance * (5.0 / (3 * self.length_scale_mm**2)) * (1 + s) * e
+        return k, g
+
+
+class ThinPlateKernel(Kernel):
+    """The GPIS thin-plate kernel (Williams & Fitzgibbon): f(r) = s² (2r³ - 3R r² + R³) / R³.
+
+    R is `length_scale_mm` and must exceed every distance the kernel sees; in 3-D with R equal
+    to the largest pairwise distance the matrix is not positive definite at small noise, so the
+    GP reports a failed factorisation rather than returning wrong variances.
+    """
+
+    name = "thin_plate"
+
+    def profile(self, d2):
+        r = d2.sqrt()
+        big_r = self.length_scale_mm
+        scale = self.variance / big_r**3
+        k = scale * (2 * r**3 - 3 * big_r * r * r + big_r**3)
+        return k, scale * 6 * (r - big_r)
+
+
+KERNELS = {cls.name: cls for cls in (SquaredExponentialKernel, Matern52Kernel, ThinPlateKernel)}
+
+
+def make_kernel(name: str, length_scale_mm: float, variance: float = 1.0) -> Kernel:
+    try:
+        return KERNELS[name](length_scale_mm, variance)
+    except KeyError:
+        raise ValueError(f"unknown kernel {name!r} (expected one of {', '.join(KERNELS)})") from None
+
+
+def squared_distances(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """|a_i - b_j|² (n, m). The expanded form is one matrix product; it loses a few digits for
+    nearby points (absolute error ~1e-12 mm² at 100 mm), harmless for kernels smooth at r = 0."""
+    d2 = torch.addmm((b * b).sum(1).unsqueeze(0), a, b.T, alpha=-2.0)
+    d2.add_((a * a).sum(1, keepdim=True))
+    return d2.clamp_min_(0.0)

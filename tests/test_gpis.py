@@ -1,0 +1,211 @@
+import numpy as np
+import pytest
+import torch
+
+from metrology.gpis import ERGPIS, ExactGP, GPError, make_kernel, resolve_device
+from metrology.gpis.reference import GPyTorchReference, gpytorch_kernel
+from metrology.job import GpisSection
+
+RNG = np.random.default_rng(0)
+
+
+def bore_data(n, rng, noise=0.0, radius=20.0):
+    """Probe-centre contacts on a cylinder (a Ø60 bore, r = 10 tip) and void points inside it."""
+    th, z = rng.uniform(0, 2 * np.pi, n), rng.uniform(-18, -2, n)
+    contacts = np.c_[radius * np.cos(th), radius * np.sin(th), z] + rng.normal(0, noise, (n, 3)) * (noise > 0)
+    rv, tv, zv = (radius - 2) * np.sqrt(rng.uniform(0, 1, 2 * n)), rng.uniform(0, 2 * np.pi, 2 * n), \
+        rng.uniform(-18, -2, 2 * n)
+    return contacts, np.c_[rv * np.cos(tv), rv * np.sin(tv), zv]
+
+
+@pytest.mark.parametrize("name", ["se", "matern52"])
+def test_kernels_equal_gpytorch(name):
+    a, b = torch.as_tensor(RNG.uniform(-20, 20, (40, 3))), torch.as_tensor(RNG.uniform(-20, 20, (30, 3)))
+    ours = make_kernel(name, 7.0, 1.7)(a, b)
+    ref = gpytorch_kernel(name, 7.0, 1.7)(a, b).to_dense().detach()
+    torch.testing.assert_close(ours, ref, atol=1e-12, rtol=1e-10)
+
+
+@pytest.mark.parametrize("name, length", [("se", 10.0), ("matern52", 10.0), ("thin_plate", 120.0)])
+def test_gradients_match_finite_differences(name, length):
+    gp = ExactGP(make_kernel(name, length), 0.1, 0.3, "cpu")
+    gp.add(RNG.uniform(-20, 20, (80, 3)), RNG.uniform(0, 1, 80))
+    q, e = RNG.uniform(-15, 15, (10, 3)), 1e-5
+    p = gp.predict(q, gradients=True)
+    for key, grad in (("mean", "mean_grad"), ("var", "var_grad")):
+        fd = np.stack([(gp.predict(q + e * d)[key] - gp.predict(q - e * d)[key]) / (2 * e) for d in np.eye(3)], 1)
+        np.testing.assert_allclose(p[grad], fd, atol=1e-7)
+
+
+def _labelled(rng, n=300):
+    contacts, void = bore_data(n, rng, noise=0.05)
+    return np.r_[contacts, void], np.r_[np.zeros(len(contacts)), np.ones(len(void))]
+
+
+def test_incremental_equals_batch():
+    X, y = _labelled(np.random.default_rng(1))
+    batch = ExactGP(make_kernel("se", 10.0), 0.05, 1.0, "cpu")
+    batch.add(X, y)
+    inc = ExactGP(make_kernel("se", 10.0), 0.05, 1.0, "cpu", tail_limit=100)  # folds the tail on the way
+    for i in range(0, len(X), 20):
+        inc.add(X[i:i + 20], y[i:i + 20])
+    q = np.random.default_rng(2).uniform(-25, 25, (200, 3))
+    a, b = inc.predict(q, gradients=True), batch.predict(q, gradients=True)
+    for key in a:
+        np.testing.assert_allclose(a[key], b[key], atol=1e-8)
+
+
+def test_removal_equals_a_fit_without_the_points():
+    X, y = _labelled(np.random.default_rng(3), n=100)
+    gp = ExactGP(make_kernel("matern52", 10.0), 0.05, 1.0, "cpu")
+    gp.add(X, y)
+    gp.remove([0, 5, 17])
+    ref = ExactGP(make_kernel("matern52", 10.0), 0.05, 1.0, "cpu")
+    ref.add(np.delete(X, [0, 5, 17], axis=0), np.delete(y, [0, 5, 17]))
+    q = RNG.uniform(-20, 20, (50, 3))
+    np.testing.assert_allclose(gp.predict(q)["var"], ref.predict(q)["var"], atol=1e-10)
+
+
+def test_variance_is_small_at_data_and_the_prior_far_away():
+    gp = ExactGP(make_kernel("se", 10.0, 1.0), 0.01, 1.0, "cpu")
+    X = RNG.uniform(-10, 10, (200, 3))
+    gp.add(X, np.zeros(200))
+    assert gp.predict(X[:20])["var"].max() < 1e-3
+    far = gp.predict([[500.0, 0, 0]])
+    assert far["var"][0] == pytest.approx(1.0) and far["mean"][0] == pytest.approx(1.0)
+
+
+def test_float64_throughout():
+    gp = ExactGP(make_kernel("se", 10.0), 0.05, 0.0, "cpu")
+    gp.add(RNG.uniform(-5, 5, (10, 3)), np.ones(10))
+    assert gp._L0.dtype == torch.float64 and gp.alpha.dtype == torch.float64
+    assert gp.predict([[0.0, 0, 0]])["mean"].dtype == np.float64
+
+
+def test_matches_gpytorch_configured_exact():
+    X, y = _labelled(np.random.default_rng(4), n=500)  # N = 1500, above gpytorch's 800
+    ours = ExactGP(make_kernel("se", 10.0), 0.05, 1.0, "cpu")
+    ours.add(X, y)
+    ref = GPyTorchReference("se", 10.0, 0.05, 1.0)
+    ref.add(X, y)
+    q = np.random.default_rng(5).uniform(-20, 20, (300, 3))
+    a, b = ours.predict(q), ref.predict(q)
+    np.testing.assert_allclose(a["mean"], b["mean"], atol=1e-6)
+    np.testing.assert_allclose(a["var"], b["var"], atol=1e-6)
+
+
+def test_gpytorch_defaults_are_the_known_trap():
+    """Above max_cholesky_size gpytorch switches to CG and LOVE: measured wrong by > 1e-2 here."""
+    X, y = _labelled(np.random.default_rng(4), n=500)
+    exact, default = GPyTorchReference("se", 10.0, 0.05, 1.0), GPyTorchReference("se", 10.0, 0.05, 1.0, exact=False)
+    exact.add(X, y)
+    default.add(X, y)
+    q = np.random.default_rng(5).uniform(-20, 20, (300, 3))
+    assert np.abs(exact.predict(q)["var"] - default.predict(q)["var"]).max() > 1e-2
+
+
+def test_thin_plate_with_r_the_largest_distance_is_not_positive_definite():
+    X = np.random.default_rng(6).uniform(-20, 20, (400, 3))
+    big_r = float(np.max(np.linalg.norm(X[:, None] - X[None], axis=-1)))
+    with pytest.raises(GPError, match="not positive definite"):
+        ExactGP(make_kernel("thin_plate", big_r), 1e-4, 0.0, "cpu").add(X, np.ones(400))
+    ExactGP(make_kernel("thin_plate", big_r), 0.1, 0.0, "cpu").add(X, np.ones(400))  # enough noise: fine
+
+
+def test_cuda_requested_without_a_gpu_is_a_clear_error():
+    if torch.cuda.is_available():
+        pytest.skip("a CUDA device is present")
+    with pytest.raises(GPError, match="no CUDA device"):
+        resolve_device("cuda")
+    assert resolve_device("auto").type == "cpu"
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_cpu_equals_cuda():
+    X, y = _labelled(np.random.default_rng(7), n=200)
+    q = RNG.uniform(-20, 20, (100, 3))
+    out = []
+    for device in ("cpu", "cuda"):
+        gp = ExactGP(make_kernel("se", 10.0), 0.05, 1.0, device)
+        gp.add(X, y)
+        out.append(gp.predict(q, gradients=True))
+    for key in out[0]:
+        np.testing.assert_allclose(out[0][key], out[1][key], atol=1e-9)
+
+
+# --- ER-GPIS on known shapes (noise-free contacts on the probe-centre surface) ---------
+
+
+def _explore(shape_contacts, void, cfg=None, batch=40):
+    er = ERGPIS(cfg or GpisSection(device="cpu"), np.random.default_rng(0))
+    per = max(1, len(void) // max(1, len(shape_contacts) // batch))
+    for i, k in zip(range(0, len(shape_contacts), batch), range(0, len(void), per), strict=False):
+        er.update(shape_contacts[i:i + batch], void[k:k + per])
+    return er
+
+
+def _check_surface(surface, distance_fn, normal_fn, tol_mm=0.2, tol_deg=3.0):
+    assert len(surface.points) > 100
+    assert np.abs(distance_fn(surface.points)).max() <= tol_mm
+    cos = np.einsum("ij,ij->i", surface.normals, normal_fn(surface.points))
+    angles = np.degrees(np.arccos(np.clip(cos, -1, 1)))
+    assert np.percentile(angles, 95) <= tol_deg
+
+
+def test_bore_surface_and_normals():
+    contacts, void = bore_data(900, np.random.default_rng(8))
+    er = _explore(contacts, void)
+    s = er.surface([-25, -25, -16], [25, 25, -4])
+
+    def radial(p):
+        return np.c_[p[:, :2] / np.linalg.norm(p[:, :2], axis=1, keepdims=True), np.zeros(len(p))]
+
+    _check_surface(s, lambda p: np.linalg.norm(p[:, :2], axis=1) - 20.0, radial)  # normals point outward
+
+
+def test_sphere_surface_and_normals():
+    rng = np.random.default_rng(9)
+    u = rng.normal(size=(900, 3))
+    u[:, 2] = np.abs(u[:, 2])  # the upper half, as an exterior part shows it
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    contacts = 45.0 * u  # R35 bump + r10 tip
+    v = rng.normal(size=(1800, 3))
+    v[:, 2] = np.abs(v[:, 2])
+    void = v / np.linalg.norm(v, axis=1, keepdims=True) * rng.uniform(47, 60, (1800, 1))
+    er = _explore(contacts, void)
+    s = er.surface([-40, -40, 10], [40, 40, 44])
+    _check_surface(s, lambda p: np.linalg.norm(p, axis=1) - 45.0, lambda p: -p / np.linalg.norm(p, axis=1)[:, None])
+
+
+def test_plane_surface_and_normals():
+    rng = np.random.default_rng(10)
+    contacts = np.c_[rng.uniform(-30, 30, (800, 2)), np.full(800, 10.0)]
+    void = np.c_[rng.uniform(-30, 30, (1600, 2)), rng.uniform(12, 25, 1600)]
+    er = _explore(contacts, void)
+    s = er.surface([-20, -20, 5], [20, 20, 15])
+    _check_surface(s, lambda p: p[:, 2] - 10.0, lambda p: np.tile([0, 0, -1.0], (len(p), 1)))
+
+
+def test_query_gives_planner_quantities():
+    contacts, void = bore_data(300, np.random.default_rng(11))
+    er = _explore(contacts, void)
+    q = er.query([15.0, 0.0, -10.0])
+    assert q.exploration_var >= 0 and q.exploration_var_grad.shape == (3,)
+    assert q.toward_surface[0] > 0.8  # from inside the bore, the wall is outward
+
+
+def test_single_gpis_baseline_finds_the_bore_too():
+    contacts, void = bore_data(600, np.random.default_rng(12))
+    er = _explore(contacts, void, GpisSection(device="cpu", model="single"))
+    assert er.rgpis is None
+    s = er.surface([-25, -25, -16], [25, 25, -4])
+    assert np.median(np.abs(np.linalg.norm(s.points[:, :2], axis=1) - 20.0)) < 0.5
+
+
+def test_voxel_dedup_and_point_filter_bound_the_training_set():
+    contacts, void = bore_data(600, np.random.default_rng(13))
+    free = _explore(contacts, void)
+    bounded = _explore(contacts, void, GpisSection(device="cpu", max_points=500, point_filter=True))
+    assert bounded.egpis.n <= 500 and bounded.rgpis.n <= 500 < free.egpis.n
+    again = free.update(contacts[:50], void[:50])  # the same points again add nothing
+    assert again == (0, 0)
