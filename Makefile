@@ -10,16 +10,14 @@ test: $(STAMP)
 	$(PY) -m pytest
 
 demo: $(STAMP)
-	$(VENV)/bin/metrology validate jobs/demo.toml
-	@echo "demo: jobs/demo.toml is valid. The exploration runner (planner + ER-GPIS) is not"
-	@echo "demo: implemented yet, so no part is inspected and no report is written."
-	@echo "demo: what exists now: 'metrology parts list', 'metrology run jobs/demo.toml' (writes job.toml, run.log, results.json)."
+	$(VENV)/bin/metrology run jobs/demo.toml
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check metrology tests bench
 
 bench: $(STAMP)
 	$(PY) bench/sim_cycle.py
+	$(PY) bench/gpis_speed.py
 
 # Open3D links against libusb-1.0 at import time.
 system-deps:

@@ -67,13 +67,31 @@ def run(
     job: JobPath,
     out: Annotated[Path | None, typer.Option(help="Run directory (default runs/<job>/<UTC time>/).")] = None,
     db: Annotated[Path, typer.Option(help="Results database (SQLite).")] = Path("runs/results.sqlite"),
+    resume: Annotated[Path | None, typer.Option(help="Continue the run in this directory from its checkpoint.")] = None,
+    viewer: Annotated[bool, typer.Option("--viewer", help="Open the rerun viewer on the recording.")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
 ) -> None:
-    """Run an inspection job and write its run directory."""
+    """Run an inspection job: explore, reconstruct, measure; write the run directory."""
     from metrology.job import load_job
     from metrology.runner import run_job
 
-    outcome = run_job(load_job(job), out=out)
-    typer.echo(f"run directory: {outcome.run_dir.path}  (database {db})")
+    loaded = load_job(job)
+    if resume is not None and not (resume / "checkpoint.npz").is_file():
+        raise MetrologyError(f"{resume}: no checkpoint.npz to resume from")
+    outcome = run_job(loaded, out=out, db=db, resume=resume, progress=not quiet, viewer=viewer)
+    r = outcome.results
+    m, st = r.metrics, r.stats
+    typer.echo(f"{r.job_name}: {st['updates']} ER-GPIS updates, {st['contacts']} contacts, "
+               f"arm time {st['arm_time_s']:.0f} s, wall time {st['wall_time_s']:.0f} s")
+    if m:
+        dia = f"{m['diameter_error_mm']:.3f} mm" if m.get("diameter_error_mm") is not None else "n/a"
+        typer.echo(f"reconstruction: CD {m['chamfer_mm2']:.3f} mm², RMSD {m['rmsd_mm']:.3f} mm, "
+                   f"diameter error {dia}, coverage {m['coverage']:.0%}")
+    for stage in r.missing:
+        typer.echo(f"not yet produced: {stage}")
+    typer.echo(f"run directory: {outcome.run_dir.path}")
+    typer.echo(f"recording: {outcome.run_dir.file('recording.rrd')}  (open with the rerun viewer)")
+    typer.echo(f"database: {db}")
 
 
 @app.command()
@@ -147,8 +165,8 @@ def _crash_log(exc: BaseException) -> Path:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the console script; returns the exit code."""
-    command = typer.main.get_command(app)
     try:
+        command = typer.main.get_command(app)
         # Non-standalone, typer returns exit codes (130 for Ctrl-C) instead of raising them.
         code = command.main(args=argv, prog_name="metrology", standalone_mode=False)
     except JobError as exc:

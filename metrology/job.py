@@ -156,6 +156,14 @@ class GpisSection(Section):
     point_filter: bool = Field(False, description="Keep a point only if it reduces uncertainty (seed 001).")
 
 
+class SurfaceSection(Section):
+    """Turning S_recon into measured surface points."""
+
+    outlier_neighbors: Count = Field(20, description="Neighbours of statistical outlier removal.")
+    outlier_std_ratio: Positive = Field(2.0, description="Outlier removal threshold, in standard deviations.")
+    section_band_mm: Positive = Field(0.5, description="Half height of the section for the diameter metric (mm).")
+
+
 class RegionSection(Section):
     """Which reconstructed points a feature is fitted to."""
 
@@ -287,6 +295,7 @@ class Job(Section):
     motion: MotionSection = Field(default_factory=MotionSection)
     exploration: ExplorationSection = Field(default_factory=ExplorationSection)
     gpis: GpisSection = Field(default_factory=GpisSection)
+    surface: SurfaceSection = Field(default_factory=SurfaceSection)
     features: list[FeatureSection] = Field(default_factory=list)
     report: ReportSection = Field(default_factory=ReportSection)
     calibration: CalibrationSection = Field(default_factory=CalibrationSection)

@@ -116,9 +116,11 @@ class Smoother:
     def acceleration(self) -> np.ndarray:
         return np.array(self.inp.current_acceleration)
 
-    def at_rest_on_target(self) -> bool:
+    def at_rest_on_target(self, tol_mm: float = 1e-9) -> bool:
+        """Arrived and stopped (ruckig lands within a few ulp of the target, not on it)."""
         inp = self.inp
-        return inp.current_position == inp.target_position and not any(inp.current_velocity)
+        return all(abs(c - t) <= tol_mm for c, t in zip(inp.current_position, inp.target_position, strict=True)) \
+            and all(abs(v) <= 1e-9 for v in inp.current_velocity)
 
     def hold(self, position_mm) -> None:
         """Continue from `position_mm` at rest (after the safety layer overrode the trajectory)."""
@@ -160,15 +162,16 @@ class MotionController:
         self.smoother.set_target(new_target, velocity, self.planning_period_s)
         return self.run_cycles(self.planning_period_s)
 
-    def move_to(self, target_mm, until=None, timeout_s: float = 30.0) -> MotionChunk:
+    def move_to(self, target_mm, until=None, timeout_s: float = 30.0, speed_mm_s: float | None = None) -> MotionChunk:
         """Move to a point and stop there, or stop early when `until(force_n)` becomes true.
 
-        A move with `until` (one that may end on contact) runs at the approach speed, so braking
-        after first contact does not overload the probe.
+        A move with `until` (one that may end on contact) runs at the approach speed unless
+        `speed_mm_s` says otherwise, so braking after first contact does not overload the probe.
         """
         self.target = self.clamp(target_mm)
-        speed = self.cfg.approach_speed_mm_s if until is not None else None
-        self.smoother.set_target(self.target, max_velocity=speed)
+        if speed_mm_s is None and until is not None:
+            speed_mm_s = self.cfg.approach_speed_mm_s
+        self.smoother.set_target(self.target, max_velocity=speed_mm_s)
         return self.run_cycles(timeout_s, until=until, stop_when_reached=True)
 
     def run_cycles(self, duration_s: float, until=None, stop_when_reached: bool = False) -> MotionChunk:

@@ -1,22 +1,28 @@
-"""The job runner: from a job file to a run directory (exploration lands with its own issue)."""
+"""The job runner: from a job file to a measured part in a run directory.
+
+Orchestration only: it opens the cell, runs the Explorer update by update (checkpointing each),
+reconstructs and measures through the library, and writes the run directory and the database row.
+"""
 
 from __future__ import annotations
 
+import resource
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from metrology import __version__
-from metrology.errors import MetrologyError
+from metrology.errors import MetrologyError, SafetyStop
 from metrology.job import Job, job_to_toml
 from metrology.results import RunResults
-from metrology.store import RunDirectory, utc_now
+from metrology.store import ResultsDatabase, RunDirectory, atomic_write_bytes, utc_now
 
+TARE_CYCLES = 200
+RESUME_BACKOFF_MM = 4.0
 # Stages of a run that do not exist yet; each is named in results.json and on the terminal.
-MISSING_STAGES = [
-    "exploration (planner + ER-GPIS; the exploration issue)",
-    "measurement (the measurement issue)",
-    "report (the report issue)",
-]
+MISSING_STAGES = ["features (fits, form, uncertainty; the measurement issue)", "report (the report issue)"]
 
 
 @dataclass(frozen=True)
@@ -25,33 +31,328 @@ class RunOutcome:
     results: RunResults
 
 
-class IncompleteRun(MetrologyError):
-    """The run could not produce a measured result; what it wrote is kept in the run directory."""
+class RunFailed(MetrologyError):
+    """A run stopped before a result; what it measured is kept in the run directory."""
 
-    def __init__(self, message: str, run_dir: RunDirectory):
+    def __init__(self, message: str, run_dir: RunDirectory, exit_code: int = 1):
         super().__init__(message)
         self.run_dir = run_dir
+        self.exit_code = exit_code
 
 
-def run_job(job: Job, out: str | Path | None = None, runs_root: str | Path = "runs") -> RunOutcome:
-    """Create the run directory, record the resolved job, and carry out every stage that exists."""
-    run_dir = RunDirectory.create(job.name, out, runs_root)
+def reference_mesh(job: Job):
+    """The part's reference mesh: the generator's, or the file's (mm)."""
+    if job.part.generator is not None:
+        from metrology.parts import PARTS
+
+        return PARTS[job.part.generator].mesh(job.part.params)
+    import trimesh
+
+    mesh = trimesh.load(job.part.mesh, force="mesh")
+    if not mesh.is_watertight:
+        raise MetrologyError(f"{job.part.mesh}: the part mesh is not watertight (the simulator needs a closed surface)")
+    return mesh
+
+
+def nominal_section(job: Job, mesh) -> tuple[float | None, float | None]:
+    """(section height, nominal circumscribed diameter there) of the reference."""
+    from metrology.measure import section_diameter_mm
+
+    if job.part.generator is not None:
+        from metrology.parts import PARTS
+
+        spec = PARTS[job.part.generator]
+        p = spec.params(job.part.params)
+        z = job.part.section_z_mm if job.part.section_z_mm is not None else spec.section_z(p)
+        return z, spec.nominal_diameter_mm(p, z)
+    if job.part.section_z_mm is None:
+        return None, None
+    section = mesh.section(plane_origin=[0, 0, job.part.section_z_mm], plane_normal=[0, 0, 1])
+    if section is None:
+        return job.part.section_z_mm, None
+    return job.part.section_z_mm, section_diameter_mm(section.vertices, job.part.section_z_mm, 1e-6)
+
+
+def run_job(job: Job, out: str | Path | None = None, runs_root: str | Path = "runs", db: str | Path | None = None,
+            resume: str | Path | None = None, progress: bool = True, viewer: bool = False) -> RunOutcome:
+    """Run an inspection job end to end (or resume one) into its run directory."""
+    run_dir = RunDirectory(resume) if resume is not None else RunDirectory.create(job.name, out, runs_root)
     log = run_dir.open_log()
-    log.info("metrology %s: job %s from %s", __version__, job.name, job.source)
-    run_dir.write_text("job.toml", job_to_toml(job))
-    run_dir.write_text("probe.toml", Path(job.probe.file).read_text(encoding="utf-8"))
+    started = time.perf_counter()
+    log.info("metrology %s: job %s from %s%s", __version__, job.name, job.source, " (resumed)" if resume else "")
+    if resume is None:
+        run_dir.write_text("job.toml", job_to_toml(job))
+        run_dir.write_text("probe.toml", Path(job.probe.file).read_text(encoding="utf-8"))
     results = RunResults(
         run_id=run_dir.run_id, job_name=job.name, part_name=job.part.name or job.part.generator or "",
-        part_serial=job.part_serial, operator=job.operator, seed=job.seed,
-        started_utc=utc_now().isoformat(), software_version=__version__,
-        status="incomplete", missing=list(MISSING_STAGES),
-        message="nothing was inspected: the exploration runner is not implemented yet",
+        part_serial=job.part_serial, operator=job.operator, seed=job.seed, started_utc=utc_now().isoformat(),
+        software_version=__version__, status="incomplete",
     )
-    run_dir.write_results(results)
+    session = _Session(job, run_dir, log, progress)
+    try:
+        session.explore(resume is not None)
+    except SafetyStop as exc:
+        log.error("safety stop: %s", exc)
+        _finish(session, results, "safety_stop", str(exc), started, db)
+        raise RunFailed(f"{exc}; the data so far is in {run_dir.path}", run_dir, exc.exit_code) from None
+    except KeyboardInterrupt:
+        log.warning("interrupted after %d updates; resume with --resume %s", session.updates, run_dir.path)
+        results.message = f"interrupted after {session.updates} updates; resume with --resume {run_dir.path}"
+        results.stats = session.stats(started)
+        run_dir.write_results(results)
+        raise
+    except Exception as exc:
+        log.exception("run failed")
+        exc.run_dir = run_dir
+        raise
+    session.reconstruct()
+    _finish(session, results, "complete", "", started, db)
+    session.drop_trace_parts()
+    if viewer:
+        session.spawn_viewer()
+    return RunOutcome(run_dir, results)
+
+
+def _finish(session, results: RunResults, status: str, message: str, started: float, db) -> None:
+    results.status = status
+    results.finished_utc = utc_now().isoformat()
+    results.metrics = session.metrics
+    results.stats = session.stats(started)
+    results.missing = list(MISSING_STAGES)
+    results.message = message or (f"{session.updates} ER-GPIS updates, {len(session.model.contacts)} contacts; "
+                                  "features and report are not implemented yet")
+    session.write_trace()
+    session.write_recording()
+    session.run_dir.write_results(results)
+    if db is not None:
+        with ResultsDatabase(db) as database:
+            database.add_run(results, session.run_dir.path)
     for stage in MISSING_STAGES:
-        log.warning("not yet produced: %s", stage)
-    raise IncompleteRun(
-        f"{run_dir.path}: {results.message}; wrote job.toml, probe.toml, run.log, results.json "
-        f"(status 'incomplete')",
-        run_dir,
-    )
+        session.log.warning("not yet produced: %s", stage)
+
+
+class _Session:
+    """The live objects of one run: cell, motion, model, explorer, and what they produced."""
+
+    def __init__(self, job: Job, run_dir: RunDirectory, log, progress: bool):
+        self.job, self.run_dir, self.log, self.show_progress = job, run_dir, log, progress
+        self.mesh = reference_mesh(job)
+        self.metrics: dict = {}
+        self.policy_steps: dict[str, int] = {}
+        self.variance_trace: list[float] = []
+        self.surface_points = None
+        self.model = None
+        self.explorer = None
+        self.cell = None
+
+    @property
+    def updates(self) -> int:
+        return self.explorer.updates if self.explorer is not None else 0
+
+    # --- exploration ----------------------------------------------------------------
+
+    def _open(self, start: np.ndarray, rng: np.random.Generator):
+        from metrology.cell.sim import SimCell
+        from metrology.motion import MotionController, WrenchCompensator
+
+        job = self.job
+        self.cell = SimCell(self.mesh, job.probe_spec, job.cell, job.motion.control_period_s, start, rng)
+        tare = []
+        for _ in range(TARE_CYCLES):  # no F/T record yet: zero the sensor in free space
+            self.cell.command(start)
+            tare.append(self.cell.read_wrench())
+        self.log.info("F/T tared over %d samples in free space (no F/T calibration record)", TARE_CYCLES)
+        return MotionController(self.cell, job.motion, job.part.workspace_min_mm, job.part.workspace_max_mm,
+                                WrenchCompensator.from_tare(tare), start_mm=start)
+
+    def explore(self, resumed: bool) -> None:
+        from metrology.explore import Explorer
+        from metrology.gpis import ERGPIS
+        from metrology.planner import RECONTACT
+
+        job = self.job
+        checkpoint = self.run_dir.file("checkpoint.npz")
+        if resumed and checkpoint.exists():
+            state = dict(np.load(checkpoint))
+            updates = int(state["updates"])
+            rng = np.random.default_rng([job.seed, updates])  # documented: the resumed stream differs
+            self.model = ERGPIS.from_state(job.gpis, rng, state)
+            start = np.clip(state["setpoint"] + RESUME_BACKOFF_MM * state["last_normal"],
+                            job.part.workspace_min_mm, job.part.workspace_max_mm)
+            mc = self._open(start, rng)
+            self.explorer = Explorer(job, mc, self.model, rng)
+            self.explorer.updates = updates
+            self.explorer.last_normal = state["last_normal"]
+            self.explorer.planner.policy = RECONTACT
+            self.policy_steps = {k: int(v) for k, v in zip(state["policy_names"], state["policy_counts"], strict=True)}
+            self.variance_trace = list(state["variance_trace"])
+            self.arm_time_before = float(state["arm_time_s"])
+            self.log.info("resumed at update %d with %d contacts", updates, len(self.model.contacts))
+        else:
+            rng = np.random.default_rng(job.seed)
+            self.model = ERGPIS(job.gpis, rng)
+            mc = self._open(np.asarray(job.part.start_mm, float), rng)
+            self.explorer = Explorer(job, mc, self.model, rng)
+            self.arm_time_before = 0.0
+            self._record(self.explorer.approach())
+        self.log.info("exploring: budget %d updates, GP device %s", job.update_budget, self.model.device)
+        with _progress(self.show_progress, job.update_budget, self.updates) as bar:
+            while self.updates < job.update_budget:
+                rec = self.explorer.iteration()
+                self._record(rec)
+                self._checkpoint()
+                bar(self)
+        self.log.info("exploration done: %d updates, %d contacts", self.updates, len(self.model.contacts))
+
+    def _record(self, rec) -> None:
+        """Keep an iteration's trace (atomically, one part file per update) and its statistics."""
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        for policy, steps in rec.policy_steps.items():
+            self.policy_steps[policy] = self.policy_steps.get(policy, 0) + steps
+        self.variance_trace.extend(rec.probe_variance)
+        t = rec.trace
+        if not t:
+            return
+        contact = np.linalg.norm(t["force_n"], axis=1) > self.job.exploration.contact_threshold_n
+        table = pa.table({
+            "t_s": t["t_s"] + self.arm_time_before,
+            **{f"commanded_{a}_mm": t["commanded_mm"][:, i] for i, a in enumerate("xyz")},
+            **{f"reported_{a}_mm": t["reported_mm"][:, i] for i, a in enumerate("xyz")},
+            **{f"f{a}_n": t["force_n"][:, i] for i, a in enumerate("xyz")},
+            "fresh": t["fresh"], "contact": contact, "policy": t["policy"].astype(np.int8),
+            "update": t["update"].astype(np.int32),
+        })
+        sink = pa.BufferOutputStream()
+        pq.write_table(table, sink)
+        part = self.run_dir.file("trace") / f"part-{rec.update:05d}-{int(t['t_s'][0] * 1000):09d}.parquet"
+        atomic_write_bytes(part, sink.getvalue().to_pybytes())
+
+    def _checkpoint(self) -> None:
+        import io
+
+        state = self.model.state()
+        state |= {"setpoint": self.explorer.mc.setpoint, "last_normal": self.explorer.last_normal,
+                  "policy_names": np.array(list(self.policy_steps), dtype=str),
+                  "policy_counts": np.array(list(self.policy_steps.values())),
+                  "variance_trace": np.array(self.variance_trace),
+                  "arm_time_s": np.array(self.arm_time_before + self.cell.time_s)}
+        buf = io.BytesIO()
+        np.savez(buf, **state)
+        atomic_write_bytes(self.run_dir.file("checkpoint.npz"), buf.getvalue())
+
+    # --- reconstruction and metrics ---------------------------------------------------
+
+    def reconstruct(self) -> None:
+        from metrology.measure import reconstruction_metrics, reference_samples
+        from metrology.surface import compensate, remove_outliers
+
+        job = self.job
+        t0 = time.perf_counter()
+        s = self.model.surface(job.part.workspace_min_mm, job.part.workspace_max_mm)
+        radius = job.probe_spec.tip_radius_mm
+        self.log.info("tip radius %.4f mm (nominal; no probe qualification record)", radius)
+        points = compensate(s.points, s.normals, radius)
+        keep = remove_outliers(points, job.surface.outlier_neighbors, job.surface.outlier_std_ratio)
+        self.surface_points, self.surface_normals = points[keep], s.normals[keep]
+        self.log.info("surface: %d points in the band, %d after outlier removal (%.1f s)", len(points),
+                      int(keep.sum()), time.perf_counter() - t0)
+        _write_ply(self.run_dir.file("surface.ply"), self.surface_points, self.surface_normals)
+        z, nominal = nominal_section(job, self.mesh)
+        reference = reference_samples(self.mesh, job.part.workspace_min_mm, job.part.workspace_max_mm, radius,
+                                      rng=np.random.default_rng(job.seed))
+        m = reconstruction_metrics(self.surface_points, self.mesh, reference, z, nominal, job.surface.section_band_mm)
+        self.metrics = m.as_dict() | {"section_z_mm": z, "band": list(s.band)}
+        self.log.info("metrics: CD %.3f mm², RMSD %.3f mm, diameter error %s mm", m.chamfer_mm2, m.rmsd_mm,
+                      f"{m.diameter_error_mm:.3f}" if m.diameter_error_mm is not None else "n/a")
+
+    def stats(self, started: float) -> dict:
+        arm = self.arm_time_before + (self.cell.time_s if self.cell is not None else 0.0)
+        return {"updates": self.updates, "contacts": int(len(self.model.contacts)) if self.model else 0,
+                "void_points": int(len(self.model.void)) if self.model else 0,
+                "policy_steps": dict(self.policy_steps), "arm_time_s": round(arm, 3),
+                "wall_time_s": round(time.perf_counter() - started, 3),
+                "peak_memory_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+                "gp_device": str(self.model.device) if self.model else "",
+                "probe_variance": [round(v, 6) for v in self.variance_trace]}
+
+    # --- files ------------------------------------------------------------------------
+
+    def write_trace(self) -> None:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        parts = sorted(self.run_dir.file("trace").glob("part-*.parquet"))
+        if not parts:
+            return
+        table = pa.concat_tables([pq.read_table(p) for p in parts])
+        sink = pa.BufferOutputStream()
+        pq.write_table(table.sort_by("t_s"), sink)
+        atomic_write_bytes(self.run_dir.file("trace.parquet"), sink.getvalue().to_pybytes())
+
+    def drop_trace_parts(self) -> None:
+        """After a complete run trace.parquet holds every row; the per-update parts go."""
+        import shutil
+
+        if self.run_dir.file("trace.parquet").exists():
+            shutil.rmtree(self.run_dir.file("trace"), ignore_errors=True)
+
+    def write_recording(self) -> None:
+        from metrology.viz import write_recording
+
+        try:
+            write_recording(self.run_dir, self.mesh, self.model.contacts if self.model else None,
+                            self.surface_points, self.variance_trace)
+        except Exception:  # noqa: BLE001 - a recording problem must not lose the measurement
+            self.log.exception("could not write recording.rrd")
+
+    def spawn_viewer(self) -> None:
+        import shutil
+        import subprocess
+
+        exe = shutil.which("rerun")
+        if exe is None:
+            self.log.warning("--viewer: no rerun viewer installed; open recording.rrd elsewhere")
+            return
+        subprocess.Popen([exe, str(self.run_dir.file("recording.rrd"))])
+
+
+def _write_ply(path: Path, points: np.ndarray, normals: np.ndarray) -> None:
+    header = ("ply\nformat binary_little_endian 1.0\n"
+              f"comment metrology surface: tip-compensated points, mm; normals toward the material\n"
+              f"element vertex {len(points)}\nproperty double x\nproperty double y\nproperty double z\n"
+              "property double nx\nproperty double ny\nproperty double nz\nend_header\n")
+    body = np.hstack([points, normals]).astype("<f8").tobytes()
+    atomic_write_bytes(path, header.encode() + body)
+
+
+class _progress:
+    """A rich progress bar of updates, contacts, policy, σ²_E at the probe, arm and wall time."""
+
+    def __init__(self, enabled: bool, budget: int, done: int):
+        self.enabled, self.budget, self.done = enabled, budget, done
+
+    def __enter__(self):
+        if not self.enabled:
+            return lambda session: None
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+        self.progress = Progress(TextColumn("exploring"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
+                                 TimeElapsedColumn(), transient=False)
+        self.progress.__enter__()
+        self.task = self.progress.add_task("updates", total=self.budget, completed=self.done, info="")
+
+        def update(session):
+            ex = session.explorer
+            var = session.variance_trace[-1] if session.variance_trace else float("nan")
+            info = (f"contacts {len(session.model.contacts)}  policy {ex.planner.policy}  σ²_E {var:.2e}  "
+                    f"arm {session.arm_time_before + session.cell.time_s:.0f} s")
+            self.progress.update(self.task, completed=session.updates, info=info)
+
+        return update
+
+    def __exit__(self, *exc):
+        if self.enabled:
+            self.progress.__exit__(*exc)
+        return False

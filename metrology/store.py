@@ -15,6 +15,8 @@ from metrology.results import RunResults
 DB_SCHEMA_VERSION = 1
 DEFAULT_RUNS_ROOT = Path("runs")
 DEFAULT_DB = DEFAULT_RUNS_ROOT / "results.sqlite"
+_UMASK = os.umask(0)
+os.umask(_UMASK)
 
 
 def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
@@ -22,6 +24,7 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; results are for everyone who may read the folder
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)

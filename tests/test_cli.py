@@ -35,13 +35,24 @@ def test_version(capsys):
     assert capsys.readouterr().out.startswith("metrology ")
 
 
-def test_run_writes_the_run_directory_and_says_what_is_missing(project, capsys):
-    out = project / "run"
-    assert main(["run", str(project / "jobs" / "demo.toml"), "--out", str(out)]) == 1
-    assert "not implemented yet" in capsys.readouterr().err
-    assert {p.name for p in out.iterdir()} == {"job.toml", "probe.toml", "run.log", "results.json"}
+def test_run_writes_the_run_directory_and_the_database_row(project, capsys):
+    from tests.test_runner import short_job
+
+    short_job(project)
+    out, db = project / "run", project / "results.sqlite"
+    assert main(["run", str(project / "jobs" / "demo.toml"), "--out", str(out), "--db", str(db), "--quiet"]) == 0
+    printed = capsys.readouterr().out
+    assert "reconstruction: CD" in printed and "not yet produced: report" in printed
+    assert {"job.toml", "probe.toml", "run.log", "results.json", "surface.ply", "trace.parquet",
+            "recording.rrd", "checkpoint.npz"} <= {p.name for p in out.iterdir()}
     results = json.loads((out / "results.json").read_text())
-    assert results["status"] == "incomplete" and results["missing"]
+    assert results["status"] == "complete" and results["missing"]
+    assert db.is_file()
+
+
+def test_resume_needs_a_checkpoint(project, capsys):
+    assert main(["run", str(project / "jobs" / "demo.toml"), "--resume", str(project), "--quiet"]) == 1
+    assert "no checkpoint.npz" in capsys.readouterr().err
 
 
 def test_unexpected_errors_exit_3_with_the_traceback_in_a_log(monkeypatch, capsys):

@@ -70,3 +70,13 @@ def test_a_safety_stop_retracts_along_the_force():
         for _ in range(40):
             mc.hybrid_step([4.0, 0, 0], 0.001)
     assert cell.contacts == [] and mc.setpoint[0] < 20.0
+
+
+def test_move_to_ends_when_the_target_is_reached():
+    sm = Smoother(DT, position_mm=np.zeros(3), **LIMITS)
+    sm.set_target([10.3, -4.1, 2.7])
+    cycles = 0
+    while not sm.at_rest_on_target() and cycles < 3000:
+        sm.next()
+        cycles += 1
+    assert cycles < 1000  # ruckig lands within ulps of the target; exact equality never came

@@ -129,6 +129,30 @@ class ERGPIS:
         var = gp.predict(gp.X)["var"]
         gp.remove(np.argsort(var)[:excess])
 
+    # --- checkpoint -------------------------------------------------------------------
+
+    def state(self) -> dict[str, np.ndarray]:
+        """Everything needed to rebuild the model exactly (training sets, not factors)."""
+        out = {"contacts": self.contacts, "void": self.void, "e_X": self.egpis.X, "e_y": self.egpis.y,
+               "aux_used": getattr(self, "_aux_used", np.zeros(len(self.void), dtype=bool)),
+               "updates": np.array(self.updates)}
+        if self.rgpis is not None:
+            out |= {"r_X": self.rgpis.X, "r_y": self.rgpis.y}
+        return out
+
+    @classmethod
+    def from_state(cls, cfg, rng: np.random.Generator, state: dict[str, np.ndarray]) -> ERGPIS:
+        model = cls(cfg, rng)
+        model.contacts, model.void = np.asarray(state["contacts"]), np.asarray(state["void"])
+        model._contact_voxels.novel(model.contacts)
+        model._void_voxels.novel(model.void)
+        model._aux_used = np.asarray(state["aux_used"], dtype=bool)
+        model.egpis.add(state["e_X"], state["e_y"])
+        if model.rgpis is not None and "r_X" in state:
+            model.rgpis.add(state["r_X"], state["r_y"])
+        model.updates = int(state["updates"])
+        return model
+
     # --- queries ----------------------------------------------------------------------
 
     def _surface_gp(self) -> tuple[ExactGP, float]:

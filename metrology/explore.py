@@ -1,0 +1,199 @@
+"""One exploration: the planner's policies executed through the motion layer, feeding ER-GPIS.
+
+The Explorer owns no files: the runner calls `approach()` once, then `iteration()` until the
+budget is spent, and checkpoints, logs and records what each returns.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from metrology.errors import MetrologyError
+from metrology.gpis import ERGPIS
+from metrology.motion import MotionChunk, MotionController
+from metrology.planner import (
+    APPROACH,
+    GLOBAL,
+    POLICY_CODES,
+    RECONTACT,
+    SLIDE,
+    Planner,
+    global_target,
+    local_direction,
+    unit,
+    utility_gradient,
+)
+
+CONTACT_EVERY = 25  # control cycles between contact samples (4 per planning step at 1 kHz / 10 Hz)
+VOID_EVERY = 20  # control cycles between void samples on free paths
+VOID_OFFSET_MM = 4.0  # void points placed this far from each contact along its force direction
+TRACE_EVERY = 10  # the trace keeps one control cycle in ten (100 Hz at 1 kHz)
+RECONTACT_REACH_MM = 15.0  # how far a recontact move may go before giving up
+DETACH_MM = 2.0  # a global move first backs off the surface this far
+APPROACH_ZONE_MM = 4.0  # the last stretch before an expected contact runs at approach speed
+
+
+@dataclass
+class IterationRecord:
+    """What one ER-GPIS iteration produced."""
+
+    update: int
+    contacts: np.ndarray  # (m, 3) probe-centre positions in contact
+    normals: np.ndarray  # (m, 3) unit force directions (away from the part)
+    void: np.ndarray  # (k, 3) probe-centre positions known free
+    trace: dict[str, np.ndarray]  # decimated control cycles
+    probe_variance: list[float] = field(default_factory=list)  # σ²_E at the probe per planning step
+    policy_steps: dict[str, int] = field(default_factory=dict)
+    kept: tuple[int, int] = (0, 0)  # contacts, void points kept by the model after de-duplication
+
+
+class Explorer:
+    """Drives one exploration on a cell through `MotionController`, learning into `ERGPIS`."""
+
+    def __init__(self, job, motion: MotionController, model: ERGPIS, rng: np.random.Generator):
+        self.job = job
+        self.cfg = job.exploration
+        self.mc = motion
+        self.model = model
+        self.rng = rng
+        self.stiffness = job.probe_spec.stiffness_n_mm
+        self.lo = np.asarray(job.part.workspace_min_mm, dtype=np.float64)
+        self.hi = np.asarray(job.part.workspace_max_mm, dtype=np.float64)
+        self.cavity = job.part.type == "cavity"
+        self.cycles_per_step = max(1, int(round(1.0 / (job.motion.planning_rate_hz * job.motion.control_period_s))))
+        self.planner = Planner(self.cfg.global_policy, self.cfg.recontact_policy, self.cfg.global_trigger_mm)
+        self.force = np.zeros(3)
+        self.last_normal = np.array([-1.0, 0, 0]) if self.cavity else np.array([0, 0, 1.0])
+        self.updates = 0
+        self._record: IterationRecord | None = None
+
+    # --- observation --------------------------------------------------------------------
+
+    def in_contact(self, force) -> bool:
+        return float(np.linalg.norm(force)) > self.cfg.contact_threshold_n
+
+    def centre(self) -> np.ndarray:
+        """The tip centre: the arm's reported position plus the probe's deflection f/k."""
+        return self.mc.cell.read_pose()[:3, 3] + self.force / self.stiffness
+
+    def _take(self, chunk: MotionChunk, policy: str) -> None:
+        """Fold a motion's cycles into the iteration: contacts, void points, trace, policy count."""
+        rec = self._record
+        fmag = np.linalg.norm(chunk.force_n, axis=1)
+        touching = np.flatnonzero((fmag > self.cfg.contact_threshold_n) & chunk.fresh)[::CONTACT_EVERY]
+        if len(touching):
+            f = chunk.force_n[touching]
+            normals = f / fmag[touching, None]
+            centres = chunk.reported_mm[touching] + f / self.stiffness
+            rec.contacts = np.r_[rec.contacts, centres]
+            rec.normals = np.r_[rec.normals, normals]
+            rec.void = np.r_[rec.void, centres + VOID_OFFSET_MM * normals]
+        free = np.flatnonzero(fmag < 0.5 * self.cfg.contact_threshold_n)[::VOID_EVERY]
+        rec.void = np.r_[rec.void, chunk.reported_mm[free]]
+        keep = slice(None, None, TRACE_EVERY)
+        n = len(chunk.t_s[keep])
+        for key, value in (("t_s", chunk.t_s[keep]), ("commanded_mm", chunk.commanded_mm[keep]),
+                           ("reported_mm", chunk.reported_mm[keep]), ("force_n", chunk.force_n[keep]),
+                           ("fresh", chunk.fresh[keep]), ("policy", np.full(n, POLICY_CODES[policy])),
+                           ("update", np.full(n, self.updates))):
+            rec.trace[key] = np.concatenate([rec.trace[key], value]) if key in rec.trace else value
+        steps = max(1, int(np.ceil(len(chunk.t_s) / self.cycles_per_step)))
+        rec.policy_steps[policy] = rec.policy_steps.get(policy, 0) + steps
+        if len(chunk.t_s):
+            self.force = chunk.force_n[-1]
+            if self.in_contact(self.force):
+                self.last_normal = unit(self.force)
+        return steps
+
+    def _new_record(self) -> IterationRecord:
+        return IterationRecord(self.updates, np.empty((0, 3)), np.empty((0, 3)), np.empty((0, 3)), {})
+
+    # --- policies -----------------------------------------------------------------------
+
+    def approach(self) -> IterationRecord:
+        """First contact: cavities move sideways (+x), exterior parts descend, at approach speed."""
+        self._record = self._new_record()
+        start = self.mc.setpoint.copy()
+        goal = np.array([self.hi[0], start[1], start[2]]) if self.cavity else np.array([start[0], start[1], self.lo[2]])
+        chunk = self.mc.move_to(goal, until=self.in_contact, timeout_s=120.0)
+        self._take(chunk, APPROACH)
+        if not self.in_contact(self.force):
+            raise MetrologyError(f"no contact found moving from {start.round(2).tolist()} to {goal.round(2).tolist()} "
+                                 "mm: check part.start_mm and the workspace box")
+        self.planner.policy = SLIDE
+        rec, self._record = self._record, None
+        return rec
+
+    def iteration(self) -> IterationRecord:
+        """Planning steps until `steps_per_update` are spent, then one ER-GPIS update."""
+        self._record = rec = self._new_record()
+        self.planner.begin_iteration(self.centre())
+        steps = 0
+        while steps < self.cfg.steps_per_update:
+            steps += self._step()
+            self.planner.observe(self.centre())
+        if self.planner.wants_global() and self.model.contacts.shape[0] >= 20:
+            self._global()
+        rec.kept = self.model.update(rec.contacts, rec.void)
+        self.updates += 1
+        self._record = None
+        return rec
+
+    def _step(self) -> int:
+        if self.planner.policy == RECONTACT:
+            return self._recontact()
+        if not self.in_contact(self.force) and self.planner.on_contact_lost() == RECONTACT:
+            return self._recontact()
+        x = self.centre()
+        q = self.model.query(x)
+        self._record.probe_variance.append(q.exploration_var)
+        grad_a = utility_gradient(q.exploration_var_grad, x[2], self.lo[2], self.hi[2], self.cfg.workspace_penalty)
+        force = self.force if self.in_contact(self.force) else 1e-9 * self.last_normal
+        d = local_direction(force, grad_a, self.cfg.alpha, self.cfg.gamma, self.cfg.f_target_n,
+                            fallback_tangent=self._fallback_tangent())
+        return self._take(self.mc.hybrid_step(d, self.cfg.step_dt), SLIDE)
+
+    def _fallback_tangent(self) -> np.ndarray:
+        """Before the model knows anything: slide round the part (about the vertical)."""
+        return np.cross(self.last_normal, [0.0, 0.0, 1.0]) if abs(self.last_normal[2]) < 0.9 else np.array([1.0, 0, 0])
+
+    def _recontact(self) -> int:
+        """Move along ∇μ_R (eq. 13) until contact; fall back on the last force direction."""
+        q = self.model.query(self.centre())
+        d = q.toward_surface if np.any(q.toward_surface) else -self.last_normal
+        steps = self._take(self.mc.move_to(self.mc.setpoint + RECONTACT_REACH_MM * d, until=self.in_contact),
+                           RECONTACT)
+        if not self.in_contact(self.force):
+            steps += self._take(self.mc.move_to(self.mc.setpoint - RECONTACT_REACH_MM * self.last_normal,
+                                                until=self.in_contact), RECONTACT)
+        self.planner.policy = SLIDE
+        return steps
+
+    def _global(self) -> int:
+        """Redirect to the most uncertain point of S_recon (eq. 11-12)."""
+        surface = self.model.surface(self.lo, self.hi, 2 * self.job.gpis.grid_resolution_mm)
+        if not len(surface.points):
+            return 0
+        var = self.model.exploration_variance(surface.points)
+        target = global_target(surface.points, var, self.lo[2], self.hi[2], self.cfg.workspace_penalty)
+        fast = self.job.motion.max_velocity_mm_s
+        steps = self._take(self.mc.move_to(self.mc.setpoint + DETACH_MM * self.last_normal), GLOBAL)
+        if self.cavity:
+            d = unit(target - self.centre())
+            steps += self._take(self.mc.move_to(target - APPROACH_ZONE_MM * d, until=self.in_contact,
+                                                speed_mm_s=fast), GLOBAL)
+            if not self.in_contact(self.force):
+                steps += self._take(self.mc.move_to(target + RECONTACT_REACH_MM * d, until=self.in_contact), GLOBAL)
+        else:
+            top = self.hi[2]
+            steps += self._take(self.mc.move_to([*self.mc.setpoint[:2], top], speed_mm_s=fast), GLOBAL)
+            steps += self._take(self.mc.move_to([target[0], target[1], top], speed_mm_s=fast), GLOBAL)
+            steps += self._take(self.mc.move_to([target[0], target[1], target[2] + APPROACH_ZONE_MM],
+                                                until=self.in_contact, speed_mm_s=fast), GLOBAL)
+            if not self.in_contact(self.force):
+                steps += self._take(self.mc.move_to([target[0], target[1], self.lo[2]], until=self.in_contact),
+                                    GLOBAL)
+        self.planner.policy = SLIDE if self.in_contact(self.force) else RECONTACT
+        return steps

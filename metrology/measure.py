@@ -1,0 +1,101 @@
+"""Reconstruction metrics against a reference mesh (paper §IV-C): Chamfer distance, RMSD, diameter error.
+
+The reference is the part's surface the probe could reach inside the job's workspace: points
+sampled uniformly by area from the mesh, kept when the tip touching them there, centre at
+p + r n (n the outward normal), has its centre inside the workspace box and does not penetrate
+the part elsewhere (distance from that centre to the mesh >= r - REACH_TOLERANCE_MM). Concave
+corners and gaps narrower than the tip fail the second test and are excluded.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from metrology.geometry import check_points, min_enclosing_circle
+
+REFERENCE_SAMPLES = 2000
+REACH_TOLERANCE_MM = 0.05
+
+
+@dataclass(frozen=True)
+class ReconstructionMetrics:
+    chamfer_mm2: float  # mean squared NN distance reconstructed -> reference + reference -> reconstructed
+    rmsd_mm: float  # RMS of one-sided point-to-mesh distances of the reconstructed points
+    diameter_mm: float | None  # circumscribed diameter of the reconstructed section
+    nominal_diameter_mm: float | None  # the reference's circumscribed diameter at that section
+    diameter_error_mm: float | None  # |measured - nominal|
+    coverage: float  # fraction of reference samples within 1 mm of a reconstructed point
+    n_points: int
+    n_reference: int
+
+    def as_dict(self) -> dict[str, float | int | None]:
+        return {"chamfer_mm2": self.chamfer_mm2, "rmsd_mm": self.rmsd_mm, "diameter_mm": self.diameter_mm,
+                "nominal_diameter_mm": self.nominal_diameter_mm, "diameter_error_mm": self.diameter_error_mm,
+                "coverage": self.coverage, "n_points": self.n_points, "n_reference": self.n_reference}
+
+
+def reference_samples(mesh, workspace_min_mm, workspace_max_mm, tip_radius_mm: float, n: int = REFERENCE_SAMPLES,
+                      rng: np.random.Generator | None = None) -> np.ndarray:
+    """n reachable reference points (see the module docstring), uniform by area."""
+    import trimesh
+
+    from metrology.cell.sim import MeshSurface
+
+    rng = rng or np.random.default_rng(0)
+    lo, hi = np.asarray(workspace_min_mm, float), np.asarray(workspace_max_mm, float)
+    surface = MeshSurface(mesh)
+    kept: list[np.ndarray] = []
+    total, batch = 0, 20 * n
+    for _ in range(20):
+        pts, faces = trimesh.sample.sample_surface(mesh, batch, seed=int(rng.integers(2**31)))
+        centres = pts + tip_radius_mm * mesh.face_normals[faces]
+        inside = np.all((centres >= lo - 1e-9) & (centres <= hi + 1e-9), axis=1)
+        pts, centres = pts[inside], centres[inside]
+        reach = surface.distances(centres) >= tip_radius_mm - REACH_TOLERANCE_MM
+        kept.append(pts[reach])
+        total += int(reach.sum())
+        if total >= n:
+            break
+    pts = np.concatenate(kept) if kept else np.empty((0, 3))
+    if len(pts) < n:
+        raise ValueError(f"only {len(pts)} reachable reference points in the workspace (need {n})")
+    return pts[rng.choice(len(pts), n, replace=False)]
+
+
+def chamfer_mm2(a, b) -> float:
+    """Mean squared nearest-neighbour distance a -> b plus b -> a (mm²)."""
+    from scipy.spatial import cKDTree
+
+    a, b = check_points(a, name="a"), check_points(b, name="b")
+    return float(np.mean(cKDTree(b).query(a)[0] ** 2) + np.mean(cKDTree(a).query(b)[0] ** 2))
+
+
+def rmsd_mm(points, mesh) -> float:
+    """RMS of the one-sided distances from points to the mesh surface (mm)."""
+    from metrology.cell.sim import MeshSurface
+
+    d = MeshSurface(mesh).distances(check_points(points))
+    return float(np.sqrt(np.mean(d**2)))
+
+
+def section_diameter_mm(points, z_mm: float, band_mm: float) -> float | None:
+    """Diameter of the minimum circumscribed circle of the points within band_mm of height z_mm."""
+    p = check_points(points)
+    sel = p[np.abs(p[:, 2] - z_mm) <= band_mm]
+    if len(sel) < 3:
+        return None
+    return 2 * min_enclosing_circle(sel[:, :2])[1]
+
+
+def reconstruction_metrics(points, mesh, reference, section_z_mm: float | None, nominal_diameter_mm: float | None,
+                           band_mm: float) -> ReconstructionMetrics:
+    from scipy.spatial import cKDTree
+
+    p, ref = check_points(points), check_points(reference, name="reference")
+    diameter = section_diameter_mm(p, section_z_mm, band_mm) if section_z_mm is not None else None
+    error = abs(diameter - nominal_diameter_mm) if diameter is not None and nominal_diameter_mm is not None else None
+    coverage = float(np.mean(cKDTree(p).query(ref)[0] <= 1.0))
+    return ReconstructionMetrics(chamfer_mm2(p, ref), rmsd_mm(p, mesh), diameter, nominal_diameter_mm, error,
+                                 coverage, len(p), len(ref))

@@ -1,0 +1,72 @@
+import numpy as np
+import pytest
+import trimesh
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from metrology.measure import chamfer_mm2, reconstruction_metrics, reference_samples, rmsd_mm, section_diameter_mm
+from metrology.parts import PARTS
+from metrology.surface import compensate, remove_outliers
+
+
+@settings(max_examples=50, deadline=None)
+@given(seed=st.integers(0, 10_000), radius=st.floats(0.1, 20))
+def test_compensation_moves_each_point_by_exactly_the_tip_radius(seed, radius):
+    rng = np.random.default_rng(seed)
+    p, n = rng.normal(size=(50, 3)) * 30, rng.normal(size=(50, 3))
+    moved = compensate(p, n, radius)
+    np.testing.assert_allclose(np.linalg.norm(moved - p, axis=1), radius, rtol=1e-12)
+    np.testing.assert_allclose(np.einsum("ij,ij->i", moved - p, n) > 0, True)
+
+
+def test_compensation_rejects_bad_shapes():
+    with pytest.raises(ValueError, match=r"expected \(n, 3\), got \(5, 2\)"):
+        compensate(np.zeros((5, 2)), np.ones((5, 2)), 1.0)
+
+
+def test_outlier_removal_drops_the_far_points():
+    rng = np.random.default_rng(0)
+    plane = np.c_[rng.uniform(-10, 10, (500, 2)), rng.normal(0, 0.01, 500)]
+    far = np.array([[0, 0, 8.0], [5, 5, -9.0]])
+    keep = remove_outliers(np.r_[plane, far])
+    assert not keep[-2:].any() and keep[:-2].mean() > 0.95
+
+
+SPHERE = trimesh.creation.icosphere(subdivisions=5, radius=30.0)
+
+
+def test_metrics_of_a_mesh_against_itself_are_zero():
+    ref = trimesh.sample.sample_surface(SPHERE, 2000, seed=1)[0]
+    assert chamfer_mm2(ref, ref) == 0.0
+    assert rmsd_mm(trimesh.sample.sample_surface(SPHERE, 20000, seed=2)[0], SPHERE) < 1e-4
+
+
+def test_metrics_against_an_offset_equal_the_offset():
+    ref = trimesh.sample.sample_surface(SPHERE, 2000, seed=4)[0]
+    offset = ref * (30.5 / 30.0)  # the same points, 0.5 mm outward
+    assert rmsd_mm(offset, SPHERE) == pytest.approx(0.5, abs=0.01)
+    assert chamfer_mm2(offset, ref) == pytest.approx(0.25 + 0.25, abs=0.01)  # 0.5² each way
+
+
+def test_chamfer_has_the_reference_sampling_floor():
+    """A perfect dense reconstruction still scores the 2,000-point reference's spacing."""
+    ref = trimesh.sample.sample_surface(SPHERE, 2000, seed=4)[0]
+    dense = trimesh.sample.sample_surface(SPHERE, 20000, seed=5)[0]
+    area_per_point = SPHERE.area / 2000
+    assert 0.05 * area_per_point < chamfer_mm2(dense, ref) < 0.5 * area_per_point
+
+
+def test_section_diameter_is_the_circumscribed_circle():
+    th = np.linspace(0, 2 * np.pi, 400)
+    ring = np.c_[30 * np.cos(th), 30 * np.sin(th), np.full(400, -15.0)]
+    assert section_diameter_mm(ring, -15.0, 0.5) == pytest.approx(60.0, abs=1e-3)
+    assert section_diameter_mm(ring, 0.0, 0.5) is None
+
+
+def test_reference_samples_are_reachable_wall_points_of_the_bore():
+    mesh = PARTS["obj1"].mesh()
+    ref = reference_samples(mesh, [-35, -35, -18], [35, 35, -2], 10.0)
+    r = np.linalg.norm(ref[:, :2], axis=1)
+    np.testing.assert_allclose(r, 30.0, atol=0.01)  # only the wall: top face and floor are out of reach
+    m = reconstruction_metrics(ref, mesh, ref, -15.0, 60.0, 1.0)
+    assert m.rmsd_mm < 1e-3 and m.coverage == 1.0

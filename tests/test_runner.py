@@ -1,0 +1,118 @@
+import json
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from metrology.cli import main
+from metrology.explore import Explorer
+from metrology.job import load_job
+from metrology.planner import POLICY_CODES
+from metrology.runner import run_job
+from metrology.store import ResultsDatabase
+
+SHORT = {"max_updates": 8, "steps_per_update": 10, "global_trigger_mm": 30.0}
+
+
+def short_job(project, name="demo.toml", **exploration):
+    """A job from jobs/ with a short exploration (and any [exploration] keys overridden)."""
+    path = project / "jobs" / name
+    text = path.read_text()
+    keys = {**SHORT, **exploration}
+    block = "\n".join(f"{k} = {str(v).lower() if isinstance(v, bool) else v}" for k, v in keys.items())
+    if "[exploration]" in text:
+        head, tail = text.split("[exploration]", 1)
+        tail = "\n".join(line for line in tail.split("\n") if not line.startswith("max_updates"))
+        text = f"{head}[exploration]\n{block}\n{tail}"
+    else:
+        text += f"\n[exploration]\n{block}\n"
+    path.write_text(text)
+    return load_job(path)
+
+
+def policies(run_dir):
+    trace = pq.read_table(run_dir / "trace.parquet").to_pydict()
+    names = {v: k for k, v in POLICY_CODES.items()}
+    return {names[c] for c in set(trace["policy"])}, trace
+
+
+def test_bore_exploration_uses_every_policy(project, tmp_path):
+    outcome = run_job(short_job(project), out=tmp_path / "run", db=tmp_path / "db.sqlite", progress=False)
+    seen, trace = policies(tmp_path / "run")
+    assert {"approach", "slide", "global"} <= seen
+    assert any(trace["contact"])
+    r = outcome.results
+    assert r.status == "complete" and r.stats["updates"] == 8 and r.metrics["chamfer_mm2"] > 0
+    for name in ("job.toml", "run.log", "results.json", "surface.ply", "recording.rrd", "trace.parquet"):
+        assert (tmp_path / "run" / name).is_file(), name
+    with ResultsDatabase(tmp_path / "db.sqlite") as db:
+        assert db.query("SELECT status FROM runs") == [("complete",)]
+
+
+def test_dome_exploration_reaches_contact_slides_goes_global_and_recontacts(project, tmp_path):
+    job = short_job(project, "obj7-smooth-dome.toml", max_updates=10, alpha=1.5)  # fast: loses contact
+    run_job(job, out=tmp_path / "run", progress=False)
+    seen, trace = policies(tmp_path / "run")
+    assert {"approach", "slide", "global", "recontact"} <= seen
+
+
+def test_switching_the_global_policy_off_removes_global_moves(project, tmp_path):
+    run_job(short_job(project, global_policy=False), out=tmp_path / "run", progress=False)
+    seen, _ = policies(tmp_path / "run")
+    assert "global" not in seen and "slide" in seen
+
+
+def test_switching_recontact_off_removes_recontact_moves(project, tmp_path):
+    run_job(short_job(project, "obj7-smooth-dome.toml", max_updates=10, alpha=1.5, recontact_policy=False),
+            out=tmp_path / "run", progress=False)
+    seen, _ = policies(tmp_path / "run")
+    assert "recontact" not in seen
+
+
+def test_single_gpis_baseline_runs(project, tmp_path):
+    job = short_job(project)
+    job = job.model_copy(update={"gpis": job.gpis.model_copy(update={"model": "single"})})
+    job._probe = load_job(project / "jobs" / "demo.toml").probe_spec
+    outcome = run_job(job, out=tmp_path / "run", progress=False)
+    assert outcome.results.status == "complete"
+
+
+def test_a_killed_run_resumes_with_every_contact_kept(project, tmp_path, monkeypatch):
+    job = short_job(project)
+    real = Explorer.iteration
+    calls = {"n": 0}
+
+    def dies_at_the_fourth(self):
+        calls["n"] += 1
+        if calls["n"] == 4:
+            raise KeyboardInterrupt
+        return real(self)
+
+    monkeypatch.setattr(Explorer, "iteration", dies_at_the_fourth)
+    with pytest.raises(KeyboardInterrupt):
+        run_job(job, out=tmp_path / "run", progress=False)
+    run = tmp_path / "run"
+    killed = pq.read_table(run / "trace").to_pydict()  # the parts written before the kill
+    killed_contacts = {round(t, 6) for t, c in zip(killed["t_s"], killed["contact"], strict=True) if c}
+    assert json.loads((run / "results.json").read_text())["status"] == "incomplete"
+    assert int(np.load(run / "checkpoint.npz")["updates"]) == 3
+
+    monkeypatch.setattr(Explorer, "iteration", real)
+    outcome = run_job(job, resume=run, progress=False)
+    assert outcome.results.status == "complete" and outcome.results.stats["updates"] == 8
+    final = pq.read_table(run / "trace.parquet").to_pydict()
+    final_contacts = {round(t, 6) for t, c in zip(final["t_s"], final["contact"], strict=True) if c}
+    assert killed_contacts <= final_contacts
+    assert np.all(np.diff(final["t_s"]) > 0)  # the resumed arm clock continues
+
+
+def test_a_safety_stop_exits_4_with_the_data_saved(project, tmp_path, capsys):
+    path = project / "jobs" / "demo.toml"
+    short_job(project)
+    path.write_text(path.read_text().replace("force_limit_n = 10.0", "force_limit_n = 1.05"))
+    assert main(["run", str(path), "--out", str(tmp_path / "run"), "--db", str(tmp_path / "db.sqlite"),
+                 "--quiet"]) == 4
+    assert "exceeded the limit" in capsys.readouterr().err
+    results = json.loads((tmp_path / "run" / "results.json").read_text())
+    assert results["status"] == "safety_stop"
+    assert (tmp_path / "run" / "trace.parquet").is_file()
