@@ -87,6 +87,21 @@ def run(
         dia = f"{m['diameter_error_mm']:.3f} mm" if m.get("diameter_error_mm") is not None else "n/a"
         typer.echo(f"reconstruction: CD {m['chamfer_mm2']:.3f} mm², RMSD {m['rmsd_mm']:.3f} mm, "
                    f"diameter error {dia}, coverage {m['coverage']:.0%}")
+    if r.features:
+        from rich.console import Console
+        from rich.table import Table
+
+        table = Table("feature", "type", "fit", "nominal", "measured", "deviation", "+tol", "-tol", "U (k=2)", "verdict")
+
+        def num(v):
+            return "–" if v is None else f"{v:.4f}"
+
+        for f in r.features:
+            table.add_row(f.name, f.type, f"{f.geometry} {f.method}", num(f.nominal), num(f.measured),
+                          num(f.deviation), num(f.tol_plus), num(f.tol_minus), num(f.uncertainty),
+                          f.verdict.upper() if f.verdict != "pass" else f.verdict)
+        Console().print(table)
+        typer.echo(f"part verdict: {r.verdict}")
     for stage in r.missing:
         typer.echo(f"not yet produced: {stage}")
     typer.echo(f"run directory: {outcome.run_dir.path}")

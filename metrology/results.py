@@ -26,6 +26,7 @@ class FeatureResult:
     tol_minus: float | None
     uncertainty: float | None  # expanded uncertainty U (k = 2)
     verdict: str
+    note: str = ""  # why a feature was not measured, or how it was
 
 
 @dataclass

@@ -16,13 +16,13 @@ import numpy as np
 from metrology import __version__
 from metrology.errors import MetrologyError, SafetyStop
 from metrology.job import Job, job_to_toml
-from metrology.results import RunResults
+from metrology.results import RunResults, part_verdict
 from metrology.store import ResultsDatabase, RunDirectory, atomic_write_bytes, utc_now
 
 TARE_CYCLES = 200
 RESUME_BACKOFF_MM = 4.0
 # Stages of a run that do not exist yet; each is named in results.json and on the terminal.
-MISSING_STAGES = ["features (fits, form, uncertainty; the measurement issue)", "report (the report issue)"]
+MISSING_STAGES = ["report (the report issue)", "calibration records (the calibration issue)"]
 
 
 @dataclass(frozen=True)
@@ -106,6 +106,8 @@ def run_job(job: Job, out: str | Path | None = None, runs_root: str | Path = "ru
         exc.run_dir = run_dir
         raise
     session.reconstruct()
+    results.features = session.measure_features()
+    results.verdict = part_verdict(results.features)
     _finish(session, results, "complete", "", started, db)
     session.drop_trace_parts()
     if viewer:
@@ -119,8 +121,8 @@ def _finish(session, results: RunResults, status: str, message: str, started: fl
     results.metrics = session.metrics
     results.stats = session.stats(started)
     results.missing = list(MISSING_STAGES)
-    results.message = message or (f"{session.updates} ER-GPIS updates, {len(session.model.contacts)} contacts; "
-                                  "features and report are not implemented yet")
+    results.message = message or (f"{session.updates} ER-GPIS updates, {len(session.model.contacts)} contacts, "
+                                  f"{len(results.features)} features: part {results.verdict}")
     session.write_trace()
     session.write_recording()
     session.run_dir.write_results(results)
@@ -256,6 +258,7 @@ class _Session:
         points = compensate(s.points, s.normals, radius)
         keep = remove_outliers(points, job.surface.outlier_neighbors, job.surface.outlier_std_ratio)
         self.surface_points, self.surface_normals = points[keep], s.normals[keep]
+        self.surface_sigma = self.model.surface_sigma_mm(s.points[keep])
         self.log.info("surface: %d points in the band, %d after outlier removal (%.1f s)", len(points),
                       int(keep.sum()), time.perf_counter() - t0)
         _write_ply(self.run_dir.file("surface.ply"), self.surface_points, self.surface_normals)
@@ -263,9 +266,22 @@ class _Session:
         reference = reference_samples(self.mesh, job.part.workspace_min_mm, job.part.workspace_max_mm, radius,
                                       rng=np.random.default_rng(job.seed))
         m = reconstruction_metrics(self.surface_points, self.mesh, reference, z, nominal, job.surface.section_band_mm)
-        self.metrics = m.as_dict() | {"section_z_mm": z, "band": list(s.band)}
+        self.metrics = m.as_dict() | {"section_z_mm": z, "band": list(s.band),
+                                      "surface_sigma_mm_median": float(np.median(self.surface_sigma))}
         self.log.info("metrics: CD %.3f mm², RMSD %.3f mm, diameter error %s mm", m.chamfer_mm2, m.rmsd_mm,
                       f"{m.diameter_error_mm:.3f}" if m.diameter_error_mm is not None else "n/a")
+
+    def measure_features(self) -> list:
+        from metrology.features import feature_result
+
+        rng = np.random.default_rng([self.job.seed, 1])
+        results = []
+        for feature in self.job.features:
+            r = feature_result(feature, self.surface_points, self.surface_normals, self.surface_sigma, rng)
+            self.log.info("feature %s: %s %s (U %s) %s%s", r.name, r.measured, r.unit, r.uncertainty, r.verdict,
+                          f" — {r.note}" if r.verdict == "not_measured" else "")
+            results.append(r)
+        return results
 
     def stats(self, started: float) -> dict:
         arm = self.arm_time_before + (self.cell.time_s if self.cell is not None else 0.0)

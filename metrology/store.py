@@ -144,6 +144,7 @@ CREATE TABLE IF NOT EXISTS features (
     tol_minus REAL,
     uncertainty REAL,
     verdict TEXT NOT NULL,
+    note TEXT,
     PRIMARY KEY (run_id, idx)
 );
 CREATE INDEX IF NOT EXISTS runs_by_serial ON runs(part_serial);
@@ -178,9 +179,9 @@ class ResultsDatabase:
                  str(run_dir) if run_dir else None, json.dumps(results.metrics)),
             )
             self._conn.executemany(
-                "INSERT INTO features VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
+                "INSERT INTO features VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
                 [(results.run_id, i, f.name, f.type, f.geometry, f.method, f.unit, f.nominal, f.measured,
-                  f.deviation, f.tol_plus, f.tol_minus, f.uncertainty, f.verdict)
+                  f.deviation, f.tol_plus, f.tol_minus, f.uncertainty, f.verdict, f.note)
                  for i, f in enumerate(results.features)],
             )
 

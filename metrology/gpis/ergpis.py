@@ -169,6 +169,12 @@ class ERGPIS:
         return ProbeQuery(float(e["var"][0]), e["var_grad"][0], float(r["mean"][0]), grad,
                           sign * grad / norm if norm > 0 else np.zeros(3))
 
+    def surface_sigma_mm(self, points) -> np.ndarray:
+        """Posterior standard deviation of the surface position along its normal: σ_μ / |∇μ| (mm)."""
+        gp, _ = self._surface_gp()
+        p = gp.predict(check_points(points), gradients=True)
+        return np.sqrt(p["var"]) / np.maximum(np.linalg.norm(p["mean_grad"], axis=1), 1e-12)
+
     def exploration_variance(self, points) -> np.ndarray:
         return self.egpis.predict(check_points(points))["var"]
 

@@ -1,0 +1,376 @@
+"""Geometric fits for metrology: plane, circle, sphere, cylinder, cone.
+
+Least squares (`lsq`) minimises the sum of squared orthogonal distances
+(`scipy.optimize.least_squares`, started from algebraic or normal-based estimates). For circle,
+sphere and cylinder the ISO 12181 / ISO 4291 references are also available: minimum zone
+(`min_zone`, Chebyshev: the thinnest shell), minimum circumscribed (`min_circumscribed`) and
+maximum inscribed (`max_inscribed`), solved by sequential linear programming over the centre
+(and axis) from the least-squares solution, with a shrinking trust region. Every fit returns a
+frozen dataclass with its residuals (signed orthogonal distances, mm).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import least_squares, linprog
+
+from metrology.geometry import check_points, min_enclosing_circle
+
+METHODS = ("lsq", "min_zone", "min_circumscribed", "max_inscribed")
+SLP_ITERATIONS = 60
+SLP_TOLERANCE_MM = 1e-9
+
+
+@dataclass(frozen=True)
+class PlaneFit:
+    point: np.ndarray  # (3,) a point on the plane (the centroid)
+    normal: np.ndarray  # (3,) unit normal
+    residuals: np.ndarray  # (n,) signed distances
+
+    @property
+    def form(self) -> float:
+        """Flatness: the range of the residuals (mm)."""
+        return float(np.ptp(self.residuals))
+
+
+@dataclass(frozen=True)
+class CircleFit:
+    centre: np.ndarray  # (2,)
+    radius: float
+    residuals: np.ndarray  # (n,) |p - c| - r
+    method: str = "lsq"
+
+    @property
+    def diameter(self) -> float:
+        return 2 * self.radius
+
+    @property
+    def form(self) -> float:
+        """Roundness: the range of the radial residuals (mm)."""
+        return float(np.ptp(self.residuals))
+
+
+@dataclass(frozen=True)
+class SphereFit:
+    centre: np.ndarray  # (3,)
+    radius: float
+    residuals: np.ndarray
+    method: str = "lsq"
+
+    @property
+    def diameter(self) -> float:
+        return 2 * self.radius
+
+    @property
+    def form(self) -> float:
+        return float(np.ptp(self.residuals))
+
+
+@dataclass(frozen=True)
+class CylinderFit:
+    point: np.ndarray  # (3,) the axis point nearest the data centroid
+    axis: np.ndarray  # (3,) unit direction
+    radius: float
+    residuals: np.ndarray
+    method: str = "lsq"
+
+    @property
+    def diameter(self) -> float:
+        return 2 * self.radius
+
+    @property
+    def form(self) -> float:
+        """Cylindricity: the range of the radial residuals (mm)."""
+        return float(np.ptp(self.residuals))
+
+
+@dataclass(frozen=True)
+class ConeFit:
+    apex: np.ndarray  # (3,)
+    axis: np.ndarray  # (3,) unit, from the apex into the cone
+    half_angle_rad: float
+    residuals: np.ndarray
+
+    @property
+    def angle_deg(self) -> float:
+        """The full (included) cone angle in degrees."""
+        return float(np.degrees(2 * self.half_angle_rad))
+
+    @property
+    def form(self) -> float:
+        return float(np.ptp(self.residuals))
+
+
+# --- plane -------------------------------------------------------------------------------
+
+
+def fit_plane(points, method: str = "lsq") -> PlaneFit:
+    """Least-squares plane (exact, by SVD), or the minimum-zone plane (`min_zone`)."""
+    p = _enough(check_points(points), 3, "plane")
+    centroid = p.mean(axis=0)
+    normal = np.linalg.svd(p - centroid, full_matrices=False)[2][-1]
+    fit = PlaneFit(centroid, normal, (p - centroid) @ normal)
+    if method == "lsq":
+        return fit
+    if method != "min_zone":
+        raise ValueError(f"plane: method must be 'lsq' or 'min_zone' (got {method!r})")
+    u, v = _perpendicular_basis(normal)
+
+    def distances(theta):
+        m = normal + theta[0] * u + theta[1] * v
+        n = m / np.linalg.norm(m)
+        d = (p - centroid) @ n
+        dn = [(e - n * (n @ e)) / np.linalg.norm(m) for e in (u, v)]  # d n / d theta
+        return d, np.stack([(p - centroid) @ dn[0], (p - centroid) @ dn[1]], axis=1)
+
+    theta = _slp(distances, np.zeros(2), "min_zone", step=0.01)
+    n = _unit(normal + theta[0] * u + theta[1] * v)
+    d = (p - centroid) @ n
+    mid = (d.max() + d.min()) / 2
+    return PlaneFit(centroid + mid * n, n, d - mid)
+
+
+# --- circle and sphere -------------------------------------------------------------------
+
+
+def fit_circle(points, method: str = "lsq") -> CircleFit:
+    """A circle in 2-D: points (n, 2), e.g. the x-y coordinates of a z section."""
+    p = _enough(check_points(points, 2), 3, "circle")
+    c0 = _algebraic_centre(p)
+    res = least_squares(lambda x: np.linalg.norm(p - x[:2], axis=1) - x[2],
+                        np.r_[c0, np.linalg.norm(p - c0, axis=1).mean()], method="lm", xtol=1e-15, ftol=1e-15)
+    centre = res.x[:2]
+    if method == "min_circumscribed":
+        centre = min_enclosing_circle(p)[0]
+    elif method != "lsq":
+        centre = _slp(lambda c: _radial(p, c), centre, _check_method(method), step=_scale(p) * 0.05)
+    r = np.linalg.norm(p - centre, axis=1)
+    radius = _radius(r, method, res.x[2])
+    return CircleFit(centre, radius, r - radius, method)
+
+
+def fit_sphere(points, method: str = "lsq") -> SphereFit:
+    p = _enough(check_points(points), 4, "sphere")
+    c0 = _algebraic_centre(p)
+    res = least_squares(lambda x: np.linalg.norm(p - x[:3], axis=1) - x[3],
+                        np.r_[c0, np.linalg.norm(p - c0, axis=1).mean()], method="lm", xtol=1e-15, ftol=1e-15)
+    centre = res.x[:3]
+    if method != "lsq":
+        centre = _slp(lambda c: _radial(p, c), centre, _check_method(method), step=_scale(p) * 0.05)
+    r = np.linalg.norm(p - centre, axis=1)
+    radius = _radius(r, method, res.x[3])
+    return SphereFit(centre, radius, r - radius, method)
+
+
+# --- cylinder and cone -------------------------------------------------------------------
+
+
+def fit_cylinder(points, method: str = "lsq", normals=None) -> CylinderFit:
+    """A cylinder; surface normals (n, 3), when given, make the start axis robust on short patches."""
+    p = _enough(check_points(points), 5, "cylinder")
+    centroid = p.mean(axis=0)
+    starts = [_axis_from_normals(check_points(normals, name="normals"))] if normals is not None else []
+    starts += list(np.linalg.svd(p - centroid, full_matrices=False)[2])  # PCA directions as fall-backs
+    best = None
+    for axis0 in starts:
+        fit = _lsq_cylinder(p, centroid, axis0)
+        if best is None or np.sum(fit.residuals**2) < np.sum(best.residuals**2):
+            best = fit
+    if method == "lsq":
+        return best
+    u, v = _perpendicular_basis(best.axis)
+    a0, q0 = best.axis, best.point
+
+    def radial(theta):
+        axis = _unit(a0 + theta[2] * u + theta[3] * v)
+        point = q0 + theta[0] * u + theta[1] * v
+        d = p - point
+        w = d - np.outer(d @ axis, axis)
+        r = np.linalg.norm(w, axis=1)
+        wn = w / np.maximum(r, 1e-12)[:, None]
+        h = d @ axis
+        # dr/d(point) = -wn·(u, v); dr/d(axis tilt) = -h wn·(u, v)
+        grad = np.stack([-wn @ u, -wn @ v, -h * (wn @ u), -h * (wn @ v)], axis=1)
+        return r, grad
+
+    theta = _slp(radial, np.zeros(4), _check_method(method), step=_scale(p) * 0.02, angle_scale=1.0 / _scale(p))
+    axis = _unit(a0 + theta[2] * u + theta[3] * v)
+    point = q0 + theta[0] * u + theta[1] * v
+    point = point + ((centroid - point) @ axis) * axis
+    r = radial(theta)[0]
+    radius = _radius(r, method, best.radius)
+    return CylinderFit(point, axis, radius, r - radius, method)
+
+
+def fit_cone(points, normals=None) -> ConeFit:
+    """Least-squares cone (orthogonal distances to the surface)."""
+    p = _enough(check_points(points), 6, "cone")
+    centroid = p.mean(axis=0)
+    if normals is not None:
+        # On a cone every normal makes the same angle with the axis: n·u = const.
+        nrm = check_points(normals, name="normals")
+        axis0 = _unit(np.linalg.svd(np.c_[nrm, -np.ones(len(nrm))], full_matrices=False)[2][-1][:3])
+        starts = [axis0, -axis0]
+    else:
+        vt = np.linalg.svd(p - centroid, full_matrices=False)[2]
+        starts = [s * d for d in vt for s in (1, -1)]
+    best = None
+    for axis0 in starts:
+        fit = _lsq_cone(p, centroid, axis0)
+        if fit is not None and (best is None or np.sum(fit.residuals**2) < np.sum(best.residuals**2)):
+            best = fit
+    if best is None:
+        raise ValueError("cone: no fit converged (are the points on a cone?)")
+    return best
+
+
+# --- helpers -------------------------------------------------------------------------------
+
+
+def _lsq_cylinder(p, centroid, axis0) -> CylinderFit:
+    axis0 = _unit(axis0)
+    u, v = _perpendicular_basis(axis0)
+    local = np.stack([(p - centroid) @ u, (p - centroid) @ v], axis=1)
+    c2 = _algebraic_centre(local)
+    r0 = float(np.linalg.norm(local - c2, axis=1).mean())
+
+    def residuals(x):
+        axis = _unit(axis0 + x[2] * u + x[3] * v)
+        point = centroid + x[0] * u + x[1] * v
+        d = p - point
+        return np.linalg.norm(d - np.outer(d @ axis, axis), axis=1) - x[4]
+
+    res = least_squares(residuals, np.r_[c2, 0.0, 0.0, r0], method="lm", xtol=1e-15, ftol=1e-15)
+    axis = _unit(axis0 + res.x[2] * u + res.x[3] * v)
+    point = centroid + res.x[0] * u + res.x[1] * v
+    point = point + ((centroid - point) @ axis) * axis
+    return CylinderFit(point, axis, float(res.x[4]), residuals(res.x), "lsq")
+
+
+def _lsq_cone(p, centroid, axis0) -> ConeFit | None:
+    u, v = _perpendicular_basis(axis0)
+    h = (p - centroid) @ axis0
+    rho = np.linalg.norm((p - centroid) - np.outer(h, axis0), axis=1)
+    slope, intercept = np.polyfit(h, rho, 1)  # rho = intercept + slope * h along the start axis
+    if slope <= 1e-6:
+        return None
+    apex0 = centroid - (intercept / slope) * axis0
+
+    def residuals(x):
+        axis = _unit(axis0 + x[3] * u + x[4] * v)
+        d = p - (apex0 + x[:3])
+        hh = d @ axis
+        rr = np.linalg.norm(d - np.outer(hh, axis), axis=1)
+        return rr * np.cos(x[5]) - hh * np.sin(x[5])
+
+    res = least_squares(residuals, np.r_[0, 0, 0, 0, 0, np.arctan(slope)], method="lm", xtol=1e-15, ftol=1e-15)
+    if not 0 < res.x[5] < np.pi / 2:
+        return None
+    return ConeFit(apex0 + res.x[:3], _unit(axis0 + res.x[3] * u + res.x[4] * v), float(res.x[5]), residuals(res.x))
+
+
+def _slp(distances: Callable, x0: np.ndarray, method: str, step: float, angle_scale: float | None = None) -> np.ndarray:
+    """Sequential LP on radial distances r(x) with gradients: min zone, min circumscribed, max inscribed.
+
+    Each step solves the linearised problem inside a box trust region; a step that does not
+    improve the true objective halves the region. Returns the parameters.
+    """
+    x = np.asarray(x0, dtype=np.float64)
+    scales = np.full(len(x), step)
+    if angle_scale is not None:
+        scales[len(x) // 2:] = step * angle_scale
+
+    def objective(r):
+        return {"min_zone": np.ptp(r), "min_circumscribed": r.max(), "max_inscribed": -r.min()}[method]
+
+    r, grad = distances(x)
+    best = objective(r)
+    for _ in range(SLP_ITERATIONS):
+        k = len(x)
+        # variables: dx (k), t_out, t_in
+        if method == "min_zone":
+            c = np.r_[np.zeros(k), 1.0, -1.0]
+        elif method == "min_circumscribed":
+            c = np.r_[np.zeros(k), 1.0, 0.0]
+        else:
+            c = np.r_[np.zeros(k), 0.0, -1.0]
+        rows, rhs = [], []
+        if method in ("min_zone", "min_circumscribed"):  # r + g·dx <= t_out
+            rows.append(np.c_[grad, -np.ones(len(r)), np.zeros(len(r))])
+            rhs.append(-r)
+        if method in ("min_zone", "max_inscribed"):  # r + g·dx >= t_in
+            rows.append(np.c_[-grad, np.zeros(len(r)), np.ones(len(r))])
+            rhs.append(r)
+        bounds = [(-s, s) for s in scales] + [(None, None), (None, None)]
+        lp = linprog(c, A_ub=np.vstack(rows), b_ub=np.concatenate(rhs), bounds=bounds, method="highs")
+        if lp.status != 0:
+            break
+        trial = x + lp.x[:k]
+        r_new, grad_new = distances(trial)
+        value = objective(r_new)
+        if value < best - SLP_TOLERANCE_MM:
+            x, r, grad, best = trial, r_new, grad_new, value
+        else:
+            scales /= 2
+            if scales.max() < SLP_TOLERANCE_MM:
+                break
+    return x
+
+
+def _radial(p, c):
+    d = p - c
+    r = np.linalg.norm(d, axis=1)
+    return r, -d / np.maximum(r, 1e-12)[:, None]
+
+
+def _radius(r: np.ndarray, method: str, lsq_radius: float) -> float:
+    if method in ("lsq", "mean"):
+        return float(lsq_radius)
+    if method == "min_circumscribed":
+        return float(r.max())
+    if method == "max_inscribed":
+        return float(r.min())
+    return float((r.max() + r.min()) / 2)  # min zone: the mid radius
+
+
+def _check_method(method: str) -> str:
+    if method not in METHODS:
+        raise ValueError(f"fit method must be one of {', '.join(METHODS)} (got {method!r})")
+    return method
+
+
+def _algebraic_centre(p: np.ndarray) -> np.ndarray:
+    """Kåsa's linear fit |x|² = 2 c·x + k: a robust start for circles and spheres."""
+    A = np.c_[2 * p, np.ones(len(p))]
+    sol = np.linalg.lstsq(A, (p * p).sum(1), rcond=None)[0]
+    return sol[:-1]
+
+
+def _axis_from_normals(normals: np.ndarray) -> np.ndarray:
+    """The direction most perpendicular to all normals (a cylinder's axis)."""
+    return np.linalg.svd(normals, full_matrices=False)[2][-1]
+
+
+def _perpendicular_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    n = _unit(n)
+    helper = np.array([1.0, 0, 0]) if abs(n[0]) < 0.9 else np.array([0, 1.0, 0])
+    u = _unit(np.cross(n, helper))
+    return u, np.cross(n, u)
+
+
+def _unit(v) -> np.ndarray:
+    v = np.asarray(v, dtype=np.float64)
+    return v / np.linalg.norm(v)
+
+
+def _scale(p: np.ndarray) -> float:
+    return float(np.ptp(p, axis=0).max()) or 1.0
+
+
+def _enough(p: np.ndarray, n: int, what: str) -> np.ndarray:
+    if len(p) < n:
+        raise ValueError(f"{what}: need at least {n} points (got {len(p)})")
+    return p

@@ -1,0 +1,161 @@
+"""Known-answer tests in the manner of ISO 10360-6: generated points, known parameters, any pose."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.spatial.transform import Rotation
+
+from metrology.features import decide, feature_result, measure, select
+from metrology.fit import fit_circle, fit_cone, fit_cylinder, fit_plane, fit_sphere
+from metrology.job import FeatureSection
+
+UM = 1e-3
+seeds = st.integers(0, 2**31)
+
+
+def pose(seed):
+    rng = np.random.default_rng(seed)
+    return Rotation.random(random_state=seed).as_matrix(), rng.uniform(-100, 100, 3), rng
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=seeds, arc_deg=st.floats(90, 360), radius=st.floats(2, 200))
+def test_circle_arcs_exact(seed, arc_deg, radius):
+    rng = np.random.default_rng(seed)
+    th = rng.uniform(0, np.radians(arc_deg), 60)
+    angle, shift = rng.uniform(0, 2 * np.pi), rng.uniform(-100, 100, 2)
+    rot = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
+    pts = np.c_[radius * np.cos(th), radius * np.sin(th)] @ rot.T + shift
+    fit = fit_circle(pts)
+    assert abs(fit.radius - radius) <= UM and np.linalg.norm(fit.centre - shift) <= UM
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=seeds, radius=st.floats(3, 100), length=st.floats(5, 80))
+def test_cylinder_any_orientation_exact(seed, radius, length):
+    R, t, rng = pose(seed)
+    th, z = rng.uniform(0, 2 * np.pi, 200), rng.uniform(0, length, 200)
+    pts = np.c_[radius * np.cos(th), radius * np.sin(th), z] @ R.T + t
+    normals = np.c_[np.cos(th), np.sin(th), 0 * z] @ R.T
+    fit = fit_cylinder(pts, normals=normals)
+    assert abs(fit.radius - radius) <= UM and abs(abs(fit.axis @ R[:, 2]) - 1) <= 1e-9
+    assert np.abs(fit.residuals).max() <= UM
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=seeds, half_deg=st.floats(10, 60))
+def test_cone_any_orientation_exact(seed, half_deg):
+    R, t, rng = pose(seed)
+    a = np.radians(half_deg)
+    h, ph = rng.uniform(5, 30, 300), rng.uniform(0, 2 * np.pi, 300)
+    pts = np.c_[h * np.tan(a) * np.cos(ph), h * np.tan(a) * np.sin(ph), h] @ R.T + t
+    fit = fit_cone(pts)
+    assert abs(fit.angle_deg - 2 * half_deg) <= 1e-6 and np.linalg.norm(fit.apex - t) <= UM
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=seeds, radius=st.floats(1, 100))
+def test_sphere_and_plane_exact(seed, radius):
+    R, t, rng = pose(seed)
+    u = rng.normal(size=(100, 3))
+    u[:, 2] = np.abs(u[:, 2])  # a hemisphere, as a probe sees a sphere on a plate
+    sphere = radius * u / np.linalg.norm(u, axis=1, keepdims=True) @ R.T + t
+    fit = fit_sphere(sphere)
+    assert abs(fit.radius - radius) <= UM and np.linalg.norm(fit.centre - t) <= UM
+    plane = np.c_[rng.uniform(-50, 50, (50, 2)), np.zeros(50)] @ R.T + t
+    assert fit_plane(plane).form <= UM and abs(abs(fit_plane(plane).normal @ R[:, 2]) - 1) <= 1e-9
+
+
+def test_noisy_fits_are_within_their_statistics():
+    rng = np.random.default_rng(1)
+    th = rng.uniform(0, 2 * np.pi, 400)
+    errors = []
+    for _ in range(50):
+        pts = np.c_[30 * np.cos(th), 30 * np.sin(th)] + rng.normal(0, 0.01, (400, 2))
+        errors.append(fit_circle(pts).radius - 30)
+    # radius std of a full-circle LSQ fit: sigma / sqrt(n)
+    assert np.std(errors) == pytest.approx(0.01 / np.sqrt(400), rel=0.35)
+    assert abs(np.mean(errors)) < 3 * 0.01 / np.sqrt(400 * 50) + 1e-5
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=seeds)
+def test_minimum_zone_never_exceeds_least_squares_and_sizes_are_ordered(seed):
+    rng = np.random.default_rng(seed)
+    th = rng.uniform(0, 2 * np.pi, 80)
+    wobble = 0.02 * np.sin(3 * th) + rng.normal(0, 0.01, 80)
+    pts = np.c_[(25 + wobble) * np.cos(th), (25 + wobble) * np.sin(th)]
+    lsq, mz = fit_circle(pts), fit_circle(pts, "min_zone")
+    assert mz.form <= lsq.form + 1e-9
+    mc, mi = fit_circle(pts, "min_circumscribed"), fit_circle(pts, "max_inscribed")
+    assert mc.diameter >= lsq.diameter >= mi.diameter
+    u = rng.normal(size=(120, 3))
+    sph = (20 + rng.normal(0, 0.01, 120))[:, None] * u / np.linalg.norm(u, axis=1, keepdims=True)
+    assert fit_sphere(sph, "min_zone").form <= fit_sphere(sph).form + 1e-9
+    plane = np.c_[rng.uniform(-10, 10, (60, 2)), rng.normal(0, 0.01, 60)]
+    assert fit_plane(plane, "min_zone").form <= fit_plane(plane).form + 1e-9
+
+
+def test_cylinder_minimum_zone_and_ordering():
+    rng = np.random.default_rng(3)
+    th, z = rng.uniform(0, 2 * np.pi, 300), rng.uniform(-10, 10, 300)
+    r = 20 + rng.normal(0, 0.01, 300)
+    pts = np.c_[r * np.cos(th), r * np.sin(th), z]
+    normals = np.c_[np.cos(th), np.sin(th), 0 * z]
+    lsq = fit_cylinder(pts, normals=normals)
+    assert fit_cylinder(pts, "min_zone", normals).form <= lsq.form + 1e-9
+    assert fit_cylinder(pts, "min_circumscribed", normals).diameter >= lsq.diameter
+    assert fit_cylinder(pts, "max_inscribed", normals).diameter <= lsq.diameter
+
+
+def _bore_patch(n, rng, sigma=0.02):
+    th, z = rng.uniform(0, 2 * np.pi, n), rng.uniform(-18, -2, n)
+    normals = np.c_[np.cos(th), np.sin(th), 0 * z]
+    pts = np.c_[30 * np.cos(th), 30 * np.sin(th), z] + rng.normal(0, sigma, n)[:, None] * normals
+    return pts, normals
+
+
+DIAMETER = FeatureSection(name="bore", type="diameter", geometry="cylinder", nominal_mm=60.0, tol_plus_mm=0.1,
+                          tol_minus_mm=0.1)
+
+
+def test_uncertainty_shrinks_as_points_are_added():
+    rng = np.random.default_rng(4)
+    few = measure(DIAMETER, *_bore_patch(100, rng), 0.02, rng)
+    many = measure(DIAMETER, *_bore_patch(1600, rng), 0.02, rng)
+    assert many.u < few.u / 2
+
+
+def test_expanded_uncertainty_covers_about_95_percent():
+    rng = np.random.default_rng(5)
+    feature = FeatureSection(name="ring", type="diameter", geometry="circle", nominal_mm=60.0, tol_plus_mm=0.1,
+                             tol_minus_mm=0.1)
+    hits, trials = 0, 150
+    for _ in range(trials):
+        pts, normals = _bore_patch(60, rng, sigma=0.05)
+        m = measure(feature, pts, normals, 0.0, rng, draws=40)  # the bootstrap carries the noise
+        hits += abs(m.value - 60.0) <= m.U
+    assert 0.88 <= hits / trials <= 0.995
+
+
+def test_decision_rule_of_iso_14253_1():
+    assert decide(60.00, 0.02, 60.0, 0.1, 0.1) == "pass"
+    assert decide(60.09, 0.02, 60.0, 0.1, 0.1) == "indeterminate"
+    assert decide(60.13, 0.02, 60.0, 0.1, 0.1) == "fail"
+    assert decide(59.85, 0.02, 60.0, 0.1, 0.1) == "fail"
+    assert decide(0.03, 0.01, 0.0, 0.05, None) == "pass"  # a form tolerance has only an upper limit
+
+
+def test_feature_results_with_regions():
+    rng = np.random.default_rng(6)
+    pts, normals = _bore_patch(2000, rng, sigma=0.005)
+    band = FeatureSection(name="ring", type="roundness", tol_plus_mm=0.05, region={"z_min_mm": -11, "z_max_mm": -9})
+    assert select(pts, normals, band.region).sum() < 400
+    r = feature_result(band, pts, normals, 0.005, rng)
+    assert r.verdict == "pass" and r.measured < 0.05 and r.unit == "mm"
+    d = feature_result(DIAMETER, pts, normals, 0.005, rng)
+    assert d.measured == pytest.approx(60.0, abs=0.005) and d.verdict == "pass"
+    empty = FeatureSection(name="none", type="roundness", tol_plus_mm=0.05, region={"z_min_mm": 10, "z_max_mm": 11})
+    r = feature_result(empty, pts, normals, 0.005, rng)
+    assert r.verdict == "not_measured" and "only 0" in r.note
