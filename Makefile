@@ -6,10 +6,10 @@ STAMP := $(VENV)/.installed-stamp
 
 .PHONY: test demo lint bench clean-venv system-deps
 
-test: $(STAMP)
+test: system-deps $(STAMP)
 	$(PY) -m pytest
 
-demo: $(STAMP)
+demo: system-deps $(STAMP)
 	$(VENV)/bin/metrology run jobs/demo.toml
 
 lint: $(STAMP)
@@ -19,18 +19,24 @@ bench: $(STAMP)
 	$(PY) bench/sim_cycle.py
 	$(PY) bench/gpis_speed.py
 
-# Open3D links against libusb-1.0 at import time.
+# Debian packages: libusb-1.0-0 (Open3D links it at import), chromium and poppler-utils (the
+# report tests render report.html in a real browser and report.pdf to PNG).
+DEBIAN_DEPS := libusb-1.0-0 chromium poppler-utils
 system-deps:
-	@if ! ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then \
+	@missing=""; \
+	ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0' || missing="$$missing libusb-1.0-0"; \
+	command -v chromium >/dev/null || missing="$$missing chromium"; \
+	command -v pdftoppm >/dev/null || missing="$$missing poppler-utils"; \
+	if [ -n "$$missing" ]; then \
 	  if [ "$$(id -u)" = "0" ] && command -v apt-get >/dev/null; then \
-	    echo "installing Debian's libusb-1.0-0 (Open3D needs it)"; \
-	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libusb-1.0-0 >/dev/null; \
+	    echo "installing Debian's$$missing"; \
+	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing >/dev/null; \
 	  else \
-	    echo "Open3D needs libusb-1.0. Run: sudo apt-get install libusb-1.0-0   then run make again."; exit 1; \
+	    echo "missing Debian packages:$$missing. Run: sudo apt-get install$$missing   then run make again."; exit 1; \
 	  fi; \
 	fi
 
-$(STAMP): pyproject.toml | system-deps
+$(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -e '.[dev]'

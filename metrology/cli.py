@@ -100,19 +100,31 @@ def run(
             table.add_row(f.name, f.type, f"{f.geometry} {f.method}", num(f.nominal), num(f.measured),
                           num(f.deviation), num(f.tol_plus), num(f.tol_minus), num(f.uncertainty),
                           f.verdict.upper() if f.verdict != "pass" else f.verdict)
-        Console().print(table)
+        console = Console()
+        if not console.is_terminal:
+            console = Console(width=140)  # a pipe or a log: do not squeeze the table to 80 columns
+        console.print(table)
         typer.echo(f"part verdict: {r.verdict}")
     for stage in r.missing:
         typer.echo(f"not yet produced: {stage}")
     typer.echo(f"run directory: {outcome.run_dir.path}")
+    for name in ("report.html", "report.pdf"):
+        if outcome.run_dir.file(name).is_file():
+            typer.echo(f"report: {outcome.run_dir.file(name)}")
     typer.echo(f"recording: {outcome.run_dir.file('recording.rrd')}  (open with the rerun viewer)")
     typer.echo(f"database: {db}")
 
 
 @app.command()
-def report(run_dir: Annotated[Path, typer.Argument(help="A run directory.")]) -> None:
+def report(
+    run_dir: Annotated[Path, typer.Argument(help="A run directory.")],
+    html_only: Annotated[bool, typer.Option("--html-only", help="Write report.html only.")] = False,
+) -> None:
     """(Re)generate the HTML and PDF reports of a run directory."""
-    raise MetrologyError(f"{run_dir}: report generation is not implemented yet (the report issue)")
+    from metrology.report import write_reports
+
+    for path in write_reports(run_dir, ("html",) if html_only else ("html", "pdf")):
+        typer.echo(f"wrote {path}")
 
 
 @calibrate_app.command("probe")

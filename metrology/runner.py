@@ -22,7 +22,7 @@ from metrology.store import ResultsDatabase, RunDirectory, atomic_write_bytes, u
 TARE_CYCLES = 200
 RESUME_BACKOFF_MM = 4.0
 # Stages of a run that do not exist yet; each is named in results.json and on the terminal.
-MISSING_STAGES = ["report (the report issue)", "calibration records (the calibration issue)"]
+MISSING_STAGES = ["calibration records (the calibration issue)"]
 
 
 @dataclass(frozen=True)
@@ -126,6 +126,7 @@ def _finish(session, results: RunResults, status: str, message: str, started: fl
     session.write_trace()
     session.write_recording()
     session.run_dir.write_results(results)
+    session.write_reports()
     if db is not None:
         with ResultsDatabase(db) as database:
             database.add_run(results, session.run_dir.path)
@@ -306,6 +307,15 @@ class _Session:
         sink = pa.BufferOutputStream()
         pq.write_table(table.sort_by("t_s"), sink)
         atomic_write_bytes(self.run_dir.file("trace.parquet"), sink.getvalue().to_pybytes())
+
+    def write_reports(self) -> None:
+        from metrology.report import write_reports
+
+        try:
+            for path in write_reports(self.run_dir.path, self.job.report.formats):
+                self.log.info("wrote %s", path.name)
+        except Exception:  # noqa: BLE001 - a report problem must not lose the measurement
+            self.log.exception("could not write the report; regenerate it with: metrology report %s", self.run_dir.path)
 
     def drop_trace_parts(self) -> None:
         """After a complete run trace.parquet holds every row; the per-update parts go."""

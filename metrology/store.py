@@ -10,9 +10,10 @@ import tempfile
 from datetime import UTC, datetime
 from pathlib import Path
 
+from metrology.errors import MetrologyError
 from metrology.results import RunResults
 
-DB_SCHEMA_VERSION = 1
+DB_SCHEMA_VERSION = 2
 DEFAULT_RUNS_ROOT = Path("runs")
 DEFAULT_DB = DEFAULT_RUNS_ROOT / "results.sqlite"
 _UMASK = os.umask(0)
@@ -165,8 +166,19 @@ class ResultsDatabase:
             row = self._conn.execute("SELECT version FROM schema_version").fetchone()
             if row is None:
                 self._conn.execute("INSERT INTO schema_version VALUES (?)", (DB_SCHEMA_VERSION,))
-            elif row[0] != DB_SCHEMA_VERSION:
-                raise RuntimeError(f"{self.path}: results database schema {row[0]}, expected {DB_SCHEMA_VERSION}")
+            elif row[0] < DB_SCHEMA_VERSION:
+                self._migrate(row[0])
+            elif row[0] > DB_SCHEMA_VERSION:
+                raise MetrologyError(f"{self.path}: results database schema {row[0]} is newer than this "
+                                     f"metrology ({DB_SCHEMA_VERSION}); use a newer metrology or another --db")
+
+    def _migrate(self, version: int) -> None:
+        """Upgrade an older database in place (inside the open transaction)."""
+        if version < 2:  # v2: features.note
+            columns = {r[1] for r in self._conn.execute("PRAGMA table_info(features)")}
+            if "note" not in columns:
+                self._conn.execute("ALTER TABLE features ADD COLUMN note TEXT")
+        self._conn.execute("UPDATE schema_version SET version = ?", (DB_SCHEMA_VERSION,))
 
     def add_run(self, results: RunResults, run_dir: str | Path | None = None) -> None:
         """Insert (or replace, for a resumed run) a run and its feature rows in one transaction."""

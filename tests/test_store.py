@@ -66,6 +66,42 @@ def test_database_rows_per_run_and_feature(tmp_path):
         assert db.query("SELECT name, measured, verdict FROM features WHERE run_id='demo/1' ORDER BY idx") == [
             ("bore", 60.05, "pass"), ("round", 0.2, "fail")]
         assert db.query("PRAGMA journal_mode") == [("wal",)]
-        assert db.query("SELECT version FROM schema_version") == [(1,)]
+        assert db.query("SELECT version FROM schema_version") == [(2,)]
     with ResultsDatabase(path) as db:  # reopening keeps everything
         assert db.query("SELECT part_serial, verdict FROM runs WHERE run_id='demo/2'") == [("SN-1", "fail")]
+
+
+def test_a_version_1_database_is_migrated(tmp_path):
+    import sqlite3
+
+    path = tmp_path / "old.sqlite"
+    conn = sqlite3.connect(path)
+    conn.executescript("""
+        CREATE TABLE schema_version (version INTEGER NOT NULL); INSERT INTO schema_version VALUES (1);
+        CREATE TABLE runs (run_id TEXT PRIMARY KEY, job_name TEXT NOT NULL, part_name TEXT, part_serial TEXT,
+            operator TEXT, seed INTEGER, started_utc TEXT, finished_utc TEXT, status TEXT NOT NULL,
+            verdict TEXT NOT NULL, run_dir TEXT, metrics_json TEXT);
+        CREATE TABLE features (run_id TEXT NOT NULL, idx INTEGER NOT NULL, name TEXT NOT NULL, type TEXT NOT NULL,
+            geometry TEXT, method TEXT, unit TEXT, nominal REAL, measured REAL, deviation REAL, tol_plus REAL,
+            tol_minus REAL, uncertainty REAL, verdict TEXT NOT NULL, PRIMARY KEY (run_id, idx));
+    """)
+    conn.close()
+    with ResultsDatabase(path) as db:
+        db.add_run(_results("demo/9"), tmp_path)
+        assert db.query("SELECT version FROM schema_version") == [(2,)]
+        assert db.query("SELECT count(*) FROM features WHERE run_id = 'demo/9'") == [(2,)]
+
+
+def test_a_newer_database_is_refused(tmp_path):
+    import sqlite3
+
+    from metrology.errors import MetrologyError
+
+    path = tmp_path / "new.sqlite"
+    ResultsDatabase(path).close()
+    conn = sqlite3.connect(path)
+    conn.execute("UPDATE schema_version SET version = 99")
+    conn.commit()
+    conn.close()
+    with pytest.raises(MetrologyError, match="newer than this metrology"):
+        ResultsDatabase(path)

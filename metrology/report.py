@@ -1,0 +1,254 @@
+"""Inspection reports (HTML and PDF) from a run directory.
+
+`build_context` reads the run directory (results.json, job.toml, trace.parquet, surface.ply and
+the reference mesh) and draws the figures; the Jinja2 templates in report_templates/ only
+format. The HTML is self-contained (figures embedded as data URIs); the PDF is rendered from
+the same HTML by WeasyPrint with the print stylesheet's page headers, footers and numbers.
+"""
+
+from __future__ import annotations
+
+import base64
+import io
+import json
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+from metrology import __version__
+from metrology.errors import MetrologyError
+from metrology.planner import POLICY_CODES, POLICY_COLOURS
+from metrology.store import RunDirectory, atomic_write_bytes, atomic_write_text
+
+TEMPLATES = Path(__file__).resolve().parents[1] / "report_templates"
+VERDICT_MARK = {"pass": "✓ PASS", "fail": "✗ FAIL", "indeterminate": "? INDETERMINATE", "not_measured": "– NOT MEASURED"}
+
+
+def write_reports(run_dir: str | Path, formats=("html", "pdf")) -> list[Path]:
+    """Render the run's reports into its directory; returns the files written."""
+    run = RunDirectory(run_dir)
+    html = render_html(build_context(run))
+    written = []
+    if "html" in formats:
+        written.append(atomic_write_text(run.file("report.html"), html))
+    if "pdf" in formats:
+        from weasyprint import HTML
+
+        pdf = HTML(string=html, base_url=str(run.path)).write_pdf()
+        written.append(atomic_write_bytes(run.file("report.pdf"), pdf))
+    return written
+
+
+def render_html(context: dict) -> str:
+    from jinja2 import Environment, FileSystemLoader, select_autoescape
+
+    env = Environment(loader=FileSystemLoader(TEMPLATES), autoescape=select_autoescape(["html", "j2"]))
+    env.filters["num"] = _num
+    env.filters["css_string"] = _css_string
+    context = dict(context, css=(TEMPLATES / "report.css").read_text(encoding="utf-8"))
+    return env.get_template("report.html.j2").render(**context)
+
+
+def build_context(run: RunDirectory) -> dict:
+    """Everything the templates show, computed from the run directory alone."""
+    if not run.file("results.json").is_file():
+        raise MetrologyError(f"{run.path}: no results.json (is this a run directory?)")
+    results = json.loads(run.file("results.json").read_text())
+    job = tomllib.loads(run.file("job.toml").read_text()) if run.file("job.toml").is_file() else {}
+    probe = tomllib.loads(run.file("probe.toml").read_text()) if run.file("probe.toml").is_file() else {}
+    features = results.get("features", [])
+    counts = {v: sum(f["verdict"] == v for f in features) for v in ("pass", "fail", "indeterminate", "not_measured")}
+    stats, metrics = results.get("stats", {}), results.get("metrics", {})
+    figures, deviations = {}, None
+    trace = _read_trace(run)
+    surface = _read_ply(run.file("surface.ply")) if run.file("surface.ply").is_file() else None
+    mesh = _reference_mesh(job)
+    if surface is not None and mesh is not None and len(surface):
+        deviations = _signed_deviation(surface, mesh)
+        figures["deviation_map"] = _deviation_map(surface, deviations, job.get("part", {}).get("type") == "cavity")
+        figures["deviation_histogram"] = _histogram(deviations)
+    if trace is not None:
+        figures["trajectory"] = _trajectory(trace)
+        figures["force"] = _force(trace, job.get("exploration", {}).get("f_target_n", 1.0))
+    if stats.get("probe_variance"):
+        figures["variance"] = _variance(stats["probe_variance"])
+    part = job.get("part", {})
+    return {
+        "title": job.get("report", {}).get("title") or f"Inspection report — {results.get('job_name', '')}",
+        "results": results, "job": job, "part": part, "probe": probe, "cell": job.get("cell", {}),
+        "gpis": job.get("gpis", {}), "features": features, "counts": counts, "metrics": metrics, "stats": stats,
+        "verdict": results.get("verdict", "not_measured"), "verdict_mark": VERDICT_MARK, "figures": figures,
+        "deviation_summary": _summary(deviations), "software_version": results.get("software_version") or __version__,
+        "calibration": "no probe qualification record: nominal tip radius used; uncertainty excludes calibration",
+        "policy_steps": stats.get("policy_steps", {}),
+        "running_header": f"{results.get('job_name', '')} · {results.get('part_serial') or 'no serial'} · "
+                          f"{(results.get('finished_utc') or results.get('started_utc') or '')[:10]}",
+    }
+
+
+# --- data ----------------------------------------------------------------------------------
+
+
+def _read_trace(run: RunDirectory) -> dict | None:
+    path = run.file("trace.parquet")
+    if not path.is_file():
+        return None
+    import pyarrow.parquet as pq
+
+    return {k: np.asarray(v) for k, v in pq.read_table(path).to_pydict().items()}
+
+
+def _read_ply(path: Path) -> np.ndarray:
+    """The points of surface.ply (the binary float64 PLY the runner writes)."""
+    data = path.read_bytes()
+    end = data.index(b"end_header\n") + len(b"end_header\n")
+    header = data[:end].decode()
+    n = int(next(line.split()[2] for line in header.splitlines() if line.startswith("element vertex")))
+    return np.frombuffer(data[end:], dtype="<f8", count=6 * n).reshape(n, 6)[:, :3]
+
+
+def _reference_mesh(job: dict):
+    part = job.get("part", {})
+    if "generator" in part:
+        from metrology.parts import PARTS
+
+        return PARTS[part["generator"]].mesh(part.get("params"))
+    if "mesh" in part and Path(part["mesh"]).is_file():
+        import trimesh
+
+        return trimesh.load(part["mesh"], force="mesh")
+    return None
+
+
+def _signed_deviation(points: np.ndarray, mesh) -> np.ndarray:
+    """Signed distance to the reference (mm): + in free space, - inside the material."""
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(np.asarray(mesh.vertices, np.float32)),
+                        o3d.core.Tensor(np.asarray(mesh.faces, np.uint32)))
+    return scene.compute_signed_distance(o3d.core.Tensor(points.astype(np.float32))).numpy().astype(np.float64)
+
+
+def _summary(dev: np.ndarray | None) -> dict | None:
+    if dev is None or not len(dev):
+        return None
+    return {"n": len(dev), "mean": float(dev.mean()), "rms": float(np.sqrt(np.mean(dev**2))),
+            "min": float(dev.min()), "max": float(dev.max()), "p95": float(np.percentile(np.abs(dev), 95))}
+
+
+# --- figures (matplotlib, Agg) -----------------------------------------------------------
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    plt.rcParams.update({"font.size": 8, "font.family": "DejaVu Sans", "svg.fonttype": "none"})
+    return plt
+
+
+def _uri(fig, fmt: str) -> str:
+    buf = io.BytesIO()
+    fig.savefig(buf, format=fmt, dpi=150, bbox_inches="tight")
+    _plt().close(fig)
+    mime = "image/svg+xml" if fmt == "svg" else "image/png"
+    return f"data:{mime};base64,{base64.b64encode(buf.getvalue()).decode()}"
+
+
+def _deviation_map(points: np.ndarray, dev: np.ndarray, cavity: bool) -> str:
+    """Cavities unrolled (angle about z against height); exterior parts seen from above."""
+    plt = _plt()
+    limit = max(float(np.percentile(np.abs(dev), 99)), 1e-3)
+    fig, ax = plt.subplots(figsize=(6.4, 3.2 if cavity else 4.6))
+    if cavity:
+        x, y = np.degrees(np.arctan2(points[:, 1], points[:, 0])), points[:, 2]
+        ax.set_xlabel("angle about the z axis (deg)")
+        ax.set_ylabel("z (mm)")
+        ax.set_xlim(-180, 180)
+    else:
+        x, y = points[:, 0], points[:, 1]
+        ax.set_xlabel("x (mm)")
+        ax.set_ylabel("y (mm)")
+        ax.set_aspect("equal")
+    order = np.argsort(np.abs(dev))  # the largest deviations on top
+    sc = ax.scatter(x[order], y[order], c=dev[order], cmap="coolwarm", vmin=-limit, vmax=limit, s=4, linewidths=0)
+    cb = fig.colorbar(sc, ax=ax, pad=0.02)
+    cb.set_label("deviation (mm), + = in free space")
+    return _uri(fig, "png")
+
+
+def _histogram(dev: np.ndarray) -> str:
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(4.2, 2.6))
+    ax.hist(dev, bins=60, color="#4a6fa5")
+    ax.axvline(0, color="k", lw=0.8)
+    ax.set_xlabel("deviation (mm)")
+    ax.set_ylabel("points")
+    return _uri(fig, "svg")
+
+
+def _trajectory(trace: dict) -> str:
+    plt = _plt()
+    fig = plt.figure(figsize=(6.2, 4.2))
+    ax = fig.add_subplot(projection="3d")
+    pos = np.c_[trace["reported_x_mm"], trace["reported_y_mm"], trace["reported_z_mm"]]
+    names = {v: k for k, v in POLICY_CODES.items()}
+    policy = trace["policy"]
+    cuts = np.r_[0, np.flatnonzero(np.diff(policy)) + 1, len(policy)]
+    labelled = set()
+    for a, b in zip(cuts[:-1], cuts[1:], strict=True):
+        name = names[int(policy[a])]
+        seg = pos[max(a - 1, 0):b]
+        label = None if name in labelled else name
+        labelled.add(name)
+        ax.plot(*seg.T, color=np.array(POLICY_COLOURS[name]) / 255, lw=0.6 if name == "slide" else 0.9, label=label)
+    ax.set_xlabel("x (mm)")
+    ax.set_ylabel("y (mm)")
+    ax.set_zlabel("z (mm)")
+    ax.set_box_aspect(np.ptp(pos, axis=0) + 1e-9)
+    ax.legend(loc="upper left", fontsize=7)
+    return _uri(fig, "png")
+
+
+def _variance(var: list[float]) -> str:
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6.2, 2.4))
+    ax.plot(np.arange(len(var)), var, lw=0.7, color="#333")
+    ax.set_yscale("log")
+    ax.set_xlabel("planning step (sliding)")
+    ax.set_ylabel("σ²_E at the probe")
+    return _uri(fig, "svg")
+
+
+def _force(trace: dict, target: float) -> str:
+    plt = _plt()
+    f = np.linalg.norm(np.c_[trace["fx_n"], trace["fy_n"], trace["fz_n"]], axis=1)
+    t = trace["t_s"]
+    step = max(1, len(t) // 4000)
+    fig, ax = plt.subplots(figsize=(6.2, 2.4))
+    ax.plot(t[::step], f[::step], lw=0.4, color="#333")
+    ax.axhspan(0.8 * target, 1.2 * target, color="#7fbf7f", alpha=0.35, lw=0, label=f"target {target:g} N ± 20 %")
+    ax.set_xlabel("arm time (s)")
+    ax.set_ylabel("contact force (N)")
+    ax.legend(loc="upper right", fontsize=7)
+    return _uri(fig, "svg")
+
+
+def _css_string(text: str):
+    """A CSS string literal (for @page content), safe whatever the job's names contain."""
+    from markupsafe import Markup
+
+    escaped = "".join(c if c.isalnum() or c in " ·-_.:/" else f"\\{ord(c):x} " for c in str(text))
+    return Markup(f'"{escaped}"')
+
+
+def _num(value, digits: int = 4) -> str:
+    if value is None:
+        return "–"
+    if isinstance(value, float):
+        return f"{value:.{digits}f}"
+    return str(value)

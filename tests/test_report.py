@@ -1,0 +1,153 @@
+import html.parser
+import os
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+
+from metrology.cli import main
+from metrology.report import write_reports
+from metrology.runner import run_job
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--no-first-run", "--disable-background-networking",
+         "--disable-component-update", "--disable-sync", "--enable-logging=stderr", "--v=0"]
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    """A small real run (short exploration of OBJ.1 with the demo's two features)."""
+    import tests.conftest as conftest
+    from tests.test_runner import short_job
+
+    root = tmp_path_factory.mktemp("report")
+    for name in ("jobs", "probes", "calibration"):
+        shutil.copytree(conftest.ROOT / name, root / name)
+    job = short_job(root, max_updates=6)
+    outcome = run_job(job, out=root / "run", progress=False)
+    return outcome.run_dir.path
+
+
+class _Rows(html.parser.HTMLParser):
+    def __init__(self):
+        super().__init__()
+        self.in_features, self.rows, self.cells = False, [], None
+
+    def handle_starttag(self, tag, attrs):
+        if tag == "table" and ("id", "features") in attrs:
+            self.in_features = True
+        elif self.in_features and tag == "tr" and any(k == "class" and v.startswith("row-") for k, v in attrs):
+            self.cells = []
+        elif tag == "td" and self.cells is not None:
+            self.cells.append("")
+
+    def handle_data(self, data):
+        if self.cells:
+            self.cells[-1] += data.strip()
+
+    def handle_endtag(self, tag):
+        if tag == "tr" and self.cells is not None:
+            self.rows.append(self.cells)
+            self.cells = None
+        elif tag == "table":
+            self.in_features = False
+
+
+def test_html_holds_every_feature_row_and_is_self_contained(run_dir):
+    import json
+
+    text = (run_dir / "report.html").read_text()
+    parser = _Rows()
+    parser.feed(text)
+    results = json.loads((run_dir / "results.json").read_text())
+    assert [row[0] for row in parser.rows] == [f["name"] for f in results["features"]]
+    for row, f in zip(parser.rows, results["features"], strict=True):
+        if f["measured"] is not None:
+            assert row[4] == f"{f['measured']:.4f}"
+    assert "http://" not in text and "https://" not in text  # no network: figures are data URIs
+    assert text.count("data:image/") >= 4
+
+
+def test_pdf_has_pages_verdict_and_values(run_dir):
+    import json
+
+    from pypdf import PdfReader
+
+    reader = PdfReader(run_dir / "report.pdf")
+    text = "\n".join(page.extract_text() for page in reader.pages)
+    results = json.loads((run_dir / "results.json").read_text())
+    assert len(reader.pages) >= 2
+    assert f"Page 1 of {len(reader.pages)}" in text
+    assert "Part verdict" in text and results["verdict"].upper().replace("_", " ") in text.upper()
+    for f in results["features"]:
+        assert f["name"] in text
+        if f["measured"] is not None:
+            assert f"{f['measured']:.4f}" in text
+
+
+def test_sections_say_when_there_is_nothing_to_show(run_dir, tmp_path):
+    import json
+
+    copy = tmp_path / "run"
+    shutil.copytree(run_dir, copy)
+    results = json.loads((copy / "results.json").read_text())
+    results["features"], results["metrics"] = [], {}
+    (copy / "results.json").write_text(json.dumps(results))
+    (copy / "surface.ply").unlink()
+    write_reports(copy, ("html",))
+    text = (copy / "report.html").read_text()
+    assert "lists no features" in text and "no reconstruction metrics" in text
+
+
+def test_report_command_regenerates(run_dir, tmp_path, capsys):
+    copy = tmp_path / "run"
+    shutil.copytree(run_dir, copy)
+    (copy / "report.html").unlink()
+    assert main(["report", str(copy)]) == 0
+    assert (copy / "report.html").is_file() and (copy / "report.pdf").is_file()
+    assert main(["report", str(tmp_path)]) == 1
+    assert "no results.json" in capsys.readouterr().err
+
+
+def _chromium_screenshot(page, png, tmp_path):
+    if CHROMIUM is None:
+        if os.environ.get("CI"):
+            pytest.fail("chromium is missing: `make test` installs Debian's chromium")
+        pytest.skip("chromium not installed (make test installs it)")
+    proc = subprocess.run([CHROMIUM, *FLAGS, f"--user-data-dir={tmp_path / 'profile'}", "--window-size=1100,1500",
+                           f"--screenshot={png}", page.as_uri()], capture_output=True, text=True, timeout=120)
+    assert png.is_file(), proc.stderr[-2000:]
+    return [line for line in proc.stderr.splitlines() if ":CONSOLE" in line]
+
+
+def test_the_console_check_catches_errors(tmp_path):
+    page = tmp_path / "bad.html"
+    page.write_text("<html><body><p>x</p><script>console.error('boom'); missing();</script></body></html>")
+    assert _chromium_screenshot(page, tmp_path / "bad.png", tmp_path)
+
+
+def test_report_renders_in_a_real_browser(run_dir, tmp_path):
+    from PIL import Image
+
+    png = tmp_path / "report.png"
+    assert _chromium_screenshot(run_dir / "report.html", png, tmp_path) == []
+    image = np.asarray(Image.open(png).convert("RGB")).astype(int)
+    top = image[150:600]  # header, verdict and the feature table sit here at this window size
+    assert (np.abs(top - 255).sum(axis=2) > 60).mean() > 0.03
+    row_colours = [(248, 215, 215), (255, 241, 194), (220, 241, 220)]  # fail / indeterminate / pass fills
+    assert any((np.abs(top - c).sum(axis=2) < 8).sum() > 500 for c in row_colours)
+
+
+def test_pdf_first_page_is_not_blank(run_dir, tmp_path):
+    from PIL import Image
+
+    if shutil.which("pdftoppm") is None:
+        if os.environ.get("CI"):
+            pytest.fail("pdftoppm is missing: `make test` installs Debian's poppler-utils")
+        pytest.skip("pdftoppm not installed")
+    subprocess.run(["pdftoppm", "-png", "-r", "50", "-f", "1", "-l", "1", str(run_dir / "report.pdf"),
+                    str(tmp_path / "page")], check=True)
+    page = next(tmp_path.glob("page*.png"))
+    image = np.asarray(Image.open(page).convert("L")).astype(int)
+    assert (image < 200).mean() > 0.02
