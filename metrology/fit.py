@@ -172,8 +172,10 @@ def fit_cylinder(points, method: str = "lsq", normals=None) -> CylinderFit:
     """A cylinder; surface normals (n, 3), when given, make the start axis robust on short patches."""
     p = _enough(check_points(points), 5, "cylinder")
     centroid = p.mean(axis=0)
-    starts = [_axis_from_normals(check_points(normals, name="normals"))] if normals is not None else []
-    starts += list(np.linalg.svd(p - centroid, full_matrices=False)[2])  # PCA directions as fall-backs
+    if normals is not None:  # the direction most perpendicular to the normals: robust on any patch
+        starts = [_axis_from_normals(check_points(normals, name="normals"))]
+    else:  # each principal direction; the best fit wins
+        starts = list(np.linalg.svd(p - centroid, full_matrices=False)[2])
     best = None
     for axis0 in starts:
         fit = _lsq_cylinder(p, centroid, axis0)
