@@ -151,7 +151,8 @@ class MotionController:
         return 1.0 / self.cfg.planning_rate_hz
 
     def clamp(self, position_mm) -> np.ndarray:
-        return np.clip(np.asarray(position_mm, dtype=np.float64), self.lo, self.hi)
+        """The point inside the workspace box nearest to position_mm (np.clip costs 5 µs here)."""
+        return np.minimum(np.maximum(np.asarray(position_mm, dtype=np.float64), self.lo), self.hi)
 
     def hybrid_step(self, d, step_dt: float) -> MotionChunk:
         """One planning step: move the target by d·Δt (mm) and track it for one planning period."""

@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
 
-@dataclass(frozen=True)
-class Wrench:
+class Wrench(NamedTuple):
     """One F/T sample in the sensor frame.
 
     force_n : (3,) N; torque_nmm : (3,) N·mm; t_s : sample time (arm clock);

@@ -25,6 +25,9 @@ TOOL_DOWN = np.diag([1.0, -1.0, -1.0])
 NOISE_BLOCK = 4096
 REPEATABILITY_TAU_S = 0.2  # correlation time of the arm's position noise
 MAX_PROJECTIONS = 8
+# A second contact shallower than this may go unseen for a cycle (<= k * 2 µm = 2 mN at 1 N/mm,
+# a tenth of the sensor noise); it is what lets most cycles skip the second query.
+SECOND_CONTACT_TOL_MM = 0.002
 
 
 def cross3(a, b) -> np.ndarray:
@@ -52,24 +55,33 @@ class MeshSurface:
         n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
         self.face_normals = n / np.linalg.norm(n, axis=1, keepdims=True)
         self.face_offsets = np.einsum("ij,ij->i", self.face_normals, tri[:, 0])
-        # One query buffer shared with Open3D: building a tensor per call costs more than the query.
-        self._buf = np.zeros((1, 3), dtype=np.float32)
-        self._query = o3d.core.Tensor.from_numpy(self._buf)
+        # Query buffers shared with Open3D: building a tensor per call costs more than the query.
+        self._buffers = {m: np.zeros((m, 3), dtype=np.float32) for m in (1, 2)}
+        self._queries = {m: o3d.core.Tensor.from_numpy(b) for m, b in self._buffers.items()}
 
     def closest(self, x: np.ndarray) -> tuple[float, np.ndarray]:
         """Unsigned distance from x (3,) to the surface and the unit direction surface -> x."""
-        self._buf[0] = x
-        hit = self.scene.compute_closest_points(self._query)
-        u, v = hit["primitive_uvs"].numpy()[0].tolist()
-        face = int(hit["primitive_ids"].numpy()[0])
-        if u > 1e-4 and v > 1e-4 and u + v < 1 - 1e-4:
-            # Interior of a face: the exact float64 plane distance (Open3D works in float32).
-            n = self.face_normals[face]
-            d = float(n @ x - self.face_offsets[face])
-            return abs(d), (n if d >= 0 else -n)
-        delta = x - hit["points"].numpy()[0].astype(np.float64)
-        d = math.sqrt(float(delta @ delta))
-        return d, (delta / d if d > 0 else self.face_normals[face])
+        return self.closest_many(x)[0]
+
+    def closest_many(self, *xs: np.ndarray) -> list[tuple[float, np.ndarray]]:
+        """`closest` for one or two points in one Open3D call."""
+        buf = self._buffers[len(xs)]
+        for row, x in zip(buf, xs, strict=True):
+            row[:] = x
+        hit = self.scene.compute_closest_points(self._queries[len(xs)])
+        uvs, faces, points = hit["primitive_uvs"].numpy(), hit["primitive_ids"].numpy(), hit["points"].numpy()
+        out = []
+        for x, (u, v), face, point in zip(xs, uvs.tolist(), faces.tolist(), points, strict=True):
+            if u > 1e-4 and v > 1e-4 and u + v < 1 - 1e-4:
+                # Interior of a face: the exact float64 plane distance (Open3D works in float32).
+                n = self.face_normals[face]
+                d = float(n @ x - self.face_offsets[face])
+                out.append((abs(d), n if d >= 0 else -n))
+                continue
+            delta = x - point.astype(np.float64)
+            d = norm3(delta)
+            out.append((d, delta / d if d > 0 else self.face_normals[face]))
+        return out
 
     def distances(self, points: np.ndarray) -> np.ndarray:
         """Unsigned distances (n,) of many points (float32 precision)."""
@@ -107,6 +119,9 @@ class SimCell(Cell):
         self._torque_bias = np.asarray(cell_cfg.torque_bias_nmm, dtype=np.float64)
         self._com = np.asarray(probe.com_mm, dtype=np.float64)
         self._stylus = np.array([0.0, 0.0, probe.stylus_length_mm])
+        self._frame_key = None
+        noise = [cell_cfg.force_noise_n] * 3 + [cell_cfg.torque_noise_nmm] * 3
+        self._noise6 = np.array(noise) if any(noise) else None
         self._setpoint = np.asarray(start_mm, dtype=np.float64).copy()
         self._pose = np.eye(4)
         self._pose[:3, :3] = self._rotation
@@ -118,6 +133,7 @@ class SimCell(Cell):
         self._blocks: dict[str, tuple[np.ndarray, int]] = {}
         self._clear_at = None  # (position, clearance): no contact while within clearance of it
         self.tip_mm = self.true_position_mm.copy()
+        self._last_centre = self.tip_mm.copy()
         self.contacts: list[tuple[np.ndarray, np.ndarray, float]] = []  # (point, normal, depth)
         self.contact_force_world_n = np.zeros(3)
         self._wrench = self._sample_wrench(np.zeros(3), np.zeros(3))
@@ -177,16 +193,28 @@ class SimCell(Cell):
                 self.tip_mm, self.contacts = centre.copy(), []
                 self.contact_force_world_n = np.zeros(3)
                 return self.contact_force_world_n
-        x, contacts = centre.copy(), []
-        for _ in range(MAX_PROJECTIONS):
-            d, n = self.surface.closest(x)
-            if d >= r - 1e-12:
-                if not contacts:
-                    self._clear_at = (centre.copy(), d - r - 1e-9)
-                break
-            depth = r - d
-            x = x + depth * n
-            _add_contact(contacts, x - r * n, n, depth)
+        # One call answers both "is there a contact" and, through the predicted projected position
+        # (the centre plus the last deflection), "could there be a second one": distance is
+        # 1-Lipschitz, so dist(x) >= dist(predicted) - |x - predicted|.
+        predicted = centre + (self.tip_mm - self._last_centre) if self.contacts else centre
+        (d, n), (d_pred, _) = self.surface.closest_many(centre, predicted)
+        if d >= r - 1e-12:
+            self._clear_at = (centre.copy(), d - r - 1e-9)
+            self.tip_mm, self.contacts, self._last_centre = centre.copy(), [], centre.copy()
+            self.contact_force_world_n = np.zeros(3)
+            return self.contact_force_world_n
+        depth = r - d
+        x = centre + depth * n
+        contacts = [(x - r * n, n, depth)]
+        if d_pred - norm3(x - predicted) < r - SECOND_CONTACT_TOL_MM:
+            for _ in range(MAX_PROJECTIONS - 1):  # alternating projections: corners, edges
+                d, n = self.surface.closest(x)
+                if d >= r - 1e-12:
+                    break
+                depth = r - d
+                x = x + depth * n
+                _add_contact(contacts, x - r * n, n, depth)
+        self._last_centre = centre.copy()
         if contacts:
             self._clear_at = None
         self.tip_mm, self.contacts = x, contacts
@@ -211,9 +239,9 @@ class SimCell(Cell):
             raise SensorFault(f"F/T sample at t = {self._t:.3f} s is NaN")
         torque_world = np.zeros(3)
         if self.contacts:
-            sensor_origin = self.tip_mm - self._rotation @ self._stylus
             deepest = max(self.contacts, key=lambda c: c[2])
-            lever = self.tip_mm - self.probe.tip_radius_mm * deepest[1] - sensor_origin
+            # lever from the sensor origin to the contact point on the tip sphere
+            lever = self._frame()[2] - self.probe.tip_radius_mm * deepest[1]
             torque_world = cross3(lever, force_world)
         w = self._sample_wrench(force_world, torque_world)
         if f.ft_spike_prob and self._uniform("spike") < f.ft_spike_prob:
@@ -222,19 +250,29 @@ class SimCell(Cell):
             w = Wrench(w.force_n + spike, w.torque_nmm, w.t_s)
         return w
 
+    def _frame(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per tool orientation: the 6x6 world-to-sensor map, the constant wrench (bias + tool
+        gravity) and the stylus vector (sensor origin to tip centre, world); recomputed when the
+        orientation changes, so a sample costs one small product."""
+        key = self._rotation.tobytes()
+        if self._frame_key != key:
+            rt = self._rotation.T
+            rotate = np.zeros((6, 6))
+            rotate[:3, :3] = rotate[3:, 3:] = rt
+            constant = np.r_[self._force_bias, self._torque_bias]
+            if self.cfg.gravity and self.probe.mass_kg:
+                weight = rt @ (self.probe.mass_kg * GRAVITY_MM_S2 * DOWN)
+                constant += np.r_[weight, cross3(self._com, weight)]
+            self._frame_cache = (rotate, constant, self._rotation @ self._stylus)
+            self._frame_key = key
+        return self._frame_cache
+
     def _sample_wrench(self, force_world: np.ndarray, torque_world: np.ndarray) -> Wrench:
-        rt = self._rotation.T
-        force = rt @ force_world + self._force_bias
-        torque = rt @ torque_world + self._torque_bias
-        if self.cfg.gravity and self.probe.mass_kg:
-            weight = rt @ (self.probe.mass_kg * GRAVITY_MM_S2 * DOWN)
-            force = force + weight
-            torque = torque + cross3(self._com, weight)
-        if self.cfg.force_noise_n or self.cfg.torque_noise_nmm:
-            noise = self._normal("ft", 6)
-            force = force + self.cfg.force_noise_n * noise[:3]
-            torque = torque + self.cfg.torque_noise_nmm * noise[3:]
-        return Wrench(force, torque, self._t)
+        rotate, constant, _ = self._frame()
+        w = rotate @ np.concatenate((force_world, torque_world)) + constant  # np.r_ costs ~15 µs
+        if self._noise6 is not None:
+            w += self._noise6 * self._normal("ft", 6)
+        return Wrench(w[:3], w[3:], self._t)
 
     # Random draws come from per-purpose blocks: faster than one call per cycle, and a fault
     # switched on does not shift the noise stream of the others.
