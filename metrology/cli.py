@@ -9,6 +9,7 @@ import traceback
 from pathlib import Path
 from typing import Annotated
 
+import numpy as np
 import typer
 
 from metrology import __version__
@@ -127,22 +128,63 @@ def report(
         typer.echo(f"wrote {path}")
 
 
+def _calibration_job(job: Path):
+    from metrology.job import load_job
+
+    loaded = load_job(job)
+    if loaded.calibration.directory is None:
+        raise MetrologyError(f"{job}: calibration.directory: required, the record is written there")
+    return loaded
+
+
+def _progress(label: str):
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+
+    progress = Progress(TextColumn(label), BarColumn(), MofNCompleteColumn())
+    task = progress.add_task(label, total=None)
+    return progress, lambda done, total: progress.update(task, completed=done, total=total)
+
+
 @calibrate_app.command("probe")
 def calibrate_probe(job: JobPath) -> None:
-    """Probe qualification on a reference sphere (ISO 10360-5 pattern)."""
-    raise MetrologyError(f"{job}: probe qualification is not implemented yet (the calibration issue)")
+    """Probe qualification: 25 touches on a reference sphere (ISO 10360-5 pattern), LSQ sphere."""
+    from metrology.calibration import qualify_probe, write_record
+
+    loaded = _calibration_job(job)
+    progress, update = _progress("probing")
+    with progress:
+        record = qualify_probe(loaded, update)
+    path = write_record(loaded.calibration.directory, record)
+    typer.echo(f"probe {record.probe} on {record.artefact}: r_eff {record.effective_radius_mm:.4f} mm "
+               f"(nominal {record.nominal_radius_mm:.4f}), σ {record.sigma_mm * 1000:.1f} µm, "
+               f"P_Form.Sph.1x25 {record.p_form_mm * 1000:.1f} µm, P_Size.Sph.1x25 {record.p_size_mm * 1000:+.1f} µm, "
+               f"centre offset {np.round(record.tip_centre_offset_mm, 4).tolist()} mm")
+    typer.echo(f"record: {path}")
 
 
 @calibrate_app.command("ft")
 def calibrate_ft(job: JobPath) -> None:
-    """Identify F/T bias, tool mass and centre of mass."""
-    raise MetrologyError(f"{job}: F/T calibration is not implemented yet (the calibration issue)")
+    """F/T calibration: bias, tool mass and centre of mass from still poses."""
+    from metrology.calibration import calibrate_ft as run_ft
+    from metrology.calibration import write_record
+
+    loaded = _calibration_job(job)
+    progress, update = _progress("orientations")
+    with progress:
+        record = run_ft(loaded, update)
+    path = write_record(loaded.calibration.directory, record)
+    typer.echo(f"F/T: force bias {np.round(record.force_bias_n, 4).tolist()} N, torque bias "
+               f"{np.round(record.torque_bias_nmm, 3).tolist()} N·mm, mass {record.mass_kg * 1000:.2f} g, "
+               f"centre of mass {np.round(record.com_mm, 2).tolist()} mm (residuals {record.residual_force_n:.4f} N, "
+               f"{record.residual_torque_nmm:.3f} N·mm; condition {record.condition_number:.1f})")
+    typer.echo(f"record: {path}")
 
 
 @calibrate_app.command("arm")
 def calibrate_arm(job: JobPath) -> None:
     """Identify the arm's kinematic errors from a reference sphere."""
-    raise MetrologyError(f"{job}: arm calibration is not implemented yet (the calibration issue)")
+    raise MetrologyError(f"{job}: arm kinematic calibration is not implemented yet: the simulated arm has no "
+                         "joint model to calibrate (see the calibration issue)")
 
 
 @parts_app.command("list")

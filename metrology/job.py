@@ -69,6 +69,10 @@ class PartSection(Section):
         for axis, lo, hi in zip("xyz", self.workspace_min_mm, self.workspace_max_mm, strict=True):
             if not lo < hi:
                 raise ValueError(f"workspace_max_mm: must be above workspace_min_mm on {axis} ({hi} <= {lo})")
+        if self.section_z_mm is not None and self.type == "cavity" and not (
+                self.workspace_min_mm[2] <= self.section_z_mm <= self.workspace_max_mm[2]):
+            raise ValueError(f"section_z_mm: {self.section_z_mm} lies outside the workspace's z range "
+                             f"[{self.workspace_min_mm[2]}, {self.workspace_max_mm[2]}]: no wall is probed there")
         for axis, lo, p, hi in zip("xyz", self.workspace_min_mm, self.start_mm, self.workspace_max_mm, strict=True):
             if not lo <= p <= hi:
                 raise ValueError(f"start_mm: lies outside the workspace on {axis} ({p} not in [{lo}, {hi}])")
@@ -258,12 +262,40 @@ class ReportSection(Section):
     title: str | None = Field(None, description="Report title; default: the job name.")
 
 
+class CalibrateSection(Section):
+    """Parameters of the calibration routines (`metrology calibrate probe|ft JOB`)."""
+
+    artefact: str | None = Field(None, description="Reference-sphere artefact file (TOML), relative to the job.")
+    dwell_s: Positive = Field(10.0, description="Hold time at each probing point; the mean is recorded (s).")
+    standoff_mm: Positive = Field(5.0, description="Start of each touch, this far off the expected surface (mm).")
+    orientations: Annotated[int, Strict(), Field(ge=6, le=200)] = Field(
+        12, description="Tool orientations held for F/T calibration (at least 6).")
+    ft_dwell_s: Positive = Field(1.0, description="Hold time per orientation for F/T calibration (s).")
+    tilt_deg: Annotated[float, Strict(), Field(gt=0, le=90)] = Field(
+        60.0, description="Largest tilt of the tool from straight down for F/T calibration (deg).")
+
+
 class CalibrationSection(Section):
     directory: str | None = Field(
         None, description="Folder of calibration records, relative to the job file; none: use no records."
     )
     max_age_days: Positive = Field(30.0, description="Warn (or refuse) when the newest record is older (days).")
     require: bool = Field(False, description="Refuse to run without a valid, recent probe record.")
+
+
+class Artefact(Section):
+    """A reference-sphere artefact file (calibration/*.toml)."""
+
+    name: str = Field(description="Artefact name.")
+    serial: str = Field(description="Serial number on its certificate.")
+    certified_diameter_mm: Positive = Field(description="Calibrated diameter (mm).")
+    diameter_uncertainty_mm: NonNegative = Field(0.0, description="Expanded uncertainty of the diameter (mm).")
+    centre_mm: Vec3 = Field(description="Approximate centre in the cell's frame (mm).")
+
+
+def load_artefact(path: str | Path) -> Artefact:
+    path = Path(path)
+    return _validate(Artefact, _read_toml(path), path)
 
 
 class Probe(Section):
@@ -299,6 +331,7 @@ class Job(Section):
     features: list[FeatureSection] = Field(default_factory=list)
     report: ReportSection = Field(default_factory=ReportSection)
     calibration: CalibrationSection = Field(default_factory=CalibrationSection)
+    calibrate: CalibrateSection = Field(default_factory=CalibrateSection)
 
     _source: Path | None = PrivateAttr(None)
     _probe: Probe | None = PrivateAttr(None)
@@ -357,6 +390,7 @@ _REFERENCES = [
     ("probe.file", "probe", "file", "file"),
     ("part.mesh", "part", "mesh", "file"),
     ("calibration.directory", "calibration", "directory", "dir"),
+    ("calibrate.artefact", "calibrate", "artefact", "file"),
 ]
 
 

@@ -121,6 +121,21 @@ def _hexagon(p, z, theta):
     return _polar(circ * np.cos(np.pi / 6) / np.cos(sector), theta)
 
 
+def _sphere_on_stem(p, z, theta):
+    """A reference sphere (radius R, centre at height h) on a cylindrical stem."""
+    big_r, h, stem = p["diameter_mm"] / 2, p["centre_z_mm"], p["stem_diameter_mm"] / 2
+    dz = z - h
+    r = np.sqrt(max(big_r**2 - dz**2, 0.0)) if z >= h - np.sqrt(big_r**2 - stem**2) else stem
+    return _polar(np.full_like(theta, r), theta)
+
+
+def _sphere_levels(p):
+    big_r, h, stem = p["diameter_mm"] / 2, p["centre_z_mm"], p["stem_diameter_mm"] / 2
+    junction = -np.arcsin(np.sqrt(big_r**2 - stem**2) / big_r) if stem < big_r else 0.0
+    phi = np.linspace(junction, np.pi / 2, 360)[:-1]  # from the stem junction to just below the pole
+    return np.concatenate([[0.0], h + big_r * np.sin(phi)])
+
+
 def _straight(depth_key: str, n: int = 2):
     return lambda p: np.linspace(0.0, -p[depth_key], n)
 
@@ -173,6 +188,10 @@ PARTS: dict[str, PartSpec] = {
                  {"base_circumradius_mm": 40.0, "top_circumradius_mm": 20.0, "height_mm": 25.0},
                  _hexagon, lambda p: np.linspace(0, p["height_mm"], 2), lambda p: p["height_mm"] / 2,
                  "hexagonal frustum, circumradius 40 → 20, 25 high", lambda p: p["base_circumradius_mm"]),
+        PartSpec("refsphere", "Reference sphere Ø25 on a stem", "exterior",
+                 {"diameter_mm": 25.0, "centre_z_mm": 60.0, "stem_diameter_mm": 8.0},
+                 _sphere_on_stem, _sphere_levels, lambda p: p["centre_z_mm"],
+                 "Ø25 probe-qualification sphere, centre 60 above the plate", lambda p: p["diameter_mm"] / 2),
     ]
 }
 
@@ -208,12 +227,14 @@ def build_mesh(spec: PartSpec, p: Params):
         rings += [ring(spec.outline(p, z, theta), z) for z in levels]
         first_cap = np.array([0.0, 0.0, -PLATE_THICKNESS_MM])
         top = levels[-1]
-        apex = spec.name in ("obj6", "obj7")
+        apex = spec.name in ("obj6", "obj7", "refsphere")
         last_cap = np.array([0.0, 0.0, _apex_height(spec, p) if apex else top])
     return _mesh_from_rings(rings, first_cap, last_cap)
 
 
 def _apex_height(spec: PartSpec, p: Params) -> float:
+    if spec.name == "refsphere":
+        return p["centre_z_mm"] + p["diameter_mm"] / 2
     return p["radius_mm"] if spec.name == "obj6" else p["height_mm"]
 
 

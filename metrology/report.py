@@ -80,7 +80,7 @@ def build_context(run: RunDirectory) -> dict:
         "gpis": job.get("gpis", {}), "features": features, "counts": counts, "metrics": metrics, "stats": stats,
         "verdict": results.get("verdict", "not_measured"), "verdict_mark": VERDICT_MARK, "figures": figures,
         "deviation_summary": _summary(deviations), "software_version": results.get("software_version") or __version__,
-        "calibration": "no probe qualification record: nominal tip radius used; uncertainty excludes calibration",
+        "calibration": _calibration_line(results.get("calibration", {}), probe),
         "policy_steps": stats.get("policy_steps", {}),
         "running_header": f"{results.get('job_name', '')} · {results.get('part_serial') or 'no serial'} · "
                           f"{(results.get('finished_utc') or results.get('started_utc') or '')[:10]}",
@@ -236,6 +236,20 @@ def _force(trace: dict, target: float) -> str:
     ax.set_ylabel("contact force (N)")
     ax.legend(loc="upper right", fontsize=7)
     return _uri(fig, "svg")
+
+
+def _calibration_line(cal: dict, probe: dict) -> str:
+    parts = []
+    if "probe" in cal:
+        p = cal["probe"]
+        parts.append(f"probe record {Path(p['file']).name} ({p['date_utc'][:10]}): r_eff {p['effective_radius_mm']:.4f} mm, "
+                     f"σ {p['sigma_mm'] * 1000:.1f} µm, P_Form {p['p_form_mm'] * 1000:.1f} µm")
+    else:
+        parts.append(f"no probe qualification record: nominal tip radius {probe.get('tip_radius_mm', '?')} mm used")
+    parts.append(f"F/T record {Path(cal['ft']['file']).name}" if "ft" in cal else "F/T tared in free space")
+    if "warning" in cal:
+        parts.append(f"warning: {cal['warning']}")
+    return "; ".join(parts) + ". The uncertainty excludes calibration effects."
 
 
 def _css_string(text: str):

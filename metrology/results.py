@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 STATUSES = ("complete", "incomplete", "safety_stop", "failed")
 VERDICTS = ("pass", "fail", "indeterminate", "not_measured")
 
@@ -48,6 +48,7 @@ class RunResults:
     metrics: dict[str, float] = field(default_factory=dict)
     stats: dict[str, Any] = field(default_factory=dict)
     missing: list[str] = field(default_factory=list)
+    calibration: dict[str, Any] = field(default_factory=dict)  # the records used (probe, ft) or a warning
     message: str = ""
     schema_version: int = SCHEMA_VERSION
 

@@ -22,7 +22,7 @@ from metrology.store import ResultsDatabase, RunDirectory, atomic_write_bytes, u
 TARE_CYCLES = 200
 RESUME_BACKOFF_MM = 4.0
 # Stages of a run that do not exist yet; each is named in results.json and on the terminal.
-MISSING_STAGES = ["calibration records (the calibration issue)"]
+MISSING_STAGES: list[str] = []
 
 
 @dataclass(frozen=True)
@@ -52,6 +52,76 @@ def reference_mesh(job: Job):
     if not mesh.is_watertight:
         raise MetrologyError(f"{job.part.mesh}: the part mesh is not watertight (the simulator needs a closed surface)")
     return mesh
+
+
+def open_cell(job: Job, start: np.ndarray, rng: np.random.Generator, tare: bool = True, mesh=None,
+              compensator=None):
+    """The simulated cell at `start` and its MotionController.
+
+    The contact force is compensated with `compensator` (an F/T calibration) when given, else
+    with a tare in free space (`tare=True`), else not at all (for F/T calibration itself).
+    """
+    from metrology.cell.sim import SimCell
+    from metrology.motion import MotionController, WrenchCompensator
+
+    cell = SimCell(mesh if mesh is not None else reference_mesh(job), job.probe_spec, job.cell,
+                   job.motion.control_period_s, start, rng)
+    if compensator is None:
+        if tare:
+            samples = []
+            for _ in range(TARE_CYCLES):
+                cell.command(start)
+                samples.append(cell.read_wrench())
+            compensator = WrenchCompensator.from_tare(samples)
+        else:
+            compensator = WrenchCompensator(np.zeros(3), np.zeros(3))
+    mc = MotionController(cell, job.motion, job.part.workspace_min_mm, job.part.workspace_max_mm, compensator,
+                          start_mm=start)
+    return cell, mc
+
+
+@dataclass
+class CalibrationInUse:
+    """The calibration records a run uses, and what it says about them."""
+
+    tip_radius_mm: float
+    compensator: object | None = None
+    summary: dict | None = None
+
+
+def calibration_in_use(job: Job, log) -> CalibrationInUse:
+    """Pick the newest probe and F/T records; warn, or refuse when the job requires them."""
+    from metrology.calibration import age_days, newest_record
+    from metrology.errors import CalibrationError
+    from metrology.motion import WrenchCompensator
+
+    cal, probe = job.calibration, job.probe_spec
+    use = CalibrationInUse(probe.tip_radius_mm, summary={})
+    found = newest_record(cal.directory, "probe", probe.name)
+    problem = None
+    if found is None:
+        problem = f"no probe qualification record for {probe.name!r} in {cal.directory or '(no calibration.directory)'}"
+    else:
+        record, path = found
+        age = age_days(record)
+        use.tip_radius_mm = record.effective_radius_mm
+        use.summary["probe"] = {"file": str(path), "date_utc": record.date_utc, "age_days": round(age, 2),
+                                "effective_radius_mm": record.effective_radius_mm, "sigma_mm": record.sigma_mm,
+                                "p_form_mm": record.p_form_mm}
+        if age > cal.max_age_days:
+            problem = f"probe record {path.name} is {age:.1f} days old (max_age_days {cal.max_age_days:g})"
+    if problem is not None:
+        if cal.require:
+            raise CalibrationError(f"{job.source}: {problem}; run `metrology calibrate probe` first")
+        log.warning("%s: using %s", problem, "it" if found else f"the nominal tip radius {probe.tip_radius_mm} mm")
+        use.summary["warning"] = problem
+    ft = newest_record(cal.directory, "ft", probe.name)
+    if ft is not None:
+        record, path = ft
+        use.compensator = WrenchCompensator(np.asarray(record.force_bias_n), np.asarray(record.torque_bias_nmm),
+                                            record.mass_kg, np.asarray(record.com_mm))
+        use.summary["ft"] = {"file": str(path), "date_utc": record.date_utc, "mass_kg": record.mass_kg}
+    return use
 
 
 def nominal_section(job: Job, mesh) -> tuple[float | None, float | None]:
@@ -121,6 +191,7 @@ def _finish(session, results: RunResults, status: str, message: str, started: fl
     results.metrics = session.metrics
     results.stats = session.stats(started)
     results.missing = list(MISSING_STAGES)
+    results.calibration = session.calibration.summary
     results.message = message or (f"{session.updates} ER-GPIS updates, {len(session.model.contacts)} contacts, "
                                   f"{len(results.features)} features: part {results.verdict}")
     session.write_trace()
@@ -140,6 +211,7 @@ class _Session:
     def __init__(self, job: Job, run_dir: RunDirectory, log, progress: bool):
         self.job, self.run_dir, self.log, self.show_progress = job, run_dir, log, progress
         self.mesh = reference_mesh(job)
+        self.calibration = calibration_in_use(job, log)
         self.metrics: dict = {}
         self.policy_steps: dict[str, int] = {}
         self.variance_trace: list[float] = []
@@ -155,18 +227,11 @@ class _Session:
     # --- exploration ----------------------------------------------------------------
 
     def _open(self, start: np.ndarray, rng: np.random.Generator):
-        from metrology.cell.sim import SimCell
-        from metrology.motion import MotionController, WrenchCompensator
-
-        job = self.job
-        self.cell = SimCell(self.mesh, job.probe_spec, job.cell, job.motion.control_period_s, start, rng)
-        tare = []
-        for _ in range(TARE_CYCLES):  # no F/T record yet: zero the sensor in free space
-            self.cell.command(start)
-            tare.append(self.cell.read_wrench())
-        self.log.info("F/T tared over %d samples in free space (no F/T calibration record)", TARE_CYCLES)
-        return MotionController(self.cell, job.motion, job.part.workspace_min_mm, job.part.workspace_max_mm,
-                                WrenchCompensator.from_tare(tare), start_mm=start)
+        self.cell, mc = open_cell(self.job, start, rng, mesh=self.mesh, compensator=self.calibration.compensator)
+        how = "F/T calibration record" if self.calibration.compensator is not None else \
+            f"a tare over {TARE_CYCLES} samples in free space (no F/T calibration record)"
+        self.log.info("contact force: bias and tool gravity removed with %s", how)
+        return mc
 
     def explore(self, resumed: bool) -> None:
         from metrology.explore import Explorer
@@ -254,8 +319,9 @@ class _Session:
         job = self.job
         t0 = time.perf_counter()
         s = self.model.surface(job.part.workspace_min_mm, job.part.workspace_max_mm)
-        radius = job.probe_spec.tip_radius_mm
-        self.log.info("tip radius %.4f mm (nominal; no probe qualification record)", radius)
+        radius = self.calibration.tip_radius_mm
+        source = "probe qualification record" if "probe" in self.calibration.summary else "nominal: no record"
+        self.log.info("tip radius %.4f mm (%s)", radius, source)
         points = compensate(s.points, s.normals, radius)
         keep = remove_outliers(points, job.surface.outlier_neighbors, job.surface.outlier_std_ratio)
         self.surface_points, self.surface_normals = points[keep], s.normals[keep]

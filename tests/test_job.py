@@ -200,3 +200,8 @@ def test_fuzz_junk_bytes(project, at, cut, junk):
         load_job(path)
     except JobError as exc:
         assert exc.problems
+
+
+def test_a_cavity_section_outside_the_probed_heights_is_refused(project):
+    assert _broken(project, "section_z_mm = -15.0", "section_z_mm = -25.0") == [
+        "part.section_z_mm: -25.0 lies outside the workspace's z range [-18.0, -2.0]: no wall is probed there"]

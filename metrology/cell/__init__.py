@@ -54,6 +54,12 @@ class Cell(ABC):
     def stop(self) -> None:
         """Stop all motion; later commands raise CellError."""
 
+    def orient(self, rotation: np.ndarray) -> None:
+        """Turn the tool to a new orientation (3, 3) at its current position (for F/T calibration)."""
+        from metrology.errors import CellError
+
+        raise CellError(f"{type(self).__name__} cannot change the tool orientation")
+
     def close(self) -> None:
         """Release the cell (default: stop)."""
         self.stop()

@@ -176,6 +176,14 @@ class SimCell(Cell):
     def stop(self) -> None:
         self._stopped = True
 
+    def orient(self, rotation: np.ndarray) -> None:
+        """The simulated arm turns the tool instantly (a real backend moves its joints)."""
+        rotation = np.asarray(rotation, dtype=np.float64)
+        if rotation.shape != (3, 3) or not np.allclose(rotation @ rotation.T, np.eye(3), atol=1e-9):
+            raise ValueError(f"rotation: expected a (3, 3) rotation matrix, got shape {rotation.shape}")
+        self._rotation = rotation.copy()
+        self._pose[:3, :3] = rotation
+
     # --- physics --------------------------------------------------------------------
 
     @property

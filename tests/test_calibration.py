@@ -1,0 +1,131 @@
+
+import numpy as np
+import pytest
+
+from metrology.calibration import (
+    calibrate_ft,
+    iso10360_5_directions,
+    newest_record,
+    qualify_probe,
+    write_record,
+)
+from metrology.cli import main
+from metrology.job import load_job
+
+
+def edited(project, name, *replacements):
+    path = project / "jobs" / name
+    text = path.read_text()
+    for old, new in replacements:
+        assert old in text, old
+        text = text.replace(old, new)
+    path.write_text(text)
+    return path
+
+
+def test_iso_10360_5_pattern():
+    d = iso10360_5_directions()
+    assert d.shape == (25, 3)
+    np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0)
+    polar = np.round(np.degrees(np.arccos(d[:, 2])), 6)
+    assert sorted(set(polar)) == [0.0, 22.5, 45.0, 67.5, 90.0]
+    assert [int(np.sum(polar == a)) for a in (0.0, 22.5, 45.0, 67.5, 90.0)] == [1, 4, 8, 4, 8]
+
+
+@pytest.fixture(scope="module")
+def qualified(tmp_path_factory):
+    """One qualification with a still arm (only F/T noise) and a 0.3 mm TCP offset, shared by the tests."""
+    import shutil
+
+    from tests.conftest import ROOT
+
+    root = tmp_path_factory.mktemp("qualify")
+    for name in ("jobs", "probes", "calibration"):
+        shutil.copytree(ROOT / name, root / name)
+    path = edited(root, "calibrate-probe.toml", ("dwell_s = 10.0", "dwell_s = 1.0"),
+                  ("[probe]", "[cell]\nrepeatability_mm = 0.0\ntcp_offset_mm = [0.3, 0.0, 0.0]\n\n[probe]"))
+    return qualify_probe(load_job(path))
+
+
+def test_probe_qualification_finds_the_tip_radius(qualified):
+    assert qualified.effective_radius_mm == pytest.approx(10.0, abs=0.002)  # facets: 0.2 µm; F/T noise: ~1 µm
+    assert qualified.p_form_mm < 0.01 and len(qualified.points_mm) == 25
+
+
+def test_a_tcp_offset_shows_in_the_centre_not_the_radius(qualified):
+    # the arm believes the tip is 0.3 mm (tool x = world x looking down) from where it is
+    assert qualified.tip_centre_offset_mm[0] == pytest.approx(-0.3, abs=0.005)
+    assert abs(qualified.tip_centre_offset_mm[1]) < 0.005 and abs(qualified.tip_centre_offset_mm[2]) < 0.005
+
+
+def test_ft_calibration_meets_its_acceptance(project):
+    job = load_job(project / "jobs" / "calibrate-ft.toml")
+    rec = calibrate_ft(job)
+    np.testing.assert_allclose(rec.force_bias_n, job.cell.force_bias_n, atol=0.01)
+    np.testing.assert_allclose(rec.torque_bias_nmm, job.cell.torque_bias_nmm, atol=0.5)
+    assert rec.mass_kg == pytest.approx(job.probe_spec.mass_kg, rel=0.01)
+    assert np.linalg.norm(np.subtract(rec.com_mm, job.probe_spec.com_mm)) < 1.0
+
+
+def test_records_are_never_overwritten_and_the_newest_wins(project, qualified):
+    rec = qualified
+    directory = project / "calibration"
+    first = write_record(directory, rec)
+    later = rec.model_copy(update={"date_utc": "2099-01-01T00:00:00+00:00", "effective_radius_mm": 9.9})
+    second = write_record(directory, later)
+    assert first != second and first.is_file() and second.is_file()
+    found, path = newest_record(directory, "probe", "ruby-r10")
+    assert path == second and found.effective_radius_mm == 9.9
+
+
+def test_runs_use_the_newest_records(project, qualified, tmp_path):
+    from metrology.runner import run_job
+    from tests.test_runner import short_job
+
+    directory = project / "calibration"
+    write_record(directory, qualified)
+    write_record(directory, calibrate_ft(load_job(project / "jobs" / "calibrate-ft.toml")))
+    outcome = run_job(short_job(project, max_updates=4), out=tmp_path / "run", progress=False)
+    cal = outcome.results.calibration
+    assert cal["probe"]["effective_radius_mm"] == pytest.approx(10.0, abs=0.002) and "ft" in cal
+    log = (tmp_path / "run" / "run.log").read_text()
+    assert "probe qualification record" in log and "F/T calibration record" in log
+    assert "r_eff" in (tmp_path / "run" / "report.html").read_text()
+
+
+def test_a_required_record_that_is_missing_refuses_the_run(project, capsys):
+    path = edited(project, "demo.toml", ('directory = "../calibration"', 'directory = "../calibration"\nrequire = true'))
+    assert main(["run", str(path), "--quiet", "--out", str(project / "run")]) == 1
+    assert "no probe qualification record for 'ruby-r10'" in capsys.readouterr().err
+
+
+def test_an_old_record_is_warned_about(project, qualified, tmp_path):
+    from metrology.runner import run_job
+    from tests.test_runner import short_job
+
+    old = qualified.model_copy(update={"date_utc": "2020-01-01T00:00:00+00:00"})
+    write_record(project / "calibration", old)
+    outcome = run_job(short_job(project, max_updates=3), out=tmp_path / "run", progress=False)
+    assert "days old" in outcome.results.calibration["warning"]
+
+
+def test_calibration_jobs_report_bad_input_in_one_line(project, capsys):
+    path = edited(project, "calibrate-probe.toml", ("dwell_s = 10.0", "dwell_s = -1.0"),
+                  ("reference-sphere-25.toml", "no-such-sphere.toml"))
+    assert main(["calibrate", "probe", str(path)]) == 1
+    err = capsys.readouterr().err.splitlines()
+    assert f"{path}: calibrate.dwell_s: must be > 0 (got -1.0)" in err
+    assert any(line.startswith(f"{path}: calibrate.artefact: file not found") for line in err)
+
+
+def test_calibrate_cli_writes_a_record(project, capsys):
+    assert main(["calibrate", "ft", str(project / "jobs" / "calibrate-ft.toml")]) == 0
+    out = capsys.readouterr().out
+    assert "mass 119." in out or "mass 120." in out
+    records = list((project / "calibration").glob("ft-ruby-r10-*.toml"))
+    assert len(records) == 1
+
+
+def test_arm_calibration_says_it_is_not_there(project, capsys):
+    assert main(["calibrate", "arm", str(project / "jobs" / "calibrate-probe.toml")]) == 1
+    assert "not implemented" in capsys.readouterr().err
