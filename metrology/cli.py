@@ -106,6 +106,8 @@ def run(
             console = Console(width=140)  # a pipe or a log: do not squeeze the table to 80 columns
         console.print(table)
         typer.echo(f"part verdict: {r.verdict}")
+    if r.calibration.get("warning"):
+        typer.echo(f"warning: {r.calibration['warning']}", err=True)
     for stage in r.missing:
         typer.echo(f"not yet produced: {stage}")
     typer.echo(f"run directory: {outcome.run_dir.path}")

@@ -16,6 +16,7 @@ from metrology.cell.sim import norm3
 from metrology.errors import ArmStalled, MetrologyError, SafetyStop
 
 RETRACT_MM = 5.0
+NUDGE_MM = 1e-7
 STALL_TOLERANCE_MM = 1.0
 STALL_CYCLES = 50
 GRAVITY_MM_S2 = 9.80665
@@ -98,7 +99,28 @@ class Smoother:
 
     def next(self) -> np.ndarray:
         """Advance one control period; returns the new smoothed position (3,) mm."""
-        res = self.otg.update(self.inp, self.out)
+        from ruckig import RuckigError
+
+        try:
+            res = self.otg.update(self.inp, self.out)
+        except RuckigError:
+            res = None
+        if res not in (self._result.Working, self._result.Finished) and self.inp.minimum_duration is not None:
+            # ruckig's step 1 can fail on tiny moves with a minimum duration (hypothesis found
+            # one); the time-optimal trajectory to the same target still respects every limit.
+            self.inp.minimum_duration = None
+            try:
+                res = self.otg.update(self.inp, self.out)
+            except RuckigError:
+                res = None
+        if res not in (self._result.Working, self._result.Finished):
+            # ruckig 0.19 also fails on a few exact states near a target (measured: a 22 µm move
+            # while braking); a target 0.1 nm away plans fine. Nothing physical notices 0.1 nm.
+            self.inp.target_position = [t + NUDGE_MM for t in self.inp.target_position]
+            try:
+                res = self.otg.update(self.inp, self.out)
+            except RuckigError as exc:
+                raise MetrologyError(f"ruckig could not plan the motion: {exc}") from None
         if res not in (self._result.Working, self._result.Finished):
             raise MetrologyError(f"ruckig could not plan the motion ({res}); check the [motion] limits")
         self.out.pass_to_input(self.inp)

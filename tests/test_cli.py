@@ -41,13 +41,14 @@ def test_run_writes_the_run_directory_and_the_database_row(project, capsys):
     short_job(project)
     out, db = project / "run", project / "results.sqlite"
     assert main(["run", str(project / "jobs" / "demo.toml"), "--out", str(out), "--db", str(db), "--quiet"]) == 0
-    printed = capsys.readouterr().out
+    captured = capsys.readouterr()
+    printed = captured.out
     assert "reconstruction: CD" in printed and "part verdict:" in printed and "bore diameter" in printed
-    assert "not yet produced: calibration records" in printed
+    assert "warning: no probe qualification record for 'ruby-r10'" in captured.err
     assert {"job.toml", "probe.toml", "run.log", "results.json", "surface.ply", "trace.parquet",
             "recording.rrd", "checkpoint.npz", "report.html", "report.pdf"} <= {p.name for p in out.iterdir()}
     results = json.loads((out / "results.json").read_text())
-    assert results["status"] == "complete" and results["missing"]
+    assert results["status"] == "complete" and results["missing"] == []
     assert db.is_file()
 
 

@@ -59,7 +59,7 @@ def _broken(project, old, new):
         ("start_mm = [0.0, 0.0, -10.0]", "start_mm = [0.0, 0.0, 10.0]",
          "part.start_mm: lies outside the workspace on z (10.0 not in [-18.0, -2.0])"),
         ('generator = "obj1"', 'generator = "obj9"',
-         "part.generator: unknown part 'obj9' (expected one of obj1, obj2, obj3, obj4, obj5, obj6, obj7, obj8)"),
+         "part.generator: unknown part 'obj9' (expected one of obj1, obj2, obj3, obj4, obj5, obj6, obj7, obj8, refsphere)"),
         ('device = "auto"' if False else 'kernel = "se"', 'kernel = "rbf"',
          "gpis.kernel: must be one of 'se', 'matern52' or 'thin_plate' (got 'rbf')"),
         ('name = "demo"', 'name = "my demo"', "name: must use only letters, digits, '_', '.', '-' (got 'my demo')"),

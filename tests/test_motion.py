@@ -80,3 +80,15 @@ def test_move_to_ends_when_the_target_is_reached():
         sm.next()
         cycles += 1
     assert cycles < 1000  # ruckig lands within ulps of the target; exact equality never came
+
+
+def test_a_tiny_move_ruckig_cannot_time_falls_back_to_time_optimal():
+    """The input hypothesis found: ruckig's step 1 fails with a minimum duration."""
+    sm = Smoother(DT, position_mm=np.zeros(3), **LIMITS)
+    sm.inp.current_position = [0.0, 0.0, -3.272486347279099]
+    sm.inp.current_velocity = [0.0, 0.0, 2.833684312440186]
+    sm.inp.current_acceleration = [0.0, 0.0, -238.0623078249592]
+    sm.set_target([0.0, 0.0, -3.24999988079071], [0.0, 0.0, 0.0], 0.1)
+    for _ in range(200):
+        sm.next()
+    assert np.abs(sm.velocity).max() <= LIMITS["max_velocity"]

@@ -13,7 +13,7 @@ def test_parts_are_watertight_volumes_with_their_top_at_z0(name):
     if spec.type == "cavity":
         assert mesh.bounds[1, 2] == pytest.approx(0.0)
     else:
-        apex = {"obj6": 35.0, "obj7": 25.0}.get(name, spec.height(spec.params()))
+        apex = {"obj6": 35.0, "obj7": 25.0, "refsphere": 72.5}.get(name, spec.height(spec.params()))
         assert mesh.bounds[1, 2] == pytest.approx(apex)
 
 

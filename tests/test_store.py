@@ -47,7 +47,7 @@ def test_results_round_trip(tmp_path):
     run = RunDirectory.create("demo", out=tmp_path / "run")
     run.write_results(_results())
     assert run.read_results() == _results()
-    assert json.loads(run.file("results.json").read_text())["schema_version"] == 1
+    assert json.loads(run.file("results.json").read_text())["schema_version"] == 2
 
 
 def test_part_verdict_rules():
