@@ -37,11 +37,12 @@ class PlaneFit:
 
 
 @dataclass(frozen=True)
-class CircleFit:
-    centre: np.ndarray  # (2,)
+class _RadialFit:
+    """What circles, spheres and cylinders share: a radius and radial residuals."""
+
     radius: float
-    residuals: np.ndarray  # (n,) |p - c| - r
-    method: str = "lsq"
+    residuals: np.ndarray  # (n,) radial distance minus the radius
+    method: str
 
     @property
     def diameter(self) -> float:
@@ -49,42 +50,24 @@ class CircleFit:
 
     @property
     def form(self) -> float:
-        """Roundness: the range of the radial residuals (mm)."""
+        """Roundness, sphericity or cylindricity: the range of the radial residuals (mm)."""
         return float(np.ptp(self.residuals))
 
 
 @dataclass(frozen=True)
-class SphereFit:
-    centre: np.ndarray  # (3,)
-    radius: float
-    residuals: np.ndarray
-    method: str = "lsq"
-
-    @property
-    def diameter(self) -> float:
-        return 2 * self.radius
-
-    @property
-    def form(self) -> float:
-        return float(np.ptp(self.residuals))
+class CircleFit(_RadialFit):
+    centre: np.ndarray = None  # (2,)
 
 
 @dataclass(frozen=True)
-class CylinderFit:
-    point: np.ndarray  # (3,) the axis point nearest the data centroid
-    axis: np.ndarray  # (3,) unit direction
-    radius: float
-    residuals: np.ndarray
-    method: str = "lsq"
+class SphereFit(_RadialFit):
+    centre: np.ndarray = None  # (3,)
 
-    @property
-    def diameter(self) -> float:
-        return 2 * self.radius
 
-    @property
-    def form(self) -> float:
-        """Cylindricity: the range of the radial residuals (mm)."""
-        return float(np.ptp(self.residuals))
+@dataclass(frozen=True)
+class CylinderFit(_RadialFit):
+    point: np.ndarray = None  # (3,) the axis point nearest the data centroid
+    axis: np.ndarray = None  # (3,) unit direction
 
 
 @dataclass(frozen=True)
@@ -149,7 +132,7 @@ def fit_circle(points, method: str = "lsq") -> CircleFit:
         centre = _slp(lambda c: _radial(p, c), centre, _check_method(method), step=_scale(p) * 0.05)
     r = np.linalg.norm(p - centre, axis=1)
     radius = _radius(r, method, res.x[2])
-    return CircleFit(centre, radius, r - radius, method)
+    return CircleFit(radius, r - radius, method, centre=centre)
 
 
 def fit_sphere(points, method: str = "lsq") -> SphereFit:
@@ -162,7 +145,7 @@ def fit_sphere(points, method: str = "lsq") -> SphereFit:
         centre = _slp(lambda c: _radial(p, c), centre, _check_method(method), step=_scale(p) * 0.05)
     r = np.linalg.norm(p - centre, axis=1)
     radius = _radius(r, method, res.x[3])
-    return SphereFit(centre, radius, r - radius, method)
+    return SphereFit(radius, r - radius, method, centre=centre)
 
 
 # --- cylinder and cone -------------------------------------------------------------------
@@ -204,7 +187,7 @@ def fit_cylinder(points, method: str = "lsq", normals=None) -> CylinderFit:
     point = point + ((centroid - point) @ axis) * axis
     r = radial(theta)[0]
     radius = _radius(r, method, best.radius)
-    return CylinderFit(point, axis, radius, r - radius, method)
+    return CylinderFit(radius, r - radius, method, point=point, axis=axis)
 
 
 def fit_cone(points, normals=None) -> ConeFit:
@@ -249,7 +232,7 @@ def _lsq_cylinder(p, centroid, axis0) -> CylinderFit:
     axis = _unit(axis0 + res.x[2] * u + res.x[3] * v)
     point = centroid + res.x[0] * u + res.x[1] * v
     point = point + ((centroid - point) @ axis) * axis
-    return CylinderFit(point, axis, float(res.x[4]), residuals(res.x), "lsq")
+    return CylinderFit(float(res.x[4]), residuals(res.x), "lsq", point=point, axis=axis)
 
 
 def _lsq_cone(p, centroid, axis0) -> ConeFit | None:
