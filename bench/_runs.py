@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -15,7 +16,9 @@ def run(job_path: Path, out_root: Path, overrides: str = "") -> dict:
     """Run `metrology run` on a job (optionally with TOML appended to a copy) in a fresh process."""
     job_path = Path(job_path)
     if overrides:
-        tmp = Path(tempfile.mkdtemp(dir=ROOT / "jobs", prefix=".bench-"))
+        # beside the original, so its relative paths (../probes, ../calibration) still resolve
+        fd, name = tempfile.mkstemp(dir=job_path.parent, prefix=".bench-", suffix=".toml")
+        os.close(fd)
         text = job_path.read_text()
         for line in overrides.strip().splitlines():  # "section.key = value" lines
             key, value = (s.strip() for s in line.split("=", 1))
@@ -24,15 +27,16 @@ def run(job_path: Path, out_root: Path, overrides: str = "") -> dict:
                 text = text.replace(f"[{section}]", f"[{section}]\n{name} = {value}", 1)
             else:
                 text += f"\n[{section}]\n{name} = {value}\n"
-        job_path = tmp / job_path.name
+        out = out_root / job_path.stem
+        job_path = Path(name)
         job_path.write_text(text)
-    out = out_root / job_path.stem
+    else:
+        out = out_root / job_path.stem
     cmd = [sys.executable, "-m", "metrology", "run", str(job_path), "--out", str(out), "--quiet",
            "--db", str(out_root / "results.sqlite")]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if overrides:
         job_path.unlink()
-        job_path.parent.rmdir()
     if proc.returncode != 0:
         return {"error": proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else f"exit {proc.returncode}"}
     return json.loads((out / "results.json").read_text())
