@@ -2,9 +2,11 @@
 
 The reference is the part's surface the probe could reach inside the job's workspace: points
 sampled uniformly by area from the mesh, kept when the tip touching them there, centre at
-p + r n (n the outward normal), has its centre inside the workspace box and does not penetrate
-the part elsewhere (distance from that centre to the mesh >= r - REACH_TOLERANCE_MM). Concave
-corners and gaps narrower than the tip fail the second test and are excluded.
+p + r n (n the outward normal), (1) has its centre inside the workspace box, (2) does not
+penetrate the part elsewhere (distance from that centre to the mesh >= r - REACH_TOLERANCE_MM),
+and (3) lies in the free space connected, inside the box, to the job's start position (so a
+block's outer wall that the box happens to include is not a target for a probe inside its
+pocket). Concave corners and gaps narrower than the tip fail (2) and are excluded.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from metrology.geometry import check_points, min_enclosing_circle
 
 REFERENCE_SAMPLES = 2000
 REACH_TOLERANCE_MM = 0.05
+REACH_VOXEL_MM = 1.0
 
 
 @dataclass(frozen=True)
@@ -37,7 +40,7 @@ class ReconstructionMetrics:
 
 
 def reference_samples(mesh, workspace_min_mm, workspace_max_mm, tip_radius_mm: float, n: int = REFERENCE_SAMPLES,
-                      rng: np.random.Generator | None = None) -> np.ndarray:
+                      rng: np.random.Generator | None = None, start_mm=None) -> np.ndarray:
     """n reachable reference points (see the module docstring), uniform by area."""
     import trimesh
 
@@ -46,6 +49,7 @@ def reference_samples(mesh, workspace_min_mm, workspace_max_mm, tip_radius_mm: f
     rng = rng or np.random.default_rng(0)
     lo, hi = np.asarray(workspace_min_mm, float), np.asarray(workspace_max_mm, float)
     surface = MeshSurface(mesh)
+    connected = _connected_free_space(surface, lo, hi, tip_radius_mm, start_mm) if start_mm is not None else None
     kept: list[np.ndarray] = []
     total, batch = 0, 20 * n
     for _ in range(20):
@@ -54,6 +58,8 @@ def reference_samples(mesh, workspace_min_mm, workspace_max_mm, tip_radius_mm: f
         inside = np.all((centres >= lo - 1e-9) & (centres <= hi + 1e-9), axis=1)
         pts, centres = pts[inside], centres[inside]
         reach = surface.distances(centres) >= tip_radius_mm - REACH_TOLERANCE_MM
+        if connected is not None:
+            reach &= connected(centres)
         kept.append(pts[reach])
         total += int(reach.sum())
         if total >= n:
@@ -62,6 +68,33 @@ def reference_samples(mesh, workspace_min_mm, workspace_max_mm, tip_radius_mm: f
     if len(pts) < n:
         raise ValueError(f"only {len(pts)} reachable reference points in the workspace (need {n})")
     return pts[rng.choice(len(pts), n, replace=False)]
+
+
+def _connected_free_space(surface, lo, hi, radius, start_mm):
+    """A test 'is this probe centre in the free space connected to the start, inside the box?'.
+
+    Voxels of REACH_VOXEL_MM whose centre keeps the tip off the part are labelled into
+    6-connected components; the start's component, grown by one voxel (a touching centre lies on
+    the boundary of the free space), is the reachable set.
+    """
+    from scipy import ndimage
+
+    step = REACH_VOXEL_MM
+    shape = np.maximum(np.ceil((hi - lo) / step).astype(int) + 1, 1)
+    axes = [lo[i] + step * np.arange(shape[i]) for i in range(3)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    free = (surface.distances(grid) >= radius).reshape(shape)
+    labels, _ = ndimage.label(free)
+    index = tuple(np.clip(np.round((np.asarray(start_mm, float) - lo) / step).astype(int), 0, shape - 1))
+    if labels[index] == 0:
+        return lambda centres: np.ones(len(centres), dtype=bool)  # start not in free space: no filter
+    reachable = ndimage.binary_dilation(labels == labels[index])
+
+    def test(centres):
+        ijk = np.clip(np.round((centres - lo) / step).astype(int), 0, shape - 1)
+        return reachable[ijk[:, 0], ijk[:, 1], ijk[:, 2]]
+
+    return test
 
 
 def chamfer_mm2(a, b) -> float:

@@ -331,7 +331,7 @@ class _Session:
         _write_ply(self.run_dir.file("surface.ply"), self.surface_points, self.surface_normals)
         z, nominal = nominal_section(job, self.mesh)
         reference = reference_samples(self.mesh, job.part.workspace_min_mm, job.part.workspace_max_mm, radius,
-                                      rng=np.random.default_rng(job.seed))
+                                      rng=np.random.default_rng(job.seed), start_mm=job.part.start_mm)
         m = reconstruction_metrics(self.surface_points, self.mesh, reference, z, nominal, job.surface.section_band_mm)
         self.metrics = m.as_dict() | {"section_z_mm": z, "band": list(s.band),
                                       "surface_sigma_mm_median": float(np.median(self.surface_sigma))}

@@ -70,3 +70,13 @@ def test_reference_samples_are_reachable_wall_points_of_the_bore():
     np.testing.assert_allclose(r, 30.0, atol=0.01)  # only the wall: top face and floor are out of reach
     m = reconstruction_metrics(ref, mesh, ref, -15.0, 60.0, 1.0)
     assert m.rmsd_mm < 1e-3 and m.coverage == 1.0
+
+
+def test_reference_excludes_surfaces_the_probe_cannot_get_to():
+    """OBJ.4's box reaches past the block's outer wall; only the pocket side is reachable from inside."""
+    mesh = PARTS["obj4"].mesh()
+    box = ([-65, -65, -8], [65, 65, -2])
+    everything = reference_samples(mesh, *box, 10.0)
+    reachable = reference_samples(mesh, *box, 10.0, start_mm=[0, 0, -5])
+    assert np.linalg.norm(everything[:, :2], axis=1).max() > 74  # the block's outer wall (r = 75)
+    assert np.linalg.norm(reachable[:, :2], axis=1).max() < 61  # pocket walls only (ears reach 60)
