@@ -233,6 +233,23 @@ class _Session:
         self.log.info("contact force: bias and tool gravity removed with %s", how)
         return mc
 
+    def _open_free(self, setpoint: np.ndarray, normal: np.ndarray, rng: np.random.Generator):
+        """Reopen the cell for a resume at the first free position: backed off along the last
+        force, farther each try, then straight up to the top of the workspace, then the job's
+        start; the recontact policy brings the probe back to the surface from there."""
+        from metrology.errors import CellError
+
+        lo, hi = np.asarray(self.job.part.workspace_min_mm), np.asarray(self.job.part.workspace_max_mm)
+        tries = [setpoint + d * normal for d in (RESUME_BACKOFF_MM, 2 * RESUME_BACKOFF_MM, 4 * RESUME_BACKOFF_MM)]
+        tries.append(np.array([setpoint[0], setpoint[1], hi[2]]))
+        tries.append(np.asarray(self.job.part.start_mm, dtype=np.float64))  # free when the run began
+        for start in tries:
+            try:
+                return self._open(np.clip(start, lo, hi), rng)
+            except CellError:
+                continue
+        raise MetrologyError(f"cannot resume: every start near {np.round(setpoint, 3).tolist()} mm is in contact")
+
     def explore(self, resumed: bool) -> None:
         from metrology.explore import Explorer
         from metrology.gpis import ERGPIS
@@ -245,9 +262,7 @@ class _Session:
             updates = int(state["updates"])
             rng = np.random.default_rng([job.seed, updates])  # documented: the resumed stream differs
             self.model = ERGPIS.from_state(job.gpis, rng, state)
-            start = np.clip(state["setpoint"] + RESUME_BACKOFF_MM * state["last_normal"],
-                            job.part.workspace_min_mm, job.part.workspace_max_mm)
-            mc = self._open(start, rng)
+            mc = self._open_free(state["setpoint"], state["last_normal"], rng)
             self.explorer = Explorer(job, mc, self.model, rng)
             self.explorer.updates = updates
             self.explorer.last_normal = state["last_normal"]

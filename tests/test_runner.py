@@ -97,6 +97,11 @@ def test_a_killed_run_resumes_with_every_contact_kept(project, tmp_path, monkeyp
     assert json.loads((run / "results.json").read_text())["status"] == "incomplete"
     assert int(np.load(run / "checkpoint.npz")["updates"]) == 3
 
+    # Make the recorded force point into the wall: backing off "along" it starts in contact, so
+    # resume must find a free start farther away (or straight up).
+    state = dict(np.load(run / "checkpoint.npz"))
+    state["last_normal"] = -state["last_normal"]
+    np.savez(run / "checkpoint.npz", **state)
     monkeypatch.setattr(Explorer, "iteration", real)
     outcome = run_job(job, resume=run, progress=False)
     assert outcome.results.status == "complete" and outcome.results.stats["updates"] == 8
