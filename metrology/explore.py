@@ -78,8 +78,9 @@ class Explorer:
         """The tip centre: the arm's reported position plus the probe's deflection f/k."""
         return self.mc.cell.read_pose()[:3, 3] + self.force / self.stiffness
 
-    def _take(self, chunk: MotionChunk, policy: str) -> None:
-        """Fold a motion's cycles into the iteration: contacts, void points, trace, policy count."""
+    def _take(self, chunk: MotionChunk, policy: str) -> int:
+        """Fold a motion's cycles into the iteration (contacts, void points, trace, policy count);
+        returns the planning steps it took."""
         rec = self._record
         fmag = np.linalg.norm(chunk.force_n, axis=1)
         touching = np.flatnonzero((fmag > self.cfg.contact_threshold_n) & chunk.fresh)[::CONTACT_EVERY]

@@ -109,16 +109,14 @@ def _read_ply(path: Path) -> np.ndarray:
 
 
 def _reference_mesh(job: dict):
+    """The run's reference mesh, the way the runner built it (None when the file has gone)."""
+    from metrology.job import Job
+    from metrology.runner import reference_mesh
+
     part = job.get("part", {})
-    if "generator" in part:
-        from metrology.parts import PARTS
-
-        return PARTS[part["generator"]].mesh(part.get("params"))
-    if "mesh" in part and Path(part["mesh"]).is_file():
-        import trimesh
-
-        return trimesh.load(part["mesh"], force="mesh")
-    return None
+    if "generator" not in part and not ("mesh" in part and Path(part["mesh"]).is_file()):
+        return None
+    return reference_mesh(Job.model_validate(job))
 
 
 def _signed_deviation(points: np.ndarray, mesh) -> np.ndarray:

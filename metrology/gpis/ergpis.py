@@ -71,6 +71,7 @@ class ERGPIS:
         self.rgpis = ExactGP(kernel, cfg.noise_std, prior_mean=0.0, device=cfg.device) if cfg.model == "er" else None
         self.contacts = np.empty((0, 3))
         self.void = np.empty((0, 3))
+        self._aux_used = np.zeros(0, dtype=bool)  # which void points already serve R-GPIS
         self._contact_voxels = VoxelSet(cfg.void_spacing_mm * DEDUP_FRACTION)
         self._void_voxels = VoxelSet(cfg.void_spacing_mm)
         self.updates = 0
@@ -107,8 +108,7 @@ class ERGPIS:
 
     def _auxiliary(self, n_contacts: int) -> np.ndarray:
         """R-GPIS auxiliary points: drawn uniformly from the explored void, not yet used."""
-        used = getattr(self, "_aux_used", np.zeros(0, dtype=bool))
-        used = np.r_[used, np.zeros(len(self.void) - len(used), dtype=bool)]
+        used = np.r_[self._aux_used, np.zeros(len(self.void) - len(self._aux_used), dtype=bool)]
         free = np.flatnonzero(~used)
         k = min(len(free), int(round(self.aux_per_contact * n_contacts)))
         pick = self.rng.choice(free, size=k, replace=False) if k else np.zeros(0, dtype=np.int64)
@@ -134,7 +134,7 @@ class ERGPIS:
     def state(self) -> dict[str, np.ndarray]:
         """Everything needed to rebuild the model exactly (training sets, not factors)."""
         out = {"contacts": self.contacts, "void": self.void, "e_X": self.egpis.X, "e_y": self.egpis.y,
-               "aux_used": getattr(self, "_aux_used", np.zeros(len(self.void), dtype=bool)),
+               "aux_used": self._aux_used,
                "updates": np.array(self.updates)}
         if self.rgpis is not None:
             out |= {"r_X": self.rgpis.X, "r_y": self.rgpis.y}
