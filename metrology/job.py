@@ -155,6 +155,7 @@ class GpisSection(Section):
     noise_std: Positive = Field(0.05, description="Observation noise σ_n on the labels.")
     device: Literal["auto", "cpu", "cuda"] = Field("auto", description="auto: CUDA when present, else CPU.")
     void_spacing_mm: Positive = Field(2.0, description="Spacing of void points along the probe path (mm).")
+    aux_per_contact: Positive = Field(0.25, description="R-GPIS auxiliary void points drawn per new contact.")
     grid_resolution_mm: Positive = Field(1.0, description="Surface extraction grid step (mm).")
     max_points: Count | None = Field(None, description="Bound on each training set (the GP point filter).")
     point_filter: bool = Field(False, description="Keep a point only if it reduces uncertainty (seed 001).")

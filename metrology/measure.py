@@ -113,21 +113,34 @@ def rmsd_mm(points, mesh) -> float:
     return float(np.sqrt(np.mean(d**2)))
 
 
-def section_diameter_mm(points, z_mm: float, band_mm: float) -> float | None:
-    """Diameter of the minimum circumscribed circle of the points within band_mm of height z_mm."""
+def section_diameter_mm(points, z_mm: float, band_mm: float, normals=None) -> float | None:
+    """Diameter of the minimum circumscribed circle of the surface's section at height z_mm.
+
+    The points within band_mm of the plane are used. With normals, each is first carried to the
+    plane along its tangent plane (up or down the surface's steepest slope), so a sloped flank
+    does not widen the section by the band's height times the slope; points whose surface is
+    flatter than 1:3 there are left out (the section is ill-defined where the surface is level).
+    """
     p = check_points(points)
-    sel = p[np.abs(p[:, 2] - z_mm) <= band_mm]
+    near = np.abs(p[:, 2] - z_mm) <= band_mm
+    sel = p[near]
+    if normals is not None:
+        n = check_points(normals, name="normals")[near]
+        n = n / np.linalg.norm(n, axis=1, keepdims=True)
+        t = np.array([0.0, 0.0, 1.0]) - n[:, 2:3] * n  # ẑ projected on the tangent plane
+        steep = t[:, 2] > 0.1  # 1 − n_z² > 0.1: slope steeper than about 1:3
+        sel = sel[steep] + ((z_mm - sel[steep, 2]) / t[steep, 2])[:, None] * t[steep]
     if len(sel) < 3:
         return None
     return 2 * min_enclosing_circle(sel[:, :2])[1]
 
 
 def reconstruction_metrics(points, mesh, reference, section_z_mm: float | None, nominal_diameter_mm: float | None,
-                           band_mm: float) -> ReconstructionMetrics:
+                           band_mm: float, normals=None) -> ReconstructionMetrics:
     from scipy.spatial import cKDTree
 
     p, ref = check_points(points), check_points(reference, name="reference")
-    diameter = section_diameter_mm(p, section_z_mm, band_mm) if section_z_mm is not None else None
+    diameter = section_diameter_mm(p, section_z_mm, band_mm, normals) if section_z_mm is not None else None
     error = abs(diameter - nominal_diameter_mm) if diameter is not None and nominal_diameter_mm is not None else None
     coverage = float(np.mean(cKDTree(p).query(ref)[0] <= 1.0))
     return ReconstructionMetrics(chamfer_mm2(p, ref), rmsd_mm(p, mesh), diameter, nominal_diameter_mm, error,

@@ -347,7 +347,8 @@ class _Session:
         z, nominal = nominal_section(job, self.mesh)
         reference = reference_samples(self.mesh, job.part.workspace_min_mm, job.part.workspace_max_mm, radius,
                                       rng=np.random.default_rng(job.seed), start_mm=job.part.start_mm)
-        m = reconstruction_metrics(self.surface_points, self.mesh, reference, z, nominal, job.surface.section_band_mm)
+        m = reconstruction_metrics(self.surface_points, self.mesh, reference, z, nominal, job.surface.section_band_mm,
+                                   self.surface_normals)
         self.metrics = m.as_dict() | {"section_z_mm": z, "band": list(s.band),
                                       "surface_sigma_mm_median": float(np.median(self.surface_sigma))}
         self.log.info("metrics: CD %.3f mm², RMSD %.3f mm, diameter error %s mm", m.chamfer_mm2, m.rmsd_mm,

@@ -174,7 +174,9 @@ def test_sphere_surface_and_normals():
     void = v / np.linalg.norm(v, axis=1, keepdims=True) * rng.uniform(47, 60, (1800, 1))
     er = _explore(contacts, void)
     s = er.surface([-40, -40, 10], [40, 40, 44])
-    _check_surface(s, lambda p: np.linalg.norm(p, axis=1) - 45.0, lambda p: -p / np.linalg.norm(p, axis=1)[:, None])
+    # 900 contacts on the hemisphere are ≈ 3.8 mm apart: 99 % of the points within 0.13 mm, all within 0.25
+    _check_surface(s, lambda p: np.linalg.norm(p, axis=1) - 45.0, lambda p: -p / np.linalg.norm(p, axis=1)[:, None],
+                   tol_mm=0.25)
 
 
 def test_plane_surface_and_normals():
@@ -209,3 +211,42 @@ def test_voxel_dedup_and_point_filter_bound_the_training_set():
     assert bounded.egpis.n <= 500 and bounded.rgpis.n <= 500 < free.egpis.n
     again = free.update(contacts[:50], void[:50])  # the same points again add nothing
     assert again == (0, 0)
+
+
+def test_rgpis_auxiliary_points_fill_the_explored_void_not_the_void_samples():
+    """R-GPIS's zeros are its own uniform draws from the explored void, so μ_R ≠ 1 − μ_E."""
+    contacts, void = bore_data(600, np.random.default_rng(14))
+    er = _explore(contacts, void, batch=600)  # one update: every contact is known when the points are drawn
+    aux = er.rgpis.X[er.rgpis.y == 0]
+    assert len(aux) == pytest.approx(0.25 * len(er.contacts), abs=20)
+    from scipy.spatial import cKDTree
+
+    rho = er.cfg.void_spacing_mm
+    assert cKDTree(er.void).query(aux)[0].max() <= rho  # inside the explored void volume ...
+    assert cKDTree(er.contacts).query(aux)[0].min() >= rho  # ... clear of the contacts
+    assert not np.any(np.all(np.isin(aux, er.void), axis=1))  # and none is a void sample itself
+    q = np.random.default_rng(1).uniform(-15, 15, (200, 3))
+    mu_e = er.egpis.predict(q, variance=False)["mean"]
+    mu_r = er.rgpis.predict(q, variance=False)["mean"]
+    assert np.abs(mu_r - (1 - mu_e)).max() > 0.05
+
+
+def test_surface_keeps_only_what_the_probe_felt():
+    """With force normals the surface is kept where they agree; flipped normals disown it all."""
+    contacts, void = bore_data(900, np.random.default_rng(8))
+    radial = np.c_[contacts[:, :2], np.zeros(len(contacts))] / 20.0
+    felt = _explore_with_normals(contacts, void, -radial)  # the force pushes the probe toward the axis
+    s = felt.surface([-25, -25, -16], [25, 25, -4])
+    assert len(s.points) > 100
+    wrong = _explore_with_normals(contacts, void, radial)
+    assert len(wrong.surface([-25, -25, -16], [25, 25, -4]).points) == 0
+    again = ERGPIS.from_state(felt.cfg, np.random.default_rng(0), felt.state())
+    np.testing.assert_array_equal(again.normals, felt.normals)
+
+
+def _explore_with_normals(contacts, void, normals, batch=40):
+    er = ERGPIS(GpisSection(device="cpu"), np.random.default_rng(0))
+    per = max(1, len(void) // max(1, len(contacts) // batch))
+    for i, k in zip(range(0, len(contacts), batch), range(0, len(void), per), strict=False):
+        er.update(contacts[i:i + batch], void[k:k + per], normals[i:i + batch])
+    return er

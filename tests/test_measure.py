@@ -80,3 +80,16 @@ def test_reference_excludes_surfaces_the_probe_cannot_get_to():
     reachable = reference_samples(mesh, *box, 10.0, start_mm=[0, 0, -5])
     assert np.linalg.norm(everything[:, :2], axis=1).max() > 74  # the block's outer wall (r = 75)
     assert np.linalg.norm(reachable[:, :2], axis=1).max() < 61  # pocket walls only (ears reach 60)
+
+
+def test_section_of_a_sloped_flank_is_taken_at_the_plane():
+    """A 45° cone: the band ±0.5 mm spans ±0.5 mm of radius; with normals the section is exact."""
+    rng = np.random.default_rng(3)
+    th, z = rng.uniform(0, 2 * np.pi, 4000), rng.uniform(-0.5, 0.5, 4000)
+    r = 30.0 - z  # radius 30 at z = 0, shrinking upward
+    pts = np.c_[r * np.cos(th), r * np.sin(th), z]
+    normals = -np.c_[np.cos(th), np.sin(th), np.ones(4000)] / np.sqrt(2)  # into the material
+    assert section_diameter_mm(pts, 0.0, 0.5) == pytest.approx(61.0, abs=0.05)  # the band's widest radius
+    assert section_diameter_mm(pts, 0.0, 0.5, normals) == pytest.approx(60.0, abs=1e-6)
+    flat = np.tile([0.0, 0.0, -1.0], (4000, 1))
+    assert section_diameter_mm(pts, 0.0, 0.5, flat) is None  # a level surface has no section

@@ -50,7 +50,7 @@ def test_bore_exploration_uses_every_policy(project, tmp_path):
 
 
 def test_dome_exploration_reaches_contact_slides_goes_global_and_recontacts(project, tmp_path):
-    job = short_job(project, "obj7-smooth-dome.toml", max_updates=10, alpha=1.5)  # fast: loses contact
+    job = short_job(project, "obj7-smooth-dome.toml", max_updates=10, alpha=2.0)  # fast: loses contact
     run_job(job, out=tmp_path / "run", progress=False)
     seen, trace = policies(tmp_path / "run")
     assert {"approach", "slide", "global", "recontact"} <= seen
@@ -63,7 +63,7 @@ def test_switching_the_global_policy_off_removes_global_moves(project, tmp_path)
 
 
 def test_switching_recontact_off_removes_recontact_moves(project, tmp_path):
-    run_job(short_job(project, "obj7-smooth-dome.toml", max_updates=10, alpha=1.5, recontact_policy=False),
+    run_job(short_job(project, "obj7-smooth-dome.toml", max_updates=10, alpha=2.0, recontact_policy=False),
             out=tmp_path / "run", progress=False)
     seen, _ = policies(tmp_path / "run")
     assert "recontact" not in seen

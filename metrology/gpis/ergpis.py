@@ -2,7 +2,9 @@
 single-GPIS baseline of Driess et al. used for both. Points are probe-centre positions (mm).
 
 E-GPIS: contacts -> 0, void points -> 1, prior mean 1; its variance σ²_E guides exploration.
-R-GPIS: contacts -> 1, auxiliary points drawn uniformly from the explored void -> 0, prior mean 0;
+R-GPIS: contacts -> 1, auxiliary points drawn uniformly from the explored void volume -> 0, prior
+mean 0 (the volume: balls of radius AUX_RADIUS_FRACTION × void spacing round the void points, less a
+shell of the same thickness round the contacts, so R-GPIS sees the void in between E-GPIS's samples);
 S_recon = {x : μ_min <= μ_R(x) <= μ_max} with the 5th/95th percentiles of μ_R over the contacts
 (eq. 6), normals ∇μ_R / |∇μ_R| (toward the material).
 """
@@ -19,6 +21,10 @@ from metrology.gpis.kernels import make_kernel
 
 NEWTON_STEPS = 4
 DEDUP_FRACTION = 0.25  # contacts closer than this times the void spacing to a kept one are duplicates
+AUX_RADIUS_FRACTION = 1.0  # auxiliary points lie within this times the void spacing of a void point
+NORMAL_TOLERANCE_DEG = 45.0  # S_recon normals farther than this from the nearby contacts' force normals are artefacts
+NORMAL_NEIGHBOURS = 8  # contacts whose force normals are averaged for that check
+REACH_FRACTION = 0.6  # S_recon points farther than this times the length scale from every contact are extrapolation
 
 
 @dataclass(frozen=True)
@@ -62,16 +68,15 @@ class VoxelSet:
 class ERGPIS:
     """The two GPs over one set of contacts and void points; model = 'er' or 'single'."""
 
-    def __init__(self, cfg, rng: np.random.Generator, aux_per_contact: float = 1.0):
+    def __init__(self, cfg, rng: np.random.Generator):
         self.cfg = cfg
         self.rng = rng
-        self.aux_per_contact = aux_per_contact
         kernel = make_kernel(cfg.kernel, cfg.length_scale_mm, cfg.signal_variance)
         self.egpis = ExactGP(kernel, cfg.noise_std, prior_mean=1.0, device=cfg.device)
         self.rgpis = ExactGP(kernel, cfg.noise_std, prior_mean=0.0, device=cfg.device) if cfg.model == "er" else None
         self.contacts = np.empty((0, 3))
+        self.normals = np.empty((0, 3))  # unit force directions at the contacts (away from the part); 0 = unknown
         self.void = np.empty((0, 3))
-        self._aux_used = np.zeros(0, dtype=bool)  # which void points already serve R-GPIS
         self._contact_voxels = VoxelSet(cfg.void_spacing_mm * DEDUP_FRACTION)
         self._void_voxels = VoxelSet(cfg.void_spacing_mm)
         self.updates = 0
@@ -82,22 +87,30 @@ class ERGPIS:
 
     # --- training ---------------------------------------------------------------------
 
-    def update(self, contacts, void) -> tuple[int, int]:
+    def update(self, contacts, void, normals=None) -> tuple[int, int]:
         """One ER-GPIS update with new contact (m, 3) and void (k, 3) probe-centre points.
 
+        normals (m, 3), optional: the unit force directions measured at the contacts; with them
+        S_recon keeps only points whose normal agrees with what the probe felt there.
         Returns how many contacts and void points were kept after voxel de-duplication.
         """
         contacts = check_points(np.reshape(contacts, (-1, 3)), name="contacts")
         void = check_points(np.reshape(void, (-1, 3)), name="void")
-        contacts = contacts[self._contact_voxels.novel(contacts)]
+        normals = np.zeros_like(contacts) if normals is None else check_points(np.reshape(normals, (-1, 3)), name="normals")
+        if normals.shape != contacts.shape:
+            raise ValueError(f"normals {normals.shape} and contacts {contacts.shape} differ")
+        novel = self._contact_voxels.novel(contacts)
+        contacts, normals = contacts[novel], normals[novel]
         void = void[self._void_voxels.novel(void)]
         if self.cfg.point_filter and len(contacts) and self.egpis.n:
-            contacts = contacts[self._informative(contacts)]
+            informative = self._informative(contacts)
+            contacts, normals = contacts[informative], normals[informative]
         self.egpis.add(np.r_[contacts, void], np.r_[np.zeros(len(contacts)), np.ones(len(void))])
         self.contacts = np.r_[self.contacts, contacts]
+        self.normals = np.r_[self.normals, normals]
         self.void = np.r_[self.void, void]
         if self.rgpis is not None and len(contacts):
-            aux = self._auxiliary(len(contacts))
+            aux = self._auxiliary(int(round(self.cfg.aux_per_contact * len(contacts))))
             self.rgpis.add(np.r_[contacts, aux], np.r_[np.ones(len(contacts)), np.zeros(len(aux))])
         if self.cfg.max_points is not None:
             self._bound(self.egpis)
@@ -106,15 +119,35 @@ class ERGPIS:
         self.updates += 1
         return len(contacts), len(void)
 
-    def _auxiliary(self, n_contacts: int) -> np.ndarray:
-        """R-GPIS auxiliary points: drawn uniformly from the explored void, not yet used."""
-        used = np.r_[self._aux_used, np.zeros(len(self.void) - len(self._aux_used), dtype=bool)]
-        free = np.flatnonzero(~used)
-        k = min(len(free), int(round(self.aux_per_contact * n_contacts)))
-        pick = self.rng.choice(free, size=k, replace=False) if k else np.zeros(0, dtype=np.int64)
-        used[pick] = True
-        self._aux_used = used
-        return self.void[pick]
+    def _auxiliary(self, n: int) -> np.ndarray:
+        """n R-GPIS auxiliary points drawn uniformly from the explored void volume.
+
+        The volume is the union of balls of radius ρ round the void points, less everything within
+        ρ of a contact (ρ = AUX_RADIUS_FRACTION × void spacing). A ball is picked at random and a
+        point drawn uniformly in it; accepting it with probability 1/(balls that hold it) makes the
+        draw uniform over the union, however much the balls overlap.
+        """
+        from scipy.spatial import cKDTree
+
+        if n <= 0 or not len(self.void):
+            return np.empty((0, 3))
+        rho = AUX_RADIUS_FRACTION * self.cfg.void_spacing_mm
+        void_tree, contact_tree = cKDTree(self.void), cKDTree(self.contacts)
+        out: list[np.ndarray] = []
+        have = 0
+        for _ in range(20):  # rejection rounds; each proposes 4n points
+            m = 4 * n
+            u = self.rng.normal(size=(m, 3))
+            u *= (rho * self.rng.random(m) ** (1 / 3) / np.linalg.norm(u, axis=1))[:, None]
+            x = self.void[self.rng.integers(len(self.void), size=m)] + u
+            holders = np.array([len(h) for h in void_tree.query_ball_point(x, rho)])
+            ok = self.rng.random(m) * holders < 1.0
+            ok &= contact_tree.query(x, distance_upper_bound=rho)[0] == np.inf
+            out.append(x[ok])
+            have += int(ok.sum())
+            if have >= n:
+                break
+        return np.concatenate(out)[:n]
 
     def _informative(self, contacts: np.ndarray) -> np.ndarray:
         """The GP point filter (seed 001): keep a contact the model is still unsure about."""
@@ -133,8 +166,7 @@ class ERGPIS:
 
     def state(self) -> dict[str, np.ndarray]:
         """Everything needed to rebuild the model exactly (training sets, not factors)."""
-        out = {"contacts": self.contacts, "void": self.void, "e_X": self.egpis.X, "e_y": self.egpis.y,
-               "aux_used": self._aux_used,
+        out = {"contacts": self.contacts, "normals": self.normals, "void": self.void, "e_X": self.egpis.X, "e_y": self.egpis.y,
                "updates": np.array(self.updates)}
         if self.rgpis is not None:
             out |= {"r_X": self.rgpis.X, "r_y": self.rgpis.y}
@@ -144,9 +176,9 @@ class ERGPIS:
     def from_state(cls, cfg, rng: np.random.Generator, state: dict[str, np.ndarray]) -> ERGPIS:
         model = cls(cfg, rng)
         model.contacts, model.void = np.asarray(state["contacts"]), np.asarray(state["void"])
+        model.normals = np.asarray(state["normals"]) if "normals" in state else np.zeros_like(model.contacts)
         model._contact_voxels.novel(model.contacts)
         model._void_voxels.novel(model.void)
-        model._aux_used = np.asarray(state["aux_used"], dtype=bool)
         model.egpis.add(state["e_X"], state["e_y"])
         if model.rgpis is not None and "r_X" in state:
             model.rgpis.add(state["r_X"], state["r_y"])
@@ -192,8 +224,11 @@ class ERGPIS:
 
         A grid at twice the resolution finds where the mean crosses the band; the grid points
         around those are refined at the resolution and projected by Newton steps onto the
-        median contact level (inside the band); points farther than one length scale from every
-        contact are extrapolation and dropped, as are points outside the band after projection.
+        median contact level (inside the band). Dropped: points outside the band after projection,
+        points farther than REACH_FRACTION × length scale from every contact (extrapolation), and
+        points whose normal is more than NORMAL_TOLERANCE_DEG from the mean force normal of their
+        nearest contacts (a level crossing the probe never felt: the mean wraps round past the data's
+        edge). The tolerance covers the friction cone (atan 0.3 = 17°) and the kernel's rounding of edges.
         """
         from scipy.spatial import cKDTree
 
@@ -202,7 +237,7 @@ class ERGPIS:
         gp, sign = self._surface_gp()
         level = float(np.median(gp.predict(self.contacts, variance=False)["mean"]))
         tree = cKDTree(self.contacts)
-        near = self.cfg.length_scale_mm
+        near = REACH_FRACTION * self.cfg.length_scale_mm
         coarse = _grid(box_min_mm, box_max_mm, 2 * res)
         coarse = coarse[tree.query(coarse, distance_upper_bound=near + 2 * res)[0] < np.inf]
         if not len(coarse):
@@ -224,9 +259,22 @@ class ERGPIS:
         keep = inside & (p["mean"] >= lo_b) & (p["mean"] <= hi_b) & (tree.query(x)[0] <= near)
         x, g = x[keep], p["mean_grad"][keep]
         x, idx = _dedup(x, res / 2)
-        g = g[idx]
-        normals = sign * g / np.linalg.norm(g, axis=1, keepdims=True)
-        return SurfacePoints(x, normals, (lo_b, hi_b))
+        normals = sign * g[idx] / np.linalg.norm(g[idx], axis=1, keepdims=True)
+        agree = self._felt(x, normals, tree)
+        return SurfacePoints(x[agree], normals[agree], (lo_b, hi_b))
+
+    def _felt(self, points: np.ndarray, normals: np.ndarray, tree) -> np.ndarray:
+        """Mask of the surface points whose normal (toward the material) agrees with the force
+        normals (away from it) measured at their nearest contacts; True where those are unknown."""
+        if not len(points):
+            return np.zeros(0, dtype=bool)
+        k = min(NORMAL_NEIGHBOURS, len(self.contacts))
+        idx = tree.query(points, k=k)[1].reshape(len(points), k)
+        felt = self.normals[idx].sum(axis=1)
+        length = np.linalg.norm(felt, axis=1)
+        known = length > 0.5 * k  # most neighbours carry a measured normal and they roughly agree
+        cos = -np.einsum("ij,ij->i", normals, felt) / np.maximum(length, 1e-12)
+        return ~known | (cos >= np.cos(np.radians(NORMAL_TOLERANCE_DEG)))
 
 
 def _grid(lo, hi, step: float) -> np.ndarray:
