@@ -72,9 +72,11 @@ class Smoother:
 
     def __init__(self, control_period_s: float, max_velocity: float, max_acceleration: float, max_jerk: float,
                  position_mm: np.ndarray):
-        from ruckig import InputParameter, OutputParameter, Result, Ruckig
+        from ruckig import InputParameter, OutputParameter, Result, Ruckig, RuckigError
 
         self._result = Result
+        self._ok = (Result.Working, Result.Finished)
+        self._error = RuckigError
         self.otg = Ruckig(3, control_period_s)
         self.inp = InputParameter(3)
         self.out = OutputParameter(3)
@@ -99,13 +101,15 @@ class Smoother:
 
     def next(self) -> np.ndarray:
         """Advance one control period; returns the new smoothed position (3,) mm."""
-        from ruckig import RuckigError
-
+        RuckigError = self._error
         try:
             res = self.otg.update(self.inp, self.out)
         except RuckigError:
             res = None
-        if res not in (self._result.Working, self._result.Finished) and self.inp.minimum_duration is not None:
+        if res in self._ok:
+            self.out.pass_to_input(self.inp)
+            return np.array(self.out.new_position)
+        if self.inp.minimum_duration is not None:
             # ruckig's step 1 can fail on tiny moves with a minimum duration (hypothesis found
             # one); the time-optimal trajectory to the same target still respects every limit.
             self.inp.minimum_duration = None

@@ -55,6 +55,9 @@ class MeshSurface:
         n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
         self.face_normals = n / np.linalg.norm(n, axis=1, keepdims=True)
         self.face_offsets = np.einsum("ij,ij->i", self.face_normals, tri[:, 0])
+        # The same as Python floats: the control loop's scalar path reads these per query.
+        self._face_planes = [(a, b, c, o) for (a, b, c), o in zip(self.face_normals.tolist(), self.face_offsets.tolist(),
+                                                                  strict=True)]
         # Query buffers shared with Open3D: building a tensor per call costs more than the query.
         self._buffers = {m: np.zeros((m, 3), dtype=np.float32) for m in (1, 2)}
         self._queries = {m: o3d.core.Tensor.from_numpy(b) for m, b in self._buffers.items()}
@@ -65,22 +68,30 @@ class MeshSurface:
 
     def closest_many(self, *xs: np.ndarray) -> list[tuple[float, np.ndarray]]:
         """`closest` for one or two points in one Open3D call."""
+        return [(d, np.array(n)) for d, n in self.closest_scalar(*(x.tolist() for x in xs))]
+
+    def closest_scalar(self, *xs: list[float]) -> list[tuple[float, tuple[float, float, float]]]:
+        """`closest_many` on points given as [x, y, z] lists, answering (distance, unit normal as a
+        tuple): the control loop's path, where numpy's per-call cost on 3-vectors dominates."""
         buf = self._buffers[len(xs)]
-        for row, x in zip(buf, xs, strict=True):
-            row[:] = x
+        buf[: len(xs)] = xs
         hit = self.scene.compute_closest_points(self._queries[len(xs)])
-        uvs, faces, points = hit["primitive_uvs"].numpy(), hit["primitive_ids"].numpy(), hit["points"].numpy()
+        uvs, faces = hit["primitive_uvs"].numpy().tolist(), hit["primitive_ids"].numpy().tolist()
+        points = None
         out = []
-        for x, (u, v), face, point in zip(xs, uvs.tolist(), faces.tolist(), points, strict=True):
+        for i, (x, (u, v), face) in enumerate(zip(xs, uvs, faces, strict=True)):
             if u > 1e-4 and v > 1e-4 and u + v < 1 - 1e-4:
                 # Interior of a face: the exact float64 plane distance (Open3D works in float32).
-                n = self.face_normals[face]
-                d = float(n @ x - self.face_offsets[face])
-                out.append((abs(d), n if d >= 0 else -n))
+                a, b, c, o = self._face_planes[face]
+                d = a * x[0] + b * x[1] + c * x[2] - o
+                out.append((d, (a, b, c)) if d >= 0 else (-d, (-a, -b, -c)))
                 continue
-            delta = x - point.astype(np.float64)
-            d = norm3(delta)
-            out.append((d, delta / d if d > 0 else self.face_normals[face]))
+            if points is None:
+                points = hit["points"].numpy().astype(np.float64).tolist()
+            p = points[i]
+            dx, dy, dz = x[0] - p[0], x[1] - p[1], x[2] - p[2]
+            d = math.sqrt(dx * dx + dy * dy + dz * dz)
+            out.append((d, (dx / d, dy / d, dz / d)) if d > 0 else (d, tuple(self._face_planes[face][:3])))
         return out
 
     def distances(self, points: np.ndarray) -> np.ndarray:
@@ -92,10 +103,10 @@ class MeshSurface:
 SAME_CONTACT_COS = math.cos(math.radians(10.0))
 
 
-def _add_contact(contacts: list, point: np.ndarray, normal: np.ndarray, depth: float) -> None:
+def _add_contact(contacts: list, point, normal, depth: float) -> None:
     """Neighbouring facets of one curved face are one contact; only distinct normals add one."""
     for i, (p, n, dep) in enumerate(contacts):
-        if float(n @ normal) > SAME_CONTACT_COS:
+        if n[0] * normal[0] + n[1] * normal[1] + n[2] * normal[2] > SAME_CONTACT_COS:
             contacts[i] = (p, n, dep + depth)
             return
     contacts.append((point, normal, depth))
@@ -120,6 +131,7 @@ class SimCell(Cell):
         self._com = np.asarray(probe.com_mm, dtype=np.float64)
         self._stylus = np.array([0.0, 0.0, probe.stylus_length_mm])
         self._frame_key = None
+        self._w6 = np.zeros(6)
         noise = [cell_cfg.force_noise_n] * 3 + [cell_cfg.torque_noise_nmm] * 3
         self._noise6 = np.array(noise) if any(noise) else None
         self._setpoint = np.asarray(start_mm, dtype=np.float64).copy()
@@ -132,8 +144,8 @@ class SimCell(Cell):
         self._noise_scale = cell_cfg.repeatability_mm * math.sqrt(1 - self._noise_k**2)
         self._blocks: dict[str, tuple[np.ndarray, int]] = {}
         self._clear_at = None  # (position, clearance): no contact while within clearance of it
-        self.tip_mm = self.true_position_mm.copy()
-        self._last_centre = self.tip_mm.copy()
+        self._tip = self.true_position_mm.tolist()
+        self._last_centre = list(self._tip)
         self.contacts: list[tuple[np.ndarray, np.ndarray, float]] = []  # (point, normal, depth)
         self.contact_force_world_n = np.zeros(3)
         self._wrench = self._sample_wrench(np.zeros(3), np.zeros(3))
@@ -169,7 +181,7 @@ class SimCell(Cell):
         if f.stall_after_s is None or self._t < f.stall_after_s:
             self._setpoint = np.asarray(position_mm, dtype=np.float64).copy()
         if self.cfg.repeatability_mm:
-            self._noise = self._noise_k * self._noise + self._noise_scale * self._normal("arm", 3)
+            self._noise = self._arm_noise()
         force = self.update_contact(self.true_position_mm)
         self._wrench = self._next_wrench(force)
 
@@ -189,55 +201,77 @@ class SimCell(Cell):
     @property
     def true_position_mm(self) -> np.ndarray:
         """Where the arm really holds the tip centre (setpoint + the TCP offset it does not know)."""
-        return self._setpoint + self._rotation @ self._tcp_offset
+        return self._setpoint + self._frame()[3]
 
     def update_contact(self, centre: np.ndarray) -> np.ndarray:
-        """Solve the contact for an arm-held tip centre; returns the contact force on the tip (world, N)."""
+        """Solve the contact for an arm-held tip centre; returns the contact force on the tip (world, N).
+
+        Written on Python floats: at one call per control cycle, numpy's per-operation cost on
+        3-vectors was most of the cycle.
+        """
         r = self.probe.tip_radius_mm
-        previous_tip = self.tip_mm
+        c = centre.tolist()
         if self._clear_at is not None:
-            at, clearance = self._clear_at
-            if norm3(centre - at) < clearance:  # distance is 1-Lipschitz
-                self.tip_mm, self.contacts = centre.copy(), []
-                self.contact_force_world_n = np.zeros(3)
-                return self.contact_force_world_n
+            (a0, a1, a2), clearance = self._clear_at
+            if math.sqrt((c[0] - a0) ** 2 + (c[1] - a1) ** 2 + (c[2] - a2) ** 2) < clearance:  # 1-Lipschitz
+                return self._free(centre, c, keep_clear=True)
         # One call answers both "is there a contact" and, through the predicted projected position
         # (the centre plus the last deflection), "could there be a second one": distance is
         # 1-Lipschitz, so dist(x) >= dist(predicted) - |x - predicted|.
-        predicted = centre + (self.tip_mm - self._last_centre) if self.contacts else centre
-        (d, n), (d_pred, _) = self.surface.closest_many(centre, predicted)
+        if self.contacts:
+            t, lc = self._tip, self._last_centre
+            predicted = [c[0] + t[0] - lc[0], c[1] + t[1] - lc[1], c[2] + t[2] - lc[2]]
+        else:
+            predicted = c
+        (d, n), (d_pred, _) = self.surface.closest_scalar(c, predicted)
         if d >= r - 1e-12:
-            self._clear_at = (centre.copy(), d - r - 1e-9)
-            self.tip_mm, self.contacts, self._last_centre = centre.copy(), [], centre.copy()
-            self.contact_force_world_n = np.zeros(3)
-            return self.contact_force_world_n
+            self._clear_at = (c, d - r - 1e-9)
+            return self._free(centre, c)
         depth = r - d
-        x = centre + depth * n
-        contacts = [(x - r * n, n, depth)]
-        if d_pred - norm3(x - predicted) < r - SECOND_CONTACT_TOL_MM:
+        x = [c[0] + depth * n[0], c[1] + depth * n[1], c[2] + depth * n[2]]
+        contacts = [(x, n, depth)]
+        gap = math.sqrt((x[0] - predicted[0]) ** 2 + (x[1] - predicted[1]) ** 2 + (x[2] - predicted[2]) ** 2)
+        if d_pred - gap < r - SECOND_CONTACT_TOL_MM:
             for _ in range(MAX_PROJECTIONS - 1):  # alternating projections: corners, edges
-                d, n = self.surface.closest(x)
+                (d, n), = self.surface.closest_scalar(x)
                 if d >= r - 1e-12:
                     break
                 depth = r - d
-                x = x + depth * n
-                _add_contact(contacts, x - r * n, n, depth)
-        self._last_centre = centre.copy()
-        if contacts:
-            self._clear_at = None
-        self.tip_mm, self.contacts = x, contacts
-        deflection = x - centre
-        force = self.probe.stiffness_n_mm * deflection
-        fn = norm3(force)
+                x = [x[0] + depth * n[0], x[1] + depth * n[1], x[2] + depth * n[2]]
+                _add_contact(contacts, x, n, depth)
+        self._clear_at = None
+        previous, self._tip, self._last_centre = self._tip, x, c
+        self.contacts = [(np.array([p[0] - r * m[0], p[1] - r * m[1], p[2] - r * m[2]]), np.array(m), dep)
+                         for p, m, dep in contacts]
+        self._deepest_normal = max(contacts, key=lambda item: item[2])[1]
+        k = self.probe.stiffness_n_mm
+        f = [k * (x[0] - c[0]), k * (x[1] - c[1]), k * (x[2] - c[2])]
+        fn = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
         if fn > 0 and self.cfg.friction:
-            normal = force / fn
-            v = (x - previous_tip) / self._dt
-            vt = v - (v @ normal) * normal
-            speed = norm3(vt)
+            nx, ny, nz = f[0] / fn, f[1] / fn, f[2] / fn
+            v = [(x[0] - previous[0]) / self._dt, (x[1] - previous[1]) / self._dt, (x[2] - previous[2]) / self._dt]
+            vn = v[0] * nx + v[1] * ny + v[2] * nz
+            vt = [v[0] - vn * nx, v[1] - vn * ny, v[2] - vn * nz]
+            speed = math.sqrt(vt[0] * vt[0] + vt[1] * vt[1] + vt[2] * vt[2])
             if speed > 1e-6:
-                force = force - self.cfg.friction * fn * vt / speed
-        self.contact_force_world_n = force
-        return force
+                drag = self.cfg.friction * fn / speed
+                f = [f[0] - drag * vt[0], f[1] - drag * vt[1], f[2] - drag * vt[2]]
+        self.contact_force_world_n = np.array(f)
+        return self.contact_force_world_n
+
+    def _free(self, centre: np.ndarray, c: list[float], keep_clear: bool = False) -> np.ndarray:
+        """No contact: the tip sits at the centre."""
+        self._tip = c
+        if not keep_clear:
+            self._last_centre = c
+        self.contacts = []
+        self.contact_force_world_n = np.zeros(3)
+        return self.contact_force_world_n
+
+    @property
+    def tip_mm(self) -> np.ndarray:
+        """Where the tip centre really is (on the free space), mm."""
+        return np.array(self._tip)
 
     def _next_wrench(self, force_world: np.ndarray) -> Wrench:
         f = self.faults
@@ -245,12 +279,14 @@ class SimCell(Cell):
             return Wrench(self._wrench.force_n, self._wrench.torque_nmm, self._wrench.t_s, fresh=False)
         if f.ft_nan_prob and self._uniform("nan") < f.ft_nan_prob:
             raise SensorFault(f"F/T sample at t = {self._t:.3f} s is NaN")
-        torque_world = np.zeros(3)
+        torque_world = (0.0, 0.0, 0.0)
         if self.contacts:
-            deepest = max(self.contacts, key=lambda c: c[2])
-            # lever from the sensor origin to the contact point on the tip sphere
-            lever = self._frame()[2] - self.probe.tip_radius_mm * deepest[1]
-            torque_world = cross3(lever, force_world)
+            n = self._deepest_normal
+            # lever from the sensor origin to the contact point on the tip sphere (scalar: per cycle)
+            (sx, sy, sz), r = self._frame()[2], self.probe.tip_radius_mm
+            lx, ly, lz = sx - r * n[0], sy - r * n[1], sz - r * n[2]
+            fx, fy, fz = force_world.tolist()
+            torque_world = (ly * fz - lz * fy, lz * fx - lx * fz, lx * fy - ly * fx)
         w = self._sample_wrench(force_world, torque_world)
         if f.ft_spike_prob and self._uniform("spike") < f.ft_spike_prob:
             direction = self._normal("spike", 3)
@@ -258,10 +294,10 @@ class SimCell(Cell):
             w = Wrench(w.force_n + spike, w.torque_nmm, w.t_s)
         return w
 
-    def _frame(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _frame(self) -> tuple[np.ndarray, np.ndarray, tuple[float, float, float], np.ndarray]:
         """Per tool orientation: the 6x6 world-to-sensor map, the constant wrench (bias + tool
-        gravity) and the stylus vector (sensor origin to tip centre, world); recomputed when the
-        orientation changes, so a sample costs one small product."""
+        gravity), the stylus vector (sensor origin to tip centre, world) and the TCP offset in the
+        world; recomputed when the orientation changes, so a sample costs one small product."""
         key = self._rotation.tobytes()
         if self._frame_key != key:
             rt = self._rotation.T
@@ -271,16 +307,33 @@ class SimCell(Cell):
             if self.cfg.gravity and self.probe.mass_kg:
                 weight = rt @ (self.probe.mass_kg * GRAVITY_MM_S2 * DOWN)
                 constant += np.r_[weight, cross3(self._com, weight)]
-            self._frame_cache = (rotate, constant, self._rotation @ self._stylus)
+            self._frame_cache = (rotate, constant, tuple((self._rotation @ self._stylus).tolist()),
+                                 self._rotation @ self._tcp_offset)
             self._frame_key = key
         return self._frame_cache
 
-    def _sample_wrench(self, force_world: np.ndarray, torque_world: np.ndarray) -> Wrench:
-        rotate, constant, _ = self._frame()
-        w = rotate @ np.concatenate((force_world, torque_world)) + constant  # np.r_ costs ~15 µs
+    def _sample_wrench(self, force_world, torque_world) -> Wrench:
+        rotate, constant, _, _ = self._frame()
+        w6 = self._w6
+        w6[:3], w6[3:] = force_world, torque_world  # np.r_ costs ~15 µs, np.concatenate ~1 µs
+        w = rotate @ w6
+        w += constant
         if self._noise6 is not None:
             w += self._noise6 * self._normal("ft", 6)
         return Wrench(w[:3], w[3:], self._t)
+
+    def _arm_noise(self) -> np.ndarray:
+        """The next AR(1) repeatability sample, n_k = a·n_(k-1) + s·e_k, filtered a block at a time."""
+        block, i = self._blocks.get("arm", (None, NOISE_BLOCK))
+        if block is None or i >= len(block):
+            from scipy.signal import lfilter
+
+            e = self._rng_for("arm").standard_normal(NOISE_BLOCK * 3).reshape(NOISE_BLOCK, 3)
+            zi = (self._noise_k * self._noise)[None, :]
+            block, _ = lfilter([self._noise_scale], [1.0, -self._noise_k], e, axis=0, zi=zi)
+            i = 0
+        self._blocks["arm"] = (block, i + 1)
+        return block[i]
 
     # Random draws come from per-purpose blocks: faster than one call per cycle, and a fault
     # switched on does not shift the noise stream of the others.
