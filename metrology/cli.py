@@ -184,9 +184,27 @@ def calibrate_ft(job: JobPath) -> None:
 
 @calibrate_app.command("arm")
 def calibrate_arm(job: JobPath) -> None:
-    """Identify the arm's kinematic errors from a reference sphere."""
-    raise MetrologyError(f"{job}: arm kinematic calibration is not implemented yet: the simulated arm has no "
-                         "joint model to calibrate (see the calibration issue)")
+    """Arm kinematic calibration: touch a reference sphere at several placements from several tool
+    orientations, identify the kinematic errors by least squares, verify on fresh poses."""
+    from metrology.calibration import calibrate_arm as run_arm
+    from metrology.calibration import write_record
+
+    loaded = _calibration_job(job)
+    progress, update = _progress("touches")
+    with progress:
+        record = run_arm(loaded, update)
+    path = write_record(loaded.calibration.directory, record)
+    typer.echo(f"arm {record.model}: {record.touches} touches on {record.placements} placements, "
+               f"{len(record.identified)} parameters identified (condition {record.condition_number:.0f}), "
+               f"unobservable: {', '.join(record.unobservable) or 'none'}")
+    typer.echo(f"residual {record.residual_rms_mm * 1000:.1f} µm RMS; fresh touches ({record.verify_touches}): "
+               f"sphere residual {record.verify_before_rms_mm * 1000:.1f} → {record.verify_after_rms_mm * 1000:.1f} µm RMS")
+    if record.volumetric_before_mm is not None:
+        (b_rms, b_max), (a_rms, a_max) = record.volumetric_before_mm, record.volumetric_after_mm
+        typer.echo(f"tip error against the simulator's truth before: {record.absolute_before_mm[0]:.3f} mm RMS "
+                   f"({record.absolute_before_mm[1]:.3f} max); volumetric (rigidly aligned) {b_rms:.3f} mm RMS "
+                   f"({b_max:.3f} max) → {a_rms:.4f} mm RMS ({a_max:.4f} max)")
+    typer.echo(f"record: {path}")
 
 
 @parts_app.command("list")

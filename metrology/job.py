@@ -20,6 +20,7 @@ NonNegative = Annotated[float, Strict(), Field(ge=0)]
 Probability = Annotated[float, Strict(), Field(ge=0, le=1)]
 Count = Annotated[int, Strict(), Field(ge=1)]
 Vec3 = tuple[Number, Number, Number]
+Vec6 = tuple[Number, Number, Number, Number, Number, Number]
 MESH_SUFFIXES = (".stl", ".ply", ".obj")
 
 
@@ -94,6 +95,20 @@ class FaultSection(Section):
     stall_after_s: NonNegative | None = Field(None, description="Arm stops following after this arm time (s).")
 
 
+class ArmSection(Section):
+    """The simulated arm's kinematics. "none": a Cartesian arm that puts the tip where told;
+    "xarm6": a 6-DoF xArm 6 whose true parameters differ from its nominal ones by these errors,
+    commanded through the nominal model (or a calibrated one), so poses carry a pose-dependent error."""
+
+    model: Literal["none", "xarm6"] = Field("none", description="Kinematic model of the simulated arm.")
+    base_mm: Vec3 = Field((-400.0, 0.0, -250.0), description="Arm base position in the cell frame (mm).")
+    joint_offset_errors_deg: Vec6 = Field((0.0,) * 6, description="True minus nominal joint zero offsets (deg).")
+    link_length_errors_mm: Vec6 = Field((0.0,) * 6, description="True minus nominal DH lengths a (mm).")
+    link_offset_errors_mm: Vec6 = Field((0.0,) * 6, description="True minus nominal DH offsets d (mm).")
+    twist_errors_deg: Vec6 = Field((0.0,) * 6, description="True minus nominal DH twists α (deg).")
+    tool_error_mm: Vec3 = Field((0.0, 0.0, 0.0), description="True minus nominal tool vector, flange frame (mm).")
+
+
 class CellSection(Section):
     """Which cell runs the job, and the physics of the simulated one."""
 
@@ -106,6 +121,7 @@ class CellSection(Section):
     gravity: bool = Field(True, description="Tool gravity acts on the F/T sensor.")
     repeatability_mm: NonNegative = Field(0.05, description="Arm position noise, standard deviation (mm).")
     tcp_offset_mm: Vec3 = Field((0.0, 0.0, 0.0), description="True TCP offset the controller does not know (mm).")
+    arm: ArmSection = Field(default_factory=ArmSection)
     faults: FaultSection = Field(default_factory=FaultSection)
 
 
@@ -274,6 +290,12 @@ class CalibrateSection(Section):
     ft_dwell_s: Positive = Field(1.0, description="Hold time per orientation for F/T calibration (s).")
     tilt_deg: Annotated[float, Strict(), Field(gt=0, le=90)] = Field(
         60.0, description="Largest tilt of the tool from straight down for F/T calibration (deg).")
+    sphere_positions_mm: list[Vec3] | None = Field(
+        None, description="Arm calibration: approximate centres of the reference sphere's placements (mm); "
+        "none: the artefact's centre only.")
+    arm_tilt_deg: Annotated[float, Strict(), Field(ge=0, le=45)] = Field(
+        20.0, description="Arm calibration: tilt of the tool in the tilted orientations (deg).")
+    arm_dwell_s: Positive = Field(1.0, description="Arm calibration: hold time at each touch (s).")
 
 
 class CalibrationSection(Section):

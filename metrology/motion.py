@@ -41,9 +41,18 @@ class WrenchCompensator:
     com_mm: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     @classmethod
-    def from_tare(cls, wrenches: list[Wrench]) -> WrenchCompensator:
+    def from_tare(cls, wrenches: list[Wrench], mass_kg: float = 0.0, com_mm=(0.0, 0.0, 0.0),
+                  tool_rotation: np.ndarray | None = None) -> WrenchCompensator:
+        """Bias from samples in free space. With a tool mass, its weight at the tare orientation
+        (`tool_rotation`) is taken out of the bias and modelled instead, so the compensation holds
+        when the tool turns; without, the tare holds at the tare orientation only."""
         fresh = [w for w in wrenches if w.fresh] or wrenches
-        return cls(np.mean([w.force_n for w in fresh], axis=0), np.mean([w.torque_nmm for w in fresh], axis=0))
+        force, torque = np.mean([w.force_n for w in fresh], axis=0), np.mean([w.torque_nmm for w in fresh], axis=0)
+        if mass_kg:
+            com = np.asarray(com_mm, dtype=np.float64)
+            weight = np.asarray(tool_rotation).T @ (mass_kg * GRAVITY_MM_S2 * np.array([0.0, 0.0, -1.0]))
+            force, torque = force - weight, torque - np.cross(com, weight)
+        return cls(force, torque, mass_kg, np.asarray(com_mm, dtype=np.float64))
 
     def contact_force(self, wrench: Wrench, tool_rotation: np.ndarray) -> np.ndarray:
         force = wrench.force_n - self.force_bias_n

@@ -245,6 +245,10 @@ def _calibration_line(cal: dict, probe: dict) -> str:
     else:
         parts.append(f"no probe qualification record: nominal tip radius {probe.get('tip_radius_mm', '?')} mm used")
     parts.append(f"F/T record {Path(cal['ft']['file']).name}" if "ft" in cal else "F/T tared in free space")
+    if "arm" in cal:
+        a = cal["arm"]
+        parts.append(f"arm record {Path(a['file']).name} ({a['date_utc'][:10]}): volumetric error "
+                     f"{a['volumetric_after_mm'] * 1000:.0f} µm RMS after kinematic calibration")
     if "warning" in cal:
         parts.append(f"warning: {cal['warning']}")
     return "; ".join(parts) + ". The uncertainty excludes calibration effects."

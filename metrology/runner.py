@@ -55,24 +55,29 @@ def reference_mesh(job: Job):
 
 
 def open_cell(job: Job, start: np.ndarray, rng: np.random.Generator, tare: bool = True, mesh=None,
-              compensator=None):
+              compensator=None, arm_model=None, tool_gravity: bool = False):
     """The simulated cell at `start` and its MotionController.
 
     The contact force is compensated with `compensator` (an F/T calibration) when given, else
-    with a tare in free space (`tare=True`), else not at all (for F/T calibration itself).
+    with a tare in free space (`tare=True`; with `tool_gravity`, the probe file's mass and centre
+    of mass model the tool's weight, for routines that turn the tool), else not at all (for F/T
+    calibration itself). `arm_model` is the kinematic model a jointed arm is commanded with (an
+    arm calibration record's); default its nominal one.
     """
     from metrology.cell.sim import SimCell
     from metrology.motion import MotionController, WrenchCompensator
 
     cell = SimCell(mesh if mesh is not None else reference_mesh(job), job.probe_spec, job.cell,
-                   job.motion.control_period_s, start, rng)
+                   job.motion.control_period_s, start, rng, arm_model=arm_model)
     if compensator is None:
         if tare:
             samples = []
             for _ in range(TARE_CYCLES):
                 cell.command(start)
                 samples.append(cell.read_wrench())
-            compensator = WrenchCompensator.from_tare(samples)
+            probe = job.probe_spec
+            compensator = WrenchCompensator.from_tare(samples, probe.mass_kg, probe.com_mm, cell.tool_rotation) \
+                if tool_gravity else WrenchCompensator.from_tare(samples)
         else:
             compensator = WrenchCompensator(np.zeros(3), np.zeros(3))
     mc = MotionController(cell, job.motion, job.part.workspace_min_mm, job.part.workspace_max_mm, compensator,
@@ -87,6 +92,7 @@ class CalibrationInUse:
     tip_radius_mm: float
     compensator: object | None = None
     summary: dict | None = None
+    arm_model: object | None = None  # a jointed arm's calibrated kinematics (None: nominal)
 
 
 def calibration_in_use(job: Job, log) -> CalibrationInUse:
@@ -121,6 +127,18 @@ def calibration_in_use(job: Job, log) -> CalibrationInUse:
         use.compensator = WrenchCompensator(np.asarray(record.force_bias_n), np.asarray(record.torque_bias_nmm),
                                             record.mass_kg, np.asarray(record.com_mm))
         use.summary["ft"] = {"file": str(path), "date_utc": record.date_utc, "mass_kg": record.mass_kg}
+    arm = newest_record(cal.directory, "arm", probe.name) if job.cell.arm.model != "none" else None
+    if arm is not None:
+        from metrology.calibration import arm_model_from_record
+
+        record, path = arm
+        if tuple(record.base_mm) != tuple(job.cell.arm.base_mm):
+            log.warning("arm record %s was made with the base at %s mm, the job has %s: not used", path.name,
+                        list(record.base_mm), list(job.cell.arm.base_mm))
+        else:
+            use.arm_model = arm_model_from_record(record)
+            use.summary["arm"] = {"file": str(path), "date_utc": record.date_utc,
+                                  "volumetric_after_mm": (record.volumetric_after_mm or [record.verify_after_rms_mm])[0]}
     return use
 
 
@@ -227,7 +245,8 @@ class _Session:
     # --- exploration ----------------------------------------------------------------
 
     def _open(self, start: np.ndarray, rng: np.random.Generator):
-        self.cell, mc = open_cell(self.job, start, rng, mesh=self.mesh, compensator=self.calibration.compensator)
+        self.cell, mc = open_cell(self.job, start, rng, mesh=self.mesh, compensator=self.calibration.compensator,
+                                  arm_model=self.calibration.arm_model)
         how = "F/T calibration record" if self.calibration.compensator is not None else \
             f"a tare over {TARE_CYCLES} samples in free space (no F/T calibration record)"
         self.log.info("contact force: bias and tool gravity removed with %s", how)

@@ -60,6 +60,12 @@ class Cell(ABC):
 
         raise CellError(f"{type(self).__name__} cannot change the tool orientation")
 
+    def read_joints(self) -> np.ndarray:
+        """The arm's joint angles (6,) rad (for kinematic calibration)."""
+        from metrology.errors import CellError
+
+        raise CellError(f"{type(self).__name__} does not report joint angles (set [cell.arm] model)")
+
     def close(self) -> None:
         """Release the cell (default: stop)."""
         self.stop()

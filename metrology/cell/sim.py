@@ -6,6 +6,9 @@ the commanded centre to the projection, times the probe stiffness, is the normal
 friction mu*F_n opposes the tip's tangential velocity. Tangential compliance (stick) is not
 modelled. The sensor adds tool gravity, bias and Gaussian noise; the arm reports its setpoint plus
 AR(1) repeatability noise, while the true tip sits at the setpoint plus an unknown TCP offset.
+With [cell.arm] model = "xarm6" the arm is a 6-DoF chain commanded through its nominal (or a
+calibrated) model while the true parameters differ: the tip lands off the setpoint by a smooth,
+pose-dependent error, the arm reports its encoders exactly and the repeatability noise moves the tip.
 """
 
 from __future__ import annotations
@@ -112,11 +115,22 @@ def _add_contact(contacts: list, point, normal, depth: float) -> None:
     contacts.append((point, normal, depth))
 
 
+def kinematic_arm(arm_cfg, probe, controller=None):
+    """The [cell.arm] kinematics (None for a Cartesian arm). `controller` is the model the arm is
+    commanded with: a calibration record's, else the nominal one."""
+    if arm_cfg.model == "none":
+        return None
+    from metrology.kinematics import ArmModel, KinematicArm, base_pose, true_minus_nominal
+
+    nominal = ArmModel(tool_mm=np.array([0.0, 0.0, probe.stylus_length_mm]), base=base_pose(arm_cfg.base_mm))
+    return KinematicArm(nominal.perturbed(true_minus_nominal(arm_cfg)), controller or nominal)
+
+
 class SimCell(Cell):
     """The embedded simulated cell; deterministic for a given rng seed."""
 
     def __init__(self, mesh, probe, cell_cfg, control_period_s: float, start_mm, rng: np.random.Generator,
-                 rotation: np.ndarray | None = None):
+                 rotation: np.ndarray | None = None, arm_model=None):
         self.surface = MeshSurface(mesh)
         self.probe = probe
         self.cfg = cell_cfg
@@ -126,6 +140,7 @@ class SimCell(Cell):
         self._gens: dict[str, np.random.Generator] = {}
         self._rotation = TOOL_DOWN.copy() if rotation is None else np.asarray(rotation, dtype=np.float64)
         self._tcp_offset = np.asarray(cell_cfg.tcp_offset_mm, dtype=np.float64)
+        self.arm = kinematic_arm(cell_cfg.arm, probe, arm_model)
         self._force_bias = np.asarray(cell_cfg.force_bias_n, dtype=np.float64)
         self._torque_bias = np.asarray(cell_cfg.torque_bias_nmm, dtype=np.float64)
         self._com = np.asarray(probe.com_mm, dtype=np.float64)
@@ -165,7 +180,9 @@ class SimCell(Cell):
 
     def read_pose(self) -> np.ndarray:
         pose = self._pose.copy()
-        pose[:3, 3] = self._setpoint + self._noise
+        # A Cartesian arm's repeatability shows in what it reports; a jointed arm reports its
+        # encoders exactly (the setpoint) and the noise moves the tip instead (true_position_mm).
+        pose[:3, 3] = self._setpoint if self.arm is not None else self._setpoint + self._noise
         return pose
 
     def read_wrench(self) -> Wrench:
@@ -201,7 +218,15 @@ class SimCell(Cell):
     @property
     def true_position_mm(self) -> np.ndarray:
         """Where the arm really holds the tip centre (setpoint + the TCP offset it does not know)."""
+        if self.arm is not None:
+            return self._setpoint + self.arm.error(self._setpoint, self._rotation) + self._noise + self._frame()[3]
         return self._setpoint + self._frame()[3]
+
+    def read_joints(self) -> np.ndarray:
+        """The joint angles (6,) rad the controller holds for the current setpoint."""
+        if self.arm is None:
+            return super().read_joints()
+        return self.arm.joints(self._setpoint, self._rotation).copy()
 
     def update_contact(self, centre: np.ndarray) -> np.ndarray:
         """Solve the contact for an arm-held tip centre; returns the contact force on the tip (world, N).
