@@ -26,14 +26,19 @@ GRAVITY_MM_S2 = 9.80665
 SETTLE_S = 0.3
 
 
-class ProbeRecord(Section):
-    """The result of a probe qualification."""
+class Record(Section):
+    """What every calibration record starts with: whose it is and when it was made."""
 
-    kind: Literal["probe"] = "probe"
     probe: str = Field(description="Probe name (from its probe file).")
     date_utc: str
     operator: str = ""
     software_version: str = ""
+
+
+class ProbeRecord(Record):
+    """The result of a probe qualification."""
+
+    kind: Literal["probe"] = "probe"
     artefact: str = Field(description="Artefact name and serial.")
     certified_diameter_mm: Positive
     nominal_radius_mm: Positive
@@ -47,14 +52,10 @@ class ProbeRecord(Section):
     points_mm: list[Vec3] = Field(description="The recorded tip-centre positions.")
 
 
-class FtRecord(Section):
+class FtRecord(Record):
     """The result of an F/T calibration."""
 
     kind: Literal["ft"] = "ft"
-    probe: str
-    date_utc: str
-    operator: str = ""
-    software_version: str = ""
     force_bias_n: Vec3
     torque_bias_nmm: Vec3
     mass_kg: NonNegative
@@ -65,14 +66,10 @@ class FtRecord(Section):
     condition_number: float = Field(description="Of the torque identification; large means poorly excited.")
 
 
-class ArmRecord(Section):
+class ArmRecord(Record):
     """The result of an arm kinematic calibration: the corrected model runs command the arm with."""
 
     kind: Literal["arm"] = "arm"
-    probe: str
-    date_utc: str
-    operator: str = ""
-    software_version: str = ""
     model: Literal["xarm6"] = "xarm6"
     base_mm: Vec3 = Field(description="Arm base position in the cell frame the model refers to (mm).")
     parameters: list[float] = Field(description="The 27 corrected parameters: per joint α, a, d, θ-offset "
@@ -342,7 +339,7 @@ def _fixed_radius_centres(points, placement, radius, count) -> np.ndarray:
     out = []
     for k in range(count):
         p = points[placement == k]
-        out.append(least_squares(lambda c: np.linalg.norm(p - c, axis=1) - radius, p.mean(axis=0)).x)
+        out.append(least_squares(lambda c, p=p: np.linalg.norm(p - c, axis=1) - radius, p.mean(axis=0)).x)
     return np.array(out)
 
 
@@ -479,7 +476,7 @@ def _skew(v: np.ndarray) -> np.ndarray:
 # --- records ----------------------------------------------------------------------------
 
 
-def write_record(directory: str | Path, record: ProbeRecord | FtRecord | ArmRecord) -> Path:
+def write_record(directory: str | Path, record: Record) -> Path:
     """Write a record as TOML into the calibration folder; an existing file is never replaced."""
     import tomli_w
 
@@ -493,7 +490,7 @@ def write_record(directory: str | Path, record: ProbeRecord | FtRecord | ArmReco
     return path
 
 
-def newest_record(directory: str | Path | None, kind: str, probe: str) -> tuple[ProbeRecord | FtRecord, Path] | None:
+def newest_record(directory: str | Path | None, kind: str, probe: str) -> tuple[Record, Path] | None:
     """The newest valid record of a kind for a probe, or None."""
     if directory is None or not Path(directory).is_dir():
         return None
@@ -511,5 +508,5 @@ def newest_record(directory: str | Path | None, kind: str, probe: str) -> tuple[
     return record, path
 
 
-def age_days(record: ProbeRecord | FtRecord) -> float:
+def age_days(record: Record) -> float:
     return (datetime.now(UTC) - datetime.fromisoformat(record.date_utc)).total_seconds() / 86400

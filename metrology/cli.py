@@ -130,13 +130,18 @@ def report(
         typer.echo(f"wrote {path}")
 
 
-def _calibration_job(job: Path):
+def _calibrate(job: Path, routine, label: str):
+    """Load a calibration job, run its routine with a progress bar, write the record."""
+    from metrology.calibration import write_record
     from metrology.job import load_job
 
     loaded = load_job(job)
     if loaded.calibration.directory is None:
         raise MetrologyError(f"{job}: calibration.directory: required, the record is written there")
-    return loaded
+    progress, update = _progress(label)
+    with progress:
+        record = routine(loaded, update)
+    return record, write_record(loaded.calibration.directory, record)
 
 
 def _progress(label: str):
@@ -150,13 +155,9 @@ def _progress(label: str):
 @calibrate_app.command("probe")
 def calibrate_probe(job: JobPath) -> None:
     """Probe qualification: 25 touches on a reference sphere (ISO 10360-5 pattern), LSQ sphere."""
-    from metrology.calibration import qualify_probe, write_record
+    from metrology.calibration import qualify_probe
 
-    loaded = _calibration_job(job)
-    progress, update = _progress("probing")
-    with progress:
-        record = qualify_probe(loaded, update)
-    path = write_record(loaded.calibration.directory, record)
+    record, path = _calibrate(job, qualify_probe, "probing")
     typer.echo(f"probe {record.probe} on {record.artefact}: r_eff {record.effective_radius_mm:.4f} mm "
                f"(nominal {record.nominal_radius_mm:.4f}), σ {record.sigma_mm * 1000:.1f} µm, "
                f"P_Form.Sph.1x25 {record.p_form_mm * 1000:.1f} µm, P_Size.Sph.1x25 {record.p_size_mm * 1000:+.1f} µm, "
@@ -168,13 +169,8 @@ def calibrate_probe(job: JobPath) -> None:
 def calibrate_ft(job: JobPath) -> None:
     """F/T calibration: bias, tool mass and centre of mass from still poses."""
     from metrology.calibration import calibrate_ft as run_ft
-    from metrology.calibration import write_record
 
-    loaded = _calibration_job(job)
-    progress, update = _progress("orientations")
-    with progress:
-        record = run_ft(loaded, update)
-    path = write_record(loaded.calibration.directory, record)
+    record, path = _calibrate(job, run_ft, "orientations")
     typer.echo(f"F/T: force bias {np.round(record.force_bias_n, 4).tolist()} N, torque bias "
                f"{np.round(record.torque_bias_nmm, 3).tolist()} N·mm, mass {record.mass_kg * 1000:.2f} g, "
                f"centre of mass {np.round(record.com_mm, 2).tolist()} mm (residuals {record.residual_force_n:.4f} N, "
@@ -187,13 +183,8 @@ def calibrate_arm(job: JobPath) -> None:
     """Arm kinematic calibration: touch a reference sphere at several placements from several tool
     orientations, identify the kinematic errors by least squares, verify on fresh poses."""
     from metrology.calibration import calibrate_arm as run_arm
-    from metrology.calibration import write_record
 
-    loaded = _calibration_job(job)
-    progress, update = _progress("touches")
-    with progress:
-        record = run_arm(loaded, update)
-    path = write_record(loaded.calibration.directory, record)
+    record, path = _calibrate(job, run_arm, "touches")
     typer.echo(f"arm {record.model}: {record.touches} touches on {record.placements} placements, "
                f"{len(record.identified)} parameters identified (condition {record.condition_number:.0f}), "
                f"unobservable: {', '.join(record.unobservable) or 'none'}")

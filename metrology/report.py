@@ -99,13 +99,14 @@ def _read_trace(run: RunDirectory) -> dict | None:
     return {k: np.asarray(v) for k, v in pq.read_table(path).to_pydict().items()}
 
 
-def _read_ply(path: Path) -> np.ndarray:
-    """The points of surface.ply (the binary float64 PLY the runner writes)."""
+def _read_ply(path: Path, normals: bool = False):
+    """The points (and, asked for, the normals) of surface.ply (the binary float64 PLY the runner writes)."""
     data = path.read_bytes()
     end = data.index(b"end_header\n") + len(b"end_header\n")
     header = data[:end].decode()
     n = int(next(line.split()[2] for line in header.splitlines() if line.startswith("element vertex")))
-    return np.frombuffer(data[end:], dtype="<f8", count=6 * n).reshape(n, 6)[:, :3]
+    rows = np.frombuffer(data[end:], dtype="<f8", count=6 * n).reshape(n, 6)
+    return (rows[:, :3], rows[:, 3:]) if normals else rows[:, :3]
 
 
 def _reference_mesh(job: dict):
