@@ -50,7 +50,7 @@ def _broken(project, old, new):
         ('type = "cavity"', 'type = "cavty"', "part.type: must be one of 'cavity' or 'exterior' (got 'cavty')"),
         ("friction = 0.3", "friction = 0.3\ncolour = 3", "cell.colour: unknown key (expected one of: backend, "
          "friction, force_noise_n, torque_noise_nmm, force_bias_n, torque_bias_nmm, gravity, repeatability_mm, "
-         "tcp_offset_mm, faults)"),
+         "tcp_offset_mm, arm, faults)"),
         ("force_limit_n = 10.0", "force_limt_n = 10.0", "motion.force_limt_n: unknown key (did you mean 'force_limit_n'?)"),
         ("friction = 0.3", 'friction = "high"', "cell.friction: expected a number (got 'high')"),
         ("friction = 0.3", "friction = true", "cell.friction: expected a number (got true)"),
