@@ -174,7 +174,8 @@ class GpisSection(Section):
     aux_per_contact: Positive = Field(0.25, description="R-GPIS auxiliary void points drawn per new contact.")
     grid_resolution_mm: Positive = Field(1.0, description="Surface extraction grid step (mm).")
     max_points: Count | None = Field(None, description="Bound on each training set (the GP point filter).")
-    point_filter: bool = Field(False, description="Keep a point only if it reduces uncertainty (seed 001).")
+    point_filter: bool = Field(False, description="Keep a contact only if it is informative (seed 001): E-GPIS "
+                               "variance above 1 % of the prior, or its force normal more than 30° from the model's.")
 
 
 class SurfaceSection(Section):

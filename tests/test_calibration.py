@@ -42,7 +42,7 @@ def qualified(tmp_path_factory):
     root = tmp_path_factory.mktemp("qualify")
     for name in ("jobs", "probes", "calibration"):
         shutil.copytree(ROOT / name, root / name)
-    path = edited(root, "calibrate-probe.toml", ("dwell_s = 10.0", "dwell_s = 1.0"),
+    path = edited(root, "calibrate-probe.toml", ("dwell_s = 30.0", "dwell_s = 1.0"),
                   ("[probe]", "[cell]\nrepeatability_mm = 0.0\ntcp_offset_mm = [0.3, 0.0, 0.0]\n\n[probe]"))
     return qualify_probe(load_job(path))
 
@@ -110,7 +110,7 @@ def test_an_old_record_is_warned_about(project, qualified, tmp_path):
 
 
 def test_calibration_jobs_report_bad_input_in_one_line(project, capsys):
-    path = edited(project, "calibrate-probe.toml", ("dwell_s = 10.0", "dwell_s = -1.0"),
+    path = edited(project, "calibrate-probe.toml", ("dwell_s = 30.0", "dwell_s = -1.0"),
                   ("reference-sphere-25.toml", "no-such-sphere.toml"))
     assert main(["calibrate", "probe", str(path)]) == 1
     err = capsys.readouterr().err.splitlines()

@@ -250,3 +250,15 @@ def _explore_with_normals(contacts, void, normals, batch=40):
     for i, k in zip(range(0, len(contacts), batch), range(0, len(void), per), strict=False):
         er.update(contacts[i:i + batch], void[k:k + per], normals[i:i + batch])
     return er
+
+
+def test_point_filter_keeps_a_known_place_whose_normal_disagrees():
+    """A contact where the model is sure is dropped, unless the force there says the surface turned."""
+    contacts, void = bore_data(900, np.random.default_rng(15))
+    radial = np.c_[contacts[:, :2], np.zeros(len(contacts))] / 20.0
+    er = _explore_with_normals(contacts, void, -radial)
+    er.cfg = GpisSection(device="cpu", point_filter=True)
+    again, agree = contacts[:30] + 0.3, -radial[:30]
+    turned = np.tile([0.0, 0.0, -1.0], (30, 1))  # as if the probe pressed on a floor here
+    assert not np.any(er._informative(again, agree))
+    assert np.all(er._informative(again, turned))

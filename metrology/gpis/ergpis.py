@@ -23,6 +23,7 @@ NEWTON_STEPS = 4
 DEDUP_FRACTION = 0.25  # contacts closer than this times the void spacing to a kept one are duplicates
 AUX_RADIUS_FRACTION = 1.0  # auxiliary points lie within this times the void spacing of a void point
 NORMAL_TOLERANCE_DEG = 45.0  # S_recon normals farther than this from the nearby contacts' force normals are artefacts
+FILTER_NORMAL_DEG = 30.0  # the point filter keeps a contact whose force normal disagrees with the model by more
 NORMAL_NEIGHBOURS = 8  # contacts whose force normals are averaged for that check
 REACH_FRACTION = 0.6  # S_recon points farther than this times the length scale from every contact are extrapolation
 
@@ -103,7 +104,7 @@ class ERGPIS:
         contacts, normals = contacts[novel], normals[novel]
         void = void[self._void_voxels.novel(void)]
         if self.cfg.point_filter and len(contacts) and self.egpis.n:
-            informative = self._informative(contacts)
+            informative = self._informative(contacts, normals)
             contacts, normals = contacts[informative], normals[informative]
         self.egpis.add(np.r_[contacts, void], np.r_[np.zeros(len(contacts)), np.ones(len(void))])
         self.contacts = np.r_[self.contacts, contacts]
@@ -149,10 +150,21 @@ class ERGPIS:
                 break
         return np.concatenate(out)[:n]
 
-    def _informative(self, contacts: np.ndarray) -> np.ndarray:
-        """The GP point filter (seed 001): keep a contact the model is still unsure about."""
+    def _informative(self, contacts: np.ndarray, normals: np.ndarray) -> np.ndarray:
+        """The GP point filter (seed 001): keep a contact the model is still unsure about, or one
+        whose measured force normal disagrees with the surface the model predicts there by more
+        than FILTER_NORMAL_DEG."""
         var = self.egpis.predict(contacts)["var"]
-        return var > 0.01 * self.cfg.signal_variance
+        keep = var > 0.01 * self.cfg.signal_variance
+        known = np.linalg.norm(normals, axis=1) > 0
+        if np.any(~keep & known):
+            gp, sign = self._surface_gp()
+            check = np.flatnonzero(~keep & known)
+            g = gp.predict(contacts[check], variance=False, gradients=True)["mean_grad"]
+            toward = sign * g / np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-12)
+            cos = -np.einsum("ij,ij->i", toward, normals[check])  # force normals point away from the part
+            keep[check] = cos < np.cos(np.radians(FILTER_NORMAL_DEG))
+        return keep
 
     def _bound(self, gp: ExactGP) -> None:
         """Over max_points: drop the points whose leave-one-out variance is smallest (most redundant)."""
