@@ -224,12 +224,15 @@ class ERGPIS:
 
     def band(self) -> tuple[float, float]:
         """(μ_min, μ_max): the 5th and 95th percentiles of the surface mean over the contacts (eq. 6)."""
+        lo, hi = np.percentile(self._contact_levels(), [5, 95])
+        return float(lo), float(hi)
+
+    def _contact_levels(self) -> np.ndarray:
+        """The surface GP's mean at every contact."""
         if not len(self.contacts):
             raise ValueError("no contacts yet: the surface band is undefined")
         gp, _ = self._surface_gp()
-        mu = gp.predict(self.contacts, variance=False)["mean"]
-        lo, hi = np.percentile(mu, [5, 95])
-        return float(lo), float(hi)
+        return gp.predict(self.contacts, variance=False)["mean"]
 
     def surface(self, box_min_mm, box_max_mm, resolution_mm: float | None = None) -> SurfacePoints:
         """Points of S_recon inside a box, with normals.
@@ -245,9 +248,10 @@ class ERGPIS:
         from scipy.spatial import cKDTree
 
         res = resolution_mm or self.cfg.grid_resolution_mm
-        lo_b, hi_b = self.band()
+        levels = self._contact_levels()
+        lo_b, hi_b = (float(v) for v in np.percentile(levels, [5, 95]))
         gp, sign = self._surface_gp()
-        level = float(np.median(gp.predict(self.contacts, variance=False)["mean"]))
+        level = float(np.median(levels))
         tree = cKDTree(self.contacts)
         near = REACH_FRACTION * self.cfg.length_scale_mm
         coarse = _grid(box_min_mm, box_max_mm, 2 * res)
