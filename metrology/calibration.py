@@ -65,6 +65,13 @@ class FtRecord(Record):
     orientations: int
     condition_number: float = Field(description="Of the torque identification; large means poorly excited.")
 
+    def compensator(self):
+        """The WrenchCompensator that subtracts this record's bias and tool gravity."""
+        from metrology.motion import WrenchCompensator
+
+        return WrenchCompensator(np.asarray(self.force_bias_n), np.asarray(self.torque_bias_nmm), self.mass_kg,
+                                 np.asarray(self.com_mm))
+
 
 class ArmRecord(Record):
     """The result of an arm kinematic calibration: the corrected model runs command the arm with."""
@@ -272,13 +279,8 @@ def _arm_touches(job: Job, placements: list[np.ndarray], orientations: list[np.n
     r, threshold, force = probe.tip_radius_mm, job.exploration.contact_threshold_n, job.exploration.f_target_n
     spec = PARTS["refsphere"]
     found = newest_record(job.calibration.directory, "ft", probe.name)
-    compensator = None  # the F/T record's bias and tool gravity, else a tare plus the probe file's mass
-    if found is not None:
-        from metrology.motion import WrenchCompensator
-
-        ft = found[0]
-        compensator = WrenchCompensator(np.asarray(ft.force_bias_n), np.asarray(ft.torque_bias_nmm), ft.mass_kg,
-                                        np.asarray(ft.com_mm))
+    # the F/T record's bias and tool gravity, else a tare plus the probe file's mass
+    compensator = found[0].compensator() if found is not None else None
     out = ArmTouches()
     for k, centre in enumerate(placements):
         mesh = spec.mesh({"diameter_mm": 2 * big_r})

@@ -83,7 +83,6 @@ class Smoother:
                  position_mm: np.ndarray):
         from ruckig import InputParameter, OutputParameter, Result, Ruckig, RuckigError
 
-        self._result = Result
         self._ok = (Result.Working, Result.Finished)
         self._error = RuckigError
         self.otg = Ruckig(3, control_period_s)
@@ -110,10 +109,9 @@ class Smoother:
 
     def next(self) -> np.ndarray:
         """Advance one control period; returns the new smoothed position (3,) mm."""
-        RuckigError = self._error
         try:
             res = self.otg.update(self.inp, self.out)
-        except RuckigError:
+        except self._error:
             res = None
         if res in self._ok:
             self.out.pass_to_input(self.inp)
@@ -124,17 +122,17 @@ class Smoother:
             self.inp.minimum_duration = None
             try:
                 res = self.otg.update(self.inp, self.out)
-            except RuckigError:
+            except self._error:
                 res = None
-        if res not in (self._result.Working, self._result.Finished):
+        if res not in self._ok:
             # ruckig 0.19 also fails on a few exact states near a target (measured: a 22 µm move
             # while braking); a target 0.1 nm away plans fine. Nothing physical notices 0.1 nm.
             self.inp.target_position = [t + NUDGE_MM for t in self.inp.target_position]
             try:
                 res = self.otg.update(self.inp, self.out)
-            except RuckigError as exc:
+            except self._error as exc:
                 raise MetrologyError(f"ruckig could not plan the motion: {exc}") from None
-        if res not in (self._result.Working, self._result.Finished):
+        if res not in self._ok:
             raise MetrologyError(f"ruckig could not plan the motion ({res}); check the [motion] limits")
         self.out.pass_to_input(self.inp)
         return np.array(self.out.new_position)

@@ -99,7 +99,6 @@ def calibration_in_use(job: Job, log) -> CalibrationInUse:
     """Pick the newest probe and F/T records; warn, or refuse when the job requires them."""
     from metrology.calibration import age_days, newest_record
     from metrology.errors import CalibrationError
-    from metrology.motion import WrenchCompensator
 
     cal, probe = job.calibration, job.probe_spec
     use = CalibrationInUse(probe.tip_radius_mm, summary={})
@@ -124,8 +123,7 @@ def calibration_in_use(job: Job, log) -> CalibrationInUse:
     ft = newest_record(cal.directory, "ft", probe.name)
     if ft is not None:
         record, path = ft
-        use.compensator = WrenchCompensator(np.asarray(record.force_bias_n), np.asarray(record.torque_bias_nmm),
-                                            record.mass_kg, np.asarray(record.com_mm))
+        use.compensator = record.compensator()
         use.summary["ft"] = {"file": str(path), "date_utc": record.date_utc, "mass_kg": record.mass_kg}
     arm = newest_record(cal.directory, "arm", probe.name) if job.cell.arm.model != "none" else None
     if arm is not None:
