@@ -375,10 +375,9 @@ def identify_arm(nominal, touches: ArmTouches, radius: float):
         d[j] = scale[j]
         jac[:, j] = (residuals(d, centres0) - base) / scale[j]
     jc = np.zeros((len(base), 3 * count))  # centre columns: -unit vector from centre to tip
-    tips = measured
     for k in range(count):
         sel = placement == k
-        v = tips[sel] - centres0[k]
+        v = measured[sel] - centres0[k]
         jc[np.flatnonzero(sel), 3 * k:3 * k + 3] = -v / np.linalg.norm(v, axis=1, keepdims=True)
     qc, _ = np.linalg.qr(jc)
     projected = jac - qc @ (qc.T @ jac)  # what the sphere centres cannot absorb
@@ -389,7 +388,7 @@ def identify_arm(nominal, touches: ArmTouches, radius: float):
     rank = int(np.sum(diag > IDENTIFIABLE_TOL * diag[0]))
     keep = np.sort(cols[piv[:rank]])
     names = [PARAMETERS[j] for j in keep]
-    dropped = [n for j, n in enumerate(PARAMETERS) if j not in set(keep)]
+    dropped = [n for n in PARAMETERS if n not in names]
     cond = float(np.linalg.cond(projected[:, keep] / norms[keep]))
 
     def packed(x):
@@ -467,8 +466,7 @@ def arm_model_from_record(record: ArmRecord):
     """The corrected kinematic model a record describes."""
     from metrology.kinematics import ArmModel, base_pose
 
-    p = np.asarray(record.parameters, dtype=np.float64)
-    return ArmModel(p[:24].reshape(6, 4), p[24:], base_pose(record.base_mm))
+    return ArmModel.from_parameters(record.parameters, base_pose(record.base_mm))
 
 
 def _skew(v: np.ndarray) -> np.ndarray:

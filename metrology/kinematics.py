@@ -54,10 +54,15 @@ class ArmModel:
         """The 27 kinematic parameters in the order of PARAMETERS."""
         return np.r_[self.mdh.reshape(-1), self.tool_mm]
 
+    @classmethod
+    def from_parameters(cls, parameters, base: np.ndarray) -> ArmModel:
+        """A model from its 27 parameters (the order of PARAMETERS) and its base pose."""
+        p = np.asarray(parameters, dtype=np.float64)
+        return cls(p[:24].reshape(6, 4), p[24:], base)
+
     def perturbed(self, delta) -> ArmModel:
         """This model with `delta` (27,) added to its parameters."""
-        p = self.parameters() + np.asarray(delta, dtype=np.float64)
-        return ArmModel(p[:24].reshape(6, 4), p[24:], self.base)
+        return ArmModel.from_parameters(self.parameters() + np.asarray(delta, dtype=np.float64), self.base)
 
     def flange(self, q) -> np.ndarray:
         """Flange pose (4, 4) in the cell frame for joint angles q (6,) rad."""
