@@ -3,8 +3,9 @@
 For N contacts on the OBJ.1 probe-centre surface (a cylinder r = 20 mm) plus N/2 void points
 inside it, as an explorer makes them: both ER-GPIS models hold 1.5 N points. Measures
   - add: one update of 20 contacts + 10 void points (both models),
-  - query: σ²_E, ∇σ²_E, μ_R, ∇μ_R at the probe (both models),
-  - planner step = add + query (the rate the exploration loop can run at),
+  - query: σ²_E, ∇σ²_E, μ_R, ∇μ_R at the probe (both models), the first after that update,
+  - planner step = add + query (the rate the exploration loop can run at), the mean of 20 in
+    sequence, so the occasional fold of the factor's tail and the lazy solves are counted,
   - a 10,000-point E-GPIS variance batch, surface extraction over the bore workspace,
   - peak resident memory (and GPU memory on CUDA).
 The baseline (metrology.gpis.reference: fixed hyperparameters, float64, Cholesky at any size,
@@ -106,12 +107,17 @@ def measure(n: int, cfg: GpisSection, device: torch.device, with_baseline: bool)
     extra_c, extra_v = bore(400, np.random.default_rng(n + 1))
     batches = iter(range(0, 400, 20))
 
-    def add():
-        k = next(batches)
+    adds, queries = [], []
+    for k in batches:  # the loop's order: an update, then the first query on the updated model
+        t0 = time.perf_counter()
         er.update(extra_c[k:k + 20] + 0.01, extra_v[k // 2:k // 2 + 10] + 0.01)
-
-    t_add = timed(add, 10)
-    t_query = timed(lambda: er.query(probe), 20)
+        t1 = time.perf_counter()
+        er.query(probe)
+        if torch.cuda.is_available():
+            torch.cuda.synchronize()
+        adds.append(t1 - t0)
+        queries.append(time.perf_counter() - t1)
+    t_add, t_query = float(np.mean(adds)), float(np.mean(queries))  # means: the tail folds are paid too
     Q = np.c_[rng.uniform(-20, 20, (10000, 2)), rng.uniform(-18, -2, 10000)]
     t_var = timed(lambda: er.exploration_variance(Q), 2 if n >= 2000 else 3)
     t_ext = timed(lambda: er.surface([-35, -35, -18], [35, 35, -2]), 1)

@@ -49,10 +49,15 @@ def test_incremental_equals_batch():
     inc = ExactGP(make_kernel("se", 10.0), 0.05, 1.0, "cpu", tail_limit=100)  # folds the tail on the way
     for i in range(0, len(X), 20):
         inc.add(X[i:i + 20], y[i:i + 20])
+    assert len(inc._L0) > 100  # folded, some of them into the spare buffer of an earlier fold
     q = np.random.default_rng(2).uniform(-25, 25, (200, 3))
     a, b = inc.predict(q, gradients=True), batch.predict(q, gradients=True)
     for key in a:
         np.testing.assert_allclose(a[key], b[key], atol=1e-8)
+    for i in range(0, 20, 4):  # a few points at a time take the fused single-solve path
+        few = inc.predict(q[i:i + 4], gradients=True)
+        for key in few:
+            np.testing.assert_allclose(few[key], b[key][i:i + 4], atol=1e-8)
 
 
 def test_removal_equals_a_fit_without_the_points():

@@ -11,7 +11,13 @@ rows appended since (Bᵀ: t x n0, C: t x t lower triangular):
 
 Appending copies only the small tail; the tail is folded into the base every `tail_limit`
 points. (A triangular solve on a strided view of one big preallocated buffer copies it first,
-which cost more than the whole append.)
+which cost more than the whole append.) A fold writes the new base into a spare buffer kept from
+the fold before, so it costs one copy: a fresh n x n allocation is three times dearer than that
+(the pages are faulted in and zeroed, 22 ms against 7.5 ms at n = 2650 here).
+
+A planner query (a few points, variance and gradients) solves L once for k and its three
+derivatives together: the factor is read once instead of twice (L then Lᵀ), and the mean comes
+from L⁻¹(y - m) so the weights K⁻¹(y - m) need no extra solve after an update.
 """
 
 from __future__ import annotations
@@ -24,6 +30,7 @@ from metrology.gpis.kernels import Kernel
 
 DTYPE = torch.float64
 QUERY_CHUNK_ELEMENTS = 2_000_000  # q * N per chunk: 16 MB of float64 per working matrix
+FUSED_QUERY_MAX = 16  # up to this many points, variance and gradients come from one solve with 4q columns
 
 
 class GPError(MetrologyError):
@@ -66,6 +73,8 @@ class ExactGP:
         self._L0 = torch.empty((0, 0), dtype=DTYPE, device=self.device)
         self._Bt = torch.empty((0, 0), dtype=DTYPE, device=self.device)
         self._C = torch.empty((0, 0), dtype=DTYPE, device=self.device)
+        self._base = empty  # the flat buffer L0 is a view of
+        self._spare = empty  # the flat buffer the next fold writes into
         self._z = empty  # L⁻¹ (y - m)
         self._alpha: torch.Tensor | None = None  # K⁻¹ (y - m), recomputed lazily
         self._since_refactor = 0
@@ -128,6 +137,7 @@ class ExactGP:
         n = self.n
         K = self.kernel(self._X, self._X) + self.noise_var * torch.eye(n, dtype=DTYPE, device=self.device)
         self._L0 = self._cholesky(K, "factorising the training set") if n else K
+        self._base = self._L0.T.reshape(-1) if self._L0.T.is_contiguous() else self._L0.reshape(-1)  # LAPACK's factor is column-major
         self._Bt = torch.empty((0, n), dtype=DTYPE, device=self.device)
         self._C = torch.empty((0, 0), dtype=DTYPE, device=self.device)
         self._z = _trsm(self._L0, (self._y - self.prior_mean).unsqueeze(1)).squeeze(1) if n else self._y
@@ -136,9 +146,13 @@ class ExactGP:
 
     def _fold_tail(self) -> None:
         n0, n = len(self._L0), self.n
-        L = torch.zeros((n, n), dtype=DTYPE, device=self.device)
+        if self._spare.numel() < n * n:  # room for two more folds before the next allocation
+            cap = n + 2 * (self.tail_limit + 32)
+            self._spare = torch.empty(cap * cap, dtype=DTYPE, device=self.device)
+        L = self._spare[: n * n].view(n, n)
         L[:n0, :n0], L[n0:, :n0], L[n0:, n0:] = self._L0, self._Bt, self._C
-        self._L0 = L
+        L[:n0, n0:] = 0.0
+        self._L0, self._base, self._spare = L, self._spare, self._base
         self._Bt = torch.empty((0, n), dtype=DTYPE, device=self.device)
         self._C = torch.empty((0, 0), dtype=DTYPE, device=self.device)
 
@@ -196,6 +210,8 @@ class ExactGP:
             return out
         X = self._X
         K, G = self.kernel.with_gradient_factor(Xq, X)  # (q, N)
+        if variance and gradients and q <= FUSED_QUERY_MAX:
+            return self._predict_fused(Xq, K, G)
         out = {"mean": self.prior_mean + K @ self.alpha}
         if gradients:
             Ga = G * self.alpha  # d mean / dx = Σ_j g_j α_j (x - x_j)
@@ -207,3 +223,15 @@ class ExactGP:
                 Gw = G * self._solve_Lt(V).T  # K⁻¹ k_x; d var / dx = -2 Σ_j g_j w_j (x - x_j)
                 out["var_grad"] = -2.0 * (Xq * Gw.sum(1, keepdim=True) - Gw @ X)
         return out
+
+    def _predict_fused(self, Xq: torch.Tensor, K: torch.Tensor, G: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Mean, variance and both gradients of a few points from one solve L⁻¹ [k, ∂k/∂x, ∂k/∂y, ∂k/∂z]:
+        μ = m + (L⁻¹k)ᵀ z, ∇μ = (L⁻¹∇k)ᵀ z, σ² = s - |L⁻¹k|², ∇σ² = -2 (L⁻¹∇k)ᵀ (L⁻¹k)."""
+        q, n = K.shape
+        dK = G.unsqueeze(0) * (Xq.T.unsqueeze(2) - self._X.T.unsqueeze(1))  # (3, q, N): ∂k/∂x_a
+        S = self._solve_L(torch.cat([K, dK.reshape(3 * q, n)]).T)  # (N, 4q)
+        V, dV = S[:, :q], S[:, q:].reshape(n, 3, q)
+        return {"mean": self.prior_mean + V.T @ self._z,
+                "var": (self.kernel.variance - (V * V).sum(0)).clamp_min_(0.0),
+                "mean_grad": torch.einsum("nap,n->pa", dV, self._z),
+                "var_grad": -2.0 * torch.einsum("nap,np->pa", dV, V)}
