@@ -174,8 +174,7 @@ class Explorer:
 
     def _global(self) -> int:
         """Redirect to the most uncertain point of S_recon (eq. 11-12)."""
-        step = self.cfg.global_resolution_mm or 2 * self.job.gpis.grid_resolution_mm
-        surface = self.model.surface(self.lo, self.hi, step)
+        surface = self.model.surface(self.lo, self.hi, self.cfg.global_resolution_mm)
         if not len(surface.points):
             return 0
         var = self.model.exploration_variance(surface.points)

@@ -157,9 +157,9 @@ class ExplorationSection(Section):
     global_trigger_mm: Positive = Field(
         2.0, description="δ: global move when the iteration's largest displacement stays below this (mm)."
     )
-    global_resolution_mm: Positive | None = Field(
-        None, description="Grid step of the S_recon candidates a global target is picked from (mm); "
-        "none: twice gpis.grid_resolution_mm.")
+    global_resolution_mm: Positive = Field(
+        4.0, description="Grid step of the S_recon candidates a global target is picked from (mm): the target "
+        "needs no finer grid than the probe's footprint, and each global move pays for the extraction.")
     global_policy: bool = Field(True, description="Enable the global exploration policy.")
     recontact_policy: bool = Field(True, description="Enable the contact recovery policy.")
 

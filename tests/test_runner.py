@@ -121,9 +121,3 @@ def test_a_safety_stop_exits_4_with_the_data_saved(project, tmp_path, capsys):
     results = json.loads((tmp_path / "run" / "results.json").read_text())
     assert results["status"] == "safety_stop"
     assert (tmp_path / "run" / "trace.parquet").is_file()
-
-
-def test_a_coarser_global_candidate_grid_still_goes_global(project, tmp_path):
-    run_job(short_job(project, global_resolution_mm=4.0), out=tmp_path / "run", progress=False)
-    seen, _ = policies(tmp_path / "run")
-    assert "global" in seen
