@@ -161,7 +161,10 @@ class Explorer:
         return np.cross(self.last_normal, [0.0, 0.0, 1.0]) if abs(self.last_normal[2]) < 0.9 else np.array([1.0, 0, 0])
 
     def _recontact(self) -> int:
-        """Move along ∇μ_R (eq. 13) until contact; fall back on the last force direction."""
+        """Move along ∇μ_R (eq. 13) until contact; fall back on the last force direction. When neither
+        finds the part within reach (the probe slid off the workspace's part, past a rim the workspace
+        box does not let it follow), the global policy, when enabled, takes it back to S_recon: left to
+        itself the probe would spend the rest of the budget recontacting in the air."""
         q = self.model.query(self.centre())
         d = q.toward_surface if np.any(q.toward_surface) else -self.last_normal
         steps = self._take(self.mc.move_to(self.mc.setpoint + RECONTACT_REACH_MM * d, until=self.in_contact),
@@ -170,6 +173,8 @@ class Explorer:
             steps += self._take(self.mc.move_to(self.mc.setpoint - RECONTACT_REACH_MM * self.last_normal,
                                                 until=self.in_contact), RECONTACT)
         self.planner.policy = SLIDE
+        if not self.in_contact(self.force) and self.cfg.global_policy and self.model.contacts.shape[0] >= 20:
+            steps += self._global()
         return steps
 
     def _global(self) -> int:

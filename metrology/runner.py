@@ -350,8 +350,8 @@ class _Session:
 
         job = self.job
         t0 = time.perf_counter()
-        s = self.model.surface(job.part.workspace_min_mm, job.part.workspace_max_mm)
         radius = self.calibration.tip_radius_mm
+        s = self.model.surface(job.part.workspace_min_mm, job.part.workspace_max_mm, offset_mm=radius)
         source = "probe qualification record" if "probe" in self.calibration.summary else "nominal: no record"
         self.log.info("tip radius %.4f mm (%s)", radius, source)
         points = compensate(s.points, s.normals, radius)

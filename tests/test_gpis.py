@@ -193,6 +193,35 @@ def test_plane_surface_and_normals():
     _check_surface(s, lambda p: p[:, 2] - 10.0, lambda p: np.tile([0, 0, -1.0], (len(p), 1)))
 
 
+def _lobed_wall(th):
+    """OBJ.3's pocket wall r(θ) = 30 (1 + 0.15 sin 2θ + 0.10 cos 3θ + 0.05 sin 5θ) in plan, with outward normals."""
+    r = 30 * (1 + 0.15 * np.sin(2 * th) + 0.10 * np.cos(3 * th) + 0.05 * np.sin(5 * th))
+    dr = 30 * (0.30 * np.cos(2 * th) - 0.30 * np.sin(3 * th) + 0.25 * np.cos(5 * th))
+    t = np.c_[dr * np.cos(th) - r * np.sin(th), dr * np.sin(th) + r * np.cos(th)]
+    return np.c_[r * np.cos(th), r * np.sin(th)], np.c_[t[:, 1], -t[:, 0]] / np.linalg.norm(t, axis=1, keepdims=True)
+
+
+def test_extraction_for_compensation_leaves_no_gaps_in_a_pockets_lobes():
+    """In a lobe the wall curves round the probe: the centre surface is several times tighter than the
+    wall, so evenly spaced centre points land far apart once compensated, unless extraction knows the
+    offset and samples finer there."""
+    rng = np.random.default_rng(12)
+    p, n = _lobed_wall(rng.uniform(0, 2 * np.pi, 1200))
+    contacts = np.c_[p - 10 * n, rng.uniform(-14, -4, 1200)]  # probe centres, r = 10 tip
+    p, n = _lobed_wall(rng.uniform(0, 2 * np.pi, 1200))
+    void = np.c_[(p - 10 * n) * rng.uniform(0.1, 0.85, (1200, 1)), rng.uniform(-14, -4, 1200)]
+    er = _explore(contacts, void)
+    p, _ = _lobed_wall(np.linspace(0, 2 * np.pi, 2000))
+    wall = np.c_[np.repeat(p, 5, axis=0), np.tile(np.linspace(-11, -7, 5), 2000)]
+    from scipy.spatial import cKDTree
+
+    gaps = {}
+    for offset in (0.0, 10.0):
+        s = er.surface([-50, -50, -12], [50, 50, -6], offset_mm=offset)
+        gaps[offset] = cKDTree(s.points + 10 * s.normals).query(wall)[0].max()
+    assert gaps[0.0] > 1.2 and gaps[10.0] < 0.8  # measured 1.37 and 0.71 mm
+
+
 def test_query_gives_planner_quantities():
     contacts, void = bore_data(300, np.random.default_rng(11))
     er = _explore(contacts, void)

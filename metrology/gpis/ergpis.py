@@ -26,6 +26,8 @@ NORMAL_TOLERANCE_DEG = 45.0  # S_recon normals farther than this from the nearby
 FILTER_NORMAL_DEG = 30.0  # the point filter keeps a contact whose force normal disagrees with the model by more
 NORMAL_NEIGHBOURS = 8  # contacts whose force normals are averaged for that check
 REACH_FRACTION = 0.6  # S_recon points farther than this times the length scale from every contact are extrapolation
+SPREAD_REFINE = 1.5  # S_recon is sampled finer where the compensation spreads neighbours this much more than typical
+SPREAD_MAX = 4  # ... up to this many times finer
 
 
 @dataclass(frozen=True)
@@ -234,7 +236,8 @@ class ERGPIS:
         gp, _ = self._surface_gp()
         return gp.predict(self.contacts, variance=False)["mean"]
 
-    def surface(self, box_min_mm, box_max_mm, resolution_mm: float | None = None) -> SurfacePoints:
+    def surface(self, box_min_mm, box_max_mm, resolution_mm: float | None = None,
+                offset_mm: float = 0.0) -> SurfacePoints:
         """Points of S_recon inside a box, with normals.
 
         A grid at twice the resolution finds where the mean crosses the band; the grid points
@@ -244,6 +247,13 @@ class ERGPIS:
         points whose normal is more than NORMAL_TOLERANCE_DEG from the mean force normal of their
         nearest contacts (a level crossing the probe never felt: the mean wraps round past the data's
         edge). The tolerance covers the friction cone (atan 0.3 = 17°) and the kernel's rounding of edges.
+
+        offset_mm: the distance the caller will move the points along their normals (the tip radius,
+        for compensation). Where that spreads neighbours apart more than it does the typical point — a
+        wall curving round the probe, whose centre surface is tighter than the wall itself (a pocket's
+        lobe: 6 times at a 12 mm radius with a 10 mm tip, against 1.5 on a Ø60 bore) — the centre
+        surface is sampled finer, and the points are de-duplicated where they will lie, so the
+        compensated points are evenly spread (statistical outlier removal drops sparse patches).
         """
         from scipy.spatial import cKDTree
 
@@ -263,21 +273,50 @@ class ERGPIS:
         seeds = coarse[np.abs(mu - level) < slack]
         offsets = _grid(-np.full(3, res), np.full(3, res), res)
         x = np.unique(np.round((seeds[:, None, :] + offsets[None]).reshape(-1, 3) / res * 2) * res / 2, axis=0)
-        for _ in range(NEWTON_STEPS):
+        lo_box, hi_box = np.asarray(box_min_mm, dtype=np.float64), np.asarray(box_max_mm, dtype=np.float64)
+
+        def project(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            """Newton steps onto the level; the points that land in the box and the band, near a contact,
+            with their unit normals toward the material."""
+            for _ in range(NEWTON_STEPS):
+                p = gp.predict(x, variance=False, gradients=True)
+                g = p["mean_grad"]
+                g2 = np.einsum("ij,ij->i", g, g)
+                ok = g2 > 1e-12
+                x, g, g2, m = x[ok], g[ok], g2[ok], p["mean"][ok]
+                x = x - ((m - level) / g2)[:, None] * g
             p = gp.predict(x, variance=False, gradients=True)
             g = p["mean_grad"]
-            g2 = np.einsum("ij,ij->i", g, g)
-            ok = g2 > 1e-12
-            x, g, g2, m = x[ok], g[ok], g2[ok], p["mean"][ok]
-            x = x - ((m - level) / g2)[:, None] * g
-        p = gp.predict(x, variance=False, gradients=True)
-        inside = np.all((x >= np.asarray(box_min_mm)) & (x <= np.asarray(box_max_mm)), axis=1)
-        keep = inside & (p["mean"] >= lo_b) & (p["mean"] <= hi_b) & (tree.query(x)[0] <= near)
-        x, g = x[keep], p["mean_grad"][keep]
-        x, idx = _dedup(x, res / 2)
-        normals = sign * g[idx] / np.linalg.norm(g[idx], axis=1, keepdims=True)
+            inside = np.all((x >= lo_box) & (x <= hi_box), axis=1)
+            keep = inside & (p["mean"] >= lo_b) & (p["mean"] <= hi_b) & (tree.query(x)[0] <= near)
+            keep &= np.einsum("ij,ij->i", g, g) > 0
+            return x[keep], sign * g[keep] / np.linalg.norm(g[keep], axis=1, keepdims=True)
+
+        x, normals = project(x)
+        _, idx = _dedup(x, res / 2)
+        x, normals = x[idx], normals[idx]
+        if offset_mm and len(x) > 1:
+            x, normals = self._fill_spread(x, normals, offset_mm, res, project)
         agree = self._felt(x, normals, tree)
         return SurfacePoints(x[agree], normals[agree], (lo_b, hi_b))
+
+    @staticmethod
+    def _fill_spread(x: np.ndarray, normals: np.ndarray, offset_mm: float, res: float, project):
+        """Add points where moving by offset_mm spreads the surface more than at the typical point:
+        candidates on a finer tangent lattice there, projected, kept where their moved position is
+        farther than the typical moved spacing from every moved point (and from each other)."""
+        from scipy.spatial import cKDTree
+
+        most, least = _spread(x, normals, offset_mm, res)
+        fine = _tangent_lattice(x, normals, most / float(np.median(most)), res)
+        if not len(fine):
+            return x, normals
+        xf, nf = project(fine)
+        spacing = res / 2 * float(np.sqrt(np.median(most * least)))  # the typical moved point's spacing
+        wf = xf + offset_mm * nf
+        gap = cKDTree(x + offset_mm * normals).query(wf)[0] > 0.75 * spacing
+        _, idx = _dedup(wf[gap], spacing)
+        return np.r_[x, xf[gap][idx]], np.r_[normals, nf[gap][idx]]
 
     def _felt(self, points: np.ndarray, normals: np.ndarray, tree) -> np.ndarray:
         """Mask of the surface points whose normal (toward the material) agrees with the force
@@ -296,6 +335,47 @@ class ERGPIS:
 def _grid(lo, hi, step: float) -> np.ndarray:
     axes = [np.arange(a, b + step / 2, step) for a, b in zip(np.asarray(lo, float), np.asarray(hi, float), strict=True)]
     return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+
+
+def _spread(x: np.ndarray, normals: np.ndarray, offset_mm: float, res: float) -> tuple[np.ndarray, np.ndarray]:
+    """How much moving the points by offset_mm along their normals stretches the distances to their
+    neighbours (within 1.5 res): the largest and the smallest ratio per point (their product is
+    about the stretch of the area), 1 where it has none."""
+    from scipy.spatial import cKDTree
+
+    k = min(7, len(x))
+    d, j = cKDTree(x).query(x, k=k, distance_upper_bound=1.5 * res)
+    w = x + offset_mm * normals
+    most, least = np.full(len(x), -np.inf), np.full(len(x), np.inf)
+    for col in range(1, k):
+        ok = np.isfinite(d[:, col])
+        jj = np.where(ok, j[:, col], 0)
+        r = np.linalg.norm(w - w[jj], axis=1) / np.where(ok, d[:, col], 1.0)
+        most, least = np.where(ok, np.maximum(most, r), most), np.where(ok, np.minimum(least, r), least)
+    alone = ~np.isfinite(most)
+    most[alone], least[alone] = 1.0, 1.0
+    return most, least
+
+
+def _tangent_lattice(x: np.ndarray, normals: np.ndarray, stretch: np.ndarray, res: float) -> np.ndarray:
+    """Candidate points in the tangent planes of the points stretched more than SPREAD_REFINE times
+    the typical point: a lattice over the point's own cell (±res/4) with a step res / (2 s), s the
+    stretch rounded up, at most SPREAD_MAX."""
+    out = []
+    level = np.minimum(np.ceil(stretch), SPREAD_MAX)
+    for s in range(2, SPREAD_MAX + 1):
+        sel = (stretch > SPREAD_REFINE) & (level == s)
+        if not np.any(sel):
+            continue
+        h = res / (2 * s)
+        steps = np.arange(-res / 4, res / 4 + h / 2, h)
+        a, b = (v.ravel() for v in np.meshgrid(steps, steps, indexing="ij"))
+        n = normals[sel]
+        t1 = np.cross(n, np.where(np.abs(n[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]]))
+        t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
+        t2 = np.cross(n, t1)
+        out.append((x[sel, None, :] + a[None, :, None] * t1[:, None, :] + b[None, :, None] * t2[:, None, :]).reshape(-1, 3))
+    return np.concatenate(out) if out else np.empty((0, 3))
 
 
 def _dedup(points: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:
