@@ -25,10 +25,11 @@ TEMPLATES = Path(__file__).resolve().parents[1] / "report_templates"
 VERDICT_MARK = {"pass": "✓ PASS", "fail": "✗ FAIL", "indeterminate": "? INDETERMINATE", "not_measured": "– NOT MEASURED"}
 
 
-def write_reports(run_dir: str | Path, formats=("html", "pdf")) -> list[Path]:
-    """Render the run's reports into its directory; returns the files written."""
+def write_reports(run_dir: str | Path, formats=("html", "pdf"), mesh=None) -> list[Path]:
+    """Render the run's reports into its directory; returns the files written. mesh: the reference
+    mesh when the caller already holds it (the runner), else it is rebuilt from the run's job."""
     run = RunDirectory(run_dir)
-    html = render_html(build_context(run))
+    html = render_html(build_context(run, mesh))
     written = []
     if "html" in formats:
         written.append(atomic_write_text(run.file("report.html"), html))
@@ -50,8 +51,9 @@ def render_html(context: dict) -> str:
     return env.get_template("report.html.j2").render(**context)
 
 
-def build_context(run: RunDirectory) -> dict:
-    """Everything the templates show, computed from the run directory alone."""
+def build_context(run: RunDirectory, mesh=None) -> dict:
+    """Everything the templates show, computed from the run directory alone (and the reference mesh
+    when given: it is the job's, rebuilt otherwise)."""
     if not run.file("results.json").is_file():
         raise MetrologyError(f"{run.path}: no results.json (is this a run directory?)")
     results = json.loads(run.file("results.json").read_text())
@@ -63,7 +65,7 @@ def build_context(run: RunDirectory) -> dict:
     figures, deviations = {}, None
     trace = _read_trace(run)
     surface = _read_ply(run.file("surface.ply")) if run.file("surface.ply").is_file() else None
-    mesh = _reference_mesh(job)
+    mesh = _reference_mesh(job) if mesh is None else mesh
     if surface is not None and mesh is not None and len(surface):
         deviations = _signed_deviation(surface, mesh)
         figures["deviation_map"] = _deviation_map(surface, deviations, job.get("part", {}).get("type") == "cavity")

@@ -411,7 +411,7 @@ class _Session:
         from metrology.report import write_reports
 
         try:
-            for path in write_reports(self.run_dir.path, self.job.report.formats):
+            for path in write_reports(self.run_dir.path, self.job.report.formats, self.mesh):
                 self.log.info("wrote %s", path.name)
         except Exception:  # noqa: BLE001 - a report problem must not lose the measurement
             self.log.exception("could not write the report; regenerate it with: metrology report %s", self.run_dir.path)
