@@ -121,3 +121,31 @@ def test_a_safety_stop_exits_4_with_the_data_saved(project, tmp_path, capsys):
     results = json.loads((tmp_path / "run" / "results.json").read_text())
     assert results["status"] == "safety_stop"
     assert (tmp_path / "run" / "trace.parquet").is_file()
+
+
+def test_a_recontact_that_finds_nothing_hands_over_to_the_global_policy(project):
+    """Past the dome's rim the workspace floor keeps the probe from the part: recontact finds nothing
+    within reach, and the global policy takes the probe back to S_recon (it used to recontact in the
+    air for the rest of the budget)."""
+    from metrology.gpis import ERGPIS
+    from metrology.planner import RECONTACT, SLIDE
+    from metrology.runner import open_cell
+
+    job = load_job(project / "jobs" / "obj7-smooth-dome.toml")
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(-25, 25, (150, 2))
+    height = 25 * np.exp(-(xy**2).sum(1) / (2 * 25**2))
+    normal = np.c_[xy * height[:, None] / 625, np.ones(150)]  # (-∂f/∂x, -∂f/∂y, 1) of the dome
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    centres = np.c_[xy, height] + 10 * normal  # probe centres touching it, r = 10 tip
+    model = ERGPIS(job.gpis, rng)
+    model.update(centres, centres + 4 * normal, normal)
+    _, mc = open_cell(job, np.array([70.0, 70.0, 40.0]), rng)  # over the bare floor, 10 mm below reach
+    explorer = Explorer(job, mc, model, rng)
+    explorer._record = explorer._new_record()
+    explorer.planner.policy = RECONTACT
+    explorer._step()
+    steps = explorer._record.policy_steps
+    assert steps.get("recontact", 0) > 0 and steps.get("global", 0) > 0
+    assert explorer.in_contact(explorer.force) and explorer.planner.policy == SLIDE
+    assert np.hypot(*explorer.centre()[:2]) < 60  # back on the dome
