@@ -13,7 +13,8 @@ Appending copies only the small tail; the tail is folded into the base every `ta
 points. (A triangular solve on a strided view of one big preallocated buffer copies it first,
 which cost more than the whole append.) A fold writes the new base into a spare buffer kept from
 the fold before, so it costs one copy: a fresh n x n allocation is three times dearer than that
-(the pages are faulted in and zeroed, 22 ms against 7.5 ms at n = 2650 here).
+(the pages are faulted in and zeroed, 22 ms against 7.5 ms at n = 2650 here). Past SPARE_LIMIT_BYTES
+the spare is not kept: it would double the factor's memory where a fold is rare beside an update.
 
 A planner query (a few points, variance and gradients) solves L once for k and its three
 derivatives together: the factor is read once instead of twice (L then Lᵀ), and the mean comes
@@ -30,6 +31,7 @@ from metrology.gpis.kernels import Kernel
 
 DTYPE = torch.float64
 QUERY_CHUNK_ELEMENTS = 2_000_000  # q * N per chunk: 16 MB of float64 per working matrix
+SPARE_LIMIT_BYTES = 512 * 2**20  # the spare fold buffer is kept up to this size (n ≈ 8000)
 FUSED_QUERY_MAX = 16  # up to this many points, variance and gradients come from one solve with 4q columns
 
 
@@ -153,6 +155,8 @@ class ExactGP:
         L[:n0, :n0], L[n0:, :n0], L[n0:, n0:] = self._L0, self._Bt, self._C
         L[:n0, n0:] = 0.0
         self._L0, self._base, self._spare = L, self._spare, self._base
+        if self._spare.numel() * self._spare.element_size() > SPARE_LIMIT_BYTES:
+            self._spare = self._spare.new_empty(0)  # large factors: a fold is rare next to an update's cost
         self._Bt = torch.empty((0, n), dtype=DTYPE, device=self.device)
         self._C = torch.empty((0, 0), dtype=DTYPE, device=self.device)
 
