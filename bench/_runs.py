@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 import tempfile
@@ -20,8 +21,13 @@ def run(job_path: Path, out_root: Path, overrides: str = "") -> dict:
         fd, name = tempfile.mkstemp(dir=job_path.parent, prefix=".bench-", suffix=".toml")
         os.close(fd)
         text = job_path.read_text()
-        for line in overrides.strip().splitlines():  # "section.key = value" lines
+        for line in overrides.strip().splitlines():  # "section.key = value" or top-level "key = value" lines
             key, value = (s.strip() for s in line.split("=", 1))
+            if "." not in key:
+                text, n = re.subn(rf"(?m)^{re.escape(key)}\s*=.*$", f"{key} = {value}", text, count=1)
+                if not n:
+                    text = f"{key} = {value}\n{text}"
+                continue
             section, name = key.split(".")
             if f"[{section}]" in text:
                 text = text.replace(f"[{section}]", f"[{section}]\n{name} = {value}", 1)
