@@ -58,7 +58,7 @@ def main() -> None:
             m = {k: float(np.mean([r["metrics"][k] for r in rows]))
                  for k in ("chamfer_mm2", "rmsd_mm", "diameter_error_mm", "coverage")}
             s = {k: float(np.mean([r["stats"][k] for r in rows])) for k in ("arm_time_s", "wall_time_s")}
-            per_seed = " | " + " ".join(fmt(r["metrics"]["chamfer_mm2"]) for r in rows) if args.seeds else ""
+            per_seed = " " + " ".join(fmt(r["metrics"]["chamfer_mm2"]) for r in rows) + " |" if args.seeds else ""
             print(f"| ({i}) {name} | {fmt(m['chamfer_mm2'])} ({fmt(paper[0], 2)}) | {fmt(m['rmsd_mm'])} "
                   f"({fmt(paper[1], 2)}) | {fmt(m['diameter_error_mm'])} ({fmt(paper[2], 2)}) | {m['coverage']:.0%} | "
                   f"{s['arm_time_s']:.0f} | {s['wall_time_s']:.0f} |{per_seed}", flush=True)
