@@ -159,6 +159,41 @@ def nominal_section(job: Job, mesh) -> tuple[float | None, float | None]:
     return job.part.section_z_mm, section_diameter_mm(section.vertices, job.part.section_z_mm, 1e-6)
 
 
+@dataclass(frozen=True)
+class MeasuredSurface:
+    """S_recon compensated by the tip radius, outliers removed."""
+
+    points: np.ndarray  # (n, 3) surface points (mm)
+    normals: np.ndarray  # (n, 3) unit normals toward the material
+    centres: np.ndarray  # (n, 3) the probe-centre points they came from
+    band: tuple[float, float]  # (μ_min, μ_max) of eq. 6
+    extracted: int  # points in the band before outlier removal
+
+
+def measured_surface(model, job: Job, radius: float) -> MeasuredSurface:
+    """The run's measured surface from its model: S_recon extracted for an offset of the tip radius,
+    compensated, statistical outliers removed (the runner's path; bench/remeasure.py --rebuild too)."""
+    from metrology.surface import compensate, remove_outliers
+
+    s = model.surface(job.part.workspace_min_mm, job.part.workspace_max_mm, offset_mm=radius)
+    points = compensate(s.points, s.normals, radius)
+    keep = remove_outliers(points, job.surface.outlier_neighbors, job.surface.outlier_std_ratio)
+    return MeasuredSurface(points[keep], s.normals[keep], s.points[keep], s.band, len(points))
+
+
+def surface_metrics(job: Job, mesh, surface: MeasuredSurface, radius: float, band_mm: float | None = None):
+    """Reconstruction metrics of a measured surface against the reference (the section band from the
+    job unless given), and the section height they used."""
+    from metrology.measure import reconstruction_metrics, reference_samples
+
+    z, nominal = nominal_section(job, mesh)
+    reference = reference_samples(mesh, job.part.workspace_min_mm, job.part.workspace_max_mm, radius,
+                                  rng=np.random.default_rng(job.seed), start_mm=job.part.start_mm)
+    m = reconstruction_metrics(surface.points, mesh, reference, z, nominal,
+                               job.surface.section_band_mm if band_mm is None else band_mm, surface.normals)
+    return m, z
+
+
 def run_job(job: Job, out: str | Path | None = None, runs_root: str | Path = "runs", db: str | Path | None = None,
             resume: str | Path | None = None, progress: bool = True, viewer: bool = False) -> RunOutcome:
     """Run an inspection job end to end (or resume one) into its run directory."""
@@ -345,28 +380,19 @@ class _Session:
     # --- reconstruction and metrics ---------------------------------------------------
 
     def reconstruct(self) -> None:
-        from metrology.measure import reconstruction_metrics, reference_samples
-        from metrology.surface import compensate, remove_outliers
-
         job = self.job
         t0 = time.perf_counter()
         radius = self.calibration.tip_radius_mm
-        s = self.model.surface(job.part.workspace_min_mm, job.part.workspace_max_mm, offset_mm=radius)
         source = "probe qualification record" if "probe" in self.calibration.summary else "nominal: no record"
         self.log.info("tip radius %.4f mm (%s)", radius, source)
-        points = compensate(s.points, s.normals, radius)
-        keep = remove_outliers(points, job.surface.outlier_neighbors, job.surface.outlier_std_ratio)
-        self.surface_points, self.surface_normals = points[keep], s.normals[keep]
-        self.surface_sigma = self.model.surface_sigma_mm(s.points[keep])
-        self.log.info("surface: %d points in the band, %d after outlier removal (%.1f s)", len(points),
-                      int(keep.sum()), time.perf_counter() - t0)
+        surface = measured_surface(self.model, job, radius)
+        self.surface_points, self.surface_normals = surface.points, surface.normals
+        self.surface_sigma = self.model.surface_sigma_mm(surface.centres)
+        self.log.info("surface: %d points in the band, %d after outlier removal (%.1f s)", surface.extracted,
+                      len(surface.points), time.perf_counter() - t0)
         _write_ply(self.run_dir.file("surface.ply"), self.surface_points, self.surface_normals)
-        z, nominal = nominal_section(job, self.mesh)
-        reference = reference_samples(self.mesh, job.part.workspace_min_mm, job.part.workspace_max_mm, radius,
-                                      rng=np.random.default_rng(job.seed), start_mm=job.part.start_mm)
-        m = reconstruction_metrics(self.surface_points, self.mesh, reference, z, nominal, job.surface.section_band_mm,
-                                   self.surface_normals)
-        self.metrics = m.as_dict() | {"section_z_mm": z, "band": list(s.band),
+        m, z = surface_metrics(job, self.mesh, surface, radius)
+        self.metrics = m.as_dict() | {"section_z_mm": z, "band": list(surface.band),
                                       "surface_sigma_mm_median": float(np.median(self.surface_sigma))}
         self.log.info("metrics: CD %.3f mm², RMSD %.3f mm, diameter error %s mm", m.chamfer_mm2, m.rmsd_mm,
                       f"{m.diameter_error_mm:.3f}" if m.diameter_error_mm is not None else "n/a")

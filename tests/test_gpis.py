@@ -215,11 +215,14 @@ def test_extraction_for_compensation_leaves_no_gaps_in_a_pockets_lobes():
     wall = np.c_[np.repeat(p, 5, axis=0), np.tile(np.linspace(-11, -7, 5), 2000)]
     from scipy.spatial import cKDTree
 
-    gaps = {}
+    gaps, between_levels = {}, {}
     for offset in (0.0, 10.0):
         s = er.surface([-50, -50, -12], [50, 50, -6], offset_mm=offset)
         gaps[offset] = cKDTree(s.points + 10 * s.normals).query(wall)[0].max()
-    assert gaps[0.0] > 1.2 and gaps[10.0] < 0.8  # measured 1.37 and 0.71 mm
+        between_levels[offset] = np.mean(np.abs(s.points[:, 2] - np.round(s.points[:, 2])) > 0.25)
+    assert gaps[0.0] > 1.2 and gaps[10.0] < 0.8  # measured 1.37 and 0.69 mm
+    # the measured surface comes from a body-centred lattice: on a wall, rings every half step, not every step
+    assert between_levels[0.0] < 0.05 and between_levels[10.0] > 0.3
 
 
 def test_query_gives_planner_quantities():

@@ -28,6 +28,7 @@ NORMAL_NEIGHBOURS = 8  # contacts whose force normals are averaged for that chec
 REACH_FRACTION = 0.6  # S_recon points farther than this times the length scale from every contact are extrapolation
 SPREAD_REFINE = 1.5  # S_recon is sampled finer where the compensation spreads neighbours this much more than typical
 SPREAD_MAX = 4  # ... up to this many times finer
+BODY_CENTRED = True
 
 
 @dataclass(frozen=True)
@@ -272,6 +273,8 @@ class ERGPIS:
         slack = max(hi_b - lo_b, 0.5 * abs(level - gp.prior_mean))
         seeds = coarse[np.abs(mu - level) < slack]
         offsets = _grid(-np.full(3, res), np.full(3, res), res)
+        if offset_mm and BODY_CENTRED:  # the measured surface: a body-centred lattice, no grid levels a step apart
+            offsets = np.r_[offsets, offsets[np.all(offsets < res / 2, axis=1)] + res / 2]
         x = np.unique(np.round((seeds[:, None, :] + offsets[None]).reshape(-1, 3) / res * 2) * res / 2, axis=0)
         lo_box, hi_box = np.asarray(box_min_mm, dtype=np.float64), np.asarray(box_max_mm, dtype=np.float64)
 
