@@ -187,8 +187,8 @@ class SurfaceSection(Section):
     outlier_neighbors: Count = Field(20, description="Neighbours of statistical outlier removal.")
     outlier_std_ratio: Positive = Field(2.0, description="Outlier removal threshold, in standard deviations.")
     section_band_mm: Positive = Field(
-        1.0, description="Half height of the section for the diameter metric (mm); at least the extraction grid step, "
-        "since points lie on grid levels and are carried to the plane.")
+        1.0, description="Half height of the section for the diameter metric (mm); at least the extraction grid step: "
+        "on a wall the points lie on levels half a step apart and are carried to the plane.")
 
 
 class RegionSection(Section):
