@@ -18,7 +18,7 @@ def run(job_path: Path, out_root: Path, overrides: str = "") -> dict:
     job_path = Path(job_path)
     if overrides:
         # beside the original, so its relative paths (../probes, ../calibration) still resolve
-        fd, name = tempfile.mkstemp(dir=job_path.parent, prefix=".bench-", suffix=".toml")
+        fd, copy = tempfile.mkstemp(dir=job_path.parent, prefix=".bench-", suffix=".toml")
         os.close(fd)
         text = job_path.read_text()
         for line in overrides.strip().splitlines():  # "section.key = value" or top-level "key = value" lines
@@ -34,7 +34,7 @@ def run(job_path: Path, out_root: Path, overrides: str = "") -> dict:
             else:
                 text += f"\n[{section}]\n{name} = {value}\n"
         out = out_root / job_path.stem
-        job_path = Path(name)
+        job_path = Path(copy)
         job_path.write_text(text)
     else:
         out = out_root / job_path.stem
