@@ -105,10 +105,8 @@ def measure(n: int, cfg: GpisSection, device: torch.device, with_baseline: bool)
         er.update(contacts[i:i + 200], void[i // 2:(i + 200) // 2])
     probe = np.array([19.5, 0.5, -10.0])
     extra_c, extra_v = bore(400, np.random.default_rng(n + 1))
-    batches = iter(range(0, 400, 20))
-
     adds, queries = [], []
-    for k in batches:  # the loop's order: an update, then the first query on the updated model
+    for k in range(0, 400, 20):  # the loop's order: an update, then the first query on the updated model
         t0 = time.perf_counter()
         er.update(extra_c[k:k + 20] + 0.01, extra_v[k // 2:k // 2 + 10] + 0.01)
         t1 = time.perf_counter()

@@ -28,7 +28,6 @@ NORMAL_NEIGHBOURS = 8  # contacts whose force normals are averaged for that chec
 REACH_FRACTION = 0.6  # S_recon points farther than this times the length scale from every contact are extrapolation
 SPREAD_REFINE = 1.5  # S_recon is sampled finer where the compensation spreads neighbours this much more than typical
 SPREAD_MAX = 4  # ... up to this many times finer
-BODY_CENTRED = True
 
 
 @dataclass(frozen=True)
@@ -249,12 +248,14 @@ class ERGPIS:
         nearest contacts (a level crossing the probe never felt: the mean wraps round past the data's
         edge). The tolerance covers the friction cone (atan 0.3 = 17°) and the kernel's rounding of edges.
 
-        offset_mm: the distance the caller will move the points along their normals (the tip radius,
-        for compensation). Where that spreads neighbours apart more than it does the typical point — a
-        wall curving round the probe, whose centre surface is tighter than the wall itself (a pocket's
-        lobe: 6 times at a 12 mm radius with a 10 mm tip, against 1.5 on a Ø60 bore) — the centre
-        surface is sampled finer, and the points are de-duplicated where they will lie, so the
-        compensated points are evenly spread (statistical outlier removal drops sparse patches).
+        offset_mm > 0 asks for the measured surface: the distance the caller will move the points along
+        their normals (the tip radius, for compensation). The candidates then lie on a body-centred
+        lattice (a wall gets rings half a step apart, not a step), and where the offset spreads
+        neighbours apart more than it does the typical point — a wall curving round the probe, whose
+        centre surface is tighter than the wall itself (a pocket's lobe: 6 times at a 12 mm radius with
+        a 10 mm tip, against 1.5 on a Ø60 bore) — finer candidates fill the gaps the moved points would
+        leave (statistical outlier removal would drop such sparse patches). The planner's quick
+        extraction (offset 0) does neither.
         """
         from scipy.spatial import cKDTree
 
@@ -273,7 +274,7 @@ class ERGPIS:
         slack = max(hi_b - lo_b, 0.5 * abs(level - gp.prior_mean))
         seeds = coarse[np.abs(mu - level) < slack]
         offsets = _grid(-np.full(3, res), np.full(3, res), res)
-        if offset_mm and BODY_CENTRED:  # the measured surface: a body-centred lattice, no grid levels a step apart
+        if offset_mm:  # the measured surface: a body-centred lattice, so no grid levels a whole step apart
             offsets = np.r_[offsets, offsets[np.all(offsets < res / 2, axis=1)] + res / 2]
         x = np.unique(np.round((seeds[:, None, :] + offsets[None]).reshape(-1, 3) / res * 2) * res / 2, axis=0)
         lo_box, hi_box = np.asarray(box_min_mm, dtype=np.float64), np.asarray(box_max_mm, dtype=np.float64)
