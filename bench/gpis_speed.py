@@ -108,7 +108,7 @@ def measure(n: int, cfg: GpisSection, device: torch.device, with_baseline: bool)
     adds, queries = [], []
     for k in range(0, 400, 20):  # the loop's order: an update, then the first query on the updated model
         t0 = time.perf_counter()
-        er.update(extra_c[k:k + 20] + 0.01, extra_v[k // 2:k // 2 + 10] + 0.01)
+        er.update(extra_c[k:k + 20] + 0.01, extra_v[k // 2:k // 2 + 10] + 0.01, next_query=probe)
         t1 = time.perf_counter()
         er.query(probe)
         if torch.cuda.is_available():

@@ -137,7 +137,7 @@ class Explorer:
             self.planner.observe(self.centre())
         if self.planner.wants_global() and self.model.contacts.shape[0] >= 20:
             self._global()
-        rec.kept = self.model.update(rec.contacts, rec.void, rec.normals)
+        rec.kept = self.model.update(rec.contacts, rec.void, rec.normals, next_query=self.centre())
         self.updates += 1
         self._record = None
         return rec

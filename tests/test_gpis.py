@@ -60,6 +60,33 @@ def test_incremental_equals_batch():
             np.testing.assert_allclose(few[key], b[key][i:i + 4], atol=1e-8)
 
 
+
+def test_the_next_query_rides_on_the_update_and_equals_a_fresh_solve(monkeypatch):
+    X, y = _labelled(np.random.default_rng(1), n=150)
+    batch = ExactGP(make_kernel("se", 10.0), 0.05, 1.0, "cpu")
+    batch.add(X, y)
+    gp = ExactGP(make_kernel("se", 10.0), 0.05, 1.0, "cpu", tail_limit=60)
+    gp.add(X[:100], y[:100])
+    probe = np.array([[12.0, -3.0, -9.0]])
+    for i in range(100, len(X), 25):
+        gp.add(X[i:i + 25], y[i:i + 25], next_query=probe)
+    solves = []
+    monkeypatch.setattr(gp, "_solve_L", lambda b: solves.append(b) or ExactGP._solve_L(gp, b))
+    ours, ref = gp.predict(probe, gradients=True), batch.predict(probe, gradients=True)
+    assert not solves  # answered from the update's solve
+    for key in ref:
+        np.testing.assert_allclose(ours[key], ref[key], atol=1e-8)
+    mean_only = gp.predict(probe, variance=False, gradients=True)  # R-GPIS's query
+    np.testing.assert_allclose(mean_only["mean_grad"], ref["mean_grad"], atol=1e-8)
+    gp.predict(probe + 1.0, gradients=True)  # another point: a solve of its own
+    assert len(solves) == 1
+    gp.remove([0])  # the model changed: the cached solve is gone
+    solves.clear()
+    gp.predict(probe, gradients=True)
+    assert len(solves) == 1
+    with pytest.raises(ValueError, match="at most"):
+        gp.add(X[:2] + 0.5, y[:2], next_query=np.zeros((17, 3)))
+
 def test_removal_equals_a_fit_without_the_points():
     X, y = _labelled(np.random.default_rng(3), n=100)
     gp = ExactGP(make_kernel("matern52", 10.0), 0.05, 1.0, "cpu")

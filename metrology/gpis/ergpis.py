@@ -90,11 +90,13 @@ class ERGPIS:
 
     # --- training ---------------------------------------------------------------------
 
-    def update(self, contacts, void, normals=None) -> tuple[int, int]:
+    def update(self, contacts, void, normals=None, next_query=None) -> tuple[int, int]:
         """One ER-GPIS update with new contact (m, 3) and void (k, 3) probe-centre points.
 
         normals (m, 3), optional: the unit force directions measured at the contacts; with them
         S_recon keeps only points whose normal agrees with what the probe felt there.
+        next_query (3,), optional: the probe position the planner will `query` next; its solves
+        ride on the update's, so that query costs almost nothing.
         Returns how many contacts and void points were kept after voxel de-duplication.
         """
         contacts = check_points(np.reshape(contacts, (-1, 3)), name="contacts")
@@ -108,13 +110,14 @@ class ERGPIS:
         if self.cfg.point_filter and len(contacts) and self.egpis.n:
             informative = self._informative(contacts, normals)
             contacts, normals = contacts[informative], normals[informative]
-        self.egpis.add(np.r_[contacts, void], np.r_[np.zeros(len(contacts)), np.ones(len(void))])
+        ahead = None if next_query is None else np.asarray(next_query, dtype=np.float64).reshape(1, 3)
+        self.egpis.add(np.r_[contacts, void], np.r_[np.zeros(len(contacts)), np.ones(len(void))], ahead)
         self.contacts = np.r_[self.contacts, contacts]
         self.normals = np.r_[self.normals, normals]
         self.void = np.r_[self.void, void]
         if self.rgpis is not None and len(contacts):
             aux = self._auxiliary(int(round(self.cfg.aux_per_contact * len(contacts))))
-            self.rgpis.add(np.r_[contacts, aux], np.r_[np.ones(len(contacts)), np.zeros(len(aux))])
+            self.rgpis.add(np.r_[contacts, aux], np.r_[np.ones(len(contacts)), np.zeros(len(aux))], ahead)
         if self.cfg.max_points is not None:
             self._bound(self.egpis)
             if self.rgpis is not None:
@@ -135,7 +138,9 @@ class ERGPIS:
         if n <= 0 or not len(self.void):
             return np.empty((0, 3))
         rho = AUX_RADIUS_FRACTION * self.cfg.void_spacing_mm
-        void_tree, contact_tree = cKDTree(self.void), cKDTree(self.contacts)
+        # Built afresh each update, for a few dozen queries: unbalanced trees build in half the time.
+        fast = {"leafsize": 64, "balanced_tree": False, "compact_nodes": False}
+        void_tree, contact_tree = cKDTree(self.void, **fast), cKDTree(self.contacts, **fast)
         out: list[np.ndarray] = []
         have = 0
         for _ in range(20):  # rejection rounds; each proposes 4n points

@@ -9,16 +9,21 @@ rows appended since (Bᵀ: t x n0, C: t x t lower triangular):
 
     L = [[L0, 0], [Bᵀ, C]]
 
-Appending copies only the small tail; the tail is folded into the base every `tail_limit`
-points. (A triangular solve on a strided view of one big preallocated buffer copies it first,
-which cost more than the whole append.) A fold writes the new base into a spare buffer kept from
-the fold before, so it costs one copy: a fresh n x n allocation is three times dearer than that
-(the pages are faulted in and zeroed, 22 ms against 7.5 ms at n = 2650 here). Past SPARE_LIMIT_BYTES
-the spare is not kept: it would double the factor's memory where a fold is rare beside an update.
+Appending writes the new rows into a tail buffer sized for a whole tail; the tail is folded into
+the base every `tail_limit` points. (A triangular solve on a strided view of one big preallocated
+buffer copies it first, which cost more than the whole append.) A fold writes the new base into a
+spare buffer kept from the fold before, so it costs one copy: a fresh n x n allocation is three
+times dearer than that (the pages are faulted in and zeroed, 22 ms against 7.5 ms at n = 2650
+here). It copies the lower triangle only: above the diagonal the base holds stale memory, which the
+triangular solves never read (torch.linalg.solve_triangular accesses one half of A). Past
+SPARE_LIMIT_BYTES the spare is not kept: it would double the factor's memory where a fold is rare
+beside an update.
 
 A planner query (a few points, variance and gradients) solves L once for k and its three
 derivatives together: the factor is read once instead of twice (L then Lᵀ), and the mean comes
-from L⁻¹(y - m) so the weights K⁻¹(y - m) need no extra solve after an update.
+from L⁻¹(y - m) so the weights K⁻¹(y - m) need no extra solve after an update. Where the caller
+knows the point it will query next (the planner: the probe, right after an update), that solve
+rides on the append's (`add(..., next_query=x)`): one pass over the factor serves both.
 """
 
 from __future__ import annotations
@@ -32,6 +37,7 @@ from metrology.gpis.kernels import Kernel
 DTYPE = torch.float64
 QUERY_CHUNK_ELEMENTS = 2_000_000  # q * N per chunk: 16 MB of float64 per working matrix
 SPARE_LIMIT_BYTES = 512 * 2**20  # the spare fold buffer is kept up to this size (n ≈ 8000)
+FOLD_ROWS = 256  # a fold copies the base's lower triangle in bands of this many rows
 FUSED_QUERY_MAX = 16  # up to this many points, variance and gradients come from one solve with 4q columns
 
 
@@ -62,7 +68,7 @@ class ExactGP:
     """
 
     def __init__(self, kernel: Kernel, noise_std: float, prior_mean: float = 0.0, device: str = "auto",
-                 refactor_every: int = 4000, tail_limit: int = 256):
+                 refactor_every: int = 4000, tail_limit: int = 512):
         self.kernel = kernel
         self.noise_var = float(noise_std) ** 2
         self.prior_mean = float(prior_mean)
@@ -74,7 +80,9 @@ class ExactGP:
         self._y = empty
         self._L0 = torch.empty((0, 0), dtype=DTYPE, device=self.device)
         self._Bt = torch.empty((0, 0), dtype=DTYPE, device=self.device)
+        self._tail = self._Bt  # the buffer Bᵀ is the first rows of
         self._C = torch.empty((0, 0), dtype=DTYPE, device=self.device)
+        self._ahead: tuple[torch.Tensor, torch.Tensor] | None = None  # (next_query, L⁻¹ of its columns)
         self._base = empty  # the flat buffer L0 is a view of
         self._spare = empty  # the flat buffer the next fold writes into
         self._z = empty  # L⁻¹ (y - m)
@@ -98,31 +106,56 @@ class ExactGP:
     def _t(self, a) -> torch.Tensor:
         return torch.as_tensor(np.asarray(a, dtype=np.float64), device=self.device)
 
-    def add(self, points, values) -> None:
-        """Append points (m, 3) with targets (m,); O(N² m)."""
+    def add(self, points, values, next_query=None) -> None:
+        """Append points (m, 3) with targets (m,); O(N² m).
+
+        next_query (q <= FUSED_QUERY_MAX points, optional): where the caller will ask for the
+        posterior with gradients next (the planner: the probe, right after an update). Their solve
+        rides on the append's (the factor is read once for both), so that query then costs
+        O(N m q) instead of a fresh O(N² q) solve.
+        """
         Xn, yn = self._t(points).reshape(-1, 3), self._t(values).reshape(-1)
         if len(Xn) != len(yn):
             raise ValueError(f"points and values differ in length ({len(Xn)} != {len(yn)})")
         if len(Xn) == 0:
             return
+        self._ahead = None
         if self.n == 0 or self._since_refactor + len(Xn) > self.refactor_every:
             self._X, self._y = torch.cat([self._X, Xn]), torch.cat([self._y, yn])
             self.refactor()
             return
-        m = len(Xn)
-        B = self._solve_L(self.kernel(self._X, Xn))  # L⁻¹ k(X, Xn): (n, m)
-        S = self.kernel(Xn, Xn) + self.noise_var * torch.eye(m, dtype=DTYPE, device=self.device) - B.T @ B
+        n, m = self.n, len(Xn)
+        ahead = None if next_query is None else self._t(next_query).reshape(-1, 3)
+        if ahead is not None and len(ahead) > FUSED_QUERY_MAX:
+            raise ValueError(f"next_query holds {len(ahead)} points; at most {FUSED_QUERY_MAX} ride on an update")
+        X = torch.cat([self._X, Xn])
+        if ahead is None:
+            K = self.kernel(Xn, X)  # (m, n + m): k(Xn, X), then k(Xn, Xn)
+            B = self._solve_L(K[:, :n].T)  # L⁻¹ k(X, Xn): (n, m)
+        else:  # one kernel evaluation for the new points and the query
+            K, G = self.kernel.with_gradient_factor(torch.cat([Xn, ahead]), X)  # (m + q, n + m)
+            Q = self._query_rows(ahead, X, K[m:], G[m:])  # (4q, n + m)
+            solved = self._solve_L(torch.cat([K[:m, :n], Q[:, :n]]).T)
+            B, V = solved[:, :m], solved[:, m:]
+        S = K[:m, n:] + self.noise_var * torch.eye(m, dtype=DTYPE, device=self.device) - B.T @ B
         Cn = self._cholesky(S, "appending points")
         zn = _trsm(Cn, (yn - self.prior_mean - B.T @ self._z).unsqueeze(1)).squeeze(1)
         n0, t = len(self._L0), len(self._C)
         # The new block row [Bᵀ | Cn] splits at n0 into the tail's Bᵀ and its C.
-        self._Bt = torch.cat([self._Bt, B[:n0].T]) if t else B[:n0].T.contiguous()
+        if len(self._tail) < t + m:  # the tail's rows live in a buffer sized for a whole tail
+            grown = torch.empty((max(t + m, self.tail_limit + 64), n0), dtype=DTYPE, device=self.device)
+            grown[:t] = self._Bt
+            self._tail = grown
+        self._tail[t:t + m] = B[:n0].T
+        self._Bt = self._tail[:t + m]
         C = torch.zeros((t + m, t + m), dtype=DTYPE, device=self.device)
         C[:t, :t], C[t:, :t], C[t:, t:] = self._C, B[n0:].T, Cn
         self._C = C
-        self._X, self._y, self._z = torch.cat([self._X, Xn]), torch.cat([self._y, yn]), torch.cat([self._z, zn])
+        self._X, self._y, self._z = X, torch.cat([self._y, yn]), torch.cat([self._z, zn])
         self._since_refactor += m
         self._alpha = None
+        if ahead is not None:  # L⁻¹ of the query's columns, extended by the new rows
+            self._ahead = (ahead, torch.cat([V, _trsm(Cn, Q[:, n:].T - B.T @ V)]))
         if len(self._C) > self.tail_limit:
             self._fold_tail()
 
@@ -140,8 +173,9 @@ class ExactGP:
         K = self.kernel(self._X, self._X) + self.noise_var * torch.eye(n, dtype=DTYPE, device=self.device)
         self._L0 = self._cholesky(K, "factorising the training set") if n else K
         self._base = self._L0.T.reshape(-1) if self._L0.T.is_contiguous() else self._L0.reshape(-1)  # LAPACK's factor is column-major
-        self._Bt = torch.empty((0, n), dtype=DTYPE, device=self.device)
+        self._Bt = self._tail = torch.empty((0, n), dtype=DTYPE, device=self.device)
         self._C = torch.empty((0, 0), dtype=DTYPE, device=self.device)
+        self._ahead = None
         self._z = _trsm(self._L0, (self._y - self.prior_mean).unsqueeze(1)).squeeze(1) if n else self._y
         self._since_refactor = 0
         self._alpha = None
@@ -152,12 +186,14 @@ class ExactGP:
             cap = n + 2 * (self.tail_limit + 32)
             self._spare = torch.empty(cap * cap, dtype=DTYPE, device=self.device)
         L = self._spare[: n * n].view(n, n)
-        L[:n0, :n0], L[n0:, :n0], L[n0:, n0:] = self._L0, self._Bt, self._C
-        L[:n0, n0:] = 0.0
+        for r0 in range(0, n0, FOLD_ROWS):  # the lower triangle only, a band of rows at a time
+            r1 = min(r0 + FOLD_ROWS, n0)
+            L[r0:r1, :r1] = self._L0[r0:r1, :r1]
+        L[n0:, :n0], L[n0:, n0:] = self._Bt, self._C
         self._L0, self._base, self._spare = L, self._spare, self._base
         if self._spare.numel() * self._spare.element_size() > SPARE_LIMIT_BYTES:
             self._spare = self._spare.new_empty(0)  # large factors: a fold is rare next to an update's cost
-        self._Bt = torch.empty((0, n), dtype=DTYPE, device=self.device)
+        self._Bt = self._tail = torch.empty((0, n), dtype=DTYPE, device=self.device)
         self._C = torch.empty((0, 0), dtype=DTYPE, device=self.device)
 
     def _solve_L(self, b: torch.Tensor) -> torch.Tensor:
@@ -212,10 +248,12 @@ class ExactGP:
                 if variance:
                     out["var_grad"] = torch.zeros((q, 3), dtype=DTYPE, device=self.device)
             return out
+        if gradients and self._ahead is not None and torch.equal(self._ahead[0], Xq):
+            return self._from_solved(self._ahead[1], q, variance)
+        if variance and gradients and q <= FUSED_QUERY_MAX:
+            return self._from_solved(self._solve_L(self._query_rows(Xq, self._X).T), q, variance)
         X = self._X
         K, G = self.kernel.with_gradient_factor(Xq, X)  # (q, N)
-        if variance and gradients and q <= FUSED_QUERY_MAX:
-            return self._predict_fused(Xq, K, G)
         out = {"mean": self.prior_mean + K @ self.alpha}
         if gradients:
             Ga = G * self.alpha  # d mean / dx = Σ_j g_j α_j (x - x_j)
@@ -228,14 +266,21 @@ class ExactGP:
                 out["var_grad"] = -2.0 * (Xq * Gw.sum(1, keepdim=True) - Gw @ X)
         return out
 
-    def _predict_fused(self, Xq: torch.Tensor, K: torch.Tensor, G: torch.Tensor) -> dict[str, torch.Tensor]:
-        """Mean, variance and both gradients of a few points from one solve L⁻¹ [k, ∂k/∂x, ∂k/∂y, ∂k/∂z]:
+    def _query_rows(self, Xq: torch.Tensor, X: torch.Tensor, K: torch.Tensor | None = None,
+                    G: torch.Tensor | None = None) -> torch.Tensor:
+        """[k; ∂k/∂x; ∂k/∂y; ∂k/∂z] of a few query points against X: (4q, len(X)). K, G: the kernel
+        and its gradient factor of Xq against X, where the caller has them already."""
+        if K is None:
+            K, G = self.kernel.with_gradient_factor(Xq, X)  # (q, N)
+        dK = G.unsqueeze(0) * (Xq.T.unsqueeze(2) - X.T.unsqueeze(1))  # (3, q, N): ∂k/∂x_a
+        return torch.cat([K, dK.reshape(-1, len(X))])
+
+    def _from_solved(self, S: torch.Tensor, q: int, variance: bool) -> dict[str, torch.Tensor]:
+        """Mean, variance and both gradients of q points from S = L⁻¹ [k, ∂k/∂x, ∂k/∂y, ∂k/∂z]:
         μ = m + (L⁻¹k)ᵀ z, ∇μ = (L⁻¹∇k)ᵀ z, σ² = s - |L⁻¹k|², ∇σ² = -2 (L⁻¹∇k)ᵀ (L⁻¹k)."""
-        q, n = K.shape
-        dK = G.unsqueeze(0) * (Xq.T.unsqueeze(2) - self._X.T.unsqueeze(1))  # (3, q, N): ∂k/∂x_a
-        S = self._solve_L(torch.cat([K, dK.reshape(3 * q, n)]).T)  # (N, 4q)
-        V, dV = S[:, :q], S[:, q:].reshape(n, 3, q)
-        return {"mean": self.prior_mean + V.T @ self._z,
-                "var": (self.kernel.variance - (V * V).sum(0)).clamp_min_(0.0),
-                "mean_grad": torch.einsum("nap,n->pa", dV, self._z),
-                "var_grad": -2.0 * torch.einsum("nap,np->pa", dV, V)}
+        V, dV = S[:, :q], S[:, q:].reshape(len(S), 3, q)
+        out = {"mean": self.prior_mean + V.T @ self._z, "mean_grad": torch.einsum("nap,n->pa", dV, self._z)}
+        if variance:
+            out["var"] = (self.kernel.variance - (V * V).sum(0)).clamp_min_(0.0)
+            out["var_grad"] = -2.0 * torch.einsum("nap,np->pa", dV, V)
+        return out
