@@ -5,7 +5,8 @@ inside it, as an explorer makes them: both ER-GPIS models hold 1.5 N points. Mea
   - add: one update of 20 contacts + 10 void points (both models),
   - query: σ²_E, ∇σ²_E, μ_R, ∇μ_R at the probe (both models), the first after that update,
   - planner step = add + query (the rate the exploration loop can run at), the mean of 20 in
-    sequence, so the occasional fold of the factor's tail and the lazy solves are counted,
+    sequence, so the occasional fold of the factor's tail and the lazy solves are counted; the
+    median of three such sequences on fresh models (--repeats), with their range,
   - a 10,000-point E-GPIS variance batch, surface extraction over the bore workspace,
   - peak resident memory (and GPU memory on CUDA).
 The baseline (metrology.gpis.reference: fixed hyperparameters, float64, Cholesky at any size,
@@ -84,29 +85,34 @@ def main() -> None:
     ap.add_argument("--sizes", type=int, nargs="+", default=[250, 500, 1000, 2000, 4000])
     ap.add_argument("--device", default="auto")
     ap.add_argument("--baseline-max", type=int, default=4000, help="largest N to time the baseline at")
+    ap.add_argument("--repeats", type=int, default=3, help="fresh models whose planner-step means are medianed")
     args = ap.parse_args()
     device = resolve_device(args.device)
     cfg = GpisSection(device=device.type)
     print(f"device: {device} ({torch.cuda.get_device_name() if device.type == 'cuda' else platform.processor()}), "
           f"torch {torch.__version__}, threads {torch.get_num_threads()}, kernel {cfg.kernel} "
           f"l = {cfg.length_scale_mm} mm, noise {cfg.noise_std}")
-    header = ("N", "GP pts", "add ms", "query ms", "step ms", "step Hz", "var10k ms", "extract s", "base step ms",
+    header = ("N", "GP pts", "add ms", "query ms", "step ms (range)", "step Hz", "var10k ms", "extract s", "base step ms",
               "speed-up", "agree", "peak RSS MB")
     print(" | ".join(header))
     for n in args.sizes:
-        print(measure(n, cfg, device, n <= args.baseline_max), flush=True)
+        print(measure(n, cfg, device, n <= args.baseline_max, args.repeats), flush=True)
 
-def measure(n: int, cfg: GpisSection, device: torch.device, with_baseline: bool) -> str:
-    """One table row for N contacts."""
-    rng = np.random.default_rng(n)
-    contacts, void = bore(n, rng)
+def built(n: int, cfg: GpisSection) -> ERGPIS:
+    """ER-GPIS over N bore contacts and N/2 void points, added 200 contacts at a time."""
+    contacts, void = bore(n, np.random.default_rng(n))
     er = ERGPIS(cfg, np.random.default_rng(0))
     for i in range(0, n, 200):
         er.update(contacts[i:i + 200], void[i // 2:(i + 200) // 2])
-    probe = np.array([19.5, 0.5, -10.0])
+    return er
+
+
+def planner_steps(er: ERGPIS, n: int, probe: np.ndarray) -> tuple[float, float]:
+    """Mean add and query times (s) over 20 planner steps in the loop's order: an update (20
+    contacts, 10 void points, the probe as the next query), then the query on the updated model."""
     extra_c, extra_v = bore(400, np.random.default_rng(n + 1))
     adds, queries = [], []
-    for k in range(0, 400, 20):  # the loop's order: an update, then the first query on the updated model
+    for k in range(0, 400, 20):
         t0 = time.perf_counter()
         er.update(extra_c[k:k + 20] + 0.01, extra_v[k // 2:k // 2 + 10] + 0.01, next_query=probe)
         t1 = time.perf_counter()
@@ -115,7 +121,22 @@ def measure(n: int, cfg: GpisSection, device: torch.device, with_baseline: bool)
             torch.cuda.synchronize()
         adds.append(t1 - t0)
         queries.append(time.perf_counter() - t1)
-    t_add, t_query = float(np.mean(adds)), float(np.mean(queries))  # means: the tail folds are paid too
+    return float(np.mean(adds)), float(np.mean(queries))  # means: the tail folds are paid too
+
+
+def measure(n: int, cfg: GpisSection, device: torch.device, with_baseline: bool, repeats: int) -> str:
+    """One table row for N contacts. The planner step is the median over `repeats` fresh models
+    (the same states) of the 20-step mean: one disturbed sequence on a shared machine moves a mean
+    by a third."""
+    rng = np.random.default_rng(n)
+    probe = np.array([19.5, 0.5, -10.0])
+    runs = []
+    for _ in range(repeats):
+        er = built(n, cfg)
+        runs.append(planner_steps(er, n, probe))
+    steps = [a + q for a, q in runs]
+    t_add, t_query = runs[int(np.argsort(steps)[len(steps) // 2])]
+    extra_c, extra_v = bore(400, np.random.default_rng(n + 1))
     Q = np.c_[rng.uniform(-20, 20, (10000, 2)), rng.uniform(-18, -2, 10000)]
     t_var = timed(lambda: er.exploration_variance(Q), 2 if n >= 2000 else 3)
     t_ext = timed(lambda: er.surface([-35, -35, -18], [35, 35, -2]), 1)
@@ -124,9 +145,10 @@ def measure(n: int, cfg: GpisSection, device: torch.device, with_baseline: bool)
         agree = check_agreement(er, rng)
         base = timed(lambda: baseline_step(er, extra_c[:20], extra_v[:10], probe), 3 if n <= 2000 else 1)
     step = t_add + t_query
+    spread = f" ({min(steps) * 1e3:.1f}-{max(steps) * 1e3:.1f})" if repeats > 1 else ""
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     gpu = f", GPU peak {torch.cuda.max_memory_allocated() / 2**20:.0f} MB" if device.type == "cuda" else ""
-    return (f"{n} | {er.egpis.n} | {t_add * 1e3:.1f} | {t_query * 1e3:.1f} | {step * 1e3:.1f} | {1 / step:.0f} | "
+    return (f"{n} | {er.egpis.n} | {t_add * 1e3:.1f} | {t_query * 1e3:.1f} | {step * 1e3:.1f}{spread} | {1 / step:.0f} | "
             f"{t_var * 1e3:.0f} | {t_ext:.2f} | {base * 1e3:.0f} | {base / step:.0f}x | {agree:.1e} | {rss:.0f}{gpu}")
 
 if __name__ == "__main__":

@@ -233,8 +233,8 @@ class ExactGP:
         Xq = self._t(points).reshape(-1, 3)
         chunk = max(1, QUERY_CHUNK_ELEMENTS // max(self.n, 1))
         parts = [self._predict(Xq[i: i + chunk], variance, gradients) for i in range(0, len(Xq), chunk)]
-        if not parts:
-            return {}
+        if len(parts) <= 1:
+            return {key: value.cpu().numpy() for key, value in parts[0].items()} if parts else {}
         return {key: torch.cat([p[key] for p in parts]).cpu().numpy() for key in parts[0]}
 
     def _predict(self, Xq: torch.Tensor, variance: bool, gradients: bool) -> dict[str, torch.Tensor]:
@@ -278,9 +278,10 @@ class ExactGP:
     def _from_solved(self, S: torch.Tensor, q: int, variance: bool) -> dict[str, torch.Tensor]:
         """Mean, variance and both gradients of q points from S = L⁻¹ [k, ∂k/∂x, ∂k/∂y, ∂k/∂z]:
         μ = m + (L⁻¹k)ᵀ z, ∇μ = (L⁻¹∇k)ᵀ z, σ² = s - |L⁻¹k|², ∇σ² = -2 (L⁻¹∇k)ᵀ (L⁻¹k)."""
-        V, dV = S[:, :q], S[:, q:].reshape(len(S), 3, q)
-        out = {"mean": self.prior_mean + V.T @ self._z, "mean_grad": torch.einsum("nap,n->pa", dV, self._z)}
+        M = S.T @ torch.cat([self._z.unsqueeze(1), S[:, :q]], 1)  # (4q, 1 + q): one product for all four
+        out = {"mean": self.prior_mean + M[:q, 0], "mean_grad": M[q:, 0].reshape(3, q).T}
         if variance:
-            out["var"] = (self.kernel.variance - (V * V).sum(0)).clamp_min_(0.0)
-            out["var_grad"] = -2.0 * torch.einsum("nap,np->pa", dV, V)
+            P = M[:, 1:]  # P[j, p] = Σ_n S[n, j] (L⁻¹k)[n, p]: the diagonals are what is wanted
+            out["var"] = (self.kernel.variance - P[:q].diagonal()).clamp_min_(0.0)
+            out["var_grad"] = -2.0 * P[q:].reshape(3, q, q).diagonal(dim1=1, dim2=2).T
         return out
