@@ -14,8 +14,8 @@ the base every `tail_limit` points. (A triangular solve on a strided view of one
 buffer copies it first, which cost more than the whole append.) A fold writes the new base into a
 spare buffer kept from the fold before, so it costs one copy: a fresh n x n allocation is three
 times dearer than that (the pages are faulted in and zeroed, 22 ms against 7.5 ms at n = 2650
-here). It copies the lower triangle only: above the diagonal the base holds stale memory, which the
-triangular solves never read (torch.linalg.solve_triangular accesses one half of A). Past
+here). It copies the lower triangle only: above the diagonal the base (and the tail's C) hold stale
+memory, which the triangular solves never read (torch.linalg.solve_triangular accesses one half of A). Past
 SPARE_LIMIT_BYTES the spare is not kept: it would double the factor's memory where a fold is rare
 beside an update.
 
@@ -148,7 +148,7 @@ class ExactGP:
             self._tail = grown
         self._tail[t:t + m] = B[:n0].T
         self._Bt = self._tail[:t + m]
-        C = torch.zeros((t + m, t + m), dtype=DTYPE, device=self.device)
+        C = torch.empty((t + m, t + m), dtype=DTYPE, device=self.device)  # above the diagonal: never read
         C[:t, :t], C[t:, :t], C[t:, t:] = self._C, B[n0:].T, Cn
         self._C = C
         self._X, self._y, self._z = X, torch.cat([self._y, yn]), torch.cat([self._z, zn])
