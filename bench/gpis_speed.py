@@ -3,8 +3,9 @@
 For N contacts on the OBJ.1 probe-centre surface (a cylinder r = 20 mm) plus N/2 void points
 inside it, as an explorer makes them: both ER-GPIS models hold 1.5 N points. Measures
   - add: one update of 20 contacts + 10 void points (both models),
+  - refactor: the periodic refactorisation of both factors, per update, amortised over its period,
   - query: σ²_E, ∇σ²_E, μ_R, ∇μ_R at the probe (both models), the first after that update,
-  - planner step = add + query (the rate the exploration loop can run at), the mean of 20 in
+  - planner step = add + refactor + query (the rate the exploration loop can run at), the mean of 20 in
     sequence, so the occasional fold of the factor's tail and the lazy solves are counted; the
     median of three such sequences on fresh models (--repeats), with their range,
   - a 10,000-point E-GPIS variance batch, surface extraction over the bore workspace,
@@ -92,7 +93,7 @@ def main() -> None:
     print(f"device: {device} ({torch.cuda.get_device_name() if device.type == 'cuda' else platform.processor()}), "
           f"torch {torch.__version__}, threads {torch.get_num_threads()}, kernel {cfg.kernel} "
           f"l = {cfg.length_scale_mm} mm, noise {cfg.noise_std}")
-    header = ("N", "GP pts", "add ms", "query ms", "step ms (range)", "step Hz", "var10k ms", "extract s", "base step ms",
+    header = ("N", "GP pts", "add ms", "refactor ms", "query ms", "step ms (range)", "step Hz", "var10k ms", "extract s", "base step ms",
               "speed-up", "agree", "peak RSS MB")
     print(" | ".join(header))
     for n in args.sizes:
@@ -107,21 +108,45 @@ def built(n: int, cfg: GpisSection) -> ERGPIS:
     return er
 
 
-def planner_steps(er: ERGPIS, n: int, probe: np.ndarray) -> tuple[float, float]:
+def planner_steps(er: ERGPIS, n: int, probe: np.ndarray) -> tuple[float, float, float]:
     """Mean add and query times (s) over 20 planner steps in the loop's order: an update (20
-    contacts, 10 void points, the probe as the next query), then the query on the updated model."""
+    contacts, 10 void points, the probe as the next query), then the query on the updated model;
+    and the periodic refactorisation's cost per step (s), amortised over its period.
+
+    A refactorisation comes every max(refactor_every, N) appended points per model: one that falls
+    in these 20 steps would count 20 times too much, one that does not would count nothing, so it is
+    timed on its own (once per model, after the steps) and spread over the updates between two."""
     extra_c, extra_v = bore(400, np.random.default_rng(n + 1))
+    gps = [gp for gp in (er.egpis, er.rgpis) if gp is not None]
+    sizes = [gp.n for gp in gps]
+    spent = [0.0]
+    for gp in gps:  # time the refactorisations that fall in the window, to take them out
+        def refactor(gp=gp, plain=gp.refactor):
+            t0 = time.perf_counter()
+            plain()
+            spent[0] += time.perf_counter() - t0
+        gp.refactor = refactor
     adds, queries = [], []
     for k in range(0, 400, 20):
+        spent[0] = 0.0
         t0 = time.perf_counter()
         er.update(extra_c[k:k + 20] + 0.01, extra_v[k // 2:k // 2 + 10] + 0.01, next_query=probe)
         t1 = time.perf_counter()
         er.query(probe)
         if torch.cuda.is_available():
             torch.cuda.synchronize()
-        adds.append(t1 - t0)
+        adds.append(t1 - t0 - spent[0])
         queries.append(time.perf_counter() - t1)
-    return float(np.mean(adds)), float(np.mean(queries))  # means: the tail folds are paid too
+    amortised = 0.0
+    for gp, before in zip(gps, sizes, strict=True):
+        del gp.refactor
+        per_update = (gp.n - before) / 20
+        t0 = time.perf_counter()
+        gp.refactor()
+        if torch.cuda.is_available():
+            torch.cuda.synchronize()
+        amortised += (time.perf_counter() - t0) / (max(gp.refactor_every, gp.n) / per_update)
+    return float(np.mean(adds)), float(np.mean(queries)), amortised  # means: the tail folds are paid too
 
 
 def measure(n: int, cfg: GpisSection, device: torch.device, with_baseline: bool, repeats: int) -> str:
@@ -134,8 +159,8 @@ def measure(n: int, cfg: GpisSection, device: torch.device, with_baseline: bool,
     for _ in range(repeats):
         er = built(n, cfg)
         runs.append(planner_steps(er, n, probe))
-    steps = [a + q for a, q in runs]
-    t_add, t_query = runs[int(np.argsort(steps)[len(steps) // 2])]
+    steps = [sum(run) for run in runs]
+    t_add, t_query, t_refactor = runs[int(np.argsort(steps)[len(steps) // 2])]
     extra_c, extra_v = bore(400, np.random.default_rng(n + 1))
     Q = np.c_[rng.uniform(-20, 20, (10000, 2)), rng.uniform(-18, -2, 10000)]
     t_var = timed(lambda: er.exploration_variance(Q), 2 if n >= 2000 else 3)
@@ -144,11 +169,11 @@ def measure(n: int, cfg: GpisSection, device: torch.device, with_baseline: bool,
     if with_baseline:
         agree = check_agreement(er, rng)
         base = timed(lambda: baseline_step(er, extra_c[:20], extra_v[:10], probe), 3 if n <= 2000 else 1)
-    step = t_add + t_query
+    step = t_add + t_query + t_refactor
     spread = f" ({min(steps) * 1e3:.1f}-{max(steps) * 1e3:.1f})" if repeats > 1 else ""
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     gpu = f", GPU peak {torch.cuda.max_memory_allocated() / 2**20:.0f} MB" if device.type == "cuda" else ""
-    return (f"{n} | {er.egpis.n} | {t_add * 1e3:.1f} | {t_query * 1e3:.1f} | {step * 1e3:.1f}{spread} | {1 / step:.0f} | "
+    return (f"{n} | {er.egpis.n} | {t_add * 1e3:.1f} | {t_refactor * 1e3:.1f} | {t_query * 1e3:.1f} | {step * 1e3:.1f}{spread} | {1 / step:.0f} | "
             f"{t_var * 1e3:.0f} | {t_ext:.2f} | {base * 1e3:.0f} | {base / step:.0f}x | {agree:.1e} | {rss:.0f}{gpu}")
 
 if __name__ == "__main__":

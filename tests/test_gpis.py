@@ -61,6 +61,20 @@ def test_incremental_equals_batch():
 
 
 
+def test_refactorisation_comes_when_the_appended_points_outnumber_the_factorised_ones(monkeypatch):
+    X, y = _labelled(np.random.default_rng(1), n=100)
+    gp = ExactGP(make_kernel("se", 10.0), 0.05, 1.0, "cpu", refactor_every=50)
+    sizes = []
+    monkeypatch.setattr(gp, "refactor", lambda: sizes.append(gp.n) or ExactGP.refactor(gp))
+    for i in range(0, len(X), 10):
+        gp.add(X[i:i + 10], y[i:i + 10])
+    assert sizes == [10, 70, 150]  # after 50 appended points while small, then each time the set doubles
+    ref = ExactGP(make_kernel("se", 10.0), 0.05, 1.0, "cpu")
+    ref.add(X, y)
+    q = RNG.uniform(-20, 20, (50, 3))
+    np.testing.assert_allclose(gp.predict(q)["var"], ref.predict(q)["var"], atol=1e-10)
+
+
 def test_the_next_query_rides_on_the_update_and_equals_a_fresh_solve(monkeypatch):
     X, y = _labelled(np.random.default_rng(1), n=150)
     batch = ExactGP(make_kernel("se", 10.0), 0.05, 1.0, "cpu")
@@ -326,3 +340,15 @@ def test_point_filter_keeps_a_known_place_whose_normal_disagrees():
     turned = np.tile([0.0, 0.0, -1.0], (30, 1))  # as if the probe pressed on a floor here
     assert not np.any(er._informative(again, agree))
     assert np.all(er._informative(again, turned))
+
+
+def test_growing_index_counts_like_brute_force_as_the_set_grows():
+    from metrology.gpis.ergpis import GrowingIndex
+
+    rng = np.random.default_rng(12)
+    index, points = GrowingIndex(), np.empty((0, 3))
+    for size in (300, 40, 40, 500, 10):  # appends below and above the rebuild threshold
+        points = np.r_[points, rng.uniform(-10, 10, (size, 3))]
+        x = rng.uniform(-10, 10, (50, 3))
+        brute = (np.linalg.norm(x[:, None] - points[None], axis=-1) <= 2.0).sum(1)
+        np.testing.assert_array_equal(index.count_within(points, x, 2.0), brute)

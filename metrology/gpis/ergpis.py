@@ -68,6 +68,31 @@ class VoxelSet:
         return keep
 
 
+class GrowingIndex:
+    """Neighbour counts in an append-only point set: a KD-tree over the points it has indexed,
+    rebuilt once the points appended since outnumber a quarter of those (and 256); the few appended
+    since are counted by brute force. A fresh tree at every update cost more than the queries."""
+
+    def __init__(self):
+        self._tree = None
+        self._indexed = 0
+
+    def count_within(self, points: np.ndarray, x: np.ndarray, r: float) -> np.ndarray:
+        """How many of `points` (the set so far: what was indexed, then what came since) lie
+        within r of each x."""
+        from scipy.spatial import cKDTree
+        from scipy.spatial.distance import cdist
+
+        fresh = len(points) - self._indexed
+        if self._tree is None or fresh < 0 or fresh > max(256, self._indexed // 4):
+            self._tree = cKDTree(points, leafsize=64, balanced_tree=False, compact_nodes=False)
+            self._indexed, fresh = len(points), 0
+        counts = np.asarray(self._tree.query_ball_point(x, r, return_length=True))
+        if fresh:
+            counts = counts + (cdist(x, points[self._indexed:], "sqeuclidean") <= r * r).sum(1)
+        return counts
+
+
 class ERGPIS:
     """The two GPs over one set of contacts and void points; model = 'er' or 'single'."""
 
@@ -82,6 +107,7 @@ class ERGPIS:
         self.void = np.empty((0, 3))
         self._contact_voxels = VoxelSet(cfg.void_spacing_mm * DEDUP_FRACTION)
         self._void_voxels = VoxelSet(cfg.void_spacing_mm)
+        self._void_index, self._contact_index = GrowingIndex(), GrowingIndex()  # for the auxiliary draw
         self.updates = 0
 
     @property
@@ -133,14 +159,9 @@ class ERGPIS:
         point drawn uniformly in it; accepting it with probability 1/(balls that hold it) makes the
         draw uniform over the union, however much the balls overlap.
         """
-        from scipy.spatial import cKDTree
-
         if n <= 0 or not len(self.void):
             return np.empty((0, 3))
         rho = AUX_RADIUS_FRACTION * self.cfg.void_spacing_mm
-        # Built afresh each update, for a few dozen queries: unbalanced trees build in half the time.
-        fast = {"leafsize": 64, "balanced_tree": False, "compact_nodes": False}
-        void_tree, contact_tree = cKDTree(self.void, **fast), cKDTree(self.contacts, **fast)
         out: list[np.ndarray] = []
         have = 0
         for _ in range(20):  # rejection rounds; each proposes 4n points
@@ -148,9 +169,9 @@ class ERGPIS:
             u = self.rng.normal(size=(m, 3))
             u *= (rho * self.rng.random(m) ** (1 / 3) / np.linalg.norm(u, axis=1))[:, None]
             x = self.void[self.rng.integers(len(self.void), size=m)] + u
-            holders = np.array([len(h) for h in void_tree.query_ball_point(x, rho)])
+            holders = self._void_index.count_within(self.void, x, rho)
             ok = self.rng.random(m) * holders < 1.0
-            ok &= contact_tree.query(x, distance_upper_bound=rho)[0] == np.inf
+            ok &= self._contact_index.count_within(self.contacts, x, rho) == 0
             out.append(x[ok])
             have += int(ok.sum())
             if have >= n:

@@ -64,11 +64,16 @@ class ExactGP:
     """GP posterior over a growing training set; numpy in and out, torch inside.
 
     prior_mean is a constant m; targets y; noise σ_n; the kernel's variance is the prior variance.
-    Every `refactor_every` appended points the factor is recomputed from scratch to bound drift.
+    The factor is recomputed from scratch, to bound drift, once the points appended since the last
+    factorisation outnumber both `refactor_every` and the points factorised then: past that size the
+    set has doubled, so the O(N³) refactorisation costs O(N²) per appended point, like the appends.
+    (Measured drift without any: 5e-12 in the mean, 3e-15 in the variance, after 550 appends of 30
+    up to N = 16,500, against a fit from scratch; a refactorisation at N = 3,000 costs ≈ 0.2 s, so a
+    period of 4,000 points cost a third of an update here, and 16,000 costs a twelfth.)
     """
 
     def __init__(self, kernel: Kernel, noise_std: float, prior_mean: float = 0.0, device: str = "auto",
-                 refactor_every: int = 4000, tail_limit: int = 512):
+                 refactor_every: int = 16000, tail_limit: int = 512):
         self.kernel = kernel
         self.noise_var = float(noise_std) ** 2
         self.prior_mean = float(prior_mean)
@@ -120,7 +125,7 @@ class ExactGP:
         if len(Xn) == 0:
             return
         self._ahead = None
-        if self.n == 0 or self._since_refactor + len(Xn) > self.refactor_every:
+        if self.n == 0 or self._since_refactor + len(Xn) > max(self.refactor_every, self.n - self._since_refactor):
             self._X, self._y = torch.cat([self._X, Xn]), torch.cat([self._y, yn])
             self.refactor()
             return
