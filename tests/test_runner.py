@@ -149,3 +149,25 @@ def test_a_recontact_that_finds_nothing_hands_over_to_the_global_policy(project)
     assert steps.get("recontact", 0) > 0 and steps.get("global", 0) > 0
     assert explorer.in_contact(explorer.force) and explorer.planner.policy == SLIDE
     assert np.hypot(*explorer.centre()[:2]) < 60  # back on the dome
+
+
+def test_the_planners_first_query_after_an_update_is_answered_by_the_updates_solve(project, monkeypatch):
+    from metrology.gpis import ERGPIS, ExactGP
+    from metrology.runner import open_cell
+
+    job = load_job(project / "jobs" / "obj1-cylindrical-hole.toml")
+    rng = np.random.default_rng(0)
+    _, mc = open_cell(job, np.asarray(job.part.start_mm, dtype=float), rng)
+    model = ERGPIS(job.gpis, rng)
+    explorer = Explorer(job, mc, model, rng)
+    explorer.approach()
+    for _ in range(2):
+        explorer.iteration()
+    solves = []
+    plain = ExactGP._solve_L
+    monkeypatch.setattr(ExactGP, "_solve_L", lambda gp, b: solves.append(gp) or plain(gp, b))
+    explorer._record = explorer._new_record()
+    explorer._step()  # the query at the probe, where the update left it
+    assert not solves
+    explorer._step()  # the probe has moved: a solve of its own
+    assert solves
