@@ -68,8 +68,8 @@ class ExactGP:
     factorisation outnumber both `refactor_every` and the points factorised then: past that size the
     set has doubled, so the O(N³) refactorisation costs O(N²) per appended point, like the appends.
     (Measured drift without any: 5e-12 in the mean, 3e-15 in the variance, after 550 appends of 30
-    up to N = 16,500, against a fit from scratch; a refactorisation at N = 3,000 costs ≈ 0.2 s, so a
-    period of 4,000 points cost a third of an update here, and 16,000 costs a twelfth.)
+    up to N = 16,500, against a fit from scratch. A refactorisation at N = 3,000 costs ≈ 0.2 s: spread
+    over a period of 4,000 points it was 3.1 ms of an update here, over 16,000 it is 0.5 ms.)
     """
 
     def __init__(self, kernel: Kernel, noise_std: float, prior_mean: float = 0.0, device: str = "auto",
@@ -93,6 +93,7 @@ class ExactGP:
         self._z = empty  # L⁻¹ (y - m)
         self._alpha: torch.Tensor | None = None  # K⁻¹ (y - m), recomputed lazily
         self._since_refactor = 0
+        self._factorised = 0  # points in the last factorisation from scratch
 
     # --- training set ---------------------------------------------------------------
 
@@ -125,7 +126,7 @@ class ExactGP:
         if len(Xn) == 0:
             return
         self._ahead = None
-        if self.n == 0 or self._since_refactor + len(Xn) > max(self.refactor_every, self.n - self._since_refactor):
+        if self.n == 0 or self._since_refactor + len(Xn) > max(self.refactor_every, self._factorised):
             self._X, self._y = torch.cat([self._X, Xn]), torch.cat([self._y, yn])
             self.refactor()
             return
@@ -182,7 +183,7 @@ class ExactGP:
         self._C = torch.empty((0, 0), dtype=DTYPE, device=self.device)
         self._ahead = None
         self._z = _trsm(self._L0, (self._y - self.prior_mean).unsqueeze(1)).squeeze(1) if n else self._y
-        self._since_refactor = 0
+        self._since_refactor, self._factorised = 0, n
         self._alpha = None
 
     def _fold_tail(self) -> None:
