@@ -1,3 +1,7 @@
+import os
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 import torch
@@ -110,6 +114,62 @@ def test_removal_equals_a_fit_without_the_points():
     ref.add(np.delete(X, [0, 5, 17], axis=0), np.delete(y, [0, 5, 17]))
     q = RNG.uniform(-20, 20, (50, 3))
     np.testing.assert_allclose(gp.predict(q)["var"], ref.predict(q)["var"], atol=1e-10)
+
+
+@pytest.mark.parametrize("name, length", [("se", 10.0), ("matern52", 10.0), ("thin_plate", 120.0)])
+def test_refactorisation_is_the_plain_cholesky_to_the_bit_in_one_buffer(name, length):
+    X, _ = _labelled(np.random.default_rng(5), n=200)  # 600 points: three bands of K's columns
+    gp = ExactGP(make_kernel(name, length), 0.05, 1.0, "cpu")
+    gp.add(X, np.zeros(len(X)))
+    kernel = make_kernel(name, length)
+    K = kernel(gp._X, gp._X) + 0.05**2 * torch.eye(len(X), dtype=torch.float64)
+    assert torch.equal(gp._L0, torch.linalg.cholesky(K))  # the trajectories of earlier runs stay the same
+    assert gp._L0.data_ptr() == gp._base.data_ptr() and gp._base.numel() == len(X) ** 2
+
+
+def test_chunked_queries_equal_one_chunk(monkeypatch):
+    X, y = _labelled(np.random.default_rng(6), n=100)
+    gp = ExactGP(make_kernel("se", 10.0), 0.05, 1.0, "cpu")
+    gp.add(X, y)
+    q = np.random.default_rng(7).uniform(-25, 25, (333, 3))
+    whole = gp.predict(q, gradients=True)
+    monkeypatch.setattr("metrology.gpis.gp.QUERY_CHUNK_ELEMENTS", 40 * gp.n)  # 9 chunks, the last one short
+    for variance, gradients in ((True, True), (False, True), (True, False), (False, False)):
+        parts = gp.predict(q, variance=variance, gradients=gradients)
+        assert set(parts) == {k for k in whole if (variance or "var" not in k) and (gradients or "grad" not in k)}
+        for key, value in parts.items():
+            np.testing.assert_allclose(value, whole[key], rtol=1e-12, atol=1e-12)
+
+
+MEMORY_PROBE = """
+import numpy as np
+from metrology.gpis import ExactGP, make_kernel
+def kib(key):
+    return next(int(line.split()[1]) for line in open("/proc/self/status") if line.startswith(key))
+def reset_peak():
+    open("/proc/self/clear_refs", "w").write("5")
+n = 3000
+rng = np.random.default_rng(0)
+gp = ExactGP(make_kernel("se", 10.0), 0.05, 1.0, "cpu")
+gp.add(rng.uniform(-40, 40, (n, 3)), np.zeros(n))
+reset_peak(); start = kib("VmRSS")
+gp.refactor()
+refactor = (kib("VmHWM") - start) * 1024 / (n * n * 8)
+start = kib("VmRSS")
+gp.predict(rng.uniform(-40, 40, (40000, 3)), variance=False, gradients=True)
+print(refactor, (kib("VmRSS") - start) / 1024)
+"""
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/clear_refs"), reason="needs Linux's peak-RSS reset")
+def test_refactorisation_and_chunked_queries_keep_memory_bounded():
+    """A refactorisation peaks at the factor plus a band (it was three factors), and a long chunked
+    query leaves nothing behind (it left 2.5 GB at this size: glibc's heap, split by the answers)."""
+    out = subprocess.run([sys.executable, "-c", MEMORY_PROBE], capture_output=True, text=True, check=True,
+                         env=os.environ | {"OMP_NUM_THREADS": "1"})
+    factors, left_mib = map(float, out.stdout.split())
+    assert factors < 1.6
+    assert left_mib < 200
 
 
 def test_variance_is_small_at_data_and_the_prior_far_away():

@@ -37,7 +37,7 @@ from metrology.gpis.kernels import Kernel
 DTYPE = torch.float64
 QUERY_CHUNK_ELEMENTS = 2_000_000  # q * N per chunk: 16 MB of float64 per working matrix
 SPARE_LIMIT_BYTES = 512 * 2**20  # the spare fold buffer is kept up to this size (n ≈ 8000)
-FOLD_ROWS = 256  # a fold copies the base's lower triangle in bands of this many rows
+FOLD_ROWS = 256  # a fold copies the base's lower triangle, and a refactorisation builds K, in bands of this many rows
 FUSED_QUERY_MAX = 16  # up to this many points, variance and gradients come from one solve with 4q columns
 
 
@@ -174,11 +174,21 @@ class ExactGP:
         self.refactor()
 
     def refactor(self) -> None:
-        """Factorise K + σ²I from scratch."""
+        """Factorise K + σ²I from scratch, in one n x n buffer.
+
+        K is built a band of columns at a time into a column-major buffer and factorised in place,
+        so the peak is the factor plus a band (was three n x n matrices: K, σ²I and their sum, then
+        the factor beside K; 3.5 GB at n = 12,000 where the factor is 1.1 GB). The result is the
+        same to the bit: each column is what k(X, X) computes for it, and the factorisation reads
+        the lower triangle, as it did of the row-major K it copied."""
         n = self.n
-        K = self.kernel(self._X, self._X) + self.noise_var * torch.eye(n, dtype=DTYPE, device=self.device)
-        self._L0 = self._cholesky(K, "factorising the training set") if n else K
-        self._base = self._L0.T.reshape(-1) if self._L0.T.is_contiguous() else self._L0.reshape(-1)  # LAPACK's factor is column-major
+        buffer = torch.empty(n * n, dtype=DTYPE, device=self.device)
+        K = buffer.view(n, n).T  # column-major: K[:, j] is contiguous
+        for c0 in range(0, n, FOLD_ROWS):
+            K.T[c0:c0 + FOLD_ROWS] = self.kernel(self._X, self._X[c0:c0 + FOLD_ROWS]).T
+        K.diagonal().add_(self.noise_var)
+        self._L0 = self._cholesky(K, "factorising the training set", in_place=True)
+        self._base = buffer
         self._Bt = self._tail = torch.empty((0, n), dtype=DTYPE, device=self.device)
         self._C = torch.empty((0, 0), dtype=DTYPE, device=self.device)
         self._ahead = None
@@ -218,8 +228,12 @@ class ExactGP:
         xt = _trsm(self._C.T, b[n0:], upper=True)
         return torch.cat([_trsm(self._L0.T, b[:n0] - self._Bt.T @ xt, upper=True), xt])
 
-    def _cholesky(self, A: torch.Tensor, doing: str) -> torch.Tensor:
-        L, info = torch.linalg.cholesky_ex(A)
+    def _cholesky(self, A: torch.Tensor, doing: str, in_place: bool = False) -> torch.Tensor:
+        """The lower Cholesky factor of A; in_place (A column-major) overwrites A with it."""
+        if in_place:
+            L, info = torch.linalg.cholesky_ex(A, out=(A, torch.empty((), dtype=torch.int32, device=A.device)))
+        else:
+            L, info = torch.linalg.cholesky_ex(A)
         if int(info) != 0:
             raise GPError(f"{self.kernel!r}: the kernel matrix is not positive definite while {doing} "
                           f"(noise σ_n = {self.noise_var ** 0.5:g}); raise gpis.noise_std or change the kernel")
@@ -238,10 +252,19 @@ class ExactGP:
         'mean_grad' (q, 3), 'var_grad' (q, 3). Chunked so any q fits in memory."""
         Xq = self._t(points).reshape(-1, 3)
         chunk = max(1, QUERY_CHUNK_ELEMENTS // max(self.n, 1))
-        parts = [self._predict(Xq[i: i + chunk], variance, gradients) for i in range(0, len(Xq), chunk)]
-        if len(parts) <= 1:
-            return {key: value.cpu().numpy() for key, value in parts[0].items()} if parts else {}
-        return {key: torch.cat([p[key] for p in parts]).cpu().numpy() for key in parts[0]}
+        if len(Xq) <= chunk:
+            return {key: value.cpu().numpy() for key, value in self._predict(Xq, variance, gradients).items()}
+        # Each chunk's answers are copied into outputs allocated up front: kept one by one, the small
+        # answers lodge in the freed working matrices and split them, so glibc grows the heap for
+        # the next chunk's (a mean query over 30,000 points at N = 12,000 left 2.7 GB behind).
+        shapes = {"mean": ()} | ({"var": ()} if variance else {}) | ({"mean_grad": (3,)} if gradients else {})
+        if variance and gradients:
+            shapes["var_grad"] = (3,)
+        out = {key: torch.empty((len(Xq), *shape), dtype=DTYPE, device=self.device) for key, shape in shapes.items()}
+        for i in range(0, len(Xq), chunk):
+            for key, value in self._predict(Xq[i: i + chunk], variance, gradients).items():
+                out[key][i: i + chunk] = value
+        return {key: value.cpu().numpy() for key, value in out.items()}
 
     def _predict(self, Xq: torch.Tensor, variance: bool, gradients: bool) -> dict[str, torch.Tensor]:
         q = len(Xq)
