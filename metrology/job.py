@@ -189,6 +189,8 @@ class SurfaceSection(Section):
     section_band_mm: Positive = Field(
         1.0, description="Half height of the section for the diameter metric (mm); at least the extraction grid step: "
         "on a wall the points lie on levels half a step apart and are carried to the plane.")
+    mesh: bool = Field(True, description="Also write surface_mesh.ply: a triangle mesh of the measured surface "
+                       "(marching cubes on the surface GP at the extraction grid step, tip-compensated).")
 
 
 class RegionSection(Section):

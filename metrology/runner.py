@@ -267,6 +267,7 @@ class _Session:
         self.policy_steps: dict[str, int] = {}
         self.variance_trace: list[float] = []
         self.surface_points = None
+        self.surface_mesh = None  # (vertices, faces) of surface_mesh.ply
         self.model = None
         self.explorer = None
         self.cell = None
@@ -394,8 +395,28 @@ class _Session:
         m, z = surface_metrics(job, self.mesh, surface, radius)
         self.metrics = m.as_dict() | {"section_z_mm": z, "band": list(surface.band),
                                       "surface_sigma_mm_median": float(np.median(self.surface_sigma))}
+        if job.surface.mesh:
+            try:
+                self.metrics["mesh_area_mm2"] = self.write_mesh(radius)
+            except Exception:  # noqa: BLE001 - a mesh problem must not lose the measurement
+                self.log.exception("could not write surface_mesh.ply")
         self.log.info("metrics: CD %.3f mm², RMSD %.3f mm, diameter error %s mm", m.chamfer_mm2, m.rmsd_mm,
                       f"{m.diameter_error_mm:.3f}" if m.diameter_error_mm is not None else "n/a")
+
+    def write_mesh(self, radius: float) -> float:
+        """surface_mesh.ply: the triangle mesh of the probe-centre level, tip-compensated; its area (mm²)."""
+        from metrology.surface import compensate_mesh
+
+        t0 = time.perf_counter()
+        mesh = self.model.mesh(self.job.part.workspace_min_mm, self.job.part.workspace_max_mm)
+        vertices, faces = compensate_mesh(mesh.vertices, mesh.normals, mesh.faces, radius)
+        _write_mesh_ply(self.run_dir.file("surface_mesh.ply"), vertices, faces)
+        self.surface_mesh = (vertices, faces)
+        a, b, c = (vertices[faces[:, i]] for i in range(3))
+        area = float(0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1).sum())
+        self.log.info("surface mesh: %d vertices, %d faces, %.0f mm²; %d faces folded by the compensation dropped (%.1f s)",
+                      len(vertices), len(faces), area, len(mesh.faces) - len(faces), time.perf_counter() - t0)
+        return area
 
     def measure_features(self) -> list:
         from metrology.features import feature_result
@@ -454,7 +475,7 @@ class _Session:
 
         try:
             write_recording(self.run_dir, self.mesh, self.model.contacts if self.model else None,
-                            self.surface_points, self.variance_trace)
+                            self.surface_points, self.variance_trace, self.surface_mesh)
         except Exception:  # noqa: BLE001 - a recording problem must not lose the measurement
             self.log.exception("could not write recording.rrd")
 
@@ -467,6 +488,16 @@ class _Session:
             self.log.warning("--viewer: no rerun viewer installed; open recording.rrd elsewhere")
             return
         subprocess.Popen([exe, str(self.run_dir.file("recording.rrd"))])
+
+
+def _write_mesh_ply(path: Path, vertices: np.ndarray, faces: np.ndarray) -> None:
+    header = ("ply\nformat binary_little_endian 1.0\n"
+              "comment metrology surface mesh: tip-compensated, mm; faces wound away from the material\n"
+              f"element vertex {len(vertices)}\nproperty double x\nproperty double y\nproperty double z\n"
+              f"element face {len(faces)}\nproperty list uchar int vertex_indices\nend_header\n")
+    rows = np.empty(len(faces), dtype=[("n", "u1"), ("v", "<i4", (3,))])
+    rows["n"], rows["v"] = 3, faces
+    atomic_write_bytes(path, header.encode() + np.asarray(vertices, dtype="<f8").tobytes() + rows.tobytes())
 
 
 def _write_ply(path: Path, points: np.ndarray, normals: np.ndarray) -> None:

@@ -22,6 +22,25 @@ def compensate(points, normals, tip_radius_mm: float) -> np.ndarray:
     return p + tip_radius_mm * n / lengths
 
 
+def compensate_mesh(vertices, normals, faces, tip_radius_mm: float) -> tuple[np.ndarray, np.ndarray]:
+    """A probe-centre mesh moved by the tip radius: (vertices, faces).
+
+    Where the centre surface curves tighter than the tip the offset folds over itself, and the faces
+    there turn over (the probe cannot have touched such a part surface with those normals); those
+    faces are dropped, and the vertices no face uses with them."""
+    moved = compensate(vertices, normals, tip_radius_mm) if len(vertices) else np.empty((0, 3))
+    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    if not len(f):
+        return moved, f
+
+    def face_normals(v):
+        return np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+
+    kept = f[np.einsum("ij,ij->i", face_normals(np.asarray(vertices, dtype=np.float64)), face_normals(moved)) > 0]
+    used, index = np.unique(kept, return_inverse=True)
+    return moved[used], index.reshape(-1, 3)
+
+
 def remove_outliers(points, neighbors: int = 20, std_ratio: float = 2.0) -> np.ndarray:
     """Mask of the points kept by statistical outlier removal (Open3D).
 

@@ -10,8 +10,9 @@ FORCE_ARROW_EVERY = 50  # trace rows between force arrows
 ARROW_MM_PER_N = 5.0
 
 
-def write_recording(run_dir, mesh, contacts, surface_points, probe_variance) -> None:
-    """Build recording.rrd from the run directory's trace and the final model (viewer optional)."""
+def write_recording(run_dir, mesh, contacts, surface_points, probe_variance, surface_mesh=None) -> None:
+    """Build recording.rrd from the run directory's trace and the final model (viewer optional);
+    surface_mesh: (vertices, faces) of the measured surface's mesh, where one was made."""
     import pyarrow.parquet as pq
     import rerun as rr
 
@@ -48,6 +49,9 @@ def write_recording(run_dir, mesh, contacts, surface_points, probe_variance) -> 
         rec.log("contacts", rr.Points3D(contacts, radii=0.3, colors=[255, 140, 0]), static=True)
     if surface_points is not None and len(surface_points):
         rec.log("reconstruction", rr.Points3D(surface_points, radii=0.3, colors=[40, 160, 90]), static=True)
+    if surface_mesh is not None and len(surface_mesh[1]):
+        rec.log("reconstruction/mesh", rr.Mesh3D(vertex_positions=surface_mesh[0], triangle_indices=surface_mesh[1],
+                                                 albedo_factor=[0.25, 0.65, 0.4, 0.8]), static=True)
     rec.flush()
     del rec
     tmp.replace(path)

@@ -269,6 +269,51 @@ def test_bore_surface_and_normals():
     _check_surface(s, lambda p: np.linalg.norm(p[:, :2], axis=1) - 20.0, radial)  # normals point outward
 
 
+def _check_mesh(mesh, distance_fn, away_fn, area_mm2, tol_mm=0.2, tol_deg=3.0):
+    """Vertices on the surface, vertex normals toward the material, every face wound away from it,
+    the area of the region asked for (within 5 %)."""
+    import trimesh
+
+    assert len(mesh.faces) > 100 and mesh.faces.max() < len(mesh.vertices)
+    assert np.abs(distance_fn(mesh.vertices)).max() <= tol_mm
+    cos = -np.einsum("ij,ij->i", mesh.normals, away_fn(mesh.vertices))
+    assert np.percentile(np.degrees(np.arccos(np.clip(cos, -1, 1))), 95) <= tol_deg
+    tm = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False)
+    assert np.all(np.einsum("ij,ij->i", tm.face_normals, away_fn(tm.triangles_center)) > 0.8)
+    assert tm.is_winding_consistent and tm.area == pytest.approx(area_mm2, rel=0.05)
+
+
+def test_bore_mesh(monkeypatch):
+    contacts, void = bore_data(900, np.random.default_rng(8))
+    er = _explore(contacts, void)
+    asked = []
+    predict = er.rgpis.predict
+    monkeypatch.setattr(er.rgpis, "predict", lambda x, **kw: asked.append(len(x)) or predict(x, **kw))
+    mesh = er.mesh([-25, -25, -16], [25, 25, -4])
+
+    def toward_axis(p):
+        return np.c_[-p[:, :2] / np.linalg.norm(p[:, :2], axis=1, keepdims=True), np.zeros(len(p))]
+
+    _check_mesh(mesh, lambda p: np.linalg.norm(p[:, :2], axis=1) - 20.0, toward_axis, 2 * np.pi * 20 * 12)
+    assert asked[1] < 0.2 * 51 * 51 * 13  # the grid's values near the band only, not the whole box
+
+
+def test_sphere_mesh():
+    rng = np.random.default_rng(9)
+    u = rng.normal(size=(900, 3))
+    u[:, 2] = np.abs(u[:, 2])
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    v = rng.normal(size=(1800, 3))
+    v[:, 2] = np.abs(v[:, 2])
+    er = _explore(45.0 * u, v / np.linalg.norm(v, axis=1, keepdims=True) * rng.uniform(47, 60, (1800, 1)))
+    mesh = er.mesh([-40, -40, 10], [40, 40, 44])
+    xy = np.linspace(-40, 40, 801)[:-1] + 0.05  # the sphere's area in the box: ∫∫ R / z dx dy, 10 <= z <= 44
+    z = np.sqrt(np.maximum(45.0**2 - xy[:, None] ** 2 - xy[None] ** 2, 1e-9))
+    cap = float(np.sum(np.where((z >= 10) & (z <= 44), 45.0 / z, 0.0)) * 0.1**2)
+    _check_mesh(mesh, lambda p: np.linalg.norm(p, axis=1) - 45.0, lambda p: p / np.linalg.norm(p, axis=1)[:, None],
+                cap, tol_mm=0.25)
+
+
 def test_sphere_surface_and_normals():
     rng = np.random.default_rng(9)
     u = rng.normal(size=(900, 3))

@@ -3,6 +3,7 @@ import json
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+import trimesh
 
 from metrology.cli import main
 from metrology.explore import Explorer
@@ -43,10 +44,18 @@ def test_bore_exploration_uses_every_policy(project, tmp_path):
     assert any(trace["contact"])
     r = outcome.results
     assert r.status == "complete" and r.stats["updates"] == 8 and r.metrics["chamfer_mm2"] > 0
-    for name in ("job.toml", "run.log", "results.json", "surface.ply", "recording.rrd", "trace.parquet"):
+    for name in ("job.toml", "run.log", "results.json", "surface.ply", "surface_mesh.ply", "recording.rrd", "trace.parquet"):
         assert (tmp_path / "run" / name).is_file(), name
     with ResultsDatabase(tmp_path / "db.sqlite") as db:
         assert db.query("SELECT status FROM runs") == [("complete",)]
+    mesh = trimesh.load(tmp_path / "run" / "surface_mesh.ply", process=False)  # the Ø60 bore, tip-compensated
+    radial = np.linalg.norm(mesh.triangles_center[:, :2], axis=1)
+    points = trimesh.load(tmp_path / "run" / "surface.ply").vertices  # the measured surface: as close after 8 updates
+    assert len(mesh.faces) > 500
+    assert np.median(np.abs(radial - 30.0)) < 1.2 * np.median(np.abs(np.linalg.norm(points[:, :2], axis=1) - 30.0))
+    toward_axis = -np.einsum("ij,ij->i", mesh.face_normals[:, :2], mesh.triangles_center[:, :2]) / radial
+    assert np.mean(toward_axis > 0.5) > 0.95  # wound away from the material
+    assert r.metrics["mesh_area_mm2"] == pytest.approx(mesh.area)
 
 
 def test_dome_exploration_reaches_contact_slides_goes_global_and_recontacts(project, tmp_path):

@@ -50,6 +50,17 @@ class SurfacePoints:
     band: tuple[float, float]  # (μ_min, μ_max)
 
 
+@dataclass(frozen=True)
+class SurfaceMesh:
+    """A triangle mesh of S_recon's median level (probe-centre surface, mm): vertices with unit normals
+    toward the material, faces wound so that their normals point away from it."""
+
+    vertices: np.ndarray  # (v, 3)
+    normals: np.ndarray  # (v, 3)
+    faces: np.ndarray  # (f, 3) vertex indices
+    band: tuple[float, float]  # (μ_min, μ_max)
+
+
 class VoxelSet:
     """Keeps one point per voxel: the training sets stay bounded by the explored volume."""
 
@@ -283,22 +294,10 @@ class ERGPIS:
         leave (statistical outlier removal would drop such sparse patches). The planner's quick
         extraction (offset 0) does neither.
         """
-        from scipy.spatial import cKDTree
-
         res = resolution_mm or self.cfg.grid_resolution_mm
-        levels = self._contact_levels()
-        lo_b, hi_b = (float(v) for v in np.percentile(levels, [5, 95]))
-        gp, sign = self._surface_gp()
-        level = float(np.median(levels))
-        tree = cKDTree(self.contacts)
-        near = REACH_FRACTION * self.cfg.length_scale_mm
-        coarse = _grid(box_min_mm, box_max_mm, 2 * res)
-        coarse = coarse[tree.query(coarse, distance_upper_bound=near + 2 * res)[0] < np.inf]
-        if not len(coarse):
+        seeds, level, (lo_b, hi_b), gp, sign, tree, near = self._crossings(box_min_mm, box_max_mm, res)
+        if not len(seeds):
             return SurfacePoints(np.empty((0, 3)), np.empty((0, 3)), (lo_b, hi_b))
-        mu = gp.predict(coarse, variance=False)["mean"]
-        slack = max(hi_b - lo_b, 0.5 * abs(level - gp.prior_mean))
-        seeds = coarse[np.abs(mu - level) < slack]
         offsets = _grid(-np.full(3, res), np.full(3, res), res)
         if offset_mm:  # the measured surface: a body-centred lattice, so no grid levels a whole step apart
             offsets = np.r_[offsets, offsets[np.all(offsets < res / 2, axis=1)] + res / 2]
@@ -329,6 +328,89 @@ class ERGPIS:
             x, normals = self._fill_spread(x, normals, offset_mm, res, project)
         agree = self._felt(x, normals, tree)
         return SurfacePoints(x[agree], normals[agree], (lo_b, hi_b))
+
+    def _crossings(self, box_min_mm, box_max_mm, res: float):
+        """Where both extractions start: the nodes of a grid at twice the resolution near the median
+        contact level and within reach of a contact; with that level, the band (μ_min, μ_max), the
+        surface GP and its sign, a KD-tree of the contacts and the reach (mm)."""
+        from scipy.spatial import cKDTree
+
+        levels = self._contact_levels()
+        band = tuple(float(v) for v in np.percentile(levels, [5, 95]))
+        gp, sign = self._surface_gp()
+        level = float(np.median(levels))
+        tree = cKDTree(self.contacts)
+        near = REACH_FRACTION * self.cfg.length_scale_mm
+        coarse = _grid(box_min_mm, box_max_mm, 2 * res)
+        coarse = coarse[tree.query(coarse, distance_upper_bound=near + 2 * res)[0] < np.inf]
+        if len(coarse):
+            mu = gp.predict(coarse, variance=False)["mean"]
+            slack = max(band[1] - band[0], 0.5 * abs(level - gp.prior_mean))
+            coarse = coarse[np.abs(mu - level) < slack]
+        return coarse, level, band, gp, sign, tree, near
+
+    def mesh(self, box_min_mm, box_max_mm, resolution_mm: float | None = None) -> SurfaceMesh:
+        """A triangle mesh of S_recon's median level inside a box, where the probe felt it.
+
+        Marching cubes (Lewiner's, scikit-image) on the surface GP's mean over a grid at the
+        resolution, evaluated only in the cells round the coarse crossings `surface` starts from (a
+        narrow band, not the whole box). The vertices are then put on the level by Newton steps in
+        float64 (marching cubes interpolates linearly, in float32), and a face is kept where its
+        three vertices pass surface's tests: in the box and the band, near a contact, the normal
+        agreeing with what the probe felt. Faces are wound with their normals away from the material.
+        """
+        from skimage.measure import marching_cubes
+
+        res = resolution_mm or self.cfg.grid_resolution_mm
+        seeds, level, band, gp, sign, tree, near = self._crossings(box_min_mm, box_max_mm, res)
+        empty = SurfaceMesh(np.empty((0, 3)), np.empty((0, 3)), np.empty((0, 3), dtype=np.int64), band)
+        lo, hi = np.asarray(box_min_mm, dtype=np.float64), np.asarray(box_max_mm, dtype=np.float64)
+        shape = np.floor((hi - lo) / res + 0.5).astype(np.int64) + 1  # the nodes of _grid(lo, hi, res)
+        if not len(seeds) or np.any(shape < 2):
+            return empty
+        # the fine nodes within two steps of a seed (a seed's coarse cells and their neighbours)
+        around = np.stack(np.meshgrid(*[np.arange(-2, 3)] * 3, indexing="ij"), -1).reshape(-1, 3)
+        nodes = np.round((seeds - lo) / res).astype(np.int64)[:, None, :] + around[None]
+        nodes = np.clip(nodes.reshape(-1, 3), 0, shape - 1)
+        flat = np.unique(np.ravel_multi_index(nodes.T, shape))
+        nodes = np.stack(np.unravel_index(flat, shape), -1)
+        volume = np.full(shape, np.nan)
+        volume.reshape(-1)[flat] = gp.predict(lo + nodes * res, variance=False)["mean"]
+        known = ~np.isnan(volume)
+        cells = known[:-1, :-1, :-1].copy()  # cells whose eight corners all have a value
+        for dx, dy, dz in around[np.all((around >= 0) & (around <= 1), axis=1)][1:]:
+            cells &= known[dx:shape[0] - 1 + dx, dy:shape[1] - 1 + dy, dz:shape[2] - 1 + dz]
+        mask = np.zeros(shape, dtype=bool)
+        mask[1:, 1:, 1:] = cells  # scikit-image masks a cell by its upper corner
+        if not cells.any():
+            return empty
+        try:
+            verts, faces, _, _ = marching_cubes(volume, level, spacing=(res, res, res), mask=mask, allow_degenerate=False)
+        except RuntimeError:  # no crossing of the level in the masked cells
+            return empty
+        x = lo + verts.astype(np.float64)
+        for _ in range(NEWTON_STEPS):
+            p = gp.predict(x, variance=False, gradients=True)
+            g = p["mean_grad"]
+            g2 = np.einsum("ij,ij->i", g, g)
+            x = x - (np.where(g2 > 1e-12, (p["mean"] - level) / np.maximum(g2, 1e-12), 0.0))[:, None] * g
+        p = gp.predict(x, variance=False, gradients=True)
+        g = p["mean_grad"]
+        length = np.linalg.norm(g, axis=1)
+        normals = sign * g / np.maximum(length, 1e-12)[:, None]
+        keep = np.all((x >= lo) & (x <= hi), axis=1) & (p["mean"] >= band[0]) & (p["mean"] <= band[1])
+        keep &= (length > 1e-6) & (tree.query(x)[0] <= near)
+        keep[keep] = self._felt(x[keep], normals[keep], tree)
+        faces = faces[keep[faces].all(axis=1)]
+        if not len(faces):
+            return empty
+        used, faces = np.unique(faces, return_inverse=True)
+        faces = faces.reshape(-1, 3)
+        x, normals = x[used], normals[used]
+        a, b, c = x[faces[:, 0]], x[faces[:, 1]], x[faces[:, 2]]
+        toward = np.einsum("ij,ij->i", np.cross(b - a, c - a), normals[faces].sum(axis=1)) > 0
+        faces[toward] = faces[toward][:, ::-1]  # wound away from the material
+        return SurfaceMesh(x, normals, faces.astype(np.int64), band)
 
     @staticmethod
     def _fill_spread(x: np.ndarray, normals: np.ndarray, offset_mm: float, res: float, project):
