@@ -8,7 +8,8 @@ inside it, as an explorer makes them: both ER-GPIS models hold 1.5 N points. Mea
   - planner step = add + refactor + query (the rate the exploration loop can run at), the mean of 20 in
     sequence, so the occasional fold of the factor's tail and the lazy solves are counted; the
     median of three such sequences on fresh models (--repeats), with their range,
-  - a 10,000-point E-GPIS variance batch, surface extraction over the bore workspace,
+  - a 10,000-point E-GPIS variance batch, surface extraction (points, and the marching-cubes mesh) over
+    the bore workspace,
   - peak resident memory (and GPU memory on CUDA).
 The baseline (metrology.gpis.reference: fixed hyperparameters, float64, Cholesky at any size,
 exact variances) is checked to agree with ours to 1e-6 before it is timed; its planner step is
@@ -93,7 +94,7 @@ def main() -> None:
     print(f"device: {device} ({torch.cuda.get_device_name() if device.type == 'cuda' else platform.processor()}), "
           f"torch {torch.__version__}, threads {torch.get_num_threads()}, kernel {cfg.kernel} "
           f"l = {cfg.length_scale_mm} mm, noise {cfg.noise_std}")
-    header = ("N", "GP pts", "add ms", "refactor ms", "query ms", "step ms (range)", "step Hz", "var10k ms", "extract s", "base step ms",
+    header = ("N", "GP pts", "add ms", "refactor ms", "query ms", "step ms (range)", "step Hz", "var10k ms", "extract s", "mesh s", "base step ms",
               "speed-up", "agree", "peak RSS MB")
     print(" | ".join(header))
     for n in args.sizes:
@@ -165,6 +166,7 @@ def measure(n: int, cfg: GpisSection, device: torch.device, with_baseline: bool,
     Q = np.c_[rng.uniform(-20, 20, (10000, 2)), rng.uniform(-18, -2, 10000)]
     t_var = timed(lambda: er.exploration_variance(Q), 2 if n >= 2000 else 3)
     t_ext = timed(lambda: er.surface([-35, -35, -18], [35, 35, -2]), 1)
+    t_mesh = timed(lambda: er.mesh([-35, -35, -18], [35, 35, -2]), 1)
     base, agree = float("nan"), float("nan")
     if with_baseline:
         agree = check_agreement(er, rng)
@@ -174,7 +176,7 @@ def measure(n: int, cfg: GpisSection, device: torch.device, with_baseline: bool,
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     gpu = f", GPU peak {torch.cuda.max_memory_allocated() / 2**20:.0f} MB" if device.type == "cuda" else ""
     return (f"{n} | {er.egpis.n} | {t_add * 1e3:.1f} | {t_refactor * 1e3:.1f} | {t_query * 1e3:.1f} | {step * 1e3:.1f}{spread} | {1 / step:.0f} | "
-            f"{t_var * 1e3:.0f} | {t_ext:.2f} | {base * 1e3:.0f} | {base / step:.0f}x | {agree:.1e} | {rss:.0f}{gpu}")
+            f"{t_var * 1e3:.0f} | {t_ext:.2f} | {t_mesh:.2f} | {base * 1e3:.0f} | {base / step:.0f}x | {agree:.1e} | {rss:.0f}{gpu}")
 
 if __name__ == "__main__":
     main()

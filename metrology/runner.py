@@ -438,6 +438,8 @@ class _Session:
                 "wall_time_s": round(time.perf_counter() - started, 3),
                 "peak_memory_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
                 "gp_device": str(self.model.device) if self.model else "",
+                "gp_points": {"e_gpis": self.model.egpis.n if self.model else 0,
+                              "r_gpis": self.model.rgpis.n if self.model and self.model.rgpis is not None else 0},
                 "probe_variance": [round(v, 6) for v in self.variance_trace]}
 
     # --- files ------------------------------------------------------------------------
