@@ -229,7 +229,8 @@ class ExactGP:
         return torch.cat([_trsm(self._L0.T, b[:n0] - self._Bt.T @ xt, upper=True), xt])
 
     def _cholesky(self, A: torch.Tensor, doing: str, in_place: bool = False) -> torch.Tensor:
-        """The lower Cholesky factor of A; in_place (A column-major) overwrites A with it."""
+        """The lower Cholesky factor of A; in_place (A column-major) overwrites A with it (torch's out=
+        path copies A into L, which for L = A is nothing, on CPU and CUDA alike, then factorises L)."""
         if in_place:
             L, info = torch.linalg.cholesky_ex(A, out=(A, torch.empty((), dtype=torch.int32, device=A.device)))
         else:
