@@ -134,6 +134,7 @@ def test_chunked_queries_equal_one_chunk(monkeypatch):
     q = np.random.default_rng(7).uniform(-25, 25, (333, 3))
     whole = gp.predict(q, gradients=True)
     monkeypatch.setattr("metrology.gpis.gp.QUERY_CHUNK_ELEMENTS", 40 * gp.n)  # 9 chunks, the last one short
+    monkeypatch.setattr("metrology.gpis.gp.MEAN_CHUNK_ELEMENTS", 40 * gp.n)
     for variance, gradients in ((True, True), (False, True), (True, False), (False, False)):
         parts = gp.predict(q, variance=variance, gradients=gradients)
         assert set(parts) == {k for k in whole if (variance or "var" not in k) and (gradients or "grad" not in k)}

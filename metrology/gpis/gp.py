@@ -35,7 +35,8 @@ from metrology.errors import MetrologyError
 from metrology.gpis.kernels import Kernel
 
 DTYPE = torch.float64
-QUERY_CHUNK_ELEMENTS = 2_000_000  # q * N per chunk: 16 MB of float64 per working matrix
+QUERY_CHUNK_ELEMENTS = 2_000_000  # q * N per chunk where variances are asked: 16 MB of float64 a working matrix
+MEAN_CHUNK_ELEMENTS = 500_000  # ... and where only means (and gradients) are: 4 MB, which stay in cache
 SPARE_LIMIT_BYTES = 512 * 2**20  # the spare fold buffer is kept up to this size (n ≈ 8000)
 FOLD_ROWS = 256  # a fold copies the base's lower triangle, and a refactorisation builds K, in bands of this many rows
 FUSED_QUERY_MAX = 16  # up to this many points, variance and gradients come from one solve with 4q columns
@@ -252,7 +253,10 @@ class ExactGP:
         """Posterior at query points (q, 3): 'mean' (q,), and as asked 'var' (q,),
         'mean_grad' (q, 3), 'var_grad' (q, 3). Chunked so any q fits in memory."""
         Xq = self._t(points).reshape(-1, 3)
-        chunk = max(1, QUERY_CHUNK_ELEMENTS // max(self.n, 1))
+        # A variance chunk solves the factor for its columns: fewer, wider chunks read it less often. A mean
+        # chunk is a few elementwise passes over (chunk, N) matrices: at 4 MB those stay in cache, and a mean
+        # and gradient query ran 1.5-2x faster than at 16 MB (20,000 points, N = 8,000, one thread).
+        chunk = max(1, (QUERY_CHUNK_ELEMENTS if variance else MEAN_CHUNK_ELEMENTS) // max(self.n, 1))
         if len(Xq) <= chunk:
             return {key: value.cpu().numpy() for key, value in self._predict(Xq, variance, gradients).items()}
         # Each chunk's answers are copied into outputs allocated up front: kept one by one, the small
