@@ -425,8 +425,8 @@ class _Session:
         results = []
         for feature in self.job.features:
             r = feature_result(feature, self.surface_points, self.surface_normals, self.surface_sigma, rng)
-            self.log.info("feature %s: %s %s (U %s) %s%s", r.name, r.measured, r.unit, r.uncertainty, r.verdict,
-                          f" — {r.note}" if r.verdict == "not_measured" else "")
+            self.log.info("feature %s: %s %s (U %s, k = 2) %s%s", r.name, _four(r.measured), r.unit, _four(r.uncertainty),
+                          r.verdict, f" — {r.note}" if r.verdict == "not_measured" else "")
             results.append(r)
         return results
 
@@ -490,6 +490,11 @@ class _Session:
             self.log.warning("--viewer: no rerun viewer installed; open recording.rrd elsewhere")
             return
         subprocess.Popen([exe, str(self.run_dir.file("recording.rrd"))])
+
+
+def _four(value: float | None) -> str:
+    """A measured value as the report prints it: four decimals (0.1 µm in mm)."""
+    return "–" if value is None else f"{value:.4f}"
 
 
 def _write_mesh_ply(path: Path, vertices: np.ndarray, faces: np.ndarray) -> None:
