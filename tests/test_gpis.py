@@ -380,6 +380,19 @@ def test_query_gives_planner_quantities():
     assert q.toward_surface[0] > 0.8  # from inside the bore, the wall is outward
 
 
+def test_surface_sigma_is_the_posterior_sd_along_the_normal_with_one_solve(monkeypatch):
+    contacts, void = bore_data(300, np.random.default_rng(8))
+    er = _explore(contacts, void)
+    x = er.surface([-25, -25, -16], [25, 25, -4]).points[:200]
+    p = er.rgpis.predict(x, gradients=True)
+    expected = np.sqrt(p["var"]) / np.linalg.norm(p["mean_grad"], axis=1)
+    backward = []
+    solve = er.rgpis._solve_Lt
+    monkeypatch.setattr(er.rgpis, "_solve_Lt", lambda b: backward.append(b.shape) or solve(b))
+    np.testing.assert_allclose(er.surface_sigma_mm(x), expected, rtol=1e-10)
+    assert backward == []  # no solve for the variance's gradient, which σ does not need
+
+
 def test_single_gpis_baseline_finds_the_bore_too():
     contacts, void = bore_data(600, np.random.default_rng(12))
     er = _explore(contacts, void, GpisSection(device="cpu", model="single"))

@@ -253,10 +253,16 @@ class ERGPIS:
                           sign * grad / norm if norm > 0 else np.zeros(3))
 
     def surface_sigma_mm(self, points) -> np.ndarray:
-        """Posterior standard deviation of the surface position along its normal: σ_μ / |∇μ| (mm)."""
+        """Posterior standard deviation of the surface position along its normal: σ_μ / |∇μ| (mm).
+
+        The variance and the mean's gradient are asked apart: together they would bring the
+        variance's gradient too, a second solve of the factor for every point (on an exterior run's
+        31,000 surface points at N = 12,500, minutes)."""
         gp, _ = self._surface_gp()
-        p = gp.predict(check_points(points), gradients=True)
-        return np.sqrt(p["var"]) / np.maximum(np.linalg.norm(p["mean_grad"], axis=1), 1e-12)
+        x = check_points(points)
+        var = gp.predict(x)["var"]
+        grad = gp.predict(x, variance=False, gradients=True)["mean_grad"]
+        return np.sqrt(var) / np.maximum(np.linalg.norm(grad, axis=1), 1e-12)
 
     def exploration_variance(self, points) -> np.ndarray:
         return self.egpis.predict(check_points(points))["var"]
