@@ -388,9 +388,12 @@ class _Session:
         self.log.info("tip radius %.4f mm (%s)", radius, source)
         surface = measured_surface(self.model, job, radius)
         self.surface_points, self.surface_normals = surface.points, surface.normals
-        self.surface_sigma = self.model.surface_sigma_mm(surface.centres)
         self.log.info("surface: %d points in the band, %d after outlier removal (%.1f s)", surface.extracted,
                       len(surface.points), time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        self.surface_sigma = self.model.surface_sigma_mm(surface.centres)
+        self.log.info("surface σ along the normals at %d points: median %.4f mm (%.1f s)", len(surface.points),
+                      float(np.median(self.surface_sigma)) if len(surface.points) else float("nan"), time.perf_counter() - t0)
         _write_ply(self.run_dir.file("surface.ply"), self.surface_points, self.surface_normals)
         m, z = surface_metrics(job, self.mesh, surface, radius)
         self.metrics = m.as_dict() | {"section_z_mm": z, "band": list(surface.band),
