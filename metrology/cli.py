@@ -14,6 +14,7 @@ import typer
 
 from metrology import __version__
 from metrology.errors import EXIT_INTERRUPTED, EXIT_UNEXPECTED, EXIT_USAGE, JobError, MetrologyError
+from metrology.results import fmt_value
 
 app = typer.Typer(
     name="metrology",
@@ -94,12 +95,9 @@ def run(
 
         table = Table("feature", "type", "fit", "nominal", "measured", "deviation", "+tol", "-tol", "U (k=2)", "verdict")
 
-        def num(v):
-            return "–" if v is None else f"{v:.4f}"
-
         for f in r.features:
-            table.add_row(f.name, f.type, f"{f.geometry} {f.method}", num(f.nominal), num(f.measured),
-                          num(f.deviation), num(f.tol_plus), num(f.tol_minus), num(f.uncertainty),
+            table.add_row(f.name, f.type, f"{f.geometry} {f.method}", fmt_value(f.nominal), fmt_value(f.measured),
+                          fmt_value(f.deviation), fmt_value(f.tol_plus), fmt_value(f.tol_minus), fmt_value(f.uncertainty),
                           f.verdict.upper() if f.verdict != "pass" else f.verdict)
         console = Console()
         if not console.is_terminal:

@@ -19,6 +19,7 @@ import numpy as np
 from metrology import __version__
 from metrology.errors import MetrologyError
 from metrology.planner import POLICY_CODES, POLICY_COLOURS
+from metrology.results import fmt_value
 from metrology.store import RunDirectory, atomic_write_bytes, atomic_write_text
 
 TEMPLATES = Path(__file__).resolve().parents[1] / "report_templates"
@@ -45,7 +46,7 @@ def render_html(context: dict) -> str:
     from jinja2 import Environment, FileSystemLoader, select_autoescape
 
     env = Environment(loader=FileSystemLoader(TEMPLATES), autoescape=select_autoescape(["html", "j2"]))
-    env.filters["num"] = _num
+    env.filters["num"] = fmt_value
     env.filters["css_string"] = _css_string
     context = dict(context, css=(TEMPLATES / "report.css").read_text(encoding="utf-8"))
     return env.get_template("report.html.j2").render(**context)
@@ -263,11 +264,3 @@ def _css_string(text: str):
 
     escaped = "".join(c if c.isalnum() or c in " ·-_.:/" else f"\\{ord(c):x} " for c in str(text))
     return Markup(f'"{escaped}"')
-
-
-def _num(value, digits: int = 4) -> str:
-    if value is None:
-        return "–"
-    if isinstance(value, float):
-        return f"{value:.{digits}f}"
-    return str(value)

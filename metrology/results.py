@@ -10,6 +10,16 @@ STATUSES = ("complete", "incomplete", "safety_stop", "failed")
 VERDICTS = ("pass", "fail", "indeterminate", "not_measured")
 
 
+def fmt_value(value, digits: int = 4) -> str:
+    """A value as the CLI, the run log and the report print it: floats to `digits` decimals (four: 0.1 µm
+    in mm), "–" for none."""
+    if value is None:
+        return "–"
+    if isinstance(value, float):
+        return f"{value:.{digits}f}"
+    return str(value)
+
+
 @dataclass(frozen=True)
 class FeatureResult:
     """One measured feature; values in `unit` (mm, or deg for cone angles)."""

@@ -16,7 +16,7 @@ import numpy as np
 from metrology import __version__
 from metrology.errors import MetrologyError, SafetyStop
 from metrology.job import Job, job_to_toml
-from metrology.results import RunResults, part_verdict
+from metrology.results import RunResults, fmt_value, part_verdict
 from metrology.store import ResultsDatabase, RunDirectory, atomic_write_bytes, utc_now
 
 TARE_CYCLES = 200
@@ -428,7 +428,7 @@ class _Session:
         results = []
         for feature in self.job.features:
             r = feature_result(feature, self.surface_points, self.surface_normals, self.surface_sigma, rng)
-            self.log.info("feature %s: %s %s (U %s, k = 2) %s%s", r.name, _four(r.measured), r.unit, _four(r.uncertainty),
+            self.log.info("feature %s: %s %s (U %s, k = 2) %s%s", r.name, fmt_value(r.measured), r.unit, fmt_value(r.uncertainty),
                           r.verdict, f" — {r.note}" if r.verdict == "not_measured" else "")
             results.append(r)
         return results
@@ -493,11 +493,6 @@ class _Session:
             self.log.warning("--viewer: no rerun viewer installed; open recording.rrd elsewhere")
             return
         subprocess.Popen([exe, str(self.run_dir.file("recording.rrd"))])
-
-
-def _four(value: float | None) -> str:
-    """A measured value as the report prints it: four decimals (0.1 µm in mm)."""
-    return "–" if value is None else f"{value:.4f}"
 
 
 def _write_mesh_ply(path: Path, vertices: np.ndarray, faces: np.ndarray) -> None:
