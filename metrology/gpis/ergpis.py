@@ -11,6 +11,7 @@ S_recon = {x : μ_min <= μ_R(x) <= μ_max} with the 5th/95th percentiles of μ_
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -383,8 +384,8 @@ class ERGPIS:
         volume = np.full(shape, np.nan)
         volume.reshape(-1)[flat] = gp.predict(lo + nodes * res, variance=False)["mean"]
         known = ~np.isnan(volume)
-        cells = known[:-1, :-1, :-1].copy()  # cells whose eight corners all have a value
-        for dx, dy, dz in around[np.all((around >= 0) & (around <= 1), axis=1)][1:]:
+        cells = np.ones(shape - 1, dtype=bool)  # cells whose eight corners all have a value
+        for dx, dy, dz in itertools.product((0, 1), repeat=3):
             cells &= known[dx:shape[0] - 1 + dx, dy:shape[1] - 1 + dy, dz:shape[2] - 1 + dz]
         mask = np.zeros(shape, dtype=bool)
         mask[1:, 1:, 1:] = cells  # scikit-image masks a cell by its upper corner

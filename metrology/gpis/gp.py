@@ -259,15 +259,14 @@ class ExactGP:
         chunk = max(1, (QUERY_CHUNK_ELEMENTS if variance else MEAN_CHUNK_ELEMENTS) // max(self.n, 1))
         if len(Xq) <= chunk:
             return {key: value.cpu().numpy() for key, value in self._predict(Xq, variance, gradients).items()}
-        # Each chunk's answers are copied into outputs allocated up front: kept one by one, the small
-        # answers lodge in the freed working matrices and split them, so glibc grows the heap for
-        # the next chunk's (a mean query over 30,000 points at N = 12,000 left 2.7 GB behind).
-        shapes = {"mean": ()} | ({"var": ()} if variance else {}) | ({"mean_grad": (3,)} if gradients else {})
-        if variance and gradients:
-            shapes["var_grad"] = (3,)
-        out = {key: torch.empty((len(Xq), *shape), dtype=DTYPE, device=self.device) for key, shape in shapes.items()}
+        # Each chunk's answers are copied into outputs allocated once, after the first chunk: kept one
+        # by one, the small answers lodged in the freed working matrices and split them, so glibc grew
+        # the heap for every next chunk (a mean query over 60,000 points at N = 4,000 left 3.3 GB behind).
+        out: dict[str, torch.Tensor] = {}
         for i in range(0, len(Xq), chunk):
             for key, value in self._predict(Xq[i: i + chunk], variance, gradients).items():
+                if key not in out:
+                    out[key] = value.new_empty((len(Xq), *value.shape[1:]))
                 out[key][i: i + chunk] = value
         return {key: value.cpu().numpy() for key, value in out.items()}
 
