@@ -112,6 +112,8 @@ def run(
     for name in ("report.html", "report.pdf"):
         if outcome.run_dir.file(name).is_file():
             typer.echo(f"report: {outcome.run_dir.file(name)}")
+    if outcome.run_dir.file("surface_mesh.ply").is_file():
+        typer.echo(f"surface mesh: {outcome.run_dir.file('surface_mesh.ply')}  (tip-compensated, mm)")
     typer.echo(f"recording: {outcome.run_dir.file('recording.rrd')}  (open with the rerun viewer)")
     typer.echo(f"database: {db}")
 

@@ -44,6 +44,7 @@ def test_run_writes_the_run_directory_and_the_database_row(project, capsys):
     captured = capsys.readouterr()
     printed = captured.out
     assert "reconstruction: CD" in printed and "part verdict:" in printed and "bore diameter" in printed
+    assert f"surface mesh: {out / 'surface_mesh.ply'}" in printed
     assert "warning: no probe qualification record for 'ruby-r10'" in captured.err
     assert {"job.toml", "probe.toml", "run.log", "results.json", "surface.ply", "trace.parquet",
             "recording.rrd", "checkpoint.npz", "report.html", "report.pdf"} <= {p.name for p in out.iterdir()}
