@@ -45,7 +45,7 @@ def run(job_path: Path, out_root: Path, overrides: str = "") -> dict:
         job_path.unlink()
     if proc.returncode != 0:
         return {"error": proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else f"exit {proc.returncode}"}
-    return json.loads((out / "results.json").read_text())
+    return json.loads((out / "results.json").read_text()) | {"run_dir": str(out)}
 
 
 def fmt(value, digits=3) -> str:

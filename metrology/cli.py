@@ -14,7 +14,7 @@ import typer
 
 from metrology import __version__
 from metrology.errors import EXIT_INTERRUPTED, EXIT_UNEXPECTED, EXIT_USAGE, JobError, MetrologyError
-from metrology.results import fmt_value
+from metrology.results import fmt_uncertainty, fmt_value
 
 app = typer.Typer(
     name="metrology",
@@ -97,7 +97,7 @@ def run(
 
         for f in r.features:
             table.add_row(f.name, f.type, f"{f.geometry} {f.method}", fmt_value(f.nominal), fmt_value(f.measured),
-                          fmt_value(f.deviation), fmt_value(f.tol_plus), fmt_value(f.tol_minus), fmt_value(f.uncertainty),
+                          fmt_value(f.deviation), fmt_value(f.tol_plus), fmt_value(f.tol_minus), fmt_uncertainty(f.uncertainty, f.uncertainty_lower),
                           f.verdict.upper() if f.verdict != "pass" else f.verdict)
         console = Console()
         if not console.is_terminal:

@@ -1,17 +1,27 @@
 """The features of a job's [[features]] measured on the reconstructed surface, with uncertainty and verdict.
 
-Uncertainty (Monte Carlo): each draw resamples the region's points with replacement (the sampling
-of the surface) and moves every point along its normal by N(0, σ_i²), σ_i the R-GPIS posterior
-standard deviation converted to a distance (σ_μ / |∇μ|); the feature is refitted per draw. The
+Uncertainty (Monte Carlo): each draw moves the region's points along their normals by one sample of
+the surface's error and resamples them with replacement (the sampling of the surface); the feature is
+refitted per draw. The error samples come from a `SurfaceErrors`: in a run, the R-GPIS joint
+posterior over the points (`ERGPIS.surface_errors`: errors correlated along the surface over about a
+length scale, as the reconstruction's are); given a σ (mm), independent N(0, σ²) per point. The
 standard uncertainty u is the standard deviation over the draws, U = 2u (k = 2). It covers the
 reconstruction's random effects; tip-radius and arm-calibration effects are not included.
-Verdict (ISO 14253-1): `pass` when measured ± U lies inside the tolerance zone, `fail` when it lies
-wholly outside, otherwise `indeterminate`.
+
+Form (roundness, cylindricity, flatness, sphericity) is a peak-to-valley: noise on a perfect feature
+shows as form, so the measured value is biased upward. The same draws applied to the region's points
+moved onto the fitted ideal feature give the noise floor F0, the form a perfect feature shows through
+this reconstruction, at most the bias; the interval then extends F0 further below the value
+(U_lower = U + F0; ISO 15530-3 adds an uncorrected bias to U, on the side it can lie). At most
+JOINT_POINTS of a region's points (a random subset) carry the draws; the value uses them all.
+Verdict (ISO 14253-1): `pass` when the interval [value - U_lower, value + U] lies inside the
+tolerance zone, `fail` when it lies wholly outside, otherwise `indeterminate`.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
@@ -23,6 +33,27 @@ DRAWS = 30
 COVERAGE_K = 2.0
 FORM_TYPES = ("roundness", "cylindricity", "flatness", "sphericity")
 MIN_POINTS = 8
+JOINT_POINTS = 2000  # a region's points that carry the Monte-Carlo draws, at most (a joint posterior over n costs n²)
+
+
+@runtime_checkable
+class SurfaceErrors(Protocol):
+    """Samples of the reconstructed surface's error at its points, along their normals."""
+
+    def draws(self, indices: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+        """(n, len(indices)) displacements (mm) of the points with these indices, one row a draw."""
+        ...
+
+
+class IndependentErrors:
+    """Errors independent from point to point, N(0, σ²) with σ (mm) one value or one per point."""
+
+    def __init__(self, sigma_mm):
+        self.sigma_mm = np.asarray(sigma_mm, dtype=np.float64)
+
+    def draws(self, indices: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+        sigma = self.sigma_mm if self.sigma_mm.ndim == 0 else self.sigma_mm[indices]
+        return rng.normal(size=(n, len(indices))) * sigma
 
 
 @dataclass(frozen=True)
@@ -30,10 +61,16 @@ class Measurement:
     value: float  # in the feature's unit (mm, or deg for cone angles)
     u: float  # standard uncertainty
     n_points: int
+    noise_floor: float = 0.0  # form only: the form a perfect feature shows through the same errors
 
     @property
     def U(self) -> float:  # noqa: N802 - the metrology symbol
         return COVERAGE_K * self.u
+
+    @property
+    def U_lower(self) -> float:  # noqa: N802
+        """How far the interval reaches below the value: U, and for form the noise floor too."""
+        return self.U + self.noise_floor
 
 
 def select(points, normals, region) -> np.ndarray:
@@ -92,49 +129,83 @@ def _centre(geometry, fit, points) -> np.ndarray:
     return fit.point
 
 
-def measure(feature, points, normals, sigma_mm, rng: np.random.Generator, draws: int = DRAWS) -> Measurement | str:
-    """Value and standard uncertainty of a feature; a string says why it could not be measured."""
+def ideal(feature, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """A form feature's points moved onto its fitted ideal geometry (circle, cylinder, sphere or plane)."""
+    if feature.type == "flatness":
+        fit = fit_plane(points, "min_zone" if feature.method == "min_zone" else "lsq")
+        return points - np.outer(fit.residuals, fit.normal)
+    geometry = feature.fit_geometry
+    fit = _fit(geometry, feature.method, points, normals)
+    if geometry == "circle":
+        radial = np.c_[points[:, :2] - fit.centre, np.zeros(len(points))]
+    elif geometry == "sphere":
+        radial = points - fit.centre
+    else:
+        d = points - fit.point
+        radial = d - np.outer(d @ fit.axis, fit.axis)
+    radial /= np.maximum(np.linalg.norm(radial, axis=1), 1e-12)[:, None]
+    return points - fit.residuals[:, None] * radial
+
+
+def measure(feature, points, normals, errors, rng: np.random.Generator, draws: int = DRAWS) -> Measurement | str:
+    """Value and standard uncertainty of a feature; a string says why it could not be measured.
+
+    errors: a SurfaceErrors, or σ (mm, one value or one per point) for independent errors."""
     p, n = check_points(points), check_points(normals, name="normals")
-    sigma = np.broadcast_to(np.asarray(sigma_mm, dtype=np.float64), (len(p),))
-    mask = select(p, n, feature.region)
-    sel = [(p[mask], n[mask], sigma[mask])]
+    if not isinstance(errors, SurfaceErrors):
+        errors = IndependentErrors(np.broadcast_to(np.asarray(errors, dtype=np.float64), (len(p),)))
+    regions = [np.flatnonzero(select(p, n, feature.region))]
     if feature.type == "depth":
-        mask_to = select(p, n, feature.region_to)
-        sel.append((p[mask_to], n[mask_to], sigma[mask_to]))
-    for pts, _, _ in sel:
-        if len(pts) < MIN_POINTS:
-            return f"only {len(pts)} reconstructed points in the region (need {MIN_POINTS})"
+        regions.append(np.flatnonzero(select(p, n, feature.region_to)))
+    for idx in regions:
+        if len(idx) < MIN_POINTS:
+            return f"only {len(idx)} reconstructed points in the region (need {MIN_POINTS})"
 
     def evaluate(sets):
-        args = [sets[0][0], sets[0][1]] + ([sets[1][0], sets[1][1]] if len(sets) > 1 else [])
-        return value(feature, *args)
+        return value(feature, *[a for pts, nrm in sets for a in (pts, nrm)])
 
+    form = feature.type in FORM_TYPES
     try:
-        measured = evaluate(sel)
-        samples = []
-        for _ in range(draws):
-            drawn = []
-            for pts, nrm, sig in sel:
-                idx = rng.integers(0, len(pts), len(pts))
-                drawn.append((pts[idx] + (rng.normal(size=len(idx)) * sig[idx])[:, None] * nrm[idx], nrm[idx], sig))
+        measured = evaluate([(p[idx], n[idx]) for idx in regions])
+        subsets = [idx if len(idx) <= JOINT_POINTS else np.sort(rng.choice(idx, JOINT_POINTS, replace=False))
+                   for idx in regions]
+        union, where = np.unique(np.concatenate(subsets), return_inverse=True)  # one joint draw over all regions
+        shifts = errors.draws(union, draws, rng)
+        columns = np.split(where, np.cumsum([len(s) for s in subsets])[:-1])
+        perfect = ideal(feature, p[subsets[0]], n[subsets[0]]) if form else None
+        samples, floors = [], []
+        for d in range(draws):
+            drawn, ideal_drawn = [], []
+            for s, col in zip(subsets, columns, strict=True):
+                boot = rng.integers(0, len(s), len(s))
+                move = shifts[d, col[boot]][:, None] * n[s[boot]]
+                drawn.append((p[s[boot]] + move, n[s[boot]]))
+                if form:
+                    ideal_drawn.append((perfect[boot] + move, n[s[boot]]))
             samples.append(evaluate(drawn))
+            if form:
+                floors.append(evaluate(ideal_drawn))
     except (ValueError, np.linalg.LinAlgError) as exc:
         return f"fit failed: {exc}"
-    return Measurement(float(measured), float(np.std(samples, ddof=1)), int(mask.sum()))
+    return Measurement(float(measured), float(np.std(samples, ddof=1)), sum(len(idx) for idx in regions),
+                       float(np.mean(floors)) if form else 0.0)
 
 
-def decide(measured: float, U: float, nominal: float, tol_plus: float, tol_minus: float | None) -> str:  # noqa: N803
-    """ISO 14253-1 conformance: pass inside the zone shrunk by U, fail outside it grown by U."""
+def decide(measured: float, U: float, nominal: float, tol_plus: float, tol_minus: float | None,  # noqa: N803
+           U_lower: float | None = None) -> str:  # noqa: N803
+    """ISO 14253-1 conformance of the interval [measured - U_lower, measured + U] (U_lower = U unless
+    given): pass inside the tolerance zone, fail wholly outside it, otherwise indeterminate."""
+    below = U if U_lower is None else U_lower
     upper = nominal + tol_plus
     lower = nominal - tol_minus if tol_minus is not None else -np.inf
-    if lower + U <= measured <= upper - U:
+    if lower + below <= measured <= upper - U:
         return "pass"
-    if measured > upper + U or measured < lower - U:
+    if measured - below > upper or measured + U < lower:
         return "fail"
     return "indeterminate"
 
 
-def feature_result(feature, points, normals, sigma_mm, rng: np.random.Generator, draws: int = DRAWS) -> FeatureResult:
+def feature_result(feature, points, normals, errors, rng: np.random.Generator, draws: int = DRAWS) -> FeatureResult:
     """Measure one job feature and judge it against its tolerance."""
     angular = feature.type == "cone_angle"
     unit = "deg" if angular else "mm"
@@ -144,10 +215,14 @@ def feature_result(feature, points, normals, sigma_mm, rng: np.random.Generator,
         nominal, tol_minus = 0.0, None
     else:
         nominal = feature.nominal_deg if angular else feature.nominal_mm
-    m = measure(feature, points, normals, sigma_mm, rng, draws)
+    m = measure(feature, points, normals, errors, rng, draws)
     if isinstance(m, str):
         return FeatureResult(feature.name, feature.type, feature.fit_geometry, feature.method, unit, nominal, None,
                              None, tol_plus, tol_minus, None, "not_measured", m)
+    verdict = decide(m.value, m.U, nominal, tol_plus, tol_minus, m.U_lower)
+    note = f"{m.n_points} points"
+    if feature.type in FORM_TYPES:
+        note += f"; noise floor {m.noise_floor:.4f} {unit} (the form a perfect feature shows through this reconstruction)"
     return FeatureResult(feature.name, feature.type, feature.fit_geometry, feature.method, unit, nominal, m.value,
-                         m.value - nominal, tol_plus, tol_minus, m.U, decide(m.value, m.U, nominal, tol_plus, tol_minus),
-                         f"{m.n_points} points")
+                         m.value - nominal, tol_plus, tol_minus, m.U, verdict, note,
+                         m.U_lower if feature.type in FORM_TYPES else None)

@@ -19,7 +19,7 @@ import numpy as np
 from metrology import __version__
 from metrology.errors import MetrologyError
 from metrology.planner import POLICY_CODES, POLICY_COLOURS
-from metrology.results import fmt_value
+from metrology.results import fmt_uncertainty, fmt_value
 from metrology.store import RunDirectory, atomic_write_bytes, atomic_write_text
 
 TEMPLATES = Path(__file__).resolve().parents[1] / "report_templates"
@@ -47,6 +47,7 @@ def render_html(context: dict) -> str:
 
     env = Environment(loader=FileSystemLoader(TEMPLATES), autoescape=select_autoescape(["html", "j2"]))
     env.filters["num"] = fmt_value
+    env.filters["uncertainty"] = fmt_uncertainty
     env.filters["css_string"] = _css_string
     context = dict(context, css=(TEMPLATES / "report.css").read_text(encoding="utf-8"))
     return env.get_template("report.html.j2").render(**context)

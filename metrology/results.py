@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3  # v3: features' uncertainty_lower
 STATUSES = ("complete", "incomplete", "safety_stop", "failed")
 VERDICTS = ("pass", "fail", "indeterminate", "not_measured")
 
@@ -18,6 +18,13 @@ def fmt_value(value, digits: int = 4) -> str:
     if isinstance(value, float):
         return f"{value:.{digits}f}"
     return str(value)
+
+
+def fmt_uncertainty(U: float | None, U_lower: float | None = None) -> str:  # noqa: N803
+    """U as printed: one value, or "+U / −U_lower" where the interval reaches further below (form)."""
+    if U_lower is None or U is None:
+        return fmt_value(U)
+    return f"+{fmt_value(U)} / −{fmt_value(U_lower)}"
 
 
 @dataclass(frozen=True)
@@ -37,6 +44,7 @@ class FeatureResult:
     uncertainty: float | None  # expanded uncertainty U (k = 2)
     verdict: str
     note: str = ""  # why a feature was not measured, or how it was
+    uncertainty_lower: float | None = None  # expanded, below the value where it differs from U (form: U + noise floor)
 
 
 @dataclass

@@ -16,11 +16,12 @@ import numpy as np
 from metrology import __version__
 from metrology.errors import MetrologyError, SafetyStop
 from metrology.job import Job, job_to_toml
-from metrology.results import RunResults, fmt_value, part_verdict
+from metrology.results import RunResults, fmt_uncertainty, fmt_value, part_verdict
 from metrology.store import ResultsDatabase, RunDirectory, atomic_write_bytes, utc_now
 
 TARE_CYCLES = 200
 RESUME_BACKOFF_MM = 4.0
+SIGMA_SAMPLE = 4000  # surface points the reported median σ is taken over (a sample: on exterior runs there are 31,000)
 # Stages of a run that do not exist yet; each is named in results.json and on the terminal.
 MISSING_STAGES: list[str] = []
 
@@ -267,6 +268,7 @@ class _Session:
         self.policy_steps: dict[str, int] = {}
         self.variance_trace: list[float] = []
         self.surface_points = None
+        self.surface_errors = None  # a SurfaceErrors over the surface points, for the features
         self.surface_mesh = None  # (vertices, faces) of surface_mesh.ply
         self.model = None
         self.explorer = None
@@ -391,13 +393,18 @@ class _Session:
         self.log.info("surface: %d points in the band, %d after outlier removal (%.1f s)", surface.extracted,
                       len(surface.points), time.perf_counter() - t0)
         t0 = time.perf_counter()
-        self.surface_sigma = self.model.surface_sigma_mm(surface.centres)
-        self.log.info("surface σ along the normals at %d points: median %.4f mm (%.1f s)", len(surface.points),
-                      float(np.median(self.surface_sigma)) if len(surface.points) else float("nan"), time.perf_counter() - t0)
+        # σ along the normals, for the metrics' median, at a sample of the points: the features draw
+        # their own errors from the joint posterior over their regions (surface_errors).
+        sample = np.random.default_rng([job.seed, 2]).permutation(len(surface.centres))[:SIGMA_SAMPLE]
+        sigma = self.model.surface_sigma_mm(surface.centres[np.sort(sample)])
+        sigma_median = float(np.median(sigma)) if len(sigma) else float("nan")
+        self.surface_errors = self.model.surface_errors(surface.centres)
+        self.log.info("surface σ along the normals at %d of the points: median %.4f mm (%.1f s)", len(sigma),
+                      sigma_median, time.perf_counter() - t0)
         _write_ply(self.run_dir.file("surface.ply"), self.surface_points, self.surface_normals)
         m, z = surface_metrics(job, self.mesh, surface, radius)
         self.metrics = m.as_dict() | {"section_z_mm": z, "band": list(surface.band),
-                                      "surface_sigma_mm_median": float(np.median(self.surface_sigma))}
+                                      "surface_sigma_mm_median": sigma_median}
         if job.surface.mesh:
             try:
                 self.metrics["mesh_area_mm2"] = self.write_mesh(radius)
@@ -427,9 +434,9 @@ class _Session:
         rng = np.random.default_rng([self.job.seed, 1])
         results = []
         for feature in self.job.features:
-            r = feature_result(feature, self.surface_points, self.surface_normals, self.surface_sigma, rng)
-            self.log.info("feature %s: %s %s (U %s, k = 2) %s%s", r.name, fmt_value(r.measured), r.unit, fmt_value(r.uncertainty),
-                          r.verdict, f" — {r.note}" if r.verdict == "not_measured" else "")
+            r = feature_result(feature, self.surface_points, self.surface_normals, self.surface_errors, rng)
+            self.log.info("feature %s: %s %s (U %s, k = 2) %s — %s", r.name, fmt_value(r.measured), r.unit, fmt_uncertainty(r.uncertainty, r.uncertainty_lower),
+                          r.verdict, r.note)
             results.append(r)
         return results
 

@@ -13,7 +13,7 @@ from pathlib import Path
 from metrology.errors import MetrologyError
 from metrology.results import RunResults
 
-DB_SCHEMA_VERSION = 2
+DB_SCHEMA_VERSION = 3
 DEFAULT_RUNS_ROOT = Path("runs")
 DEFAULT_DB = DEFAULT_RUNS_ROOT / "results.sqlite"
 _UMASK = os.umask(0)
@@ -146,6 +146,7 @@ CREATE TABLE IF NOT EXISTS features (
     uncertainty REAL,
     verdict TEXT NOT NULL,
     note TEXT,
+    uncertainty_lower REAL,
     PRIMARY KEY (run_id, idx)
 );
 CREATE INDEX IF NOT EXISTS runs_by_serial ON runs(part_serial);
@@ -174,10 +175,11 @@ class ResultsDatabase:
 
     def _migrate(self, version: int) -> None:
         """Upgrade an older database in place (inside the open transaction)."""
-        if version < 2:  # v2: features.note
-            columns = {r[1] for r in self._conn.execute("PRAGMA table_info(features)")}
-            if "note" not in columns:
-                self._conn.execute("ALTER TABLE features ADD COLUMN note TEXT")
+        columns = {r[1] for r in self._conn.execute("PRAGMA table_info(features)")}
+        if version < 2 and "note" not in columns:  # v2: features.note
+            self._conn.execute("ALTER TABLE features ADD COLUMN note TEXT")
+        if version < 3 and "uncertainty_lower" not in columns:  # v3: features.uncertainty_lower (form's noise floor)
+            self._conn.execute("ALTER TABLE features ADD COLUMN uncertainty_lower REAL")
         self._conn.execute("UPDATE schema_version SET version = ?", (DB_SCHEMA_VERSION,))
 
     def add_run(self, results: RunResults, run_dir: str | Path | None = None) -> None:
@@ -191,9 +193,9 @@ class ResultsDatabase:
                  str(run_dir) if run_dir else None, json.dumps(results.metrics)),
             )
             self._conn.executemany(
-                "INSERT INTO features VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
+                "INSERT INTO features VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
                 [(results.run_id, i, f.name, f.type, f.geometry, f.method, f.unit, f.nominal, f.measured,
-                  f.deviation, f.tol_plus, f.tol_minus, f.uncertainty, f.verdict, f.note)
+                  f.deviation, f.tol_plus, f.tol_minus, f.uncertainty, f.verdict, f.note, f.uncertainty_lower)
                  for i, f in enumerate(results.features)],
             )
 

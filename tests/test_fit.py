@@ -145,6 +145,52 @@ def test_decision_rule_of_iso_14253_1():
     assert decide(60.13, 0.02, 60.0, 0.1, 0.1) == "fail"
     assert decide(59.85, 0.02, 60.0, 0.1, 0.1) == "fail"
     assert decide(0.03, 0.01, 0.0, 0.05, None) == "pass"  # a form tolerance has only an upper limit
+    # an interval reaching further below (form's noise floor): [0.136 - 0.12, 0.136 + 0.03] against ≤ 0.1
+    assert decide(0.136, 0.03, 0.0, 0.1, None) == "fail"
+    assert decide(0.136, 0.03, 0.0, 0.1, None, U_lower=0.12) == "indeterminate"
+    assert decide(0.25, 0.03, 0.0, 0.1, None, U_lower=0.12) == "fail"
+    assert decide(0.06, 0.03, 0.0, 0.1, None, U_lower=0.12) == "pass"  # the upper side decides a pass
+
+
+ROUNDNESS = FeatureSection(name="ring", type="roundness", tol_plus_mm=0.1, region={"z_min_mm": -11, "z_max_mm": -9})
+
+
+def test_form_noise_floor_is_the_form_of_a_perfect_feature_through_the_errors():
+    rng = np.random.default_rng(7)
+    perfect, normals = _bore_patch(3000, rng, sigma=0.0)
+    m = measure(ROUNDNESS, perfect, normals, 0.01, rng)
+    assert m.value < 1e-9  # a perfect ring measures perfect ...
+    assert 0.04 < m.noise_floor < 0.08  # ... but ±0.01 mm of error on ~370 points would show 0.06 mm
+    assert m.U_lower == pytest.approx(m.U + m.noise_floor)
+    assert measure(DIAMETER, perfect, normals, 0.01, rng).noise_floor == 0.0  # sizes are not one-sided
+
+
+def test_a_perfect_feature_seen_through_noise_is_not_failed_on_its_noise():
+    """A perfect ring measured with 0.02 mm noise shows ≈ 0.12 mm roundness: above a 0.1 tolerance, but
+    the noise floor says a perfect ring would show as much, so the verdict cannot be fail."""
+    rng = np.random.default_rng(9)
+    verdicts = []
+    for _ in range(5):
+        pts, normals = _bore_patch(3000, rng, sigma=0.02)
+        r = feature_result(ROUNDNESS, pts, normals, 0.02, rng)
+        assert r.measured > 0.1 and r.uncertainty_lower > r.uncertainty + 0.08 and "noise floor" in r.note
+        verdicts.append(r.verdict)
+    assert set(verdicts) == {"indeterminate"}
+
+
+def test_correlated_errors_give_a_size_the_uncertainty_independent_ones_average_away():
+    class Shifted:
+        """Every point moved together: an error correlated over the whole region."""
+
+        def draws(self, indices, n, rng):
+            return np.repeat(rng.normal(0, 0.01, (n, 1)), len(indices), axis=1)
+
+    rng = np.random.default_rng(10)
+    pts, normals = _bore_patch(1600, rng, sigma=0.0)
+    independent = measure(DIAMETER, pts, normals, 0.01, rng)
+    together = measure(DIAMETER, pts, normals, Shifted(), rng)
+    assert together.u == pytest.approx(0.02, rel=0.35)  # the diameter moves by twice the shift
+    assert independent.u < together.u / 10
 
 
 def test_feature_results_with_regions():

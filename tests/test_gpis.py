@@ -393,6 +393,39 @@ def test_surface_sigma_is_the_posterior_sd_along_the_normal_with_one_solve(monke
     assert backward == []  # no solve for the variance's gradient, which σ does not need
 
 
+def test_covariance_is_the_joint_posterior_of_a_fit_from_scratch():
+    X, y = _labelled(np.random.default_rng(21), 150)
+    gp = ExactGP(make_kernel("se", 10.0), 0.05, prior_mean=1.0, device="cpu")
+    for i in range(0, len(X), 40):  # appended, so the tail is in the solve
+        gp.add(X[i:i + 40], y[i:i + 40])
+    q = np.c_[np.random.default_rng(3).uniform(-20, 20, (30, 2)), np.full(30, -10.0)]
+    k = make_kernel("se", 10.0)
+    Xt, qt = torch.as_tensor(X), torch.as_tensor(q)
+    K = k(Xt, Xt) + 0.05**2 * torch.eye(len(X), dtype=torch.float64)
+    Ks = k(qt, Xt)
+    expected = (k(qt, qt) - Ks @ torch.linalg.solve(K, Ks.T)).numpy()
+    cov = gp.covariance(q)
+    np.testing.assert_allclose(cov, expected, atol=1e-10)
+    np.testing.assert_allclose(np.diag(cov), gp.predict(q)["var"], atol=1e-12)
+
+
+def test_surface_errors_are_joint_posterior_draws_along_the_normal():
+    contacts, void = bore_data(300, np.random.default_rng(8))
+    er = _explore(contacts, void)
+    x = er.surface([-25, -25, -16], [25, 25, -4]).points
+    th = np.arctan2(x[:, 1], x[:, 0])
+    near = np.flatnonzero(np.abs(x[:, 2] + 10) < 1)
+    pick = near[np.argsort(th[near])][::max(1, len(near) // 40)]  # a ring of points round the bore
+    draws = er.surface_errors(x).draws(pick, 4000, np.random.default_rng(1))
+    assert draws.shape == (4000, len(pick))
+    sigma = er.surface_sigma_mm(x[pick])
+    np.testing.assert_allclose(draws.std(axis=0), sigma, rtol=0.08)  # 4000 draws: ±2.2 % (1σ)
+    corr = np.corrcoef(draws.T)
+    gap = np.abs(np.angle(np.exp(1j * (th[pick][:, None] - th[pick][None])))) * 20  # mm along the ring
+    assert corr[(gap > 0) & (gap < 2)].mean() > 0.7  # neighbours move together ...
+    assert abs(corr[gap > 40].mean()) < 0.2  # ... far-apart points do not
+
+
 def test_single_gpis_baseline_finds_the_bore_too():
     contacts, void = bore_data(600, np.random.default_rng(12))
     er = _explore(contacts, void, GpisSection(device="cpu", model="single"))

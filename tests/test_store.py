@@ -36,7 +36,8 @@ def test_run_directory_default_layout(tmp_path):
 def _results(run_id="demo/1", verdict="fail"):
     features = [
         FeatureResult("bore", "diameter", "cylinder", "lsq", "mm", 60.0, 60.05, 0.05, 0.2, 0.2, 0.03, "pass"),
-        FeatureResult("round", "roundness", "circle", "lsq", "mm", 0.0, 0.2, 0.2, 0.1, None, 0.02, "fail"),
+        FeatureResult("round", "roundness", "circle", "lsq", "mm", 0.0, 0.2, 0.2, 0.1, None, 0.02, "fail",
+                      "900 points; noise floor 0.0300 mm", 0.05),
     ]
     return RunResults(run_id=run_id, job_name="demo", part_name="OBJ.1", part_serial="SN-1", operator="me",
                       seed=7, started_utc="2026-12-13T20:00:00+00:00", status="complete",
@@ -47,7 +48,7 @@ def test_results_round_trip(tmp_path):
     run = RunDirectory.create("demo", out=tmp_path / "run")
     run.write_results(_results())
     assert run.read_results() == _results()
-    assert json.loads(run.file("results.json").read_text())["schema_version"] == 2
+    assert json.loads(run.file("results.json").read_text())["schema_version"] == 3
 
 
 def test_part_verdict_rules():
@@ -66,7 +67,9 @@ def test_database_rows_per_run_and_feature(tmp_path):
         assert db.query("SELECT name, measured, verdict FROM features WHERE run_id='demo/1' ORDER BY idx") == [
             ("bore", 60.05, "pass"), ("round", 0.2, "fail")]
         assert db.query("PRAGMA journal_mode") == [("wal",)]
-        assert db.query("SELECT version FROM schema_version") == [(2,)]
+        assert db.query("SELECT version FROM schema_version") == [(3,)]
+        assert db.query("SELECT uncertainty, uncertainty_lower FROM features WHERE run_id='demo/1' ORDER BY idx") == [
+            (0.03, None), (0.02, 0.05)]
     with ResultsDatabase(path) as db:  # reopening keeps everything
         assert db.query("SELECT part_serial, verdict FROM runs WHERE run_id='demo/2'") == [("SN-1", "fail")]
 
@@ -88,8 +91,9 @@ def test_a_version_1_database_is_migrated(tmp_path):
     conn.close()
     with ResultsDatabase(path) as db:
         db.add_run(_results("demo/9"), tmp_path)
-        assert db.query("SELECT version FROM schema_version") == [(2,)]
-        assert db.query("SELECT count(*) FROM features WHERE run_id = 'demo/9'") == [(2,)]
+        assert db.query("SELECT version FROM schema_version") == [(3,)]
+        assert db.query("SELECT note, uncertainty_lower FROM features WHERE run_id = 'demo/9' AND idx = 1") == [
+            ("900 points; noise floor 0.0300 mm", 0.05)]
 
 
 def test_a_newer_database_is_refused(tmp_path):

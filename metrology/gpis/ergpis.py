@@ -15,6 +15,7 @@ import itertools
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 
 from metrology.geometry import check_points
 from metrology.gpis.gp import ExactGP
@@ -78,6 +79,39 @@ class VoxelSet:
                 self._keys.add(key)
                 keep[i] = True
         return keep
+
+
+class PosteriorErrors:
+    """The surface's position error at given points, drawn from the surface GP's joint posterior.
+
+    A draw of the latent function's error f - μ at the points, divided by |∇μ| there, is a displacement
+    along the normal (mm): σ = σ_μ / |∇μ| per point, as `surface_sigma_mm`, and correlated from point
+    to point over about a length scale, as the reconstruction's errors are (on the demo's bore: 0.9 at
+    2 mm apart, 0.1 at 10 mm). Independent errors would average out where a fit uses many points and
+    overstate peak-to-valley where it takes the extremes."""
+
+    def __init__(self, gp: ExactGP, points: np.ndarray):
+        self.gp, self.points = gp, points
+
+    def draws(self, indices: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+        """(n, len(indices)) displacements along the normals (mm), one joint sample per row."""
+        x = self.points[np.asarray(indices, dtype=np.int64)]
+        if not len(x):
+            return np.zeros((n, 0))
+        grad = self.gp.predict(x, variance=False, gradients=True)["mean_grad"]
+        scale = 1.0 / np.maximum(np.linalg.norm(grad, axis=1), 1e-12)
+        cov = torch.as_tensor(self.gp.covariance(x) * np.outer(scale, scale))
+        # Points far closer than a length scale make the covariance all but singular: a jitter of at
+        # most 1e-6 of the mean variance (1e-3 of σ) lets it factorise.
+        mean_var = float(cov.diagonal().mean())
+        for exponent in range(-12, -5):
+            L, info = torch.linalg.cholesky_ex(cov + (10.0**exponent * mean_var) * torch.eye(len(x), dtype=cov.dtype))
+            if int(info) == 0:
+                break
+        else:
+            w, U = torch.linalg.eigh(cov)
+            L = U * w.clamp_min(0.0).sqrt()
+        return (L.numpy() @ rng.normal(size=(len(x), n))).T
 
 
 class GrowingIndex:
@@ -264,6 +298,11 @@ class ERGPIS:
         var = gp.predict(x)["var"]
         grad = gp.predict(x, variance=False, gradients=True)["mean_grad"]
         return np.sqrt(var) / np.maximum(np.linalg.norm(grad, axis=1), 1e-12)
+
+    def surface_errors(self, points) -> PosteriorErrors:
+        """Samples of the surface's position error at points of S_recon, for the features' uncertainty."""
+        gp, _ = self._surface_gp()
+        return PosteriorErrors(gp, check_points(points))
 
     def exploration_variance(self, points) -> np.ndarray:
         return self.egpis.predict(check_points(points))["var"]

@@ -299,6 +299,16 @@ class ExactGP:
                 out["var_grad"] = -2.0 * (Xq * Gw.sum(1, keepdim=True) - Gw @ X)
         return out
 
+    def covariance(self, points) -> np.ndarray:
+        """The joint posterior covariance of the latent function at points (q, 3): k(X*, X*) - VᵀV with
+        V = L⁻¹ k(X, X*); (q, q), numpy. O(N² q + N q²): for a few thousand points."""
+        Xq = self._t(points).reshape(-1, 3)
+        prior = self.kernel(Xq, Xq)
+        if self.n == 0:
+            return prior.cpu().numpy()
+        V = self._solve_L(self.kernel(Xq, self._X).T)  # (N, q)
+        return torch.addmm(prior, V.T, V, alpha=-1.0).cpu().numpy()
+
     def _query_rows(self, Xq: torch.Tensor, X: torch.Tensor, K: torch.Tensor | None = None,
                     G: torch.Tensor | None = None) -> torch.Tensor:
         """[k; ∂k/∂x; ∂k/∂y; ∂k/∂z] of a few query points against X: (4q, len(X)). K, G: the kernel
