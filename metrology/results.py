@@ -21,10 +21,11 @@ def fmt_value(value, digits: int = 4) -> str:
 
 
 def fmt_uncertainty(U: float | None, U_lower: float | None = None) -> str:  # noqa: N803
-    """U as printed: one value, or "+U / −U_lower" where the interval reaches further below (form)."""
+    """U as printed: one value, or "+U / −U_lower" where the interval reaches further below (form); a
+    no-break space after the slash, so a narrow cell wraps it into "+U" over "/ −U_lower"."""
     if U_lower is None or U is None:
         return fmt_value(U)
-    return f"+{fmt_value(U)} / −{fmt_value(U_lower)}"
+    return f"+{fmt_value(U)} /\u00a0−{fmt_value(U_lower)}"
 
 
 @dataclass(frozen=True)

@@ -66,7 +66,7 @@ def test_html_holds_every_feature_row_and_is_self_contained(run_dir):
         if f["measured"] is not None:
             assert row[4] == f"{f['measured']:.4f}"
         if f["type"] == "roundness" and f["measured"] is not None:  # form: the interval reaches its noise floor lower
-            assert row[8] == f"+{f['uncertainty']:.4f} / −{f['uncertainty_lower']:.4f}" and "noise floor" in text
+            assert row[8] == f"+{f['uncertainty']:.4f} /\u00a0−{f['uncertainty_lower']:.4f}" and "noise floor" in text
         elif f["uncertainty"] is not None:
             assert row[8] == f"{f['uncertainty']:.4f}"
     assert "http://" not in text and "https://" not in text  # no network: figures are data URIs
