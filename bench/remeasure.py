@@ -5,6 +5,9 @@ Usage: python bench/remeasure.py [--band MM] [--rebuild] RUNDIR [RUNDIR ...]
 --rebuild extracts the measured surface again from the run's last checkpoint by the runner's own path
 (ERGPIS.from_state, then runner.measured_surface) with today's code, instead of reading surface.ply:
 for a change that touches only the final reconstruction, not the exploration.
+--features DIR also measures the features of DIR/<run folder name>.toml (today's job files, e.g. jobs/)
+on that surface: their values (with --rebuild, their uncertainty and verdict as the runner gives them;
+from surface.ply, which holds no model, U is left out).
 """
 
 from __future__ import annotations
@@ -15,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from metrology.gpis import ERGPIS
-from metrology.job import Job
+from metrology.job import Job, load_job
 from metrology.report import _read_ply
 from metrology.runner import MeasuredSurface, measured_surface, reference_mesh, surface_metrics
 
@@ -26,6 +29,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--band", type=float, default=None, help="section half height (mm) instead of the run's")
     ap.add_argument("--rebuild", action="store_true", help="extract the surface again from checkpoint.npz")
+    ap.add_argument("--features", type=Path, default=None, help="measure the features of DIR/<run name>.toml too")
     ap.add_argument("runs", nargs="+", type=Path)
     args = ap.parse_args()
     for run in args.runs:
@@ -44,6 +48,24 @@ def main() -> None:
         print(f"{run}: CD {m.chamfer_mm2:.3f} mm², RMSD {m.rmsd_mm:.3f} mm, diameter error "
               f"{m.diameter_error_mm if m.diameter_error_mm is None else round(m.diameter_error_mm, 3)} mm, "
               f"coverage {m.coverage:.1%}, {m.n_points} points")
+        if args.features is not None:
+            _features(load_job(args.features / f"{run.name}.toml"), surface, model if args.rebuild else None)
+
+
+def _features(job, surface: MeasuredSurface, model) -> None:
+    from metrology.features import feature_result, measure
+    from metrology.results import fmt_uncertainty
+
+    rng = np.random.default_rng([job.seed, 1])
+    for f in job.features:
+        if model is None:
+            m = measure(f, surface.points, surface.normals, 0.0, rng, draws=2)
+            text = m if isinstance(m, str) else f"{m.value:.4f}"
+        else:
+            r = feature_result(f, surface.points, surface.normals, model.surface_errors(surface.centres), rng)
+            text = f"{r.measured:.4f} (U {fmt_uncertainty(r.uncertainty, r.uncertainty_lower)}) {r.verdict}"
+        nominal = f.nominal_deg if f.type == "cone_angle" else f.nominal_mm
+        print(f"    feature {f.name}: {text}" + (f" against nominal {nominal}" if nominal is not None else ""))
 
 
 if __name__ == "__main__":

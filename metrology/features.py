@@ -26,7 +26,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from metrology.fit import fit_circle, fit_cone, fit_cylinder, fit_plane, fit_sphere
-from metrology.geometry import check_points
+from metrology.geometry import carry_to_z, check_points
 from metrology.results import FeatureResult
 
 DRAWS = 30
@@ -100,6 +100,9 @@ def value(feature, points: np.ndarray, normals: np.ndarray, second: np.ndarray |
         return float(abs((b.point - a.point) @ a.normal))
     if kind == "flatness":
         return fit_plane(points, "min_zone" if method == "min_zone" else "lsq").form
+    if feature.section_z_mm is not None:  # a circle in the section plane
+        carried, steep = carry_to_z(points, normals, feature.section_z_mm)
+        points, normals = carried[steep], normals[steep]
     fit = _fit(geometry, method, points, normals)
     if kind == "diameter":
         return fit.diameter
@@ -135,6 +138,14 @@ def ideal(feature, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
         fit = fit_plane(points, "min_zone" if feature.method == "min_zone" else "lsq")
         return points - np.outer(fit.residuals, fit.normal)
     geometry = feature.fit_geometry
+    if feature.section_z_mm is not None:  # fitted in the section plane: move each point as its carried one must move
+        carried, steep = carry_to_z(points, normals, feature.section_z_mm)
+        fit = _fit(geometry, feature.method, carried[steep], normals[steep])
+        radial = np.c_[carried[steep, :2] - fit.centre, np.zeros(int(steep.sum()))]
+        radial /= np.maximum(np.linalg.norm(radial, axis=1), 1e-12)[:, None]
+        out = points.copy()
+        out[steep] -= fit.residuals[:, None] * radial
+        return out
     fit = _fit(geometry, feature.method, points, normals)
     if geometry == "circle":
         radial = np.c_[points[:, :2] - fit.centre, np.zeros(len(points))]

@@ -63,3 +63,17 @@ def _circumcircle(a, b, c) -> tuple[np.ndarray, float]:
     uy = (bx * (cx * cx + cy * cy) - cx * (bx * bx + by * by)) / d
     centre = a + np.array([ux, uy])
     return centre, ux * ux + uy * uy
+
+
+def carry_to_z(points: np.ndarray, normals: np.ndarray, z_mm: float) -> tuple[np.ndarray, np.ndarray]:
+    """Surface points carried to the plane z = z_mm along their tangent planes (up or down the
+    surface's steepest slope), so a section taken through a band of a sloped flank is not widened by
+    the band's height times the slope; and the mask of the points steep enough to carry (slope
+    steeper than about 1:3: the section is ill-defined where the surface is level)."""
+    p, n = check_points(points), check_points(normals, name="normals")
+    n = n / np.linalg.norm(n, axis=1, keepdims=True)
+    t = np.array([0.0, 0.0, 1.0]) - n[:, 2:3] * n  # ẑ projected on the tangent plane
+    steep = t[:, 2] > 0.1  # 1 − n_z² > 0.1
+    carried = p.copy()
+    carried[steep] += ((z_mm - p[steep, 2]) / t[steep, 2])[:, None] * t[steep]
+    return carried, steep

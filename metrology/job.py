@@ -250,6 +250,9 @@ class FeatureSection(Section):
     tol_minus_deg: NonNegative | None = Field(None, description="Lower tolerance of cone_angle (deg).")
     region: RegionSection = Field(default_factory=RegionSection)
     region_to: RegionSection | None = Field(None, description="Second region, for depth (plane to plane).")
+    section_z_mm: Number | None = Field(
+        None, description="Circle features: the height of the section plane (mm); the region's points are carried to "
+        "it along their tangent planes, so a band across a sloped flank is not widened by its height times the slope.")
 
     @model_validator(mode="after")
     def _check(self) -> FeatureSection:
@@ -275,6 +278,12 @@ class FeatureSection(Section):
             raise ValueError(f"{key}: required for type {self.type!r}")
         if self.type == "depth" and self.region_to is None:
             raise ValueError("region_to: required for type 'depth' (the second plane)")
+        if self.section_z_mm is not None:
+            if self.fit_geometry != "circle":
+                raise ValueError(f"section_z_mm: applies to circle features only (this one fits a {self.fit_geometry})")
+            lo, hi = self.region.z_min_mm, self.region.z_max_mm
+            if (lo is not None and self.section_z_mm < lo) or (hi is not None and self.section_z_mm > hi):
+                raise ValueError(f"section_z_mm: must lie in the region's z band [{lo}, {hi}] (got {self.section_z_mm})")
         return self
 
     @property

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from metrology.geometry import check_points, min_enclosing_circle
+from metrology.geometry import carry_to_z, check_points, min_enclosing_circle
 
 REFERENCE_SAMPLES = 2000
 REACH_TOLERANCE_MM = 0.05
@@ -125,11 +125,8 @@ def section_diameter_mm(points, z_mm: float, band_mm: float, normals=None) -> fl
     near = np.abs(p[:, 2] - z_mm) <= band_mm
     sel = p[near]
     if normals is not None:
-        n = check_points(normals, name="normals")[near]
-        n = n / np.linalg.norm(n, axis=1, keepdims=True)
-        t = np.array([0.0, 0.0, 1.0]) - n[:, 2:3] * n  # ẑ projected on the tangent plane
-        steep = t[:, 2] > 0.1  # 1 − n_z² > 0.1: slope steeper than about 1:3
-        sel = sel[steep] + ((z_mm - sel[steep, 2]) / t[steep, 2])[:, None] * t[steep]
+        carried, steep = carry_to_z(sel, check_points(normals, name="normals")[near], z_mm)
+        sel = carried[steep]
     if len(sel) < 3:
         return None
     return 2 * min_enclosing_circle(sel[:, :2])[1]

@@ -193,6 +193,27 @@ def test_correlated_errors_give_a_size_the_uncertainty_independent_ones_average_
     assert independent.u < together.u / 10
 
 
+def test_a_section_through_a_sloped_flank_is_taken_in_its_plane():
+    """A frustum's flank (radius 30 mm at z = 10, 20° from vertical): a ±1 mm band's circumscribed
+    circle is the band's widest ring; with section_z_mm the points are carried to z = 10 first."""
+    rng = np.random.default_rng(11)
+    th, z = rng.uniform(0, 2 * np.pi, 3000), rng.uniform(9, 11, 3000)
+    slope = np.tan(np.radians(20))
+    r = 30 - (z - 10) * slope
+    pts = np.c_[r * np.cos(th), r * np.sin(th), z]
+    normals = np.c_[np.cos(th), np.sin(th), np.full(3000, slope)] / np.hypot(1, slope)  # outward, up the flank
+    band = {"z_min_mm": 9.0, "z_max_mm": 11.0}
+    plain = FeatureSection(name="d", type="diameter", geometry="circle", method="min_circumscribed", nominal_mm=60.0,
+                           tol_plus_mm=0.1, tol_minus_mm=0.1, region=band)
+    section = plain.model_copy(update={"section_z_mm": 10.0})
+    assert measure(plain, pts, normals, 0.0, rng).value == pytest.approx(60 + 2 * slope, abs=0.01)  # the ring at z = 9
+    d = feature_result(section, pts, normals, 0.001, rng)
+    assert d.measured == pytest.approx(60.0, abs=1e-6) and d.verdict == "pass"
+    ring = FeatureSection(name="o", type="roundness", tol_plus_mm=0.05, region=band, section_z_mm=10.0)
+    m = measure(ring, pts, normals, 0.001, rng)
+    assert m.value < 1e-6 and 0 < m.noise_floor < 0.01  # perfect in its plane; the ideal points carry onto the circle
+
+
 def test_feature_results_with_regions():
     rng = np.random.default_rng(6)
     pts, normals = _bore_patch(2000, rng, sigma=0.005)

@@ -64,6 +64,10 @@ def _broken(project, old, new):
          "gpis.kernel: must be one of 'se', 'matern52' or 'thin_plate' (got 'rbf')"),
         ('name = "demo"', 'name = "my demo"', "name: must use only letters, digits, '_', '.', '-' (got 'my demo')"),
         ("nominal_mm = 60.0\n", "", "features[0].nominal_mm: required for type 'diameter'"),
+        ("z_min_mm = -16.0, z_max_mm = -14.0 }", "z_min_mm = -16.0, z_max_mm = -14.0 }\nsection_z_mm = -13.0",
+         "features[1].section_z_mm: must lie in the region's z band [-16.0, -14.0] (got -13.0)"),
+        ('method = "lsq"\nnominal_mm', 'method = "lsq"\nsection_z_mm = -10.0\nnominal_mm',
+         "features[0].section_z_mm: applies to circle features only (this one fits a cylinder)"),
     ],
 )
 def test_each_mistake_gives_one_exact_line(project, old, new, message):
