@@ -2,10 +2,10 @@
 
 The demo's part is a perfect Ø60 bore in the simulated cell (its mesh, a 360-gon, is round to
 0.0011 mm), so the truth is known: diameter 60.000 mm, roundness 0.001 mm. For each seed the job
-runs end to end (its features measured the runner's way: errors drawn from the R-GPIS joint
-posterior, form's noise floor below); the same measured surface is then measured again with
-independent errors of the posterior σ per point, with and without the noise floor (without: the
-way before 2026-12-15, a symmetric ± U) for comparison. Prints
+runs end to end; its measured surface is then rebuilt from the checkpoint and its features measured
+with today's code the runner's way (errors drawn from the R-GPIS joint posterior; extreme-value
+features' bias on its side), and again with independent errors of the posterior σ per point, with
+and without the bias (without: the way before 2026-12-15, a symmetric ± U) for comparison. Prints
 each feature's value, error against the truth, interval and whether it covers the truth, and the
 verdict; then the coverage per feature and method.
 Usage: OMP_NUM_THREADS=1 python bench/feature_uncertainty.py [--seeds 1 2 3 4 5 6] [--parallel 2]
@@ -25,13 +25,19 @@ from pathlib import Path
 import numpy as np
 from _runs import ROOT, run
 
-from metrology.features import decide
+from metrology.features import COVERAGE_K, decide
+
+
+def _u(r) -> float:
+    """The standard uncertainty of a result (its U on the side no bias extends)."""
+    return min(r.uncertainty, r.uncertainty_lower if r.uncertainty_lower is not None else r.uncertainty) / COVERAGE_K
 
 TRUTH = {"diameter": 60.0, "roundness": 30 * (1 - np.cos(np.pi / 360))}  # the 360-gon's radial range
 
 
-def independent(run_dir: Path) -> dict[str, tuple[float, float, float | None, str]]:
-    """The run's features measured again on its surface, with independent per-point errors."""
+def remeasure(run_dir: Path) -> dict[str, dict[str, object]]:
+    """The run's features measured on its surface (rebuilt from the checkpoint) with today's code:
+    the runner's way (joint posterior) and with independent per-point errors of the same σ."""
     from metrology.features import IndependentErrors, feature_result
     from metrology.gpis import ERGPIS
     from metrology.job import load_job
@@ -41,12 +47,13 @@ def independent(run_dir: Path) -> dict[str, tuple[float, float, float | None, st
     state = dict(np.load(run_dir / "checkpoint.npz", allow_pickle=True))
     model = ERGPIS.from_state(job.gpis, np.random.default_rng(job.seed), state)
     surface = measured_surface(model, job, calibration_in_use(job, logging.getLogger(__name__)).tip_radius_mm)
-    errors = IndependentErrors(model.surface_sigma_mm(surface.centres))
-    rng = np.random.default_rng([job.seed, 1])
-    out = {}
-    for feature in job.features:
-        r = feature_result(feature, surface.points, surface.normals, errors, rng)
-        out[feature.name] = (r.measured, r.uncertainty, r.uncertainty_lower, r.verdict)
+    out: dict[str, dict[str, object]] = {}
+    for name, errors in (("joint posterior", model.surface_errors(surface.centres)),
+                         ("independent", IndependentErrors(model.surface_sigma_mm(surface.centres)))):
+        rng = np.random.default_rng([job.seed, 1])  # as the runner seeds its features
+        for feature in job.features:
+            r = feature_result(feature, surface.points, surface.normals, errors, rng)
+            out.setdefault(feature.name, {})[name] = r
     return out
 
 
@@ -75,19 +82,19 @@ def main() -> None:
         if "error" in results:
             print(f"| {seed} | run failed: {results['error']} | | | | | | |")
             continue
-        again = independent(Path(results["run_dir"]))
-        for f in results["features"]:
-            truth = TRUTH[f["type"]]
-            value, U, U_lower, verdict = again[f["name"]]
-            before = decide(value, U, 0.0 if f["type"] == "roundness" else f["nominal"], f["tol_plus"], f["tol_minus"])
-            rows = [("joint posterior + floor", (f["measured"], f["uncertainty"], f.get("uncertainty_lower"), f["verdict"])),
-                    ("independent + floor", again[f["name"]]), ("independent, ± U (before)", (value, U, None, before))]
-            for method, (value, U, U_lower, verdict) in rows:
+        for name, by_method in remeasure(Path(results["run_dir"])).items():
+            joint, indep = by_method["joint posterior"], by_method["independent"]
+            truth = TRUTH[joint.type]
+            before = decide(indep.measured, COVERAGE_K * _u(indep), joint.nominal, joint.tol_plus, joint.tol_minus)
+            rows = [("joint posterior + bias (now)", joint.measured, joint.uncertainty, joint.uncertainty_lower, joint.verdict),
+                    ("independent + bias", indep.measured, indep.uncertainty, indep.uncertainty_lower, indep.verdict),
+                    ("independent, ± U (before)", indep.measured, COVERAGE_K * _u(indep), None, before)]
+            for method, value, U, U_lower, verdict in rows:
                 below = U if U_lower is None else U_lower
                 hit = value - below <= truth <= value + U
-                covered.setdefault((f["name"], method), []).append(hit)
+                covered.setdefault((name, method), []).append(hit)
                 interval = f"+{U:.4f} / −{below:.4f}" if U_lower is not None else f"± {U:.4f}"
-                print(f"| {seed} | {f['name']} | {method} | {value:.4f} | {value - truth:+.4f} | {interval} | "
+                print(f"| {seed} | {name} | {method} | {value:.4f} | {value - truth:+.4f} | {interval} | "
                       f"{'yes' if hit else 'NO'} | {verdict} |")
     print()
     print("| feature | errors | truth covered |")

@@ -8,13 +8,15 @@ length scale, as the reconstruction's are); given a σ (mm), independent N(0, σ
 standard uncertainty u is the standard deviation over the draws, U = 2u (k = 2). It covers the
 reconstruction's random effects; tip-radius and arm-calibration effects are not included.
 
-Form (roundness, cylindricity, flatness, sphericity) is a peak-to-valley: noise on a perfect feature
-shows as form, so the measured value is biased upward. The same draws applied to the region's points
-moved onto the fitted ideal feature give the noise floor F0, the form a perfect feature shows through
-this reconstruction, at most the bias; the interval then extends F0 further below the value
-(U_lower = U + F0; ISO 15530-3 adds an uncorrected bias to U, on the side it can lie). At most
-JOINT_POINTS of a region's points (a random subset) carry the draws; the value uses them all.
-Verdict (ISO 14253-1): `pass` when the interval [value - U_lower, value + U] lies inside the
+Extreme-value features are biased by noise, on a known side: form (roundness, cylindricity,
+flatness, sphericity) is a peak-to-valley, so noise on a perfect feature shows as form; a
+minimum-circumscribed diameter grows with it and a maximum-inscribed one shrinks. The same draws
+applied to the region's points moved onto the fitted ideal feature give that bias b (for form the
+noise floor: the form a perfect feature shows through this reconstruction), and the interval
+reaches |b| further on the side the truth can lie: [value - U - b, value + U] for b > 0 (ISO
+15530-3 adds an uncorrected bias to U; here on that side only). At most JOINT_POINTS of a region's
+points (a random subset) carry the draws; the value uses them all.
+Verdict (ISO 14253-1): `pass` when the interval [value - U_lower, value + U_upper] lies inside the
 tolerance zone, `fail` when it lies wholly outside, otherwise `indeterminate`.
 """
 
@@ -32,6 +34,7 @@ from metrology.results import FeatureResult
 DRAWS = 30
 COVERAGE_K = 2.0
 FORM_TYPES = ("roundness", "cylindricity", "flatness", "sphericity")
+EXTREME_SIZES = ("min_circumscribed", "max_inscribed")  # diameter fits on a region's extreme points
 MIN_POINTS = 8
 JOINT_POINTS = 2000  # a region's points that carry the Monte-Carlo draws, at most (a joint posterior over n costs n²)
 
@@ -61,16 +64,26 @@ class Measurement:
     value: float  # in the feature's unit (mm, or deg for cone angles)
     u: float  # standard uncertainty
     n_points: int
-    noise_floor: float = 0.0  # form only: the form a perfect feature shows through the same errors
+    bias: float = 0.0  # extreme-value features: how the same errors move a perfect feature's value
 
     @property
     def U(self) -> float:  # noqa: N802 - the metrology symbol
         return COVERAGE_K * self.u
 
     @property
+    def U_upper(self) -> float:  # noqa: N802
+        """How far the interval reaches above the value: U, and a negative bias's size."""
+        return self.U + max(-self.bias, 0.0)
+
+    @property
     def U_lower(self) -> float:  # noqa: N802
-        """How far the interval reaches below the value: U, and for form the noise floor too."""
-        return self.U + self.noise_floor
+        """How far the interval reaches below the value: U, and a positive bias (form's noise floor)."""
+        return self.U + max(self.bias, 0.0)
+
+
+def biased(feature) -> bool:
+    """Whether noise moves the feature's value one way: form, and diameters on extreme points."""
+    return feature.type in FORM_TYPES or (feature.type == "diameter" and feature.method in EXTREME_SIZES)
 
 
 def select(points, normals, region) -> np.ndarray:
@@ -133,7 +146,8 @@ def _centre(geometry, fit, points) -> np.ndarray:
 
 
 def ideal(feature, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
-    """A form feature's points moved onto its fitted ideal geometry (circle, cylinder, sphere or plane)."""
+    """A form or diameter feature's points moved onto its fitted ideal geometry (circle, cylinder,
+    sphere or plane)."""
     if feature.type == "flatness":
         fit = fit_plane(points, "min_zone" if feature.method == "min_zone" else "lsq")
         return points - np.outer(fit.residuals, fit.normal)
@@ -175,7 +189,7 @@ def measure(feature, points, normals, errors, rng: np.random.Generator, draws: i
     def evaluate(sets):
         return value(feature, *[a for pts, nrm in sets for a in (pts, nrm)])
 
-    form = feature.type in FORM_TYPES
+    one_sided = biased(feature)
     try:
         measured = evaluate([(p[idx], n[idx]) for idx in regions])
         subsets = [idx if len(idx) <= JOINT_POINTS else np.sort(rng.choice(idx, JOINT_POINTS, replace=False))
@@ -183,23 +197,21 @@ def measure(feature, points, normals, errors, rng: np.random.Generator, draws: i
         union, where = np.unique(np.concatenate(subsets), return_inverse=True)  # one joint draw over all regions
         shifts = errors.draws(union, draws, rng)
         columns = np.split(where, np.cumsum([len(s) for s in subsets])[:-1])
-        perfect = ideal(feature, p[subsets[0]], n[subsets[0]]) if form else None
-        samples, floors = [], []
+        samples, perfect = [], []
         for d in range(draws):
-            drawn, ideal_drawn = [], []
+            drawn = []
             for s, col in zip(subsets, columns, strict=True):
                 boot = rng.integers(0, len(s), len(s))
-                move = shifts[d, col[boot]][:, None] * n[s[boot]]
-                drawn.append((p[s[boot]] + move, n[s[boot]]))
-                if form:
-                    ideal_drawn.append((perfect[boot] + move, n[s[boot]]))
+                drawn.append((p[s[boot]] + shifts[d, col[boot]][:, None] * n[s[boot]], n[s[boot]]))
             samples.append(evaluate(drawn))
-            if form:
-                floors.append(evaluate(ideal_drawn))
+        if one_sided:  # the same errors on a perfect feature, every point of the subset (the value uses all)
+            s, col = subsets[0], columns[0]
+            on_ideal = ideal(feature, p[s], n[s])
+            perfect = [evaluate([(on_ideal + shifts[d, col][:, None] * n[s], n[s])]) for d in range(draws)]
+        bias = float(np.mean(perfect)) - evaluate([(on_ideal, n[s])]) if one_sided else 0.0
     except (ValueError, np.linalg.LinAlgError) as exc:
         return f"fit failed: {exc}"
-    return Measurement(float(measured), float(np.std(samples, ddof=1)), sum(len(idx) for idx in regions),
-                       float(np.mean(floors)) if form else 0.0)
+    return Measurement(float(measured), float(np.std(samples, ddof=1)), sum(len(idx) for idx in regions), bias)
 
 
 def decide(measured: float, U: float, nominal: float, tol_plus: float, tol_minus: float | None,  # noqa: N803
@@ -230,10 +242,13 @@ def feature_result(feature, points, normals, errors, rng: np.random.Generator, d
     if isinstance(m, str):
         return FeatureResult(feature.name, feature.type, feature.fit_geometry, feature.method, unit, nominal, None,
                              None, tol_plus, tol_minus, None, "not_measured", m)
-    verdict = decide(m.value, m.U, nominal, tol_plus, tol_minus, m.U_lower)
+    verdict = decide(m.value, m.U_upper, nominal, tol_plus, tol_minus, m.U_lower)
     note = f"{m.n_points} points"
     if feature.type in FORM_TYPES:
-        note += f"; noise floor {m.noise_floor:.4f} {unit} (the form a perfect feature shows through this reconstruction)"
+        note += f"; noise floor {m.bias:.4f} {unit} (the form a perfect feature shows through this reconstruction)"
+    elif biased(feature):
+        note += (f"; bias {m.bias:+.4f} {unit} (how this reconstruction's noise moves a perfect feature's "
+                 f"{feature.method.replace('_', ' ')} diameter)")
     return FeatureResult(feature.name, feature.type, feature.fit_geometry, feature.method, unit, nominal, m.value,
-                         m.value - nominal, tol_plus, tol_minus, m.U, verdict, note,
-                         m.U_lower if feature.type in FORM_TYPES else None)
+                         m.value - nominal, tol_plus, tol_minus, m.U_upper, verdict, note,
+                         m.U_lower if biased(feature) else None)

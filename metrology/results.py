@@ -42,10 +42,10 @@ class FeatureResult:
     deviation: float | None
     tol_plus: float | None
     tol_minus: float | None
-    uncertainty: float | None  # expanded uncertainty U (k = 2)
+    uncertainty: float | None  # expanded uncertainty U (k = 2); with uncertainty_lower, how far the interval reaches above
     verdict: str
     note: str = ""  # why a feature was not measured, or how it was
-    uncertainty_lower: float | None = None  # expanded, below the value where it differs from U (form: U + noise floor)
+    uncertainty_lower: float | None = None  # extreme-value features: the reach below (U + a positive bias, e.g. form's noise floor)
 
 
 @dataclass

@@ -160,9 +160,25 @@ def test_form_noise_floor_is_the_form_of_a_perfect_feature_through_the_errors():
     perfect, normals = _bore_patch(3000, rng, sigma=0.0)
     m = measure(ROUNDNESS, perfect, normals, 0.01, rng)
     assert m.value < 1e-9  # a perfect ring measures perfect ...
-    assert 0.04 < m.noise_floor < 0.08  # ... but ±0.01 mm of error on ~370 points would show 0.06 mm
-    assert m.U_lower == pytest.approx(m.U + m.noise_floor)
-    assert measure(DIAMETER, perfect, normals, 0.01, rng).noise_floor == 0.0  # sizes are not one-sided
+    assert 0.04 < m.bias < 0.08  # ... but ±0.01 mm of error on ~370 points would show 0.06 mm
+    assert m.U_lower == pytest.approx(m.U + m.bias) and m.U_upper == m.U
+    assert measure(DIAMETER, perfect, normals, 0.01, rng).bias == 0.0  # a least-squares size is not one-sided
+
+
+def test_extreme_point_diameters_reach_their_bias_on_the_side_the_truth_lies():
+    rng = np.random.default_rng(8)
+    pts, normals = _bore_patch(3000, rng, sigma=0.0)
+    ring = {"z_min_mm": -11, "z_max_mm": -9}
+    outer = FeatureSection(name="d", type="diameter", geometry="circle", method="min_circumscribed", nominal_mm=60.0,
+                           tol_plus_mm=0.05, tol_minus_mm=0.05, region=ring)
+    inner = outer.model_copy(update={"method": "max_inscribed"})
+    noisy = pts + rng.normal(0, 0.01, len(pts))[:, None] * normals
+    big, small = (feature_result(f, noisy, normals, 0.01, rng) for f in (outer, inner))
+    assert big.measured > 60.04 and small.measured < 59.96  # the extreme points of ±0.01 mm noise, both sides
+    assert big.uncertainty_lower > big.uncertainty + 0.03 and "bias +0.0" in big.note  # truth below: reach down
+    assert small.uncertainty > small.uncertainty_lower + 0.03 and "bias -0.0" in small.note  # truth above: reach up
+    assert big.verdict == small.verdict == "indeterminate"  # a perfect 60.000 bore is not failed on its noise
+    assert big.measured - big.uncertainty_lower <= 60.0 <= small.measured + small.uncertainty
 
 
 def test_a_perfect_feature_seen_through_noise_is_not_failed_on_its_noise():
@@ -211,7 +227,7 @@ def test_a_section_through_a_sloped_flank_is_taken_in_its_plane():
     assert d.measured == pytest.approx(60.0, abs=1e-6) and d.verdict == "pass"
     ring = FeatureSection(name="o", type="roundness", tol_plus_mm=0.05, region=band, section_z_mm=10.0)
     m = measure(ring, pts, normals, 0.001, rng)
-    assert m.value < 1e-6 and 0 < m.noise_floor < 0.01  # perfect in its plane; the ideal points carry onto the circle
+    assert m.value < 1e-6 and 0 < m.bias < 0.01  # perfect in its plane; the ideal points carry onto the circle
 
 
 def test_feature_results_with_regions():
