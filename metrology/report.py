@@ -247,14 +247,15 @@ def _calibration_line(cal: dict, probe: dict) -> str:
         p = cal["probe"]
         parts.append(f"probe record {Path(p['file']).name} ({p['date_utc'][:10]}): r_eff {p['effective_radius_mm']:.4f} mm, "
                      f"σ {p['sigma_mm'] * 1000:.1f} µm, P_Form {p['p_form_mm'] * 1000:.1f} µm")
-    else:
-        parts.append(f"no probe qualification record: nominal tip radius {probe.get('tip_radius_mm', '?')} mm used")
+    else:  # the run's warning says which record is missing and where it was looked for
+        parts.append(f"{cal.get('warning', 'no probe qualification record')}: nominal tip radius "
+                     f"{probe.get('tip_radius_mm', '?')} mm used")
     parts.append(f"F/T record {Path(cal['ft']['file']).name}" if "ft" in cal else "F/T tared in free space")
     if "arm" in cal:
         a = cal["arm"]
         parts.append(f"arm record {Path(a['file']).name} ({a['date_utc'][:10]}): volumetric error "
                      f"{a['volumetric_after_mm'] * 1000:.0f} µm RMS after kinematic calibration")
-    if "warning" in cal:
+    if "warning" in cal and "probe" in cal:  # a record used though stale
         parts.append(f"warning: {cal['warning']}")
     return "; ".join(parts) + ". The uncertainty excludes calibration effects."
 
