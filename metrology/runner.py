@@ -398,13 +398,21 @@ class _Session:
         sample = np.random.default_rng([job.seed, 2]).permutation(len(surface.centres))[:SIGMA_SAMPLE]
         sigma = self.model.surface_sigma_mm(surface.centres[np.sort(sample)])
         sigma_median = float(np.median(sigma)) if len(sigma) else float("nan")
-        self.surface_errors = self.model.surface_errors(surface.centres)
+        scatter = self.model.contact_scatter()
+        self.surface_errors = self.model.surface_errors(surface.centres, scatter)
         self.log.info("surface σ along the normals at %d of the points: median %.4f mm (%.1f s)", len(sigma),
                       sigma_median, time.perf_counter() - t0)
+        self.log.info("contact errors along the strokes (%d runs): %.4f mm correlated (lag-1 %.2f) and %.4f mm white; "
+                      "the features' errors are drawn %.2f times the posterior's", scatter.runs, scatter.correlated_sd_mm,
+                      scatter.autocorrelation, scatter.white_sd_mm, scatter.inflation)
         _write_ply(self.run_dir.file("surface.ply"), self.surface_points, self.surface_normals)
         m, z = surface_metrics(job, self.mesh, surface, radius)
         self.metrics = m.as_dict() | {"section_z_mm": z, "band": list(surface.band),
-                                      "surface_sigma_mm_median": sigma_median}
+                                      "surface_sigma_mm_median": sigma_median,
+                                      "contact_error_correlated_mm": scatter.correlated_sd_mm,
+                                      "contact_error_white_mm": scatter.white_sd_mm,
+                                      "contact_error_autocorrelation": scatter.autocorrelation,
+                                      "uncertainty_inflation": scatter.inflation}
         if job.surface.mesh:
             try:
                 self.metrics["mesh_area_mm2"] = self.write_mesh(radius)

@@ -88,10 +88,14 @@ class PosteriorErrors:
     along the normal (mm): σ = σ_μ / |∇μ| per point, as `surface_sigma_mm`, and correlated from point
     to point over about a length scale, as the reconstruction's errors are (on the demo's bore: 0.9 at
     2 mm apart, 0.1 at 10 mm). Independent errors would average out where a fit uses many points and
-    overstate peak-to-valley where it takes the extremes."""
+    overstate peak-to-valley where it takes the extremes.
 
-    def __init__(self, gp: ExactGP, points: np.ndarray):
-        self.gp, self.points = gp, points
+    inflation multiplies every draw: the GP's noise model is independent from contact to contact, and
+    where the contacts' errors are correlated along the probe's path (a robot arm's position noise
+    is) the posterior is too sure by that factor (see ERGPIS.contact_scatter)."""
+
+    def __init__(self, gp: ExactGP, points: np.ndarray, inflation: float = 1.0):
+        self.gp, self.points, self.inflation = gp, points, float(inflation)
 
     def draws(self, indices: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
         """(n, len(indices)) displacements along the normals (mm), one joint sample per row."""
@@ -111,7 +115,33 @@ class PosteriorErrors:
         else:
             w, U = torch.linalg.eigh(cov)
             L = U * w.clamp_min(0.0).sqrt()
-        return (L.numpy() @ rng.normal(size=(len(x), n))).T
+        return self.inflation * (L.numpy() @ rng.normal(size=(len(x), n))).T
+
+
+@dataclass(frozen=True)
+class ContactScatter:
+    """The contacts' errors along the surface normal, as the probe made them: a part correlated from
+    contact to contact along a stroke (AR(1), lag-1 correlation ρ) and a white part."""
+
+    correlated_sd_mm: float
+    white_sd_mm: float
+    autocorrelation: float  # ρ of the correlated part between consecutive contacts on one stroke
+    runs: int  # runs of four consecutive contacts on one stroke it was estimated from
+
+    @property
+    def sd_mm(self) -> float:
+        return float(np.hypot(self.correlated_sd_mm, self.white_sd_mm))
+
+    @property
+    def inflation(self) -> float:
+        """sqrt of the variance inflation factor: how much more a local mean of these errors varies than
+        one of independent errors of the same sd, (σc² (1 + ρ)/(1 - ρ) + σw²) / (σc² + σw²) (the
+        large-sample limit for AR(1))."""
+        var = self.correlated_sd_mm**2 + self.white_sd_mm**2
+        if var == 0:
+            return 1.0
+        rho = min(max(self.autocorrelation, 0.0), 0.9)
+        return float(np.sqrt((self.correlated_sd_mm**2 * (1 + rho) / (1 - rho) + self.white_sd_mm**2) / var))
 
 
 class GrowingIndex:
@@ -299,10 +329,45 @@ class ERGPIS:
         grad = gp.predict(x, variance=False, gradients=True)["mean_grad"]
         return np.sqrt(var) / np.maximum(np.linalg.norm(grad, axis=1), 1e-12)
 
-    def surface_errors(self, points) -> PosteriorErrors:
-        """Samples of the surface's position error at points of S_recon, for the features' uncertainty."""
+    def surface_errors(self, points, scatter: ContactScatter | None = None) -> PosteriorErrors:
+        """Samples of the surface's position error at points of S_recon, for the features' uncertainty:
+        the joint posterior, inflated by the contacts' autocorrelation (`contact_scatter`, computed
+        here unless given)."""
         gp, _ = self._surface_gp()
-        return PosteriorErrors(gp, check_points(points))
+        scatter = scatter if scatter is not None else self.contact_scatter()
+        return PosteriorErrors(gp, check_points(points), scatter.inflation)
+
+    def contact_scatter(self) -> ContactScatter:
+        """The contacts' errors along the strokes (runs of consecutive contacts each less than a void
+        spacing from the last), from the semi-variogram of d = (μ - level)/|∇μ| at lags k = 1, 2, 3:
+        γ(k) = σw² + σc² (1 - ρᵏ) for white noise σw plus AR(1) noise σc, ρ, so ρ = (γ3 - γ2)/(γ2 - γ1).
+        Differences of d leave out what varies slowly along a stroke (where the reconstruction itself is
+        off), which a plain correlation of d would count as correlated noise.
+
+        The GP takes the contacts' errors as independent. On the simulated cell the arm's position noise
+        is AR(1) over 0.2 s (0.05 mm) and the F/T noise through the probe's compliance white (0.02 mm):
+        over six demo seeds this finds σc 0.049-0.055, σw 0.022-0.025 mm, ρ 0.62-0.72, so an inflation of
+        1.9-2.3, where the diameter's error had been 1.9 times the posterior's σ; with the arm's noise
+        made white it finds ρ = 0 and the posterior alone was right."""
+        c = self.contacts
+        if len(c) < 4:
+            return ContactScatter(0.0, 0.0, 0.0, 0)
+        gp, _ = self._surface_gp()
+        p = gp.predict(c, variance=False, gradients=True)
+        d = (p["mean"] - float(np.median(p["mean"]))) / np.maximum(np.linalg.norm(p["mean_grad"], axis=1), 1e-12)
+        step = np.linalg.norm(np.diff(c, axis=0), axis=1) < self.cfg.void_spacing_mm
+        run = step[:-2] & step[1:-1] & step[2:]  # contacts i .. i+3 on one stroke
+        n = int(run.sum())
+        if n < 10:
+            return ContactScatter(0.0, float(np.std(d)), 0.0, n)
+        g1, g2, g3 = (float(np.mean((d[k:len(d) - 3 + k] - d[:len(d) - 3])[run] ** 2)) / 2 for k in (1, 2, 3))
+        rise, then = g2 - g1, g3 - g2
+        if rise <= 0 or then <= 0:  # no correlated part to be seen: all white
+            return ContactScatter(0.0, float(np.sqrt(g1)), 0.0, n)
+        rho = min(then / rise, 0.9)
+        correlated = rise / (rho * (1 - rho))
+        white = max(g1 - correlated * (1 - rho), 0.0)
+        return ContactScatter(float(np.sqrt(correlated)), float(np.sqrt(white)), rho, n)
 
     def exploration_variance(self, points) -> np.ndarray:
         return self.egpis.predict(check_points(points))["var"]
