@@ -70,6 +70,7 @@ def test_html_holds_every_feature_row_and_is_self_contained(run_dir):
         elif f["uncertainty"] is not None:
             assert row[8] == f"{f['uncertainty']:.4f}"
     assert text.count("no probe qualification record for") == 1  # said once, with where it was looked for
+    assert "Contact errors" in text and "the features' uncertainty draws ×" in text
     assert "http://" not in text and "https://" not in text  # no network: figures are data URIs
     assert text.count("data:image/") >= 4
 
