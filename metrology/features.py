@@ -4,7 +4,9 @@ Uncertainty (Monte Carlo): each draw moves the region's points along their norma
 the surface's error and resamples them with replacement (the sampling of the surface); the feature is
 refitted per draw. The error samples come from a `SurfaceErrors`: in a run, the R-GPIS joint
 posterior over the points (`ERGPIS.surface_errors`: errors correlated along the surface over about a
-length scale, as the reconstruction's are); given a σ (mm), independent N(0, σ²) per point. The
+length scale, as the reconstruction's are, and inflated where the contacts' own errors are correlated
+along the strokes, which the GP does not model: `ERGPIS.contact_scatter`); given a σ (mm),
+independent N(0, σ²) per point. The
 standard uncertainty u is the standard deviation over the draws, U = 2u (k = 2). It covers the
 reconstruction's random effects; tip-radius and arm-calibration effects are not included.
 
