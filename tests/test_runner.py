@@ -56,6 +56,10 @@ def test_bore_exploration_uses_every_policy(project, tmp_path):
     toward_axis = -np.einsum("ij,ij->i", mesh.face_normals[:, :2], mesh.triangles_center[:, :2]) / radial
     assert np.mean(toward_axis > 0.5) > 0.95  # wound away from the material
     assert r.metrics["mesh_area_mm2"] == pytest.approx(mesh.area)
+    # the features' errors: the sim's arm noise is correlated along the strokes, so they are inflated
+    assert r.metrics["contact_error_autocorrelation"] > 0.2 and r.metrics["uncertainty_inflation"] > 1.2
+    roundness = next(f for f in r.features if f.type == "roundness")
+    assert roundness.uncertainty_lower > roundness.uncertainty and "noise floor" in roundness.note
 
 
 def test_dome_exploration_reaches_contact_slides_goes_global_and_recontacts(project, tmp_path):
