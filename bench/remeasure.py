@@ -57,12 +57,13 @@ def _features(job, surface: MeasuredSurface, model) -> None:
     from metrology.results import fmt_uncertainty
 
     rng = np.random.default_rng([job.seed, 1])
+    errors = model.surface_errors(surface.centres) if model is not None else None  # the contacts' scatter once
     for f in job.features:
         if model is None:
             m = measure(f, surface.points, surface.normals, 0.0, rng, draws=2)
             text = m if isinstance(m, str) else f"{m.value:.4f}"
         else:
-            r = feature_result(f, surface.points, surface.normals, model.surface_errors(surface.centres), rng)
+            r = feature_result(f, surface.points, surface.normals, errors, rng)
             text = f"{r.measured:.4f} (U {fmt_uncertainty(r.uncertainty, r.uncertainty_lower)}) {r.verdict}"
         nominal = f.nominal_deg if f.type == "cone_angle" else f.nominal_mm
         print(f"    feature {f.name}: {text}" + (f" against nominal {nominal}" if nominal is not None else ""))

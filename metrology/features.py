@@ -149,29 +149,27 @@ def _centre(geometry, fit, points) -> np.ndarray:
 
 def ideal(feature, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
     """A form or diameter feature's points moved onto its fitted ideal geometry (circle, cylinder,
-    sphere or plane)."""
+    sphere or plane). A circle in a section plane is fitted to the carried points, and each point moves
+    as its carried one must (points too flat to carry stay where they are)."""
     if feature.type == "flatness":
         fit = fit_plane(points, "min_zone" if feature.method == "min_zone" else "lsq")
         return points - np.outer(fit.residuals, fit.normal)
     geometry = feature.fit_geometry
-    if feature.section_z_mm is not None:  # fitted in the section plane: move each point as its carried one must move
-        carried, steep = carry_to_z(points, normals, feature.section_z_mm)
-        fit = _fit(geometry, feature.method, carried[steep], normals[steep])
-        radial = np.c_[carried[steep, :2] - fit.centre, np.zeros(int(steep.sum()))]
-        radial /= np.maximum(np.linalg.norm(radial, axis=1), 1e-12)[:, None]
-        out = points.copy()
-        out[steep] -= fit.residuals[:, None] * radial
-        return out
-    fit = _fit(geometry, feature.method, points, normals)
+    q, use = points, np.ones(len(points), dtype=bool)
+    if feature.section_z_mm is not None:
+        q, use = carry_to_z(points, normals, feature.section_z_mm)
+    fit = _fit(geometry, feature.method, q[use], normals[use])
     if geometry == "circle":
-        radial = np.c_[points[:, :2] - fit.centre, np.zeros(len(points))]
+        radial = np.c_[q[use, :2] - fit.centre, np.zeros(int(use.sum()))]
     elif geometry == "sphere":
-        radial = points - fit.centre
+        radial = q[use] - fit.centre
     else:
-        d = points - fit.point
+        d = q[use] - fit.point
         radial = d - np.outer(d @ fit.axis, fit.axis)
     radial /= np.maximum(np.linalg.norm(radial, axis=1), 1e-12)[:, None]
-    return points - fit.residuals[:, None] * radial
+    out = points.copy()
+    out[use] -= fit.residuals[:, None] * radial
+    return out
 
 
 def measure(feature, points, normals, errors, rng: np.random.Generator, draws: int = DRAWS) -> Measurement | str:
@@ -180,7 +178,7 @@ def measure(feature, points, normals, errors, rng: np.random.Generator, draws: i
     errors: a SurfaceErrors, or σ (mm, one value or one per point) for independent errors."""
     p, n = check_points(points), check_points(normals, name="normals")
     if not isinstance(errors, SurfaceErrors):
-        errors = IndependentErrors(np.broadcast_to(np.asarray(errors, dtype=np.float64), (len(p),)))
+        errors = IndependentErrors(errors)
     regions = [np.flatnonzero(select(p, n, feature.region))]
     if feature.type == "depth":
         regions.append(np.flatnonzero(select(p, n, feature.region_to)))
@@ -191,7 +189,6 @@ def measure(feature, points, normals, errors, rng: np.random.Generator, draws: i
     def evaluate(sets):
         return value(feature, *[a for pts, nrm in sets for a in (pts, nrm)])
 
-    one_sided = biased(feature)
     try:
         measured = evaluate([(p[idx], n[idx]) for idx in regions])
         subsets = [idx if len(idx) <= JOINT_POINTS else np.sort(rng.choice(idx, JOINT_POINTS, replace=False))
@@ -199,18 +196,19 @@ def measure(feature, points, normals, errors, rng: np.random.Generator, draws: i
         union, where = np.unique(np.concatenate(subsets), return_inverse=True)  # one joint draw over all regions
         shifts = errors.draws(union, draws, rng)
         columns = np.split(where, np.cumsum([len(s) for s in subsets])[:-1])
-        samples, perfect = [], []
+        samples = []
         for d in range(draws):
             drawn = []
             for s, col in zip(subsets, columns, strict=True):
                 boot = rng.integers(0, len(s), len(s))
                 drawn.append((p[s[boot]] + shifts[d, col[boot]][:, None] * n[s[boot]], n[s[boot]]))
             samples.append(evaluate(drawn))
-        if one_sided:  # the same errors on a perfect feature, every point of the subset (the value uses all)
+        bias = 0.0
+        if biased(feature):  # the same errors on a perfect feature, every point of the subset (the value uses all)
             s, col = subsets[0], columns[0]
             on_ideal = ideal(feature, p[s], n[s])
             perfect = [evaluate([(on_ideal + shifts[d, col][:, None] * n[s], n[s])]) for d in range(draws)]
-        bias = float(np.mean(perfect)) - evaluate([(on_ideal, n[s])]) if one_sided else 0.0
+            bias = float(np.mean(perfect)) - evaluate([(on_ideal, n[s])])
     except (ValueError, np.linalg.LinAlgError) as exc:
         return f"fit failed: {exc}"
     return Measurement(float(measured), float(np.std(samples, ddof=1)), sum(len(idx) for idx in regions), bias)

@@ -21,7 +21,7 @@ def fmt_value(value, digits: int = 4) -> str:
 
 
 def fmt_uncertainty(U: float | None, U_lower: float | None = None) -> str:  # noqa: N803
-    """U as printed: one value, or "+U / −U_lower" where the interval reaches further below (form); a
+    """U as printed: one value, or "+U / −U_lower" where the interval reaches further below (a bias); a
     no-break space after the slash, so a narrow cell wraps it into "+U" over "/ −U_lower"."""
     if U_lower is None or U is None:
         return fmt_value(U)

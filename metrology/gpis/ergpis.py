@@ -129,10 +129,6 @@ class ContactScatter:
     runs: int  # runs of four consecutive contacts on one stroke it was estimated from
 
     @property
-    def sd_mm(self) -> float:
-        return float(np.hypot(self.correlated_sd_mm, self.white_sd_mm))
-
-    @property
     def inflation(self) -> float:
         """sqrt of the variance inflation factor: how much more a local mean of these errors varies than
         one of independent errors of the same sd, (σc² (1 + ρ)/(1 - ρ) + σw²) / (σc² + σw²) (the
