@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from metrology.calibration import calibrate_arm, calibrate_ft, qualify_probe
-from metrology.job import load_job
+from metrology.config import load_job
 
 ROOT = Path(__file__).resolve().parents[1]
 

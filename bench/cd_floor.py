@@ -17,9 +17,9 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
-from metrology.job import load_job
+from metrology.config import load_job
 from metrology.measure import reference_samples
-from metrology.runner import reference_mesh
+from metrology.measure import reference_mesh
 
 ROOT = Path(__file__).resolve().parents[1]
 DENSE = 40_000
@@ -32,7 +32,7 @@ def main() -> None:
     total = 0.0
     for path in jobs:
         job = load_job(path)
-        mesh = reference_mesh(job)
+        mesh = reference_mesh(job.part)
         radius = job.probe_spec.tip_radius_mm
         lo, hi = job.part.workspace_min_mm, job.part.workspace_max_mm
         ref = reference_samples(mesh, lo, hi, radius, rng=np.random.default_rng(job.seed), start_mm=job.part.start_mm)

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 from _runs import ROOT, run
 
-from metrology.features import COVERAGE_K, decide
+from metrology.measure import COVERAGE_K, decide
 
 
 def _u(r) -> float:
@@ -38,10 +38,11 @@ TRUTH = {"diameter": 60.0, "roundness": 30 * (1 - np.cos(np.pi / 360))}  # the 3
 def remeasure(run_dir: Path) -> dict[str, dict[str, object]]:
     """The run's features measured on its surface (rebuilt from the checkpoint) with today's code:
     the runner's way (joint posterior) and with independent per-point errors of the same σ."""
-    from metrology.features import IndependentErrors, feature_result
+    from metrology.measure import IndependentErrors, feature_result
     from metrology.gpis import ERGPIS
-    from metrology.job import load_job
-    from metrology.runner import calibration_in_use, measured_surface
+    from metrology.config import load_job
+    from metrology.calibration import calibration_in_use
+    from metrology.run import measured_surface
 
     job = load_job(run_dir / "job.toml")
     state = dict(np.load(run_dir / "checkpoint.npz", allow_pickle=True))

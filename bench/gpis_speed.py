@@ -30,7 +30,7 @@ import torch
 
 from metrology.gpis import ERGPIS, resolve_device
 from metrology.gpis.reference import GPyTorchReference
-from metrology.job import GpisSection
+from metrology.config import GpisSection
 
 
 def bore(n, rng):

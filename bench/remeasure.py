@@ -18,9 +18,10 @@ from pathlib import Path
 import numpy as np
 
 from metrology.gpis import ERGPIS
-from metrology.job import Job, load_job
-from metrology.report import _read_ply
-from metrology.runner import MeasuredSurface, measured_surface, reference_mesh, surface_metrics
+from metrology.config import Job, load_job
+from metrology.outputs import read_points
+from metrology.measure import reference_mesh
+from metrology.run import MeasuredSurface, measured_surface, surface_metrics
 
 
 def main() -> None:
@@ -35,14 +36,14 @@ def main() -> None:
     for run in args.runs:
         job = Job.model_validate(tomllib.loads((run / "job.toml").read_text()))
         band = args.band if args.band is not None else job.surface.section_band_mm
-        mesh = reference_mesh(job)
+        mesh = reference_mesh(job.part)
         radius = float(tomllib.loads((run / "probe.toml").read_text())["tip_radius_mm"])
         if args.rebuild:
             state = dict(np.load(run / "checkpoint.npz"))
             model = ERGPIS.from_state(job.gpis, np.random.default_rng(job.seed), state)
             surface = measured_surface(model, job, radius)
         else:
-            points, normals = _read_ply(run / "surface.ply", normals=True)
+            points, normals = read_points(run / "surface.ply")
             surface = MeasuredSurface(points, normals, points, (np.nan, np.nan), len(points))
         m, _ = surface_metrics(job, mesh, surface, radius, band)
         print(f"{run}: CD {m.chamfer_mm2:.3f} mm², RMSD {m.rmsd_mm:.3f} mm, diameter error "
@@ -53,15 +54,18 @@ def main() -> None:
 
 
 def _features(job, surface: MeasuredSurface, model) -> None:
-    from metrology.features import feature_result, measure
+    from metrology.errors import NotMeasurable
+    from metrology.measure import feature_result, measure
     from metrology.results import fmt_uncertainty
 
     rng = np.random.default_rng([job.seed, 1])
     errors = model.surface_errors(surface.centres) if model is not None else None  # the contacts' scatter once
     for f in job.features:
         if model is None:
-            m = measure(f, surface.points, surface.normals, 0.0, rng, draws=2)
-            text = m if isinstance(m, str) else f"{m.value:.4f}"
+            try:
+                text = f"{measure(f, surface.points, surface.normals, 0.0, rng, draws=2).value:.4f}"
+            except NotMeasurable as exc:
+                text = str(exc)
         else:
             r = feature_result(f, surface.points, surface.normals, errors, rng)
             text = f"{r.measured:.4f} (U {fmt_uncertainty(r.uncertainty, r.uncertainty_lower)}) {r.verdict}"

@@ -14,9 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
-from metrology.cell.sim import SimCell
-from metrology.job import load_job
-from metrology.motion import MotionController, WrenchCompensator
+from metrology.cell import SimCell
+from metrology.config import load_job
+from metrology.control import MotionController, WrenchCompensator
 from metrology.parts import PARTS
 
 ROOT = Path(__file__).resolve().parents[1]

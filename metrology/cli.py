@@ -13,7 +13,10 @@ import numpy as np
 import typer
 
 from metrology import __version__
+from metrology.config import Job, load_job
 from metrology.errors import EXIT_INTERRUPTED, EXIT_UNEXPECTED, EXIT_USAGE, JobError, MetrologyError
+from metrology.files import atomic_write_bytes
+from metrology.parts import PARTS
 from metrology.results import fmt_uncertainty, fmt_value
 
 app = typer.Typer(
@@ -50,8 +53,6 @@ JobPath = Annotated[Path, typer.Argument(help="Job file (TOML).", show_default=F
 @app.command()
 def validate(job: JobPath) -> None:
     """Check a job file: print `ok`, or one line per problem and exit 1."""
-    from metrology.job import load_job
-
     load_job(job)
     typer.echo("ok")
 
@@ -59,8 +60,6 @@ def validate(job: JobPath) -> None:
 @app.command()
 def schema() -> None:
     """Print the JSON Schema of job files (for editor completion)."""
-    from metrology.job import Job
-
     typer.echo(json.dumps(Job.model_json_schema(), indent=2))
 
 
@@ -74,8 +73,7 @@ def run(
     quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
 ) -> None:
     """Run an inspection job: explore, reconstruct, measure; write the run directory."""
-    from metrology.job import load_job
-    from metrology.runner import run_job
+    from metrology.run import run_job
 
     loaded = load_job(job)
     if resume is not None and not (resume / "checkpoint.npz").is_file():
@@ -106,8 +104,6 @@ def run(
         typer.echo(f"part verdict: {r.verdict}")
     if r.calibration.get("warning"):
         typer.echo(f"warning: {r.calibration['warning']}", err=True)
-    for stage in r.missing:
-        typer.echo(f"not yet produced: {stage}")
     typer.echo(f"run directory: {outcome.run_dir.path}")
     for name in ("report.html", "report.pdf"):
         if outcome.run_dir.file(name).is_file():
@@ -124,7 +120,7 @@ def report(
     html_only: Annotated[bool, typer.Option("--html-only", help="Write report.html only.")] = False,
 ) -> None:
     """(Re)generate the HTML and PDF reports of a run directory."""
-    from metrology.report import write_reports
+    from metrology.outputs import write_reports
 
     for path in write_reports(run_dir, ("html",) if html_only else ("html", "pdf")):
         typer.echo(f"wrote {path}")
@@ -133,7 +129,6 @@ def report(
 def _calibrate(job: Path, routine, label: str):
     """Load a calibration job, run its routine with a progress bar, write the record."""
     from metrology.calibration import write_record
-    from metrology.job import load_job
 
     loaded = load_job(job)
     if loaded.calibration.directory is None:
@@ -204,8 +199,6 @@ def parts_list() -> None:
     from rich.console import Console
     from rich.table import Table
 
-    from metrology.parts import PARTS
-
     table = Table("name", "part", "type", "section z (mm)", "circumscribed Ø (mm)")
     for spec in PARTS.values():
         p = spec.params()
@@ -220,9 +213,6 @@ def parts_export(
     out: Annotated[Path, typer.Argument(help="Output mesh (.stl, .ply or .obj).")],
 ) -> None:
     """Write a benchmark part's mesh (mm) to a file."""
-    from metrology.parts import PARTS
-    from metrology.store import atomic_write_bytes
-
     if name not in PARTS:
         raise MetrologyError(f"unknown part {name!r} (expected one of {', '.join(PARTS)})")
     suffix = out.suffix.lower().lstrip(".")

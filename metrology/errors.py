@@ -32,7 +32,7 @@ class CalibrationError(MetrologyError):
 class CellError(MetrologyError):
     """The cell (simulated or real) reported a fault: sensor dropout, rejected setpoint, stall."""
 
-    exit_code = 3
+    exit_code = 5
 
 
 class SafetyStop(MetrologyError):
@@ -41,12 +41,14 @@ class SafetyStop(MetrologyError):
     exit_code = 4
 
 
-EXIT_OK = 0
-EXIT_CONFIG = 1
 EXIT_USAGE = 2
 EXIT_UNEXPECTED = 3
-EXIT_SAFETY = 4
 EXIT_INTERRUPTED = 130
+
+
+class NotMeasurable(MetrologyError):
+    """A feature cannot be measured on the surface there is: too few points in its region, or its
+    fit failed. The run records it as `not_measured` with this message; it does not stop a run."""
 
 
 class SensorFault(CellError):

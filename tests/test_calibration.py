@@ -10,7 +10,7 @@ from metrology.calibration import (
     write_record,
 )
 from metrology.cli import main
-from metrology.job import load_job
+from metrology.config import load_job
 
 
 def edited(project, name, *replacements):
@@ -79,7 +79,7 @@ def test_records_are_never_overwritten_and_the_newest_wins(project, qualified):
 
 
 def test_runs_use_the_newest_records(project, qualified, tmp_path):
-    from metrology.runner import run_job
+    from metrology.run import run_job
     from tests.test_runner import short_job
 
     directory = project / "calibration"
@@ -100,7 +100,7 @@ def test_a_required_record_that_is_missing_refuses_the_run(project, capsys):
 
 
 def test_an_old_record_is_warned_about(project, qualified, tmp_path):
-    from metrology.runner import run_job
+    from metrology.run import run_job
     from tests.test_runner import short_job
 
     old = qualified.model_copy(update={"date_utc": "2020-01-01T00:00:00+00:00"})
@@ -136,7 +136,7 @@ def test_arm_calibration_needs_a_jointed_arm(project, capsys):
 def _synthetic_touches(true, nominal, placements, radius):
     """Touches as a noise-free jointed arm makes them: the true tip on each sphere."""
     from metrology.calibration import ARM_DIRECTIONS_DEG, ArmTouches, arm_orientations
-    from metrology.kinematics import HOME_DEG
+    from metrology.cell import HOME_DEG
 
     out, q = ArmTouches(), np.radians(HOME_DEG)
     for k, c in enumerate(placements):
@@ -154,9 +154,9 @@ def _synthetic_touches(true, nominal, placements, radius):
 
 def test_arm_identification_recovers_the_kinematics_and_drops_what_it_cannot_see():
     from metrology.calibration import identify_arm
-    from metrology.cell.sim import TOOL_DOWN
-    from metrology.job import ArmSection
-    from metrology.kinematics import ArmModel, base_pose, rigid_residuals, true_minus_nominal
+    from metrology.cell import TOOL_DOWN
+    from metrology.config import ArmSection
+    from metrology.cell import ArmModel, base_pose, rigid_residuals, true_minus_nominal
 
     cfg = ArmSection(model="xarm6", joint_offset_errors_deg=(0.03, -0.08, 0.07, 0.1, -0.08, 0.04),
                      link_length_errors_mm=(0, 0.5, -0.6, 0.5, 0, 0.4), link_offset_errors_mm=(0.2, 0, 0, -0.3, 0, 0.3),
@@ -164,10 +164,11 @@ def test_arm_identification_recovers_the_kinematics_and_drops_what_it_cannot_see
     nominal = ArmModel(base=base_pose(cfg.base_mm))
     true = nominal.perturbed(true_minus_nominal(cfg))
     placements = [np.array(p) for p in ([-60, -60, 50.0], [60, -60, 90.0], [60, 60, 50.0], [-60, 60, 90.0])]
-    corrected, names, dropped, cond, rms = identify_arm(nominal, _synthetic_touches(true, nominal, placements, 22.5),
-                                                        22.5)
-    assert {"theta1", "d1", "a1", "alpha1"} <= set(dropped)  # the base pose: the sphere centres absorb it
-    assert len(names) + len(dropped) == 27 and cond < 1e4 and rms < 1e-3
+    found = identify_arm(nominal, _synthetic_touches(true, nominal, placements, 22.5), 22.5)
+    corrected = found.model
+    assert {"theta1", "d1", "a1", "alpha1"} <= set(found.unobservable)  # the base pose: the centres absorb it
+    assert len(found.identified) + len(found.unobservable) == 27
+    assert found.condition_number < 1e4 and found.residual_rms_mm < 1e-3
     rng = np.random.default_rng(2)
     q = [nominal.solve(rng.uniform([-80, -80, 30], [80, 80, 110]), TOOL_DOWN, np.radians([0, -30, -60, 0, 90, 0]))
          for _ in range(30)]
@@ -178,8 +179,8 @@ def test_arm_identification_recovers_the_kinematics_and_drops_what_it_cannot_see
 
 
 def test_kinematic_arm_tip_error_is_the_true_model_at_the_controllers_joints():
-    from metrology.cell.sim import TOOL_DOWN, kinematic_arm
-    from metrology.job import ArmSection, Probe
+    from metrology.cell import TOOL_DOWN, kinematic_arm
+    from metrology.config import ArmSection, Probe
 
     probe = Probe(name="p", tip_radius_mm=10.0, stylus_length_mm=120.0, stiffness_n_mm=1.0, mass_kg=0.1,
                   com_mm=(0, 0, 40.0))
@@ -199,7 +200,7 @@ def test_calibrate_arm_cli_end_to_end_and_runs_use_the_record(project, capsys, m
     """A short calibration (fewer directions and placements, a still arm) through the CLI; a run
     on the jointed arm then commands it through the recorded model."""
     import metrology.calibration as calibration
-    from metrology.runner import run_job
+    from metrology.run import run_job
     from tests.test_runner import short_job
 
     monkeypatch.setattr(calibration, "ARM_DIRECTIONS_DEG", ((0.0, 0.0), (45.0, 0.0), (45.0, 120.0), (45.0, 240.0),

@@ -2,10 +2,10 @@ import numpy as np
 import pytest
 import trimesh
 
-from metrology.cell.sim import TOOL_DOWN, SimCell
+from metrology.cell import TOOL_DOWN, SimCell
 from metrology.errors import ArmStalled, CellError, SafetyStop, SensorFault, SetpointRejected
-from metrology.job import CellSection, FaultSection, MotionSection, Probe
-from metrology.motion import MotionController, WrenchCompensator
+from metrology.config import CellSection, FaultSection, MotionSection, Probe
+from metrology.control import MotionController, WrenchCompensator
 from metrology.parts import PARTS
 from tests.cell_contract import CellContract
 

@@ -3,7 +3,7 @@ import json
 import pytest
 
 from metrology.cli import main
-from metrology.job import Job
+from metrology.config import Job
 
 
 def test_validate_ok(project, capsys):
@@ -59,24 +59,24 @@ def test_resume_needs_a_checkpoint(project, capsys):
 
 
 def test_unexpected_errors_exit_3_with_the_traceback_in_a_log(monkeypatch, capsys):
-    import metrology.job
+    import metrology.cli
 
     def boom(path):
         raise RuntimeError("kaboom")
 
-    monkeypatch.setattr(metrology.job, "load_job", boom)
+    monkeypatch.setattr(metrology.cli, "load_job", boom)
     assert main(["validate", "x.toml"]) == 3
     err = capsys.readouterr().err
     assert "RuntimeError: kaboom" in err and "Traceback" not in err
 
 
 def test_interrupt_exits_130(monkeypatch, capsys):
-    import metrology.job
+    import metrology.cli
 
     def interrupted(path):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(metrology.job, "load_job", interrupted)
+    monkeypatch.setattr(metrology.cli, "load_job", interrupted)
     assert main(["validate", "x.toml"]) == 130
 
 

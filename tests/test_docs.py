@@ -4,7 +4,7 @@ from pathlib import Path
 
 import pytest
 
-from metrology import job as jobmod
+from metrology import config as jobmod
 
 README = (Path(__file__).resolve().parents[1] / "README.md").read_text()
 MODELS = [jobmod.Job, jobmod.PartSection, jobmod.ProbeSection, jobmod.CellSection, jobmod.FaultSection,

@@ -6,9 +6,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from metrology.features import decide, feature_result, measure, select
-from metrology.fit import fit_circle, fit_cone, fit_cylinder, fit_plane, fit_sphere
-from metrology.job import FeatureSection
+from metrology.measure import decide, feature_result, measure, select
+from metrology.measure import fit_circle, fit_cone, fit_cylinder, fit_plane, fit_sphere
+from metrology.config import FeatureSection
 
 UM = 1e-3
 seeds = st.integers(0, 2**31)

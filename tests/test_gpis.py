@@ -7,9 +7,9 @@ import pytest
 import torch
 
 from metrology.gpis import ERGPIS, ExactGP, GPError, make_kernel, resolve_device
-from metrology.gpis.ergpis import ContactScatter
+from metrology.gpis import ContactScatter
 from metrology.gpis.reference import GPyTorchReference, gpytorch_kernel
-from metrology.job import GpisSection
+from metrology.config import GpisSection
 
 RNG = np.random.default_rng(0)
 
@@ -529,7 +529,7 @@ def test_point_filter_keeps_a_known_place_whose_normal_disagrees():
 
 
 def test_growing_index_counts_like_brute_force_as_the_set_grows():
-    from metrology.gpis.ergpis import GrowingIndex
+    from metrology.gpis import GrowingIndex
 
     rng = np.random.default_rng(12)
     index, points = GrowingIndex(), np.empty((0, 3))

@@ -7,7 +7,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from metrology.errors import JobError
-from metrology.job import Job, job_to_toml, load_job
+from metrology.config import Job, job_to_toml, load_job
 
 ROOT = Path(__file__).resolve().parents[1]
 JOBS = sorted((ROOT / "jobs").glob("*.toml"))

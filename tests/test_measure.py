@@ -6,7 +6,7 @@ from hypothesis import strategies as st
 
 from metrology.measure import chamfer_mm2, reconstruction_metrics, reference_samples, rmsd_mm, section_diameter_mm
 from metrology.parts import PARTS
-from metrology.surface import compensate, compensate_mesh, remove_outliers
+from metrology.measure import compensate, compensate_mesh, remove_outliers
 
 
 @settings(max_examples=50, deadline=None)

@@ -3,10 +3,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from metrology.cell.sim import SimCell
+from metrology.cell import SimCell
 from metrology.errors import SafetyStop
-from metrology.job import CellSection, MotionSection, Probe
-from metrology.motion import MotionController, Smoother, WrenchCompensator, hybrid_step_mm
+from metrology.config import CellSection, MotionSection, Probe
+from metrology.control import MotionController, Smoother, WrenchCompensator, hybrid_step_mm
 from metrology.parts import PARTS
 
 LIMITS = dict(max_velocity=50.0, max_acceleration=500.0, max_jerk=10000.0)

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from metrology.cli import main
-from metrology.report import write_reports
-from metrology.runner import run_job
+from metrology.outputs import write_reports
+from metrology.run import run_job
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--no-first-run", "--disable-background-networking",

@@ -6,11 +6,13 @@ import pytest
 import trimesh
 
 from metrology.cli import main
-from metrology.explore import Explorer
-from metrology.job import load_job
-from metrology.planner import POLICY_CODES
-from metrology.runner import run_job
-from metrology.store import ResultsDatabase
+from metrology.cell import open_cell
+from metrology.control import Explorer, open_motion
+from metrology.config import load_job
+from metrology.measure import reference_mesh
+from metrology.control import POLICY_CODES
+from metrology.run import run_job
+from metrology.outputs import ResultsDatabase
 
 SHORT = {"max_updates": 8, "steps_per_update": 10, "global_trigger_mm": 30.0}
 
@@ -29,6 +31,12 @@ def short_job(project, name="demo.toml", **exploration):
         text += f"\n[exploration]\n{block}\n"
     path.write_text(text)
     return load_job(path)
+
+
+def open_job_motion(job, start, rng):
+    """The job's simulated cell at `start`, tared, and its MotionController."""
+    cell = open_cell(job, start, rng, reference_mesh(job.part))
+    return open_motion(job, cell, start)
 
 
 def policies(run_dir):
@@ -85,7 +93,7 @@ def test_switching_recontact_off_removes_recontact_moves(project, tmp_path):
 def test_single_gpis_baseline_runs(project, tmp_path):
     job = short_job(project)
     job = job.model_copy(update={"gpis": job.gpis.model_copy(update={"model": "single"})})
-    job._probe = load_job(project / "jobs" / "demo.toml").probe_spec
+    job = job.bound(job.source, load_job(project / "jobs" / "demo.toml").probe_spec)
     outcome = run_job(job, out=tmp_path / "run", progress=False)
     assert outcome.results.status == "complete"
 
@@ -140,9 +148,8 @@ def test_a_recontact_that_finds_nothing_hands_over_to_the_global_policy(project)
     """Past the dome's rim the workspace floor keeps the probe from the part: recontact finds nothing
     within reach, and the global policy takes the probe back to S_recon (it used to recontact in the
     air for the rest of the budget)."""
+    from metrology.control import RECONTACT, SLIDE
     from metrology.gpis import ERGPIS
-    from metrology.planner import RECONTACT, SLIDE
-    from metrology.runner import open_cell
 
     job = load_job(project / "jobs" / "obj7-smooth-dome.toml")
     rng = np.random.default_rng(0)
@@ -153,12 +160,10 @@ def test_a_recontact_that_finds_nothing_hands_over_to_the_global_policy(project)
     centres = np.c_[xy, height] + 10 * normal  # probe centres touching it, r = 10 tip
     model = ERGPIS(job.gpis, rng)
     model.update(centres, centres + 4 * normal, normal)
-    _, mc = open_cell(job, np.array([70.0, 70.0, 40.0]), rng)  # over the bare floor, 10 mm below reach
+    mc = open_job_motion(job, np.array([70.0, 70.0, 40.0]), rng)  # over the bare floor, 10 mm below reach
     explorer = Explorer(job, mc, model, rng)
-    explorer._record = explorer._new_record()
     explorer.planner.policy = RECONTACT
-    explorer._step()
-    steps = explorer._record.policy_steps
+    steps = explorer.step().policy_steps
     assert steps.get("recontact", 0) > 0 and steps.get("global", 0) > 0
     assert explorer.in_contact(explorer.force) and explorer.planner.policy == SLIDE
     assert np.hypot(*explorer.centre()[:2]) < 60  # back on the dome
@@ -166,11 +171,10 @@ def test_a_recontact_that_finds_nothing_hands_over_to_the_global_policy(project)
 
 def test_the_planners_first_query_after_an_update_is_answered_by_the_updates_solve(project, monkeypatch):
     from metrology.gpis import ERGPIS, ExactGP
-    from metrology.runner import open_cell
 
     job = load_job(project / "jobs" / "obj1-cylindrical-hole.toml")
     rng = np.random.default_rng(0)
-    _, mc = open_cell(job, np.asarray(job.part.start_mm, dtype=float), rng)
+    mc = open_job_motion(job, np.asarray(job.part.start_mm, dtype=float), rng)
     model = ERGPIS(job.gpis, rng)
     explorer = Explorer(job, mc, model, rng)
     explorer.approach()
@@ -179,8 +183,7 @@ def test_the_planners_first_query_after_an_update_is_answered_by_the_updates_sol
     solves = []
     plain = ExactGP._solve_L
     monkeypatch.setattr(ExactGP, "_solve_L", lambda gp, b: solves.append(gp) or plain(gp, b))
-    explorer._record = explorer._new_record()
-    explorer._step()  # the query at the probe, where the update left it
+    explorer.step()  # the query at the probe, where the update left it
     assert not solves
-    explorer._step()  # the probe has moved: a solve of its own
+    explorer.step()  # the probe has moved: a solve of its own
     assert solves

@@ -4,7 +4,8 @@ import os
 import pytest
 
 from metrology.results import FeatureResult, RunResults, part_verdict
-from metrology.store import ResultsDatabase, RunDirectory, atomic_write_json, atomic_write_text
+from metrology.files import atomic_write_json, atomic_write_text
+from metrology.outputs import ResultsDatabase, RunDirectory
 
 
 def test_interrupted_write_leaves_the_previous_file_intact(tmp_path, monkeypatch):
@@ -47,7 +48,7 @@ def _results(run_id="demo/1", verdict="fail"):
 def test_results_round_trip(tmp_path):
     run = RunDirectory.create("demo", out=tmp_path / "run")
     run.write_results(_results())
-    assert run.read_results() == _results()
+    assert RunResults.from_dict(json.loads(run.file("results.json").read_text())) == _results()
     assert json.loads(run.file("results.json").read_text())["schema_version"] == 3
 
 

@@ -18,89 +18,17 @@ import zlib
 
 import numpy as np
 
-from metrology.cell import Cell, Wrench
+from metrology.cell.base import DOWN, GRAVITY_M_S2, TOOL_DOWN, Cell, Wrench
 from metrology.errors import CellError, SensorFault, SetpointRejected
+from metrology.cell.kinematics import kinematic_arm
+from metrology.geometry import ClosestPoints, cross3, norm3
 
-GRAVITY_MM_S2 = 9.80665
-DOWN = np.array([0.0, 0.0, -1.0])
-# Tool z axis points from the sensor to the tip; the default tool looks straight down.
-TOOL_DOWN = np.diag([1.0, -1.0, -1.0])
 NOISE_BLOCK = 4096
 REPEATABILITY_TAU_S = 0.2  # correlation time of the arm's position noise
 MAX_PROJECTIONS = 8
 # A second contact shallower than this may go unseen for a cycle (<= k * 2 µm = 2 mN at 1 N/mm,
 # a tenth of the sensor noise); it is what lets most cycles skip the second query.
 SECOND_CONTACT_TOL_MM = 0.002
-
-
-def cross3(a, b) -> np.ndarray:
-    """Cross product of two 3-vectors (np.cross costs ~50 µs a call in the control loop)."""
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
-
-
-def norm3(v) -> float:
-    return math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
-
-
-class MeshSurface:
-    """Closest-point queries on a triangle mesh (Open3D RaycastingScene), refined in float64."""
-
-    def __init__(self, mesh):
-        import open3d as o3d
-
-        self._o3d = o3d
-        self.vertices = np.asarray(mesh.vertices, dtype=np.float64)
-        self.faces = np.asarray(mesh.faces, dtype=np.int64)
-        self.scene = o3d.t.geometry.RaycastingScene()
-        self.scene.add_triangles(o3d.core.Tensor(self.vertices.astype(np.float32)),
-                                 o3d.core.Tensor(self.faces.astype(np.uint32)))
-        tri = self.vertices[self.faces]
-        n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-        self.face_normals = n / np.linalg.norm(n, axis=1, keepdims=True)
-        self.face_offsets = np.einsum("ij,ij->i", self.face_normals, tri[:, 0])
-        # The same as Python floats: the control loop's scalar path reads these per query.
-        self._face_planes = [(a, b, c, o) for (a, b, c), o in zip(self.face_normals.tolist(), self.face_offsets.tolist(),
-                                                                  strict=True)]
-        # Query buffers shared with Open3D: building a tensor per call costs more than the query.
-        self._buffers = {m: np.zeros((m, 3), dtype=np.float32) for m in (1, 2)}
-        self._queries = {m: o3d.core.Tensor.from_numpy(b) for m, b in self._buffers.items()}
-
-    def closest(self, x: np.ndarray) -> tuple[float, np.ndarray]:
-        """Unsigned distance from x (3,) to the surface and the unit direction surface -> x."""
-        return self.closest_many(x)[0]
-
-    def closest_many(self, *xs: np.ndarray) -> list[tuple[float, np.ndarray]]:
-        """`closest` for one or two points in one Open3D call."""
-        return [(d, np.array(n)) for d, n in self.closest_scalar(*(x.tolist() for x in xs))]
-
-    def closest_scalar(self, *xs: list[float]) -> list[tuple[float, tuple[float, float, float]]]:
-        """`closest_many` on points given as [x, y, z] lists, answering (distance, unit normal as a
-        tuple): the control loop's path, where numpy's per-call cost on 3-vectors dominates."""
-        buf = self._buffers[len(xs)]
-        buf[: len(xs)] = xs
-        hit = self.scene.compute_closest_points(self._queries[len(xs)])
-        uvs, faces = hit["primitive_uvs"].numpy().tolist(), hit["primitive_ids"].numpy().tolist()
-        points = None
-        out = []
-        for i, (x, (u, v), face) in enumerate(zip(xs, uvs, faces, strict=True)):
-            if u > 1e-4 and v > 1e-4 and u + v < 1 - 1e-4:
-                # Interior of a face: the exact float64 plane distance (Open3D works in float32).
-                a, b, c, o = self._face_planes[face]
-                d = a * x[0] + b * x[1] + c * x[2] - o
-                out.append((d, (a, b, c)) if d >= 0 else (-d, (-a, -b, -c)))
-                continue
-            if points is None:
-                points = hit["points"].numpy().astype(np.float64).tolist()
-            p = points[i]
-            dx, dy, dz = x[0] - p[0], x[1] - p[1], x[2] - p[2]
-            d = math.sqrt(dx * dx + dy * dy + dz * dz)
-            out.append((d, (dx / d, dy / d, dz / d)) if d > 0 else (d, tuple(self._face_planes[face][:3])))
-        return out
-
-    def distances(self, points: np.ndarray) -> np.ndarray:
-        """Unsigned distances (n,) of many points (float32 precision)."""
-        query = self._o3d.core.Tensor(np.asarray(points, dtype=np.float32))
-        return self.scene.compute_distance(query).numpy().astype(np.float64)
 
 
 SAME_CONTACT_COS = math.cos(math.radians(10.0))
@@ -115,23 +43,12 @@ def _add_contact(contacts: list, point, normal, depth: float) -> None:
     contacts.append((point, normal, depth))
 
 
-def kinematic_arm(arm_cfg, probe, controller=None):
-    """The [cell.arm] kinematics (None for a Cartesian arm). `controller` is the model the arm is
-    commanded with: a calibration record's, else the nominal one."""
-    if arm_cfg.model == "none":
-        return None
-    from metrology.kinematics import ArmModel, KinematicArm, base_pose, true_minus_nominal
-
-    nominal = ArmModel(tool_mm=np.array([0.0, 0.0, probe.stylus_length_mm]), base=base_pose(arm_cfg.base_mm))
-    return KinematicArm(nominal.perturbed(true_minus_nominal(arm_cfg)), controller or nominal)
-
-
 class SimCell(Cell):
     """The embedded simulated cell; deterministic for a given rng seed."""
 
     def __init__(self, mesh, probe, cell_cfg, control_period_s: float, start_mm, rng: np.random.Generator,
                  rotation: np.ndarray | None = None, arm_model=None):
-        self.surface = MeshSurface(mesh)
+        self.surface = ClosestPoints(mesh)
         self.probe = probe
         self.cfg = cell_cfg
         self.faults = cell_cfg.faults
@@ -293,11 +210,6 @@ class SimCell(Cell):
         self.contact_force_world_n = np.zeros(3)
         return self.contact_force_world_n
 
-    @property
-    def tip_mm(self) -> np.ndarray:
-        """Where the tip centre really is (on the free space), mm."""
-        return np.array(self._tip)
-
     def _next_wrench(self, force_world: np.ndarray) -> Wrench:
         f = self.faults
         if f.ft_dropout_prob and self._uniform("dropout") < f.ft_dropout_prob:
@@ -330,7 +242,7 @@ class SimCell(Cell):
             rotate[:3, :3] = rotate[3:, 3:] = rt
             constant = np.r_[self._force_bias, self._torque_bias]
             if self.cfg.gravity and self.probe.mass_kg:
-                weight = rt @ (self.probe.mass_kg * GRAVITY_MM_S2 * DOWN)
+                weight = rt @ (self.probe.mass_kg * GRAVITY_M_S2 * DOWN)
                 constant += np.r_[weight, cross3(self._com, weight)]
             self._frame_cache = (rotate, constant, tuple((self._rotation @ self._stylus).tolist()),
                                  self._rotation @ self._tcp_offset)

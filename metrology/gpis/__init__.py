@@ -1,8 +1,24 @@
-"""Gaussian process implicit surfaces: exact incremental GPs and ER-GPIS."""
+"""Gaussian process implicit surfaces: exact incremental GPs, ER-GPIS, S_recon extraction and the
+surface's uncertainty."""
 
-from metrology.gpis.ergpis import ERGPIS, ProbeQuery, SurfaceMesh, SurfacePoints
+from metrology.gpis.extraction import SurfaceMesh, SurfacePoints
 from metrology.gpis.gp import ExactGP, GPError, resolve_device
 from metrology.gpis.kernels import KERNELS, Kernel, make_kernel
+from metrology.gpis.model import ERGPIS, GrowingIndex, ProbeQuery
+from metrology.gpis.uncertainty import ContactScatter, PosteriorErrors
 
-__all__ = ["ERGPIS", "ExactGP", "GPError", "KERNELS", "Kernel", "ProbeQuery", "SurfaceMesh", "SurfacePoints", "make_kernel",
-           "resolve_device"]
+__all__ = [
+    "ERGPIS",
+    "KERNELS",
+    "ContactScatter",
+    "ExactGP",
+    "GPError",
+    "GrowingIndex",
+    "Kernel",
+    "PosteriorErrors",
+    "ProbeQuery",
+    "SurfaceMesh",
+    "SurfacePoints",
+    "make_kernel",
+    "resolve_device",
+]

@@ -8,18 +8,22 @@ and a contact force above the limit retracts the probe along the force and raise
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from metrology.cell import Cell, Wrench
-from metrology.cell.sim import norm3
+from metrology.cell import DOWN, GRAVITY_M_S2, Cell, Wrench
 from metrology.errors import ArmStalled, MetrologyError, SafetyStop
+from metrology.geometry import norm3
+
+if TYPE_CHECKING:
+    from metrology.config import Job
 
 RETRACT_MM = 5.0
 NUDGE_MM = 1e-7
 STALL_TOLERANCE_MM = 1.0
 STALL_CYCLES = 50
-GRAVITY_MM_S2 = 9.80665
+TARE_CYCLES = 200  # free-space samples a tare averages
 
 
 def hybrid_step_mm(d: np.ndarray, step_dt: float) -> np.ndarray:
@@ -50,14 +54,14 @@ class WrenchCompensator:
         force, torque = np.mean([w.force_n for w in fresh], axis=0), np.mean([w.torque_nmm for w in fresh], axis=0)
         if mass_kg:
             com = np.asarray(com_mm, dtype=np.float64)
-            weight = np.asarray(tool_rotation).T @ (mass_kg * GRAVITY_MM_S2 * np.array([0.0, 0.0, -1.0]))
+            weight = np.asarray(tool_rotation).T @ (mass_kg * GRAVITY_M_S2 * DOWN)
             force, torque = force - weight, torque - np.cross(com, weight)
         return cls(force, torque, mass_kg, np.asarray(com_mm, dtype=np.float64))
 
     def contact_force(self, wrench: Wrench, tool_rotation: np.ndarray) -> np.ndarray:
         force = wrench.force_n - self.force_bias_n
         if self.mass_kg:
-            force = force - tool_rotation.T @ (self.mass_kg * GRAVITY_MM_S2 * np.array([0.0, 0.0, -1.0]))
+            force = force - tool_rotation.T @ (self.mass_kg * GRAVITY_M_S2 * DOWN)
         return tool_rotation @ force
 
 
@@ -279,3 +283,39 @@ class _Rows:
     def chunk(self) -> MotionChunk:
         k = self.k
         return MotionChunk(self.t[:k], self.cmd[:k], self.rep[:k], self.force[:k], self.fresh[:k])
+
+
+def open_motion(
+    job: Job,
+    cell: Cell,
+    start_mm: np.ndarray,
+    compensator: WrenchCompensator | None = None,
+    tare: bool = True,
+    tool_gravity: bool = False,
+) -> MotionController:
+    """The job's MotionController on an opened cell whose probe is still at `start_mm`.
+
+    The contact force is compensated with `compensator` (an F/T calibration) when given, else
+    with a tare of TARE_CYCLES samples in free space (`tare`; with `tool_gravity`, the probe
+    file's mass and centre of mass model the tool's weight, for routines that turn the tool),
+    else not at all (for F/T calibration itself).
+    """
+    if compensator is None:
+        if tare:
+            samples = []
+            for _ in range(TARE_CYCLES):
+                cell.command(start_mm)
+                samples.append(cell.read_wrench())
+            probe = job.probe_spec
+            if tool_gravity:
+                compensator = WrenchCompensator.from_tare(
+                    samples, probe.mass_kg, probe.com_mm, cell.tool_rotation
+                )
+            else:
+                compensator = WrenchCompensator.from_tare(samples)
+        else:
+            compensator = WrenchCompensator(np.zeros(3), np.zeros(3))
+    part = job.part
+    return MotionController(
+        cell, job.motion, part.workspace_min_mm, part.workspace_max_mm, compensator, start_mm=start_mm
+    )

@@ -185,3 +185,12 @@ class KinematicArm:
 
 def norm(v) -> float:
     return math.sqrt(float(v @ v))
+
+
+def kinematic_arm(arm_cfg, probe, controller=None):
+    """The [cell.arm] kinematics (None for a Cartesian arm). `controller` is the model the arm is
+    commanded with: a calibration record's, else the nominal one."""
+    if arm_cfg.model == "none":
+        return None
+    nominal = ArmModel(tool_mm=np.array([0.0, 0.0, probe.stylus_length_mm]), base=base_pose(arm_cfg.base_mm))
+    return KinematicArm(nominal.perturbed(true_minus_nominal(arm_cfg)), controller or nominal)

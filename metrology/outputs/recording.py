@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
+import logging
+import shutil
+import subprocess
+from pathlib import Path
+
 import numpy as np
 
-from metrology.planner import POLICY_CODES, POLICY_COLOURS
+from metrology.control import POLICY_CODES, POLICY_COLOURS
 
 FORCE_ARROW_EVERY = 50  # trace rows between force arrows
 ARROW_MM_PER_N = 5.0
@@ -55,3 +60,12 @@ def write_recording(run_dir, mesh, contacts, surface_points, probe_variance, sur
     rec.flush()
     del rec
     tmp.replace(path)
+
+
+def spawn_viewer(path: Path, log: logging.Logger) -> None:
+    """Open the rerun viewer on a recording, where one is installed (it runs on by itself)."""
+    exe = shutil.which("rerun")
+    if exe is None:
+        log.warning("--viewer: no rerun viewer installed; open recording.rrd elsewhere")
+        return
+    subprocess.Popen([exe, str(path)])

@@ -29,8 +29,9 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from metrology.fit import fit_circle, fit_cone, fit_cylinder, fit_plane, fit_sphere
+from metrology.errors import NotMeasurable
 from metrology.geometry import carry_to_z, check_points
+from metrology.measure.fit import fit_circle, fit_cone, fit_cylinder, fit_plane, fit_sphere
 from metrology.results import FeatureResult
 
 DRAWS = 30
@@ -172,8 +173,8 @@ def ideal(feature, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
     return out
 
 
-def measure(feature, points, normals, errors, rng: np.random.Generator, draws: int = DRAWS) -> Measurement | str:
-    """Value and standard uncertainty of a feature; a string says why it could not be measured.
+def measure(feature, points, normals, errors, rng: np.random.Generator, draws: int = DRAWS) -> Measurement:
+    """Value and standard uncertainty of a feature; NotMeasurable says why it could not be measured.
 
     errors: a SurfaceErrors, or σ (mm, one value or one per point) for independent errors."""
     p, n = check_points(points), check_points(normals, name="normals")
@@ -184,7 +185,7 @@ def measure(feature, points, normals, errors, rng: np.random.Generator, draws: i
         regions.append(np.flatnonzero(select(p, n, feature.region_to)))
     for idx in regions:
         if len(idx) < MIN_POINTS:
-            return f"only {len(idx)} reconstructed points in the region (need {MIN_POINTS})"
+            raise NotMeasurable(f"only {len(idx)} reconstructed points in the region (need {MIN_POINTS})")
 
     def evaluate(sets):
         return value(feature, *[a for pts, nrm in sets for a in (pts, nrm)])
@@ -210,7 +211,7 @@ def measure(feature, points, normals, errors, rng: np.random.Generator, draws: i
             perfect = [evaluate([(on_ideal + shifts[d, col][:, None] * n[s], n[s])]) for d in range(draws)]
             bias = float(np.mean(perfect)) - evaluate([(on_ideal, n[s])])
     except (ValueError, np.linalg.LinAlgError) as exc:
-        return f"fit failed: {exc}"
+        raise NotMeasurable(f"fit failed: {exc}") from None
     return Measurement(float(measured), float(np.std(samples, ddof=1)), sum(len(idx) for idx in regions), bias)
 
 
@@ -238,10 +239,11 @@ def feature_result(feature, points, normals, errors, rng: np.random.Generator, d
         nominal, tol_minus = 0.0, None
     else:
         nominal = feature.nominal_deg if angular else feature.nominal_mm
-    m = measure(feature, points, normals, errors, rng, draws)
-    if isinstance(m, str):
+    try:
+        m = measure(feature, points, normals, errors, rng, draws)
+    except NotMeasurable as exc:
         return FeatureResult(feature.name, feature.type, feature.fit_geometry, feature.method, unit, nominal, None,
-                             None, tol_plus, tol_minus, None, "not_measured", m)
+                             None, tol_plus, tol_minus, None, "not_measured", str(exc))
     verdict = decide(m.value, m.U_upper, nominal, tol_plus, tol_minus, m.U_lower)
     note = f"{m.n_points} points"
     if feature.type in FORM_TYPES:

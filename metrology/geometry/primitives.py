@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -77,3 +79,18 @@ def carry_to_z(points: np.ndarray, normals: np.ndarray, z_mm: float) -> tuple[np
     carried = p.copy()
     carried[steep] += ((z_mm - p[steep, 2]) / t[steep, 2])[:, None] * t[steep]
     return carried, steep
+
+
+def cross3(a, b) -> np.ndarray:
+    """Cross product of two 3-vectors (np.cross costs ~50 µs a call in the control loop)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+def norm3(v) -> float:
+    return math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+
+
+def mesh_area_mm2(vertices: np.ndarray, faces: np.ndarray) -> float:
+    """Area (mm²) of a triangle mesh: vertices (v, 3) mm, faces (f, 3) vertex indices."""
+    a, b, c = (vertices[faces[:, i]] for i in range(3))
+    return float(0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1).sum())

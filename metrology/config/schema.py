@@ -1,17 +1,15 @@
-"""Job and probe files: pydantic models, loading, and one-line error messages."""
+"""The schema of job, probe and artefact files: frozen pydantic models, strict numbers."""
 
 from __future__ import annotations
 
-import difflib
 import math
-import re
-import tomllib
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, Strict, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, Strict, model_validator
 
 from metrology.errors import JobError
+from metrology.parts import PARTS
 
 # Numbers are strict: TOML has real types, so "10" or true where a number belongs is a mistake.
 Number = Annotated[float, Strict()]
@@ -58,8 +56,6 @@ class PartSection(Section):
         if self.params and self.generator is None:
             raise ValueError("params: only applies with 'generator'")
         if self.generator is not None:
-            from metrology.parts import PARTS
-
             if self.generator not in PARTS:
                 names = ", ".join(sorted(PARTS))
                 raise ValueError(f"generator: unknown part {self.generator!r} (expected one of {names})")
@@ -333,11 +329,6 @@ class Artefact(Section):
     centre_mm: Vec3 = Field(description="Approximate centre in the cell's frame (mm).")
 
 
-def load_artefact(path: str | Path) -> Artefact:
-    path = Path(path)
-    return _validate(Artefact, _read_toml(path), path)
-
-
 class Probe(Section):
     """A probe definition file (probes/*.toml)."""
 
@@ -381,6 +372,12 @@ class Job(Section):
         """The job file this job was loaded from."""
         return self._source
 
+    def bound(self, source: Path | None, probe: Probe) -> Job:
+        """This job tied to the file it was read from and its loaded probe (what load_job returns)."""
+        job = self.model_copy()
+        job._source, job._probe = source, probe
+        return job
+
     @property
     def probe_spec(self) -> Probe:
         if self._probe is None:
@@ -392,224 +389,3 @@ class Job(Section):
         if self.exploration.max_updates is not None:
             return self.exploration.max_updates
         return 120 if self.part.type == "cavity" else 400
-
-
-# --- loading -----------------------------------------------------------------------------
-
-
-def load_job(path: str | Path) -> Job:
-    """Read, validate and resolve a job file; raises JobError with one line per problem."""
-    path = Path(path)
-    data = _read_toml(path)
-    problems: list[str] = []
-    try:
-        job = _validate(Job, data, path)
-    except JobError as exc:  # keep going: file references are worth reporting too
-        job, problems = None, list(exc.problems)
-    resolved = _resolve_references(data, path, problems)
-    probe = None
-    if "probe.file" in resolved:
-        try:
-            probe = load_probe(resolved["probe.file"])
-        except JobError as exc:
-            problems.extend(exc.problems)
-    if problems or job is None:
-        raise JobError(problems)
-    updates = {}
-    for key, value in resolved.items():
-        section, field = key.split(".")
-        updates[section] = getattr(job, section).model_copy(update={field: str(value)})
-    job = job.model_copy(update=updates)
-    job._source = path
-    job._probe = probe
-    return job
-
-
-# (key, table, field, what it must be) of every path a job file refers to
-_REFERENCES = [
-    ("probe.file", "probe", "file", "file"),
-    ("part.mesh", "part", "mesh", "file"),
-    ("calibration.directory", "calibration", "directory", "dir"),
-    ("calibrate.artefact", "calibrate", "artefact", "file"),
-]
-
-
-def _resolve_references(data: dict[str, Any], path: Path, problems: list[str]) -> dict[str, Path]:
-    """Resolve the job's paths relative to the job file; each missing one is a problem."""
-    base = path.resolve().parent
-    resolved = {}
-    for key, table, field, want in _REFERENCES:
-        section = data.get(table)
-        value = section.get(field) if isinstance(section, dict) else None
-        if not isinstance(value, str):
-            continue  # absent, or already reported as the wrong type
-        found = _resolve(base, value, key, path, problems, want)
-        if found is None:
-            continue
-        if key == "part.mesh" and found.suffix.lower() not in MESH_SUFFIXES:
-            problems.append(f"{path}: part.mesh: expected an STL, PLY or OBJ file (got {found.name!r})")
-            continue
-        resolved[key] = found
-    return resolved
-
-
-def load_probe(path: str | Path) -> Probe:
-    path = Path(path)
-    return _validate(Probe, _read_toml(path), path)
-
-
-def job_to_toml(job: Job) -> str:
-    """The resolved job, every default filled in, as TOML (for the run directory)."""
-    import tomli_w
-
-    return tomli_w.dumps(job.model_dump(mode="json", exclude_none=True))
-
-
-def _read_toml(path: Path) -> dict[str, Any]:
-    try:
-        raw = path.read_bytes()
-    except FileNotFoundError:
-        raise JobError(f"{path}: file not found") from None
-    except (OSError, ValueError) as exc:
-        raise JobError(f"{path}: cannot read: {exc}") from None
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise JobError(f"{path}: not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset {exc.start})") from None
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise JobError(f"{path}: invalid TOML: {exc}") from None
-    except RecursionError:
-        raise JobError(f"{path}: invalid TOML: nested too deeply") from None
-
-
-def _validate(model: type[Section], data: dict[str, Any], path: Path):
-    try:
-        return model.model_validate(data)
-    except ValidationError as exc:
-        raise JobError([f"{path}: {line}" for line in _format_errors(exc, model)]) from None
-    except RecursionError:
-        raise JobError(f"{path}: nested too deeply") from None
-
-
-def _resolve(base: Path, value: str, key: str, job_path: Path, problems: list[str], want: str) -> Path | None:
-    try:
-        resolved = (base / value).resolve()
-        ok = resolved.is_file() if want == "file" else resolved.is_dir()
-    except (OSError, ValueError) as exc:
-        problems.append(f"{job_path}: {key}: unusable path {value!r} ({exc})")
-        return None
-    if not ok:
-        kind = "file" if want == "file" else "directory"
-        problems.append(f"{job_path}: {key}: {kind} not found: {resolved}")
-        return None
-    return resolved
-
-
-def _format_errors(exc: ValidationError, model: type[Section]) -> list[str]:
-    lines = []
-    seen = set()
-    for err in exc.errors():
-        loc, message = _loc_path(err["loc"]), _message(err, model)
-        if err["type"] == "value_error" and re.match(r"^[a-z_]+: ", message):
-            key, message = message.split(": ", 1)  # validators name the key they reject
-            loc = f"{loc}.{key}" if loc else key
-        line = f"{loc}: {message}" if loc else message
-        if line not in seen:
-            seen.add(line)
-            lines.append(line)
-    return lines
-
-
-def _loc_path(loc: tuple) -> str:
-    out = ""
-    for part in loc:
-        if isinstance(part, int):
-            out += f"[{part}]"
-        else:
-            out += f".{part}" if out else str(part)
-    return out
-
-
-def _got(value: Any) -> str:
-    text = repr(value) if isinstance(value, str) else str(value).replace("True", "true").replace("False", "false")
-    return text if len(text) <= 60 else text[:57] + "..."
-
-
-def _message(err: dict, model: type[Section]) -> str:
-    kind, ctx, value = err["type"], err.get("ctx") or {}, err.get("input")
-    got = f" (got {_got(value)})"
-    if kind == "extra_forbidden":
-        return "unknown key" + _suggest(err["loc"], model)
-    if kind == "missing":
-        if err["loc"] and isinstance(err["loc"][-1], int):
-            return "missing value (expected 3 numbers)"
-        return "required key missing"
-    if kind in ("greater_than", "greater_than_equal", "less_than", "less_than_equal"):
-        op = {"greater_than": ">", "greater_than_equal": ">=", "less_than": "<", "less_than_equal": "<="}[kind]
-        bound = next(iter(ctx.values()))
-        if isinstance(bound, float) and bound.is_integer():
-            bound = int(bound)
-        return f"must be {op} {_got(bound)}{got}"
-    if kind == "literal_error":
-        return f"must be one of {ctx['expected']}{got}"
-    if kind in ("float_type", "float_parsing"):
-        return f"expected a number{got}"
-    if kind in ("int_type", "int_parsing", "int_from_float"):
-        return f"expected an integer{got}"
-    if kind in ("bool_type", "bool_parsing"):
-        return f"expected true or false{got}"
-    if kind == "string_type":
-        return f"expected a string{got}"
-    if kind in ("tuple_type", "list_type"):
-        return f"expected an array{got}"
-    if kind in ("model_type", "dict_type", "model_attributes_type"):
-        return f"expected a table{got}"
-    if kind == "too_long":
-        return f"expected at most {ctx.get('max_length')} values (got {ctx.get('actual_length')})"
-    if kind == "too_short":
-        return f"expected at least {ctx.get('min_length')} values (got {ctx.get('actual_length')})"
-    if kind == "finite_number":
-        return f"must be a finite number{got}"
-    if kind == "string_pattern_mismatch":
-        return f"must use only letters, digits, '_', '.', '-'{got}"
-    if kind == "string_too_long":
-        return f"must be at most {ctx.get('max_length')} characters"
-    if kind == "value_error":
-        return str(ctx.get("error", err["msg"]))
-    return f"{err['msg']}{got}"
-
-
-def _suggest(loc: tuple, model: type[Section]) -> str:
-    """For an unknown key, name the known keys of its table (and the closest one)."""
-    fields = _fields_at(model, loc[:-1])
-    if not fields:
-        return ""
-    close = difflib.get_close_matches(str(loc[-1]), fields, n=1)
-    if close:
-        return f" (did you mean {close[0]!r}?)"
-    return f" (expected one of: {', '.join(fields)})"
-
-
-def _fields_at(model: Any, loc: tuple) -> list[str]:
-    for part in loc:
-        if isinstance(part, int):
-            continue
-        field = getattr(model, "model_fields", {}).get(part)
-        if field is None:
-            return []
-        model = _section_type(field.annotation)
-        if model is None:
-            return []
-    return list(getattr(model, "model_fields", {}))
-
-
-def _section_type(annotation: Any) -> type[Section] | None:
-    if isinstance(annotation, type) and issubclass(annotation, Section):
-        return annotation
-    for arg in getattr(annotation, "__args__", ()):
-        found = _section_type(arg)
-        if found is not None:
-            return found
-    return None

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from metrology.geometry import carry_to_z, check_points, min_enclosing_circle
+from metrology.geometry import ClosestPoints, carry_to_z, check_points, min_enclosing_circle
 
 REFERENCE_SAMPLES = 2000
 REACH_TOLERANCE_MM = 0.05
@@ -44,11 +44,9 @@ def reference_samples(mesh, workspace_min_mm, workspace_max_mm, tip_radius_mm: f
     """n reachable reference points (see the module docstring), uniform by area."""
     import trimesh
 
-    from metrology.cell.sim import MeshSurface
-
     rng = rng or np.random.default_rng(0)
     lo, hi = np.asarray(workspace_min_mm, float), np.asarray(workspace_max_mm, float)
-    surface = MeshSurface(mesh)
+    surface = ClosestPoints(mesh)
     connected = _connected_free_space(surface, lo, hi, tip_radius_mm, start_mm) if start_mm is not None else None
     kept: list[np.ndarray] = []
     total, batch = 0, 20 * n
@@ -107,9 +105,7 @@ def chamfer_mm2(a, b) -> float:
 
 def rmsd_mm(points, mesh) -> float:
     """RMS of the one-sided distances from points to the mesh surface (mm)."""
-    from metrology.cell.sim import MeshSurface
-
-    d = MeshSurface(mesh).distances(check_points(points))
+    d = ClosestPoints(mesh).distances(check_points(points))
     return float(np.sqrt(np.mean(d**2)))
 
 

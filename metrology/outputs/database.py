@@ -1,117 +1,17 @@
-"""Run directories (atomic writes, checkpoints) and the SQLite results database."""
+"""The SQLite results database: one row per finished run, one per measured feature."""
 
 from __future__ import annotations
 
 import json
-import logging
-import os
 import sqlite3
-import tempfile
-from datetime import UTC, datetime
 from pathlib import Path
 
 from metrology.errors import MetrologyError
+from metrology.outputs.rundir import DEFAULT_RUNS_ROOT
 from metrology.results import RunResults
 
 DB_SCHEMA_VERSION = 3
-DEFAULT_RUNS_ROOT = Path("runs")
 DEFAULT_DB = DEFAULT_RUNS_ROOT / "results.sqlite"
-_UMASK = os.umask(0)
-os.umask(_UMASK)
-
-
-def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
-    """Write ``data`` to ``path`` so a reader sees the old file or the new one, never a mix."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; results are for everyone who may read the folder
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    _fsync_dir(path.parent)
-    return path
-
-
-def atomic_write_text(path: str | Path, text: str) -> Path:
-    return atomic_write_bytes(path, text.encode("utf-8"))
-
-
-def atomic_write_json(path: str | Path, obj) -> Path:
-    return atomic_write_text(path, json.dumps(obj, indent=2, allow_nan=False) + "\n")
-
-
-def _fsync_dir(folder: Path) -> None:
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
-def utc_now() -> datetime:
-    return datetime.now(UTC)
-
-
-def utc_stamp(moment: datetime | None = None) -> str:
-    """A UTC timestamp usable as a folder name: 20261213T203000Z."""
-    return (moment or utc_now()).strftime("%Y%m%dT%H%M%SZ")
-
-
-class RunDirectory:
-    """The folder of one run: job.toml, run.log, results.json, trace, surface, reports."""
-
-    def __init__(self, path: str | Path):
-        self.path = Path(path)
-
-    @classmethod
-    def create(cls, job_name: str, out: str | Path | None = None, root: str | Path = DEFAULT_RUNS_ROOT) -> RunDirectory:
-        if out is None:
-            base = Path(root) / job_name / utc_stamp()
-            out, k = base, 1
-            while out.exists():  # two runs in the same second
-                out, k = base.with_name(f"{base.name}-{k}"), k + 1
-        out = Path(out)
-        out.mkdir(parents=True, exist_ok=True)
-        return cls(out)
-
-    def file(self, name: str) -> Path:
-        return self.path / name
-
-    @property
-    def run_id(self) -> str:
-        return f"{self.path.parent.name}/{self.path.name}"
-
-    def write_text(self, name: str, text: str) -> Path:
-        return atomic_write_text(self.file(name), text)
-
-    def write_results(self, results: RunResults) -> Path:
-        return atomic_write_json(self.file("results.json"), results.to_dict())
-
-    def read_results(self) -> RunResults:
-        return RunResults.from_dict(json.loads(self.file("results.json").read_text()))
-
-    def open_log(self) -> logging.Logger:
-        """A logger writing to run.log in this folder (appending, so a resumed run keeps history)."""
-        logger = logging.getLogger(f"metrology.run.{self.path.resolve()}")
-        logger.setLevel(logging.DEBUG)
-        logger.propagate = False
-        if not logger.handlers:
-            handler = logging.FileHandler(self.file("run.log"), encoding="utf-8")
-            handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
-            logger.addHandler(handler)
-        return logger
 
 
 _SCHEMA = """

@@ -10,10 +10,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from metrology.errors import MetrologyError
-from metrology.gpis import ERGPIS
-from metrology.motion import MotionChunk, MotionController
-from metrology.planner import (
+from metrology.config import Job
+from metrology.control.motion import MotionChunk, MotionController
+from metrology.control.planner import (
     APPROACH,
     GLOBAL,
     POLICY_CODES,
@@ -25,6 +24,8 @@ from metrology.planner import (
     unit,
     utility_gradient,
 )
+from metrology.errors import MetrologyError
+from metrology.gpis import ERGPIS
 
 CONTACT_EVERY = 25  # control cycles between contact samples (4 per planning step at 1 kHz / 10 Hz)
 VOID_EVERY = 20  # control cycles between void samples on free paths
@@ -33,6 +34,16 @@ TRACE_EVERY = 10  # the trace keeps one control cycle in ten (100 Hz at 1 kHz)
 RECONTACT_REACH_MM = 15.0  # how far a recontact move may go before giving up
 DETACH_MM = 2.0  # a global move first backs off the surface this far
 APPROACH_ZONE_MM = 4.0  # the last stretch before an expected contact runs at approach speed
+GLOBAL_MIN_CONTACTS = 20  # a global move needs an S_recon: at least this many contacts
+APPROACH_TIMEOUT_S = 120.0  # the first contact must come within this much arm time
+
+
+@dataclass(frozen=True)
+class ExplorerState:
+    """What an exploration needs, beside the model, to go on after a checkpoint."""
+
+    setpoint_mm: np.ndarray  # (3,) the motion's last setpoint
+    last_normal: np.ndarray  # (3,) unit direction of the last contact force (away from the part)
 
 
 @dataclass
@@ -52,7 +63,7 @@ class IterationRecord:
 class Explorer:
     """Drives one exploration on a cell through `MotionController`, learning into `ERGPIS`."""
 
-    def __init__(self, job, motion: MotionController, model: ERGPIS, rng: np.random.Generator):
+    def __init__(self, job: Job, motion: MotionController, model: ERGPIS, rng: np.random.Generator):
         self.job = job
         self.cfg = job.exploration
         self.mc = motion
@@ -66,8 +77,32 @@ class Explorer:
         self.planner = Planner(self.cfg.global_policy, self.cfg.recontact_policy, self.cfg.global_trigger_mm)
         self.force = np.zeros(3)
         self.last_normal = np.array([-1.0, 0, 0]) if self.cavity else np.array([0, 0, 1.0])
-        self.updates = 0
         self._record: IterationRecord | None = None
+
+    @property
+    def updates(self) -> int:
+        """ER-GPIS updates so far (the model counts them)."""
+        return self.model.updates
+
+    def state(self) -> ExplorerState:
+        """What a checkpoint keeps of the explorer (the model keeps its own `state`)."""
+        return ExplorerState(self.mc.setpoint.copy(), np.array(self.last_normal, dtype=np.float64))
+
+    @classmethod
+    def from_state(
+        cls,
+        job: Job,
+        motion: MotionController,
+        model: ERGPIS,
+        rng: np.random.Generator,
+        state: ExplorerState,
+    ) -> Explorer:
+        """An explorer that goes on from a checkpoint: the last force direction restored, and
+        the probe (reopened in free space near where it stopped) recontacting first."""
+        explorer = cls(job, motion, model, rng)
+        explorer.last_normal = np.asarray(state.last_normal, dtype=np.float64)
+        explorer.planner.policy = RECONTACT
+        return explorer
 
     # --- observation --------------------------------------------------------------------
 
@@ -118,7 +153,7 @@ class Explorer:
         self._record = self._new_record()
         start = self.mc.setpoint.copy()
         goal = np.array([self.hi[0], start[1], start[2]]) if self.cavity else np.array([start[0], start[1], self.lo[2]])
-        chunk = self.mc.move_to(goal, until=self.in_contact, timeout_s=120.0)
+        chunk = self.mc.move_to(goal, until=self.in_contact, timeout_s=APPROACH_TIMEOUT_S)
         self._take(chunk, APPROACH)
         if not self.in_contact(self.force):
             raise MetrologyError(f"no contact found moving from {start.round(2).tolist()} to {goal.round(2).tolist()} "
@@ -135,10 +170,17 @@ class Explorer:
         while steps < self.cfg.steps_per_update:
             steps += self._step()
             self.planner.observe(self.centre())
-        if self.planner.wants_global() and self.model.contacts.shape[0] >= 20:
+        if self.planner.wants_global() and self.model.contacts.shape[0] >= GLOBAL_MIN_CONTACTS:
             self._global()
         rec.kept = self.model.update(rec.contacts, rec.void, rec.normals, next_query=self.centre())
-        self.updates += 1
+        self._record = None
+        return rec
+
+    def step(self) -> IterationRecord:
+        """One planning step of the current policy on its own, with no ER-GPIS update: what it
+        produced (for tools and tests; `iteration` takes its steps the same way)."""
+        self._record = rec = self._new_record()
+        self._step()
         self._record = None
         return rec
 
@@ -173,7 +215,7 @@ class Explorer:
             steps += self._take(self.mc.move_to(self.mc.setpoint - RECONTACT_REACH_MM * self.last_normal,
                                                 until=self.in_contact), RECONTACT)
         self.planner.policy = SLIDE
-        if not self.in_contact(self.force) and self.cfg.global_policy and self.model.contacts.shape[0] >= 20:
+        if not self.in_contact(self.force) and self.cfg.global_policy and self.model.contacts.shape[0] >= GLOBAL_MIN_CONTACTS:
             steps += self._global()
         return steps
 

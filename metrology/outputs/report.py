@@ -17,12 +17,16 @@ from pathlib import Path
 import numpy as np
 
 from metrology import __version__
+from metrology.config import PartSection
+from metrology.control import POLICY_CODES, POLICY_COLOURS
 from metrology.errors import MetrologyError
-from metrology.planner import POLICY_CODES, POLICY_COLOURS
+from metrology.files import atomic_write_bytes, atomic_write_text
+from metrology.measure import reference_mesh
+from metrology.outputs.ply import read_points
+from metrology.outputs.rundir import RunDirectory
 from metrology.results import fmt_uncertainty, fmt_value
-from metrology.store import RunDirectory, atomic_write_bytes, atomic_write_text
 
-TEMPLATES = Path(__file__).resolve().parents[1] / "report_templates"
+TEMPLATES = Path(__file__).resolve().parents[2] / "report_templates"
 VERDICT_MARK = {"pass": "✓ PASS", "fail": "✗ FAIL", "indeterminate": "? INDETERMINATE", "not_measured": "– NOT MEASURED"}
 
 
@@ -66,7 +70,7 @@ def build_context(run: RunDirectory, mesh=None) -> dict:
     stats, metrics = results.get("stats", {}), results.get("metrics", {})
     figures, deviations = {}, None
     trace = _read_trace(run)
-    surface = _read_ply(run.file("surface.ply")) if run.file("surface.ply").is_file() else None
+    surface = read_points(run.file("surface.ply"))[0] if run.file("surface.ply").is_file() else None
     mesh = _reference_mesh(job) if mesh is None else mesh
     if surface is not None and mesh is not None and len(surface):
         deviations = _signed_deviation(surface, mesh)
@@ -103,25 +107,12 @@ def _read_trace(run: RunDirectory) -> dict | None:
     return {k: np.asarray(v) for k, v in pq.read_table(path).to_pydict().items()}
 
 
-def _read_ply(path: Path, normals: bool = False):
-    """The points (and, asked for, the normals) of surface.ply (the binary float64 PLY the runner writes)."""
-    data = path.read_bytes()
-    end = data.index(b"end_header\n") + len(b"end_header\n")
-    header = data[:end].decode()
-    n = int(next(line.split()[2] for line in header.splitlines() if line.startswith("element vertex")))
-    rows = np.frombuffer(data[end:], dtype="<f8", count=6 * n).reshape(n, 6)
-    return (rows[:, :3], rows[:, 3:]) if normals else rows[:, :3]
-
-
 def _reference_mesh(job: dict):
     """The run's reference mesh, the way the runner built it (None when the file has gone)."""
-    from metrology.job import Job
-    from metrology.runner import reference_mesh
-
     part = job.get("part", {})
     if "generator" not in part and not ("mesh" in part and Path(part["mesh"]).is_file()):
         return None
-    return reference_mesh(Job.model_validate(job))
+    return reference_mesh(PartSection.model_validate(part))
 
 
 def _signed_deviation(points: np.ndarray, mesh) -> np.ndarray:

@@ -1,0 +1,45 @@
+"""The cell a job names: today the simulated one; the xArm backend is chosen here too."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from metrology.cell.base import Cell
+from metrology.cell.kinematics import ArmModel
+from metrology.cell.sim import SimCell
+
+if TYPE_CHECKING:
+    import trimesh
+
+    from metrology.config import Job
+
+
+def open_cell(
+    job: Job,
+    start_mm: np.ndarray,
+    rng: np.random.Generator,
+    mesh: trimesh.Trimesh,
+    arm_model: ArmModel | None = None,
+) -> Cell:
+    """The job's cell with the probe centre at `start_mm`.
+
+    Parameters
+    ----------
+    job : the loaded job ([cell] picks the backend and its physics).
+    start_mm : (3,) probe-centre start position (mm), in free space.
+    rng : the random stream of the simulated cell's noise and faults.
+    mesh : the part the simulated probe touches (mm).
+    arm_model : the kinematic model a jointed arm is commanded with (an arm calibration
+        record's); None: its nominal one.
+    """
+    return SimCell(
+        mesh,
+        job.probe_spec,
+        job.cell,
+        job.motion.control_period_s,
+        start_mm,
+        rng,
+        arm_model=arm_model,
+    )

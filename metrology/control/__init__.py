@@ -1,0 +1,41 @@
+"""Control: hybrid force-position motion with the safety layer, the planner, the explorer."""
+
+from metrology.control.explore import Explorer, ExplorerState, IterationRecord
+from metrology.control.motion import (
+    TARE_CYCLES,
+    MotionChunk,
+    MotionController,
+    Smoother,
+    WrenchCompensator,
+    hybrid_step_mm,
+    open_motion,
+)
+from metrology.control.planner import (
+    APPROACH,
+    GLOBAL,
+    POLICY_CODES,
+    POLICY_COLOURS,
+    RECONTACT,
+    SLIDE,
+    Planner,
+)
+
+__all__ = [
+    "APPROACH",
+    "GLOBAL",
+    "POLICY_CODES",
+    "POLICY_COLOURS",
+    "RECONTACT",
+    "SLIDE",
+    "TARE_CYCLES",
+    "Explorer",
+    "ExplorerState",
+    "IterationRecord",
+    "MotionChunk",
+    "MotionController",
+    "Planner",
+    "Smoother",
+    "WrenchCompensator",
+    "hybrid_step_mm",
+    "open_motion",
+]

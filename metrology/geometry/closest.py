@@ -1,0 +1,68 @@
+"""Closest points on a triangle mesh: the simulator's contact oracle and the metrics' reference."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+class ClosestPoints:
+    """Closest-point queries on a triangle mesh (Open3D RaycastingScene), refined in float64."""
+
+    def __init__(self, mesh):
+        import open3d as o3d
+
+        self._o3d = o3d
+        self.vertices = np.asarray(mesh.vertices, dtype=np.float64)
+        self.faces = np.asarray(mesh.faces, dtype=np.int64)
+        self.scene = o3d.t.geometry.RaycastingScene()
+        self.scene.add_triangles(o3d.core.Tensor(self.vertices.astype(np.float32)),
+                                 o3d.core.Tensor(self.faces.astype(np.uint32)))
+        tri = self.vertices[self.faces]
+        n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        self.face_normals = n / np.linalg.norm(n, axis=1, keepdims=True)
+        self.face_offsets = np.einsum("ij,ij->i", self.face_normals, tri[:, 0])
+        # The same as Python floats: the control loop's scalar path reads these per query.
+        self._face_planes = [(a, b, c, o) for (a, b, c), o in zip(self.face_normals.tolist(), self.face_offsets.tolist(),
+                                                                  strict=True)]
+        # Query buffers shared with Open3D: building a tensor per call costs more than the query.
+        self._buffers = {m: np.zeros((m, 3), dtype=np.float32) for m in (1, 2)}
+        self._queries = {m: o3d.core.Tensor.from_numpy(b) for m, b in self._buffers.items()}
+
+    def closest(self, x: np.ndarray) -> tuple[float, np.ndarray]:
+        """Unsigned distance from x (3,) to the surface and the unit direction surface -> x."""
+        return self.closest_many(x)[0]
+
+    def closest_many(self, *xs: np.ndarray) -> list[tuple[float, np.ndarray]]:
+        """`closest` for one or two points in one Open3D call."""
+        return [(d, np.array(n)) for d, n in self.closest_scalar(*(x.tolist() for x in xs))]
+
+    def closest_scalar(self, *xs: list[float]) -> list[tuple[float, tuple[float, float, float]]]:
+        """`closest_many` on points given as [x, y, z] lists, answering (distance, unit normal as a
+        tuple): the control loop's path, where numpy's per-call cost on 3-vectors dominates."""
+        buf = self._buffers[len(xs)]
+        buf[: len(xs)] = xs
+        hit = self.scene.compute_closest_points(self._queries[len(xs)])
+        uvs, faces = hit["primitive_uvs"].numpy().tolist(), hit["primitive_ids"].numpy().tolist()
+        points = None
+        out = []
+        for i, (x, (u, v), face) in enumerate(zip(xs, uvs, faces, strict=True)):
+            if u > 1e-4 and v > 1e-4 and u + v < 1 - 1e-4:
+                # Interior of a face: the exact float64 plane distance (Open3D works in float32).
+                a, b, c, o = self._face_planes[face]
+                d = a * x[0] + b * x[1] + c * x[2] - o
+                out.append((d, (a, b, c)) if d >= 0 else (-d, (-a, -b, -c)))
+                continue
+            if points is None:
+                points = hit["points"].numpy().astype(np.float64).tolist()
+            p = points[i]
+            dx, dy, dz = x[0] - p[0], x[1] - p[1], x[2] - p[2]
+            d = math.sqrt(dx * dx + dy * dy + dz * dz)
+            out.append((d, (dx / d, dy / d, dz / d)) if d > 0 else (d, tuple(self._face_planes[face][:3])))
+        return out
+
+    def distances(self, points: np.ndarray) -> np.ndarray:
+        """Unsigned distances (n,) of many points (float32 precision)."""
+        query = self._o3d.core.Tensor(np.asarray(points, dtype=np.float32))
+        return self.scene.compute_distance(query).numpy().astype(np.float64)

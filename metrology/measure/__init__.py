@@ -1,0 +1,67 @@
+"""Measurement: tip compensation, fits, features with uncertainty and verdicts, reconstruction
+metrics, and the part's nominal."""
+
+from metrology.measure.compensation import compensate, compensate_mesh, remove_outliers
+from metrology.measure.features import (
+    COVERAGE_K,
+    IndependentErrors,
+    Measurement,
+    SurfaceErrors,
+    decide,
+    feature_result,
+    measure,
+    select,
+)
+from metrology.measure.fit import (
+    CircleFit,
+    ConeFit,
+    CylinderFit,
+    PlaneFit,
+    SphereFit,
+    fit_circle,
+    fit_cone,
+    fit_cylinder,
+    fit_plane,
+    fit_sphere,
+)
+from metrology.measure.metrics import (
+    ReconstructionMetrics,
+    chamfer_mm2,
+    reconstruction_metrics,
+    reference_samples,
+    rmsd_mm,
+    section_diameter_mm,
+)
+from metrology.measure.reference import nominal_section, reference_mesh
+
+__all__ = [
+    "COVERAGE_K",
+    "CircleFit",
+    "ConeFit",
+    "CylinderFit",
+    "IndependentErrors",
+    "Measurement",
+    "PlaneFit",
+    "ReconstructionMetrics",
+    "SphereFit",
+    "SurfaceErrors",
+    "chamfer_mm2",
+    "compensate",
+    "compensate_mesh",
+    "decide",
+    "feature_result",
+    "fit_circle",
+    "fit_cone",
+    "fit_cylinder",
+    "fit_plane",
+    "fit_sphere",
+    "measure",
+    "nominal_section",
+    "reconstruction_metrics",
+    "reference_mesh",
+    "reference_samples",
+    "remove_outliers",
+    "rmsd_mm",
+    "section_diameter_mm",
+    "select",
+]

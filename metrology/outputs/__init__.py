@@ -1,0 +1,23 @@
+"""What a run leaves: its directory, the results database, PLY files, reports, the recording."""
+
+from metrology.outputs.database import DB_SCHEMA_VERSION, DEFAULT_DB, ResultsDatabase
+from metrology.outputs.ply import read_points, write_mesh, write_points
+from metrology.outputs.recording import spawn_viewer, write_recording
+from metrology.outputs.report import build_context, render_html, write_reports
+from metrology.outputs.rundir import DEFAULT_RUNS_ROOT, RunDirectory
+
+__all__ = [
+    "DB_SCHEMA_VERSION",
+    "DEFAULT_DB",
+    "DEFAULT_RUNS_ROOT",
+    "ResultsDatabase",
+    "RunDirectory",
+    "build_context",
+    "read_points",
+    "render_html",
+    "spawn_viewer",
+    "write_mesh",
+    "write_points",
+    "write_recording",
+    "write_reports",
+]

@@ -1,0 +1,53 @@
+"""The folder of one run: its files written atomically, its log."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+from metrology.files import atomic_write_json, atomic_write_text, utc_stamp
+from metrology.results import RunResults
+
+DEFAULT_RUNS_ROOT = Path("runs")
+
+
+class RunDirectory:
+    """The folder of one run: job.toml, run.log, results.json, trace, surface, reports."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+
+    @classmethod
+    def create(cls, job_name: str, out: str | Path | None = None, root: str | Path = DEFAULT_RUNS_ROOT) -> RunDirectory:
+        if out is None:
+            base = Path(root) / job_name / utc_stamp()
+            out, k = base, 1
+            while out.exists():  # two runs in the same second
+                out, k = base.with_name(f"{base.name}-{k}"), k + 1
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        return cls(out)
+
+    def file(self, name: str) -> Path:
+        return self.path / name
+
+    @property
+    def run_id(self) -> str:
+        return f"{self.path.parent.name}/{self.path.name}"
+
+    def write_text(self, name: str, text: str) -> Path:
+        return atomic_write_text(self.file(name), text)
+
+    def write_results(self, results: RunResults) -> Path:
+        return atomic_write_json(self.file("results.json"), results.to_dict())
+
+    def open_log(self) -> logging.Logger:
+        """A logger writing to run.log in this folder (appending, so a resumed run keeps history)."""
+        logger = logging.getLogger(f"metrology.run.{self.path.resolve()}")
+        logger.setLevel(logging.DEBUG)
+        logger.propagate = False
+        if not logger.handlers:
+            handler = logging.FileHandler(self.file("run.log"), encoding="utf-8")
+            handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
+            logger.addHandler(handler)
+        return logger

@@ -1,0 +1,121 @@
+"""What a run keeps while it explores: the trace (one part file per update, merged at the end) and
+the checkpoint it resumes from. The trace's columns are defined here and nowhere else."""
+
+from __future__ import annotations
+
+import io
+import shutil
+from dataclasses import dataclass, field
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from metrology.control import ExplorerState, IterationRecord
+from metrology.files import atomic_write_bytes
+from metrology.outputs import RunDirectory
+
+# trace.parquet: one row per kept control cycle (Explorer.TRACE_EVERY), arm time across resumes
+TRACE_COLUMNS = (
+    "t_s",
+    *(f"commanded_{a}_mm" for a in "xyz"),
+    *(f"reported_{a}_mm" for a in "xyz"),
+    *(f"f{a}_n" for a in "xyz"),
+    "fresh",
+    "contact",
+    "policy",
+    "update",
+)
+
+
+@dataclass
+class Checkpoint:
+    """Everything a resume needs: the model's training sets and the explorer's state, with the
+    run's statistics so far."""
+
+    model: dict[str, np.ndarray]  # ERGPIS.state()
+    explorer: ExplorerState
+    policy_steps: dict[str, int] = field(default_factory=dict)
+    variance_trace: list[float] = field(default_factory=list)
+    arm_time_s: float = 0.0
+
+    @property
+    def updates(self) -> int:
+        return int(self.model["updates"])
+
+
+class Recorder:
+    """Writes a run's trace parts and checkpoints atomically, and merges the trace at the end."""
+
+    def __init__(self, run_dir: RunDirectory, contact_threshold_n: float):
+        self.run_dir = run_dir
+        self.contact_threshold_n = contact_threshold_n
+
+    @property
+    def checkpoint_path(self):
+        return self.run_dir.file("checkpoint.npz")
+
+    def trace_part(self, rec: IterationRecord, arm_time_before_s: float) -> None:
+        """One iteration's trace rows as their own part file (nothing when it has none)."""
+        t = rec.trace
+        if not t:
+            return
+        contact = np.linalg.norm(t["force_n"], axis=1) > self.contact_threshold_n
+        columns = {
+            "t_s": t["t_s"] + arm_time_before_s,
+            **{f"commanded_{a}_mm": t["commanded_mm"][:, i] for i, a in enumerate("xyz")},
+            **{f"reported_{a}_mm": t["reported_mm"][:, i] for i, a in enumerate("xyz")},
+            **{f"f{a}_n": t["force_n"][:, i] for i, a in enumerate("xyz")},
+            "fresh": t["fresh"],
+            "contact": contact,
+            "policy": t["policy"].astype(np.int8),
+            "update": t["update"].astype(np.int32),
+        }
+        assert tuple(columns) == TRACE_COLUMNS
+        sink = pa.BufferOutputStream()
+        pq.write_table(pa.table(columns), sink)
+        name = f"part-{rec.update:05d}-{int(t['t_s'][0] * 1000):09d}.parquet"
+        atomic_write_bytes(self.run_dir.file("trace") / name, sink.getvalue().to_pybytes())
+
+    def save(self, checkpoint: Checkpoint) -> None:
+        """The checkpoint, replacing the last one atomically."""
+        state = dict(checkpoint.model)
+        state |= {
+            "setpoint": checkpoint.explorer.setpoint_mm,
+            "last_normal": checkpoint.explorer.last_normal,
+            "policy_names": np.array(list(checkpoint.policy_steps), dtype=str),
+            "policy_counts": np.array(list(checkpoint.policy_steps.values())),
+            "variance_trace": np.array(checkpoint.variance_trace),
+            "arm_time_s": np.array(checkpoint.arm_time_s),
+        }
+        buf = io.BytesIO()
+        np.savez(buf, **state)
+        atomic_write_bytes(self.checkpoint_path, buf.getvalue())
+
+    def load(self) -> Checkpoint:
+        """The last checkpoint saved."""
+        state = dict(np.load(self.checkpoint_path))
+        names, counts = state.pop("policy_names"), state.pop("policy_counts")
+        explorer = ExplorerState(state.pop("setpoint"), state.pop("last_normal"))
+        return Checkpoint(
+            model=state,
+            explorer=explorer,
+            policy_steps={str(k): int(v) for k, v in zip(names, counts, strict=True)},
+            variance_trace=list(state.pop("variance_trace")),
+            arm_time_s=float(state.pop("arm_time_s")),
+        )
+
+    def merge_trace(self) -> None:
+        """trace.parquet: every part's rows in time order."""
+        parts = sorted(self.run_dir.file("trace").glob("part-*.parquet"))
+        if not parts:
+            return
+        table = pa.concat_tables([pq.read_table(p) for p in parts])
+        sink = pa.BufferOutputStream()
+        pq.write_table(table.sort_by("t_s"), sink)
+        atomic_write_bytes(self.run_dir.file("trace.parquet"), sink.getvalue().to_pybytes())
+
+    def drop_trace_parts(self) -> None:
+        """After a complete run trace.parquet holds every row; the per-update parts go."""
+        if self.run_dir.file("trace.parquet").exists():
+            shutil.rmtree(self.run_dir.file("trace"), ignore_errors=True)

@@ -1,0 +1,401 @@
+"""The job runner: from a job file to a measured part in a run directory.
+
+Orchestration only: it opens the cell, runs the Explorer update by update (checkpointing each),
+reconstructs and measures through the library, and writes the run directory and the database row.
+Every way a run can end (complete, safety stop, a cell fault or another metrology error, an
+unexpected error) leaves results.json, the database row and a report that can be regenerated.
+"""
+
+from __future__ import annotations
+
+import logging
+import resource
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import trimesh
+
+from metrology import __version__
+from metrology.calibration import CalibrationInUse, calibration_in_use
+from metrology.cell import Cell, open_cell
+from metrology.config import Job, job_to_toml
+from metrology.control import TARE_CYCLES, Explorer, IterationRecord, MotionController, open_motion
+from metrology.errors import CellError, MetrologyError, SafetyStop
+from metrology.files import utc_now
+from metrology.geometry import mesh_area_mm2
+from metrology.gpis import ERGPIS, PosteriorErrors
+from metrology.measure import compensate_mesh, feature_result, reference_mesh
+from metrology.outputs import (
+    ResultsDatabase,
+    RunDirectory,
+    spawn_viewer,
+    write_mesh,
+    write_points,
+    write_recording,
+    write_reports,
+)
+from metrology.results import FeatureResult, RunResults, fmt_uncertainty, fmt_value, part_verdict
+from metrology.run.progress import ExplorationProgress
+from metrology.run.reconstruction import measured_surface, surface_metrics
+from metrology.run.recorder import Checkpoint, Recorder
+
+RESUME_BACKOFF_MM = 4.0  # a resume reopens the cell this far off the surface, and farther
+SIGMA_SAMPLE = 4000  # surface points the reported median σ is taken over (exterior runs have 31,000)
+# Random streams of a run besides the exploration's (seeded [job.seed, stream]).
+FEATURE_STREAM = 1  # the features' Monte-Carlo draws
+SIGMA_STREAM = 2  # the sample of surface points the median σ is taken over
+
+
+@dataclass(frozen=True)
+class RunOutcome:
+    run_dir: RunDirectory
+    results: RunResults
+
+
+class RunFailed(MetrologyError):
+    """A run stopped before a result; what it measured is kept in the run directory."""
+
+    def __init__(self, message: str, run_dir: RunDirectory, exit_code: int = 1):
+        super().__init__(message)
+        self.run_dir = run_dir
+        self.exit_code = exit_code
+
+
+def run_job(
+    job: Job,
+    out: str | Path | None = None,
+    runs_root: str | Path = "runs",
+    db: str | Path | None = None,
+    resume: str | Path | None = None,
+    progress: bool = True,
+    viewer: bool = False,
+) -> RunOutcome:
+    """Run an inspection job end to end (or resume one) into its run directory."""
+    run_dir = RunDirectory(resume) if resume is not None else RunDirectory.create(job.name, out, runs_root)
+    log = run_dir.open_log()
+    started = time.perf_counter()
+    log.info("metrology %s: job %s from %s%s", __version__, job.name, job.source, " (resumed)" if resume else "")
+    if resume is None:
+        run_dir.write_text("job.toml", job_to_toml(job))
+        run_dir.write_text("probe.toml", Path(job.probe.file).read_text(encoding="utf-8"))
+    results = RunResults(
+        run_id=run_dir.run_id,
+        job_name=job.name,
+        part_name=job.part.name or job.part.generator or "",
+        part_serial=job.part_serial,
+        operator=job.operator,
+        seed=job.seed,
+        started_utc=utc_now().isoformat(),
+        software_version=__version__,
+        status="incomplete",
+    )
+    run = Run(job, run_dir, log, progress, started)
+    try:
+        run.prepare()
+        run.explore(resume is not None)
+        run.reconstruct()
+        results.features = run.measure_features()
+        results.verdict = part_verdict(results.features)
+    except KeyboardInterrupt:
+        log.warning("interrupted after %d updates; resume with --resume %s", run.updates, run_dir.path)
+        results.message = f"interrupted after {run.updates} updates; resume with --resume {run_dir.path}"
+        results.stats = run.stats()
+        run_dir.write_results(results)
+        raise
+    except MetrologyError as exc:
+        kind = "safety stop" if isinstance(exc, SafetyStop) else "cell fault" if isinstance(exc, CellError) else "error"
+        log.error("%s: %s", kind, exc)
+        run.finish(results, "safety_stop" if isinstance(exc, SafetyStop) else "failed", str(exc), db)
+        raise RunFailed(f"{exc}; the data so far is in {run_dir.path}", run_dir, exc.exit_code) from None
+    except Exception as exc:
+        log.exception("run failed")
+        try:
+            run.finish(results, "failed", f"unexpected error: {type(exc).__name__}: {exc}", db)
+        except Exception:  # noqa: BLE001 - the original error is the one to report
+            log.exception("could not record the failed run")
+        exc.run_dir = run_dir  # type: ignore[attr-defined] - the CLI's crash log goes there
+        raise
+    run.finish(results, "complete", "", db)
+    run.recorder.drop_trace_parts()
+    if viewer:
+        spawn_viewer(run_dir.file("recording.rrd"), log)
+    return RunOutcome(run_dir, results)
+
+
+class Run:
+    """The live objects of one run (cell, motion, model, explorer) and what they produced."""
+
+    def __init__(self, job: Job, run_dir: RunDirectory, log: logging.Logger, progress: bool, started: float):
+        self.job, self.run_dir, self.log = job, run_dir, log
+        self.show_progress = progress
+        self.started = started
+        self.recorder = Recorder(run_dir, job.exploration.contact_threshold_n)
+        self.mesh: trimesh.Trimesh | None = None  # the reference the simulated probe touches
+        self.calibration = CalibrationInUse(job.probe_spec.tip_radius_mm)
+        self.model: ERGPIS | None = None
+        self.explorer: Explorer | None = None
+        self.cell: Cell | None = None
+        self.arm_time_before_s = 0.0  # arm time of the runs before a resume
+        self.policy_steps: dict[str, int] = {}
+        self.variance_trace: list[float] = []
+        self.metrics: dict[str, Any] = {}
+        self.surface_points: np.ndarray | None = None  # (n, 3) the measured surface (mm)
+        self.surface_normals: np.ndarray | None = None  # (n, 3) toward the material
+        self.surface_errors: PosteriorErrors | None = None  # the features' error draws over those points
+        self.surface_mesh: tuple[np.ndarray, np.ndarray] | None = None  # (vertices, faces) of surface_mesh.ply
+
+    @property
+    def updates(self) -> int:
+        return self.explorer.updates if self.explorer is not None else 0
+
+    @property
+    def arm_time_s(self) -> float:
+        return self.arm_time_before_s + (self.cell.time_s if self.cell is not None else 0.0)
+
+    def prepare(self) -> None:
+        """The part's reference mesh and the calibration records in use."""
+        self.mesh = reference_mesh(self.job.part)
+        self.calibration = calibration_in_use(self.job, self.log)
+
+    # --- exploration ----------------------------------------------------------------
+
+    def _open(self, start: np.ndarray, rng: np.random.Generator) -> MotionController:
+        assert self.mesh is not None
+        cal = self.calibration
+        self.cell = open_cell(self.job, start, rng, self.mesh, arm_model=cal.arm_model)
+        mc = open_motion(self.job, self.cell, start, compensator=cal.compensator)
+        how = (
+            "F/T calibration record"
+            if cal.compensator is not None
+            else f"a tare over {TARE_CYCLES} samples in free space (no F/T calibration record)"
+        )
+        self.log.info("contact force: bias and tool gravity removed with %s", how)
+        return mc
+
+    def _open_free(self, setpoint: np.ndarray, normal: np.ndarray, rng: np.random.Generator) -> MotionController:
+        """Reopen the cell for a resume at the first free position: backed off along the last
+        force, farther each try, then straight up to the top of the workspace, then the job's
+        start; the recontact policy brings the probe back to the surface from there."""
+        part = self.job.part
+        lo, hi = np.asarray(part.workspace_min_mm), np.asarray(part.workspace_max_mm)
+        tries = [setpoint + d * normal for d in (RESUME_BACKOFF_MM, 2 * RESUME_BACKOFF_MM, 4 * RESUME_BACKOFF_MM)]
+        tries.append(np.array([setpoint[0], setpoint[1], hi[2]]))
+        tries.append(np.asarray(part.start_mm, dtype=np.float64))  # free when the run began
+        for start in tries:
+            try:
+                return self._open(np.clip(start, lo, hi), rng)
+            except CellError:
+                continue
+        raise MetrologyError(f"cannot resume: every start near {np.round(setpoint, 3).tolist()} mm is in contact")
+
+    def explore(self, resumed: bool) -> None:
+        job = self.job
+        if resumed and self.recorder.checkpoint_path.exists():
+            saved = self.recorder.load()
+            rng = np.random.default_rng([job.seed, saved.updates])  # documented: the resumed stream differs
+            self.model = ERGPIS.from_state(job.gpis, rng, saved.model)
+            mc = self._open_free(saved.explorer.setpoint_mm, saved.explorer.last_normal, rng)
+            self.explorer = Explorer.from_state(job, mc, self.model, rng, saved.explorer)
+            self.policy_steps = dict(saved.policy_steps)
+            self.variance_trace = list(saved.variance_trace)
+            self.arm_time_before_s = saved.arm_time_s
+            self.log.info("resumed at update %d with %d contacts", saved.updates, len(self.model.contacts))
+        else:
+            rng = np.random.default_rng(job.seed)
+            self.model = ERGPIS(job.gpis, rng)
+            mc = self._open(np.asarray(job.part.start_mm, float), rng)
+            self.explorer = Explorer(job, mc, self.model, rng)
+            self._keep(self.explorer.approach())
+        self.log.info("exploring: budget %d updates, GP device %s", job.update_budget, self.model.device)
+        with ExplorationProgress(self.show_progress, job.update_budget, self.updates) as bar:
+            while self.updates < job.update_budget:
+                self._keep(self.explorer.iteration())
+                self._checkpoint()
+                var = self.variance_trace[-1] if self.variance_trace else float("nan")
+                bar.update(self.updates, len(self.model.contacts), self.explorer.planner.policy, var, self.arm_time_s)
+        self.log.info("exploration done: %d updates, %d contacts", self.updates, len(self.model.contacts))
+
+    def _keep(self, rec: IterationRecord) -> None:
+        """An iteration's trace part and its statistics."""
+        for policy, steps in rec.policy_steps.items():
+            self.policy_steps[policy] = self.policy_steps.get(policy, 0) + steps
+        self.variance_trace.extend(rec.probe_variance)
+        self.recorder.trace_part(rec, self.arm_time_before_s)
+
+    def _checkpoint(self) -> None:
+        assert self.model is not None and self.explorer is not None
+        self.recorder.save(
+            Checkpoint(
+                self.model.state(),
+                self.explorer.state(),
+                self.policy_steps,
+                self.variance_trace,
+                self.arm_time_s,
+            )
+        )
+
+    # --- reconstruction and metrics ---------------------------------------------------
+
+    def reconstruct(self) -> None:
+        assert self.model is not None and self.mesh is not None
+        job, model = self.job, self.model
+        t0 = time.perf_counter()
+        radius = self.calibration.tip_radius_mm
+        source = "probe qualification record" if "probe" in self.calibration.summary else "nominal: no record"
+        self.log.info("tip radius %.4f mm (%s)", radius, source)
+        surface = measured_surface(model, job, radius)
+        self.surface_points, self.surface_normals = surface.points, surface.normals
+        self.log.info(
+            "surface: %d points in the band, %d after outlier removal (%.1f s)",
+            surface.extracted,
+            len(surface.points),
+            time.perf_counter() - t0,
+        )
+        t0 = time.perf_counter()
+        # σ along the normals, for the metrics' median, at a sample of the points: the features draw
+        # their own errors from the joint posterior over their regions (surface_errors).
+        sample = np.random.default_rng([job.seed, SIGMA_STREAM]).permutation(len(surface.centres))[:SIGMA_SAMPLE]
+        sigma = model.surface_sigma_mm(surface.centres[np.sort(sample)])
+        sigma_median = float(np.median(sigma)) if len(sigma) else float("nan")
+        scatter = model.contact_scatter()
+        self.surface_errors = model.surface_errors(surface.centres, scatter)
+        self.log.info(
+            "surface σ along the normals at %d of the points: median %.4f mm (%.1f s)",
+            len(sigma),
+            sigma_median,
+            time.perf_counter() - t0,
+        )
+        self.log.info(
+            "contact errors along the strokes (%d runs): %.4f mm correlated (lag-1 %.2f) and %.4f mm "
+            "white; the features' errors are drawn %.2f times the posterior's",
+            scatter.runs,
+            scatter.correlated_sd_mm,
+            scatter.autocorrelation,
+            scatter.white_sd_mm,
+            scatter.inflation,
+        )
+        write_points(self.run_dir.file("surface.ply"), surface.points, surface.normals)
+        m, z = surface_metrics(job, self.mesh, surface, radius)
+        self.metrics = m.as_dict() | {
+            "section_z_mm": z,
+            "band": list(surface.band),
+            "surface_sigma_mm_median": sigma_median,
+            "contact_error_correlated_mm": scatter.correlated_sd_mm,
+            "contact_error_white_mm": scatter.white_sd_mm,
+            "contact_error_autocorrelation": scatter.autocorrelation,
+            "uncertainty_inflation": scatter.inflation,
+        }
+        if job.surface.mesh:
+            try:
+                self.metrics["mesh_area_mm2"] = self.write_mesh(radius)
+            except Exception:  # noqa: BLE001 - a mesh problem must not lose the measurement
+                self.log.exception("could not write surface_mesh.ply")
+        dia = f"{m.diameter_error_mm:.3f}" if m.diameter_error_mm is not None else "n/a"
+        self.log.info("metrics: CD %.3f mm², RMSD %.3f mm, diameter error %s mm", m.chamfer_mm2, m.rmsd_mm, dia)
+
+    def write_mesh(self, radius: float) -> float:
+        """surface_mesh.ply: the triangle mesh of the probe-centre level, tip-compensated; its area (mm²)."""
+        assert self.model is not None
+        t0 = time.perf_counter()
+        part = self.job.part
+        mesh = self.model.mesh(part.workspace_min_mm, part.workspace_max_mm)
+        vertices, faces = compensate_mesh(mesh.vertices, mesh.normals, mesh.faces, radius)
+        write_mesh(self.run_dir.file("surface_mesh.ply"), vertices, faces)
+        self.surface_mesh = (vertices, faces)
+        area = mesh_area_mm2(vertices, faces)
+        self.log.info(
+            "surface mesh: %d vertices, %d faces, %.0f mm²; %d faces folded by the compensation dropped (%.1f s)",
+            len(vertices),
+            len(faces),
+            area,
+            len(mesh.faces) - len(faces),
+            time.perf_counter() - t0,
+        )
+        return area
+
+    def measure_features(self) -> list[FeatureResult]:
+        assert self.surface_points is not None and self.surface_normals is not None
+        rng = np.random.default_rng([self.job.seed, FEATURE_STREAM])
+        results = []
+        for feature in self.job.features:
+            r = feature_result(feature, self.surface_points, self.surface_normals, self.surface_errors, rng)
+            self.log.info(
+                "feature %s: %s %s (U %s, k = 2) %s — %s",
+                r.name,
+                fmt_value(r.measured),
+                r.unit,
+                fmt_uncertainty(r.uncertainty, r.uncertainty_lower),
+                r.verdict,
+                r.note,
+            )
+            results.append(r)
+        return results
+
+    # --- the end of a run, whichever it is -----------------------------------------------
+
+    def stats(self) -> dict[str, Any]:
+        model = self.model
+        return {
+            "updates": self.updates,
+            "contacts": int(len(model.contacts)) if model else 0,
+            "void_points": int(len(model.void)) if model else 0,
+            "policy_steps": dict(self.policy_steps),
+            "arm_time_s": round(self.arm_time_s, 3),
+            "wall_time_s": round(time.perf_counter() - self.started, 3),
+            "peak_memory_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+            "gp_device": str(model.device) if model else "",
+            "gp_points": {
+                "e_gpis": model.egpis.n if model else 0,
+                "r_gpis": model.rgpis.n if model and model.rgpis is not None else 0,
+            },
+            "probe_variance": [round(v, 6) for v in self.variance_trace],
+        }
+
+    def finish(self, results: RunResults, status: str, message: str, db: str | Path | None) -> None:
+        """Write what the run has, whatever it is: trace, recording, results.json, reports, the
+        database row."""
+        results.status = status
+        results.finished_utc = utc_now().isoformat()
+        results.metrics = self.metrics
+        results.stats = self.stats()
+        results.calibration = self.calibration.summary
+        contacts = len(self.model.contacts) if self.model is not None else 0
+        results.message = message or (
+            f"{self.updates} ER-GPIS updates, {contacts} contacts, "
+            f"{len(results.features)} features: part {results.verdict}"
+        )
+        self.recorder.merge_trace()
+        self.write_recording()
+        self.run_dir.write_results(results)
+        self.write_reports()
+        if db is not None:
+            with ResultsDatabase(db) as database:
+                database.add_run(results, self.run_dir.path)
+
+    def write_reports(self) -> None:
+        try:
+            for path in write_reports(self.run_dir.path, self.job.report.formats, self.mesh):
+                self.log.info("wrote %s", path.name)
+        except Exception:  # noqa: BLE001 - a report problem must not lose the measurement
+            self.log.exception(
+                "could not write the report; regenerate it with: metrology report %s", self.run_dir.path
+            )
+
+    def write_recording(self) -> None:
+        if self.mesh is None:
+            self.log.warning("no recording.rrd: the run stopped before its reference mesh was built")
+            return
+        try:
+            write_recording(
+                self.run_dir,
+                self.mesh,
+                self.model.contacts if self.model else None,
+                self.surface_points,
+                self.variance_trace,
+                self.surface_mesh,
+            )
+        except Exception:  # noqa: BLE001 - a recording problem must not lose the measurement
+            self.log.exception("could not write recording.rrd")
