@@ -7,13 +7,17 @@ STAMP := $(VENV)/.installed-stamp
 .PHONY: test demo lint bench clean-venv system-deps
 
 test: system-deps $(STAMP)
-	$(PY) -m pytest
+	$(PY) -m pytest -n 2
 
 demo: system-deps $(STAMP)
 	$(VENV)/bin/metrology run jobs/demo.toml
 
+# ruff (lint and format), the import-linter layer contracts (pyproject.toml), mypy on the package
 lint: $(STAMP)
 	$(VENV)/bin/ruff check metrology tests bench
+	$(VENV)/bin/ruff format --check metrology tests bench
+	$(VENV)/bin/lint-imports
+	$(VENV)/bin/mypy
 
 bench: $(STAMP)
 	$(PY) bench/sim_cycle.py

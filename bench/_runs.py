@@ -21,10 +21,14 @@ def run(job_path: Path, out_root: Path, overrides: str = "") -> dict:
         fd, copy = tempfile.mkstemp(dir=job_path.parent, prefix=".bench-", suffix=".toml")
         os.close(fd)
         text = job_path.read_text()
-        for line in overrides.strip().splitlines():  # "section.key = value" or top-level "key = value" lines
+        for line in (
+            overrides.strip().splitlines()
+        ):  # "section.key = value" or top-level "key = value" lines
             key, value = (s.strip() for s in line.split("=", 1))
             if "." not in key:
-                text, n = re.subn(rf"(?m)^{re.escape(key)}\s*=.*$", f"{key} = {value}", text, count=1)
+                text, n = re.subn(
+                    rf"(?m)^{re.escape(key)}\s*=.*$", f"{key} = {value}", text, count=1
+                )
                 if not n:
                     text = f"{key} = {value}\n{text}"
                 continue
@@ -38,13 +42,27 @@ def run(job_path: Path, out_root: Path, overrides: str = "") -> dict:
         job_path.write_text(text)
     else:
         out = out_root / job_path.stem
-    cmd = [sys.executable, "-m", "metrology", "run", str(job_path), "--out", str(out), "--quiet",
-           "--db", str(out_root / "results.sqlite")]
+    cmd = [
+        sys.executable,
+        "-m",
+        "metrology",
+        "run",
+        str(job_path),
+        "--out",
+        str(out),
+        "--quiet",
+        "--db",
+        str(out_root / "results.sqlite"),
+    ]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if overrides:
         job_path.unlink()
     if proc.returncode != 0:
-        return {"error": proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else f"exit {proc.returncode}"}
+        return {
+            "error": proc.stderr.strip().splitlines()[-1]
+            if proc.stderr.strip()
+            else f"exit {proc.returncode}"
+        }
     return json.loads((out / "results.json").read_text()) | {"run_dir": str(out)}
 
 

@@ -30,7 +30,9 @@ def reseeded(job, seed):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--seeds", type=int, default=5)
-    ap.add_argument("--only", nargs="*", default=["probe", "ft", "arm"], choices=["probe", "ft", "arm"])
+    ap.add_argument(
+        "--only", nargs="*", default=["probe", "ft", "arm"], choices=["probe", "ft", "arm"]
+    )
     args = ap.parse_args()
     if "probe" in args.only:
         probe_table(args.seeds)
@@ -43,26 +45,42 @@ def main() -> None:
 def probe_table(seeds: int) -> None:
     job = load_job(ROOT / "jobs" / "calibrate-probe.toml")
     truth = job.probe_spec.tip_radius_mm
-    print(f"probe qualification ({job.calibrate.dwell_s:g} s dwell, arm repeatability {job.cell.repeatability_mm} mm, "
-          f"F/T noise {job.cell.force_noise_n} N):")
-    print("| seed | r_eff mm | error µm | σ µm | P_Form µm | P_Size µm | wall s |\n|---|---|---|---|---|---|---|")
+    print(
+        f"probe qualification ({job.calibrate.dwell_s:g} s dwell, arm repeatability "
+        f"{job.cell.repeatability_mm} mm, "
+        f"F/T noise {job.cell.force_noise_n} N):"
+    )
+    print(
+        "| seed | r_eff mm | error µm | σ µm | P_Form µm | P_Size µm | wall s "
+        "|\n|---|---|---|---|---|---|---|"
+    )
     errors, forms = [], []
     for seed in range(1, seeds + 1):
         t0 = time.perf_counter()
         rec = qualify_probe(reseeded(job, seed))
         errors.append((rec.effective_radius_mm - truth) * 1000)
         forms.append(rec.p_form_mm * 1000)
-        print(f"| {seed} | {rec.effective_radius_mm:.5f} | {errors[-1]:+.1f} | {rec.sigma_mm * 1000:.1f} | "
-              f"{forms[-1]:.1f} | {rec.p_size_mm * 1000:+.1f} | {time.perf_counter() - t0:.0f} |", flush=True)
-    print(f"r_eff error: mean {np.mean(errors):+.1f} µm, max |error| {np.max(np.abs(errors)):.1f} µm; "
-          f"P_Form: mean {np.mean(forms):.1f} µm, max {np.max(forms):.1f} µm")
+        print(
+            f"| {seed} | {rec.effective_radius_mm:.5f} | {errors[-1]:+.1f} | "
+            f"{rec.sigma_mm * 1000:.1f} | "
+            f"{forms[-1]:.1f} | {rec.p_size_mm * 1000:+.1f} | {time.perf_counter() - t0:.0f} |",
+            flush=True,
+        )
+    print(
+        f"r_eff error: mean {np.mean(errors):+.1f} µm, max |error| {np.max(np.abs(errors)):.1f} "
+        "µm; "
+        f"P_Form: mean {np.mean(forms):.1f} µm, max {np.max(forms):.1f} µm"
+    )
 
 
 def ft_table(seeds: int) -> None:
     ft_job = load_job(ROOT / "jobs" / "calibrate-ft.toml")
     cell, probe = ft_job.cell, ft_job.probe_spec
     print("\nF/T calibration:")
-    print("| seed | force bias err N | torque bias err N·mm | mass err % | com err mm |\n|---|---|---|---|---|")
+    print(
+        "| seed | force bias err N | torque bias err N·mm | mass err % | com err mm "
+        "|\n|---|---|---|---|---|"
+    )
     for seed in range(1, seeds + 1):
         rec = calibrate_ft(reseeded(ft_job, seed))
         fb = np.abs(np.subtract(rec.force_bias_n, cell.force_bias_n)).max()
@@ -72,22 +90,34 @@ def ft_table(seeds: int) -> None:
         print(f"| {seed} | {fb:.4f} | {tb:.3f} | {mass:.3f} | {com:.3f} |", flush=True)
 
 
-
 def arm_table(seeds: int) -> None:
     job = load_job(ROOT / "jobs" / "calibrate-arm.toml")
-    print(f"\narm kinematic calibration ({len(job.calibrate.sphere_positions_mm)} placements, "
-          f"{job.calibrate.arm_dwell_s:g} s dwell, arm repeatability {job.cell.repeatability_mm} mm):")
-    print("| seed | touches | identified | condition | tip error before, RMS / max mm | volumetric before, RMS / max mm "
-          "| volumetric after, RMS / max mm | fresh-touch residual before → after µm | wall s |")
+    print(
+        f"\narm kinematic calibration ({len(job.calibrate.sphere_positions_mm)} placements, "
+        f"{job.calibrate.arm_dwell_s:g} s dwell, arm repeatability {job.cell.repeatability_mm} mm):"
+    )
+    print(
+        "| seed | touches | identified | condition | tip error before, RMS / max mm | volumetric "
+        "before, RMS / max mm "
+        "| volumetric after, RMS / max mm | fresh-touch residual before → after µm | wall s |"
+    )
     print("|---|---|---|---|---|---|---|---|---|")
     for seed in range(1, seeds + 1):
         t0 = time.perf_counter()
         rec = calibrate_arm(reseeded(job, seed))
-        (ab, am), (vb, vm), (va, vam) = rec.absolute_before_mm, rec.volumetric_before_mm, rec.volumetric_after_mm
-        print(f"| {seed} | {rec.touches} + {rec.verify_touches} | {len(rec.identified)} | {rec.condition_number:.0f} | "
-              f"{ab:.3f} / {am:.3f} | {vb:.3f} / {vm:.3f} | {va:.4f} / {vam:.4f} | "
-              f"{rec.verify_before_rms_mm * 1000:.0f} → {rec.verify_after_rms_mm * 1000:.1f} | "
-              f"{time.perf_counter() - t0:.0f} |", flush=True)
+        (ab, am), (vb, vm), (va, vam) = (
+            rec.absolute_before_mm,
+            rec.volumetric_before_mm,
+            rec.volumetric_after_mm,
+        )
+        print(
+            f"| {seed} | {rec.touches} + {rec.verify_touches} | {len(rec.identified)} | "
+            f"{rec.condition_number:.0f} | "
+            f"{ab:.3f} / {am:.3f} | {vb:.3f} / {vm:.3f} | {va:.4f} / {vam:.4f} | "
+            f"{rec.verify_before_rms_mm * 1000:.0f} → {rec.verify_after_rms_mm * 1000:.1f} | "
+            f"{time.perf_counter() - t0:.0f} |",
+            flush=True,
+        )
     print(f"unobservable (kept nominal): {', '.join(rec.unobservable)}")
 
 

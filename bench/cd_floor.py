@@ -18,8 +18,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from metrology.config import load_job
-from metrology.measure import reference_samples
-from metrology.measure import reference_mesh
+from metrology.measure import reference_mesh, reference_samples
 
 ROOT = Path(__file__).resolve().parents[1]
 DENSE = 40_000
@@ -35,9 +34,18 @@ def main() -> None:
         mesh = reference_mesh(job.part)
         radius = job.probe_spec.tip_radius_mm
         lo, hi = job.part.workspace_min_mm, job.part.workspace_max_mm
-        ref = reference_samples(mesh, lo, hi, radius, rng=np.random.default_rng(job.seed), start_mm=job.part.start_mm)
-        dense = reference_samples(mesh, lo, hi, radius, n=DENSE, rng=np.random.default_rng(job.seed + 1000),
-                                  start_mm=job.part.start_mm)
+        ref = reference_samples(
+            mesh, lo, hi, radius, rng=np.random.default_rng(job.seed), start_mm=job.part.start_mm
+        )
+        dense = reference_samples(
+            mesh,
+            lo,
+            hi,
+            radius,
+            n=DENSE,
+            rng=np.random.default_rng(job.seed + 1000),
+            start_mm=job.part.start_mm,
+        )
         a = float(np.mean(cKDTree(ref).query(dense)[0] ** 2))
         b = float(np.mean(cKDTree(dense).query(ref)[0] ** 2))
         total += a + b

@@ -24,17 +24,31 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--steps", type=int, default=300, help="planning steps to time (100 cycles each)")
+    ap.add_argument(
+        "--steps", type=int, default=300, help="planning steps to time (100 cycles each)"
+    )
     args = ap.parse_args()
     job = load_job(ROOT / "jobs" / "demo.toml")
-    cell = SimCell(PARTS["obj1"].mesh(), job.probe_spec, job.cell, job.motion.control_period_s,
-                   np.array([0.0, 0.0, -10.0]), np.random.default_rng(0))
+    cell = SimCell(
+        PARTS["obj1"].mesh(),
+        job.probe_spec,
+        job.cell,
+        job.motion.control_period_s,
+        np.array([0.0, 0.0, -10.0]),
+        np.random.default_rng(0),
+    )
     tare = []
     for _ in range(200):
         cell.command(np.array([0.0, 0.0, -10.0]))
         tare.append(cell.read_wrench())
-    mc = MotionController(cell, job.motion, job.part.workspace_min_mm, job.part.workspace_max_mm,
-                          WrenchCompensator.from_tare(tare), start_mm=[0, 0, -10])
+    mc = MotionController(
+        cell,
+        job.motion,
+        job.part.workspace_min_mm,
+        job.part.workspace_max_mm,
+        WrenchCompensator.from_tare(tare),
+        start_mm=[0, 0, -10],
+    )
     chunk = mc.move_to([25.0, 0.0, -10.0], until=lambda f: np.linalg.norm(f) > 0.5)
     per_cycle, contact_cycles, forces = [], 0, []
     for _ in range(args.steps):
@@ -64,14 +78,25 @@ def main() -> None:
     ruckig_us = (time.perf_counter() - t0) / 5000 * 1e6
 
     print(f"machine: {platform.processor() or platform.machine()}, {platform.python_version()}")
-    print(f"sliding round the OBJ.1 bore: {args.steps} planning steps, {cycles} control cycles, "
-          f"{contact_cycles / cycles:.0%} of them in contact")
-    print(f"contact force while sliding: mean {forces.mean():.3f} N, 5-95 % [{np.percentile(forces, 5):.3f}, "
-          f"{np.percentile(forces, 95):.3f}] N (target 1.0 N)")
-    print(f"control cycle: median {np.median(per_cycle_us):.1f} µs, p90 {np.percentile(per_cycle_us, 90):.1f} µs "
-          f"(goal <= 50 µs)")
+    print(
+        f"sliding round the OBJ.1 bore: {args.steps} planning steps, {cycles} control cycles, "
+        f"{contact_cycles / cycles:.0%} of them in contact"
+    )
+    print(
+        f"contact force while sliding: mean {forces.mean():.3f} N, 5-95 % "
+        f"[{np.percentile(forces, 5):.3f}, "
+        f"{np.percentile(forces, 95):.3f}] N (target 1.0 N)"
+    )
+    print(
+        f"control cycle: median {np.median(per_cycle_us):.1f} µs, p90 "
+        f"{np.percentile(per_cycle_us, 90):.1f} µs "
+        f"(goal <= 50 µs)"
+    )
     print(f"  closest-point query {query_us:.1f} µs, ruckig update {ruckig_us:.1f} µs")
-    print(f"  => a 120-update job (120 x 30 planning steps x 100 cycles) costs {np.median(per_cycle_us) * 360000 / 1e6:.0f} s of motion")
+    print(
+        "  => a 120-update job (120 x 30 planning steps x 100 cycles) costs "
+        f"{np.median(per_cycle_us) * 360000 / 1e6:.0f} s of motion"
+    )
 
 
 if __name__ == "__main__":

@@ -22,28 +22,53 @@ VARIANTS = [
     ("Full framework", "", (3.02, 0.85, 3.81)),
     ("w/o global policy", "exploration.global_policy = false", (5.91, 2.32, 4.65)),
     ("w/o recontact policy", "exploration.recontact_policy = false", (7.78, 2.85, 5.14)),
-    ("w/o global + recontact", "exploration.global_policy = false\nexploration.recontact_policy = false",
-     (19.92, 5.41, None)),
-    ("Driess et al. (single GPIS)", 'gpis.model = "single"\nexploration.global_policy = false\n'
-     "exploration.recontact_policy = false", (12.45, 2.49, 14.18)),
-    ("Driess et al. + global policy", 'gpis.model = "single"\nexploration.recontact_policy = false',
-     (11.02, 2.35, 11.47)),
+    (
+        "w/o global + recontact",
+        "exploration.global_policy = false\nexploration.recontact_policy = false",
+        (19.92, 5.41, None),
+    ),
+    (
+        "Driess et al. (single GPIS)",
+        'gpis.model = "single"\nexploration.global_policy = false\n'
+        "exploration.recontact_policy = false",
+        (12.45, 2.49, 14.18),
+    ),
+    (
+        "Driess et al. + global policy",
+        'gpis.model = "single"\nexploration.recontact_policy = false',
+        (11.02, 2.35, 11.47),
+    ),
 ]
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--out", type=Path, default=None)
-    ap.add_argument("--seeds", type=int, nargs="+", default=None,
-                    help="run every variant with each of these job seeds and print the means (default: the job's seed)")
+    ap.add_argument(
+        "--seeds",
+        type=int,
+        nargs="+",
+        default=None,
+        help="run every variant with each of these job seeds and print the means (default: the "
+        "job's seed)",
+    )
     args = ap.parse_args()
     out = args.out or Path(tempfile.mkdtemp(prefix="table2-"))
     job = ROOT / "jobs" / "obj1-cylindrical-hole.toml"
     seeds = args.seeds or [None]
-    print(f"# Table II (OBJ.1) — {datetime.now(UTC):%Y-%m-%d %H:%M} UTC, {platform.machine()}, runs in {out}"
-          + (f", seeds {' '.join(map(str, seeds))} (means; CD per seed in the last column)" if args.seeds else ""))
-    print("| variant | CD mm² (paper) | RMSD mm (paper) | dia. err. mm (paper) | coverage | arm time s | wall time s |"
-          + (" CD per seed |" if args.seeds else ""))
+    print(
+        f"# Table II (OBJ.1) — {datetime.now(UTC):%Y-%m-%d %H:%M} UTC, {platform.machine()}, runs "
+        f"in {out}"
+        + (
+            f", seeds {' '.join(map(str, seeds))} (means; CD per seed in the last column)"
+            if args.seeds
+            else ""
+        )
+    )
+    print(
+        "| variant | CD mm² (paper) | RMSD mm (paper) | dia. err. mm (paper) | coverage | arm "
+        "time s | wall time s |" + (" CD per seed |" if args.seeds else "")
+    )
     print("|---|---|---|---|---|---|---|" + ("---|" if args.seeds else ""))
     for i, (name, overrides, paper) in enumerate(VARIANTS, 1):
         rows = []
@@ -55,13 +80,27 @@ def main() -> None:
                 break
             rows.append(r)
         else:
-            m = {k: float(np.mean([r["metrics"][k] for r in rows]))
-                 for k in ("chamfer_mm2", "rmsd_mm", "diameter_error_mm", "coverage")}
-            s = {k: float(np.mean([r["stats"][k] for r in rows])) for k in ("arm_time_s", "wall_time_s")}
-            per_seed = " " + " ".join(fmt(r["metrics"]["chamfer_mm2"]) for r in rows) + " |" if args.seeds else ""
-            print(f"| ({i}) {name} | {fmt(m['chamfer_mm2'])} ({fmt(paper[0], 2)}) | {fmt(m['rmsd_mm'])} "
-                  f"({fmt(paper[1], 2)}) | {fmt(m['diameter_error_mm'])} ({fmt(paper[2], 2)}) | {m['coverage']:.0%} | "
-                  f"{s['arm_time_s']:.0f} | {s['wall_time_s']:.0f} |{per_seed}", flush=True)
+            m = {
+                k: float(np.mean([r["metrics"][k] for r in rows]))
+                for k in ("chamfer_mm2", "rmsd_mm", "diameter_error_mm", "coverage")
+            }
+            s = {
+                k: float(np.mean([r["stats"][k] for r in rows]))
+                for k in ("arm_time_s", "wall_time_s")
+            }
+            per_seed = (
+                " " + " ".join(fmt(r["metrics"]["chamfer_mm2"]) for r in rows) + " |"
+                if args.seeds
+                else ""
+            )
+            print(
+                f"| ({i}) {name} | {fmt(m['chamfer_mm2'])} ({fmt(paper[0], 2)}) | "
+                f"{fmt(m['rmsd_mm'])} "
+                f"({fmt(paper[1], 2)}) | {fmt(m['diameter_error_mm'])} ({fmt(paper[2], 2)}) | "
+                f"{m['coverage']:.0%} | "
+                f"{s['arm_time_s']:.0f} | {s['wall_time_s']:.0f} |{per_seed}",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

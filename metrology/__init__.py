@@ -1,2 +1,3 @@
 """CAD-free tactile coordinate measuring machine."""
+
 __version__ = "0.1.0"

@@ -1,4 +1,8 @@
-"""The `metrology` command line: argument parsing over the library, and the exit codes."""
+"""The `metrology` command line: argument parsing over the library, and the exit codes.
+
+`run`, `report` and `calibrate` import their packages inside the command: those bring torch,
+Open3D, matplotlib and WeasyPrint (seconds), which `validate`, `schema` and `parts` do not need.
+"""
 
 from __future__ import annotations
 
@@ -27,7 +31,9 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 parts_app = typer.Typer(help="The eight benchmark parts (OBJ.1-OBJ.8).", no_args_is_help=True)
-calibrate_app = typer.Typer(help="Probe qualification, F/T and arm calibration.", no_args_is_help=True)
+calibrate_app = typer.Typer(
+    help="Probe qualification, F/T and arm calibration.", no_args_is_help=True
+)
 app.add_typer(parts_app, name="parts")
 app.add_typer(calibrate_app, name="calibrate")
 
@@ -41,7 +47,8 @@ def _version(value: bool) -> None:
 @app.callback()
 def _root(
     version: Annotated[
-        bool | None, typer.Option("--version", callback=_version, is_eager=True, help="Print the version.")
+        bool | None,
+        typer.Option("--version", callback=_version, is_eager=True, help="Print the version."),
     ] = None,
 ) -> None:
     pass
@@ -66,10 +73,18 @@ def schema() -> None:
 @app.command()
 def run(
     job: JobPath,
-    out: Annotated[Path | None, typer.Option(help="Run directory (default runs/<job>/<UTC time>/).")] = None,
-    db: Annotated[Path, typer.Option(help="Results database (SQLite).")] = Path("runs/results.sqlite"),
-    resume: Annotated[Path | None, typer.Option(help="Continue the run in this directory from its checkpoint.")] = None,
-    viewer: Annotated[bool, typer.Option("--viewer", help="Open the rerun viewer on the recording.")] = False,
+    out: Annotated[
+        Path | None, typer.Option(help="Run directory (default runs/<job>/<UTC time>/).")
+    ] = None,
+    db: Annotated[Path, typer.Option(help="Results database (SQLite).")] = Path(
+        "runs/results.sqlite"
+    ),
+    resume: Annotated[
+        Path | None, typer.Option(help="Continue the run in this directory from its checkpoint.")
+    ] = None,
+    viewer: Annotated[
+        bool, typer.Option("--viewer", help="Open the rerun viewer on the recording.")
+    ] = False,
     quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
 ) -> None:
     """Run an inspection job: explore, reconstruct, measure; write the run directory."""
@@ -81,22 +96,48 @@ def run(
     outcome = run_job(loaded, out=out, db=db, resume=resume, progress=not quiet, viewer=viewer)
     r = outcome.results
     m, st = r.metrics, r.stats
-    typer.echo(f"{r.job_name}: {st['updates']} ER-GPIS updates, {st['contacts']} contacts, "
-               f"arm time {st['arm_time_s']:.0f} s, wall time {st['wall_time_s']:.0f} s")
+    typer.echo(
+        f"{r.job_name}: {st['updates']} ER-GPIS updates, {st['contacts']} contacts, "
+        f"arm time {st['arm_time_s']:.0f} s, wall time {st['wall_time_s']:.0f} s"
+    )
     if m:
-        dia = f"{m['diameter_error_mm']:.3f} mm" if m.get("diameter_error_mm") is not None else "n/a"
-        typer.echo(f"reconstruction: CD {m['chamfer_mm2']:.3f} mm², RMSD {m['rmsd_mm']:.3f} mm, "
-                   f"diameter error {dia}, coverage {m['coverage']:.0%}")
+        dia = (
+            f"{m['diameter_error_mm']:.3f} mm" if m.get("diameter_error_mm") is not None else "n/a"
+        )
+        typer.echo(
+            f"reconstruction: CD {m['chamfer_mm2']:.3f} mm², RMSD {m['rmsd_mm']:.3f} mm, "
+            f"diameter error {dia}, coverage {m['coverage']:.0%}"
+        )
     if r.features:
         from rich.console import Console
         from rich.table import Table
 
-        table = Table("feature", "type", "fit", "nominal", "measured", "deviation", "+tol", "-tol", "U (k=2)", "verdict")
+        table = Table(
+            "feature",
+            "type",
+            "fit",
+            "nominal",
+            "measured",
+            "deviation",
+            "+tol",
+            "-tol",
+            "U (k=2)",
+            "verdict",
+        )
 
         for f in r.features:
-            table.add_row(f.name, f.type, f"{f.geometry} {f.method}", fmt_value(f.nominal), fmt_value(f.measured),
-                          fmt_value(f.deviation), fmt_value(f.tol_plus), fmt_value(f.tol_minus), fmt_uncertainty(f.uncertainty, f.uncertainty_lower),
-                          f.verdict.upper() if f.verdict != "pass" else f.verdict)
+            table.add_row(
+                f.name,
+                f.type,
+                f"{f.geometry} {f.method}",
+                fmt_value(f.nominal),
+                fmt_value(f.measured),
+                fmt_value(f.deviation),
+                fmt_value(f.tol_plus),
+                fmt_value(f.tol_minus),
+                fmt_uncertainty(f.uncertainty, f.uncertainty_lower),
+                f.verdict.upper() if f.verdict != "pass" else f.verdict,
+            )
         console = Console()
         if not console.is_terminal:
             console = Console(width=140)  # a pipe or a log: do not squeeze the table to 80 columns
@@ -109,7 +150,9 @@ def run(
         if outcome.run_dir.file(name).is_file():
             typer.echo(f"report: {outcome.run_dir.file(name)}")
     if outcome.run_dir.file("surface_mesh.ply").is_file():
-        typer.echo(f"surface mesh: {outcome.run_dir.file('surface_mesh.ply')}  (tip-compensated, mm)")
+        typer.echo(
+            f"surface mesh: {outcome.run_dir.file('surface_mesh.ply')}  (tip-compensated, mm)"
+        )
     typer.echo(f"recording: {outcome.run_dir.file('recording.rrd')}  (open with the rerun viewer)")
     typer.echo(f"database: {db}")
 
@@ -153,10 +196,13 @@ def calibrate_probe(job: JobPath) -> None:
     from metrology.calibration import qualify_probe
 
     record, path = _calibrate(job, qualify_probe, "probing")
-    typer.echo(f"probe {record.probe} on {record.artefact}: r_eff {record.effective_radius_mm:.4f} mm "
-               f"(nominal {record.nominal_radius_mm:.4f}), σ {record.sigma_mm * 1000:.1f} µm, "
-               f"P_Form.Sph.1x25 {record.p_form_mm * 1000:.1f} µm, P_Size.Sph.1x25 {record.p_size_mm * 1000:+.1f} µm, "
-               f"centre offset {np.round(record.tip_centre_offset_mm, 4).tolist()} mm")
+    typer.echo(
+        f"probe {record.probe} on {record.artefact}: r_eff {record.effective_radius_mm:.4f} mm "
+        f"(nominal {record.nominal_radius_mm:.4f}), σ {record.sigma_mm * 1000:.1f} µm, "
+        f"P_Form.Sph.1x25 {record.p_form_mm * 1000:.1f} µm, P_Size.Sph.1x25 "
+        f"{record.p_size_mm * 1000:+.1f} µm, "
+        f"centre offset {np.round(record.tip_centre_offset_mm, 4).tolist()} mm"
+    )
     typer.echo(f"record: {path}")
 
 
@@ -166,10 +212,13 @@ def calibrate_ft(job: JobPath) -> None:
     from metrology.calibration import calibrate_ft as run_ft
 
     record, path = _calibrate(job, run_ft, "orientations")
-    typer.echo(f"F/T: force bias {np.round(record.force_bias_n, 4).tolist()} N, torque bias "
-               f"{np.round(record.torque_bias_nmm, 3).tolist()} N·mm, mass {record.mass_kg * 1000:.2f} g, "
-               f"centre of mass {np.round(record.com_mm, 2).tolist()} mm (residuals {record.residual_force_n:.4f} N, "
-               f"{record.residual_torque_nmm:.3f} N·mm; condition {record.condition_number:.1f})")
+    typer.echo(
+        f"F/T: force bias {np.round(record.force_bias_n, 4).tolist()} N, torque bias "
+        f"{np.round(record.torque_bias_nmm, 3).tolist()} N·mm, mass {record.mass_kg * 1000:.2f} g, "
+        f"centre of mass {np.round(record.com_mm, 2).tolist()} mm (residuals "
+        f"{record.residual_force_n:.4f} N, "
+        f"{record.residual_torque_nmm:.3f} N·mm; condition {record.condition_number:.1f})"
+    )
     typer.echo(f"record: {path}")
 
 
@@ -180,16 +229,27 @@ def calibrate_arm(job: JobPath) -> None:
     from metrology.calibration import calibrate_arm as run_arm
 
     record, path = _calibrate(job, run_arm, "touches")
-    typer.echo(f"arm {record.model}: {record.touches} touches on {record.placements} placements, "
-               f"{len(record.identified)} parameters identified (condition {record.condition_number:.0f}), "
-               f"unobservable: {', '.join(record.unobservable) or 'none'}")
-    typer.echo(f"residual {record.residual_rms_mm * 1000:.1f} µm RMS; fresh touches ({record.verify_touches}): "
-               f"sphere residual {record.verify_before_rms_mm * 1000:.1f} → {record.verify_after_rms_mm * 1000:.1f} µm RMS")
+    typer.echo(
+        f"arm {record.model}: {record.touches} touches on {record.placements} placements, "
+        f"{len(record.identified)} parameters identified (condition "
+        f"{record.condition_number:.0f}), "
+        f"unobservable: {', '.join(record.unobservable) or 'none'}"
+    )
+    typer.echo(
+        f"residual {record.residual_rms_mm * 1000:.1f} µm RMS; fresh touches "
+        f"({record.verify_touches}): "
+        f"sphere residual {record.verify_before_rms_mm * 1000:.1f} → "
+        f"{record.verify_after_rms_mm * 1000:.1f} µm RMS"
+    )
     if record.volumetric_before_mm is not None:
         (b_rms, b_max), (a_rms, a_max) = record.volumetric_before_mm, record.volumetric_after_mm
-        typer.echo(f"tip error against the simulator's truth before: {record.absolute_before_mm[0]:.3f} mm RMS "
-                   f"({record.absolute_before_mm[1]:.3f} max); volumetric (rigidly aligned) {b_rms:.3f} mm RMS "
-                   f"({b_max:.3f} max) → {a_rms:.4f} mm RMS ({a_max:.4f} max)")
+        typer.echo(
+            f"tip error against the simulator's truth before: {record.absolute_before_mm[0]:.3f} "
+            "mm RMS "
+            f"({record.absolute_before_mm[1]:.3f} max); volumetric (rigidly aligned) {b_rms:.3f} "
+            "mm RMS "
+            f"({b_max:.3f} max) → {a_rms:.4f} mm RMS ({a_max:.4f} max)"
+        )
     typer.echo(f"record: {path}")
 
 
@@ -202,8 +262,13 @@ def parts_list() -> None:
     table = Table("name", "part", "type", "section z (mm)", "circumscribed Ø (mm)")
     for spec in PARTS.values():
         p = spec.params()
-        table.add_row(spec.name, spec.title, spec.type, f"{spec.section_z(p):.2f}",
-                      f"{spec.nominal_diameter_mm(p):.3f}")
+        table.add_row(
+            spec.name,
+            spec.title,
+            spec.type,
+            f"{spec.section_z(p):.2f}",
+            f"{spec.nominal_diameter_mm(p):.3f}",
+        )
     Console().print(table)
 
 
@@ -227,7 +292,11 @@ def parts_export(
 def _crash_log(exc: BaseException) -> Path:
     """Where the traceback of an unexpected error goes: the run log when there is one."""
     run_dir = getattr(exc, "run_dir", None)
-    path = Path(run_dir.file("run.log")) if run_dir is not None else Path(tempfile.gettempdir()) / "metrology-crash.log"
+    path = (
+        Path(run_dir.file("run.log"))
+        if run_dir is not None
+        else Path(tempfile.gettempdir()) / "metrology-crash.log"
+    )
     with path.open("a", encoding="utf-8") as fh:
         fh.write("".join(traceback.format_exception(exc)))
     return path
@@ -252,16 +321,17 @@ def main(argv: list[str] | None = None) -> int:
         print("interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
     except typer.TyperException as exc:  # usage errors of typer's own click
-        exc.show()
+        exc.show()  # type: ignore[attr-defined]  # click's ClickException, which typer re-exports
         return getattr(exc, "exit_code", EXIT_USAGE)
     except Exception as exc:  # noqa: BLE001 - the last line of defence: log, do not spray tracebacks
         log = _crash_log(exc)
-        print(f"unexpected error: {type(exc).__name__}: {exc} (traceback in {log})", file=sys.stderr)
+        print(
+            f"unexpected error: {type(exc).__name__}: {exc} (traceback in {log})", file=sys.stderr
+        )
         return EXIT_UNEXPECTED
     if code == EXIT_INTERRUPTED:
         print("interrupted", file=sys.stderr)
     return code if isinstance(code, int) else 0
-
 
 
 def console() -> None:

@@ -24,7 +24,8 @@ class JobError(MetrologyError):
 
 
 class CalibrationError(MetrologyError):
-    """A calibration routine could not produce a trustworthy record, or a required one is missing."""
+    """A calibration routine could not produce a trustworthy record, or a required one is
+    missing."""
 
     exit_code = 1
 

@@ -17,7 +17,9 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; results are for everyone who may read the folder
+    os.chmod(
+        tmp, 0o666 & ~_UMASK
+    )  # mkstemp makes 0600; results are for everyone who may read the folder
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)

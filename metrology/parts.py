@@ -68,14 +68,17 @@ def _bore(p, z, theta):
 
 def _inclined(p, z, theta):
     # A cylinder whose axis leaves the top centre tilted by tilt_deg toward +x: its horizontal
-    # section is an ellipse (semi-axes r/cos(tilt) along x, r along y) whose centre drifts with depth.
+    # section is an ellipse (semi-axes r/cos(tilt) along x, r along y) whose centre drifts with
+    # depth.
     t = np.radians(p["tilt_deg"])
     r = p["diameter_mm"] / 2
     return np.column_stack([-z * np.tan(t) + r / np.cos(t) * np.cos(theta), r * np.sin(theta)])
 
 
 def _irregular(p, z, theta):
-    r = p["radius_mm"] * (1 + 0.15 * np.sin(2 * theta) + 0.10 * np.cos(3 * theta) + 0.05 * np.sin(5 * theta))
+    r = p["radius_mm"] * (
+        1 + 0.15 * np.sin(2 * theta) + 0.10 * np.cos(3 * theta) + 0.05 * np.sin(5 * theta)
+    )
     return _polar(r, theta)
 
 
@@ -132,7 +135,9 @@ def _sphere_on_stem(p, z, theta):
 def _sphere_levels(p):
     big_r, h, stem = p["diameter_mm"] / 2, p["centre_z_mm"], p["stem_diameter_mm"] / 2
     junction = -np.arcsin(np.sqrt(big_r**2 - stem**2) / big_r) if stem < big_r else 0.0
-    phi = np.linspace(junction, np.pi / 2, 360)[:-1]  # from the stem junction to just below the pole
+    phi = np.linspace(junction, np.pi / 2, 360)[
+        :-1
+    ]  # from the stem junction to just below the pole
     return np.concatenate([[0.0], h + big_r * np.sin(phi)])
 
 
@@ -154,44 +159,114 @@ def _dome_levels(p):
 PARTS: dict[str, PartSpec] = {
     spec.name: spec
     for spec in [
-        PartSpec("obj1", "OBJ.1 cylindrical hole", "cavity", {"diameter_mm": 60.0, "depth_mm": 30.0},
-                 _bore, _straight("depth_mm"), lambda p: -p["depth_mm"] / 2,
-                 "Ø60 bore, 30 deep", lambda p: p["diameter_mm"] / 2),
-        PartSpec("obj2", "OBJ.2 inclined bore", "cavity",
-                 {"diameter_mm": 60.0, "depth_mm": 30.0, "tilt_deg": 15.0},
-                 _inclined, _straight("depth_mm"), lambda p: -p["depth_mm"] / 2,
-                 "Ø60 bore, axis tilted 15° toward +x, 30 deep",
-                 lambda p: p["diameter_mm"] / 2 / np.cos(np.radians(p["tilt_deg"]))
-                 + p["depth_mm"] * np.tan(np.radians(p["tilt_deg"]))),
-        PartSpec("obj3", "OBJ.3 irregular pocket", "cavity", {"radius_mm": 30.0, "depth_mm": 25.0},
-                 _irregular, _straight("depth_mm"), lambda p: -p["depth_mm"] / 2,
-                 "r(θ) = 30(1 + 0.15 sin2θ + 0.10 cos3θ + 0.05 sin5θ), 25 deep",
-                 lambda p: 1.3 * p["radius_mm"]),
-        PartSpec("obj4", "OBJ.4 emoji pocket", "cavity",
-                 {"face_diameter_mm": 80.0, "ear_diameter_mm": 40.0, "ear_offset_mm": 40.0,
-                  "ear_angle_deg": 45.0, "depth_mm": 20.0},
-                 _emoji, _straight("depth_mm"), lambda p: -p["depth_mm"] / 2,
-                 "Ø80 face with two Ø40 ears 40 out at ±45° from +y, 20 deep",
-                 lambda p: p["ear_offset_mm"] + p["ear_diameter_mm"] / 2),
-        PartSpec("obj5", "OBJ.5 conical frustum", "exterior",
-                 {"base_diameter_mm": 80.0, "top_diameter_mm": 40.0, "height_mm": 30.0},
-                 _frustum, lambda p: np.linspace(0, p["height_mm"], 2), lambda p: p["height_mm"] / 2,
-                 "Ø80 → Ø40 frustum, 30 high", lambda p: p["base_diameter_mm"] / 2),
-        PartSpec("obj6", "OBJ.6 hemispherical bump", "exterior", {"radius_mm": 35.0},
-                 _hemisphere, _hemisphere_levels, lambda p: p["radius_mm"] / 3.5,
-                 "R35 hemisphere", lambda p: p["radius_mm"]),
-        PartSpec("obj7", "OBJ.7 smooth dome", "exterior",
-                 {"height_mm": 25.0, "sigma_mm": 25.0, "rim_radius_mm": 60.0},
-                 _dome, _dome_levels, lambda p: p["height_mm"] / 2.5,
-                 "z = 25·exp(−ρ²/(2·25²)), truncated at ρ = 60", lambda p: p["rim_radius_mm"]),
-        PartSpec("obj8", "OBJ.8 hexagonal frustum", "exterior",
-                 {"base_circumradius_mm": 40.0, "top_circumradius_mm": 20.0, "height_mm": 25.0},
-                 _hexagon, lambda p: np.linspace(0, p["height_mm"], 2), lambda p: p["height_mm"] / 2,
-                 "hexagonal frustum, circumradius 40 → 20, 25 high", lambda p: p["base_circumradius_mm"]),
-        PartSpec("refsphere", "Reference sphere Ø25 on a stem", "exterior",
-                 {"diameter_mm": 25.0, "centre_z_mm": 60.0, "stem_diameter_mm": 8.0},
-                 _sphere_on_stem, _sphere_levels, lambda p: p["centre_z_mm"],
-                 "Ø25 probe-qualification sphere, centre 60 above the plate", lambda p: p["diameter_mm"] / 2),
+        PartSpec(
+            "obj1",
+            "OBJ.1 cylindrical hole",
+            "cavity",
+            {"diameter_mm": 60.0, "depth_mm": 30.0},
+            _bore,
+            _straight("depth_mm"),
+            lambda p: -p["depth_mm"] / 2,
+            "Ø60 bore, 30 deep",
+            lambda p: p["diameter_mm"] / 2,
+        ),
+        PartSpec(
+            "obj2",
+            "OBJ.2 inclined bore",
+            "cavity",
+            {"diameter_mm": 60.0, "depth_mm": 30.0, "tilt_deg": 15.0},
+            _inclined,
+            _straight("depth_mm"),
+            lambda p: -p["depth_mm"] / 2,
+            "Ø60 bore, axis tilted 15° toward +x, 30 deep",
+            lambda p: (
+                p["diameter_mm"] / 2 / np.cos(np.radians(p["tilt_deg"]))
+                + p["depth_mm"] * np.tan(np.radians(p["tilt_deg"]))
+            ),
+        ),
+        PartSpec(
+            "obj3",
+            "OBJ.3 irregular pocket",
+            "cavity",
+            {"radius_mm": 30.0, "depth_mm": 25.0},
+            _irregular,
+            _straight("depth_mm"),
+            lambda p: -p["depth_mm"] / 2,
+            "r(θ) = 30(1 + 0.15 sin2θ + 0.10 cos3θ + 0.05 sin5θ), 25 deep",
+            lambda p: 1.3 * p["radius_mm"],
+        ),
+        PartSpec(
+            "obj4",
+            "OBJ.4 emoji pocket",
+            "cavity",
+            {
+                "face_diameter_mm": 80.0,
+                "ear_diameter_mm": 40.0,
+                "ear_offset_mm": 40.0,
+                "ear_angle_deg": 45.0,
+                "depth_mm": 20.0,
+            },
+            _emoji,
+            _straight("depth_mm"),
+            lambda p: -p["depth_mm"] / 2,
+            "Ø80 face with two Ø40 ears 40 out at ±45° from +y, 20 deep",
+            lambda p: p["ear_offset_mm"] + p["ear_diameter_mm"] / 2,
+        ),
+        PartSpec(
+            "obj5",
+            "OBJ.5 conical frustum",
+            "exterior",
+            {"base_diameter_mm": 80.0, "top_diameter_mm": 40.0, "height_mm": 30.0},
+            _frustum,
+            lambda p: np.linspace(0, p["height_mm"], 2),
+            lambda p: p["height_mm"] / 2,
+            "Ø80 → Ø40 frustum, 30 high",
+            lambda p: p["base_diameter_mm"] / 2,
+        ),
+        PartSpec(
+            "obj6",
+            "OBJ.6 hemispherical bump",
+            "exterior",
+            {"radius_mm": 35.0},
+            _hemisphere,
+            _hemisphere_levels,
+            lambda p: p["radius_mm"] / 3.5,
+            "R35 hemisphere",
+            lambda p: p["radius_mm"],
+        ),
+        PartSpec(
+            "obj7",
+            "OBJ.7 smooth dome",
+            "exterior",
+            {"height_mm": 25.0, "sigma_mm": 25.0, "rim_radius_mm": 60.0},
+            _dome,
+            _dome_levels,
+            lambda p: p["height_mm"] / 2.5,
+            "z = 25·exp(−ρ²/(2·25²)), truncated at ρ = 60",
+            lambda p: p["rim_radius_mm"],
+        ),
+        PartSpec(
+            "obj8",
+            "OBJ.8 hexagonal frustum",
+            "exterior",
+            {"base_circumradius_mm": 40.0, "top_circumradius_mm": 20.0, "height_mm": 25.0},
+            _hexagon,
+            lambda p: np.linspace(0, p["height_mm"], 2),
+            lambda p: p["height_mm"] / 2,
+            "hexagonal frustum, circumradius 40 → 20, 25 high",
+            lambda p: p["base_circumradius_mm"],
+        ),
+        PartSpec(
+            "refsphere",
+            "Reference sphere Ø25 on a stem",
+            "exterior",
+            {"diameter_mm": 25.0, "centre_z_mm": 60.0, "stem_diameter_mm": 8.0},
+            _sphere_on_stem,
+            _sphere_levels,
+            lambda p: p["centre_z_mm"],
+            "Ø25 probe-qualification sphere, centre 60 above the plate",
+            lambda p: p["diameter_mm"] / 2,
+        ),
     ]
 }
 

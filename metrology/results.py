@@ -11,7 +11,8 @@ VERDICTS = ("pass", "fail", "indeterminate", "not_measured")
 
 
 def fmt_value(value, digits: int = 4) -> str:
-    """A value as the CLI, the run log and the report print it: floats to `digits` decimals (four: 0.1 µm
+    """A value as the CLI, the run log and the report print it: floats to `digits` decimals (four:
+    0.1 µm
     in mm), "–" for none."""
     if value is None:
         return "–"
@@ -21,7 +22,8 @@ def fmt_value(value, digits: int = 4) -> str:
 
 
 def fmt_uncertainty(U: float | None, U_lower: float | None = None) -> str:  # noqa: N803
-    """U as printed: one value, or "+U / −U_lower" where the interval reaches further below (a bias); a
+    """U as printed: one value, or "+U / −U_lower" where the interval reaches further below (a
+    bias); a
     no-break space after the slash, so a narrow cell wraps it into "+U" over "/ −U_lower"."""
     if U_lower is None or U is None:
         return fmt_value(U)
@@ -42,10 +44,15 @@ class FeatureResult:
     deviation: float | None
     tol_plus: float | None
     tol_minus: float | None
-    uncertainty: float | None  # expanded uncertainty U (k = 2); with uncertainty_lower, how far the interval reaches above
+    uncertainty: (
+        float | None
+    )  # expanded uncertainty U (k = 2); with uncertainty_lower, how far the interval reaches above
     verdict: str
     note: str = ""  # why a feature was not measured, or how it was
-    uncertainty_lower: float | None = None  # extreme-value features: the reach below (U + a positive bias, e.g. form's noise floor)
+    uncertainty_lower: float | None = (
+        # extreme-value features: the reach below (U + a positive bias, e.g. form's noise floor)
+        None
+    )
 
 
 @dataclass
@@ -67,7 +74,9 @@ class RunResults:
     metrics: dict[str, float] = field(default_factory=dict)
     stats: dict[str, Any] = field(default_factory=dict)
     missing: list[str] = field(default_factory=list)
-    calibration: dict[str, Any] = field(default_factory=dict)  # the records used (probe, ft) or a warning
+    calibration: dict[str, Any] = field(
+        default_factory=dict
+    )  # the records used (probe, ft) or a warning
     message: str = ""
     schema_version: int = SCHEMA_VERSION
 

@@ -1,4 +1,3 @@
-
 import numpy as np
 import pytest
 
@@ -34,7 +33,8 @@ def test_iso_10360_5_pattern():
 
 @pytest.fixture(scope="module")
 def qualified(tmp_path_factory):
-    """One qualification with a still arm (only F/T noise) and a 0.3 mm TCP offset, shared by the tests."""
+    """One qualification with a still arm (only F/T noise) and a 0.3 mm TCP offset, shared by the
+    tests."""
     import shutil
 
     from tests.conftest import ROOT
@@ -42,20 +42,29 @@ def qualified(tmp_path_factory):
     root = tmp_path_factory.mktemp("qualify")
     for name in ("jobs", "probes", "calibration"):
         shutil.copytree(ROOT / name, root / name)
-    path = edited(root, "calibrate-probe.toml", ("dwell_s = 30.0", "dwell_s = 1.0"),
-                  ("[probe]", "[cell]\nrepeatability_mm = 0.0\ntcp_offset_mm = [0.3, 0.0, 0.0]\n\n[probe]"))
+    path = edited(
+        root,
+        "calibrate-probe.toml",
+        ("dwell_s = 30.0", "dwell_s = 1.0"),
+        ("[probe]", "[cell]\nrepeatability_mm = 0.0\ntcp_offset_mm = [0.3, 0.0, 0.0]\n\n[probe]"),
+    )
     return qualify_probe(load_job(path))
 
 
 def test_probe_qualification_finds_the_tip_radius(qualified):
-    assert qualified.effective_radius_mm == pytest.approx(10.0, abs=0.002)  # facets: 0.2 µm; F/T noise: ~1 µm
+    assert qualified.effective_radius_mm == pytest.approx(
+        10.0, abs=0.002
+    )  # facets: 0.2 µm; F/T noise: ~1 µm
     assert qualified.p_form_mm < 0.01 and len(qualified.points_mm) == 25
 
 
 def test_a_tcp_offset_shows_in_the_centre_not_the_radius(qualified):
     # the arm believes the tip is 0.3 mm (tool x = world x looking down) from where it is
     assert qualified.tip_centre_offset_mm[0] == pytest.approx(-0.3, abs=0.005)
-    assert abs(qualified.tip_centre_offset_mm[1]) < 0.005 and abs(qualified.tip_centre_offset_mm[2]) < 0.005
+    assert (
+        abs(qualified.tip_centre_offset_mm[1]) < 0.005
+        and abs(qualified.tip_centre_offset_mm[2]) < 0.005
+    )
 
 
 def test_ft_calibration_meets_its_acceptance(project):
@@ -71,7 +80,9 @@ def test_records_are_never_overwritten_and_the_newest_wins(project, qualified):
     rec = qualified
     directory = project / "calibration"
     first = write_record(directory, rec)
-    later = rec.model_copy(update={"date_utc": "2099-01-01T00:00:00+00:00", "effective_radius_mm": 9.9})
+    later = rec.model_copy(
+        update={"date_utc": "2099-01-01T00:00:00+00:00", "effective_radius_mm": 9.9}
+    )
     second = write_record(directory, later)
     assert first != second and first.is_file() and second.is_file()
     found, path = newest_record(directory, "probe", "ruby-r10")
@@ -94,7 +105,11 @@ def test_runs_use_the_newest_records(project, qualified, tmp_path):
 
 
 def test_a_required_record_that_is_missing_refuses_the_run(project, capsys):
-    path = edited(project, "demo.toml", ('directory = "../calibration"', 'directory = "../calibration"\nrequire = true'))
+    path = edited(
+        project,
+        "demo.toml",
+        ('directory = "../calibration"', 'directory = "../calibration"\nrequire = true'),
+    )
     assert main(["run", str(path), "--quiet", "--out", str(project / "run")]) == 1
     assert "no probe qualification record for 'ruby-r10'" in capsys.readouterr().err
 
@@ -110,8 +125,12 @@ def test_an_old_record_is_warned_about(project, qualified, tmp_path):
 
 
 def test_calibration_jobs_report_bad_input_in_one_line(project, capsys):
-    path = edited(project, "calibrate-probe.toml", ("dwell_s = 30.0", "dwell_s = -1.0"),
-                  ("reference-sphere-25.toml", "no-such-sphere.toml"))
+    path = edited(
+        project,
+        "calibrate-probe.toml",
+        ("dwell_s = 30.0", "dwell_s = -1.0"),
+        ("reference-sphere-25.toml", "no-such-sphere.toml"),
+    )
     assert main(["calibrate", "probe", str(path)]) == 1
     err = capsys.readouterr().err.splitlines()
     assert f"{path}: calibrate.dwell_s: must be > 0 (got -1.0)" in err
@@ -129,8 +148,10 @@ def test_calibrate_cli_writes_a_record(project, capsys):
 def test_arm_calibration_needs_a_jointed_arm(project, capsys):
     path = project / "jobs" / "calibrate-probe.toml"
     assert main(["calibrate", "arm", str(path)]) == 1
-    assert f'{path}: cell.arm.model: arm calibration needs a kinematic arm model (expected "xarm6", got "none")' \
-        in capsys.readouterr().err
+    assert (
+        f'{path}: cell.arm.model: arm calibration needs a kinematic arm model (expected "xarm6", '
+        'got "none")' in capsys.readouterr().err
+    )
 
 
 def _synthetic_touches(true, nominal, placements, radius):
@@ -154,24 +175,38 @@ def _synthetic_touches(true, nominal, placements, radius):
 
 def test_arm_identification_recovers_the_kinematics_and_drops_what_it_cannot_see():
     from metrology.calibration import identify_arm
-    from metrology.cell import TOOL_DOWN
+    from metrology.cell import TOOL_DOWN, ArmModel, base_pose, rigid_residuals, true_minus_nominal
     from metrology.config import ArmSection
-    from metrology.cell import ArmModel, base_pose, rigid_residuals, true_minus_nominal
 
-    cfg = ArmSection(model="xarm6", joint_offset_errors_deg=(0.03, -0.08, 0.07, 0.1, -0.08, 0.04),
-                     link_length_errors_mm=(0, 0.5, -0.6, 0.5, 0, 0.4), link_offset_errors_mm=(0.2, 0, 0, -0.3, 0, 0.3),
-                     twist_errors_deg=(0, 0.05, -0.05, 0.04, 0.05, -0.03), tool_error_mm=(0.2, -0.2, 0.3))
+    cfg = ArmSection(
+        model="xarm6",
+        joint_offset_errors_deg=(0.03, -0.08, 0.07, 0.1, -0.08, 0.04),
+        link_length_errors_mm=(0, 0.5, -0.6, 0.5, 0, 0.4),
+        link_offset_errors_mm=(0.2, 0, 0, -0.3, 0, 0.3),
+        twist_errors_deg=(0, 0.05, -0.05, 0.04, 0.05, -0.03),
+        tool_error_mm=(0.2, -0.2, 0.3),
+    )
     nominal = ArmModel(base=base_pose(cfg.base_mm))
     true = nominal.perturbed(true_minus_nominal(cfg))
-    placements = [np.array(p) for p in ([-60, -60, 50.0], [60, -60, 90.0], [60, 60, 50.0], [-60, 60, 90.0])]
+    placements = [
+        np.array(p) for p in ([-60, -60, 50.0], [60, -60, 90.0], [60, 60, 50.0], [-60, 60, 90.0])
+    ]
     found = identify_arm(nominal, _synthetic_touches(true, nominal, placements, 22.5), 22.5)
     corrected = found.model
-    assert {"theta1", "d1", "a1", "alpha1"} <= set(found.unobservable)  # the base pose: the centres absorb it
+    assert {"theta1", "d1", "a1", "alpha1"} <= set(
+        found.unobservable
+    )  # the base pose: the centres absorb it
     assert len(found.identified) + len(found.unobservable) == 27
     assert found.condition_number < 1e4 and found.residual_rms_mm < 1e-3
     rng = np.random.default_rng(2)
-    q = [nominal.solve(rng.uniform([-80, -80, 30], [80, 80, 110]), TOOL_DOWN, np.radians([0, -30, -60, 0, 90, 0]))
-         for _ in range(30)]
+    q = [
+        nominal.solve(
+            rng.uniform([-80, -80, 30], [80, 80, 110]),
+            TOOL_DOWN,
+            np.radians([0, -30, -60, 0, 90, 0]),
+        )
+        for _ in range(30)
+    ]
     truth = np.array([true.tip(x) for x in q])
     before = rigid_residuals(np.array([nominal.tip(x) for x in q]), truth)
     after = rigid_residuals(np.array([corrected.tip(x) for x in q]), truth)
@@ -182,39 +217,76 @@ def test_kinematic_arm_tip_error_is_the_true_model_at_the_controllers_joints():
     from metrology.cell import TOOL_DOWN, kinematic_arm
     from metrology.config import ArmSection, Probe
 
-    probe = Probe(name="p", tip_radius_mm=10.0, stylus_length_mm=120.0, stiffness_n_mm=1.0, mass_kg=0.1,
-                  com_mm=(0, 0, 40.0))
-    arm = kinematic_arm(ArmSection(model="xarm6", link_length_errors_mm=(0, 0.5, 0, 0, 0, 0)), probe)
+    probe = Probe(
+        name="p",
+        tip_radius_mm=10.0,
+        stylus_length_mm=120.0,
+        stiffness_n_mm=1.0,
+        mass_kg=0.1,
+        com_mm=(0, 0, 40.0),
+    )
+    arm = kinematic_arm(
+        ArmSection(model="xarm6", link_length_errors_mm=(0, 0.5, 0, 0, 0, 0)), probe
+    )
     x = np.array([10.0, 20.0, 60.0])
     q = arm.joints(x, TOOL_DOWN)
-    np.testing.assert_allclose(arm.controller.tip(q), x, atol=1e-6)  # the controller hits its setpoint
+    np.testing.assert_allclose(
+        arm.controller.tip(q), x, atol=1e-6
+    )  # the controller hits its setpoint
     exact = arm.true.tip(q) - x
     np.testing.assert_allclose(arm.error(x, TOOL_DOWN), exact, atol=1e-9)
     moved = x + [1.5, -1.0, 2.0]  # within the re-linearisation distance: the linear model holds
-    np.testing.assert_allclose(arm.error(moved, TOOL_DOWN), arm.true.tip(arm.joints(moved, TOOL_DOWN)) - moved,
-                               atol=1e-5)
+    np.testing.assert_allclose(
+        arm.error(moved, TOOL_DOWN), arm.true.tip(arm.joints(moved, TOOL_DOWN)) - moved, atol=1e-5
+    )
     assert 0.1 < np.linalg.norm(exact) < 1.0
 
 
-def test_calibrate_arm_cli_end_to_end_and_runs_use_the_record(project, capsys, monkeypatch, tmp_path):
+def test_calibrate_arm_cli_end_to_end_and_runs_use_the_record(
+    project, capsys, monkeypatch, tmp_path
+):
     """A short calibration (fewer directions and placements, a still arm) through the CLI; a run
     on the jointed arm then commands it through the recorded model."""
     import metrology.calibration as calibration
     from metrology.run import run_job
     from tests.test_runner import short_job
 
-    monkeypatch.setattr(calibration, "ARM_DIRECTIONS_DEG", ((0.0, 0.0), (45.0, 0.0), (45.0, 120.0), (45.0, 240.0),
-                                                           (80.0, 60.0), (80.0, 180.0), (80.0, 300.0)))
-    path = edited(project, "calibrate-arm.toml", ("arm_dwell_s = 2.0", "arm_dwell_s = 0.2"),
-                  ("[cell.arm]", "[cell]\nrepeatability_mm = 0.0\n\n[motion]\napproach_speed_mm_s = 20.0\n\n[cell.arm]"),
-                  (", [-60.0, 60.0, 90.0],\n                       [0.0, 0.0, 70.0], [0.0, 70.0, 110.0]]", "]"))
+    monkeypatch.setattr(
+        calibration,
+        "ARM_DIRECTIONS_DEG",
+        (
+            (0.0, 0.0),
+            (45.0, 0.0),
+            (45.0, 120.0),
+            (45.0, 240.0),
+            (80.0, 60.0),
+            (80.0, 180.0),
+            (80.0, 300.0),
+        ),
+    )
+    path = edited(
+        project,
+        "calibrate-arm.toml",
+        ("arm_dwell_s = 2.0", "arm_dwell_s = 0.2"),
+        (
+            "[cell.arm]",
+            "[cell]\nrepeatability_mm = 0.0\n\n[motion]\napproach_speed_mm_s = 20.0\n\n[cell.arm]",
+        ),
+        (
+            ", [-60.0, 60.0, 90.0],\n                       [0.0, 0.0, 70.0], [0.0, 70.0, 110.0]]",
+            "]",
+        ),
+    )
     assert main(["calibrate", "arm", str(path)]) == 0
     out = capsys.readouterr().out
     assert "touches on 3 placements" in out and "unobservable: alpha1, a1, d1, theta1" in out
     record, _ = newest_record(project / "calibration", "arm", "ruby-r10")
     assert record.volumetric_after_mm[0] < 0.1 * record.volumetric_before_mm[0]
     assert record.verify_after_rms_mm < 0.2 * record.verify_before_rms_mm
-    arm_block = "\n".join(line for line in path.read_text().split("[cell.arm]")[1].split("[calibration]")[0].splitlines())
+    arm_block = "\n".join(
+        line
+        for line in path.read_text().split("[cell.arm]")[1].split("[calibration]")[0].splitlines()
+    )
     demo = edited(project, "demo.toml", ("[probe]", f"[cell.arm]{arm_block}\n[probe]"))
     outcome = run_job(short_job(project, max_updates=2), out=tmp_path / "run", progress=False)
     assert demo.is_file() and "arm" in outcome.results.calibration

@@ -3,17 +3,32 @@ import pytest
 import trimesh
 
 from metrology.cell import TOOL_DOWN, SimCell
-from metrology.errors import ArmStalled, CellError, SafetyStop, SensorFault, SetpointRejected
 from metrology.config import CellSection, FaultSection, MotionSection, Probe
 from metrology.control import MotionController, WrenchCompensator
+from metrology.errors import ArmStalled, CellError, SafetyStop, SensorFault, SetpointRejected
 from metrology.parts import PARTS
 from tests.cell_contract import CellContract
 
-PROBE = Probe(name="t", tip_radius_mm=10.0, stylus_length_mm=120.0, stiffness_n_mm=2.0, mass_kg=0.12,
-              com_mm=(0.0, 0.0, 45.0))
-QUIET = CellSection(force_noise_n=0.0, torque_noise_nmm=0.0, force_bias_n=(0, 0, 0), torque_bias_nmm=(0, 0, 0),
-                    gravity=False, repeatability_mm=0.0, friction=0.0)
-PLANE = trimesh.creation.box(extents=(200, 200, 20), transform=trimesh.transformations.translation_matrix([0, 0, -10]))
+PROBE = Probe(
+    name="t",
+    tip_radius_mm=10.0,
+    stylus_length_mm=120.0,
+    stiffness_n_mm=2.0,
+    mass_kg=0.12,
+    com_mm=(0.0, 0.0, 45.0),
+)
+QUIET = CellSection(
+    force_noise_n=0.0,
+    torque_noise_nmm=0.0,
+    force_bias_n=(0, 0, 0),
+    torque_bias_nmm=(0, 0, 0),
+    gravity=False,
+    repeatability_mm=0.0,
+    friction=0.0,
+)
+PLANE = trimesh.creation.box(
+    extents=(200, 200, 20), transform=trimesh.transformations.translation_matrix([0, 0, -10])
+)
 BORE = PARTS["obj1"].mesh()
 
 
@@ -63,7 +78,9 @@ def test_inside_a_bore_the_force_points_to_the_axis():
 
 def test_a_sphere_in_a_corner_gets_the_sum_of_two_normals():
     cell = make(BORE, start=(0, 0, -10))
-    force = cell.update_contact(np.array([20.3, 0.0, -20.2]))  # 0.3 into the wall, 0.2 into the floor
+    force = cell.update_contact(
+        np.array([20.3, 0.0, -20.2])
+    )  # 0.3 into the wall, 0.2 into the floor
     assert_force(force, PROBE.stiffness_n_mm * np.array([-0.3, 0, 0.2]))
     assert len(cell.contacts) == 2
 
@@ -102,7 +119,9 @@ def test_arm_repeatability_and_tcp_offset():
         cell.command(np.array([0, 0, 50.0]))
         errors.append(cell.read_pose()[:3, 3] - [0, 0, 50.0])
     assert np.std(errors) == pytest.approx(0.05, rel=0.25)  # AR(1): correlated, so a loose check
-    np.testing.assert_allclose(cell.true_position_mm, [0.3, 0, 50.0])  # the offset the arm does not know
+    np.testing.assert_allclose(
+        cell.true_position_mm, [0.3, 0, 50.0]
+    )  # the offset the arm does not know
 
 
 def _faulty(**faults):

@@ -40,21 +40,50 @@ def test_run_writes_the_run_directory_and_the_database_row(project, capsys):
 
     short_job(project)
     out, db = project / "run", project / "results.sqlite"
-    assert main(["run", str(project / "jobs" / "demo.toml"), "--out", str(out), "--db", str(db), "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "run",
+                str(project / "jobs" / "demo.toml"),
+                "--out",
+                str(out),
+                "--db",
+                str(db),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     captured = capsys.readouterr()
     printed = captured.out
-    assert "reconstruction: CD" in printed and "part verdict:" in printed and "bore diameter" in printed
+    assert (
+        "reconstruction: CD" in printed
+        and "part verdict:" in printed
+        and "bore diameter" in printed
+    )
     assert f"surface mesh: {out / 'surface_mesh.ply'}" in printed
     assert "warning: no probe qualification record for 'ruby-r10'" in captured.err
-    assert {"job.toml", "probe.toml", "run.log", "results.json", "surface.ply", "trace.parquet",
-            "recording.rrd", "checkpoint.npz", "report.html", "report.pdf"} <= {p.name for p in out.iterdir()}
+    assert {
+        "job.toml",
+        "probe.toml",
+        "run.log",
+        "results.json",
+        "surface.ply",
+        "trace.parquet",
+        "recording.rrd",
+        "checkpoint.npz",
+        "report.html",
+        "report.pdf",
+    } <= {p.name for p in out.iterdir()}
     results = json.loads((out / "results.json").read_text())
     assert results["status"] == "complete" and results["missing"] == []
     assert db.is_file()
 
 
 def test_resume_needs_a_checkpoint(project, capsys):
-    assert main(["run", str(project / "jobs" / "demo.toml"), "--resume", str(project), "--quiet"]) == 1
+    assert (
+        main(["run", str(project / "jobs" / "demo.toml"), "--resume", str(project), "--quiet"]) == 1
+    )
     assert "no checkpoint.npz" in capsys.readouterr().err
 
 

@@ -6,10 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from metrology.gpis import ERGPIS, ExactGP, GPError, make_kernel, resolve_device
-from metrology.gpis import ContactScatter
-from metrology.gpis.reference import GPyTorchReference, gpytorch_kernel
 from metrology.config import GpisSection
+from metrology.gpis import ERGPIS, ContactScatter, ExactGP, GPError, make_kernel, resolve_device
+from metrology.gpis.reference import GPyTorchReference, gpytorch_kernel
 
 RNG = np.random.default_rng(0)
 
@@ -17,15 +16,23 @@ RNG = np.random.default_rng(0)
 def bore_data(n, rng, noise=0.0, radius=20.0):
     """Probe-centre contacts on a cylinder (a Ø60 bore, r = 10 tip) and void points inside it."""
     th, z = rng.uniform(0, 2 * np.pi, n), rng.uniform(-18, -2, n)
-    contacts = np.c_[radius * np.cos(th), radius * np.sin(th), z] + rng.normal(0, noise, (n, 3)) * (noise > 0)
-    rv, tv, zv = (radius - 2) * np.sqrt(rng.uniform(0, 1, 2 * n)), rng.uniform(0, 2 * np.pi, 2 * n), \
-        rng.uniform(-18, -2, 2 * n)
+    contacts = np.c_[radius * np.cos(th), radius * np.sin(th), z] + rng.normal(0, noise, (n, 3)) * (
+        noise > 0
+    )
+    rv, tv, zv = (
+        (radius - 2) * np.sqrt(rng.uniform(0, 1, 2 * n)),
+        rng.uniform(0, 2 * np.pi, 2 * n),
+        rng.uniform(-18, -2, 2 * n),
+    )
     return contacts, np.c_[rv * np.cos(tv), rv * np.sin(tv), zv]
 
 
 @pytest.mark.parametrize("name", ["se", "matern52"])
 def test_kernels_equal_gpytorch(name):
-    a, b = torch.as_tensor(RNG.uniform(-20, 20, (40, 3))), torch.as_tensor(RNG.uniform(-20, 20, (30, 3)))
+    a, b = (
+        torch.as_tensor(RNG.uniform(-20, 20, (40, 3))),
+        torch.as_tensor(RNG.uniform(-20, 20, (30, 3))),
+    )
     ours = make_kernel(name, 7.0, 1.7)(a, b)
     ref = gpytorch_kernel(name, 7.0, 1.7)(a, b).to_dense().detach()
     torch.testing.assert_close(ours, ref, atol=1e-12, rtol=1e-10)
@@ -38,7 +45,13 @@ def test_gradients_match_finite_differences(name, length):
     q, e = RNG.uniform(-15, 15, (10, 3)), 1e-5
     p = gp.predict(q, gradients=True)
     for key, grad in (("mean", "mean_grad"), ("var", "var_grad")):
-        fd = np.stack([(gp.predict(q + e * d)[key] - gp.predict(q - e * d)[key]) / (2 * e) for d in np.eye(3)], 1)
+        fd = np.stack(
+            [
+                (gp.predict(q + e * d)[key] - gp.predict(q - e * d)[key]) / (2 * e)
+                for d in np.eye(3)
+            ],
+            1,
+        )
         np.testing.assert_allclose(p[grad], fd, atol=1e-7)
 
 
@@ -51,19 +64,20 @@ def test_incremental_equals_batch():
     X, y = _labelled(np.random.default_rng(1))
     batch = ExactGP(make_kernel("se", 10.0), 0.05, 1.0, "cpu")
     batch.add(X, y)
-    inc = ExactGP(make_kernel("se", 10.0), 0.05, 1.0, "cpu", tail_limit=100)  # folds the tail on the way
+    inc = ExactGP(
+        make_kernel("se", 10.0), 0.05, 1.0, "cpu", tail_limit=100
+    )  # folds the tail on the way
     for i in range(0, len(X), 20):
-        inc.add(X[i:i + 20], y[i:i + 20])
+        inc.add(X[i : i + 20], y[i : i + 20])
     assert len(inc._L0) > 100  # folded, some of them into the spare buffer of an earlier fold
     q = np.random.default_rng(2).uniform(-25, 25, (200, 3))
     a, b = inc.predict(q, gradients=True), batch.predict(q, gradients=True)
     for key in a:
         np.testing.assert_allclose(a[key], b[key], atol=1e-8)
     for i in range(0, 20, 4):  # a few points at a time take the fused single-solve path
-        few = inc.predict(q[i:i + 4], gradients=True)
+        few = inc.predict(q[i : i + 4], gradients=True)
         for key in few:
-            np.testing.assert_allclose(few[key], b[key][i:i + 4], atol=1e-8)
-
+            np.testing.assert_allclose(few[key], b[key][i : i + 4], atol=1e-8)
 
 
 def test_refactorisation_comes_when_the_appended_points_outnumber_the_factorised_ones(monkeypatch):
@@ -72,8 +86,12 @@ def test_refactorisation_comes_when_the_appended_points_outnumber_the_factorised
     sizes = []
     monkeypatch.setattr(gp, "refactor", lambda: sizes.append(gp.n) or ExactGP.refactor(gp))
     for i in range(0, len(X), 10):
-        gp.add(X[i:i + 10], y[i:i + 10])
-    assert sizes == [10, 70, 150]  # after 50 appended points while small, then each time the set doubles
+        gp.add(X[i : i + 10], y[i : i + 10])
+    assert sizes == [
+        10,
+        70,
+        150,
+    ]  # after 50 appended points while small, then each time the set doubles
     ref = ExactGP(make_kernel("se", 10.0), 0.05, 1.0, "cpu")
     ref.add(X, y)
     q = RNG.uniform(-20, 20, (50, 3))
@@ -88,7 +106,7 @@ def test_the_next_query_rides_on_the_update_and_equals_a_fresh_solve(monkeypatch
     gp.add(X[:100], y[:100])
     probe = np.array([[12.0, -3.0, -9.0]])
     for i in range(100, len(X), 25):
-        gp.add(X[i:i + 25], y[i:i + 25], next_query=probe)
+        gp.add(X[i : i + 25], y[i : i + 25], next_query=probe)
     solves = []
     monkeypatch.setattr(gp, "_solve_L", lambda b: solves.append(b) or ExactGP._solve_L(gp, b))
     ours, ref = gp.predict(probe, gradients=True), batch.predict(probe, gradients=True)
@@ -105,6 +123,7 @@ def test_the_next_query_rides_on_the_update_and_equals_a_fresh_solve(monkeypatch
     assert len(solves) == 1
     with pytest.raises(ValueError, match="at most"):
         gp.add(X[:2] + 0.5, y[:2], next_query=np.zeros((17, 3)))
+
 
 def test_removal_equals_a_fit_without_the_points():
     X, y = _labelled(np.random.default_rng(3), n=100)
@@ -124,7 +143,9 @@ def test_refactorisation_is_the_plain_cholesky_to_the_bit_in_one_buffer(name, le
     gp.add(X, np.zeros(len(X)))
     kernel = make_kernel(name, length)
     K = kernel(gp._X, gp._X) + 0.05**2 * torch.eye(len(X), dtype=torch.float64)
-    assert torch.equal(gp._L0, torch.linalg.cholesky(K))  # the trajectories of earlier runs stay the same
+    assert torch.equal(
+        gp._L0, torch.linalg.cholesky(K)
+    )  # the trajectories of earlier runs stay the same
     assert gp._L0.data_ptr() == gp._base.data_ptr() and gp._base.numel() == len(X) ** 2
 
 
@@ -134,11 +155,15 @@ def test_chunked_queries_equal_one_chunk(monkeypatch):
     gp.add(X, y)
     q = np.random.default_rng(7).uniform(-25, 25, (333, 3))
     whole = gp.predict(q, gradients=True)
-    monkeypatch.setattr("metrology.gpis.gp.QUERY_CHUNK_ELEMENTS", 40 * gp.n)  # 9 chunks, the last one short
+    monkeypatch.setattr(
+        "metrology.gpis.gp.QUERY_CHUNK_ELEMENTS", 40 * gp.n
+    )  # 9 chunks, the last one short
     monkeypatch.setattr("metrology.gpis.gp.MEAN_CHUNK_ELEMENTS", 40 * gp.n)
     for variance, gradients in ((True, True), (False, True), (True, False), (False, False)):
         parts = gp.predict(q, variance=variance, gradients=gradients)
-        assert set(parts) == {k for k in whole if (variance or "var" not in k) and (gradients or "grad" not in k)}
+        assert set(parts) == {
+            k for k in whole if (variance or "var" not in k) and (gradients or "grad" not in k)
+        }
         for key, value in parts.items():
             np.testing.assert_allclose(value, whole[key], rtol=1e-12, atol=1e-12)
 
@@ -163,12 +188,20 @@ print(refactor, (kib("VmRSS") - start) / 1024)
 """
 
 
-@pytest.mark.skipif(not os.path.exists("/proc/self/clear_refs"), reason="needs Linux's peak-RSS reset")
+@pytest.mark.skipif(
+    not os.path.exists("/proc/self/clear_refs"), reason="needs Linux's peak-RSS reset"
+)
 def test_refactorisation_and_chunked_queries_keep_memory_bounded():
     """A refactorisation peaks at the factor plus a band (it was three factors), and a long chunked
-    query leaves nothing behind (it left 2.5 GB at this size: glibc's heap, split by the answers)."""
-    out = subprocess.run([sys.executable, "-c", MEMORY_PROBE], capture_output=True, text=True, check=True,
-                         env=os.environ | {"OMP_NUM_THREADS": "1"})
+    query leaves nothing behind (it left 2.5 GB at this size: glibc's heap, split by the
+    answers)."""
+    out = subprocess.run(
+        [sys.executable, "-c", MEMORY_PROBE],
+        capture_output=True,
+        text=True,
+        check=True,
+        env=os.environ | {"OMP_NUM_THREADS": "1"},
+    )
     factors, left_mib = map(float, out.stdout.split())
     assert factors < 1.6
     assert left_mib < 200
@@ -205,7 +238,10 @@ def test_matches_gpytorch_configured_exact():
 def test_gpytorch_defaults_are_the_known_trap():
     """Above max_cholesky_size gpytorch switches to CG and LOVE: measured wrong by > 1e-2 here."""
     X, y = _labelled(np.random.default_rng(4), n=500)
-    exact, default = GPyTorchReference("se", 10.0, 0.05, 1.0), GPyTorchReference("se", 10.0, 0.05, 1.0, exact=False)
+    exact, default = (
+        GPyTorchReference("se", 10.0, 0.05, 1.0),
+        GPyTorchReference("se", 10.0, 0.05, 1.0, exact=False),
+    )
     exact.add(X, y)
     default.add(X, y)
     q = np.random.default_rng(5).uniform(-20, 20, (300, 3))
@@ -217,7 +253,9 @@ def test_thin_plate_with_r_the_largest_distance_is_not_positive_definite():
     big_r = float(np.max(np.linalg.norm(X[:, None] - X[None], axis=-1)))
     with pytest.raises(GPError, match="not positive definite"):
         ExactGP(make_kernel("thin_plate", big_r), 1e-4, 0.0, "cpu").add(X, np.ones(400))
-    ExactGP(make_kernel("thin_plate", big_r), 0.1, 0.0, "cpu").add(X, np.ones(400))  # enough noise: fine
+    ExactGP(make_kernel("thin_plate", big_r), 0.1, 0.0, "cpu").add(
+        X, np.ones(400)
+    )  # enough noise: fine
 
 
 def test_cuda_requested_without_a_gpu_is_a_clear_error():
@@ -248,7 +286,7 @@ def _explore(shape_contacts, void, cfg=None, batch=40):
     er = ERGPIS(cfg or GpisSection(device="cpu"), np.random.default_rng(0))
     per = max(1, len(void) // max(1, len(shape_contacts) // batch))
     for i, k in zip(range(0, len(shape_contacts), batch), range(0, len(void), per), strict=False):
-        er.update(shape_contacts[i:i + batch], void[k:k + per])
+        er.update(shape_contacts[i : i + batch], void[k : k + per])
     return er
 
 
@@ -268,7 +306,9 @@ def test_bore_surface_and_normals():
     def radial(p):
         return np.c_[p[:, :2] / np.linalg.norm(p[:, :2], axis=1, keepdims=True), np.zeros(len(p))]
 
-    _check_surface(s, lambda p: np.linalg.norm(p[:, :2], axis=1) - 20.0, radial)  # normals point outward
+    _check_surface(
+        s, lambda p: np.linalg.norm(p[:, :2], axis=1) - 20.0, radial
+    )  # normals point outward
 
 
 def _check_mesh(mesh, distance_fn, away_fn, area_mm2, tol_mm=0.2, tol_deg=3.0):
@@ -290,13 +330,17 @@ def test_bore_mesh(monkeypatch):
     er = _explore(contacts, void)
     asked = []
     predict = er.rgpis.predict
-    monkeypatch.setattr(er.rgpis, "predict", lambda x, **kw: asked.append(len(x)) or predict(x, **kw))
+    monkeypatch.setattr(
+        er.rgpis, "predict", lambda x, **kw: asked.append(len(x)) or predict(x, **kw)
+    )
     mesh = er.mesh([-25, -25, -16], [25, 25, -4])
 
     def toward_axis(p):
         return np.c_[-p[:, :2] / np.linalg.norm(p[:, :2], axis=1, keepdims=True), np.zeros(len(p))]
 
-    _check_mesh(mesh, lambda p: np.linalg.norm(p[:, :2], axis=1) - 20.0, toward_axis, 2 * np.pi * 20 * 12)
+    _check_mesh(
+        mesh, lambda p: np.linalg.norm(p[:, :2], axis=1) - 20.0, toward_axis, 2 * np.pi * 20 * 12
+    )
     assert asked[1] < 0.2 * 51 * 51 * 13  # the grid's values near the band only, not the whole box
 
 
@@ -307,13 +351,22 @@ def test_sphere_mesh():
     u /= np.linalg.norm(u, axis=1, keepdims=True)
     v = rng.normal(size=(1800, 3))
     v[:, 2] = np.abs(v[:, 2])
-    er = _explore(45.0 * u, v / np.linalg.norm(v, axis=1, keepdims=True) * rng.uniform(47, 60, (1800, 1)))
+    er = _explore(
+        45.0 * u, v / np.linalg.norm(v, axis=1, keepdims=True) * rng.uniform(47, 60, (1800, 1))
+    )
     mesh = er.mesh([-40, -40, 10], [40, 40, 44])
-    xy = np.linspace(-40, 40, 801)[:-1] + 0.05  # the sphere's area in the box: ∫∫ R / z dx dy, 10 <= z <= 44
+    xy = (
+        np.linspace(-40, 40, 801)[:-1] + 0.05
+    )  # the sphere's area in the box: ∫∫ R / z dx dy, 10 <= z <= 44
     z = np.sqrt(np.maximum(45.0**2 - xy[:, None] ** 2 - xy[None] ** 2, 1e-9))
     cap = float(np.sum(np.where((z >= 10) & (z <= 44), 45.0 / z, 0.0)) * 0.1**2)
-    _check_mesh(mesh, lambda p: np.linalg.norm(p, axis=1) - 45.0, lambda p: p / np.linalg.norm(p, axis=1)[:, None],
-                cap, tol_mm=0.25)
+    _check_mesh(
+        mesh,
+        lambda p: np.linalg.norm(p, axis=1) - 45.0,
+        lambda p: p / np.linalg.norm(p, axis=1)[:, None],
+        cap,
+        tol_mm=0.25,
+    )
 
 
 def test_sphere_surface_and_normals():
@@ -327,9 +380,14 @@ def test_sphere_surface_and_normals():
     void = v / np.linalg.norm(v, axis=1, keepdims=True) * rng.uniform(47, 60, (1800, 1))
     er = _explore(contacts, void)
     s = er.surface([-40, -40, 10], [40, 40, 44])
-    # 900 contacts on the hemisphere are ≈ 3.8 mm apart: 99 % of the points within 0.13 mm, all within 0.25
-    _check_surface(s, lambda p: np.linalg.norm(p, axis=1) - 45.0, lambda p: -p / np.linalg.norm(p, axis=1)[:, None],
-                   tol_mm=0.25)
+    # 900 contacts on the hemisphere are ≈ 3.8 mm apart: 99 % of the points within 0.13 mm, all
+    # within 0.25
+    _check_surface(
+        s,
+        lambda p: np.linalg.norm(p, axis=1) - 45.0,
+        lambda p: -p / np.linalg.norm(p, axis=1)[:, None],
+        tol_mm=0.25,
+    )
 
 
 def test_plane_surface_and_normals():
@@ -342,16 +400,21 @@ def test_plane_surface_and_normals():
 
 
 def _lobed_wall(th):
-    """OBJ.3's pocket wall r(θ) = 30 (1 + 0.15 sin 2θ + 0.10 cos 3θ + 0.05 sin 5θ) in plan, with outward normals."""
+    """OBJ.3's pocket wall r(θ) = 30 (1 + 0.15 sin 2θ + 0.10 cos 3θ + 0.05 sin 5θ) in plan, with
+    outward normals."""
     r = 30 * (1 + 0.15 * np.sin(2 * th) + 0.10 * np.cos(3 * th) + 0.05 * np.sin(5 * th))
     dr = 30 * (0.30 * np.cos(2 * th) - 0.30 * np.sin(3 * th) + 0.25 * np.cos(5 * th))
     t = np.c_[dr * np.cos(th) - r * np.sin(th), dr * np.sin(th) + r * np.cos(th)]
-    return np.c_[r * np.cos(th), r * np.sin(th)], np.c_[t[:, 1], -t[:, 0]] / np.linalg.norm(t, axis=1, keepdims=True)
+    return np.c_[r * np.cos(th), r * np.sin(th)], np.c_[t[:, 1], -t[:, 0]] / np.linalg.norm(
+        t, axis=1, keepdims=True
+    )
 
 
 def test_extraction_for_compensation_leaves_no_gaps_in_a_pockets_lobes():
-    """In a lobe the wall curves round the probe: the centre surface is several times tighter than the
-    wall, so evenly spaced centre points land far apart once compensated, unless extraction knows the
+    """In a lobe the wall curves round the probe: the centre surface is several times tighter than
+    the
+    wall, so evenly spaced centre points land far apart once compensated, unless extraction knows
+    the
     offset and samples finer there."""
     rng = np.random.default_rng(12)
     p, n = _lobed_wall(rng.uniform(0, 2 * np.pi, 1200))
@@ -369,7 +432,8 @@ def test_extraction_for_compensation_leaves_no_gaps_in_a_pockets_lobes():
         gaps[offset] = cKDTree(s.points + 10 * s.normals).query(wall)[0].max()
         between_levels[offset] = np.mean(np.abs(s.points[:, 2] - np.round(s.points[:, 2])) > 0.25)
     assert gaps[0.0] > 1.2 and gaps[10.0] < 0.8  # measured 1.37 and 0.69 mm
-    # the measured surface comes from a body-centred lattice: on a wall, rings every half step, not every step
+    # the measured surface comes from a body-centred lattice: on a wall, rings every half step, not
+    # every step
     assert between_levels[0.0] < 0.05 and between_levels[10.0] > 0.3
 
 
@@ -398,7 +462,7 @@ def test_covariance_is_the_joint_posterior_of_a_fit_from_scratch():
     X, y = _labelled(np.random.default_rng(21), 150)
     gp = ExactGP(make_kernel("se", 10.0), 0.05, prior_mean=1.0, device="cpu")
     for i in range(0, len(X), 40):  # appended, so the tail is in the solve
-        gp.add(X[i:i + 40], y[i:i + 40])
+        gp.add(X[i : i + 40], y[i : i + 40])
     q = np.c_[np.random.default_rng(3).uniform(-20, 20, (30, 2)), np.full(30, -10.0)]
     k = make_kernel("se", 10.0)
     Xt, qt = torch.as_tensor(X), torch.as_tensor(q)
@@ -416,26 +480,38 @@ def test_surface_errors_are_joint_posterior_draws_along_the_normal():
     x = er.surface([-25, -25, -16], [25, 25, -4]).points
     th = np.arctan2(x[:, 1], x[:, 0])
     near = np.flatnonzero(np.abs(x[:, 2] + 10) < 1)
-    pick = near[np.argsort(th[near])][::max(1, len(near) // 40)]  # a ring of points round the bore
-    draws = er.surface_errors(x, ContactScatter(0.0, 0.0, 0.0, 0)).draws(pick, 4000, np.random.default_rng(1))
+    pick = near[np.argsort(th[near])][:: max(1, len(near) // 40)]  # a ring of points round the bore
+    draws = er.surface_errors(x, ContactScatter(0.0, 0.0, 0.0, 0)).draws(
+        pick, 4000, np.random.default_rng(1)
+    )
     assert draws.shape == (4000, len(pick))
     sigma = er.surface_sigma_mm(x[pick])
     np.testing.assert_allclose(draws.std(axis=0), sigma, rtol=0.08)  # 4000 draws: ±2.2 % (1σ)
     corr = np.corrcoef(draws.T)
-    gap = np.abs(np.angle(np.exp(1j * (th[pick][:, None] - th[pick][None])))) * 20  # mm along the ring
+    gap = (
+        np.abs(np.angle(np.exp(1j * (th[pick][:, None] - th[pick][None])))) * 20
+    )  # mm along the ring
     assert corr[(gap > 0) & (gap < 2)].mean() > 0.7  # neighbours move together ...
     assert abs(corr[gap > 40].mean()) < 0.2  # ... far-apart points do not
-    twice = er.surface_errors(x, ContactScatter(0.05, 0.0, 0.6, 100)).draws(pick, 4000, np.random.default_rng(1))
+    twice = er.surface_errors(x, ContactScatter(0.05, 0.0, 0.6, 100)).draws(
+        pick, 4000, np.random.default_rng(1)
+    )
     np.testing.assert_allclose(twice, 2.0 * draws)  # all AR(1), ρ = 0.6: sqrt(1.6 / 0.4) = 2
 
 
 def test_contact_scatter_separates_correlated_and_white_errors_along_the_strokes():
-    """Contacts along 72 horizontal strokes round a bore, 0.6 mm apart, with radial errors: white 0.02 mm,
-    plus (the second time) AR(1) 0.04 mm with ρ = 0.6 between consecutive contacts. The estimator is a
-    ratio of variogram differences: on 2,500 contacts it scatters by about ±20 % (seen on raw sequences)."""
+    """Contacts along 72 horizontal strokes round a bore, 0.6 mm apart, with radial errors: white
+    0.02 mm,
+    plus (the second time) AR(1) 0.04 mm with ρ = 0.6 between consecutive contacts. The estimator is
+    a
+    ratio of variogram differences: on 2,500 contacts it scatters by about ±20 % (seen on raw
+    sequences)."""
     rng = np.random.default_rng(5)
-    strokes = [(z, th0) for z in np.linspace(-17, -3, 12)
-               for th0 in np.linspace(0, 2 * np.pi, 6, endpoint=False) + rng.uniform(0, 1)]
+    strokes = [
+        (z, th0)
+        for z in np.linspace(-17, -3, 12)
+        for th0 in np.linspace(0, 2 * np.pi, 6, endpoint=False) + rng.uniform(0, 1)
+    ]
     th = np.concatenate([th0 + np.arange(40) * 0.6 / 20 for _, th0 in strokes])
     z = np.concatenate([np.full(40, z0) for z0, _ in strokes])
     found = {}
@@ -449,15 +525,24 @@ def test_contact_scatter_separates_correlated_and_white_errors_along_the_strokes
         void = bore_data(1500, np.random.default_rng(6))[1]
         er = ERGPIS(GpisSection(device="cpu"), np.random.default_rng(0))
         for k in range(len(strokes)):  # a stroke an update, in the order the probe went
-            er.update(contacts[40 * k: 40 * k + 40], void[20 * k: 20 * k + 20])
+            er.update(contacts[40 * k : 40 * k + 40], void[20 * k : 20 * k + 20])
         found[name] = er.contact_scatter()
     white, ar1 = found["white"], found["ar1"]
-    assert white.runs > 2000 and white.inflation == 1.0 and white.white_sd_mm == pytest.approx(0.02, rel=0.1)
+    assert (
+        white.runs > 2000
+        and white.inflation == 1.0
+        and white.white_sd_mm == pytest.approx(0.02, rel=0.1)
+    )
     assert ar1.autocorrelation == pytest.approx(0.6, abs=0.15)  # measured 0.58
-    assert ar1.correlated_sd_mm == pytest.approx(0.04, rel=0.2) and ar1.white_sd_mm == pytest.approx(0.02, rel=0.2)
+    assert ar1.correlated_sd_mm == pytest.approx(
+        0.04, rel=0.2
+    ) and ar1.white_sd_mm == pytest.approx(0.02, rel=0.2)
     expected = np.sqrt((0.04**2 * 1.6 / 0.4 + 0.02**2) / (0.04**2 + 0.02**2))  # 1.84
     assert ar1.inflation == pytest.approx(expected, rel=0.2)  # measured 1.77
-    assert ContactScatter(0.05, 0.0, -0.3, 10).inflation == 1.0 and ContactScatter(0.0, 0.0, 0.0, 0).inflation == 1.0
+    assert (
+        ContactScatter(0.05, 0.0, -0.3, 10).inflation == 1.0
+        and ContactScatter(0.0, 0.0, 0.0, 0).inflation == 1.0
+    )
 
 
 def test_single_gpis_baseline_finds_the_bore_too():
@@ -480,7 +565,9 @@ def test_voxel_dedup_and_point_filter_bound_the_training_set():
 def test_rgpis_auxiliary_points_fill_the_explored_void_not_the_void_samples():
     """R-GPIS's zeros are its own uniform draws from the explored void, so μ_R ≠ 1 − μ_E."""
     contacts, void = bore_data(600, np.random.default_rng(14))
-    er = _explore(contacts, void, batch=600)  # one update: every contact is known when the points are drawn
+    er = _explore(
+        contacts, void, batch=600
+    )  # one update: every contact is known when the points are drawn
     aux = er.rgpis.X[er.rgpis.y == 0]
     assert len(aux) == pytest.approx(0.25 * len(er.contacts), abs=20)
     from scipy.spatial import cKDTree
@@ -499,7 +586,9 @@ def test_surface_keeps_only_what_the_probe_felt():
     """With force normals the surface is kept where they agree; flipped normals disown it all."""
     contacts, void = bore_data(900, np.random.default_rng(8))
     radial = np.c_[contacts[:, :2], np.zeros(len(contacts))] / 20.0
-    felt = _explore_with_normals(contacts, void, -radial)  # the force pushes the probe toward the axis
+    felt = _explore_with_normals(
+        contacts, void, -radial
+    )  # the force pushes the probe toward the axis
     s = felt.surface([-25, -25, -16], [25, 25, -4])
     assert len(s.points) > 100
     wrong = _explore_with_normals(contacts, void, radial)
@@ -512,12 +601,13 @@ def _explore_with_normals(contacts, void, normals, batch=40):
     er = ERGPIS(GpisSection(device="cpu"), np.random.default_rng(0))
     per = max(1, len(void) // max(1, len(contacts) // batch))
     for i, k in zip(range(0, len(contacts), batch), range(0, len(void), per), strict=False):
-        er.update(contacts[i:i + batch], void[k:k + per], normals[i:i + batch])
+        er.update(contacts[i : i + batch], void[k : k + per], normals[i : i + batch])
     return er
 
 
 def test_point_filter_keeps_a_known_place_whose_normal_disagrees():
-    """A contact where the model is sure is dropped, unless the force there says the surface turned."""
+    """A contact where the model is sure is dropped, unless the force there says the surface
+    turned."""
     contacts, void = bore_data(900, np.random.default_rng(15))
     radial = np.c_[contacts[:, :2], np.zeros(len(contacts))] / 20.0
     er = _explore_with_normals(contacts, void, -radial)

@@ -6,8 +6,8 @@ import tomli_w
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from metrology.errors import JobError
 from metrology.config import Job, job_to_toml, load_job
+from metrology.errors import JobError
 
 ROOT = Path(__file__).resolve().parents[1]
 JOBS = sorted((ROOT / "jobs").glob("*.toml"))
@@ -46,28 +46,69 @@ def _broken(project, old, new):
 @pytest.mark.parametrize(
     "old, new, message",
     [
-        ("tol_plus_mm = 0.2", "tol_plus_mm = -0.01", "features[0].tol_plus_mm: must be > 0 (got -0.01)"),
-        ('type = "cavity"', 'type = "cavty"', "part.type: must be one of 'cavity' or 'exterior' (got 'cavty')"),
-        ("friction = 0.3", "friction = 0.3\ncolour = 3", "cell.colour: unknown key (expected one of: backend, "
-         "friction, force_noise_n, torque_noise_nmm, force_bias_n, torque_bias_nmm, gravity, repeatability_mm, "
-         "tcp_offset_mm, arm, faults)"),
-        ("force_limit_n = 10.0", "force_limt_n = 10.0", "motion.force_limt_n: unknown key (did you mean 'force_limit_n'?)"),
+        (
+            "tol_plus_mm = 0.2",
+            "tol_plus_mm = -0.01",
+            "features[0].tol_plus_mm: must be > 0 (got -0.01)",
+        ),
+        (
+            'type = "cavity"',
+            'type = "cavty"',
+            "part.type: must be one of 'cavity' or 'exterior' (got 'cavty')",
+        ),
+        (
+            "friction = 0.3",
+            "friction = 0.3\ncolour = 3",
+            "cell.colour: unknown key (expected one of: backend, "
+            "friction, force_noise_n, torque_noise_nmm, force_bias_n, torque_bias_nmm, gravity, "
+            "repeatability_mm, "
+            "tcp_offset_mm, arm, faults)",
+        ),
+        (
+            "force_limit_n = 10.0",
+            "force_limt_n = 10.0",
+            "motion.force_limt_n: unknown key (did you mean 'force_limit_n'?)",
+        ),
         ("friction = 0.3", 'friction = "high"', "cell.friction: expected a number (got 'high')"),
         ("friction = 0.3", "friction = true", "cell.friction: expected a number (got true)"),
         ("seed = 7", "seed = 1.5", "seed: expected an integer (got 1.5)"),
-        ("start_mm = [0.0, 0.0, -10.0]", "start_mm = [0.0, 0.0]", "part.start_mm[2]: missing value (expected 3 numbers)"),
-        ("start_mm = [0.0, 0.0, -10.0]", "start_mm = [0.0, 0.0, 10.0]",
-         "part.start_mm: lies outside the workspace on z (10.0 not in [-18.0, -2.0])"),
-        ('generator = "obj1"', 'generator = "obj9"',
-         "part.generator: unknown part 'obj9' (expected one of obj1, obj2, obj3, obj4, obj5, obj6, obj7, obj8, refsphere)"),
-        ('device = "auto"' if False else 'kernel = "se"', 'kernel = "rbf"',
-         "gpis.kernel: must be one of 'se', 'matern52' or 'thin_plate' (got 'rbf')"),
-        ('name = "demo"', 'name = "my demo"', "name: must use only letters, digits, '_', '.', '-' (got 'my demo')"),
+        (
+            "start_mm = [0.0, 0.0, -10.0]",
+            "start_mm = [0.0, 0.0]",
+            "part.start_mm[2]: missing value (expected 3 numbers)",
+        ),
+        (
+            "start_mm = [0.0, 0.0, -10.0]",
+            "start_mm = [0.0, 0.0, 10.0]",
+            "part.start_mm: lies outside the workspace on z (10.0 not in [-18.0, -2.0])",
+        ),
+        (
+            'generator = "obj1"',
+            'generator = "obj9"',
+            "part.generator: unknown part 'obj9' (expected one of obj1, obj2, obj3, obj4, obj5, "
+            "obj6, obj7, obj8, refsphere)",
+        ),
+        (
+            'device = "auto"' if False else 'kernel = "se"',
+            'kernel = "rbf"',
+            "gpis.kernel: must be one of 'se', 'matern52' or 'thin_plate' (got 'rbf')",
+        ),
+        (
+            'name = "demo"',
+            'name = "my demo"',
+            "name: must use only letters, digits, '_', '.', '-' (got 'my demo')",
+        ),
         ("nominal_mm = 60.0\n", "", "features[0].nominal_mm: required for type 'diameter'"),
-        ("z_min_mm = -16.0, z_max_mm = -14.0 }", "z_min_mm = -16.0, z_max_mm = -14.0 }\nsection_z_mm = -13.0",
-         "features[1].section_z_mm: must lie in the region's z band [-16.0, -14.0] (got -13.0)"),
-        ('method = "lsq"\nnominal_mm', 'method = "lsq"\nsection_z_mm = -10.0\nnominal_mm',
-         "features[0].section_z_mm: applies to circle features only (this one fits a cylinder)"),
+        (
+            "z_min_mm = -16.0, z_max_mm = -14.0 }",
+            "z_min_mm = -16.0, z_max_mm = -14.0 }\nsection_z_mm = -13.0",
+            "features[1].section_z_mm: must lie in the region's z band [-16.0, -14.0] (got -13.0)",
+        ),
+        (
+            'method = "lsq"\nnominal_mm',
+            'method = "lsq"\nsection_z_mm = -10.0\nnominal_mm',
+            "features[0].section_z_mm: applies to circle features only (this one fits a cylinder)",
+        ),
     ],
 )
 def test_each_mistake_gives_one_exact_line(project, old, new, message):
@@ -81,7 +122,9 @@ def test_missing_probe_file_names_key_and_resolved_path(project):
 
 def test_missing_mesh_file(project):
     lines = _broken(project, 'generator = "obj1"', 'mesh = "parts/bore.stl"')
-    assert lines == [f"part.mesh: file not found: {(project / 'jobs' / 'parts' / 'bore.stl').resolve()}"]
+    assert lines == [
+        f"part.mesh: file not found: {(project / 'jobs' / 'parts' / 'bore.stl').resolve()}"
+    ]
 
 
 def test_problems_in_the_probe_file_name_the_probe_file(project):
@@ -94,7 +137,11 @@ def test_problems_in_the_probe_file_name_the_probe_file(project):
 
 def test_every_problem_is_reported_at_once(project):
     path = project / "jobs" / "demo.toml"
-    text = path.read_text().replace("seed = 7", "seed = -1").replace("friction = 0.3", "friction = -1.0")
+    text = (
+        path.read_text()
+        .replace("seed = 7", "seed = -1")
+        .replace("friction = 0.3", "friction = -1.0")
+    )
     path.write_text(text.replace("../probes/ruby-r10.toml", "missing.toml"))
     with pytest.raises(JobError) as info:
         load_job(path)
@@ -104,7 +151,10 @@ def test_every_problem_is_reported_at_once(project):
 @pytest.mark.parametrize(
     "content, message",
     [
-        (b'name = "x"\n[part\n', "invalid TOML: Expected ']' at the end of a table declaration (at line 2, column 6)"),
+        (
+            b'name = "x"\n[part\n',
+            "invalid TOML: Expected ']' at the end of a table declaration (at line 2, column 6)",
+        ),
         (b"\xff\xfe", "not UTF-8 text (byte 0xff at offset 0)"),
     ],
 )
@@ -125,9 +175,14 @@ def test_missing_job_file(tmp_path):
 
 DEMO = tomllib.loads((ROOT / "jobs" / "demo.toml").read_text())
 JUNK = st.one_of(
-    st.integers(min_value=-(2**70), max_value=2**70), st.floats(allow_nan=True, allow_infinity=True),
-    st.text(max_size=20), st.booleans(), st.lists(st.integers(), max_size=4),
-    st.dictionaries(st.text(max_size=5), st.integers(), max_size=3), st.just(10**300), st.just(-1e308),
+    st.integers(min_value=-(2**70), max_value=2**70),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.text(max_size=20),
+    st.booleans(),
+    st.lists(st.integers(), max_size=4),
+    st.dictionaries(st.text(max_size=5), st.integers(), max_size=3),
+    st.just(10**300),
+    st.just(-1e308),
 )
 
 
@@ -175,7 +230,9 @@ def mutated_jobs(draw):
     return data
 
 
-FUZZ = settings(max_examples=600, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+FUZZ = settings(
+    max_examples=600, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
 
 
 @FUZZ
@@ -195,11 +252,13 @@ def test_fuzz_mutated_tables(project, data):
 DEMO_BYTES = (ROOT / "jobs" / "demo.toml").read_bytes()
 
 
-@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=400, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
 @given(at=st.integers(0, len(DEMO_BYTES)), cut=st.integers(0, 40), junk=st.binary(max_size=30))
 def test_fuzz_junk_bytes(project, at, cut, junk):
     path = project / "jobs" / "fuzz.toml"
-    path.write_bytes(DEMO_BYTES[:at] + junk + DEMO_BYTES[at + cut:])
+    path.write_bytes(DEMO_BYTES[:at] + junk + DEMO_BYTES[at + cut :])
     try:
         load_job(path)
     except JobError as exc:
@@ -208,4 +267,6 @@ def test_fuzz_junk_bytes(project, at, cut, junk):
 
 def test_a_cavity_section_outside_the_probed_heights_is_refused(project):
     assert _broken(project, "section_z_mm = -15.0", "section_z_mm = -25.0") == [
-        "part.section_z_mm: -25.0 lies outside the workspace's z range [-18.0, -2.0]: no wall is probed there"]
+        "part.section_z_mm: -25.0 lies outside the workspace's z range [-18.0, -2.0]: no wall is "
+        "probed there"
+    ]

@@ -4,9 +4,17 @@ import trimesh
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from metrology.measure import chamfer_mm2, reconstruction_metrics, reference_samples, rmsd_mm, section_diameter_mm
+from metrology.measure import (
+    chamfer_mm2,
+    compensate,
+    compensate_mesh,
+    reconstruction_metrics,
+    reference_samples,
+    remove_outliers,
+    rmsd_mm,
+    section_diameter_mm,
+)
 from metrology.parts import PARTS
-from metrology.measure import compensate, compensate_mesh, remove_outliers
 
 
 @settings(max_examples=50, deadline=None)
@@ -29,22 +37,32 @@ def test_mesh_compensation_keeps_a_smooth_offset_and_drops_what_folds():
 
     sphere = trimesh.creation.icosphere(subdivisions=3, radius=20.0)  # faces wound outward
     out = sphere.vertices / 20.0
-    v, f = compensate_mesh(sphere.vertices, out, sphere.faces, 10.0)  # a spherical cavity: r 20 -> 30
+    v, f = compensate_mesh(
+        sphere.vertices, out, sphere.faces, 10.0
+    )  # a spherical cavity: r 20 -> 30
     assert len(f) == len(sphere.faces) and np.allclose(np.linalg.norm(v, axis=1), 30.0)
     th, z = np.meshgrid(np.linspace(0, 2 * np.pi, 65)[:-1], np.linspace(0, 20, 11), indexing="ij")
-    tube = np.c_[20 * np.cos(th.ravel()), 20 * np.sin(th.ravel()), z.ravel()]  # a shaft's centre surface, r 20
+    tube = np.c_[
+        20 * np.cos(th.ravel()), 20 * np.sin(th.ravel()), z.ravel()
+    ]  # a shaft's centre surface, r 20
     i, j = np.meshgrid(np.arange(64), np.arange(10), indexing="ij")
     a, b, c, d = 11 * i + j, 11 * ((i + 1) % 64) + j, 11 * ((i + 1) % 64) + j + 1, 11 * i + j + 1
     faces = np.r_[np.c_[a.ravel(), b.ravel(), c.ravel()], np.c_[a.ravel(), c.ravel(), d.ravel()]]
     toward_axis = -np.c_[tube[:, :2] / 20.0, np.zeros(len(tube))]
     v, f = compensate_mesh(tube, toward_axis, faces, 15.0)  # a Ø10 shaft
     assert len(f) == len(faces) and np.allclose(np.linalg.norm(v[:, :2], axis=1), 5.0)
-    _, f = compensate_mesh(tube, toward_axis, faces, 25.0)  # tighter than the tip round the axis: all turn over
+    _, f = compensate_mesh(
+        tube, toward_axis, faces, 25.0
+    )  # tighter than the tip round the axis: all turn over
     assert len(f) == 0
     wavy = tube * (1 + 0.075 * np.sin(8 * th.ravel()))[:, None] * [1, 1, 0] + tube * [0, 0, 1]
     normals = np.array(trimesh.Trimesh(wavy, faces, process=False).vertex_normals)
-    normals *= -np.sign(np.einsum("ij,ij->i", normals, wavy * [1, 1, 0]))[:, None]  # toward the axis
-    v, f = compensate_mesh(wavy, normals, faces, 15.0)  # the crests curve at ≈ 4 mm: they fold, the troughs do not
+    normals *= -np.sign(np.einsum("ij,ij->i", normals, wavy * [1, 1, 0]))[
+        :, None
+    ]  # toward the axis
+    v, f = compensate_mesh(
+        wavy, normals, faces, 15.0
+    )  # the crests curve at ≈ 4 mm: they fold, the troughs do not
     assert 0.1 * len(faces) < len(faces) - len(f) < 0.6 * len(faces)
     assert f.max() == len(v) - 1 and len(np.unique(f)) == len(v)
 
@@ -92,13 +110,16 @@ def test_reference_samples_are_reachable_wall_points_of_the_bore():
     mesh = PARTS["obj1"].mesh()
     ref = reference_samples(mesh, [-35, -35, -18], [35, 35, -2], 10.0)
     r = np.linalg.norm(ref[:, :2], axis=1)
-    np.testing.assert_allclose(r, 30.0, atol=0.01)  # only the wall: top face and floor are out of reach
+    np.testing.assert_allclose(
+        r, 30.0, atol=0.01
+    )  # only the wall: top face and floor are out of reach
     m = reconstruction_metrics(ref, mesh, ref, -15.0, 60.0, 1.0)
     assert m.rmsd_mm < 1e-3 and m.coverage == 1.0
 
 
 def test_reference_excludes_surfaces_the_probe_cannot_get_to():
-    """OBJ.4's box reaches past the block's outer wall; only the pocket side is reachable from inside."""
+    """OBJ.4's box reaches past the block's outer wall; only the pocket side is reachable from
+    inside."""
     mesh = PARTS["obj4"].mesh()
     box = ([-65, -65, -8], [65, 65, -2])
     everything = reference_samples(mesh, *box, 10.0)
@@ -114,7 +135,9 @@ def test_section_of_a_sloped_flank_is_taken_at_the_plane():
     r = 30.0 - z  # radius 30 at z = 0, shrinking upward
     pts = np.c_[r * np.cos(th), r * np.sin(th), z]
     normals = -np.c_[np.cos(th), np.sin(th), np.ones(4000)] / np.sqrt(2)  # into the material
-    assert section_diameter_mm(pts, 0.0, 0.5) == pytest.approx(61.0, abs=0.05)  # the band's widest radius
+    assert section_diameter_mm(pts, 0.0, 0.5) == pytest.approx(
+        61.0, abs=0.05
+    )  # the band's widest radius
     assert section_diameter_mm(pts, 0.0, 0.5, normals) == pytest.approx(60.0, abs=1e-6)
     flat = np.tile([0.0, 0.0, -1.0], (4000, 1))
     assert section_diameter_mm(pts, 0.0, 0.5, flat) is None  # a level surface has no section

@@ -4,9 +4,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from metrology.cell import SimCell
-from metrology.errors import SafetyStop
 from metrology.config import CellSection, MotionSection, Probe
 from metrology.control import MotionController, Smoother, WrenchCompensator, hybrid_step_mm
+from metrology.errors import SafetyStop
 from metrology.parts import PARTS
 
 LIMITS = dict(max_velocity=50.0, max_acceleration=500.0, max_jerk=10000.0)
@@ -40,16 +40,29 @@ def test_ruckig_never_exceeds_velocity_acceleration_jerk(stream):
 
 
 BORE = PARTS["obj1"].mesh()
-PROBE = Probe(name="t", tip_radius_mm=10.0, stylus_length_mm=120.0, stiffness_n_mm=1.0, mass_kg=0.0,
-              com_mm=(0.0, 0.0, 0.0))
+PROBE = Probe(
+    name="t",
+    tip_radius_mm=10.0,
+    stylus_length_mm=120.0,
+    stiffness_n_mm=1.0,
+    mass_kg=0.0,
+    com_mm=(0.0, 0.0, 0.0),
+)
 BOX = (np.array([-25.0, -25.0, -18.0]), np.array([25.0, 25.0, -2.0]))
 
 
 @settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(stream=st.lists(st.tuples(*[st.floats(-8, 8)] * 3), min_size=1, max_size=12), limit=st.floats(2.0, 10.0))
+@given(
+    stream=st.lists(st.tuples(*[st.floats(-8, 8)] * 3), min_size=1, max_size=12),
+    limit=st.floats(2.0, 10.0),
+)
 def test_safety_holds_whatever_the_planner_asks(stream, limit):
-    cell = SimCell(BORE, PROBE, CellSection(), DT, np.array([0, 0, -10.0]), np.random.default_rng(0))
-    mc = MotionController(cell, MotionSection(force_limit_n=limit), *BOX, WrenchCompensator(np.zeros(3), np.zeros(3)))
+    cell = SimCell(
+        BORE, PROBE, CellSection(), DT, np.array([0, 0, -10.0]), np.random.default_rng(0)
+    )
+    mc = MotionController(
+        cell, MotionSection(force_limit_n=limit), *BOX, WrenchCompensator(np.zeros(3), np.zeros(3))
+    )
     forces = []
     try:
         for d in stream:
@@ -64,8 +77,12 @@ def test_safety_holds_whatever_the_planner_asks(stream, limit):
 
 
 def test_a_safety_stop_retracts_along_the_force():
-    cell = SimCell(BORE, PROBE, CellSection(), DT, np.array([0, 0, -10.0]), np.random.default_rng(0))
-    mc = MotionController(cell, MotionSection(force_limit_n=3.0), *BOX, WrenchCompensator(np.zeros(3), np.zeros(3)))
+    cell = SimCell(
+        BORE, PROBE, CellSection(), DT, np.array([0, 0, -10.0]), np.random.default_rng(0)
+    )
+    mc = MotionController(
+        cell, MotionSection(force_limit_n=3.0), *BOX, WrenchCompensator(np.zeros(3), np.zeros(3))
+    )
     with pytest.raises(SafetyStop, match="retracted 5 mm"):
         for _ in range(40):
             mc.hybrid_step([4.0, 0, 0], 0.001)

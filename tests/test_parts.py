@@ -19,8 +19,14 @@ def test_parts_are_watertight_volumes_with_their_top_at_z0(name):
 
 @pytest.mark.parametrize(
     "name, diameter",
-    [("obj1", 60.0), ("obj2", 60.0 / np.cos(np.radians(15))), ("obj5", 60.0),
-     ("obj6", 2 * np.sqrt(35**2 - 10**2)), ("obj7", 2 * 25 * np.sqrt(2 * np.log(2.5))), ("obj8", 60.0)],
+    [
+        ("obj1", 60.0),
+        ("obj2", 60.0 / np.cos(np.radians(15))),
+        ("obj5", 60.0),
+        ("obj6", 2 * np.sqrt(35**2 - 10**2)),
+        ("obj7", 2 * 25 * np.sqrt(2 * np.log(2.5))),
+        ("obj8", 60.0),
+    ],
 )
 def test_nominal_section_diameters(name, diameter):
     spec = PARTS[name]

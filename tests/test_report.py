@@ -11,8 +11,17 @@ from metrology.outputs import write_reports
 from metrology.run import run_job
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--no-first-run", "--disable-background-networking",
-         "--disable-component-update", "--disable-sync", "--enable-logging=stderr", "--v=0"]
+FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--enable-logging=stderr",
+    "--v=0",
+]
 
 
 @pytest.fixture(scope="module")
@@ -37,7 +46,11 @@ class _Rows(html.parser.HTMLParser):
     def handle_starttag(self, tag, attrs):
         if tag == "table" and ("id", "features") in attrs:
             self.in_features = True
-        elif self.in_features and tag == "tr" and any(k == "class" and v.startswith("row-") for k, v in attrs):
+        elif (
+            self.in_features
+            and tag == "tr"
+            and any(k == "class" and v.startswith("row-") for k, v in attrs)
+        ):
             self.cells = []
         elif tag == "td" and self.cells is not None:
             self.cells.append("")
@@ -65,11 +78,18 @@ def test_html_holds_every_feature_row_and_is_self_contained(run_dir):
     for row, f in zip(parser.rows, results["features"], strict=True):
         if f["measured"] is not None:
             assert row[4] == f"{f['measured']:.4f}"
-        if f["type"] == "roundness" and f["measured"] is not None:  # form: the interval reaches its noise floor lower
-            assert row[8] == f"+{f['uncertainty']:.4f} /\u00a0−{f['uncertainty_lower']:.4f}" and "noise floor" in text
+        if (
+            f["type"] == "roundness" and f["measured"] is not None
+        ):  # form: the interval reaches its noise floor lower
+            assert (
+                row[8] == f"+{f['uncertainty']:.4f} /\u00a0−{f['uncertainty_lower']:.4f}"
+                and "noise floor" in text
+            )
         elif f["uncertainty"] is not None:
             assert row[8] == f"{f['uncertainty']:.4f}"
-    assert text.count("no probe qualification record for") == 1  # said once, with where it was looked for
+    assert (
+        text.count("no probe qualification record for") == 1
+    )  # said once, with where it was looked for
     assert "Contact errors" in text and "the features' uncertainty draws ×" in text
     assert "http://" not in text and "https://" not in text  # no network: figures are data URIs
     assert text.count("data:image/") >= 4
@@ -121,15 +141,28 @@ def _chromium_screenshot(page, png, tmp_path):
         if os.environ.get("CI"):
             pytest.fail("chromium is missing: `make test` installs Debian's chromium")
         pytest.skip("chromium not installed (make test installs it)")
-    proc = subprocess.run([CHROMIUM, *FLAGS, f"--user-data-dir={tmp_path / 'profile'}", "--window-size=1100,1500",
-                           f"--screenshot={png}", page.as_uri()], capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [
+            CHROMIUM,
+            *FLAGS,
+            f"--user-data-dir={tmp_path / 'profile'}",
+            "--window-size=1100,1500",
+            f"--screenshot={png}",
+            page.as_uri(),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert png.is_file(), proc.stderr[-2000:]
     return [line for line in proc.stderr.splitlines() if ":CONSOLE" in line]
 
 
 def test_the_console_check_catches_errors(tmp_path):
     page = tmp_path / "bad.html"
-    page.write_text("<html><body><p>x</p><script>console.error('boom'); missing();</script></body></html>")
+    page.write_text(
+        "<html><body><p>x</p><script>console.error('boom'); missing();</script></body></html>"
+    )
     assert _chromium_screenshot(page, tmp_path / "bad.png", tmp_path)
 
 
@@ -141,7 +174,11 @@ def test_report_renders_in_a_real_browser(run_dir, tmp_path):
     image = np.asarray(Image.open(png).convert("RGB")).astype(int)
     top = image[150:600]  # header, verdict and the feature table sit here at this window size
     assert (np.abs(top - 255).sum(axis=2) > 60).mean() > 0.03
-    row_colours = [(248, 215, 215), (255, 241, 194), (220, 241, 220)]  # fail / indeterminate / pass fills
+    row_colours = [
+        (248, 215, 215),
+        (255, 241, 194),
+        (220, 241, 220),
+    ]  # fail / indeterminate / pass fills
     assert any((np.abs(top - c).sum(axis=2) < 8).sum() > 500 for c in row_colours)
 
 
@@ -152,8 +189,21 @@ def test_pdf_first_page_is_not_blank(run_dir, tmp_path):
         if os.environ.get("CI"):
             pytest.fail("pdftoppm is missing: `make test` installs Debian's poppler-utils")
         pytest.skip("pdftoppm not installed")
-    subprocess.run(["pdftoppm", "-png", "-r", "50", "-f", "1", "-l", "1", str(run_dir / "report.pdf"),
-                    str(tmp_path / "page")], check=True)
+    subprocess.run(
+        [
+            "pdftoppm",
+            "-png",
+            "-r",
+            "50",
+            "-f",
+            "1",
+            "-l",
+            "1",
+            str(run_dir / "report.pdf"),
+            str(tmp_path / "page"),
+        ],
+        check=True,
+    )
     page = next(tmp_path.glob("page*.png"))
     image = np.asarray(Image.open(page).convert("L")).astype(int)
     assert (image < 200).mean() > 0.02

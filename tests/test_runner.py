@@ -5,14 +5,13 @@ import pyarrow.parquet as pq
 import pytest
 import trimesh
 
-from metrology.cli import main
 from metrology.cell import open_cell
-from metrology.control import Explorer, open_motion
+from metrology.cli import main
 from metrology.config import load_job
+from metrology.control import POLICY_CODES, Explorer, open_motion
 from metrology.measure import reference_mesh
-from metrology.control import POLICY_CODES
-from metrology.run import run_job
 from metrology.outputs import ResultsDatabase
+from metrology.run import run_job
 
 SHORT = {"max_updates": 8, "steps_per_update": 10, "global_trigger_mm": 30.0}
 
@@ -22,7 +21,9 @@ def short_job(project, name="demo.toml", **exploration):
     path = project / "jobs" / name
     text = path.read_text()
     keys = {**SHORT, **exploration}
-    block = "\n".join(f"{k} = {str(v).lower() if isinstance(v, bool) else v}" for k, v in keys.items())
+    block = "\n".join(
+        f"{k} = {str(v).lower() if isinstance(v, bool) else v}" for k, v in keys.items()
+    )
     if "[exploration]" in text:
         head, tail = text.split("[exploration]", 1)
         tail = "\n".join(line for line in tail.split("\n") if not line.startswith("max_updates"))
@@ -46,32 +47,56 @@ def policies(run_dir):
 
 
 def test_bore_exploration_uses_every_policy(project, tmp_path):
-    outcome = run_job(short_job(project), out=tmp_path / "run", db=tmp_path / "db.sqlite", progress=False)
+    outcome = run_job(
+        short_job(project), out=tmp_path / "run", db=tmp_path / "db.sqlite", progress=False
+    )
     seen, trace = policies(tmp_path / "run")
     assert {"approach", "slide", "global"} <= seen
     assert any(trace["contact"])
     r = outcome.results
     assert r.status == "complete" and r.stats["updates"] == 8 and r.metrics["chamfer_mm2"] > 0
-    for name in ("job.toml", "run.log", "results.json", "surface.ply", "surface_mesh.ply", "recording.rrd", "trace.parquet"):
+    for name in (
+        "job.toml",
+        "run.log",
+        "results.json",
+        "surface.ply",
+        "surface_mesh.ply",
+        "recording.rrd",
+        "trace.parquet",
+    ):
         assert (tmp_path / "run" / name).is_file(), name
     with ResultsDatabase(tmp_path / "db.sqlite") as db:
         assert db.query("SELECT status FROM runs") == [("complete",)]
-    mesh = trimesh.load(tmp_path / "run" / "surface_mesh.ply", process=False)  # the Ø60 bore, tip-compensated
+    mesh = trimesh.load(
+        tmp_path / "run" / "surface_mesh.ply", process=False
+    )  # the Ø60 bore, tip-compensated
     radial = np.linalg.norm(mesh.triangles_center[:, :2], axis=1)
-    points = trimesh.load(tmp_path / "run" / "surface.ply").vertices  # the measured surface: as close after 8 updates
+    points = trimesh.load(
+        tmp_path / "run" / "surface.ply"
+    ).vertices  # the measured surface: as close after 8 updates
     assert len(mesh.faces) > 500
-    assert np.median(np.abs(radial - 30.0)) < 1.2 * np.median(np.abs(np.linalg.norm(points[:, :2], axis=1) - 30.0))
-    toward_axis = -np.einsum("ij,ij->i", mesh.face_normals[:, :2], mesh.triangles_center[:, :2]) / radial
+    assert np.median(np.abs(radial - 30.0)) < 1.2 * np.median(
+        np.abs(np.linalg.norm(points[:, :2], axis=1) - 30.0)
+    )
+    toward_axis = (
+        -np.einsum("ij,ij->i", mesh.face_normals[:, :2], mesh.triangles_center[:, :2]) / radial
+    )
     assert np.mean(toward_axis > 0.5) > 0.95  # wound away from the material
     assert r.metrics["mesh_area_mm2"] == pytest.approx(mesh.area)
-    # the features' errors: the sim's arm noise is correlated along the strokes, so they are inflated
-    assert r.metrics["contact_error_autocorrelation"] > 0.2 and r.metrics["uncertainty_inflation"] > 1.2
+    # the features' errors: the sim's arm noise is correlated along the strokes, so they are
+    # inflated
+    assert (
+        r.metrics["contact_error_autocorrelation"] > 0.2
+        and r.metrics["uncertainty_inflation"] > 1.2
+    )
     roundness = next(f for f in r.features if f.type == "roundness")
     assert roundness.uncertainty_lower > roundness.uncertainty and "noise floor" in roundness.note
 
 
 def test_dome_exploration_reaches_contact_slides_goes_global_and_recontacts(project, tmp_path):
-    job = short_job(project, "obj7-smooth-dome.toml", max_updates=10, alpha=2.0)  # fast: loses contact
+    job = short_job(
+        project, "obj7-smooth-dome.toml", max_updates=10, alpha=2.0
+    )  # fast: loses contact
     run_job(job, out=tmp_path / "run", progress=False)
     seen, trace = policies(tmp_path / "run")
     assert {"approach", "slide", "global", "recontact"} <= seen
@@ -84,8 +109,13 @@ def test_switching_the_global_policy_off_removes_global_moves(project, tmp_path)
 
 
 def test_switching_recontact_off_removes_recontact_moves(project, tmp_path):
-    run_job(short_job(project, "obj7-smooth-dome.toml", max_updates=10, alpha=2.0, recontact_policy=False),
-            out=tmp_path / "run", progress=False)
+    run_job(
+        short_job(
+            project, "obj7-smooth-dome.toml", max_updates=10, alpha=2.0, recontact_policy=False
+        ),
+        out=tmp_path / "run",
+        progress=False,
+    )
     seen, _ = policies(tmp_path / "run")
     assert "recontact" not in seen
 
@@ -114,7 +144,9 @@ def test_a_killed_run_resumes_with_every_contact_kept(project, tmp_path, monkeyp
         run_job(job, out=tmp_path / "run", progress=False)
     run = tmp_path / "run"
     killed = pq.read_table(run / "trace").to_pydict()  # the parts written before the kill
-    killed_contacts = {round(t, 6) for t, c in zip(killed["t_s"], killed["contact"], strict=True) if c}
+    killed_contacts = {
+        round(t, 6) for t, c in zip(killed["t_s"], killed["contact"], strict=True) if c
+    }
     assert json.loads((run / "results.json").read_text())["status"] == "incomplete"
     assert int(np.load(run / "checkpoint.npz")["updates"]) == 3
 
@@ -136,8 +168,20 @@ def test_a_safety_stop_exits_4_with_the_data_saved(project, tmp_path, capsys):
     path = project / "jobs" / "demo.toml"
     short_job(project)
     path.write_text(path.read_text().replace("force_limit_n = 10.0", "force_limit_n = 1.05"))
-    assert main(["run", str(path), "--out", str(tmp_path / "run"), "--db", str(tmp_path / "db.sqlite"),
-                 "--quiet"]) == 4
+    assert (
+        main(
+            [
+                "run",
+                str(path),
+                "--out",
+                str(tmp_path / "run"),
+                "--db",
+                str(tmp_path / "db.sqlite"),
+                "--quiet",
+            ]
+        )
+        == 4
+    )
     assert "exceeded the limit" in capsys.readouterr().err
     results = json.loads((tmp_path / "run" / "results.json").read_text())
     assert results["status"] == "safety_stop"
@@ -145,7 +189,8 @@ def test_a_safety_stop_exits_4_with_the_data_saved(project, tmp_path, capsys):
 
 
 def test_a_recontact_that_finds_nothing_hands_over_to_the_global_policy(project):
-    """Past the dome's rim the workspace floor keeps the probe from the part: recontact finds nothing
+    """Past the dome's rim the workspace floor keeps the probe from the part: recontact finds
+    nothing
     within reach, and the global policy takes the probe back to S_recon (it used to recontact in the
     air for the rest of the budget)."""
     from metrology.control import RECONTACT, SLIDE
@@ -160,7 +205,9 @@ def test_a_recontact_that_finds_nothing_hands_over_to_the_global_policy(project)
     centres = np.c_[xy, height] + 10 * normal  # probe centres touching it, r = 10 tip
     model = ERGPIS(job.gpis, rng)
     model.update(centres, centres + 4 * normal, normal)
-    mc = open_job_motion(job, np.array([70.0, 70.0, 40.0]), rng)  # over the bare floor, 10 mm below reach
+    mc = open_job_motion(
+        job, np.array([70.0, 70.0, 40.0]), rng
+    )  # over the bare floor, 10 mm below reach
     explorer = Explorer(job, mc, model, rng)
     explorer.planner.policy = RECONTACT
     steps = explorer.step().policy_steps
@@ -169,7 +216,9 @@ def test_a_recontact_that_finds_nothing_hands_over_to_the_global_policy(project)
     assert np.hypot(*explorer.centre()[:2]) < 60  # back on the dome
 
 
-def test_the_planners_first_query_after_an_update_is_answered_by_the_updates_solve(project, monkeypatch):
+def test_the_planners_first_query_after_an_update_is_answered_by_the_updates_solve(
+    project, monkeypatch
+):
     from metrology.gpis import ERGPIS, ExactGP
 
     job = load_job(project / "jobs" / "obj1-cylindrical-hole.toml")

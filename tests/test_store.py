@@ -3,9 +3,9 @@ import os
 
 import pytest
 
-from metrology.results import FeatureResult, RunResults, part_verdict
 from metrology.files import atomic_write_json, atomic_write_text
 from metrology.outputs import ResultsDatabase, RunDirectory
+from metrology.results import FeatureResult, RunResults, part_verdict
 
 
 def test_interrupted_write_leaves_the_previous_file_intact(tmp_path, monkeypatch):
@@ -36,13 +36,39 @@ def test_run_directory_default_layout(tmp_path):
 
 def _results(run_id="demo/1", verdict="fail"):
     features = [
-        FeatureResult("bore", "diameter", "cylinder", "lsq", "mm", 60.0, 60.05, 0.05, 0.2, 0.2, 0.03, "pass"),
-        FeatureResult("round", "roundness", "circle", "lsq", "mm", 0.0, 0.2, 0.2, 0.1, None, 0.02, "fail",
-                      "900 points; noise floor 0.0300 mm", 0.05),
+        FeatureResult(
+            "bore", "diameter", "cylinder", "lsq", "mm", 60.0, 60.05, 0.05, 0.2, 0.2, 0.03, "pass"
+        ),
+        FeatureResult(
+            "round",
+            "roundness",
+            "circle",
+            "lsq",
+            "mm",
+            0.0,
+            0.2,
+            0.2,
+            0.1,
+            None,
+            0.02,
+            "fail",
+            "900 points; noise floor 0.0300 mm",
+            0.05,
+        ),
     ]
-    return RunResults(run_id=run_id, job_name="demo", part_name="OBJ.1", part_serial="SN-1", operator="me",
-                      seed=7, started_utc="2026-12-13T20:00:00+00:00", status="complete",
-                      verdict=part_verdict(features), features=features, metrics={"cd_mm2": 1.5})
+    return RunResults(
+        run_id=run_id,
+        job_name="demo",
+        part_name="OBJ.1",
+        part_serial="SN-1",
+        operator="me",
+        seed=7,
+        started_utc="2026-12-13T20:00:00+00:00",
+        status="complete",
+        verdict=part_verdict(features),
+        features=features,
+        metrics={"cd_mm2": 1.5},
+    )
 
 
 def test_results_round_trip(tmp_path):
@@ -65,14 +91,18 @@ def test_database_rows_per_run_and_feature(tmp_path):
         db.add_run(_results("demo/2"), tmp_path)  # a resumed run replaces its rows
         assert db.query("SELECT count(*) FROM runs") == [(2,)]
         assert db.query("SELECT count(*) FROM features") == [(4,)]
-        assert db.query("SELECT name, measured, verdict FROM features WHERE run_id='demo/1' ORDER BY idx") == [
-            ("bore", 60.05, "pass"), ("round", 0.2, "fail")]
+        assert db.query(
+            "SELECT name, measured, verdict FROM features WHERE run_id='demo/1' ORDER BY idx"
+        ) == [("bore", 60.05, "pass"), ("round", 0.2, "fail")]
         assert db.query("PRAGMA journal_mode") == [("wal",)]
         assert db.query("SELECT version FROM schema_version") == [(3,)]
-        assert db.query("SELECT uncertainty, uncertainty_lower FROM features WHERE run_id='demo/1' ORDER BY idx") == [
-            (0.03, None), (0.02, 0.05)]
+        assert db.query(
+            "SELECT uncertainty, uncertainty_lower FROM features WHERE run_id='demo/1' ORDER BY idx"
+        ) == [(0.03, None), (0.02, 0.05)]
     with ResultsDatabase(path) as db:  # reopening keeps everything
-        assert db.query("SELECT part_serial, verdict FROM runs WHERE run_id='demo/2'") == [("SN-1", "fail")]
+        assert db.query("SELECT part_serial, verdict FROM runs WHERE run_id='demo/2'") == [
+            ("SN-1", "fail")
+        ]
 
 
 def test_a_version_1_database_is_migrated(tmp_path):
@@ -81,20 +111,25 @@ def test_a_version_1_database_is_migrated(tmp_path):
     path = tmp_path / "old.sqlite"
     conn = sqlite3.connect(path)
     conn.executescript("""
-        CREATE TABLE schema_version (version INTEGER NOT NULL); INSERT INTO schema_version VALUES (1);
-        CREATE TABLE runs (run_id TEXT PRIMARY KEY, job_name TEXT NOT NULL, part_name TEXT, part_serial TEXT,
+        CREATE TABLE schema_version (version INTEGER NOT NULL); INSERT INTO schema_version VALUES
+        (1);
+        CREATE TABLE runs (run_id TEXT PRIMARY KEY, job_name TEXT NOT NULL, part_name TEXT,
+        part_serial TEXT,
             operator TEXT, seed INTEGER, started_utc TEXT, finished_utc TEXT, status TEXT NOT NULL,
             verdict TEXT NOT NULL, run_dir TEXT, metrics_json TEXT);
-        CREATE TABLE features (run_id TEXT NOT NULL, idx INTEGER NOT NULL, name TEXT NOT NULL, type TEXT NOT NULL,
-            geometry TEXT, method TEXT, unit TEXT, nominal REAL, measured REAL, deviation REAL, tol_plus REAL,
+        CREATE TABLE features (run_id TEXT NOT NULL, idx INTEGER NOT NULL, name TEXT NOT NULL, type
+        TEXT NOT NULL,
+            geometry TEXT, method TEXT, unit TEXT, nominal REAL, measured REAL, deviation REAL,
+            tol_plus REAL,
             tol_minus REAL, uncertainty REAL, verdict TEXT NOT NULL, PRIMARY KEY (run_id, idx));
     """)
     conn.close()
     with ResultsDatabase(path) as db:
         db.add_run(_results("demo/9"), tmp_path)
         assert db.query("SELECT version FROM schema_version") == [(3,)]
-        assert db.query("SELECT note, uncertainty_lower FROM features WHERE run_id = 'demo/9' AND idx = 1") == [
-            ("900 points; noise floor 0.0300 mm", 0.05)]
+        assert db.query(
+            "SELECT note, uncertainty_lower FROM features WHERE run_id = 'demo/9' AND idx = 1"
+        ) == [("900 points; noise floor 0.0300 mm", 0.05)]
 
 
 def test_a_newer_database_is_refused(tmp_path):

@@ -11,7 +11,9 @@ from scipy.optimize import least_squares
 
 from metrology.cell import PARAMETERS, ArmModel
 
-IDENTIFIABLE_TOL = 1e-3  # relative pivot below which a parameter is not observable (docs/decisions.md)
+IDENTIFIABLE_TOL = (
+    1e-3  # relative pivot below which a parameter is not observable (docs/decisions.md)
+)
 JACOBIAN_STEP_RAD = 1e-6  # finite-difference steps of the identification Jacobian
 JACOBIAN_STEP_MM = 1e-4
 
@@ -38,11 +40,17 @@ class ArmTouches:
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(q (n, 6), deflection (n, 3), measured (n, 3), placement (n,) int)."""
-        return (np.array(self.q), np.array(self.deflection), np.array(self.measured),
-                np.array(self.placement, dtype=int))
+        return (
+            np.array(self.q),
+            np.array(self.deflection),
+            np.array(self.measured),
+            np.array(self.placement, dtype=int),
+        )
 
 
-def sphere_residuals(model: ArmModel, q, deflection, placement, centres, radius: float) -> np.ndarray:
+def sphere_residuals(
+    model: ArmModel, q, deflection, placement, centres, radius: float
+) -> np.ndarray:
     """Per touch: distance of the modelled tip (plus deflection) from its sphere's centre, minus
     the radius (mm)."""
     tips = np.array([model.tip(qi) for qi in q]) + deflection
@@ -54,7 +62,9 @@ def fixed_radius_centres(points, placement, radius, count) -> np.ndarray:
     out = []
     for k in range(count):
         p = points[placement == k]
-        out.append(least_squares(lambda c, p=p: np.linalg.norm(p - c, axis=1) - radius, p.mean(axis=0)).x)
+        out.append(
+            least_squares(lambda c, p=p: np.linalg.norm(p - c, axis=1) - radius, p.mean(axis=0)).x
+        )
     return np.array(out)
 
 
@@ -72,7 +82,9 @@ def identify_arm(nominal: ArmModel, touches: ArmTouches, radius: float) -> ArmId
     centres0 = fixed_radius_centres(measured, placement, radius, count)
 
     def residuals(delta_full, centres):
-        return sphere_residuals(nominal.perturbed(delta_full), q, deflection, placement, centres, radius)
+        return sphere_residuals(
+            nominal.perturbed(delta_full), q, deflection, placement, centres, radius
+        )
 
     base = residuals(np.zeros(len(PARAMETERS)), centres0)
     jac = np.empty((len(base), len(PARAMETERS)))
@@ -86,7 +98,7 @@ def identify_arm(nominal: ArmModel, touches: ArmTouches, radius: float) -> ArmId
     for k in range(count):
         sel = placement == k
         v = measured[sel] - centres0[k]
-        jc[np.flatnonzero(sel), 3 * k:3 * k + 3] = -v / np.linalg.norm(v, axis=1, keepdims=True)
+        jc[np.flatnonzero(sel), 3 * k : 3 * k + 3] = -v / np.linalg.norm(v, axis=1, keepdims=True)
     qc, _ = np.linalg.qr(jc)
     projected = jac - qc @ (qc.T @ jac)  # what the sphere centres cannot absorb
     norms = np.linalg.norm(jac, axis=0)  # each parameter's own scale, before projection
@@ -101,11 +113,13 @@ def identify_arm(nominal: ArmModel, touches: ArmTouches, radius: float) -> ArmId
 
     def packed(x):
         delta = np.zeros(len(PARAMETERS))
-        delta[keep] = x[:len(keep)]
-        return residuals(delta, x[len(keep):].reshape(count, 3))
+        delta[keep] = x[: len(keep)]
+        return residuals(delta, x[len(keep) :].reshape(count, 3))
 
-    fit = least_squares(packed, np.r_[np.zeros(len(keep)), centres0.reshape(-1)], x_scale="jac", method="lm")
+    fit = least_squares(
+        packed, np.r_[np.zeros(len(keep)), centres0.reshape(-1)], x_scale="jac", method="lm"
+    )
     delta = np.zeros(len(PARAMETERS))
-    delta[keep] = fit.x[:len(keep)]
+    delta[keep] = fit.x[: len(keep)]
     rms = float(np.sqrt(np.mean(fit.fun**2)))
     return ArmIdentification(nominal.perturbed(delta), names, dropped, cond, rms)

@@ -60,7 +60,9 @@ def calibration_in_use(job: Job, log: logging.Logger) -> CalibrationInUse:
             )
     if problem is not None:
         if cal.require:
-            raise CalibrationError(f"{job.source}: {problem}; run `metrology calibrate probe` first")
+            raise CalibrationError(
+                f"{job.source}: {problem}; run `metrology calibrate probe` first"
+            )
         used = "it" if found else f"the nominal tip radius {probe.tip_radius_mm} mm"
         log.warning("%s: using %s", problem, used)
         use.summary["warning"] = problem
@@ -69,7 +71,11 @@ def calibration_in_use(job: Job, log: logging.Logger) -> CalibrationInUse:
         record, path = ft
         assert isinstance(record, FtRecord)
         use.compensator = record.compensator()
-        use.summary["ft"] = {"file": str(path), "date_utc": record.date_utc, "mass_kg": record.mass_kg}
+        use.summary["ft"] = {
+            "file": str(path),
+            "date_utc": record.date_utc,
+            "mass_kg": record.mass_kg,
+        }
     arm = newest_record(cal.directory, "arm", probe.name) if job.cell.arm.model != "none" else None
     if arm is not None:
         record, path = arm

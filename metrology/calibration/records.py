@@ -24,6 +24,8 @@ from metrology.files import atomic_write_text, utc_stamp
 class Record(Section):
     """What every calibration record starts with: whose it is and when it was made."""
 
+    kind: str
+
     probe: str = Field(description="Probe name (from its probe file).")
     date_utc: str
     operator: str = ""
@@ -37,11 +39,19 @@ class ProbeRecord(Record):
     artefact: str = Field(description="Artefact name and serial.")
     certified_diameter_mm: Positive
     nominal_radius_mm: Positive
-    effective_radius_mm: Positive = Field(description="r_eff = R_fit - R_ref: the radius runs compensate with.")
-    tip_centre_offset_mm: Vec3 = Field(description="Fitted sphere centre minus the artefact's stated centre.")
+    effective_radius_mm: Positive = Field(
+        description="r_eff = R_fit - R_ref: the radius runs compensate with."
+    )
+    tip_centre_offset_mm: Vec3 = Field(
+        description="Fitted sphere centre minus the artefact's stated centre."
+    )
     sigma_mm: NonNegative = Field(description="Standard deviation of the radial residuals.")
-    p_form_mm: NonNegative = Field(description="P_Form.Sph.1x25: range of the LSQ sphere's radial residuals.")
-    p_size_mm: float = Field(description="P_Size.Sph.1x25: diameter with the nominal tip radius minus certified.")
+    p_form_mm: NonNegative = Field(
+        description="P_Form.Sph.1x25: range of the LSQ sphere's radial residuals."
+    )
+    p_size_mm: float = Field(
+        description="P_Size.Sph.1x25: diameter with the nominal tip radius minus certified."
+    )
     trigger_force_n: Positive = Field(description="Contact detection threshold (N).")
     probing_force_n: Positive = Field(description="Force held while each point is recorded (N).")
     points_mm: list[Vec3] = Field(description="The recorded tip-centre positions.")
@@ -58,12 +68,18 @@ class FtRecord(Record):
     residual_force_n: NonNegative = Field(description="RMS force residual of the fit.")
     residual_torque_nmm: NonNegative = Field(description="RMS torque residual of the fit.")
     orientations: int
-    condition_number: float = Field(description="Of the torque identification; large means poorly excited.")
+    condition_number: float = Field(
+        description="Of the torque identification; large means poorly excited."
+    )
 
     def compensator(self) -> WrenchCompensator:
         """The WrenchCompensator that subtracts this record's bias and tool gravity."""
-        return WrenchCompensator(np.asarray(self.force_bias_n), np.asarray(self.torque_bias_nmm), self.mass_kg,
-                                 np.asarray(self.com_mm))
+        return WrenchCompensator(
+            np.asarray(self.force_bias_n),
+            np.asarray(self.torque_bias_nmm),
+            self.mass_kg,
+            np.asarray(self.com_mm),
+        )
 
 
 class ArmRecord(Record):
@@ -71,35 +87,54 @@ class ArmRecord(Record):
 
     kind: Literal["arm"] = "arm"
     model: Literal["xarm6"] = "xarm6"
-    base_mm: Vec3 = Field(description="Arm base position in the cell frame the model refers to (mm).")
-    parameters: list[float] = Field(description="The 27 corrected parameters: per joint α, a, d, θ-offset "
-                                    "(modified DH, mm and rad), then the tool vector (mm).")
-    identified: list[str] = Field(description="Parameters identified; the others keep their nominal values.")
-    unobservable: list[str] = Field(description="Parameters the touches cannot tell apart from others.")
+    base_mm: Vec3 = Field(
+        description="Arm base position in the cell frame the model refers to (mm)."
+    )
+    parameters: list[float] = Field(
+        description="The 27 corrected parameters: per joint α, a, d, θ-offset "
+        "(modified DH, mm and rad), then the tool vector (mm)."
+    )
+    identified: list[str] = Field(
+        description="Parameters identified; the others keep their nominal values."
+    )
+    unobservable: list[str] = Field(
+        description="Parameters the touches cannot tell apart from others."
+    )
     condition_number: float = Field(description="Of the column-scaled identification Jacobian.")
     touches: int
     placements: int
-    residual_rms_mm: NonNegative = Field(description="Sphere-distance residual after identification (RMS).")
+    residual_rms_mm: NonNegative = Field(
+        description="Sphere-distance residual after identification (RMS)."
+    )
     verify_touches: int
-    verify_before_rms_mm: NonNegative = Field(description="Fresh touches, nominal model: sphere residual RMS.")
-    verify_after_rms_mm: NonNegative = Field(description="Fresh touches, corrected model: sphere residual RMS.")
+    verify_before_rms_mm: NonNegative = Field(
+        description="Fresh touches, nominal model: sphere residual RMS."
+    )
+    verify_after_rms_mm: NonNegative = Field(
+        description="Fresh touches, corrected model: sphere residual RMS."
+    )
     absolute_before_mm: list[float] | None = Field(
-        None, description="Simulator only: RMS and max tip error of the nominal model on fresh poses (mm).")
+        None,
+        description="Simulator only: RMS and max tip error of the nominal model on fresh poses "
+        "(mm).",
+    )
     volumetric_before_mm: list[float] | None = Field(
-        None, description="Simulator only: the same after the best rigid alignment (what a length measurement "
-        "sees: the base pose is unobservable and harmless), nominal model (mm).")
+        None,
+        description="Simulator only: the same after the best rigid alignment (what a length "
+        "measurement "
+        "sees: the base pose is unobservable and harmless), nominal model (mm).",
+    )
     volumetric_after_mm: list[float] | None = Field(
-        None, description="Simulator only: RMS and max after rigid alignment, corrected model (mm).")
+        None, description="Simulator only: RMS and max after rigid alignment, corrected model (mm)."
+    )
 
 
-RECORDS = {"probe": ProbeRecord, "ft": FtRecord, "arm": ArmRecord}
-
+RECORDS: dict[str, type[Record]] = {"probe": ProbeRecord, "ft": FtRecord, "arm": ArmRecord}
 
 
 def arm_model_from_record(record: ArmRecord) -> ArmModel:
     """The corrected kinematic model a record describes."""
     return ArmModel.from_parameters(record.parameters, base_pose(record.base_mm))
-
 
 
 def write_record(directory: str | Path, record: Record) -> Path:
@@ -114,14 +149,18 @@ def write_record(directory: str | Path, record: Record) -> Path:
     return path
 
 
-def newest_record(directory: str | Path | None, kind: str, probe: str) -> tuple[Record, Path] | None:
+def newest_record(
+    directory: str | Path | None, kind: str, probe: str
+) -> tuple[Record, Path] | None:
     """The newest valid record of a kind for a probe, or None."""
     if directory is None or not Path(directory).is_dir():
         return None
-    found = []
+    found: list[tuple[str, Record, Path]] = []
     for path in Path(directory).glob(f"{kind}-{probe}-*.toml"):
         try:
-            record = RECORDS[kind].model_validate(tomllib.loads(path.read_text(encoding="utf-8")))
+            record: Record = RECORDS[kind].model_validate(
+                tomllib.loads(path.read_text(encoding="utf-8"))
+            )
         except (ValueError, OSError):
             continue  # not a record of ours, or damaged: the next newest one is used
         if record.probe == probe:

@@ -49,7 +49,15 @@ def iso10360_5_directions() -> np.ndarray:
         polar = np.radians(polar_deg)
         for i in range(count):
             azimuth = np.radians(360.0 * i / count + 22.5 * k)
-            out.append(np.array([np.sin(polar) * np.cos(azimuth), np.sin(polar) * np.sin(azimuth), np.cos(polar)]))
+            out.append(
+                np.array(
+                    [
+                        np.sin(polar) * np.cos(azimuth),
+                        np.sin(polar) * np.sin(azimuth),
+                        np.cos(polar),
+                    ]
+                )
+            )
     return np.array(out)
 
 
@@ -74,23 +82,33 @@ def qualify_probe(job: Job, progress: Callable[[int, int], None] | None = None) 
     directions = iso10360_5_directions()
     points = []
     for i, u in enumerate(directions):
-        tip, _, standoff = _touch(mc, centre, u, big_r, r, cfg, threshold, force, probe.stiffness_n_mm, cfg.dwell_s)
+        tip, _, standoff = _touch(
+            mc, centre, u, big_r, r, cfg, threshold, force, probe.stiffness_n_mm, cfg.dwell_s
+        )
         points.append(tip)
         mc.move_to(standoff)
         if progress is not None:
             progress(i + 1, len(directions))
-    points = np.array(points)
-    fit = fit_sphere(points)
+    tips = np.array(points)
+    fit = fit_sphere(tips)
     residuals = fit.residuals
     r_eff = fit.radius - big_r
     return ProbeRecord(
-        probe=probe.name, date_utc=utc_now().isoformat(), operator=job.operator, software_version=__version__,
-        artefact=f"{artefact.name} ({artefact.serial})", certified_diameter_mm=artefact.certified_diameter_mm,
-        nominal_radius_mm=r, effective_radius_mm=r_eff, tip_centre_offset_mm=tuple(fit.centre - centre),
-        sigma_mm=float(np.std(residuals, ddof=4)), p_form_mm=float(np.ptp(residuals)),
-        p_size_mm=float(2 * (fit.radius - r) - artefact.certified_diameter_mm), trigger_force_n=threshold,
+        probe=probe.name,
+        date_utc=utc_now().isoformat(),
+        operator=job.operator,
+        software_version=__version__,
+        artefact=f"{artefact.name} ({artefact.serial})",
+        certified_diameter_mm=artefact.certified_diameter_mm,
+        nominal_radius_mm=r,
+        effective_radius_mm=r_eff,
+        tip_centre_offset_mm=tuple(fit.centre - centre),
+        sigma_mm=float(np.std(residuals, ddof=4)),
+        p_form_mm=float(np.ptp(residuals)),
+        p_size_mm=float(2 * (fit.radius - r) - artefact.certified_diameter_mm),
+        trigger_force_n=threshold,
         probing_force_n=force,
-        points_mm=[tuple(p) for p in points],
+        points_mm=[tuple(p) for p in tips],
     )
 
 
@@ -135,44 +153,64 @@ def calibrate_ft(job: Job, progress: Callable[[int, int], None] | None = None) -
         gravities.append(rotation.T @ gravity)
         if progress is not None:
             progress(i + 1, len(rotations))
-    forces, torques, gravities = np.array(forces), np.array(torques), np.array(gravities)
+    f_s, t_s, g_s = np.array(forces), np.array(torques), np.array(gravities)
     n = len(rotations)
     # force rows: [I3 | g_s] [b_f; m] = f
     A = np.zeros((3 * n, 4))
     for i in range(n):
-        A[3 * i:3 * i + 3, :3] = np.eye(3)
-        A[3 * i:3 * i + 3, 3] = gravities[i]
-    x, *_ = np.linalg.lstsq(A, forces.reshape(-1), rcond=None)
+        A[3 * i : 3 * i + 3, :3] = np.eye(3)
+        A[3 * i : 3 * i + 3, 3] = g_s[i]
+    x, *_ = np.linalg.lstsq(A, f_s.reshape(-1), rcond=None)
     bias_f, mass = x[:3], float(x[3])
-    weights = mass * gravities
+    weights = mass * g_s
     # torque rows: [I3 | -[w]x] [b_t; c] = t, since c x w = -[w]x c
     B = np.zeros((3 * n, 6))
     for i, w in enumerate(weights):
-        B[3 * i:3 * i + 3, :3] = np.eye(3)
-        B[3 * i:3 * i + 3, 3:] = -_skew(w)
-    y, *_ = np.linalg.lstsq(B, torques.reshape(-1), rcond=None)
-    res_f = forces.reshape(-1) - A @ x
-    res_t = torques.reshape(-1) - B @ y
+        B[3 * i : 3 * i + 3, :3] = np.eye(3)
+        B[3 * i : 3 * i + 3, 3:] = -_skew(w)
+    y, *_ = np.linalg.lstsq(B, t_s.reshape(-1), rcond=None)
+    res_f = f_s.reshape(-1) - A @ x
+    res_t = t_s.reshape(-1) - B @ y
     return FtRecord(
-        probe=job.probe_spec.name, date_utc=utc_now().isoformat(), operator=job.operator,
-        software_version=__version__, force_bias_n=tuple(bias_f), torque_bias_nmm=tuple(y[:3]), mass_kg=max(mass, 0.0),
-        com_mm=tuple(y[3:]), residual_force_n=float(np.sqrt(np.mean(res_f**2))),
-        residual_torque_nmm=float(np.sqrt(np.mean(res_t**2))), orientations=n,
+        probe=job.probe_spec.name,
+        date_utc=utc_now().isoformat(),
+        operator=job.operator,
+        software_version=__version__,
+        force_bias_n=tuple(bias_f),
+        torque_bias_nmm=tuple(y[:3]),
+        mass_kg=max(mass, 0.0),
+        com_mm=tuple(y[3:]),
+        residual_force_n=float(np.sqrt(np.mean(res_f**2))),
+        residual_torque_nmm=float(np.sqrt(np.mean(res_t**2))),
+        orientations=n,
         condition_number=float(np.linalg.cond(B)),
     )
 
 
 # --- arm kinematics ----------------------------------------------------------------------
 
-ARM_DIRECTIONS_DEG = ((0.0, 0.0), (45.0, 0.0), (45.0, 90.0), (45.0, 180.0), (45.0, 270.0),
-                      (80.0, 45.0), (80.0, 135.0), (80.0, 225.0), (80.0, 315.0))  # (polar, azimuth)
+ARM_DIRECTIONS_DEG = (
+    (0.0, 0.0),
+    (45.0, 0.0),
+    (45.0, 90.0),
+    (45.0, 180.0),
+    (45.0, 270.0),
+    (80.0, 45.0),
+    (80.0, 135.0),
+    (80.0, 225.0),
+    (80.0, 315.0),
+)  # (polar, azimuth)
 VOLUMETRIC_POSES = 200
 
 
 def arm_orientations(tilt_deg: float, verify: bool) -> list[np.ndarray]:
     """Tool orientations of the touches: straight down and tilted about ±x and ±y (identification),
     or tilted about the two diagonals (verification: poses not used to identify)."""
-    axes = ([1.0, 1.0, 0], [-1.0, 1.0, 0]) if verify else ([1.0, 0, 0], [0, 1.0, 0], [-1.0, 0, 0], [0, -1.0, 0])
+    axes = (
+        ([1.0, 1.0, 0], [-1.0, 1.0, 0])
+        if verify
+        else ([1.0, 0, 0], [0, 1.0, 0], [-1.0, 0, 0], [0, -1.0, 0])
+    )
     out = [] if verify else [TOOL_DOWN.copy()]
     for axis in axes:
         axis = np.asarray(axis) / np.linalg.norm(axis)
@@ -180,19 +218,33 @@ def arm_orientations(tilt_deg: float, verify: bool) -> list[np.ndarray]:
     return out
 
 
-def _arm_touches(job: Job, placements: list[np.ndarray], orientations: list[np.ndarray], big_r: float,
-                 progress: Callable[[int, int], None] | None, done: int, total: int) -> ArmTouches:
+def _arm_touches(
+    job: Job,
+    placements: list[np.ndarray],
+    orientations: list[np.ndarray],
+    big_r: float,
+    progress: Callable[[int, int], None] | None,
+    done: int,
+    total: int,
+) -> ArmTouches:
     probe, cfg = job.probe_spec, job.calibrate
-    r, threshold, force = probe.tip_radius_mm, job.exploration.contact_threshold_n, job.exploration.f_target_n
+    r, threshold, force = (
+        probe.tip_radius_mm,
+        job.exploration.contact_threshold_n,
+        job.exploration.f_target_n,
+    )
     spec = PARTS["refsphere"]
     found = newest_record(job.calibration.directory, "ft", probe.name)
     # the F/T record's bias and tool gravity, else a tare plus the probe file's mass
-    compensator = found[0].compensator() if found is not None else None
+    ft = found[0] if found is not None else None
+    compensator = ft.compensator() if isinstance(ft, FtRecord) else None
     out = ArmTouches()
     for k, centre in enumerate(placements):
         mesh = spec.mesh({"diameter_mm": 2 * big_r})
         mesh.apply_translation(centre - [0.0, 0.0, spec.defaults["centre_z_mm"]])
-        safe = np.array([centre[0], centre[1], centre[2] + big_r + r + cfg.standoff_mm + SAFE_CLEARANCE_MM])
+        safe = np.array(
+            [centre[0], centre[1], centre[2] + big_r + r + cfg.standoff_mm + SAFE_CLEARANCE_MM]
+        )
         cell = open_cell(job, safe, np.random.default_rng([job.seed, k]), mesh)
         mc = open_motion(job, cell, safe, compensator=compensator, tool_gravity=True)
         for rotation in orientations:
@@ -200,11 +252,23 @@ def _arm_touches(job: Job, placements: list[np.ndarray], orientations: list[np.n
             for polar, azimuth in ARM_DIRECTIONS_DEG:
                 p, a = np.radians(polar), np.radians(azimuth)
                 u = np.array([np.sin(p) * np.cos(a), np.sin(p) * np.sin(a), np.cos(p)])
-                tip, hold, standoff = _touch(mc, centre, u, big_r, r, cfg, threshold, force, probe.stiffness_n_mm,
-                                             cfg.arm_dwell_s)
+                tip, hold, standoff = _touch(
+                    mc,
+                    centre,
+                    u,
+                    big_r,
+                    r,
+                    cfg,
+                    threshold,
+                    force,
+                    probe.stiffness_n_mm,
+                    cfg.arm_dwell_s,
+                )
                 out.q.append(cell.read_joints())
                 mc.move_to(standoff)
-                out.deflection.append((hold.force_n[hold.fresh] / probe.stiffness_n_mm).mean(axis=0))
+                out.deflection.append(
+                    (hold.force_n[hold.fresh] / probe.stiffness_n_mm).mean(axis=0)
+                )
                 out.measured.append(tip)
                 out.placement.append(k)
                 done += 1
@@ -222,26 +286,35 @@ def _touch(mc: MotionController, centre, u, big_r, r, cfg, threshold, force, sti
     mc.move_to([*mc.setpoint[:2], safe_z])
     mc.move_to([standoff[0], standoff[1], safe_z])
     mc.move_to(standoff)
-    chunk = mc.move_to(centre + (big_r + r - 2.0) * u, until=lambda f: np.linalg.norm(f) > threshold)
+    chunk = mc.move_to(
+        centre + (big_r + r - 2.0) * u, until=lambda f: np.linalg.norm(f) > threshold
+    )
     if np.linalg.norm(chunk.last_force_n) <= threshold:
-        raise CalibrationError(f"no contact touching the artefact at {np.round(centre, 2).tolist()} mm along "
-                               f"{u.round(3).tolist()}: check its centre in the job")
+        raise CalibrationError(
+            f"no contact touching the artefact at {np.round(centre, 2).tolist()} mm along "
+            f"{u.round(3).tolist()}: check its centre in the job"
+        )
     # Press to the probing force before dwelling: at the trigger force itself, keeping only the
     # samples above the threshold would keep the positive force noise and bias the points outward.
     mc.move_to(mc.setpoint - (force - np.linalg.norm(chunk.last_force_n)) / stiffness * u)
     hold = mc.run_cycles(dwell_s)
     if np.linalg.norm(hold.force_n, axis=1).min() <= threshold:
-        raise CalibrationError(f"contact lost while dwelling on the artefact at {np.round(centre, 2).tolist()} mm")
+        raise CalibrationError(
+            f"contact lost while dwelling on the artefact at {np.round(centre, 2).tolist()} mm"
+        )
     tip = (hold.reported_mm + hold.force_n / stiffness)[hold.fresh].mean(axis=0)
     return tip, hold, standoff
 
 
 def calibrate_arm(job: Job, progress: Callable[[int, int], None] | None = None) -> ArmRecord:
     """Touch the reference sphere at its placements from several tool orientations, identify the
-    kinematic errors, and verify on fresh orientations (and, in the simulator, against its truth)."""
+    kinematic errors, and verify on fresh orientations (and, in the simulator, against its
+    truth)."""
     if job.cell.arm.model == "none":
-        raise JobError(f"{job.source}: cell.arm.model: arm calibration needs a kinematic arm model "
-                       '(expected "xarm6", got "none")')
+        raise JobError(
+            f"{job.source}: cell.arm.model: arm calibration needs a kinematic arm model "
+            '(expected "xarm6", got "none")'
+        )
     if job.calibrate.artefact is None:
         raise JobError(f"{job.source}: calibrate.artefact: required for arm calibration")
     artefact = load_artefact(job.calibrate.artefact)
@@ -260,26 +333,52 @@ def calibrate_arm(job: Job, progress: Callable[[int, int], None] | None = None) 
     corrected = found.model
 
     q, deflection, measured, placement = fresh.arrays()
-    before = sphere_residuals(nominal, q, deflection, placement,
-                              fixed_radius_centres(measured, placement, radius, len(placements)), radius)
+    before = sphere_residuals(
+        nominal,
+        q,
+        deflection,
+        placement,
+        fixed_radius_centres(measured, placement, radius, len(placements)),
+        radius,
+    )
     tips_after = np.array([corrected.tip(qi) for qi in q]) + deflection
-    after = sphere_residuals(corrected, q, deflection, placement,
-                             fixed_radius_centres(tips_after, placement, radius, len(placements)), radius)
+    after = sphere_residuals(
+        corrected,
+        q,
+        deflection,
+        placement,
+        fixed_radius_centres(tips_after, placement, radius, len(placements)),
+        radius,
+    )
     truth = _simulator_truth(job, arm, corrected, placements, radius, verify_o)
     return ArmRecord(
-        probe=job.probe_spec.name, date_utc=utc_now().isoformat(), operator=job.operator,
-        software_version=__version__, base_mm=tuple(job.cell.arm.base_mm),
-        parameters=[float(v) for v in corrected.parameters()], identified=found.identified,
-        unobservable=found.unobservable, condition_number=found.condition_number, touches=len(touches.q),
-        placements=len(placements), residual_rms_mm=found.residual_rms_mm,
-        verify_touches=len(q), verify_before_rms_mm=float(np.sqrt(np.mean(before**2))),
+        probe=job.probe_spec.name,
+        date_utc=utc_now().isoformat(),
+        operator=job.operator,
+        software_version=__version__,
+        base_mm=tuple(job.cell.arm.base_mm),
+        parameters=[float(v) for v in corrected.parameters()],
+        identified=found.identified,
+        unobservable=found.unobservable,
+        condition_number=found.condition_number,
+        touches=len(touches.q),
+        placements=len(placements),
+        residual_rms_mm=found.residual_rms_mm,
+        verify_touches=len(q),
+        verify_before_rms_mm=float(np.sqrt(np.mean(before**2))),
         verify_after_rms_mm=float(np.sqrt(np.mean(after**2))),
         **truth,
     )
 
 
-def _simulator_truth(job: Job, arm: KinematicArm, corrected: ArmModel, placements: list[np.ndarray],
-                     radius: float, orientations: list[np.ndarray]) -> dict[str, list[float]]:
+def _simulator_truth(
+    job: Job,
+    arm: KinematicArm,
+    corrected: ArmModel,
+    placements: list[np.ndarray],
+    radius: float,
+    orientations: list[np.ndarray],
+) -> dict[str, list[float]]:
     """The simulator knows the truth: RMS and max tip errors over fresh poses spread through the
     calibrated volume (the placements' bounding box, grown by the touch radius), of the nominal
     model as it is and, after the best rigid alignment, of the nominal and corrected models."""
@@ -306,5 +405,3 @@ def _simulator_truth(job: Job, arm: KinematicArm, corrected: ArmModel, placement
 
 def _skew(v: np.ndarray) -> np.ndarray:
     return np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
-
-

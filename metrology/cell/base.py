@@ -63,12 +63,15 @@ class Cell(ABC):
         """Stop all motion; later commands raise CellError."""
 
     def orient(self, rotation: np.ndarray) -> None:
-        """Turn the tool to a new orientation (3, 3) at its current position (for F/T calibration)."""
+        """Turn the tool to a new orientation (3, 3) at its current position (for F/T
+        calibration)."""
         raise CellError(f"{type(self).__name__} cannot change the tool orientation")
 
     def read_joints(self) -> np.ndarray:
         """The arm's joint angles (6,) rad (for kinematic calibration)."""
-        raise CellError(f"{type(self).__name__} does not report joint angles (set [cell.arm] model)")
+        raise CellError(
+            f"{type(self).__name__} does not report joint angles (set [cell.arm] model)"
+        )
 
     def close(self) -> None:
         """Release the cell (default: stop)."""

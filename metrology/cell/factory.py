@@ -9,11 +9,10 @@ import numpy as np
 from metrology.cell.base import Cell
 from metrology.cell.kinematics import ArmModel
 from metrology.cell.sim import SimCell
+from metrology.config import Job
 
 if TYPE_CHECKING:
     import trimesh
-
-    from metrology.config import Job
 
 
 def open_cell(

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 
@@ -18,16 +19,22 @@ from metrology.errors import MetrologyError
 
 # xArm 6, UFACTORY's published kinematic parameters: α_(i-1), a_(i-1), d_i, θ-offset_i.
 _T2 = math.atan2(284.5, 53.5)
-XARM6_MDH = np.array([
-    [0.0, 0.0, 267.0, 0.0],
-    [-math.pi / 2, 0.0, 0.0, -_T2],
-    [0.0, math.hypot(284.5, 53.5), 0.0, _T2],
-    [-math.pi / 2, 77.5, 342.5, 0.0],
-    [math.pi / 2, 0.0, 0.0, 0.0],
-    [-math.pi / 2, 76.0, 97.0, 0.0],
-])
+XARM6_MDH = np.array(
+    [
+        [0.0, 0.0, 267.0, 0.0],
+        [-math.pi / 2, 0.0, 0.0, -_T2],
+        [0.0, math.hypot(284.5, 53.5), 0.0, _T2],
+        [-math.pi / 2, 77.5, 342.5, 0.0],
+        [math.pi / 2, 0.0, 0.0, 0.0],
+        [-math.pi / 2, 76.0, 97.0, 0.0],
+    ]
+)
 COLUMNS = ("alpha", "a", "d", "theta")
-PARAMETERS = tuple(f"{c}{j + 1}" for j in range(6) for c in COLUMNS) + ("tool_x", "tool_y", "tool_z")
+PARAMETERS = tuple(f"{c}{j + 1}" for j in range(6) for c in COLUMNS) + (
+    "tool_x",
+    "tool_y",
+    "tool_z",
+)
 IK_TOLERANCE_MM = 1e-7
 IK_ITERATIONS = 50
 
@@ -37,7 +44,9 @@ class ArmModel:
     """One parameter set of the arm; `perturbed` gives a model with errors added."""
 
     mdh: np.ndarray = field(default_factory=lambda: XARM6_MDH.copy())  # (6, 4)
-    tool_mm: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 120.0]))  # flange -> tip centre
+    tool_mm: np.ndarray = field(
+        default_factory=lambda: np.array([0.0, 0.0, 120.0])
+    )  # flange -> tip centre
     base: np.ndarray = field(default_factory=lambda: np.eye(4))  # arm base in the cell frame
 
     @cached_property
@@ -45,9 +54,18 @@ class ArmModel:
         from ikpy.chain import Chain
         from ikpy.link import DHLink, OriginLink
 
-        links = [OriginLink()] + [DHLink(name=f"joint{j + 1}", alpha=alpha, a=a, d=d, theta=theta,
-                                         convention="modified", use_symbolic_matrix=False)
-                                  for j, (alpha, a, d, theta) in enumerate(self.mdh)]
+        links = [OriginLink()] + [
+            DHLink(
+                name=f"joint{j + 1}",
+                alpha=alpha,
+                a=a,
+                d=d,
+                theta=theta,
+                convention="modified",
+                use_symbolic_matrix=False,
+            )
+            for j, (alpha, a, d, theta) in enumerate(self.mdh)
+        ]
         return Chain(links, active_links_mask=[False] + [True] * 6, name="xarm6")
 
     def parameters(self) -> np.ndarray:
@@ -62,7 +80,9 @@ class ArmModel:
 
     def perturbed(self, delta) -> ArmModel:
         """This model with `delta` (27,) added to its parameters."""
-        return ArmModel.from_parameters(self.parameters() + np.asarray(delta, dtype=np.float64), self.base)
+        return ArmModel.from_parameters(
+            self.parameters() + np.asarray(delta, dtype=np.float64), self.base
+        )
 
     def flange(self, q) -> np.ndarray:
         """Flange pose (4, 4) in the cell frame for joint angles q (6,) rad."""
@@ -76,7 +96,10 @@ class ArmModel:
     def solve(self, position_mm, rotation, q0) -> np.ndarray:
         """Joint angles putting the tip centre at `position_mm` with the flange at `rotation`,
         by damped least squares from q0 (a nearby solution: the controller's warm start)."""
-        target_p, target_r = np.asarray(position_mm, dtype=np.float64), np.asarray(rotation, dtype=np.float64)
+        target_p, target_r = (
+            np.asarray(position_mm, dtype=np.float64),
+            np.asarray(rotation, dtype=np.float64),
+        )
         q = np.array(q0, dtype=np.float64)
         err = self._pose_error(q, target_p, target_r)
         cost, lam = float(err @ err), 1e-3
@@ -92,9 +115,16 @@ class ArmModel:
                 if float(trial_err @ trial_err) < cost or lam > 1e8:
                     break
                 lam *= 10.0
-            q, err, cost, lam = trial, trial_err, float(trial_err @ trial_err), max(lam / 10.0, 1e-9)
-        raise MetrologyError(f"no joint solution for the tip at {np.round(target_p, 3).tolist()} mm "
-                             "(outside the arm's reach, or too far from the last pose)")
+            q, err, cost, lam = (
+                trial,
+                trial_err,
+                float(trial_err @ trial_err),
+                max(lam / 10.0, 1e-9),
+            )
+        raise MetrologyError(
+            f"no joint solution for the tip at {np.round(target_p, 3).tolist()} mm "
+            "(outside the arm's reach, or too far from the last pose)"
+        )
 
     def _pose_error(self, q, target_p, target_r) -> np.ndarray:
         """Position error (mm) and orientation error (rad, ×1000 so both weigh like mm at 1 m)."""
@@ -140,7 +170,14 @@ def true_minus_nominal(arm_cfg) -> np.ndarray:
     return np.r_[delta.reshape(-1), arm_cfg.tool_error_mm]
 
 
-HOME_DEG = (0.0, -30.0, -60.0, 0.0, 90.0, 0.0)  # elbow up, wrist bent: the warm start of the first solve
+HOME_DEG = (
+    0.0,
+    -30.0,
+    -60.0,
+    0.0,
+    90.0,
+    0.0,
+)  # elbow up, wrist bent: the warm start of the first solve
 REFRESH_MM = 5.0  # the error field is re-linearised when the tip has moved this far
 
 
@@ -150,13 +187,14 @@ class KinematicArm:
 
     The error e(x) = tip_true(q_ctrl(x)) − x is smooth (≈ 1 mm over the reach), so per control
     cycle it is e(x0) + J (x − x0), re-linearised exactly every REFRESH_MM or on a new
-    orientation; the linearisation error is ~|∇²e|·REFRESH_MM² ≈ 10⁻⁴ mm (1.6·10⁻⁶ mm measured at 1 mm).
+    orientation; the linearisation error is ~|∇²e|·REFRESH_MM² ≈ 10⁻⁴ mm (1.6·10⁻⁶ mm measured at 1
+    mm).
     """
 
     def __init__(self, true: ArmModel, controller: ArmModel):
         self.true, self.controller = true, controller
         self.q = np.radians(HOME_DEG)
-        self._lin = None  # (x0, rotation bytes, e0, J)
+        self._lin: tuple[Any, ...] | None = None  # (x0, rotation bytes, e0, J)
 
     def joints(self, position_mm, rotation) -> np.ndarray:
         """The controller's joint solution for a tip setpoint (warm-started from the last one)."""
@@ -192,5 +230,7 @@ def kinematic_arm(arm_cfg, probe, controller=None):
     commanded with: a calibration record's, else the nominal one."""
     if arm_cfg.model == "none":
         return None
-    nominal = ArmModel(tool_mm=np.array([0.0, 0.0, probe.stylus_length_mm]), base=base_pose(arm_cfg.base_mm))
+    nominal = ArmModel(
+        tool_mm=np.array([0.0, 0.0, probe.stylus_length_mm]), base=base_pose(arm_cfg.base_mm)
+    )
     return KinematicArm(nominal.perturbed(true_minus_nominal(arm_cfg)), controller or nominal)

@@ -1,4 +1,5 @@
-"""The simulated cell: a compliant spherical tip on an F/T sensor, carried by an arm, touching a mesh.
+"""The simulated cell: a compliant spherical tip on an F/T sensor, carried by an arm, touching a
+mesh.
 
 Contact: the commanded tip centre is projected onto the free space {x : dist(x, part) >= r}
 (alternating projections, so a sphere in a corner is pushed off each face); the deflection from
@@ -8,19 +9,21 @@ modelled. The sensor adds tool gravity, bias and Gaussian noise; the arm reports
 AR(1) repeatability noise, while the true tip sits at the setpoint plus an unknown TCP offset.
 With [cell.arm] model = "xarm6" the arm is a 6-DoF chain commanded through its nominal (or a
 calibrated) model while the true parameters differ: the tip lands off the setpoint by a smooth,
-pose-dependent error, the arm reports its encoders exactly and the repeatability noise moves the tip.
+pose-dependent error, the arm reports its encoders exactly and the repeatability noise moves the
+tip.
 """
 
 from __future__ import annotations
 
 import math
 import zlib
+from typing import Any
 
 import numpy as np
 
 from metrology.cell.base import DOWN, GRAVITY_M_S2, TOOL_DOWN, Cell, Wrench
-from metrology.errors import CellError, SensorFault, SetpointRejected
 from metrology.cell.kinematics import kinematic_arm
+from metrology.errors import CellError, SensorFault, SetpointRejected
 from metrology.geometry import ClosestPoints, cross3, norm3
 
 NOISE_BLOCK = 4096
@@ -46,8 +49,17 @@ def _add_contact(contacts: list, point, normal, depth: float) -> None:
 class SimCell(Cell):
     """The embedded simulated cell; deterministic for a given rng seed."""
 
-    def __init__(self, mesh, probe, cell_cfg, control_period_s: float, start_mm, rng: np.random.Generator,
-                 rotation: np.ndarray | None = None, arm_model=None):
+    def __init__(
+        self,
+        mesh,
+        probe,
+        cell_cfg,
+        control_period_s: float,
+        start_mm,
+        rng: np.random.Generator,
+        rotation: np.ndarray | None = None,
+        arm_model=None,
+    ):
         self.surface = ClosestPoints(mesh)
         self.probe = probe
         self.cfg = cell_cfg
@@ -55,14 +67,16 @@ class SimCell(Cell):
         self._dt = float(control_period_s)
         self._seed = int(rng.integers(2**63))
         self._gens: dict[str, np.random.Generator] = {}
-        self._rotation = TOOL_DOWN.copy() if rotation is None else np.asarray(rotation, dtype=np.float64)
+        self._rotation = (
+            TOOL_DOWN.copy() if rotation is None else np.asarray(rotation, dtype=np.float64)
+        )
         self._tcp_offset = np.asarray(cell_cfg.tcp_offset_mm, dtype=np.float64)
         self.arm = kinematic_arm(cell_cfg.arm, probe, arm_model)
         self._force_bias = np.asarray(cell_cfg.force_bias_n, dtype=np.float64)
         self._torque_bias = np.asarray(cell_cfg.torque_bias_nmm, dtype=np.float64)
         self._com = np.asarray(probe.com_mm, dtype=np.float64)
         self._stylus = np.array([0.0, 0.0, probe.stylus_length_mm])
-        self._frame_key = None
+        self._frame_key: bytes | None = None
         self._w6 = np.zeros(6)
         noise = [cell_cfg.force_noise_n] * 3 + [cell_cfg.torque_noise_nmm] * 3
         self._noise6 = np.array(noise) if any(noise) else None
@@ -75,7 +89,9 @@ class SimCell(Cell):
         self._noise_k = math.exp(-self._dt / REPEATABILITY_TAU_S)
         self._noise_scale = cell_cfg.repeatability_mm * math.sqrt(1 - self._noise_k**2)
         self._blocks: dict[str, tuple[np.ndarray, int]] = {}
-        self._clear_at = None  # (position, clearance): no contact while within clearance of it
+        self._clear_at: tuple[Any, float] | None = (
+            None  # (position, clearance): no contact while within clearance of it
+        )
         self._tip = self.true_position_mm.tolist()
         self._last_centre = list(self._tip)
         self.contacts: list[tuple[np.ndarray, np.ndarray, float]] = []  # (point, normal, depth)
@@ -83,7 +99,9 @@ class SimCell(Cell):
         self._wrench = self._sample_wrench(np.zeros(3), np.zeros(3))
         self.update_contact(self.true_position_mm)
         if self.contacts:
-            raise CellError(f"start position {self._setpoint.round(3).tolist()} mm is in contact with the part")
+            raise CellError(
+                f"start position {self._setpoint.round(3).tolist()} mm is in contact with the part"
+            )
 
     # --- the Cell interface ---------------------------------------------------------
 
@@ -110,7 +128,9 @@ class SimCell(Cell):
             raise CellError("the cell is stopped; no further setpoints are accepted")
         f = self.faults
         if f.setpoint_reject_prob and self._uniform("reject") < f.setpoint_reject_prob:
-            raise SetpointRejected(f"setpoint {np.round(position_mm, 3).tolist()} mm rejected at t = {self._t:.3f} s")
+            raise SetpointRejected(
+                f"setpoint {np.round(position_mm, 3).tolist()} mm rejected at t = {self._t:.3f} s"
+            )
         self._t += self._dt
         if f.stall_after_s is None or self._t < f.stall_after_s:
             self._setpoint = np.asarray(position_mm, dtype=np.float64).copy()
@@ -126,7 +146,9 @@ class SimCell(Cell):
         """The simulated arm turns the tool instantly (a real backend moves its joints)."""
         rotation = np.asarray(rotation, dtype=np.float64)
         if rotation.shape != (3, 3) or not np.allclose(rotation @ rotation.T, np.eye(3), atol=1e-9):
-            raise ValueError(f"rotation: expected a (3, 3) rotation matrix, got shape {rotation.shape}")
+            raise ValueError(
+                f"rotation: expected a (3, 3) rotation matrix, got shape {rotation.shape}"
+            )
         self._rotation = rotation.copy()
         self._pose[:3, :3] = rotation
 
@@ -134,9 +156,15 @@ class SimCell(Cell):
 
     @property
     def true_position_mm(self) -> np.ndarray:
-        """Where the arm really holds the tip centre (setpoint + the TCP offset it does not know)."""
+        """Where the arm really holds the tip centre (setpoint + the TCP offset it does not
+        know)."""
         if self.arm is not None:
-            return self._setpoint + self.arm.error(self._setpoint, self._rotation) + self._noise + self._frame()[3]
+            return (
+                self._setpoint
+                + self.arm.error(self._setpoint, self._rotation)
+                + self._noise
+                + self._frame()[3]
+            )
         return self._setpoint + self._frame()[3]
 
     def read_joints(self) -> np.ndarray:
@@ -146,7 +174,8 @@ class SimCell(Cell):
         return self.arm.joints(self._setpoint, self._rotation).copy()
 
     def update_contact(self, centre: np.ndarray) -> np.ndarray:
-        """Solve the contact for an arm-held tip centre; returns the contact force on the tip (world, N).
+        """Solve the contact for an arm-held tip centre; returns the contact force on the tip
+        (world, N).
 
         Written on Python floats: at one call per control cycle, numpy's per-operation cost on
         3-vectors was most of the cycle.
@@ -155,7 +184,9 @@ class SimCell(Cell):
         c = centre.tolist()
         if self._clear_at is not None:
             (a0, a1, a2), clearance = self._clear_at
-            if math.sqrt((c[0] - a0) ** 2 + (c[1] - a1) ** 2 + (c[2] - a2) ** 2) < clearance:  # 1-Lipschitz
+            if (
+                math.sqrt((c[0] - a0) ** 2 + (c[1] - a1) ** 2 + (c[2] - a2) ** 2) < clearance
+            ):  # 1-Lipschitz
                 return self._free(centre, c, keep_clear=True)
         # One call answers both "is there a contact" and, through the predicted projected position
         # (the centre plus the last deflection), "could there be a second one": distance is
@@ -172,10 +203,12 @@ class SimCell(Cell):
         depth = r - d
         x = [c[0] + depth * n[0], c[1] + depth * n[1], c[2] + depth * n[2]]
         contacts = [(x, n, depth)]
-        gap = math.sqrt((x[0] - predicted[0]) ** 2 + (x[1] - predicted[1]) ** 2 + (x[2] - predicted[2]) ** 2)
+        gap = math.sqrt(
+            (x[0] - predicted[0]) ** 2 + (x[1] - predicted[1]) ** 2 + (x[2] - predicted[2]) ** 2
+        )
         if d_pred - gap < r - SECOND_CONTACT_TOL_MM:
             for _ in range(MAX_PROJECTIONS - 1):  # alternating projections: corners, edges
-                (d, n), = self.surface.closest_scalar(x)
+                ((d, n),) = self.surface.closest_scalar(x)
                 if d >= r - 1e-12:
                     break
                 depth = r - d
@@ -183,15 +216,21 @@ class SimCell(Cell):
                 _add_contact(contacts, x, n, depth)
         self._clear_at = None
         previous, self._tip, self._last_centre = self._tip, x, c
-        self.contacts = [(np.array([p[0] - r * m[0], p[1] - r * m[1], p[2] - r * m[2]]), np.array(m), dep)
-                         for p, m, dep in contacts]
+        self.contacts = [
+            (np.array([p[0] - r * m[0], p[1] - r * m[1], p[2] - r * m[2]]), np.array(m), dep)
+            for p, m, dep in contacts
+        ]
         self._deepest_normal = max(contacts, key=lambda item: item[2])[1]
         k = self.probe.stiffness_n_mm
         f = [k * (x[0] - c[0]), k * (x[1] - c[1]), k * (x[2] - c[2])]
         fn = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
         if fn > 0 and self.cfg.friction:
             nx, ny, nz = f[0] / fn, f[1] / fn, f[2] / fn
-            v = [(x[0] - previous[0]) / self._dt, (x[1] - previous[1]) / self._dt, (x[2] - previous[2]) / self._dt]
+            v = [
+                (x[0] - previous[0]) / self._dt,
+                (x[1] - previous[1]) / self._dt,
+                (x[2] - previous[2]) / self._dt,
+            ]
             vn = v[0] * nx + v[1] * ny + v[2] * nz
             vt = [v[0] - vn * nx, v[1] - vn * ny, v[2] - vn * nz]
             speed = math.sqrt(vt[0] * vt[0] + vt[1] * vt[1] + vt[2] * vt[2])
@@ -213,13 +252,16 @@ class SimCell(Cell):
     def _next_wrench(self, force_world: np.ndarray) -> Wrench:
         f = self.faults
         if f.ft_dropout_prob and self._uniform("dropout") < f.ft_dropout_prob:
-            return Wrench(self._wrench.force_n, self._wrench.torque_nmm, self._wrench.t_s, fresh=False)
+            return Wrench(
+                self._wrench.force_n, self._wrench.torque_nmm, self._wrench.t_s, fresh=False
+            )
         if f.ft_nan_prob and self._uniform("nan") < f.ft_nan_prob:
             raise SensorFault(f"F/T sample at t = {self._t:.3f} s is NaN")
         torque_world = (0.0, 0.0, 0.0)
         if self.contacts:
             n = self._deepest_normal
-            # lever from the sensor origin to the contact point on the tip sphere (scalar: per cycle)
+            # lever from the sensor origin to the contact point on the tip sphere (scalar: per
+            # cycle)
             (sx, sy, sz), r = self._frame()[2], self.probe.tip_radius_mm
             lx, ly, lz = sx - r * n[0], sy - r * n[1], sz - r * n[2]
             fx, fy, fz = force_world.tolist()
@@ -244,8 +286,12 @@ class SimCell(Cell):
             if self.cfg.gravity and self.probe.mass_kg:
                 weight = rt @ (self.probe.mass_kg * GRAVITY_M_S2 * DOWN)
                 constant += np.r_[weight, cross3(self._com, weight)]
-            self._frame_cache = (rotate, constant, tuple((self._rotation @ self._stylus).tolist()),
-                                 self._rotation @ self._tcp_offset)
+            self._frame_cache = (
+                rotate,
+                constant,
+                tuple((self._rotation @ self._stylus).tolist()),
+                self._rotation @ self._tcp_offset,
+            )
             self._frame_key = key
         return self._frame_cache
 
@@ -260,7 +306,8 @@ class SimCell(Cell):
         return Wrench(w[:3], w[3:], self._t)
 
     def _arm_noise(self) -> np.ndarray:
-        """The next AR(1) repeatability sample, n_k = a·n_(k-1) + s·e_k, filtered a block at a time."""
+        """The next AR(1) repeatability sample, n_k = a·n_(k-1) + s·e_k, filtered a block at a
+        time."""
         block, i = self._blocks.get("arm", (None, NOISE_BLOCK))
         if block is None or i >= len(block):
             from scipy.signal import lfilter
@@ -290,4 +337,4 @@ class SimCell(Cell):
         if block is None or i + n > len(block):
             block, i = sampler(NOISE_BLOCK * n), 0
         self._blocks[key] = (block, i + n)
-        return block[i:i + n]
+        return block[i : i + n]

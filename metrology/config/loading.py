@@ -66,7 +66,9 @@ def _resolve_references(data: dict[str, Any], path: Path, problems: list[str]) -
         if found is None:
             continue
         if key == "part.mesh" and found.suffix.lower() not in MESH_SUFFIXES:
-            problems.append(f"{path}: part.mesh: expected an STL, PLY or OBJ file (got {found.name!r})")
+            problems.append(
+                f"{path}: part.mesh: expected an STL, PLY or OBJ file (got {found.name!r})"
+            )
             continue
         resolved[key] = found
     return resolved
@@ -92,7 +94,9 @@ def _read_toml(path: Path) -> dict[str, Any]:
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
-        raise JobError(f"{path}: not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset {exc.start})") from None
+        raise JobError(
+            f"{path}: not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset {exc.start})"
+        ) from None
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -110,7 +114,9 @@ def _validate(model: type[Section], data: dict[str, Any], path: Path):
         raise JobError(f"{path}: nested too deeply") from None
 
 
-def _resolve(base: Path, value: str, key: str, job_path: Path, problems: list[str], want: str) -> Path | None:
+def _resolve(
+    base: Path, value: str, key: str, job_path: Path, problems: list[str], want: str
+) -> Path | None:
     try:
         resolved = (base / value).resolve()
         ok = resolved.is_file() if want == "file" else resolved.is_dir()

@@ -1,4 +1,5 @@
-"""pydantic's validation errors as the one-line messages users read: `key.path: message (got value)`."""
+"""pydantic's validation errors as the one-line messages users read: `key.path: message (got
+value)`."""
 
 from __future__ import annotations
 
@@ -39,11 +40,15 @@ def _loc_path(loc: tuple) -> str:
 
 
 def _got(value: Any) -> str:
-    text = repr(value) if isinstance(value, str) else str(value).replace("True", "true").replace("False", "false")
+    text = (
+        repr(value)
+        if isinstance(value, str)
+        else str(value).replace("True", "true").replace("False", "false")
+    )
     return text if len(text) <= 60 else text[:57] + "..."
 
 
-def _message(err: dict, model: type[Section]) -> str:
+def _message(err: Any, model: type[Section]) -> str:
     kind, ctx, value = err["type"], err.get("ctx") or {}, err.get("input")
     got = f" (got {_got(value)})"
     if kind == "extra_forbidden":
@@ -53,7 +58,12 @@ def _message(err: dict, model: type[Section]) -> str:
             return "missing value (expected 3 numbers)"
         return "required key missing"
     if kind in ("greater_than", "greater_than_equal", "less_than", "less_than_equal"):
-        op = {"greater_than": ">", "greater_than_equal": ">=", "less_than": "<", "less_than_equal": "<="}[kind]
+        op = {
+            "greater_than": ">",
+            "greater_than_equal": ">=",
+            "less_than": "<",
+            "less_than_equal": "<=",
+        }[kind]
         bound = next(iter(ctx.values()))
         if isinstance(bound, float) and bound.is_integer():
             bound = int(bound)

@@ -31,7 +31,8 @@ class PartSection(Section):
 
     name: str = Field("", description="Human-readable part name shown in the report.")
     type: Literal["cavity", "exterior"] = Field(
-        description="cavity: explored from inside (bore, pocket); exterior: a surface standing on a plate."
+        description="cavity: explored from inside (bore, pocket); exterior: a surface standing on "
+        "a plate."
     )
     mesh: str | None = Field(
         None, description="Reference mesh file (STL/PLY/OBJ, mm), relative to the job file."
@@ -58,21 +59,36 @@ class PartSection(Section):
         if self.generator is not None:
             if self.generator not in PARTS:
                 names = ", ".join(sorted(PARTS))
-                raise ValueError(f"generator: unknown part {self.generator!r} (expected one of {names})")
+                raise ValueError(
+                    f"generator: unknown part {self.generator!r} (expected one of {names})"
+                )
             unknown = sorted(set(self.params) - set(PARTS[self.generator].defaults))
             if unknown:
                 allowed = ", ".join(sorted(PARTS[self.generator].defaults))
-                raise ValueError(f"params: unknown parameter {unknown[0]!r} (expected one of {allowed})")
+                raise ValueError(
+                    f"params: unknown parameter {unknown[0]!r} (expected one of {allowed})"
+                )
         for axis, lo, hi in zip("xyz", self.workspace_min_mm, self.workspace_max_mm, strict=True):
             if not lo < hi:
-                raise ValueError(f"workspace_max_mm: must be above workspace_min_mm on {axis} ({hi} <= {lo})")
-        if self.section_z_mm is not None and self.type == "cavity" and not (
-                self.workspace_min_mm[2] <= self.section_z_mm <= self.workspace_max_mm[2]):
-            raise ValueError(f"section_z_mm: {self.section_z_mm} lies outside the workspace's z range "
-                             f"[{self.workspace_min_mm[2]}, {self.workspace_max_mm[2]}]: no wall is probed there")
-        for axis, lo, p, hi in zip("xyz", self.workspace_min_mm, self.start_mm, self.workspace_max_mm, strict=True):
+                raise ValueError(
+                    f"workspace_max_mm: must be above workspace_min_mm on {axis} ({hi} <= {lo})"
+                )
+        if (
+            self.section_z_mm is not None
+            and self.type == "cavity"
+            and not (self.workspace_min_mm[2] <= self.section_z_mm <= self.workspace_max_mm[2])
+        ):
+            raise ValueError(
+                f"section_z_mm: {self.section_z_mm} lies outside the workspace's z range "
+                f"[{self.workspace_min_mm[2]}, {self.workspace_max_mm[2]}]: no wall is probed there"
+            )
+        for axis, lo, p, hi in zip(
+            "xyz", self.workspace_min_mm, self.start_mm, self.workspace_max_mm, strict=True
+        ):
             if not lo <= p <= hi:
-                raise ValueError(f"start_mm: lies outside the workspace on {axis} ({p} not in [{lo}, {hi}])")
+                raise ValueError(
+                    f"start_mm: lies outside the workspace on {axis} ({p} not in [{lo}, {hi}])"
+                )
         return self
 
 
@@ -87,36 +103,61 @@ class FaultSection(Section):
     ft_spike_prob: Probability = Field(0.0, description="Chance per cycle of a force spike.")
     ft_spike_n: NonNegative = Field(50.0, description="Magnitude of an injected spike (N).")
     ft_nan_prob: Probability = Field(0.0, description="Chance per cycle of a NaN sample.")
-    setpoint_reject_prob: Probability = Field(0.0, description="Chance per cycle the arm rejects a setpoint.")
-    stall_after_s: NonNegative | None = Field(None, description="Arm stops following after this arm time (s).")
+    setpoint_reject_prob: Probability = Field(
+        0.0, description="Chance per cycle the arm rejects a setpoint."
+    )
+    stall_after_s: NonNegative | None = Field(
+        None, description="Arm stops following after this arm time (s)."
+    )
 
 
 class ArmSection(Section):
     """The simulated arm's kinematics. "none": a Cartesian arm that puts the tip where told;
     "xarm6": a 6-DoF xArm 6 whose true parameters differ from its nominal ones by these errors,
-    commanded through the nominal model (or a calibrated one), so poses carry a pose-dependent error."""
+    commanded through the nominal model (or a calibrated one), so poses carry a pose-dependent
+    error."""
 
-    model: Literal["none", "xarm6"] = Field("none", description="Kinematic model of the simulated arm.")
-    base_mm: Vec3 = Field((-400.0, 0.0, -250.0), description="Arm base position in the cell frame (mm).")
-    joint_offset_errors_deg: Vec6 = Field((0.0,) * 6, description="True minus nominal joint zero offsets (deg).")
-    link_length_errors_mm: Vec6 = Field((0.0,) * 6, description="True minus nominal DH lengths a (mm).")
-    link_offset_errors_mm: Vec6 = Field((0.0,) * 6, description="True minus nominal DH offsets d (mm).")
+    model: Literal["none", "xarm6"] = Field(
+        "none", description="Kinematic model of the simulated arm."
+    )
+    base_mm: Vec3 = Field(
+        (-400.0, 0.0, -250.0), description="Arm base position in the cell frame (mm)."
+    )
+    joint_offset_errors_deg: Vec6 = Field(
+        (0.0,) * 6, description="True minus nominal joint zero offsets (deg)."
+    )
+    link_length_errors_mm: Vec6 = Field(
+        (0.0,) * 6, description="True minus nominal DH lengths a (mm)."
+    )
+    link_offset_errors_mm: Vec6 = Field(
+        (0.0,) * 6, description="True minus nominal DH offsets d (mm)."
+    )
     twist_errors_deg: Vec6 = Field((0.0,) * 6, description="True minus nominal DH twists α (deg).")
-    tool_error_mm: Vec3 = Field((0.0, 0.0, 0.0), description="True minus nominal tool vector, flange frame (mm).")
+    tool_error_mm: Vec3 = Field(
+        (0.0, 0.0, 0.0), description="True minus nominal tool vector, flange frame (mm)."
+    )
 
 
 class CellSection(Section):
     """Which cell runs the job, and the physics of the simulated one."""
 
-    backend: Literal["sim"] = Field("sim", description="Cell backend (only the simulator exists yet).")
+    backend: Literal["sim"] = Field(
+        "sim", description="Cell backend (only the simulator exists yet)."
+    )
     friction: NonNegative = Field(0.3, description="Coulomb friction coefficient, probe on part.")
     force_noise_n: NonNegative = Field(0.02, description="F/T force noise, standard deviation (N).")
-    torque_noise_nmm: NonNegative = Field(0.5, description="F/T torque noise, standard deviation (N·mm).")
+    torque_noise_nmm: NonNegative = Field(
+        0.5, description="F/T torque noise, standard deviation (N·mm)."
+    )
     force_bias_n: Vec3 = Field((0.15, -0.08, 0.05), description="F/T force bias (N).")
     torque_bias_nmm: Vec3 = Field((2.0, -1.5, 0.8), description="F/T torque bias (N·mm).")
     gravity: bool = Field(True, description="Tool gravity acts on the F/T sensor.")
-    repeatability_mm: NonNegative = Field(0.05, description="Arm position noise, standard deviation (mm).")
-    tcp_offset_mm: Vec3 = Field((0.0, 0.0, 0.0), description="True TCP offset the controller does not know (mm).")
+    repeatability_mm: NonNegative = Field(
+        0.05, description="Arm position noise, standard deviation (mm)."
+    )
+    tcp_offset_mm: Vec3 = Field(
+        (0.0, 0.0, 0.0), description="True TCP offset the controller does not know (mm)."
+    )
     arm: ArmSection = Field(default_factory=ArmSection)
     faults: FaultSection = Field(default_factory=FaultSection)
 
@@ -130,10 +171,16 @@ class MotionSection(Section):
     planning_rate_hz: Annotated[float, Strict(), Field(gt=0, le=1000)] = Field(
         10.0, description="Planning steps per second of arm time (Hz)."
     )
-    max_velocity_mm_s: Positive = Field(50.0, description="Cartesian velocity limit per axis (mm/s).")
-    max_acceleration_mm_s2: Positive = Field(500.0, description="Acceleration limit per axis (mm/s²).")
+    max_velocity_mm_s: Positive = Field(
+        50.0, description="Cartesian velocity limit per axis (mm/s)."
+    )
+    max_acceleration_mm_s2: Positive = Field(
+        500.0, description="Acceleration limit per axis (mm/s²)."
+    )
     max_jerk_mm_s3: Positive = Field(10000.0, description="Jerk limit per axis (mm/s³).")
-    approach_speed_mm_s: Positive = Field(5.0, description="Speed of moves that end on contact (mm/s).")
+    approach_speed_mm_s: Positive = Field(
+        5.0, description="Speed of moves that end on contact (mm/s)."
+    )
     force_limit_n: Positive = Field(10.0, description="Safety stop above this contact force (N).")
 
 
@@ -141,21 +188,33 @@ class ExplorationSection(Section):
     """The planner's parameters (paper §III-B, §IV-A) and ablation switches."""
 
     step_dt: Positive = Field(0.001, description="Paper Δt: a planning step moves |d|·Δt metres.")
-    alpha: NonNegative = Field(0.4, description="Weight of the tangential (exploration) term, eq. 10.")
+    alpha: NonNegative = Field(
+        0.4, description="Weight of the tangential (exploration) term, eq. 10."
+    )
     gamma: NonNegative = Field(1.0, description="Weight of the normal (force) term, eq. 10.")
-    workspace_penalty: NonNegative = Field(1000.0, description="λ of the workspace penalty ψ_z, eq. 9.")
+    workspace_penalty: NonNegative = Field(
+        1000.0, description="λ of the workspace penalty ψ_z, eq. 9."
+    )
     f_target_n: Positive = Field(1.0, description="Target contact force while sliding (N).")
-    contact_threshold_n: Positive = Field(0.3, description="Force above which the probe is in contact (N).")
+    contact_threshold_n: Positive = Field(
+        0.3, description="Force above which the probe is in contact (N)."
+    )
     max_updates: Count | None = Field(
         None, description="ER-GPIS update budget; default 120 for cavities, 400 for exterior parts."
     )
     steps_per_update: Count = Field(30, description="Planning steps per ER-GPIS update.")
     global_trigger_mm: Positive = Field(
-        2.0, description="δ: global move when the iteration's largest displacement stays below this (mm)."
+        2.0,
+        description="δ: global move when the iteration's largest displacement stays below this "
+        "(mm).",
     )
     global_resolution_mm: Positive = Field(
-        4.0, description="Grid step of the S_recon candidates a global target is picked from (mm): the target "
-        "needs no finer grid than the probe's footprint, and each global move pays for the extraction.")
+        4.0,
+        description="Grid step of the S_recon candidates a global target is picked from (mm): the "
+        "target "
+        "needs no finer grid than the probe's footprint, and each global move pays for the "
+        "extraction.",
+    )
     global_policy: bool = Field(True, description="Enable the global exploration policy.")
     recontact_policy: bool = Field(True, description="Enable the contact recovery policy.")
 
@@ -163,30 +222,55 @@ class ExplorationSection(Section):
 class GpisSection(Section):
     """The Gaussian process implicit surfaces."""
 
-    model: Literal["er", "single"] = Field("er", description="er: E-GPIS + R-GPIS; single: one GPIS (Driess et al.).")
-    kernel: Literal["se", "matern52", "thin_plate"] = Field("se", description="Covariance function.")
+    model: Literal["er", "single"] = Field(
+        "er", description="er: E-GPIS + R-GPIS; single: one GPIS (Driess et al.)."
+    )
+    kernel: Literal["se", "matern52", "thin_plate"] = Field(
+        "se", description="Covariance function."
+    )
     length_scale_mm: Positive = Field(10.0, description="Kernel length scale (mm).")
-    signal_variance: Positive = Field(1.0, description="Kernel signal variance (prior variance far from data).")
+    signal_variance: Positive = Field(
+        1.0, description="Kernel signal variance (prior variance far from data)."
+    )
     noise_std: Positive = Field(0.05, description="Observation noise σ_n on the labels.")
-    device: Literal["auto", "cpu", "cuda"] = Field("auto", description="auto: CUDA when present, else CPU.")
-    void_spacing_mm: Positive = Field(2.0, description="Spacing of void points along the probe path (mm).")
-    aux_per_contact: Positive = Field(0.25, description="R-GPIS auxiliary void points drawn per new contact.")
+    device: Literal["auto", "cpu", "cuda"] = Field(
+        "auto", description="auto: CUDA when present, else CPU."
+    )
+    void_spacing_mm: Positive = Field(
+        2.0, description="Spacing of void points along the probe path (mm)."
+    )
+    aux_per_contact: Positive = Field(
+        0.25, description="R-GPIS auxiliary void points drawn per new contact."
+    )
     grid_resolution_mm: Positive = Field(1.0, description="Surface extraction grid step (mm).")
-    max_points: Count | None = Field(None, description="Bound on each training set (the GP point filter).")
-    point_filter: bool = Field(False, description="Keep a contact only if it is informative (seed 001): E-GPIS "
-                               "variance above 1 % of the prior, or its force normal more than 30° from the model's.")
+    max_points: Count | None = Field(
+        None, description="Bound on each training set (the GP point filter)."
+    )
+    point_filter: bool = Field(
+        False,
+        description="Keep a contact only if it is informative (seed 001): E-GPIS "
+        "variance above 1 % of the prior, or its force normal more than 30° from the model's.",
+    )
 
 
 class SurfaceSection(Section):
     """Turning S_recon into measured surface points."""
 
     outlier_neighbors: Count = Field(20, description="Neighbours of statistical outlier removal.")
-    outlier_std_ratio: Positive = Field(2.0, description="Outlier removal threshold, in standard deviations.")
+    outlier_std_ratio: Positive = Field(
+        2.0, description="Outlier removal threshold, in standard deviations."
+    )
     section_band_mm: Positive = Field(
-        1.0, description="Half height of the section for the diameter metric (mm); at least the extraction grid step: "
-        "on a wall the points lie on levels half a step apart and are carried to the plane.")
-    mesh: bool = Field(True, description="Also write surface_mesh.ply: a triangle mesh of the measured surface "
-                       "(marching cubes on the surface GP at the extraction grid step, tip-compensated).")
+        1.0,
+        description="Half height of the section for the diameter metric (mm); at least the "
+        "extraction grid step: "
+        "on a wall the points lie on levels half a step apart and are carried to the plane.",
+    )
+    mesh: bool = Field(
+        True,
+        description="Also write surface_mesh.ply: a triangle mesh of the measured surface "
+        "(marching cubes on the surface GP at the extraction grid step, tip-compensated).",
+    )
 
 
 class RegionSection(Section):
@@ -196,7 +280,9 @@ class RegionSection(Section):
     box_max_mm: Vec3 | None = Field(None, description="Upper corner of a selection box (mm).")
     z_min_mm: Number | None = Field(None, description="Lower bound of a z band (mm).")
     z_max_mm: Number | None = Field(None, description="Upper bound of a z band (mm).")
-    normal: Vec3 | None = Field(None, description="Keep points whose normal is near this direction.")
+    normal: Vec3 | None = Field(
+        None, description="Keep points whose normal is near this direction."
+    )
     max_angle_deg: Annotated[float, Strict(), Field(gt=0, le=180)] = Field(
         30.0, description="Largest angle to `normal` (deg)."
     )
@@ -205,8 +291,14 @@ class RegionSection(Section):
     def _check(self) -> RegionSection:
         if (self.box_min_mm is None) != (self.box_max_mm is None):
             raise ValueError("box_max_mm: give both box_min_mm and box_max_mm, or neither")
-        if self.z_min_mm is not None and self.z_max_mm is not None and self.z_min_mm >= self.z_max_mm:
-            raise ValueError(f"z_max_mm: must be above z_min_mm ({self.z_max_mm} <= {self.z_min_mm})")
+        if (
+            self.z_min_mm is not None
+            and self.z_max_mm is not None
+            and self.z_min_mm >= self.z_max_mm
+        ):
+            raise ValueError(
+                f"z_max_mm: must be above z_min_mm ({self.z_max_mm} <= {self.z_min_mm})"
+            )
         if self.normal is not None and math.hypot(*self.normal) == 0:
             raise ValueError("normal: must not be the zero vector")
         return self
@@ -229,7 +321,14 @@ class FeatureSection(Section):
 
     name: str = Field(description="Feature label in the report.")
     type: Literal[
-        "diameter", "roundness", "cylindricity", "flatness", "sphericity", "cone_angle", "depth", "position"
+        "diameter",
+        "roundness",
+        "cylindricity",
+        "flatness",
+        "sphericity",
+        "cone_angle",
+        "depth",
+        "position",
     ] = Field(description="What is measured.")
     geometry: Literal["circle", "cylinder", "sphere", "plane", "cone"] | None = Field(
         None, description="Geometry fitted; defaults to the first one the type allows."
@@ -237,27 +336,53 @@ class FeatureSection(Section):
     method: Literal["lsq", "min_zone", "min_circumscribed", "max_inscribed"] = Field(
         "lsq", description="Fit criterion."
     )
-    nominal_mm: Number | None = Field(None, description="Nominal value (mm); form features default to 0.")
+    nominal_mm: Number | None = Field(
+        None, description="Nominal value (mm); form features default to 0."
+    )
     nominal_deg: Number | None = Field(None, description="Nominal value of cone_angle (deg).")
     nominal_position_mm: Vec3 | None = Field(None, description="Nominal centre for position (mm).")
     tol_plus_mm: Positive | None = Field(None, description="Upper tolerance (mm).")
-    tol_minus_mm: NonNegative | None = Field(None, description="Lower tolerance, as a magnitude (mm).")
+    tol_minus_mm: NonNegative | None = Field(
+        None, description="Lower tolerance, as a magnitude (mm)."
+    )
     tol_plus_deg: Positive | None = Field(None, description="Upper tolerance of cone_angle (deg).")
-    tol_minus_deg: NonNegative | None = Field(None, description="Lower tolerance of cone_angle (deg).")
+    tol_minus_deg: NonNegative | None = Field(
+        None, description="Lower tolerance of cone_angle (deg)."
+    )
     region: RegionSection = Field(default_factory=RegionSection)
-    region_to: RegionSection | None = Field(None, description="Second region, for depth (plane to plane).")
+    region_to: RegionSection | None = Field(
+        None, description="Second region, for depth (plane to plane)."
+    )
     section_z_mm: Number | None = Field(
-        None, description="Circle features: the height of the section plane (mm); the region's points are carried to "
-        "it along their tangent planes, so a band across a sloped flank is not widened by its height times the slope.")
+        None,
+        description="Circle features: the height of the section plane (mm); the region's points "
+        "are carried to "
+        "it along their tangent planes, so a band across a sloped flank is not widened by its "
+        "height times the slope.",
+    )
 
     @model_validator(mode="after")
     def _check(self) -> FeatureSection:
         allowed = FEATURE_GEOMETRIES[self.type]
         if self.geometry is not None and self.geometry not in allowed:
-            raise ValueError(f"geometry: {self.geometry!r} does not fit type {self.type!r} (expected {' or '.join(allowed)})")
+            raise ValueError(
+                f"geometry: {self.geometry!r} does not fit type {self.type!r} (expected "
+                f"{' or '.join(allowed)})"
+            )
         angular = self.type == "cone_angle"
-        given = {k for k in ("nominal_mm", "nominal_deg", "nominal_position_mm", "tol_plus_mm",
-                             "tol_minus_mm", "tol_plus_deg", "tol_minus_deg") if getattr(self, k) is not None}
+        given = {
+            k
+            for k in (
+                "nominal_mm",
+                "nominal_deg",
+                "nominal_position_mm",
+                "tol_plus_mm",
+                "tol_minus_mm",
+                "tol_plus_deg",
+                "tol_minus_deg",
+            )
+            if getattr(self, k) is not None
+        }
         wrong = {k for k in given if k.endswith("_deg") != angular}
         if self.type == "position":
             wrong = {k for k in given if k not in ("nominal_position_mm", "tol_plus_mm")}
@@ -266,9 +391,15 @@ class FeatureSection(Section):
         if wrong:
             raise ValueError(f"{sorted(wrong)[0]}: does not apply to type {self.type!r}")
         if "tol_plus_mm" not in given and "tol_plus_deg" not in given:
-            raise ValueError("a tolerance is required (tol_plus_mm, or tol_plus_deg for cone_angle)")
-        needs_nominal = {"diameter": "nominal_mm", "depth": "nominal_mm", "cone_angle": "nominal_deg",
-                         "position": "nominal_position_mm"}
+            raise ValueError(
+                "a tolerance is required (tol_plus_mm, or tol_plus_deg for cone_angle)"
+            )
+        needs_nominal = {
+            "diameter": "nominal_mm",
+            "depth": "nominal_mm",
+            "cone_angle": "nominal_deg",
+            "position": "nominal_position_mm",
+        }
         key = needs_nominal.get(self.type)
         if key is not None and key not in given:
             raise ValueError(f"{key}: required for type {self.type!r}")
@@ -276,10 +407,18 @@ class FeatureSection(Section):
             raise ValueError("region_to: required for type 'depth' (the second plane)")
         if self.section_z_mm is not None:
             if self.fit_geometry != "circle":
-                raise ValueError(f"section_z_mm: applies to circle features only (this one fits a {self.fit_geometry})")
+                raise ValueError(
+                    "section_z_mm: applies to circle features only (this one fits a "
+                    f"{self.fit_geometry})"
+                )
             lo, hi = self.region.z_min_mm, self.region.z_max_mm
-            if (lo is not None and self.section_z_mm < lo) or (hi is not None and self.section_z_mm > hi):
-                raise ValueError(f"section_z_mm: must lie in the region's z band [{lo}, {hi}] (got {self.section_z_mm})")
+            if (lo is not None and self.section_z_mm < lo) or (
+                hi is not None and self.section_z_mm > hi
+            ):
+                raise ValueError(
+                    f"section_z_mm: must lie in the region's z band [{lo}, {hi}] (got "
+                    f"{self.section_z_mm})"
+                )
         return self
 
     @property
@@ -288,34 +427,54 @@ class FeatureSection(Section):
 
 
 class ReportSection(Section):
-    formats: list[Literal["html", "pdf"]] = Field(["html", "pdf"], description="Report files to write.")
+    formats: list[Literal["html", "pdf"]] = Field(
+        ["html", "pdf"], description="Report files to write."
+    )
     title: str | None = Field(None, description="Report title; default: the job name.")
 
 
 class CalibrateSection(Section):
     """Parameters of the calibration routines (`metrology calibrate probe|ft JOB`)."""
 
-    artefact: str | None = Field(None, description="Reference-sphere artefact file (TOML), relative to the job.")
-    dwell_s: Positive = Field(10.0, description="Hold time at each probing point; the mean is recorded (s).")
-    standoff_mm: Positive = Field(5.0, description="Start of each touch, this far off the expected surface (mm).")
+    artefact: str | None = Field(
+        None, description="Reference-sphere artefact file (TOML), relative to the job."
+    )
+    dwell_s: Positive = Field(
+        10.0, description="Hold time at each probing point; the mean is recorded (s)."
+    )
+    standoff_mm: Positive = Field(
+        5.0, description="Start of each touch, this far off the expected surface (mm)."
+    )
     orientations: Annotated[int, Strict(), Field(ge=6, le=200)] = Field(
-        12, description="Tool orientations held for F/T calibration (at least 6).")
-    ft_dwell_s: Positive = Field(1.0, description="Hold time per orientation for F/T calibration (s).")
+        12, description="Tool orientations held for F/T calibration (at least 6)."
+    )
+    ft_dwell_s: Positive = Field(
+        1.0, description="Hold time per orientation for F/T calibration (s)."
+    )
     tilt_deg: Annotated[float, Strict(), Field(gt=0, le=90)] = Field(
-        60.0, description="Largest tilt of the tool from straight down for F/T calibration (deg).")
+        60.0, description="Largest tilt of the tool from straight down for F/T calibration (deg)."
+    )
     sphere_positions_mm: list[Vec3] | None = Field(
-        None, description="Arm calibration: approximate centres of the reference sphere's placements (mm); "
-        "none: the artefact's centre only.")
+        None,
+        description="Arm calibration: approximate centres of the reference sphere's placements "
+        "(mm); "
+        "none: the artefact's centre only.",
+    )
     arm_tilt_deg: Annotated[float, Strict(), Field(ge=0, le=45)] = Field(
-        20.0, description="Arm calibration: tilt of the tool in the tilted orientations (deg).")
+        20.0, description="Arm calibration: tilt of the tool in the tilted orientations (deg)."
+    )
     arm_dwell_s: Positive = Field(1.0, description="Arm calibration: hold time at each touch (s).")
 
 
 class CalibrationSection(Section):
     directory: str | None = Field(
-        None, description="Folder of calibration records, relative to the job file; none: use no records."
+        None,
+        description="Folder of calibration records, relative to the job file; none: use no "
+        "records.",
     )
-    max_age_days: Positive = Field(30.0, description="Warn (or refuse) when the newest record is older (days).")
+    max_age_days: Positive = Field(
+        30.0, description="Warn (or refuse) when the newest record is older (days)."
+    )
     require: bool = Field(False, description="Refuse to run without a valid, recent probe record.")
 
 
@@ -325,7 +484,9 @@ class Artefact(Section):
     name: str = Field(description="Artefact name.")
     serial: str = Field(description="Serial number on its certificate.")
     certified_diameter_mm: Positive = Field(description="Calibrated diameter (mm).")
-    diameter_uncertainty_mm: NonNegative = Field(0.0, description="Expanded uncertainty of the diameter (mm).")
+    diameter_uncertainty_mm: NonNegative = Field(
+        0.0, description="Expanded uncertainty of the diameter (mm)."
+    )
     centre_mm: Vec3 = Field(description="Approximate centre in the cell's frame (mm).")
 
 
@@ -334,9 +495,15 @@ class Probe(Section):
 
     name: str = Field(description="Probe name.")
     tip_radius_mm: Positive = Field(description="Nominal radius of the spherical tip (mm).")
-    stylus_length_mm: Positive = Field(description="From the F/T sensor origin to the tip centre (mm).")
-    stiffness_n_mm: Positive = Field(description="Contact stiffness of tip + stylus + sensor (N/mm).")
-    mass_kg: NonNegative = Field(description="Mass carried by the sensor: stylus, tip, adapter (kg).")
+    stylus_length_mm: Positive = Field(
+        description="From the F/T sensor origin to the tip centre (mm)."
+    )
+    stiffness_n_mm: Positive = Field(
+        description="Contact stiffness of tip + stylus + sensor (N/mm)."
+    )
+    mass_kg: NonNegative = Field(
+        description="Mass carried by the sensor: stylus, tip, adapter (kg)."
+    )
     com_mm: Vec3 = Field(description="Centre of mass in the sensor frame (mm).")
     sensor: str = Field("", description="F/T sensor model.")
     force_range_n: Positive = Field(200.0, description="Sensor force range (N).")
@@ -348,9 +515,13 @@ class Job(Section):
     name: Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$", max_length=80)] = Field(
         description="Job name; also the run folder name (letters, digits, _ . -)."
     )
-    seed: Annotated[int, Strict(), Field(ge=0, lt=2**63)] = Field(0, description="Seed of every random stream.")
+    seed: Annotated[int, Strict(), Field(ge=0, lt=2**63)] = Field(
+        0, description="Seed of every random stream."
+    )
     operator: str = Field("", description="Who ran the job (report header).")
-    part_serial: str = Field("", description="Serial number of the part (report, results database).")
+    part_serial: str = Field(
+        "", description="Serial number of the part (report, results database)."
+    )
     temperature_c: Number | None = Field(None, description="Part temperature, if measured (°C).")
     part: PartSection
     probe: ProbeSection
@@ -373,7 +544,8 @@ class Job(Section):
         return self._source
 
     def bound(self, source: Path | None, probe: Probe) -> Job:
-        """This job tied to the file it was read from and its loaded probe (what load_job returns)."""
+        """This job tied to the file it was read from and its loaded probe (what load_job
+        returns)."""
         job = self.model_copy()
         job._source, job._probe = source, probe
         return job

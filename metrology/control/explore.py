@@ -73,8 +73,12 @@ class Explorer:
         self.lo = np.asarray(job.part.workspace_min_mm, dtype=np.float64)
         self.hi = np.asarray(job.part.workspace_max_mm, dtype=np.float64)
         self.cavity = job.part.type == "cavity"
-        self.cycles_per_step = max(1, int(round(1.0 / (job.motion.planning_rate_hz * job.motion.control_period_s))))
-        self.planner = Planner(self.cfg.global_policy, self.cfg.recontact_policy, self.cfg.global_trigger_mm)
+        self.cycles_per_step = max(
+            1, int(round(1.0 / (job.motion.planning_rate_hz * job.motion.control_period_s)))
+        )
+        self.planner = Planner(
+            self.cfg.global_policy, self.cfg.recontact_policy, self.cfg.global_trigger_mm
+        )
         self.force = np.zeros(3)
         self.last_normal = np.array([-1.0, 0, 0]) if self.cavity else np.array([0, 0, 1.0])
         self._record: IterationRecord | None = None
@@ -117,8 +121,11 @@ class Explorer:
         """Fold a motion's cycles into the iteration (contacts, void points, trace, policy count);
         returns the planning steps it took."""
         rec = self._record
+        assert rec is not None, "_take runs inside an iteration's record"
         fmag = np.linalg.norm(chunk.force_n, axis=1)
-        touching = np.flatnonzero((fmag > self.cfg.contact_threshold_n) & chunk.fresh)[::CONTACT_EVERY]
+        touching = np.flatnonzero((fmag > self.cfg.contact_threshold_n) & chunk.fresh)[
+            ::CONTACT_EVERY
+        ]
         if len(touching):
             f = chunk.force_n[touching]
             normals = f / fmag[touching, None]
@@ -130,10 +137,15 @@ class Explorer:
         rec.void = np.r_[rec.void, chunk.reported_mm[free]]
         keep = slice(None, None, TRACE_EVERY)
         n = len(chunk.t_s[keep])
-        for key, value in (("t_s", chunk.t_s[keep]), ("commanded_mm", chunk.commanded_mm[keep]),
-                           ("reported_mm", chunk.reported_mm[keep]), ("force_n", chunk.force_n[keep]),
-                           ("fresh", chunk.fresh[keep]), ("policy", np.full(n, POLICY_CODES[policy])),
-                           ("update", np.full(n, self.updates))):
+        for key, value in (
+            ("t_s", chunk.t_s[keep]),
+            ("commanded_mm", chunk.commanded_mm[keep]),
+            ("reported_mm", chunk.reported_mm[keep]),
+            ("force_n", chunk.force_n[keep]),
+            ("fresh", chunk.fresh[keep]),
+            ("policy", np.full(n, POLICY_CODES[policy])),
+            ("update", np.full(n, self.updates)),
+        ):
             rec.trace[key] = np.concatenate([rec.trace[key], value]) if key in rec.trace else value
         steps = max(1, int(np.ceil(len(chunk.t_s) / self.cycles_per_step)))
         rec.policy_steps[policy] = rec.policy_steps.get(policy, 0) + steps
@@ -144,7 +156,9 @@ class Explorer:
         return steps
 
     def _new_record(self) -> IterationRecord:
-        return IterationRecord(self.updates, np.empty((0, 3)), np.empty((0, 3)), np.empty((0, 3)), {})
+        return IterationRecord(
+            self.updates, np.empty((0, 3)), np.empty((0, 3)), np.empty((0, 3)), {}
+        )
 
     # --- policies -----------------------------------------------------------------------
 
@@ -152,12 +166,19 @@ class Explorer:
         """First contact: cavities move sideways (+x), exterior parts descend, at approach speed."""
         self._record = self._new_record()
         start = self.mc.setpoint.copy()
-        goal = np.array([self.hi[0], start[1], start[2]]) if self.cavity else np.array([start[0], start[1], self.lo[2]])
+        goal = (
+            np.array([self.hi[0], start[1], start[2]])
+            if self.cavity
+            else np.array([start[0], start[1], self.lo[2]])
+        )
         chunk = self.mc.move_to(goal, until=self.in_contact, timeout_s=APPROACH_TIMEOUT_S)
         self._take(chunk, APPROACH)
         if not self.in_contact(self.force):
-            raise MetrologyError(f"no contact found moving from {start.round(2).tolist()} to {goal.round(2).tolist()} "
-                                 "mm: check part.start_mm and the workspace box")
+            raise MetrologyError(
+                f"no contact found moving from {start.round(2).tolist()} to "
+                f"{goal.round(2).tolist()} "
+                "mm: check part.start_mm and the workspace box"
+            )
         self.planner.policy = SLIDE
         rec, self._record = self._record, None
         return rec
@@ -191,31 +212,57 @@ class Explorer:
             return self._recontact()
         x = self.centre()
         q = self.model.query(x)
+        assert self._record is not None
         self._record.probe_variance.append(q.exploration_var)
-        grad_a = utility_gradient(q.exploration_var_grad, x[2], self.lo[2], self.hi[2], self.cfg.workspace_penalty)
+        grad_a = utility_gradient(
+            q.exploration_var_grad, x[2], self.lo[2], self.hi[2], self.cfg.workspace_penalty
+        )
         force = self.force if self.in_contact(self.force) else 1e-9 * self.last_normal
-        d = local_direction(force, grad_a, self.cfg.alpha, self.cfg.gamma, self.cfg.f_target_n,
-                            fallback_tangent=self._fallback_tangent())
+        d = local_direction(
+            force,
+            grad_a,
+            self.cfg.alpha,
+            self.cfg.gamma,
+            self.cfg.f_target_n,
+            fallback_tangent=self._fallback_tangent(),
+        )
         return self._take(self.mc.hybrid_step(d, self.cfg.step_dt), SLIDE)
 
     def _fallback_tangent(self) -> np.ndarray:
         """Before the model knows anything: slide round the part (about the vertical)."""
-        return np.cross(self.last_normal, [0.0, 0.0, 1.0]) if abs(self.last_normal[2]) < 0.9 else np.array([1.0, 0, 0])
+        return (
+            np.cross(self.last_normal, [0.0, 0.0, 1.0])
+            if abs(self.last_normal[2]) < 0.9
+            else np.array([1.0, 0, 0])
+        )
 
     def _recontact(self) -> int:
-        """Move along ∇μ_R (eq. 13) until contact; fall back on the last force direction. When neither
-        finds the part within reach (the probe slid off the workspace's part, past a rim the workspace
-        box does not let it follow), the global policy, when enabled, takes it back to S_recon: left to
+        """Move along ∇μ_R (eq. 13) until contact; fall back on the last force direction. When
+        neither
+        finds the part within reach (the probe slid off the workspace's part, past a rim the
+        workspace
+        box does not let it follow), the global policy, when enabled, takes it back to S_recon: left
+        to
         itself the probe would spend the rest of the budget recontacting in the air."""
         q = self.model.query(self.centre())
         d = q.toward_surface if np.any(q.toward_surface) else -self.last_normal
-        steps = self._take(self.mc.move_to(self.mc.setpoint + RECONTACT_REACH_MM * d, until=self.in_contact),
-                           RECONTACT)
+        steps = self._take(
+            self.mc.move_to(self.mc.setpoint + RECONTACT_REACH_MM * d, until=self.in_contact),
+            RECONTACT,
+        )
         if not self.in_contact(self.force):
-            steps += self._take(self.mc.move_to(self.mc.setpoint - RECONTACT_REACH_MM * self.last_normal,
-                                                until=self.in_contact), RECONTACT)
+            steps += self._take(
+                self.mc.move_to(
+                    self.mc.setpoint - RECONTACT_REACH_MM * self.last_normal, until=self.in_contact
+                ),
+                RECONTACT,
+            )
         self.planner.policy = SLIDE
-        if not self.in_contact(self.force) and self.cfg.global_policy and self.model.contacts.shape[0] >= GLOBAL_MIN_CONTACTS:
+        if (
+            not self.in_contact(self.force)
+            and self.cfg.global_policy
+            and self.model.contacts.shape[0] >= GLOBAL_MIN_CONTACTS
+        ):
             steps += self._global()
         return steps
 
@@ -225,23 +272,43 @@ class Explorer:
         if not len(surface.points):
             return 0
         var = self.model.exploration_variance(surface.points)
-        target = global_target(surface.points, var, self.lo[2], self.hi[2], self.cfg.workspace_penalty)
+        target = global_target(
+            surface.points, var, self.lo[2], self.hi[2], self.cfg.workspace_penalty
+        )
         fast = self.job.motion.max_velocity_mm_s
         steps = self._take(self.mc.move_to(self.mc.setpoint + DETACH_MM * self.last_normal), GLOBAL)
         if self.cavity:
             d = unit(target - self.centre())
-            steps += self._take(self.mc.move_to(target - APPROACH_ZONE_MM * d, until=self.in_contact,
-                                                speed_mm_s=fast), GLOBAL)
+            steps += self._take(
+                self.mc.move_to(
+                    target - APPROACH_ZONE_MM * d, until=self.in_contact, speed_mm_s=fast
+                ),
+                GLOBAL,
+            )
             if not self.in_contact(self.force):
-                steps += self._take(self.mc.move_to(target + RECONTACT_REACH_MM * d, until=self.in_contact), GLOBAL)
+                steps += self._take(
+                    self.mc.move_to(target + RECONTACT_REACH_MM * d, until=self.in_contact), GLOBAL
+                )
         else:
             top = self.hi[2]
-            steps += self._take(self.mc.move_to([*self.mc.setpoint[:2], top], speed_mm_s=fast), GLOBAL)
-            steps += self._take(self.mc.move_to([target[0], target[1], top], speed_mm_s=fast), GLOBAL)
-            steps += self._take(self.mc.move_to([target[0], target[1], target[2] + APPROACH_ZONE_MM],
-                                                until=self.in_contact, speed_mm_s=fast), GLOBAL)
+            steps += self._take(
+                self.mc.move_to([*self.mc.setpoint[:2], top], speed_mm_s=fast), GLOBAL
+            )
+            steps += self._take(
+                self.mc.move_to([target[0], target[1], top], speed_mm_s=fast), GLOBAL
+            )
+            steps += self._take(
+                self.mc.move_to(
+                    [target[0], target[1], target[2] + APPROACH_ZONE_MM],
+                    until=self.in_contact,
+                    speed_mm_s=fast,
+                ),
+                GLOBAL,
+            )
             if not self.in_contact(self.force):
-                steps += self._take(self.mc.move_to([target[0], target[1], self.lo[2]], until=self.in_contact),
-                                    GLOBAL)
+                steps += self._take(
+                    self.mc.move_to([target[0], target[1], self.lo[2]], until=self.in_contact),
+                    GLOBAL,
+                )
         self.planner.policy = SLIDE if self.in_contact(self.force) else RECONTACT
         return steps

@@ -8,16 +8,13 @@ and a contact force above the limit retracts the probe along the force and raise
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from metrology.cell import DOWN, GRAVITY_M_S2, Cell, Wrench
+from metrology.config import Job
 from metrology.errors import ArmStalled, MetrologyError, SafetyStop
 from metrology.geometry import norm3
-
-if TYPE_CHECKING:
-    from metrology.config import Job
 
 RETRACT_MM = 5.0
 NUDGE_MM = 1e-7
@@ -45,13 +42,21 @@ class WrenchCompensator:
     com_mm: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     @classmethod
-    def from_tare(cls, wrenches: list[Wrench], mass_kg: float = 0.0, com_mm=(0.0, 0.0, 0.0),
-                  tool_rotation: np.ndarray | None = None) -> WrenchCompensator:
+    def from_tare(
+        cls,
+        wrenches: list[Wrench],
+        mass_kg: float = 0.0,
+        com_mm=(0.0, 0.0, 0.0),
+        tool_rotation: np.ndarray | None = None,
+    ) -> WrenchCompensator:
         """Bias from samples in free space. With a tool mass, its weight at the tare orientation
         (`tool_rotation`) is taken out of the bias and modelled instead, so the compensation holds
         when the tool turns; without, the tare holds at the tare orientation only."""
         fresh = [w for w in wrenches if w.fresh] or wrenches
-        force, torque = np.mean([w.force_n for w in fresh], axis=0), np.mean([w.torque_nmm for w in fresh], axis=0)
+        force, torque = (
+            np.mean([w.force_n for w in fresh], axis=0),
+            np.mean([w.torque_nmm for w in fresh], axis=0),
+        )
         if mass_kg:
             com = np.asarray(com_mm, dtype=np.float64)
             weight = np.asarray(tool_rotation).T @ (mass_kg * GRAVITY_M_S2 * DOWN)
@@ -83,8 +88,14 @@ class MotionChunk:
 class Smoother:
     """Online 3-DoF Cartesian ruckig: targets change every planning step without stopping."""
 
-    def __init__(self, control_period_s: float, max_velocity: float, max_acceleration: float, max_jerk: float,
-                 position_mm: np.ndarray):
+    def __init__(
+        self,
+        control_period_s: float,
+        max_velocity: float,
+        max_acceleration: float,
+        max_jerk: float,
+        position_mm: np.ndarray,
+    ):
         from ruckig import InputParameter, OutputParameter, Result, Ruckig, RuckigError
 
         self._ok = (Result.Working, Result.Finished)
@@ -102,8 +113,13 @@ class Smoother:
         self.inp.target_velocity = [0.0] * 3
         self.max_velocity = max_velocity
 
-    def set_target(self, position_mm, velocity_mm_s=(0.0, 0.0, 0.0), minimum_duration_s: float | None = None,
-                   max_velocity: float | None = None):
+    def set_target(
+        self,
+        position_mm,
+        velocity_mm_s=(0.0, 0.0, 0.0),
+        minimum_duration_s: float | None = None,
+        max_velocity: float | None = None,
+    ):
         limit = self.max_velocity if max_velocity is None else min(max_velocity, self.max_velocity)
         self.inp.max_velocity = [limit] * 3
         v = np.clip(np.asarray(velocity_mm_s, dtype=np.float64), -limit, limit)
@@ -137,7 +153,9 @@ class Smoother:
             except self._error as exc:
                 raise MetrologyError(f"ruckig could not plan the motion: {exc}") from None
         if res not in self._ok:
-            raise MetrologyError(f"ruckig could not plan the motion ({res}); check the [motion] limits")
+            raise MetrologyError(
+                f"ruckig could not plan the motion ({res}); check the [motion] limits"
+            )
         self.out.pass_to_input(self.inp)
         return np.array(self.out.new_position)
 
@@ -156,8 +174,10 @@ class Smoother:
     def at_rest_on_target(self, tol_mm: float = 1e-9) -> bool:
         """Arrived and stopped (ruckig lands within a few ulp of the target, not on it)."""
         inp = self.inp
-        return all(abs(c - t) <= tol_mm for c, t in zip(inp.current_position, inp.target_position, strict=True)) \
-            and all(abs(v) <= 1e-9 for v in inp.current_velocity)
+        return all(
+            abs(c - t) <= tol_mm
+            for c, t in zip(inp.current_position, inp.target_position, strict=True)
+        ) and all(abs(v) <= 1e-9 for v in inp.current_velocity)
 
     def hold(self, position_mm) -> None:
         """Continue from `position_mm` at rest (after the safety layer overrode the trajectory)."""
@@ -169,17 +189,31 @@ class Smoother:
 class MotionController:
     """Runs motion on a cell through ruckig and the safety layer, one control cycle at a time."""
 
-    def __init__(self, cell: Cell, motion, workspace_min_mm, workspace_max_mm, compensator: WrenchCompensator,
-                 start_mm=None):
+    def __init__(
+        self,
+        cell: Cell,
+        motion,
+        workspace_min_mm,
+        workspace_max_mm,
+        compensator: WrenchCompensator,
+        start_mm=None,
+    ):
         self.cell = cell
         self.cfg = motion
         self.lo = np.asarray(workspace_min_mm, dtype=np.float64)
         self.hi = np.asarray(workspace_max_mm, dtype=np.float64)
         self.compensator = compensator
-        start = cell.read_pose()[:3, 3] if start_mm is None else np.asarray(start_mm, dtype=np.float64)
+        start = (
+            cell.read_pose()[:3, 3] if start_mm is None else np.asarray(start_mm, dtype=np.float64)
+        )
         self.setpoint = np.clip(start, self.lo, self.hi)
-        self.smoother = Smoother(cell.control_period_s, motion.max_velocity_mm_s, motion.max_acceleration_mm_s2,
-                                 motion.max_jerk_mm_s3, self.setpoint)
+        self.smoother = Smoother(
+            cell.control_period_s,
+            motion.max_velocity_mm_s,
+            motion.max_acceleration_mm_s2,
+            motion.max_jerk_mm_s3,
+            self.setpoint,
+        )
         self.target = self.setpoint.copy()
         self._stall_count = 0
 
@@ -195,12 +229,16 @@ class MotionController:
         """One planning step: move the target by d·Δt (mm) and track it for one planning period."""
         new_target = self.clamp(self.target + hybrid_step_mm(d, step_dt))
         velocity = (new_target - self.target) / self.planning_period_s
-        velocity[(new_target <= self.lo) | (new_target >= self.hi)] = 0.0  # never aim out of the box
+        velocity[(new_target <= self.lo) | (new_target >= self.hi)] = (
+            0.0  # never aim out of the box
+        )
         self.target = new_target
         self.smoother.set_target(new_target, velocity, self.planning_period_s)
         return self.run_cycles(self.planning_period_s)
 
-    def move_to(self, target_mm, until=None, timeout_s: float = 30.0, speed_mm_s: float | None = None) -> MotionChunk:
+    def move_to(
+        self, target_mm, until=None, timeout_s: float = 30.0, speed_mm_s: float | None = None
+    ) -> MotionChunk:
         """Move to a point and stop there, or stop early when `until(force_n)` becomes true.
 
         A move with `until` (one that may end on contact) runs at the approach speed unless
@@ -212,7 +250,9 @@ class MotionController:
         self.smoother.set_target(self.target, max_velocity=speed_mm_s)
         return self.run_cycles(timeout_s, until=until, stop_when_reached=True)
 
-    def run_cycles(self, duration_s: float, until=None, stop_when_reached: bool = False) -> MotionChunk:
+    def run_cycles(
+        self, duration_s: float, until=None, stop_when_reached: bool = False
+    ) -> MotionChunk:
         n = max(1, int(round(duration_s / self.cell.control_period_s)))
         rows = _Rows(n)
         for _ in range(n):
@@ -244,8 +284,10 @@ class MotionController:
         if norm3(setpoint - reported) > STALL_TOLERANCE_MM:
             self._stall_count += 1
             if self._stall_count >= STALL_CYCLES:
-                raise ArmStalled(f"arm stopped following: setpoint {setpoint.round(3).tolist()} mm, "
-                                 f"reported {np.round(reported, 3).tolist()} mm at t = {self.cell.time_s:.3f} s")
+                raise ArmStalled(
+                    f"arm stopped following: setpoint {setpoint.round(3).tolist()} mm, "
+                    f"reported {np.round(reported, 3).tolist()} mm at t = {self.cell.time_s:.3f} s"
+                )
         else:
             self._stall_count = 0
 
@@ -262,8 +304,10 @@ class MotionController:
             self.setpoint = setpoint
             if self.smoother.at_rest_on_target():
                 break
-        raise SafetyStop(f"contact force {magnitude:.2f} N exceeded the limit {self.cfg.force_limit_n:g} N at "
-                         f"{np.round(at, 3).tolist()} mm; retracted {RETRACT_MM:g} mm along the force")
+        raise SafetyStop(
+            f"contact force {magnitude:.2f} N exceeded the limit {self.cfg.force_limit_n:g} N at "
+            f"{np.round(at, 3).tolist()} mm; retracted {RETRACT_MM:g} mm along the force"
+        )
 
 
 class _Rows:
@@ -277,7 +321,13 @@ class _Rows:
 
     def add(self, t, cmd, rep, force, fresh) -> None:
         k = self.k
-        self.t[k], self.cmd[k], self.rep[k], self.force[k], self.fresh[k] = t, cmd, rep, force, fresh
+        self.t[k], self.cmd[k], self.rep[k], self.force[k], self.fresh[k] = (
+            t,
+            cmd,
+            rep,
+            force,
+            fresh,
+        )
         self.k += 1
 
     def chunk(self) -> MotionChunk:
@@ -317,5 +367,10 @@ def open_motion(
             compensator = WrenchCompensator(np.zeros(3), np.zeros(3))
     part = job.part
     return MotionController(
-        cell, job.motion, part.workspace_min_mm, part.workspace_max_mm, compensator, start_mm=start_mm
+        cell,
+        job.motion,
+        part.workspace_min_mm,
+        part.workspace_max_mm,
+        compensator,
+        start_mm=start_mm,
     )

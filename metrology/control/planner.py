@@ -1,4 +1,5 @@
-"""The exploration planner of the paper (§III-B): local sliding, global exploration, contact recovery.
+"""The exploration planner of the paper (§III-B): local sliding, global exploration, contact
+recovery.
 
 Pure functions implement the equations; `Planner` is the state machine choosing the policy.
 Points are probe-centre positions (mm); forces are contact forces on the probe, world frame (N).
@@ -12,15 +13,26 @@ import numpy as np
 
 SLIDE, GLOBAL, RECONTACT, APPROACH = "slide", "global", "recontact", "approach"
 POLICY_CODES = {APPROACH: 0, SLIDE: 1, GLOBAL: 2, RECONTACT: 3}
-POLICY_COLOURS = {SLIDE: (0, 0, 0), GLOBAL: (220, 30, 30), RECONTACT: (30, 80, 230), APPROACH: (120, 120, 120)}
+POLICY_COLOURS = {
+    SLIDE: (0, 0, 0),
+    GLOBAL: (220, 30, 30),
+    RECONTACT: (30, 80, 230),
+    APPROACH: (120, 120, 120),
+}
 
 
-def workspace_penalty(z, z_min: float, z_max: float, weight: float) -> tuple[np.ndarray, np.ndarray]:
+def workspace_penalty(
+    z, z_min: float, z_max: float, weight: float
+) -> tuple[np.ndarray, np.ndarray]:
     """ψ_z (eq. 9) and dψ/dz: quadratic outside [z_min, z_max], zero inside."""
     z = np.asarray(z, dtype=np.float64)
     above, below = z > z_max, z < z_min
-    psi = np.where(above, weight * (z - z_max) ** 2, np.where(below, weight * (z_min - z) ** 2, 0.0))
-    dpsi = np.where(above, 2 * weight * (z - z_max), np.where(below, -2 * weight * (z_min - z), 0.0))
+    psi = np.where(
+        above, weight * (z - z_max) ** 2, np.where(below, weight * (z_min - z) ** 2, 0.0)
+    )
+    dpsi = np.where(
+        above, 2 * weight * (z - z_max), np.where(below, -2 * weight * (z_min - z), 0.0)
+    )
     return psi, dpsi
 
 
@@ -29,15 +41,23 @@ def utility(var, z, z_min, z_max, weight) -> np.ndarray:
     return np.asarray(var) - workspace_penalty(z, z_min, z_max, weight)[0]
 
 
-def utility_gradient(var_grad: np.ndarray, z: float, z_min: float, z_max: float, weight: float) -> np.ndarray:
+def utility_gradient(
+    var_grad: np.ndarray, z: float, z_min: float, z_max: float, weight: float
+) -> np.ndarray:
     """∇a = ∇σ²_E - ψ_z'(x_z) e_z."""
     grad = np.array(var_grad, dtype=np.float64)
     grad[2] -= float(workspace_penalty(z, z_min, z_max, weight)[1])
     return grad
 
 
-def local_direction(force_n: np.ndarray, grad_a: np.ndarray, alpha: float, gamma: float, f_target_n: float,
-                    fallback_tangent: np.ndarray) -> np.ndarray:
+def local_direction(
+    force_n: np.ndarray,
+    grad_a: np.ndarray,
+    alpha: float,
+    gamma: float,
+    f_target_n: float,
+    fallback_tangent: np.ndarray,
+) -> np.ndarray:
     """d_local = α P∇a/|P∇a| + γ (f_c - f_target) n_f with n_f = f/|f|, P = I - n_f n_fᵀ (eq. 7-10).
 
     Where P∇a vanishes (an untrained model) the tangential term follows `fallback_tangent`.
@@ -53,7 +73,9 @@ def local_direction(force_n: np.ndarray, grad_a: np.ndarray, alpha: float, gamma
     return alpha * tangent / max(norm, 1e-12) + gamma * (fc - f_target_n) * n
 
 
-def global_target(points: np.ndarray, var: np.ndarray, z_min: float, z_max: float, weight: float) -> np.ndarray:
+def global_target(
+    points: np.ndarray, var: np.ndarray, z_min: float, z_max: float, weight: float
+) -> np.ndarray:
     """x_global = argmax over S_recon of a(x) (eq. 11)."""
     return points[int(np.argmax(utility(var, points[:, 2], z_min, z_max, weight)))]
 
@@ -66,7 +88,8 @@ def unit(v: np.ndarray) -> np.ndarray:
 
 @dataclass
 class Planner:
-    """The state machine over the three policies, with the iteration bookkeeping of eq. 11's trigger."""
+    """The state machine over the three policies, with the iteration bookkeeping of eq. 11's
+    trigger."""
 
     global_policy: bool
     recontact_policy: bool
@@ -89,6 +112,7 @@ class Planner:
         return self.global_policy and self.max_displacement_mm < self.global_trigger_mm
 
     def on_contact_lost(self) -> str:
-        """Recover contact along ∇μ_R when enabled; otherwise keep sliding on the last force direction."""
+        """Recover contact along ∇μ_R when enabled; otherwise keep sliding on the last force
+        direction."""
         self.policy = RECONTACT if self.recontact_policy else SLIDE
         return self.policy

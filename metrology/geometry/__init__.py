@@ -10,4 +10,12 @@ from metrology.geometry.primitives import (
     norm3,
 )
 
-__all__ = ["ClosestPoints", "carry_to_z", "check_points", "cross3", "mesh_area_mm2", "min_enclosing_circle", "norm3"]
+__all__ = [
+    "ClosestPoints",
+    "carry_to_z",
+    "check_points",
+    "cross3",
+    "mesh_area_mm2",
+    "min_enclosing_circle",
+    "norm3",
+]

@@ -1,4 +1,7 @@
-"""Closest points on a triangle mesh: the simulator's contact oracle and the metrics' reference."""
+"""Closest points on a triangle mesh: the simulator's contact oracle and the metrics' reference.
+
+Open3D's stubs lack its Tensor-from-numpy constructor: those calls carry a type: ignore.
+"""
 
 from __future__ import annotations
 
@@ -17,15 +20,21 @@ class ClosestPoints:
         self.vertices = np.asarray(mesh.vertices, dtype=np.float64)
         self.faces = np.asarray(mesh.faces, dtype=np.int64)
         self.scene = o3d.t.geometry.RaycastingScene()
-        self.scene.add_triangles(o3d.core.Tensor(self.vertices.astype(np.float32)),
-                                 o3d.core.Tensor(self.faces.astype(np.uint32)))
+        self.scene.add_triangles(
+            o3d.core.Tensor(self.vertices.astype(np.float32)),  # type: ignore[call-overload]
+            o3d.core.Tensor(self.faces.astype(np.uint32)),  # type: ignore[call-overload]
+        )
         tri = self.vertices[self.faces]
         n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
         self.face_normals = n / np.linalg.norm(n, axis=1, keepdims=True)
         self.face_offsets = np.einsum("ij,ij->i", self.face_normals, tri[:, 0])
         # The same as Python floats: the control loop's scalar path reads these per query.
-        self._face_planes = [(a, b, c, o) for (a, b, c), o in zip(self.face_normals.tolist(), self.face_offsets.tolist(),
-                                                                  strict=True)]
+        self._face_planes = [
+            (a, b, c, o)
+            for (a, b, c), o in zip(
+                self.face_normals.tolist(), self.face_offsets.tolist(), strict=True
+            )
+        ]
         # Query buffers shared with Open3D: building a tensor per call costs more than the query.
         self._buffers = {m: np.zeros((m, 3), dtype=np.float32) for m in (1, 2)}
         self._queries = {m: o3d.core.Tensor.from_numpy(b) for m, b in self._buffers.items()}
@@ -59,10 +68,18 @@ class ClosestPoints:
             p = points[i]
             dx, dy, dz = x[0] - p[0], x[1] - p[1], x[2] - p[2]
             d = math.sqrt(dx * dx + dy * dy + dz * dz)
-            out.append((d, (dx / d, dy / d, dz / d)) if d > 0 else (d, tuple(self._face_planes[face][:3])))
+            out.append(
+                (d, (dx / d, dy / d, dz / d)) if d > 0 else (d, tuple(self._face_planes[face][:3]))
+            )
         return out
 
     def distances(self, points: np.ndarray) -> np.ndarray:
         """Unsigned distances (n,) of many points (float32 precision)."""
-        query = self._o3d.core.Tensor(np.asarray(points, dtype=np.float32))
+        query = self._o3d.core.Tensor(np.asarray(points, dtype=np.float32))  # type: ignore[call-overload]
         return self.scene.compute_distance(query).numpy().astype(np.float64)
+
+    def signed_distances(self, points: np.ndarray) -> np.ndarray:
+        """Signed distances (n,) of many points (float32 precision): + in free space, - inside
+        the material (the mesh must be closed)."""
+        query = self._o3d.core.Tensor(np.asarray(points, dtype=np.float32))  # type: ignore[call-overload]
+        return self.scene.compute_signed_distance(query).numpy().astype(np.float64)

@@ -15,7 +15,9 @@ def check_points(points, dim: int = 3, name: str = "points") -> np.ndarray:
     return arr
 
 
-def min_enclosing_circle(points, rng: np.random.Generator | None = None) -> tuple[np.ndarray, float]:
+def min_enclosing_circle(
+    points, rng: np.random.Generator | None = None
+) -> tuple[np.ndarray, float]:
     """Smallest circle containing all 2-D points (Welzl's algorithm, expected O(n)).
 
     points : (n, 2) float. Returns (centre (2,), radius).
@@ -67,7 +69,9 @@ def _circumcircle(a, b, c) -> tuple[np.ndarray, float]:
     return centre, ux * ux + uy * uy
 
 
-def carry_to_z(points: np.ndarray, normals: np.ndarray, z_mm: float) -> tuple[np.ndarray, np.ndarray]:
+def carry_to_z(
+    points: np.ndarray, normals: np.ndarray, z_mm: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Surface points carried to the plane z = z_mm along their tangent planes (up or down the
     surface's steepest slope), so a section taken through a band of a sloped flank is not widened by
     the band's height times the slope; and the mask of the points steep enough to carry (slope
@@ -83,7 +87,9 @@ def carry_to_z(points: np.ndarray, normals: np.ndarray, z_mm: float) -> tuple[np
 
 def cross3(a, b) -> np.ndarray:
     """Cross product of two 3-vectors (np.cross costs ~50 µs a call in the control loop)."""
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+    return np.array(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
 
 
 def norm3(v) -> float:

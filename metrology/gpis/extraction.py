@@ -17,10 +17,16 @@ if TYPE_CHECKING:
     from metrology.gpis.model import ERGPIS
 
 NEWTON_STEPS = 4
-NORMAL_TOLERANCE_DEG = 45.0  # S_recon normals farther than this from the felt force normals are artefacts
+NORMAL_TOLERANCE_DEG = (
+    45.0  # S_recon normals farther than this from the felt force normals are artefacts
+)
 NORMAL_NEIGHBOURS = 8  # contacts whose force normals are averaged for that check
-REACH_FRACTION = 0.6  # points farther than this times the length scale from every contact: extrapolation
-SPREAD_REFINE = 1.5  # sampled finer where the compensation spreads neighbours this much more than typical
+REACH_FRACTION = (
+    0.6  # points farther than this times the length scale from every contact: extrapolation
+)
+SPREAD_REFINE = (
+    1.5  # sampled finer where the compensation spreads neighbours this much more than typical
+)
 SPREAD_MAX = 4  # ... up to this many times finer
 FLAT_GRADIENT = 1e-12  # |∇μ|² below this: no Newton step can be taken
 MESH_MIN_GRADIENT = 1e-6  # a mesh vertex needs a normal to wind its faces by
@@ -37,7 +43,8 @@ class SurfacePoints:
 
 @dataclass(frozen=True)
 class SurfaceMesh:
-    """A triangle mesh of S_recon's median level (probe-centre surface, mm): vertices with unit normals
+    """A triangle mesh of S_recon's median level (probe-centre surface, mm): vertices with unit
+    normals
     toward the material, faces wound so that their normals point away from it."""
 
     vertices: np.ndarray  # (v, 3)
@@ -69,7 +76,9 @@ def to_level(gp: ExactGP, x: np.ndarray, level: float, keep_flat: bool) -> np.nd
         g = p["mean_grad"]
         g2 = np.einsum("ij,ij->i", g, g)
         if keep_flat:
-            step = np.where(g2 > FLAT_GRADIENT, (p["mean"] - level) / np.maximum(g2, FLAT_GRADIENT), 0.0)
+            step = np.where(
+                g2 > FLAT_GRADIENT, (p["mean"] - level) / np.maximum(g2, FLAT_GRADIENT), 0.0
+            )
             x = x - step[:, None] * g
         else:
             ok = g2 > FLAT_GRADIENT
@@ -78,8 +87,13 @@ def to_level(gp: ExactGP, x: np.ndarray, level: float, keep_flat: bool) -> np.nd
     return x
 
 
-def surface(model: ERGPIS, box_min_mm, box_max_mm, resolution_mm: float | None = None,
-            offset_mm: float = 0.0) -> SurfacePoints:
+def surface(
+    model: ERGPIS,
+    box_min_mm,
+    box_max_mm,
+    resolution_mm: float | None = None,
+    offset_mm: float = 0.0,
+) -> SurfacePoints:
     """Points of S_recon inside a box, with normals.
 
     A grid at twice the resolution finds where the mean crosses the band; the grid points
@@ -88,7 +102,8 @@ def surface(model: ERGPIS, box_min_mm, box_max_mm, resolution_mm: float | None =
     points farther than REACH_FRACTION × length scale from every contact (extrapolation), and
     points whose normal is more than NORMAL_TOLERANCE_DEG from the mean force normal of their
     nearest contacts (a level crossing the probe never felt: the mean wraps round past the data's
-    edge). The tolerance covers the friction cone (atan 0.3 = 17°) and the kernel's rounding of edges.
+    edge). The tolerance covers the friction cone (atan 0.3 = 17°) and the kernel's rounding of
+    edges.
 
     offset_mm > 0 asks for the measured surface: the distance the caller will move the points along
     their normals (the tip radius, for compensation). The candidates then lie on a body-centred
@@ -105,13 +120,21 @@ def surface(model: ERGPIS, box_min_mm, box_max_mm, resolution_mm: float | None =
     if not len(c.seeds):
         return SurfacePoints(np.empty((0, 3)), np.empty((0, 3)), (lo_b, hi_b))
     offsets = _grid(-np.full(3, res), np.full(3, res), res)
-    if offset_mm:  # the measured surface: a body-centred lattice, so no grid levels a whole step apart
+    if (
+        offset_mm
+    ):  # the measured surface: a body-centred lattice, so no grid levels a whole step apart
         offsets = np.r_[offsets, offsets[np.all(offsets < res / 2, axis=1)] + res / 2]
-    x = np.unique(np.round((c.seeds[:, None, :] + offsets[None]).reshape(-1, 3) / res * 2) * res / 2, axis=0)
-    lo_box, hi_box = np.asarray(box_min_mm, dtype=np.float64), np.asarray(box_max_mm, dtype=np.float64)
+    x = np.unique(
+        np.round((c.seeds[:, None, :] + offsets[None]).reshape(-1, 3) / res * 2) * res / 2, axis=0
+    )
+    lo_box, hi_box = (
+        np.asarray(box_min_mm, dtype=np.float64),
+        np.asarray(box_max_mm, dtype=np.float64),
+    )
 
     def project(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Newton steps onto the level; the points that land in the box and the band, near a contact,
+        """Newton steps onto the level; the points that land in the box and the band, near a
+        contact,
         with their unit normals toward the material."""
         x = to_level(gp, x, c.level, keep_flat=False)
         p = gp.predict(x, variance=False, gradients=True)
@@ -180,13 +203,15 @@ def mesh(model: ERGPIS, box_min_mm, box_max_mm, resolution_mm: float | None = No
     known = ~np.isnan(volume)
     cells = np.ones(shape - 1, dtype=bool)  # cells whose eight corners all have a value
     for dx, dy, dz in itertools.product((0, 1), repeat=3):
-        cells &= known[dx:shape[0] - 1 + dx, dy:shape[1] - 1 + dy, dz:shape[2] - 1 + dz]
+        cells &= known[dx : shape[0] - 1 + dx, dy : shape[1] - 1 + dy, dz : shape[2] - 1 + dz]
     mask = np.zeros(shape, dtype=bool)
     mask[1:, 1:, 1:] = cells  # scikit-image masks a cell by its upper corner
     if not cells.any():
         return empty
     try:
-        verts, faces, _, _ = marching_cubes(volume, level, spacing=(res, res, res), mask=mask, allow_degenerate=False)
+        verts, faces, _, _ = marching_cubes(
+            volume, level, spacing=(res, res, res), mask=mask, allow_degenerate=False
+        )
     except RuntimeError:  # no crossing of the level in the masked cells
         return empty
     x = to_level(gp, lo + verts.astype(np.float64), level, keep_flat=True)
@@ -224,6 +249,7 @@ def _fill_spread(x: np.ndarray, normals: np.ndarray, offset_mm: float, res: floa
     _, idx = _dedup(wf[gap], spacing)
     return np.r_[x, xf[gap][idx]], np.r_[normals, nf[gap][idx]]
 
+
 def _felt(model: ERGPIS, points: np.ndarray, normals: np.ndarray, tree) -> np.ndarray:
     """Mask of the surface points whose normal (toward the material) agrees with the force
     normals (away from it) measured at their nearest contacts; True where those are unknown."""
@@ -239,11 +265,16 @@ def _felt(model: ERGPIS, points: np.ndarray, normals: np.ndarray, tree) -> np.nd
 
 
 def _grid(lo, hi, step: float) -> np.ndarray:
-    axes = [np.arange(a, b + step / 2, step) for a, b in zip(np.asarray(lo, float), np.asarray(hi, float), strict=True)]
+    axes = [
+        np.arange(a, b + step / 2, step)
+        for a, b in zip(np.asarray(lo, float), np.asarray(hi, float), strict=True)
+    ]
     return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
 
 
-def _spread(x: np.ndarray, normals: np.ndarray, offset_mm: float, res: float) -> tuple[np.ndarray, np.ndarray]:
+def _spread(
+    x: np.ndarray, normals: np.ndarray, offset_mm: float, res: float
+) -> tuple[np.ndarray, np.ndarray]:
     """How much moving the points by offset_mm along their normals stretches the distances to their
     neighbours (within 1.5 res): the largest and the smallest ratio per point (their product is
     about the stretch of the area), 1 where it has none."""
@@ -255,13 +286,18 @@ def _spread(x: np.ndarray, normals: np.ndarray, offset_mm: float, res: float) ->
         ok = np.isfinite(d[:, col])
         jj = np.where(ok, j[:, col], 0)
         r = np.linalg.norm(w - w[jj], axis=1) / np.where(ok, d[:, col], 1.0)
-        most, least = np.where(ok, np.maximum(most, r), most), np.where(ok, np.minimum(least, r), least)
+        most, least = (
+            np.where(ok, np.maximum(most, r), most),
+            np.where(ok, np.minimum(least, r), least),
+        )
     alone = ~np.isfinite(most)
     most[alone], least[alone] = 1.0, 1.0
     return most, least
 
 
-def _tangent_lattice(x: np.ndarray, normals: np.ndarray, stretch: np.ndarray, res: float) -> np.ndarray:
+def _tangent_lattice(
+    x: np.ndarray, normals: np.ndarray, stretch: np.ndarray, res: float
+) -> np.ndarray:
     """Candidate points in the tangent planes of the points stretched more than SPREAD_REFINE times
     the typical point: a lattice over the point's own cell (±res/4) with a step res / (2 s), s the
     stretch rounded up, at most SPREAD_MAX."""
@@ -278,7 +314,13 @@ def _tangent_lattice(x: np.ndarray, normals: np.ndarray, stretch: np.ndarray, re
         t1 = np.cross(n, np.where(np.abs(n[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]]))
         t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
         t2 = np.cross(n, t1)
-        out.append((x[sel, None, :] + a[None, :, None] * t1[:, None, :] + b[None, :, None] * t2[:, None, :]).reshape(-1, 3))
+        out.append(
+            (
+                x[sel, None, :]
+                + a[None, :, None] * t1[:, None, :]
+                + b[None, :, None] * t2[:, None, :]
+            ).reshape(-1, 3)
+        )
     return np.concatenate(out) if out else np.empty((0, 3))
 
 

@@ -15,7 +15,8 @@ buffer copies it first, which cost more than the whole append.) A fold writes th
 spare buffer kept from the fold before, so it costs one copy: a fresh n x n allocation is three
 times dearer than that (the pages are faulted in and zeroed, 22 ms against 7.5 ms at n = 2650
 here). It copies the lower triangle only: above the diagonal the base (and the tail's C) hold stale
-memory, which the triangular solves never read (torch.linalg.solve_triangular accesses one half of A). Past
+memory, which the triangular solves never read (torch.linalg.solve_triangular accesses one half of
+A). Past
 SPARE_LIMIT_BYTES the spare is not kept: it would double the factor's memory where a fold is rare
 beside an update.
 
@@ -35,11 +36,19 @@ from metrology.errors import MetrologyError
 from metrology.gpis.kernels import Kernel
 
 DTYPE = torch.float64
-QUERY_CHUNK_ELEMENTS = 2_000_000  # q * N per chunk where variances are asked: 16 MB of float64 a working matrix
-MEAN_CHUNK_ELEMENTS = 500_000  # ... and where only means (and gradients) are: 4 MB, which stay in cache
+QUERY_CHUNK_ELEMENTS = (
+    2_000_000  # q * N per chunk where variances are asked: 16 MB of float64 a working matrix
+)
+MEAN_CHUNK_ELEMENTS = (
+    500_000  # ... and where only means (and gradients) are: 4 MB, which stay in cache
+)
 SPARE_LIMIT_BYTES = 512 * 2**20  # the spare fold buffer is kept up to this size (n ≈ 8000)
-FOLD_ROWS = 256  # a fold copies the base's lower triangle, and a refactorisation builds K, in bands of this many rows
-FUSED_QUERY_MAX = 16  # up to this many points, variance and gradients come from one solve with 4q columns
+# a fold copies the base's lower triangle, and a refactorisation builds K, in bands of this many
+# rows
+FOLD_ROWS = 256
+FUSED_QUERY_MAX = (
+    16  # up to this many points, variance and gradients come from one solve with 4q columns
+)
 
 
 class GPError(MetrologyError):
@@ -69,12 +78,20 @@ class ExactGP:
     factorisation outnumber both `refactor_every` and the points factorised then: past that size the
     set has doubled, so the O(N³) refactorisation costs O(N²) per appended point, like the appends.
     (Measured drift without any: 5e-12 in the mean, 3e-15 in the variance, after 550 appends of 30
-    up to N = 16,500, against a fit from scratch. A refactorisation at N = 3,000 costs ≈ 0.2 s: spread
+    up to N = 16,500, against a fit from scratch. A refactorisation at N = 3,000 costs ≈ 0.2 s:
+    spread
     over a period of 4,000 points it was 3.1 ms of an update here, over 16,000 it is 0.5 ms.)
     """
 
-    def __init__(self, kernel: Kernel, noise_std: float, prior_mean: float = 0.0, device: str = "auto",
-                 refactor_every: int = 16000, tail_limit: int = 512):
+    def __init__(
+        self,
+        kernel: Kernel,
+        noise_std: float,
+        prior_mean: float = 0.0,
+        device: str = "auto",
+        refactor_every: int = 16000,
+        tail_limit: int = 512,
+    ):
         self.kernel = kernel
         self.noise_var = float(noise_std) ** 2
         self.prior_mean = float(prior_mean)
@@ -88,7 +105,9 @@ class ExactGP:
         self._Bt = torch.empty((0, 0), dtype=DTYPE, device=self.device)
         self._tail = self._Bt  # the buffer Bᵀ is the first rows of
         self._C = torch.empty((0, 0), dtype=DTYPE, device=self.device)
-        self._ahead: tuple[torch.Tensor, torch.Tensor] | None = None  # (next_query, L⁻¹ of its columns)
+        self._ahead: tuple[torch.Tensor, torch.Tensor] | None = (
+            None  # (next_query, L⁻¹ of its columns)
+        )
         self._base = empty  # the flat buffer L0 is a view of
         self._spare = empty  # the flat buffer the next fold writes into
         self._z = empty  # L⁻¹ (y - m)
@@ -127,14 +146,18 @@ class ExactGP:
         if len(Xn) == 0:
             return
         self._ahead = None
-        if self.n == 0 or self._since_refactor + len(Xn) > max(self.refactor_every, self._factorised):
+        if self.n == 0 or self._since_refactor + len(Xn) > max(
+            self.refactor_every, self._factorised
+        ):
             self._X, self._y = torch.cat([self._X, Xn]), torch.cat([self._y, yn])
             self.refactor()
             return
         n, m = self.n, len(Xn)
         ahead = None if next_query is None else self._t(next_query).reshape(-1, 3)
         if ahead is not None and len(ahead) > FUSED_QUERY_MAX:
-            raise ValueError(f"next_query holds {len(ahead)} points; at most {FUSED_QUERY_MAX} ride on an update")
+            raise ValueError(
+                f"next_query holds {len(ahead)} points; at most {FUSED_QUERY_MAX} ride on an update"
+            )
         X = torch.cat([self._X, Xn])
         if ahead is None:
             K = self.kernel(Xn, X)  # (m, n + m): k(Xn, X), then k(Xn, Xn)
@@ -150,12 +173,16 @@ class ExactGP:
         n0, t = len(self._L0), len(self._C)
         # The new block row [Bᵀ | Cn] splits at n0 into the tail's Bᵀ and its C.
         if len(self._tail) < t + m:  # the tail's rows live in a buffer sized for a whole tail
-            grown = torch.empty((max(t + m, self.tail_limit + 64), n0), dtype=DTYPE, device=self.device)
+            grown = torch.empty(
+                (max(t + m, self.tail_limit + 64), n0), dtype=DTYPE, device=self.device
+            )
             grown[:t] = self._Bt
             self._tail = grown
-        self._tail[t:t + m] = B[:n0].T
-        self._Bt = self._tail[:t + m]
-        C = torch.empty((t + m, t + m), dtype=DTYPE, device=self.device)  # above the diagonal: never read
+        self._tail[t : t + m] = B[:n0].T
+        self._Bt = self._tail[: t + m]
+        C = torch.empty(
+            (t + m, t + m), dtype=DTYPE, device=self.device
+        )  # above the diagonal: never read
         C[:t, :t], C[t:, :t], C[t:, t:] = self._C, B[n0:].T, Cn
         self._C = C
         self._X, self._y, self._z = X, torch.cat([self._y, yn]), torch.cat([self._z, zn])
@@ -186,14 +213,16 @@ class ExactGP:
         buffer = torch.empty(n * n, dtype=DTYPE, device=self.device)
         K = buffer.view(n, n).T  # column-major: K[:, j] is contiguous
         for c0 in range(0, n, FOLD_ROWS):
-            K.T[c0:c0 + FOLD_ROWS] = self.kernel(self._X, self._X[c0:c0 + FOLD_ROWS]).T
+            K.T[c0 : c0 + FOLD_ROWS] = self.kernel(self._X, self._X[c0 : c0 + FOLD_ROWS]).T
         K.diagonal().add_(self.noise_var)
         self._L0 = self._cholesky(K, "factorising the training set", in_place=True)
         self._base = buffer
         self._Bt = self._tail = torch.empty((0, n), dtype=DTYPE, device=self.device)
         self._C = torch.empty((0, 0), dtype=DTYPE, device=self.device)
         self._ahead = None
-        self._z = _trsm(self._L0, (self._y - self.prior_mean).unsqueeze(1)).squeeze(1) if n else self._y
+        self._z = (
+            _trsm(self._L0, (self._y - self.prior_mean).unsqueeze(1)).squeeze(1) if n else self._y
+        )
         self._since_refactor, self._factorised = 0, n
         self._alpha = None
 
@@ -209,7 +238,9 @@ class ExactGP:
         L[n0:, :n0], L[n0:, n0:] = self._Bt, self._C
         self._L0, self._base, self._spare = L, self._spare, self._base
         if self._spare.numel() * self._spare.element_size() > SPARE_LIMIT_BYTES:
-            self._spare = self._spare.new_empty(0)  # large factors: a fold is rare next to an update's cost
+            self._spare = self._spare.new_empty(
+                0
+            )  # large factors: a fold is rare next to an update's cost
         self._Bt = self._tail = torch.empty((0, n), dtype=DTYPE, device=self.device)
         self._C = torch.empty((0, 0), dtype=DTYPE, device=self.device)
 
@@ -230,15 +261,21 @@ class ExactGP:
         return torch.cat([_trsm(self._L0.T, b[:n0] - self._Bt.T @ xt, upper=True), xt])
 
     def _cholesky(self, A: torch.Tensor, doing: str, in_place: bool = False) -> torch.Tensor:
-        """The lower Cholesky factor of A; in_place (A column-major) overwrites A with it (torch's out=
-        path copies A into L, which for L = A is nothing, on CPU and CUDA alike, then factorises L)."""
+        """The lower Cholesky factor of A; in_place (A column-major) overwrites A with it (torch's
+        out=
+        path copies A into L, which for L = A is nothing, on CPU and CUDA alike, then factorises
+        L)."""
         if in_place:
-            L, info = torch.linalg.cholesky_ex(A, out=(A, torch.empty((), dtype=torch.int32, device=A.device)))
+            L, info = torch.linalg.cholesky_ex(
+                A, out=(A, torch.empty((), dtype=torch.int32, device=A.device))
+            )
         else:
             L, info = torch.linalg.cholesky_ex(A)
         if int(info) != 0:
-            raise GPError(f"{self.kernel!r}: the kernel matrix is not positive definite while {doing} "
-                          f"(noise σ_n = {self.noise_var ** 0.5:g}); raise gpis.noise_std or change the kernel")
+            raise GPError(
+                f"{self.kernel!r}: the kernel matrix is not positive definite while {doing} "
+                f"(noise σ_n = {self.noise_var**0.5:g}); raise gpis.noise_std or change the kernel"
+            )
         return L
 
     @property
@@ -249,28 +286,42 @@ class ExactGP:
 
     # --- queries --------------------------------------------------------------------
 
-    def predict(self, points, variance: bool = True, gradients: bool = False) -> dict[str, np.ndarray]:
+    def predict(
+        self, points, variance: bool = True, gradients: bool = False
+    ) -> dict[str, np.ndarray]:
         """Posterior at query points (q, 3): 'mean' (q,), and as asked 'var' (q,),
         'mean_grad' (q, 3), 'var_grad' (q, 3). Chunked so any q fits in memory."""
         Xq = self._t(points).reshape(-1, 3)
-        # A variance chunk solves the factor for its columns: fewer, wider chunks read it less often. A mean
-        # chunk is a few elementwise passes over (chunk, N) matrices: at 4 MB those stay in cache, and a mean
+        # A variance chunk solves the factor for its columns: fewer, wider chunks read it less
+        # often. A mean
+        # chunk is a few elementwise passes over (chunk, N) matrices: at 4 MB those stay in cache,
+        # and a mean
         # and gradient query ran 1.5-2x faster than at 16 MB (20,000 points, N = 8,000, one thread).
-        chunk = max(1, (QUERY_CHUNK_ELEMENTS if variance else MEAN_CHUNK_ELEMENTS) // max(self.n, 1))
+        chunk = max(
+            1, (QUERY_CHUNK_ELEMENTS if variance else MEAN_CHUNK_ELEMENTS) // max(self.n, 1)
+        )
         if len(Xq) <= chunk:
-            return {key: value.cpu().numpy() for key, value in self._predict(Xq, variance, gradients).items()}
-        # Each chunk's answers are copied into outputs allocated once, after the first chunk: kept one
-        # by one, the small answers lodged in the freed working matrices and split them, so glibc grew
-        # the heap for every next chunk (a mean query over 60,000 points at N = 4,000 left 3.3 GB behind).
+            return {
+                key: value.cpu().numpy()
+                for key, value in self._predict(Xq, variance, gradients).items()
+            }
+        # Each chunk's answers are copied into outputs allocated once, after the first chunk: kept
+        # one
+        # by one, the small answers lodged in the freed working matrices and split them, so glibc
+        # grew
+        # the heap for every next chunk (a mean query over 60,000 points at N = 4,000 left 3.3 GB
+        # behind).
         out: dict[str, torch.Tensor] = {}
         for i in range(0, len(Xq), chunk):
-            for key, value in self._predict(Xq[i: i + chunk], variance, gradients).items():
+            for key, value in self._predict(Xq[i : i + chunk], variance, gradients).items():
                 if key not in out:
                     out[key] = value.new_empty((len(Xq), *value.shape[1:]))
-                out[key][i: i + chunk] = value
+                out[key][i : i + chunk] = value
         return {key: value.cpu().numpy() for key, value in out.items()}
 
-    def _predict(self, Xq: torch.Tensor, variance: bool, gradients: bool) -> dict[str, torch.Tensor]:
+    def _predict(
+        self, Xq: torch.Tensor, variance: bool, gradients: bool
+    ) -> dict[str, torch.Tensor]:
         q = len(Xq)
         if self.n == 0:
             out = {"mean": torch.full((q,), self.prior_mean, dtype=DTYPE, device=self.device)}
@@ -300,7 +351,8 @@ class ExactGP:
         return out
 
     def covariance(self, points) -> np.ndarray:
-        """The joint posterior covariance of the latent function at points (q, 3): k(X*, X*) - VᵀV with
+        """The joint posterior covariance of the latent function at points (q, 3): k(X*, X*) - VᵀV
+        with
         V = L⁻¹ k(X, X*); (q, q), numpy. O(N² q + N q²): for a few thousand points."""
         Xq = self._t(points).reshape(-1, 3)
         prior = self.kernel(Xq, Xq)
@@ -309,11 +361,16 @@ class ExactGP:
         V = self._solve_L(self.kernel(Xq, self._X).T)  # (N, q)
         return torch.addmm(prior, V.T, V, alpha=-1.0).cpu().numpy()
 
-    def _query_rows(self, Xq: torch.Tensor, X: torch.Tensor, K: torch.Tensor | None = None,
-                    G: torch.Tensor | None = None) -> torch.Tensor:
+    def _query_rows(
+        self,
+        Xq: torch.Tensor,
+        X: torch.Tensor,
+        K: torch.Tensor | None = None,
+        G: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         """[k; ∂k/∂x; ∂k/∂y; ∂k/∂z] of a few query points against X: (4q, len(X)). K, G: the kernel
         and its gradient factor of Xq against X, where the caller has them already."""
-        if K is None:
+        if K is None or G is None:
             K, G = self.kernel.with_gradient_factor(Xq, X)  # (q, N)
         dK = G.unsqueeze(0) * (Xq.T.unsqueeze(2) - X.T.unsqueeze(1))  # (3, q, N): ∂k/∂x_a
         return torch.cat([K, dK.reshape(-1, len(X))])
@@ -321,7 +378,9 @@ class ExactGP:
     def _from_solved(self, S: torch.Tensor, q: int, variance: bool) -> dict[str, torch.Tensor]:
         """Mean, variance and both gradients of q points from S = L⁻¹ [k, ∂k/∂x, ∂k/∂y, ∂k/∂z]:
         μ = m + (L⁻¹k)ᵀ z, ∇μ = (L⁻¹∇k)ᵀ z, σ² = s - |L⁻¹k|², ∇σ² = -2 (L⁻¹∇k)ᵀ (L⁻¹k)."""
-        M = S.T @ torch.cat([self._z.unsqueeze(1), S[:, :q]], 1)  # (4q, 1 + q): one product for all four
+        M = S.T @ torch.cat(
+            [self._z.unsqueeze(1), S[:, :q]], 1
+        )  # (4q, 1 + q): one product for all four
         out = {"mean": self.prior_mean + M[:q, 0], "mean_grad": M[q:, 0].reshape(3, q).T}
         if variance:
             P = M[:, 1:]  # P[j, p] = Σ_n S[n, j] (L⁻¹k)[n, p]: the diagonals are what is wanted

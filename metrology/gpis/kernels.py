@@ -19,8 +19,10 @@ class Kernel:
 
     def __init__(self, length_scale_mm: float, variance: float = 1.0):
         if length_scale_mm <= 0 or variance <= 0:
-            raise ValueError(f"{self.name}: length scale and variance must be > 0 "
-                             f"(got {length_scale_mm}, {variance})")
+            raise ValueError(
+                f"{self.name}: length scale and variance must be > 0 "
+                f"(got {length_scale_mm}, {variance})"
+            )
         self.length_scale_mm = float(length_scale_mm)
         self.variance = float(variance)
 
@@ -31,11 +33,14 @@ class Kernel:
     def __call__(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
         return self.profile(squared_distances(a, b))[0]
 
-    def with_gradient_factor(self, a: torch.Tensor, b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def with_gradient_factor(
+        self, a: torch.Tensor, b: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         return self.profile(squared_distances(a, b))
 
     def __repr__(self) -> str:
-        return f"{type(self).__name__}(length_scale_mm={self.length_scale_mm}, variance={self.variance})"
+        name = type(self).__name__
+        return f"{name}(length_scale_mm={self.length_scale_mm}, variance={self.variance})"
 
 
 class SquaredExponentialKernel(Kernel):
@@ -89,7 +94,9 @@ def make_kernel(name: str, length_scale_mm: float, variance: float = 1.0) -> Ker
     try:
         return KERNELS[name](length_scale_mm, variance)
     except KeyError:
-        raise ValueError(f"unknown kernel {name!r} (expected one of {', '.join(KERNELS)})") from None
+        raise ValueError(
+            f"unknown kernel {name!r} (expected one of {', '.join(KERNELS)})"
+        ) from None
 
 
 def squared_distances(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:

@@ -4,7 +4,8 @@ single-GPIS baseline of Driess et al. used for both. Points are probe-centre pos
 E-GPIS: contacts -> 0, void points -> 1, prior mean 1; its variance σ²_E guides exploration.
 R-GPIS: contacts -> 1, auxiliary points drawn uniformly from the explored void volume -> 0, prior
 mean 0 (the volume: balls of radius AUX_RADIUS_FRACTION × void spacing round the void points, less a
-shell of the same thickness round the contacts, so R-GPIS sees the void in between E-GPIS's samples);
+shell of the same thickness round the contacts, so R-GPIS sees the void in between E-GPIS's
+samples);
 S_recon = {x : μ_min <= μ_R(x) <= μ_max} with the 5th/95th percentiles of μ_R over the contacts
 (eq. 6), normals ∇μ_R / |∇μ_R| (toward the material).
 """
@@ -15,17 +16,21 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from metrology.geometry import check_points
 from metrology.config import GpisSection
+from metrology.geometry import check_points
 from metrology.gpis import extraction
 from metrology.gpis.extraction import SurfaceMesh, SurfacePoints
 from metrology.gpis.gp import ExactGP
 from metrology.gpis.kernels import make_kernel
 from metrology.gpis.uncertainty import RHO_CAP, ContactScatter, PosteriorErrors
 
-DEDUP_FRACTION = 0.25  # contacts closer than this times the void spacing to a kept one are duplicates
+DEDUP_FRACTION = (
+    0.25  # contacts closer than this times the void spacing to a kept one are duplicates
+)
 AUX_RADIUS_FRACTION = 1.0  # auxiliary points lie within this times the void spacing of a void point
-FILTER_NORMAL_DEG = 30.0  # the point filter keeps a contact whose force normal disagrees with the model by more
+FILTER_NORMAL_DEG = (
+    30.0  # the point filter keeps a contact whose force normal disagrees with the model by more
+)
 
 
 @dataclass(frozen=True)
@@ -36,7 +41,9 @@ class ProbeQuery:
     exploration_var_grad: np.ndarray  # ∇σ²_E (3,)
     occupancy: float  # μ_R(x) (or the single GPIS mean)
     occupancy_grad: np.ndarray  # ∇μ_R (3,)
-    toward_surface: np.ndarray  # unit direction of increasing occupancy: the recontact direction (eq. 13)
+    toward_surface: (
+        np.ndarray
+    )  # unit direction of increasing occupancy: the recontact direction (eq. 13)
 
 
 class VoxelSet:
@@ -78,7 +85,7 @@ class GrowingIndex:
             self._indexed, fresh = len(points), 0
         counts = np.asarray(self._tree.query_ball_point(x, r, return_length=True))
         if fresh:
-            counts = counts + (cdist(x, points[self._indexed:], "sqeuclidean") <= r * r).sum(1)
+            counts = counts + (cdist(x, points[self._indexed :], "sqeuclidean") <= r * r).sum(1)
         return counts
 
 
@@ -90,13 +97,22 @@ class ERGPIS:
         self.rng = rng
         kernel = make_kernel(cfg.kernel, cfg.length_scale_mm, cfg.signal_variance)
         self.egpis = ExactGP(kernel, cfg.noise_std, prior_mean=1.0, device=cfg.device)
-        self.rgpis = ExactGP(kernel, cfg.noise_std, prior_mean=0.0, device=cfg.device) if cfg.model == "er" else None
+        self.rgpis = (
+            ExactGP(kernel, cfg.noise_std, prior_mean=0.0, device=cfg.device)
+            if cfg.model == "er"
+            else None
+        )
         self.contacts = np.empty((0, 3))
-        self.normals = np.empty((0, 3))  # unit force directions at the contacts (away from the part); 0 = unknown
+        self.normals = np.empty(
+            (0, 3)
+        )  # unit force directions at the contacts (away from the part); 0 = unknown
         self.void = np.empty((0, 3))
         self._contact_voxels = VoxelSet(cfg.void_spacing_mm * DEDUP_FRACTION)
         self._void_voxels = VoxelSet(cfg.void_spacing_mm)
-        self._void_index, self._contact_index = GrowingIndex(), GrowingIndex()  # for the auxiliary draw
+        self._void_index, self._contact_index = (
+            GrowingIndex(),
+            GrowingIndex(),
+        )  # for the auxiliary draw
         self.updates = 0
 
     @property
@@ -116,7 +132,11 @@ class ERGPIS:
         """
         contacts = check_points(np.reshape(contacts, (-1, 3)), name="contacts")
         void = check_points(np.reshape(void, (-1, 3)), name="void")
-        normals = np.zeros_like(contacts) if normals is None else check_points(np.reshape(normals, (-1, 3)), name="normals")
+        normals = (
+            np.zeros_like(contacts)
+            if normals is None
+            else check_points(np.reshape(normals, (-1, 3)), name="normals")
+        )
         if normals.shape != contacts.shape:
             raise ValueError(f"normals {normals.shape} and contacts {contacts.shape} differ")
         novel = self._contact_voxels.novel(contacts)
@@ -125,14 +145,20 @@ class ERGPIS:
         if self.cfg.point_filter and len(contacts) and self.egpis.n:
             informative = self._informative(contacts, normals)
             contacts, normals = contacts[informative], normals[informative]
-        ahead = None if next_query is None else np.asarray(next_query, dtype=np.float64).reshape(1, 3)
-        self.egpis.add(np.r_[contacts, void], np.r_[np.zeros(len(contacts)), np.ones(len(void))], ahead)
+        ahead = (
+            None if next_query is None else np.asarray(next_query, dtype=np.float64).reshape(1, 3)
+        )
+        self.egpis.add(
+            np.r_[contacts, void], np.r_[np.zeros(len(contacts)), np.ones(len(void))], ahead
+        )
         self.contacts = np.r_[self.contacts, contacts]
         self.normals = np.r_[self.normals, normals]
         self.void = np.r_[self.void, void]
         if self.rgpis is not None and len(contacts):
             aux = self._auxiliary(int(round(self.cfg.aux_per_contact * len(contacts))))
-            self.rgpis.add(np.r_[contacts, aux], np.r_[np.ones(len(contacts)), np.zeros(len(aux))], ahead)
+            self.rgpis.add(
+                np.r_[contacts, aux], np.r_[np.ones(len(contacts)), np.zeros(len(aux))], ahead
+            )
         if self.cfg.max_points is not None:
             self._bound(self.egpis)
             if self.rgpis is not None:
@@ -179,12 +205,16 @@ class ERGPIS:
             check = np.flatnonzero(~keep & known)
             g = gp.predict(contacts[check], variance=False, gradients=True)["mean_grad"]
             toward = sign * g / np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-12)
-            cos = -np.einsum("ij,ij->i", toward, normals[check])  # force normals point away from the part
+            cos = -np.einsum(
+                "ij,ij->i", toward, normals[check]
+            )  # force normals point away from the part
             keep[check] = cos < np.cos(np.radians(FILTER_NORMAL_DEG))
         return keep
 
     def _bound(self, gp: ExactGP) -> None:
-        """Over max_points: drop the points whose leave-one-out variance is smallest (most redundant)."""
+        """Over max_points: drop the points whose leave-one-out variance is smallest (most
+        redundant)."""
+        assert self.cfg.max_points is not None
         excess = gp.n - self.cfg.max_points
         if excess <= 0:
             return
@@ -195,17 +225,27 @@ class ERGPIS:
 
     def state(self) -> dict[str, np.ndarray]:
         """Everything needed to rebuild the model exactly (training sets, not factors)."""
-        out = {"contacts": self.contacts, "normals": self.normals, "void": self.void, "e_X": self.egpis.X, "e_y": self.egpis.y,
-               "updates": np.array(self.updates)}
+        out = {
+            "contacts": self.contacts,
+            "normals": self.normals,
+            "void": self.void,
+            "e_X": self.egpis.X,
+            "e_y": self.egpis.y,
+            "updates": np.array(self.updates),
+        }
         if self.rgpis is not None:
             out |= {"r_X": self.rgpis.X, "r_y": self.rgpis.y}
         return out
 
     @classmethod
-    def from_state(cls, cfg: GpisSection, rng: np.random.Generator, state: dict[str, np.ndarray]) -> ERGPIS:
+    def from_state(
+        cls, cfg: GpisSection, rng: np.random.Generator, state: dict[str, np.ndarray]
+    ) -> ERGPIS:
         model = cls(cfg, rng)
         model.contacts, model.void = np.asarray(state["contacts"]), np.asarray(state["void"])
-        model.normals = np.asarray(state["normals"]) if "normals" in state else np.zeros_like(model.contacts)
+        model.normals = (
+            np.asarray(state["normals"]) if "normals" in state else np.zeros_like(model.contacts)
+        )
         model._contact_voxels.novel(model.contacts)
         model._void_voxels.novel(model.void)
         model.egpis.add(state["e_X"], state["e_y"])
@@ -217,7 +257,8 @@ class ERGPIS:
     # --- queries ----------------------------------------------------------------------
 
     def _surface_gp(self) -> tuple[ExactGP, float]:
-        """The GP whose mean defines the surface, and the sign making its gradient point to the material."""
+        """The GP whose mean defines the surface, and the sign making its gradient point to the
+        material."""
         return (self.rgpis, 1.0) if self.rgpis is not None else (self.egpis, -1.0)
 
     def query(self, x) -> ProbeQuery:
@@ -227,8 +268,13 @@ class ERGPIS:
         r = gp.predict(x, variance=False, gradients=True) if gp is not self.egpis else e
         grad = r["mean_grad"][0]
         norm = float(np.linalg.norm(grad))
-        return ProbeQuery(float(e["var"][0]), e["var_grad"][0], float(r["mean"][0]), grad,
-                          sign * grad / norm if norm > 0 else np.zeros(3))
+        return ProbeQuery(
+            float(e["var"][0]),
+            e["var_grad"][0],
+            float(r["mean"][0]),
+            grad,
+            sign * grad / norm if norm > 0 else np.zeros(3),
+        )
 
     def surface_sigma_mm(self, points) -> np.ndarray:
         """Posterior standard deviation of the surface position along its normal: σ_μ / |∇μ| (mm).
@@ -243,7 +289,8 @@ class ERGPIS:
         return np.sqrt(var) / np.maximum(np.linalg.norm(grad, axis=1), 1e-12)
 
     def surface_errors(self, points, scatter: ContactScatter | None = None) -> PosteriorErrors:
-        """Samples of the surface's position error at points of S_recon, for the features' uncertainty:
+        """Samples of the surface's position error at points of S_recon, for the features'
+        uncertainty:
         the joint posterior, inflated by the contacts' autocorrelation (`contact_scatter`, computed
         here unless given)."""
         gp, _ = self._surface_gp()
@@ -251,29 +298,41 @@ class ERGPIS:
         return PosteriorErrors(gp, check_points(points), scatter.inflation)
 
     def contact_scatter(self) -> ContactScatter:
-        """The contacts' errors along the strokes (runs of consecutive contacts each less than a void
+        """The contacts' errors along the strokes (runs of consecutive contacts each less than a
+        void
         spacing from the last), from the semi-variogram of d = (μ - level)/|∇μ| at lags k = 1, 2, 3:
-        γ(k) = σw² + σc² (1 - ρᵏ) for white noise σw plus AR(1) noise σc, ρ, so ρ = (γ3 - γ2)/(γ2 - γ1).
-        Differences of d leave out what varies slowly along a stroke (where the reconstruction itself is
+        γ(k) = σw² + σc² (1 - ρᵏ) for white noise σw plus AR(1) noise σc, ρ, so ρ = (γ3 - γ2)/(γ2 -
+        γ1).
+        Differences of d leave out what varies slowly along a stroke (where the reconstruction
+        itself is
         off), which a plain correlation of d would count as correlated noise.
 
-        The GP takes the contacts' errors as independent. On the simulated cell the arm's position noise
-        is AR(1) over 0.2 s (0.05 mm) and the F/T noise through the probe's compliance white (0.02 mm):
-        over six demo seeds this finds σc 0.049-0.055, σw 0.022-0.025 mm, ρ 0.62-0.72, so an inflation of
-        1.9-2.3, where the diameter's error had been 1.9 times the posterior's σ; with the arm's noise
+        The GP takes the contacts' errors as independent. On the simulated cell the arm's position
+        noise
+        is AR(1) over 0.2 s (0.05 mm) and the F/T noise through the probe's compliance white (0.02
+        mm):
+        over six demo seeds this finds σc 0.049-0.055, σw 0.022-0.025 mm, ρ 0.62-0.72, so an
+        inflation of
+        1.9-2.3, where the diameter's error had been 1.9 times the posterior's σ; with the arm's
+        noise
         made white it finds ρ = 0 and the posterior alone was right."""
         c = self.contacts
         if len(c) < 4:
             return ContactScatter(0.0, 0.0, 0.0, 0)
         gp, _ = self._surface_gp()
         p = gp.predict(c, variance=False, gradients=True)
-        d = (p["mean"] - float(np.median(p["mean"]))) / np.maximum(np.linalg.norm(p["mean_grad"], axis=1), 1e-12)
+        d = (p["mean"] - float(np.median(p["mean"]))) / np.maximum(
+            np.linalg.norm(p["mean_grad"], axis=1), 1e-12
+        )
         step = np.linalg.norm(np.diff(c, axis=0), axis=1) < self.cfg.void_spacing_mm
         run = step[:-2] & step[1:-1] & step[2:]  # contacts i .. i+3 on one stroke
         n = int(run.sum())
         if n < 10:
             return ContactScatter(0.0, float(np.std(d)), 0.0, n)
-        g1, g2, g3 = (float(np.mean((d[k:len(d) - 3 + k] - d[:len(d) - 3])[run] ** 2)) / 2 for k in (1, 2, 3))
+        g1, g2, g3 = (
+            float(np.mean((d[k : len(d) - 3 + k] - d[: len(d) - 3])[run] ** 2)) / 2
+            for k in (1, 2, 3)
+        )
         rise, then = g2 - g1, g3 - g2
         if rise <= 0 or then <= 0:  # no correlated part to be seen: all white
             return ContactScatter(0.0, float(np.sqrt(g1)), 0.0, n)

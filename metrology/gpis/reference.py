@@ -1,4 +1,5 @@
-"""gpytorch ExactGP configured to compute the same exact posterior as `ExactGP`, refitted per update.
+"""gpytorch ExactGP configured to compute the same exact posterior as `ExactGP`, refitted per
+update.
 
 It is the benchmark's reference and the tests' cross-check, so its settings are deliberate:
 fixed hyperparameters, float64, Cholesky at any size (gpytorch otherwise switches to CG/Lanczos
@@ -7,6 +8,8 @@ exact predictive variances (no LOVE / `fast_pred_var`, which were off by up to 0
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 import numpy as np
 import torch
@@ -25,7 +28,9 @@ def _model_class():
             self.covar_module = kernel
 
         def forward(self, x):
-            return gpytorch.distributions.MultivariateNormal(self.mean_module(x), self.covar_module(x))
+            return gpytorch.distributions.MultivariateNormal(
+                self.mean_module(x), self.covar_module(x)
+            )
 
     return _Model
 
@@ -34,9 +39,12 @@ def gpytorch_kernel(name: str, length_scale_mm: float, variance: float):
     """The gpytorch kernel equal to ours (squared exponential or Matérn 5/2)."""
     import gpytorch
 
-    base = {"se": lambda: gpytorch.kernels.RBFKernel(),
-            "matern52": lambda: gpytorch.kernels.MaternKernel(nu=2.5)}[name]()
-    # gpytorch's setters turn a Python float into a float32 tensor first, rounding 1.7 to 1.70000005.
+    base = {
+        "se": lambda: gpytorch.kernels.RBFKernel(),
+        "matern52": lambda: gpytorch.kernels.MaternKernel(nu=2.5),
+    }[name]()
+    # gpytorch's setters turn a Python float into a float32 tensor first, rounding 1.7 to
+    # 1.70000005.
     kernel = gpytorch.kernels.ScaleKernel(base).double()
     base.lengthscale = torch.tensor(length_scale_mm, dtype=torch.float64)
     kernel.outputscale = torch.tensor(variance, dtype=torch.float64)
@@ -46,8 +54,15 @@ def gpytorch_kernel(name: str, length_scale_mm: float, variance: float):
 class GPyTorchReference:
     """Refit-per-update exact GP in gpytorch; `exact=False` leaves gpytorch's defaults on."""
 
-    def __init__(self, kernel: str, length_scale_mm: float, noise_std: float, prior_mean: float,
-                 variance: float = 1.0, exact: bool = True):
+    def __init__(
+        self,
+        kernel: str,
+        length_scale_mm: float,
+        noise_std: float,
+        prior_mean: float,
+        variance: float = 1.0,
+        exact: bool = True,
+    ):
         import gpytorch
 
         self._gpytorch = gpytorch
@@ -57,17 +72,23 @@ class GPyTorchReference:
         self.exact = exact
         self.X = np.empty((0, 3))
         self.y = np.empty(0)
-        self.model = None
+        self.model: Any = None  # built by the first add
 
     def add(self, points, values) -> None:
         self.X = np.r_[self.X, np.asarray(points, float).reshape(-1, 3)]
         self.y = np.r_[self.y, np.asarray(values, float).reshape(-1)]
         gpytorch = self._gpytorch
         likelihood = gpytorch.likelihoods.GaussianLikelihood(
-            noise_constraint=gpytorch.constraints.GreaterThan(1e-10)).double()
+            noise_constraint=gpytorch.constraints.GreaterThan(1e-10)
+        ).double()
         likelihood.noise = torch.tensor(self.noise_var, dtype=torch.float64)
-        self.model = _model_class()(torch.as_tensor(self.X), torch.as_tensor(self.y), likelihood, self.kernel,
-                                    self.prior_mean).double()
+        self.model = _model_class()(
+            torch.as_tensor(self.X),
+            torch.as_tensor(self.y),
+            likelihood,
+            self.kernel,
+            self.prior_mean,
+        ).double()
         self.model.eval()
         likelihood.eval()
 
@@ -75,7 +96,10 @@ class GPyTorchReference:
         gpytorch = self._gpytorch
         x = torch.as_tensor(np.asarray(points, float).reshape(-1, 3))
         size = EXACT_SIZE if self.exact else gpytorch.settings.max_cholesky_size.value()
-        with torch.no_grad(), gpytorch.settings.max_cholesky_size(size), \
-                gpytorch.settings.fast_pred_var(not self.exact):
+        with (
+            torch.no_grad(),
+            gpytorch.settings.max_cholesky_size(size),
+            gpytorch.settings.fast_pred_var(not self.exact),
+        ):
             f = self.model(x)  # the latent f, as ExactGP.predict returns
             return {"mean": f.mean.numpy(), "var": f.variance.numpy()}

@@ -16,13 +16,17 @@ RHO_CAP = 0.9  # the AR(1) correlation is capped here: near 1 the inflation woul
 class PosteriorErrors:
     """The surface's position error at given points, drawn from the surface GP's joint posterior.
 
-    A draw of the latent function's error f - μ at the points, divided by |∇μ| there, is a displacement
-    along the normal (mm): σ = σ_μ / |∇μ| per point, as `surface_sigma_mm`, and correlated from point
-    to point over about a length scale, as the reconstruction's errors are (on the demo's bore: 0.9 at
+    A draw of the latent function's error f - μ at the points, divided by |∇μ| there, is a
+    displacement
+    along the normal (mm): σ = σ_μ / |∇μ| per point, as `surface_sigma_mm`, and correlated from
+    point
+    to point over about a length scale, as the reconstruction's errors are (on the demo's bore: 0.9
+    at
     2 mm apart, 0.1 at 10 mm). Independent errors would average out where a fit uses many points and
     overstate peak-to-valley where it takes the extremes.
 
-    inflation multiplies every draw: the GP's noise model is independent from contact to contact, and
+    inflation multiplies every draw: the GP's noise model is independent from contact to contact,
+    and
     where the contacts' errors are correlated along the probe's path (a robot arm's position noise
     is) the posterior is too sure by that factor (see ERGPIS.contact_scatter)."""
 
@@ -41,7 +45,9 @@ class PosteriorErrors:
         # most 1e-6 of the mean variance (1e-3 of σ) lets it factorise.
         mean_var = float(cov.diagonal().mean())
         for exponent in range(-12, -5):
-            L, info = torch.linalg.cholesky_ex(cov + (10.0**exponent * mean_var) * torch.eye(len(x), dtype=cov.dtype))
+            L, info = torch.linalg.cholesky_ex(
+                cov + (10.0**exponent * mean_var) * torch.eye(len(x), dtype=cov.dtype)
+            )
             if int(info) == 0:
                 break
         else:
@@ -62,11 +68,14 @@ class ContactScatter:
 
     @property
     def inflation(self) -> float:
-        """sqrt of the variance inflation factor: how much more a local mean of these errors varies than
+        """sqrt of the variance inflation factor: how much more a local mean of these errors varies
+        than
         one of independent errors of the same sd, (σc² (1 + ρ)/(1 - ρ) + σw²) / (σc² + σw²) (the
         large-sample limit for AR(1))."""
         var = self.correlated_sd_mm**2 + self.white_sd_mm**2
         if var == 0:
             return 1.0
         rho = min(max(self.autocorrelation, 0.0), RHO_CAP)
-        return float(np.sqrt((self.correlated_sd_mm**2 * (1 + rho) / (1 - rho) + self.white_sd_mm**2) / var))
+        return float(
+            np.sqrt((self.correlated_sd_mm**2 * (1 + rho) / (1 - rho) + self.white_sd_mm**2) / var)
+        )

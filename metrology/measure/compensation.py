@@ -22,7 +22,9 @@ def compensate(points, normals, tip_radius_mm: float) -> np.ndarray:
     return p + tip_radius_mm * n / lengths
 
 
-def compensate_mesh(vertices, normals, faces, tip_radius_mm: float) -> tuple[np.ndarray, np.ndarray]:
+def compensate_mesh(
+    vertices, normals, faces, tip_radius_mm: float
+) -> tuple[np.ndarray, np.ndarray]:
     """A probe-centre mesh moved by the tip radius: (vertices, faces).
 
     Where the centre surface curves tighter than the tip the offset folds over itself, and the faces
@@ -36,7 +38,12 @@ def compensate_mesh(vertices, normals, faces, tip_radius_mm: float) -> tuple[np.
     def face_normals(v):
         return np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
 
-    kept = f[np.einsum("ij,ij->i", face_normals(np.asarray(vertices, dtype=np.float64)), face_normals(moved)) > 0]
+    kept = f[
+        np.einsum(
+            "ij,ij->i", face_normals(np.asarray(vertices, dtype=np.float64)), face_normals(moved)
+        )
+        > 0
+    ]
     used, index = np.unique(kept, return_inverse=True)
     return moved[used], index.reshape(-1, 3)
 

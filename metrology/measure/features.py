@@ -1,10 +1,13 @@
-"""The features of a job's [[features]] measured on the reconstructed surface, with uncertainty and verdict.
+"""The features of a job's [[features]] measured on the reconstructed surface, with uncertainty and
+verdict.
 
 Uncertainty (Monte Carlo): each draw moves the region's points along their normals by one sample of
-the surface's error and resamples them with replacement (the sampling of the surface); the feature is
+the surface's error and resamples them with replacement (the sampling of the surface); the feature
+is
 refitted per draw. The error samples come from a `SurfaceErrors`: in a run, the R-GPIS joint
 posterior over the points (`ERGPIS.surface_errors`: errors correlated along the surface over about a
-length scale, as the reconstruction's are, and inflated where the contacts' own errors are correlated
+length scale, as the reconstruction's are, and inflated where the contacts' own errors are
+correlated
 along the strokes, which the GP does not model: `ERGPIS.contact_scatter`); given a σ (mm),
 independent N(0, σ²) per point. The
 standard uncertainty u is the standard deviation over the draws, U = 2u (k = 2). It covers the
@@ -39,7 +42,8 @@ COVERAGE_K = 2.0
 FORM_TYPES = ("roundness", "cylindricity", "flatness", "sphericity")
 EXTREME_SIZES = ("min_circumscribed", "max_inscribed")  # diameter fits on a region's extreme points
 MIN_POINTS = 8
-JOINT_POINTS = 2000  # a region's points that carry the Monte-Carlo draws, at most (a joint posterior over n costs n²)
+# a region's points that carry the Monte-Carlo draws, at most (a joint posterior over n costs n²)
+JOINT_POINTS = 2000
 
 
 @runtime_checkable
@@ -80,13 +84,16 @@ class Measurement:
 
     @property
     def U_lower(self) -> float:  # noqa: N802
-        """How far the interval reaches below the value: U, and a positive bias (form's noise floor)."""
+        """How far the interval reaches below the value: U, and a positive bias (form's noise
+        floor)."""
         return self.U + max(self.bias, 0.0)
 
 
 def biased(feature) -> bool:
     """Whether noise moves the feature's value one way: form, and diameters on extreme points."""
-    return feature.type in FORM_TYPES or (feature.type == "diameter" and feature.method in EXTREME_SIZES)
+    return feature.type in FORM_TYPES or (
+        feature.type == "diameter" and feature.method in EXTREME_SIZES
+    )
 
 
 def select(points, normals, region) -> np.ndarray:
@@ -94,19 +101,28 @@ def select(points, normals, region) -> np.ndarray:
     p = check_points(points)
     keep = np.ones(len(p), dtype=bool)
     if region.box_min_mm is not None:
-        keep &= np.all((p >= np.asarray(region.box_min_mm)) & (p <= np.asarray(region.box_max_mm)), axis=1)
+        keep &= np.all(
+            (p >= np.asarray(region.box_min_mm)) & (p <= np.asarray(region.box_max_mm)), axis=1
+        )
     if region.z_min_mm is not None:
         keep &= p[:, 2] >= region.z_min_mm
     if region.z_max_mm is not None:
         keep &= p[:, 2] <= region.z_max_mm
     if region.normal is not None:
         direction = np.asarray(region.normal, float) / np.linalg.norm(region.normal)
-        keep &= check_points(normals, name="normals") @ direction >= np.cos(np.radians(region.max_angle_deg))
+        keep &= check_points(normals, name="normals") @ direction >= np.cos(
+            np.radians(region.max_angle_deg)
+        )
     return keep
 
 
-def value(feature, points: np.ndarray, normals: np.ndarray, second: np.ndarray | None = None,
-          second_normals: np.ndarray | None = None) -> float:
+def value(
+    feature,
+    points: np.ndarray,
+    normals: np.ndarray,
+    second: np.ndarray | None = None,
+    second_normals: np.ndarray | None = None,
+) -> float:
     """One evaluation of a feature on its region's points (and region_to's, for depth)."""
     kind, geometry, method = feature.type, feature.fit_geometry, feature.method
     if kind == "cone_angle":
@@ -150,7 +166,8 @@ def _centre(geometry, fit, points) -> np.ndarray:
 
 def ideal(feature, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
     """A form or diameter feature's points moved onto its fitted ideal geometry (circle, cylinder,
-    sphere or plane). A circle in a section plane is fitted to the carried points, and each point moves
+    sphere or plane). A circle in a section plane is fitted to the carried points, and each point
+    moves
     as its carried one must (points too flat to carry stay where they are)."""
     if feature.type == "flatness":
         fit = fit_plane(points, "min_zone" if feature.method == "min_zone" else "lsq")
@@ -173,7 +190,9 @@ def ideal(feature, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
     return out
 
 
-def measure(feature, points, normals, errors, rng: np.random.Generator, draws: int = DRAWS) -> Measurement:
+def measure(
+    feature, points, normals, errors, rng: np.random.Generator, draws: int = DRAWS
+) -> Measurement:
     """Value and standard uncertainty of a feature; NotMeasurable says why it could not be measured.
 
     errors: a SurfaceErrors, or σ (mm, one value or one per point) for independent errors."""
@@ -185,16 +204,24 @@ def measure(feature, points, normals, errors, rng: np.random.Generator, draws: i
         regions.append(np.flatnonzero(select(p, n, feature.region_to)))
     for idx in regions:
         if len(idx) < MIN_POINTS:
-            raise NotMeasurable(f"only {len(idx)} reconstructed points in the region (need {MIN_POINTS})")
+            raise NotMeasurable(
+                f"only {len(idx)} reconstructed points in the region (need {MIN_POINTS})"
+            )
 
     def evaluate(sets):
         return value(feature, *[a for pts, nrm in sets for a in (pts, nrm)])
 
     try:
         measured = evaluate([(p[idx], n[idx]) for idx in regions])
-        subsets = [idx if len(idx) <= JOINT_POINTS else np.sort(rng.choice(idx, JOINT_POINTS, replace=False))
-                   for idx in regions]
-        union, where = np.unique(np.concatenate(subsets), return_inverse=True)  # one joint draw over all regions
+        subsets = [
+            idx
+            if len(idx) <= JOINT_POINTS
+            else np.sort(rng.choice(idx, JOINT_POINTS, replace=False))
+            for idx in regions
+        ]
+        union, where = np.unique(
+            np.concatenate(subsets), return_inverse=True
+        )  # one joint draw over all regions
         shifts = errors.draws(union, draws, rng)
         columns = np.split(where, np.cumsum([len(s) for s in subsets])[:-1])
         samples = []
@@ -205,19 +232,32 @@ def measure(feature, points, normals, errors, rng: np.random.Generator, draws: i
                 drawn.append((p[s[boot]] + shifts[d, col[boot]][:, None] * n[s[boot]], n[s[boot]]))
             samples.append(evaluate(drawn))
         bias = 0.0
-        if biased(feature):  # the same errors on a perfect feature, every point of the subset (the value uses all)
+        if biased(
+            feature
+        ):  # the same errors on a perfect feature, every point of the subset (the value uses all)
             s, col = subsets[0], columns[0]
             on_ideal = ideal(feature, p[s], n[s])
-            perfect = [evaluate([(on_ideal + shifts[d, col][:, None] * n[s], n[s])]) for d in range(draws)]
+            perfect = [
+                evaluate([(on_ideal + shifts[d, col][:, None] * n[s], n[s])]) for d in range(draws)
+            ]
             bias = float(np.mean(perfect)) - evaluate([(on_ideal, n[s])])
     except (ValueError, np.linalg.LinAlgError) as exc:
         raise NotMeasurable(f"fit failed: {exc}") from None
-    return Measurement(float(measured), float(np.std(samples, ddof=1)), sum(len(idx) for idx in regions), bias)
+    return Measurement(
+        float(measured), float(np.std(samples, ddof=1)), sum(len(idx) for idx in regions), bias
+    )
 
 
-def decide(measured: float, U: float, nominal: float, tol_plus: float, tol_minus: float | None,  # noqa: N803
-           U_lower: float | None = None) -> str:  # noqa: N803
-    """ISO 14253-1 conformance of the interval [measured - U_lower, measured + U] (U_lower = U unless
+def decide(
+    measured: float,
+    U: float,
+    nominal: float,
+    tol_plus: float,
+    tol_minus: float | None,  # noqa: N803
+    U_lower: float | None = None,
+) -> str:  # noqa: N803
+    """ISO 14253-1 conformance of the interval [measured - U_lower, measured + U] (U_lower = U
+    unless
     given): pass inside the tolerance zone, fail wholly outside it, otherwise indeterminate."""
     below = U if U_lower is None else U_lower
     upper = nominal + tol_plus
@@ -229,7 +269,9 @@ def decide(measured: float, U: float, nominal: float, tol_plus: float, tol_minus
     return "indeterminate"
 
 
-def feature_result(feature, points, normals, errors, rng: np.random.Generator, draws: int = DRAWS) -> FeatureResult:
+def feature_result(
+    feature, points, normals, errors, rng: np.random.Generator, draws: int = DRAWS
+) -> FeatureResult:
     """Measure one job feature and judge it against its tolerance."""
     angular = feature.type == "cone_angle"
     unit = "deg" if angular else "mm"
@@ -242,15 +284,47 @@ def feature_result(feature, points, normals, errors, rng: np.random.Generator, d
     try:
         m = measure(feature, points, normals, errors, rng, draws)
     except NotMeasurable as exc:
-        return FeatureResult(feature.name, feature.type, feature.fit_geometry, feature.method, unit, nominal, None,
-                             None, tol_plus, tol_minus, None, "not_measured", str(exc))
+        return FeatureResult(
+            feature.name,
+            feature.type,
+            feature.fit_geometry,
+            feature.method,
+            unit,
+            nominal,
+            None,
+            None,
+            tol_plus,
+            tol_minus,
+            None,
+            "not_measured",
+            str(exc),
+        )
     verdict = decide(m.value, m.U_upper, nominal, tol_plus, tol_minus, m.U_lower)
     note = f"{m.n_points} points"
     if feature.type in FORM_TYPES:
-        note += f"; noise floor {m.bias:.4f} {unit} (the form a perfect feature shows through this reconstruction)"
+        note += (
+            f"; noise floor {m.bias:.4f} {unit} "
+            "(the form a perfect feature shows through this reconstruction)"
+        )
     elif biased(feature):
-        note += (f"; bias {m.bias:+.4f} {unit} (how this reconstruction's noise moves a perfect feature's "
-                 f"{feature.method.replace('_', ' ')} diameter)")
-    return FeatureResult(feature.name, feature.type, feature.fit_geometry, feature.method, unit, nominal, m.value,
-                         m.value - nominal, tol_plus, tol_minus, m.U_upper, verdict, note,
-                         m.U_lower if biased(feature) else None)
+        note += (
+            f"; bias {m.bias:+.4f} {unit} (how this reconstruction's noise moves a perfect "
+            "feature's "
+            f"{feature.method.replace('_', ' ')} diameter)"
+        )
+    return FeatureResult(
+        feature.name,
+        feature.type,
+        feature.fit_geometry,
+        feature.method,
+        unit,
+        nominal,
+        m.value,
+        m.value - nominal,
+        tol_plus,
+        tol_minus,
+        m.U_upper,
+        verdict,
+        note,
+        m.U_lower if biased(feature) else None,
+    )

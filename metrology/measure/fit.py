@@ -12,7 +12,7 @@ frozen dataclass with its residuals (signed orthogonal distances, mm).
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import least_squares, linprog
@@ -56,18 +56,18 @@ class _RadialFit:
 
 @dataclass(frozen=True)
 class CircleFit(_RadialFit):
-    centre: np.ndarray = None  # (2,)
+    centre: np.ndarray = field(default_factory=lambda: np.zeros(2))  # (2,)
 
 
 @dataclass(frozen=True)
 class SphereFit(_RadialFit):
-    centre: np.ndarray = None  # (3,)
+    centre: np.ndarray = field(default_factory=lambda: np.zeros(3))  # (3,)
 
 
 @dataclass(frozen=True)
 class CylinderFit(_RadialFit):
-    point: np.ndarray = None  # (3,) the axis point nearest the data centroid
-    axis: np.ndarray = None  # (3,) unit direction
+    point: np.ndarray = field(default_factory=lambda: np.zeros(3))  # (3,) nearest the centroid
+    axis: np.ndarray = field(default_factory=lambda: np.zeros(3))  # (3,) unit direction
 
 
 @dataclass(frozen=True)
@@ -123,8 +123,13 @@ def fit_circle(points, method: str = "lsq") -> CircleFit:
     """A circle in 2-D: points (n, 2), e.g. the x-y coordinates of a z section."""
     p = _enough(check_points(points, 2), 3, "circle")
     c0 = _algebraic_centre(p)
-    res = least_squares(lambda x: np.linalg.norm(p - x[:2], axis=1) - x[2],
-                        np.r_[c0, np.linalg.norm(p - c0, axis=1).mean()], method="lm", xtol=1e-15, ftol=1e-15)
+    res = least_squares(
+        lambda x: np.linalg.norm(p - x[:2], axis=1) - x[2],
+        np.r_[c0, np.linalg.norm(p - c0, axis=1).mean()],
+        method="lm",
+        xtol=1e-15,
+        ftol=1e-15,
+    )
     centre = res.x[:2]
     if method == "min_circumscribed":
         centre = min_enclosing_circle(p)[0]
@@ -138,8 +143,13 @@ def fit_circle(points, method: str = "lsq") -> CircleFit:
 def fit_sphere(points, method: str = "lsq") -> SphereFit:
     p = _enough(check_points(points), 4, "sphere")
     c0 = _algebraic_centre(p)
-    res = least_squares(lambda x: np.linalg.norm(p - x[:3], axis=1) - x[3],
-                        np.r_[c0, np.linalg.norm(p - c0, axis=1).mean()], method="lm", xtol=1e-15, ftol=1e-15)
+    res = least_squares(
+        lambda x: np.linalg.norm(p - x[:3], axis=1) - x[3],
+        np.r_[c0, np.linalg.norm(p - c0, axis=1).mean()],
+        method="lm",
+        xtol=1e-15,
+        ftol=1e-15,
+    )
     centre = res.x[:3]
     if method != "lsq":
         centre = _slp(lambda c: _radial(p, c), centre, _check_method(method), step=_scale(p) * 0.05)
@@ -152,18 +162,20 @@ def fit_sphere(points, method: str = "lsq") -> SphereFit:
 
 
 def fit_cylinder(points, method: str = "lsq", normals=None) -> CylinderFit:
-    """A cylinder; surface normals (n, 3), when given, make the start axis robust on short patches."""
+    """A cylinder; surface normals (n, 3), when given, make the start axis robust on short
+    patches."""
     p = _enough(check_points(points), 5, "cylinder")
     centroid = p.mean(axis=0)
     if normals is not None:  # the direction most perpendicular to the normals: robust on any patch
         starts = [_axis_from_normals(check_points(normals, name="normals"))]
     else:  # each principal direction; the best fit wins
         starts = list(np.linalg.svd(p - centroid, full_matrices=False)[2])
-    best = None
+    best: CylinderFit | None = None
     for axis0 in starts:
         fit = _lsq_cylinder(p, centroid, axis0)
         if best is None or np.sum(fit.residuals**2) < np.sum(best.residuals**2):
             best = fit
+    assert best is not None
     if method == "lsq":
         return best
     u, v = _perpendicular_basis(best.axis)
@@ -181,7 +193,13 @@ def fit_cylinder(points, method: str = "lsq", normals=None) -> CylinderFit:
         grad = np.stack([-wn @ u, -wn @ v, -h * (wn @ u), -h * (wn @ v)], axis=1)
         return r, grad
 
-    theta = _slp(radial, np.zeros(4), _check_method(method), step=_scale(p) * 0.02, angle_scale=1.0 / _scale(p))
+    theta = _slp(
+        radial,
+        np.zeros(4),
+        _check_method(method),
+        step=_scale(p) * 0.02,
+        angle_scale=1.0 / _scale(p),
+    )
     axis = _unit(a0 + theta[2] * u + theta[3] * v)
     point = q0 + theta[0] * u + theta[1] * v
     point = point + ((centroid - point) @ axis) * axis
@@ -205,7 +223,9 @@ def fit_cone(points, normals=None) -> ConeFit:
     best = None
     for axis0 in starts:
         fit = _lsq_cone(p, centroid, axis0)
-        if fit is not None and (best is None or np.sum(fit.residuals**2) < np.sum(best.residuals**2)):
+        if fit is not None and (
+            best is None or np.sum(fit.residuals**2) < np.sum(best.residuals**2)
+        ):
             best = fit
     if best is None:
         raise ValueError("cone: no fit converged (are the points on a cone?)")
@@ -251,14 +271,24 @@ def _lsq_cone(p, centroid, axis0) -> ConeFit | None:
         rr = np.linalg.norm(d - np.outer(hh, axis), axis=1)
         return rr * np.cos(x[5]) - hh * np.sin(x[5])
 
-    res = least_squares(residuals, np.r_[0, 0, 0, 0, 0, np.arctan(slope)], method="lm", xtol=1e-15, ftol=1e-15)
+    res = least_squares(
+        residuals, np.r_[0, 0, 0, 0, 0, np.arctan(slope)], method="lm", xtol=1e-15, ftol=1e-15
+    )
     if not 0 < res.x[5] < np.pi / 2:
         return None
-    return ConeFit(apex0 + res.x[:3], _unit(axis0 + res.x[3] * u + res.x[4] * v), float(res.x[5]), residuals(res.x))
+    return ConeFit(
+        apex0 + res.x[:3],
+        _unit(axis0 + res.x[3] * u + res.x[4] * v),
+        float(res.x[5]),
+        residuals(res.x),
+    )
 
 
-def _slp(distances: Callable, x0: np.ndarray, method: str, step: float, angle_scale: float | None = None) -> np.ndarray:
-    """Sequential LP on radial distances r(x) with gradients: min zone, min circumscribed, max inscribed.
+def _slp(
+    distances: Callable, x0: np.ndarray, method: str, step: float, angle_scale: float | None = None
+) -> np.ndarray:
+    """Sequential LP on radial distances r(x) with gradients: min zone, min circumscribed, max
+    inscribed.
 
     Each step solves the linearised problem inside a box trust region; a step that does not
     improve the true objective halves the region. Returns the parameters.
@@ -266,10 +296,12 @@ def _slp(distances: Callable, x0: np.ndarray, method: str, step: float, angle_sc
     x = np.asarray(x0, dtype=np.float64)
     scales = np.full(len(x), step)
     if angle_scale is not None:
-        scales[len(x) // 2:] = step * angle_scale
+        scales[len(x) // 2 :] = step * angle_scale
 
     def objective(r):
-        return {"min_zone": np.ptp(r), "min_circumscribed": r.max(), "max_inscribed": -r.min()}[method]
+        return {"min_zone": np.ptp(r), "min_circumscribed": r.max(), "max_inscribed": -r.min()}[
+            method
+        ]
 
     r, grad = distances(x)
     best = objective(r)
@@ -290,7 +322,9 @@ def _slp(distances: Callable, x0: np.ndarray, method: str, step: float, angle_sc
             rows.append(np.c_[-grad, np.zeros(len(r)), np.ones(len(r))])
             rhs.append(r)
         bounds = [(-s, s) for s in scales] + [(None, None), (None, None)]
-        lp = linprog(c, A_ub=np.vstack(rows), b_ub=np.concatenate(rhs), bounds=bounds, method="highs")
+        lp = linprog(
+            c, A_ub=np.vstack(rows), b_ub=np.concatenate(rhs), bounds=bounds, method="highs"
+        )
         if lp.status != 0:
             break
         trial = x + lp.x[:k]

@@ -1,4 +1,5 @@
-"""Reconstruction metrics against a reference mesh (paper §IV-C): Chamfer distance, RMSD, diameter error.
+"""Reconstruction metrics against a reference mesh (paper §IV-C): Chamfer distance, RMSD, diameter
+error.
 
 The reference is the part's surface the probe could reach inside the job's workspace: points
 sampled uniformly by area from the mesh, kept when the tip touching them there, centre at
@@ -24,7 +25,9 @@ REACH_VOXEL_MM = 1.0
 
 @dataclass(frozen=True)
 class ReconstructionMetrics:
-    chamfer_mm2: float  # mean squared NN distance reconstructed -> reference + reference -> reconstructed
+    chamfer_mm2: (
+        float  # mean squared NN distance reconstructed -> reference + reference -> reconstructed
+    )
     rmsd_mm: float  # RMS of one-sided point-to-mesh distances of the reconstructed points
     diameter_mm: float | None  # circumscribed diameter of the reconstructed section
     nominal_diameter_mm: float | None  # the reference's circumscribed diameter at that section
@@ -34,20 +37,38 @@ class ReconstructionMetrics:
     n_reference: int
 
     def as_dict(self) -> dict[str, float | int | None]:
-        return {"chamfer_mm2": self.chamfer_mm2, "rmsd_mm": self.rmsd_mm, "diameter_mm": self.diameter_mm,
-                "nominal_diameter_mm": self.nominal_diameter_mm, "diameter_error_mm": self.diameter_error_mm,
-                "coverage": self.coverage, "n_points": self.n_points, "n_reference": self.n_reference}
+        return {
+            "chamfer_mm2": self.chamfer_mm2,
+            "rmsd_mm": self.rmsd_mm,
+            "diameter_mm": self.diameter_mm,
+            "nominal_diameter_mm": self.nominal_diameter_mm,
+            "diameter_error_mm": self.diameter_error_mm,
+            "coverage": self.coverage,
+            "n_points": self.n_points,
+            "n_reference": self.n_reference,
+        }
 
 
-def reference_samples(mesh, workspace_min_mm, workspace_max_mm, tip_radius_mm: float, n: int = REFERENCE_SAMPLES,
-                      rng: np.random.Generator | None = None, start_mm=None) -> np.ndarray:
+def reference_samples(
+    mesh,
+    workspace_min_mm,
+    workspace_max_mm,
+    tip_radius_mm: float,
+    n: int = REFERENCE_SAMPLES,
+    rng: np.random.Generator | None = None,
+    start_mm=None,
+) -> np.ndarray:
     """n reachable reference points (see the module docstring), uniform by area."""
     import trimesh
 
     rng = rng or np.random.default_rng(0)
     lo, hi = np.asarray(workspace_min_mm, float), np.asarray(workspace_max_mm, float)
     surface = ClosestPoints(mesh)
-    connected = _connected_free_space(surface, lo, hi, tip_radius_mm, start_mm) if start_mm is not None else None
+    connected = (
+        _connected_free_space(surface, lo, hi, tip_radius_mm, start_mm)
+        if start_mm is not None
+        else None
+    )
     kept: list[np.ndarray] = []
     total, batch = 0, 20 * n
     for _ in range(20):
@@ -83,9 +104,13 @@ def _connected_free_space(surface, lo, hi, radius, start_mm):
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
     free = (surface.distances(grid) >= radius).reshape(shape)
     labels, _ = ndimage.label(free)
-    index = tuple(np.clip(np.round((np.asarray(start_mm, float) - lo) / step).astype(int), 0, shape - 1))
+    index = tuple(
+        np.clip(np.round((np.asarray(start_mm, float) - lo) / step).astype(int), 0, shape - 1)
+    )
     if labels[index] == 0:
-        return lambda centres: np.ones(len(centres), dtype=bool)  # start not in free space: no filter
+        return lambda centres: np.ones(
+            len(centres), dtype=bool
+        )  # start not in free space: no filter
     reachable = ndimage.binary_dilation(labels == labels[index])
 
     def test(centres):
@@ -128,13 +153,34 @@ def section_diameter_mm(points, z_mm: float, band_mm: float, normals=None) -> fl
     return 2 * min_enclosing_circle(sel[:, :2])[1]
 
 
-def reconstruction_metrics(points, mesh, reference, section_z_mm: float | None, nominal_diameter_mm: float | None,
-                           band_mm: float, normals=None) -> ReconstructionMetrics:
+def reconstruction_metrics(
+    points,
+    mesh,
+    reference,
+    section_z_mm: float | None,
+    nominal_diameter_mm: float | None,
+    band_mm: float,
+    normals=None,
+) -> ReconstructionMetrics:
     from scipy.spatial import cKDTree
 
     p, ref = check_points(points), check_points(reference, name="reference")
-    diameter = section_diameter_mm(p, section_z_mm, band_mm, normals) if section_z_mm is not None else None
-    error = abs(diameter - nominal_diameter_mm) if diameter is not None and nominal_diameter_mm is not None else None
+    diameter = (
+        section_diameter_mm(p, section_z_mm, band_mm, normals) if section_z_mm is not None else None
+    )
+    error = (
+        abs(diameter - nominal_diameter_mm)
+        if diameter is not None and nominal_diameter_mm is not None
+        else None
+    )
     coverage = float(np.mean(cKDTree(p).query(ref)[0] <= 1.0))
-    return ReconstructionMetrics(chamfer_mm2(p, ref), rmsd_mm(p, mesh), diameter, nominal_diameter_mm, error,
-                                 coverage, len(p), len(ref))
+    return ReconstructionMetrics(
+        chamfer_mm2(p, ref),
+        rmsd_mm(p, mesh),
+        diameter,
+        nominal_diameter_mm,
+        error,
+        coverage,
+        len(p),
+        len(ref),
+    )

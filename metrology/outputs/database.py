@@ -70,15 +70,19 @@ class ResultsDatabase:
             elif row[0] < DB_SCHEMA_VERSION:
                 self._migrate(row[0])
             elif row[0] > DB_SCHEMA_VERSION:
-                raise MetrologyError(f"{self.path}: results database schema {row[0]} is newer than this "
-                                     f"metrology ({DB_SCHEMA_VERSION}); use a newer metrology or another --db")
+                raise MetrologyError(
+                    f"{self.path}: results database schema {row[0]} is newer than this "
+                    f"metrology ({DB_SCHEMA_VERSION}); use a newer metrology or another --db"
+                )
 
     def _migrate(self, version: int) -> None:
         """Upgrade an older database in place (inside the open transaction)."""
         columns = {r[1] for r in self._conn.execute("PRAGMA table_info(features)")}
         if version < 2 and "note" not in columns:  # v2: features.note
             self._conn.execute("ALTER TABLE features ADD COLUMN note TEXT")
-        if version < 3 and "uncertainty_lower" not in columns:  # v3: features.uncertainty_lower (form's noise floor)
+        if (
+            version < 3 and "uncertainty_lower" not in columns
+        ):  # v3: features.uncertainty_lower (form's noise floor)
             self._conn.execute("ALTER TABLE features ADD COLUMN uncertainty_lower REAL")
         self._conn.execute("UPDATE schema_version SET version = ?", (DB_SCHEMA_VERSION,))
 
@@ -88,15 +92,44 @@ class ResultsDatabase:
             self._conn.execute("DELETE FROM runs WHERE run_id = ?", (results.run_id,))
             self._conn.execute(
                 "INSERT INTO runs VALUES (?,?,?,?,?,?,?,?,?,?,?,?)",
-                (results.run_id, results.job_name, results.part_name, results.part_serial, results.operator,
-                 results.seed, results.started_utc, results.finished_utc, results.status, results.verdict,
-                 str(run_dir) if run_dir else None, json.dumps(results.metrics)),
+                (
+                    results.run_id,
+                    results.job_name,
+                    results.part_name,
+                    results.part_serial,
+                    results.operator,
+                    results.seed,
+                    results.started_utc,
+                    results.finished_utc,
+                    results.status,
+                    results.verdict,
+                    str(run_dir) if run_dir else None,
+                    json.dumps(results.metrics),
+                ),
             )
             self._conn.executemany(
                 "INSERT INTO features VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
-                [(results.run_id, i, f.name, f.type, f.geometry, f.method, f.unit, f.nominal, f.measured,
-                  f.deviation, f.tol_plus, f.tol_minus, f.uncertainty, f.verdict, f.note, f.uncertainty_lower)
-                 for i, f in enumerate(results.features)],
+                [
+                    (
+                        results.run_id,
+                        i,
+                        f.name,
+                        f.type,
+                        f.geometry,
+                        f.method,
+                        f.unit,
+                        f.nominal,
+                        f.measured,
+                        f.deviation,
+                        f.tol_plus,
+                        f.tol_minus,
+                        f.uncertainty,
+                        f.verdict,
+                        f.note,
+                        f.uncertainty_lower,
+                    )
+                    for i, f in enumerate(results.features)
+                ],
             )
 
     def query(self, sql: str, params: tuple = ()) -> list[tuple]:

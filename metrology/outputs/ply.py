@@ -18,10 +18,13 @@ _END = "end_header\n"
 
 
 def write_points(path: str | Path, points: np.ndarray, normals: np.ndarray) -> Path:
-    """surface.ply: tip-compensated points (n, 3) mm with unit normals (n, 3) toward the material."""
+    """surface.ply: tip-compensated points (n, 3) mm with unit normals (n, 3) toward the
+    material."""
     p, n = check_points(points), check_points(normals, name="normals")
     header = (
-        _HEADER.format(comment="metrology surface: tip-compensated points, mm; normals toward the material")
+        _HEADER.format(
+            comment="metrology surface: tip-compensated points, mm; normals toward the material"
+        )
         + _VERTEX.format(n=len(p))
         + _NORMALS
         + _END
@@ -49,6 +52,8 @@ def read_points(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     data = Path(path).read_bytes()
     end = data.index(_END.encode()) + len(_END)
     header = data[:end].decode()
-    n = int(next(line.split()[2] for line in header.splitlines() if line.startswith("element vertex")))
+    n = int(
+        next(line.split()[2] for line in header.splitlines() if line.startswith("element vertex"))
+    )
     rows = np.frombuffer(data[end:], dtype="<f8", count=6 * n).reshape(n, 6)
     return rows[:, :3].copy(), rows[:, 3:].copy()

@@ -21,13 +21,19 @@ from metrology.config import PartSection
 from metrology.control import POLICY_CODES, POLICY_COLOURS
 from metrology.errors import MetrologyError
 from metrology.files import atomic_write_bytes, atomic_write_text
+from metrology.geometry import ClosestPoints
 from metrology.measure import reference_mesh
 from metrology.outputs.ply import read_points
 from metrology.outputs.rundir import RunDirectory
 from metrology.results import fmt_uncertainty, fmt_value
 
 TEMPLATES = Path(__file__).resolve().parents[2] / "report_templates"
-VERDICT_MARK = {"pass": "✓ PASS", "fail": "✗ FAIL", "indeterminate": "? INDETERMINATE", "not_measured": "– NOT MEASURED"}
+VERDICT_MARK = {
+    "pass": "✓ PASS",
+    "fail": "✗ FAIL",
+    "indeterminate": "? INDETERMINATE",
+    "not_measured": "– NOT MEASURED",
+}
 
 
 def write_reports(run_dir: str | Path, formats=("html", "pdf"), mesh=None) -> list[Path]:
@@ -49,7 +55,9 @@ def write_reports(run_dir: str | Path, formats=("html", "pdf"), mesh=None) -> li
 def render_html(context: dict) -> str:
     from jinja2 import Environment, FileSystemLoader, select_autoescape
 
-    env = Environment(loader=FileSystemLoader(TEMPLATES), autoescape=select_autoescape(["html", "j2"]))
+    env = Environment(
+        loader=FileSystemLoader(TEMPLATES), autoescape=select_autoescape(["html", "j2"])
+    )
     env.filters["num"] = fmt_value
     env.filters["uncertainty"] = fmt_uncertainty
     env.filters["css_string"] = _css_string
@@ -64,17 +72,26 @@ def build_context(run: RunDirectory, mesh=None) -> dict:
         raise MetrologyError(f"{run.path}: no results.json (is this a run directory?)")
     results = json.loads(run.file("results.json").read_text())
     job = tomllib.loads(run.file("job.toml").read_text()) if run.file("job.toml").is_file() else {}
-    probe = tomllib.loads(run.file("probe.toml").read_text()) if run.file("probe.toml").is_file() else {}
+    probe = (
+        tomllib.loads(run.file("probe.toml").read_text())
+        if run.file("probe.toml").is_file()
+        else {}
+    )
     features = results.get("features", [])
-    counts = {v: sum(f["verdict"] == v for f in features) for v in ("pass", "fail", "indeterminate", "not_measured")}
+    counts = {
+        v: sum(f["verdict"] == v for f in features)
+        for v in ("pass", "fail", "indeterminate", "not_measured")
+    }
     stats, metrics = results.get("stats", {}), results.get("metrics", {})
     figures, deviations = {}, None
     trace = _read_trace(run)
     surface = read_points(run.file("surface.ply"))[0] if run.file("surface.ply").is_file() else None
     mesh = _reference_mesh(job) if mesh is None else mesh
     if surface is not None and mesh is not None and len(surface):
-        deviations = _signed_deviation(surface, mesh)
-        figures["deviation_map"] = _deviation_map(surface, deviations, job.get("part", {}).get("type") == "cavity")
+        deviations = ClosestPoints(mesh).signed_distances(surface)
+        figures["deviation_map"] = _deviation_map(
+            surface, deviations, job.get("part", {}).get("type") == "cavity"
+        )
         figures["deviation_histogram"] = _histogram(deviations)
     if trace is not None:
         figures["trajectory"] = _trajectory(trace)
@@ -83,15 +100,28 @@ def build_context(run: RunDirectory, mesh=None) -> dict:
         figures["variance"] = _variance(stats["probe_variance"])
     part = job.get("part", {})
     return {
-        "title": job.get("report", {}).get("title") or f"Inspection report — {results.get('job_name', '')}",
-        "results": results, "job": job, "part": part, "probe": probe, "cell": job.get("cell", {}),
-        "gpis": job.get("gpis", {}), "features": features, "counts": counts, "metrics": metrics, "stats": stats,
-        "verdict": results.get("verdict", "not_measured"), "verdict_mark": VERDICT_MARK, "figures": figures,
-        "deviation_summary": _summary(deviations), "software_version": results.get("software_version") or __version__,
+        "title": job.get("report", {}).get("title")
+        or f"Inspection report — {results.get('job_name', '')}",
+        "results": results,
+        "job": job,
+        "part": part,
+        "probe": probe,
+        "cell": job.get("cell", {}),
+        "gpis": job.get("gpis", {}),
+        "features": features,
+        "counts": counts,
+        "metrics": metrics,
+        "stats": stats,
+        "verdict": results.get("verdict", "not_measured"),
+        "verdict_mark": VERDICT_MARK,
+        "figures": figures,
+        "deviation_summary": _summary(deviations),
+        "software_version": results.get("software_version") or __version__,
         "calibration": _calibration_line(results.get("calibration", {}), probe),
         "policy_steps": stats.get("policy_steps", {}),
-        "running_header": f"{results.get('job_name', '')} · {results.get('part_serial') or 'no serial'} · "
-                          f"{(results.get('finished_utc') or results.get('started_utc') or '')[:10]}",
+        "running_header": f"{results.get('job_name', '')} · "
+        f"{results.get('part_serial') or 'no serial'} · "
+        f"{(results.get('finished_utc') or results.get('started_utc') or '')[:10]}",
     }
 
 
@@ -115,21 +145,17 @@ def _reference_mesh(job: dict):
     return reference_mesh(PartSection.model_validate(part))
 
 
-def _signed_deviation(points: np.ndarray, mesh) -> np.ndarray:
-    """Signed distance to the reference (mm): + in free space, - inside the material."""
-    import open3d as o3d
-
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(np.asarray(mesh.vertices, np.float32)),
-                        o3d.core.Tensor(np.asarray(mesh.faces, np.uint32)))
-    return scene.compute_signed_distance(o3d.core.Tensor(points.astype(np.float32))).numpy().astype(np.float64)
-
-
 def _summary(dev: np.ndarray | None) -> dict | None:
     if dev is None or not len(dev):
         return None
-    return {"n": len(dev), "mean": float(dev.mean()), "rms": float(np.sqrt(np.mean(dev**2))),
-            "min": float(dev.min()), "max": float(dev.max()), "p95": float(np.percentile(np.abs(dev), 95))}
+    return {
+        "n": len(dev),
+        "mean": float(dev.mean()),
+        "rms": float(np.sqrt(np.mean(dev**2))),
+        "min": float(dev.min()),
+        "max": float(dev.max()),
+        "p95": float(np.percentile(np.abs(dev), 95)),
+    }
 
 
 # --- figures (matplotlib, Agg) -----------------------------------------------------------
@@ -169,7 +195,16 @@ def _deviation_map(points: np.ndarray, dev: np.ndarray, cavity: bool) -> str:
         ax.set_ylabel("y (mm)")
         ax.set_aspect("equal")
     order = np.argsort(np.abs(dev))  # the largest deviations on top
-    sc = ax.scatter(x[order], y[order], c=dev[order], cmap="coolwarm", vmin=-limit, vmax=limit, s=4, linewidths=0)
+    sc = ax.scatter(
+        x[order],
+        y[order],
+        c=dev[order],
+        cmap="coolwarm",
+        vmin=-limit,
+        vmax=limit,
+        s=4,
+        linewidths=0,
+    )
     cb = fig.colorbar(sc, ax=ax, pad=0.02)
     cb.set_label("deviation (mm), + = in free space")
     return _uri(fig, "png")
@@ -196,10 +231,15 @@ def _trajectory(trace: dict) -> str:
     labelled = set()
     for a, b in zip(cuts[:-1], cuts[1:], strict=True):
         name = names[int(policy[a])]
-        seg = pos[max(a - 1, 0):b]
+        seg = pos[max(a - 1, 0) : b]
         label = None if name in labelled else name
         labelled.add(name)
-        ax.plot(*seg.T, color=np.array(POLICY_COLOURS[name]) / 255, lw=0.6 if name == "slide" else 0.9, label=label)
+        ax.plot(
+            *seg.T,
+            color=np.array(POLICY_COLOURS[name]) / 255,
+            lw=0.6 if name == "slide" else 0.9,
+            label=label,
+        )
     ax.set_xlabel("x (mm)")
     ax.set_ylabel("y (mm)")
     ax.set_zlabel("z (mm)")
@@ -225,7 +265,14 @@ def _force(trace: dict, target: float) -> str:
     step = max(1, len(t) // 4000)
     fig, ax = plt.subplots(figsize=(6.2, 2.4))
     ax.plot(t[::step], f[::step], lw=0.4, color="#333")
-    ax.axhspan(0.8 * target, 1.2 * target, color="#7fbf7f", alpha=0.35, lw=0, label=f"target {target:g} N ± 20 %")
+    ax.axhspan(
+        0.8 * target,
+        1.2 * target,
+        color="#7fbf7f",
+        alpha=0.35,
+        lw=0,
+        label=f"target {target:g} N ± 20 %",
+    )
     ax.set_xlabel("arm time (s)")
     ax.set_ylabel("contact force (N)")
     ax.legend(loc="upper right", fontsize=7)
@@ -236,16 +283,25 @@ def _calibration_line(cal: dict, probe: dict) -> str:
     parts = []
     if "probe" in cal:
         p = cal["probe"]
-        parts.append(f"probe record {Path(p['file']).name} ({p['date_utc'][:10]}): r_eff {p['effective_radius_mm']:.4f} mm, "
-                     f"σ {p['sigma_mm'] * 1000:.1f} µm, P_Form {p['p_form_mm'] * 1000:.1f} µm")
+        parts.append(
+            f"probe record {Path(p['file']).name} ({p['date_utc'][:10]}): r_eff "
+            f"{p['effective_radius_mm']:.4f} mm, "
+            f"σ {p['sigma_mm'] * 1000:.1f} µm, P_Form {p['p_form_mm'] * 1000:.1f} µm"
+        )
     else:  # the run's warning says which record is missing and where it was looked for
-        parts.append(f"{cal.get('warning', 'no probe qualification record')}: nominal tip radius "
-                     f"{probe.get('tip_radius_mm', '?')} mm used")
-    parts.append(f"F/T record {Path(cal['ft']['file']).name}" if "ft" in cal else "F/T tared in free space")
+        parts.append(
+            f"{cal.get('warning', 'no probe qualification record')}: nominal tip radius "
+            f"{probe.get('tip_radius_mm', '?')} mm used"
+        )
+    parts.append(
+        f"F/T record {Path(cal['ft']['file']).name}" if "ft" in cal else "F/T tared in free space"
+    )
     if "arm" in cal:
         a = cal["arm"]
-        parts.append(f"arm record {Path(a['file']).name} ({a['date_utc'][:10]}): volumetric error "
-                     f"{a['volumetric_after_mm'] * 1000:.0f} µm RMS after kinematic calibration")
+        parts.append(
+            f"arm record {Path(a['file']).name} ({a['date_utc'][:10]}): volumetric error "
+            f"{a['volumetric_after_mm'] * 1000:.0f} µm RMS after kinematic calibration"
+        )
     if "warning" in cal and "probe" in cal:  # a record used though stale
         parts.append(f"warning: {cal['warning']}")
     return "; ".join(parts) + ". The uncertainty excludes calibration effects."

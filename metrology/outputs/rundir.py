@@ -18,7 +18,9 @@ class RunDirectory:
         self.path = Path(path)
 
     @classmethod
-    def create(cls, job_name: str, out: str | Path | None = None, root: str | Path = DEFAULT_RUNS_ROOT) -> RunDirectory:
+    def create(
+        cls, job_name: str, out: str | Path | None = None, root: str | Path = DEFAULT_RUNS_ROOT
+    ) -> RunDirectory:
         if out is None:
             base = Path(root) / job_name / utc_stamp()
             out, k = base, 1
@@ -42,7 +44,8 @@ class RunDirectory:
         return atomic_write_json(self.file("results.json"), results.to_dict())
 
     def open_log(self) -> logging.Logger:
-        """A logger writing to run.log in this folder (appending, so a resumed run keeps history)."""
+        """A logger writing to run.log in this folder (appending, so a resumed run keeps
+        history)."""
         logger = logging.getLogger(f"metrology.run.{self.path.resolve()}")
         logger.setLevel(logging.DEBUG)
         logger.propagate = False

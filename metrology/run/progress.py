@@ -26,10 +26,14 @@ class ExplorationProgress:
                 transient=False,
             )
             self._progress.__enter__()
-            self._task = self._progress.add_task("updates", total=self.budget, completed=self.done, info="")
+            self._task = self._progress.add_task(
+                "updates", total=self.budget, completed=self.done, info=""
+            )
         return self
 
-    def update(self, updates: int, contacts: int, policy: str, variance: float, arm_time_s: float) -> None:
+    def update(
+        self, updates: int, contacts: int, policy: str, variance: float, arm_time_s: float
+    ) -> None:
         if self._progress is None:
             return
         info = f"contacts {contacts}  policy {policy}  σ²_E {variance:.2e}  arm {arm_time_s:.0f} s"

@@ -61,5 +61,7 @@ def surface_metrics(
         start_mm=part.start_mm,
     )
     band = job.surface.section_band_mm if band_mm is None else band_mm
-    metrics = reconstruction_metrics(surface.points, mesh, reference, z, nominal, band, surface.normals)
+    metrics = reconstruction_metrics(
+        surface.points, mesh, reference, z, nominal, band, surface.normals
+    )
     return metrics, z

@@ -6,6 +6,7 @@ from __future__ import annotations
 import io
 import shutil
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -79,7 +80,7 @@ class Recorder:
 
     def save(self, checkpoint: Checkpoint) -> None:
         """The checkpoint, replacing the last one atomically."""
-        state = dict(checkpoint.model)
+        state: dict[str, Any] = dict(checkpoint.model)
         state |= {
             "setpoint": checkpoint.explorer.setpoint_mm,
             "last_normal": checkpoint.explorer.last_normal,

@@ -43,7 +43,9 @@ from metrology.run.reconstruction import measured_surface, surface_metrics
 from metrology.run.recorder import Checkpoint, Recorder
 
 RESUME_BACKOFF_MM = 4.0  # a resume reopens the cell this far off the surface, and farther
-SIGMA_SAMPLE = 4000  # surface points the reported median σ is taken over (exterior runs have 31,000)
+SIGMA_SAMPLE = (
+    4000  # surface points the reported median σ is taken over (exterior runs have 31,000)
+)
 # Random streams of a run besides the exploration's (seeded [job.seed, stream]).
 FEATURE_STREAM = 1  # the features' Monte-Carlo draws
 SIGMA_STREAM = 2  # the sample of surface points the median σ is taken over
@@ -74,10 +76,20 @@ def run_job(
     viewer: bool = False,
 ) -> RunOutcome:
     """Run an inspection job end to end (or resume one) into its run directory."""
-    run_dir = RunDirectory(resume) if resume is not None else RunDirectory.create(job.name, out, runs_root)
+    run_dir = (
+        RunDirectory(resume)
+        if resume is not None
+        else RunDirectory.create(job.name, out, runs_root)
+    )
     log = run_dir.open_log()
     started = time.perf_counter()
-    log.info("metrology %s: job %s from %s%s", __version__, job.name, job.source, " (resumed)" if resume else "")
+    log.info(
+        "metrology %s: job %s from %s%s",
+        __version__,
+        job.name,
+        job.source,
+        " (resumed)" if resume else "",
+    )
     if resume is None:
         run_dir.write_text("job.toml", job_to_toml(job))
         run_dir.write_text("probe.toml", Path(job.probe.file).read_text(encoding="utf-8"))
@@ -100,23 +112,37 @@ def run_job(
         results.features = run.measure_features()
         results.verdict = part_verdict(results.features)
     except KeyboardInterrupt:
-        log.warning("interrupted after %d updates; resume with --resume %s", run.updates, run_dir.path)
-        results.message = f"interrupted after {run.updates} updates; resume with --resume {run_dir.path}"
+        log.warning(
+            "interrupted after %d updates; resume with --resume %s", run.updates, run_dir.path
+        )
+        results.message = (
+            f"interrupted after {run.updates} updates; resume with --resume {run_dir.path}"
+        )
         results.stats = run.stats()
         run_dir.write_results(results)
         raise
     except MetrologyError as exc:
-        kind = "safety stop" if isinstance(exc, SafetyStop) else "cell fault" if isinstance(exc, CellError) else "error"
+        kind = (
+            "safety stop"
+            if isinstance(exc, SafetyStop)
+            else "cell fault"
+            if isinstance(exc, CellError)
+            else "error"
+        )
         log.error("%s: %s", kind, exc)
-        run.finish(results, "safety_stop" if isinstance(exc, SafetyStop) else "failed", str(exc), db)
-        raise RunFailed(f"{exc}; the data so far is in {run_dir.path}", run_dir, exc.exit_code) from None
+        run.finish(
+            results, "safety_stop" if isinstance(exc, SafetyStop) else "failed", str(exc), db
+        )
+        raise RunFailed(
+            f"{exc}; the data so far is in {run_dir.path}", run_dir, exc.exit_code
+        ) from None
     except Exception as exc:
         log.exception("run failed")
         try:
             run.finish(results, "failed", f"unexpected error: {type(exc).__name__}: {exc}", db)
         except Exception:  # noqa: BLE001 - the original error is the one to report
             log.exception("could not record the failed run")
-        exc.run_dir = run_dir  # type: ignore[attr-defined] - the CLI's crash log goes there
+        exc.run_dir = run_dir  # type: ignore[attr-defined]  # the CLI's crash log goes there
         raise
     run.finish(results, "complete", "", db)
     run.recorder.drop_trace_parts()
@@ -128,7 +154,9 @@ def run_job(
 class Run:
     """The live objects of one run (cell, motion, model, explorer) and what they produced."""
 
-    def __init__(self, job: Job, run_dir: RunDirectory, log: logging.Logger, progress: bool, started: float):
+    def __init__(
+        self, job: Job, run_dir: RunDirectory, log: logging.Logger, progress: bool, started: float
+    ):
         self.job, self.run_dir, self.log = job, run_dir, log
         self.show_progress = progress
         self.started = started
@@ -144,8 +172,12 @@ class Run:
         self.metrics: dict[str, Any] = {}
         self.surface_points: np.ndarray | None = None  # (n, 3) the measured surface (mm)
         self.surface_normals: np.ndarray | None = None  # (n, 3) toward the material
-        self.surface_errors: PosteriorErrors | None = None  # the features' error draws over those points
-        self.surface_mesh: tuple[np.ndarray, np.ndarray] | None = None  # (vertices, faces) of surface_mesh.ply
+        self.surface_errors: PosteriorErrors | None = (
+            None  # the features' error draws over those points
+        )
+        self.surface_mesh: tuple[np.ndarray, np.ndarray] | None = (
+            None  # (vertices, faces) of surface_mesh.ply
+        )
 
     @property
     def updates(self) -> int:
@@ -175,13 +207,18 @@ class Run:
         self.log.info("contact force: bias and tool gravity removed with %s", how)
         return mc
 
-    def _open_free(self, setpoint: np.ndarray, normal: np.ndarray, rng: np.random.Generator) -> MotionController:
+    def _open_free(
+        self, setpoint: np.ndarray, normal: np.ndarray, rng: np.random.Generator
+    ) -> MotionController:
         """Reopen the cell for a resume at the first free position: backed off along the last
         force, farther each try, then straight up to the top of the workspace, then the job's
         start; the recontact policy brings the probe back to the surface from there."""
         part = self.job.part
         lo, hi = np.asarray(part.workspace_min_mm), np.asarray(part.workspace_max_mm)
-        tries = [setpoint + d * normal for d in (RESUME_BACKOFF_MM, 2 * RESUME_BACKOFF_MM, 4 * RESUME_BACKOFF_MM)]
+        tries = [
+            setpoint + d * normal
+            for d in (RESUME_BACKOFF_MM, 2 * RESUME_BACKOFF_MM, 4 * RESUME_BACKOFF_MM)
+        ]
         tries.append(np.array([setpoint[0], setpoint[1], hi[2]]))
         tries.append(np.asarray(part.start_mm, dtype=np.float64))  # free when the run began
         for start in tries:
@@ -189,34 +226,50 @@ class Run:
                 return self._open(np.clip(start, lo, hi), rng)
             except CellError:
                 continue
-        raise MetrologyError(f"cannot resume: every start near {np.round(setpoint, 3).tolist()} mm is in contact")
+        raise MetrologyError(
+            f"cannot resume: every start near {np.round(setpoint, 3).tolist()} mm is in contact"
+        )
 
     def explore(self, resumed: bool) -> None:
         job = self.job
         if resumed and self.recorder.checkpoint_path.exists():
             saved = self.recorder.load()
-            rng = np.random.default_rng([job.seed, saved.updates])  # documented: the resumed stream differs
+            rng = np.random.default_rng(
+                [job.seed, saved.updates]
+            )  # documented: the resumed stream differs
             self.model = ERGPIS.from_state(job.gpis, rng, saved.model)
             mc = self._open_free(saved.explorer.setpoint_mm, saved.explorer.last_normal, rng)
             self.explorer = Explorer.from_state(job, mc, self.model, rng, saved.explorer)
             self.policy_steps = dict(saved.policy_steps)
             self.variance_trace = list(saved.variance_trace)
             self.arm_time_before_s = saved.arm_time_s
-            self.log.info("resumed at update %d with %d contacts", saved.updates, len(self.model.contacts))
+            self.log.info(
+                "resumed at update %d with %d contacts", saved.updates, len(self.model.contacts)
+            )
         else:
             rng = np.random.default_rng(job.seed)
             self.model = ERGPIS(job.gpis, rng)
             mc = self._open(np.asarray(job.part.start_mm, float), rng)
             self.explorer = Explorer(job, mc, self.model, rng)
             self._keep(self.explorer.approach())
-        self.log.info("exploring: budget %d updates, GP device %s", job.update_budget, self.model.device)
+        self.log.info(
+            "exploring: budget %d updates, GP device %s", job.update_budget, self.model.device
+        )
         with ExplorationProgress(self.show_progress, job.update_budget, self.updates) as bar:
             while self.updates < job.update_budget:
                 self._keep(self.explorer.iteration())
                 self._checkpoint()
                 var = self.variance_trace[-1] if self.variance_trace else float("nan")
-                bar.update(self.updates, len(self.model.contacts), self.explorer.planner.policy, var, self.arm_time_s)
-        self.log.info("exploration done: %d updates, %d contacts", self.updates, len(self.model.contacts))
+                bar.update(
+                    self.updates,
+                    len(self.model.contacts),
+                    self.explorer.planner.policy,
+                    var,
+                    self.arm_time_s,
+                )
+        self.log.info(
+            "exploration done: %d updates, %d contacts", self.updates, len(self.model.contacts)
+        )
 
     def _keep(self, rec: IterationRecord) -> None:
         """An iteration's trace part and its statistics."""
@@ -244,7 +297,11 @@ class Run:
         job, model = self.job, self.model
         t0 = time.perf_counter()
         radius = self.calibration.tip_radius_mm
-        source = "probe qualification record" if "probe" in self.calibration.summary else "nominal: no record"
+        source = (
+            "probe qualification record"
+            if "probe" in self.calibration.summary
+            else "nominal: no record"
+        )
         self.log.info("tip radius %.4f mm (%s)", radius, source)
         surface = measured_surface(model, job, radius)
         self.surface_points, self.surface_normals = surface.points, surface.normals
@@ -257,7 +314,9 @@ class Run:
         t0 = time.perf_counter()
         # σ along the normals, for the metrics' median, at a sample of the points: the features draw
         # their own errors from the joint posterior over their regions (surface_errors).
-        sample = np.random.default_rng([job.seed, SIGMA_STREAM]).permutation(len(surface.centres))[:SIGMA_SAMPLE]
+        sample = np.random.default_rng([job.seed, SIGMA_STREAM]).permutation(len(surface.centres))[
+            :SIGMA_SAMPLE
+        ]
         sigma = model.surface_sigma_mm(surface.centres[np.sort(sample)])
         sigma_median = float(np.median(sigma)) if len(sigma) else float("nan")
         scatter = model.contact_scatter()
@@ -269,7 +328,8 @@ class Run:
             time.perf_counter() - t0,
         )
         self.log.info(
-            "contact errors along the strokes (%d runs): %.4f mm correlated (lag-1 %.2f) and %.4f mm "
+            "contact errors along the strokes (%d runs): %.4f mm correlated (lag-1 %.2f) and %.4f "
+            "mm "
             "white; the features' errors are drawn %.2f times the posterior's",
             scatter.runs,
             scatter.correlated_sd_mm,
@@ -294,10 +354,16 @@ class Run:
             except Exception:  # noqa: BLE001 - a mesh problem must not lose the measurement
                 self.log.exception("could not write surface_mesh.ply")
         dia = f"{m.diameter_error_mm:.3f}" if m.diameter_error_mm is not None else "n/a"
-        self.log.info("metrics: CD %.3f mm², RMSD %.3f mm, diameter error %s mm", m.chamfer_mm2, m.rmsd_mm, dia)
+        self.log.info(
+            "metrics: CD %.3f mm², RMSD %.3f mm, diameter error %s mm",
+            m.chamfer_mm2,
+            m.rmsd_mm,
+            dia,
+        )
 
     def write_mesh(self, radius: float) -> float:
-        """surface_mesh.ply: the triangle mesh of the probe-centre level, tip-compensated; its area (mm²)."""
+        """surface_mesh.ply: the triangle mesh of the probe-centre level, tip-compensated; its area
+        (mm²)."""
         assert self.model is not None
         t0 = time.perf_counter()
         part = self.job.part
@@ -307,7 +373,8 @@ class Run:
         self.surface_mesh = (vertices, faces)
         area = mesh_area_mm2(vertices, faces)
         self.log.info(
-            "surface mesh: %d vertices, %d faces, %.0f mm²; %d faces folded by the compensation dropped (%.1f s)",
+            "surface mesh: %d vertices, %d faces, %.0f mm²; %d faces folded by the compensation "
+            "dropped (%.1f s)",
             len(vertices),
             len(faces),
             area,
@@ -321,7 +388,9 @@ class Run:
         rng = np.random.default_rng([self.job.seed, FEATURE_STREAM])
         results = []
         for feature in self.job.features:
-            r = feature_result(feature, self.surface_points, self.surface_normals, self.surface_errors, rng)
+            r = feature_result(
+                feature, self.surface_points, self.surface_normals, self.surface_errors, rng
+            )
             self.log.info(
                 "feature %s: %s %s (U %s, k = 2) %s — %s",
                 r.name,
@@ -381,12 +450,15 @@ class Run:
                 self.log.info("wrote %s", path.name)
         except Exception:  # noqa: BLE001 - a report problem must not lose the measurement
             self.log.exception(
-                "could not write the report; regenerate it with: metrology report %s", self.run_dir.path
+                "could not write the report; regenerate it with: metrology report %s",
+                self.run_dir.path,
             )
 
     def write_recording(self) -> None:
         if self.mesh is None:
-            self.log.warning("no recording.rrd: the run stopped before its reference mesh was built")
+            self.log.warning(
+                "no recording.rrd: the run stopped before its reference mesh was built"
+            )
             return
         try:
             write_recording(
