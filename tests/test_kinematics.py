@@ -35,7 +35,9 @@ def test_rigid_residuals_ignore_a_rigid_motion():
     rng = np.random.default_rng(0)
     a = rng.uniform(-50, 50, (20, 3))
     angle = np.radians(10)
-    rotation = np.array([[np.cos(angle), -np.sin(angle), 0], [np.sin(angle), np.cos(angle), 0], [0, 0, 1]])
+    rotation = np.array(
+        [[np.cos(angle), -np.sin(angle), 0], [np.sin(angle), np.cos(angle), 0], [0, 0, 1]]
+    )
     b = a @ rotation.T + [1.0, 2.0, 3.0]
     assert rigid_residuals(a, b).max() < 1e-9
     b[0] += [0.1, 0, 0]

@@ -34,13 +34,19 @@ def test_utility_is_the_variance_less_the_penalty():
 def test_local_direction_slides_tangentially_and_holds_the_target_force():
     force = np.array([0.0, 0.0, 2.0])  # 2 N along +z: 1 N above a 1 N target
     grad = np.array([3.0, 0.0, 5.0])  # the normal part must be projected away
-    d = local_direction(force, grad, alpha=0.4, gamma=1.0, f_target_n=1.0, fallback_tangent=np.zeros(3))
-    np.testing.assert_allclose(d, [0.4, 0.0, 1.0])  # α along the unit tangent, γ (f - f_t) along n_f
+    d = local_direction(
+        force, grad, alpha=0.4, gamma=1.0, f_target_n=1.0, fallback_tangent=np.zeros(3)
+    )
+    np.testing.assert_allclose(
+        d, [0.4, 0.0, 1.0]
+    )  # α along the unit tangent, γ (f - f_t) along n_f
 
 
 def test_local_direction_falls_back_where_the_tangent_vanishes():
     force = np.array([0.0, 0.0, 1.0])
-    d = local_direction(force, np.array([0, 0, 2.0]), 0.4, 1.0, 1.0, fallback_tangent=np.array([0, 1.0, 0]))
+    d = local_direction(
+        force, np.array([0, 0, 2.0]), 0.4, 1.0, 1.0, fallback_tangent=np.array([0, 1.0, 0])
+    )
     np.testing.assert_allclose(d, [0.0, 0.4, 0.0])
 
 

@@ -236,3 +236,23 @@ def test_the_planners_first_query_after_an_update_is_answered_by_the_updates_sol
     assert not solves
     explorer.step()  # the probe has moved: a solve of its own
     assert solves
+
+
+def test_a_cell_fault_mid_run_exits_5_and_the_run_is_recorded_as_failed(project, tmp_path, capsys):
+    """A stalled arm (a CellError) ends the run the way a safety stop does: results.json, the
+    database row and a report that regenerates; exit 5, CellError's own code."""
+    path = project / "jobs" / "demo.toml"
+    short_job(project)
+    path.write_text(path.read_text() + "\n[cell.faults]\nstall_after_s = 8.0\n")
+    run, db = tmp_path / "run", tmp_path / "db.sqlite"
+    argv = ["run", str(path), "--out", str(run), "--db", str(db), "--quiet"]
+    assert main(argv) == 5
+    err = capsys.readouterr().err
+    assert "stopped following" in err and str(run) in err
+    results = json.loads((run / "results.json").read_text())
+    assert results["status"] == "failed" and "stopped following" in results["message"]
+    assert pq.read_table(run / "trace.parquet").num_rows > 0  # what the probe did is kept
+    with ResultsDatabase(db) as database:
+        assert database.query("SELECT status FROM runs") == [("failed",)]
+    assert main(["report", str(run), "--html-only"]) == 0
+    assert (run / "report.html").is_file()
