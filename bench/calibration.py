@@ -47,8 +47,7 @@ def probe_table(seeds: int) -> None:
     truth = job.probe_spec.tip_radius_mm
     print(
         f"probe qualification ({job.calibrate.dwell_s:g} s dwell, arm repeatability "
-        f"{job.cell.repeatability_mm} mm, "
-        f"F/T noise {job.cell.force_noise_n} N):"
+        f"{job.cell.repeatability_mm} mm, F/T noise {job.cell.force_noise_n} N):"
     )
     print(
         "| seed | r_eff mm | error µm | σ µm | P_Form µm | P_Size µm | wall s "
@@ -62,14 +61,13 @@ def probe_table(seeds: int) -> None:
         forms.append(rec.p_form_mm * 1000)
         print(
             f"| {seed} | {rec.effective_radius_mm:.5f} | {errors[-1]:+.1f} | "
-            f"{rec.sigma_mm * 1000:.1f} | "
-            f"{forms[-1]:.1f} | {rec.p_size_mm * 1000:+.1f} | {time.perf_counter() - t0:.0f} |",
+            f"{rec.sigma_mm * 1000:.1f} | {forms[-1]:.1f} | {rec.p_size_mm * 1000:+.1f} | "
+            f"{time.perf_counter() - t0:.0f} |",
             flush=True,
         )
     print(
         f"r_eff error: mean {np.mean(errors):+.1f} µm, max |error| {np.max(np.abs(errors)):.1f} "
-        "µm; "
-        f"P_Form: mean {np.mean(forms):.1f} µm, max {np.max(forms):.1f} µm"
+        f"µm; P_Form: mean {np.mean(forms):.1f} µm, max {np.max(forms):.1f} µm"
     )
 
 
@@ -98,8 +96,8 @@ def arm_table(seeds: int) -> None:
     )
     print(
         "| seed | touches | identified | condition | tip error before, RMS / max mm | volumetric "
-        "before, RMS / max mm "
-        "| volumetric after, RMS / max mm | fresh-touch residual before → after µm | wall s |"
+        "before, RMS / max mm | volumetric after, RMS / max mm | fresh-touch residual before → "
+        "after µm | wall s |"
     )
     print("|---|---|---|---|---|---|---|---|---|")
     for seed in range(1, seeds + 1):
@@ -112,10 +110,9 @@ def arm_table(seeds: int) -> None:
         )
         print(
             f"| {seed} | {rec.touches} + {rec.verify_touches} | {len(rec.identified)} | "
-            f"{rec.condition_number:.0f} | "
-            f"{ab:.3f} / {am:.3f} | {vb:.3f} / {vm:.3f} | {va:.4f} / {vam:.4f} | "
-            f"{rec.verify_before_rms_mm * 1000:.0f} → {rec.verify_after_rms_mm * 1000:.1f} | "
-            f"{time.perf_counter() - t0:.0f} |",
+            f"{rec.condition_number:.0f} | {ab:.3f} / {am:.3f} | {vb:.3f} / {vm:.3f} | {va:.4f} / "
+            f"{vam:.4f} | {rec.verify_before_rms_mm * 1000:.0f} → "
+            f"{rec.verify_after_rms_mm * 1000:.1f} | {time.perf_counter() - t0:.0f} |",
             flush=True,
         )
     print(f"unobservable (kept nominal): {', '.join(rec.unobservable)}")

@@ -90,8 +90,8 @@ def main() -> None:
     out = args.out or Path(tempfile.mkdtemp(prefix="feature-uncertainty-"))
     print(
         f"# Feature uncertainty against the truth on {args.job.name} — "
-        f"{datetime.now(UTC):%Y-%m-%d %H:%M} UTC, "
-        f"{platform.machine()}, seeds {' '.join(map(str, args.seeds))}, runs in {out}"
+        f"{datetime.now(UTC):%Y-%m-%d %H:%M} UTC, {platform.machine()}, seeds "
+        f"{' '.join(map(str, args.seeds))}, runs in {out}"
     )
 
     def one(seed: int) -> dict:
@@ -147,8 +147,7 @@ def main() -> None:
                 interval = f"+{U:.4f} / −{below:.4f}" if U_lower is not None else f"± {U:.4f}"
                 print(
                     f"| {seed} | {name} | {method} | {value:.4f} | {value - truth:+.4f} | "
-                    f"{interval} | "
-                    f"{'yes' if hit else 'NO'} | {verdict} |"
+                    f"{interval} | {'yes' if hit else 'NO'} | {verdict} |"
                 )
     print()
     print("| feature | errors | truth covered |")

@@ -117,8 +117,8 @@ def main() -> None:
     print(
         f"device: {device} "
         f"({torch.cuda.get_device_name() if device.type == 'cuda' else platform.processor()}), "
-        f"torch {torch.__version__}, threads {torch.get_num_threads()}, kernel {cfg.kernel} "
-        f"l = {cfg.length_scale_mm} mm, noise {cfg.noise_std}"
+        f"torch {torch.__version__}, threads {torch.get_num_threads()}, kernel {cfg.kernel} l = "
+        f"{cfg.length_scale_mm} mm, noise {cfg.noise_std}"
     )
     header = (
         "N",
@@ -234,9 +234,8 @@ def measure(
     )
     return (
         f"{n} | {er.egpis.n} | {t_add * 1e3:.1f} | {t_refactor * 1e3:.1f} | {t_query * 1e3:.1f} | "
-        f"{step * 1e3:.1f}{spread} | {1 / step:.0f} | "
-        f"{t_var * 1e3:.0f} | {t_ext:.2f} | {t_mesh:.2f} | {base * 1e3:.0f} | {base / step:.0f}x "
-        f"| {agree:.1e} | {rss:.0f}{gpu}"
+        f"{step * 1e3:.1f}{spread} | {1 / step:.0f} | {t_var * 1e3:.0f} | {t_ext:.2f} | "
+        f"{t_mesh:.2f} | {base * 1e3:.0f} | {base / step:.0f}x | {agree:.1e} | {rss:.0f}{gpu}"
     )
 
 

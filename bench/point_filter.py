@@ -44,9 +44,8 @@ def main() -> None:
     ]
     print(
         f"# GP point filter on {args.job.name} — {datetime.now(UTC):%Y-%m-%d %H:%M} UTC, "
-        f"{platform.machine()}, "
-        f"seeds {' '.join(map(str, args.seeds))} (means; CD per seed in the last column), runs in "
-        f"{out}"
+        f"{platform.machine()}, seeds {' '.join(map(str, args.seeds))} (means; CD per seed in the "
+        f"last column), runs in {out}"
     )
     print(
         "| variant | CD mm² | RMSD mm | dia. err. mm | coverage | E-GPIS pts | R-GPIS pts | wall "
@@ -78,8 +77,7 @@ def main() -> None:
             )
             print(
                 f"| {name} | {fmt(m['chamfer_mm2'])} | {fmt(m['rmsd_mm'])} | "
-                f"{fmt(m['diameter_error_mm'])} | "
-                f"{m['coverage']:.0%} | {e:.0f} | {rg:.0f} | "
+                f"{fmt(m['diameter_error_mm'])} | {m['coverage']:.0%} | {e:.0f} | {rg:.0f} | "
                 f"{mean(lambda r: r['stats']['wall_time_s']):.0f} | "
                 + " ".join(fmt(r["metrics"]["chamfer_mm2"]) for r in rows)
                 + " |",

@@ -84,13 +84,11 @@ def main() -> None:
     )
     print(
         f"contact force while sliding: mean {forces.mean():.3f} N, 5-95 % "
-        f"[{np.percentile(forces, 5):.3f}, "
-        f"{np.percentile(forces, 95):.3f}] N (target 1.0 N)"
+        f"[{np.percentile(forces, 5):.3f}, {np.percentile(forces, 95):.3f}] N (target 1.0 N)"
     )
     print(
         f"control cycle: median {np.median(per_cycle_us):.1f} µs, p90 "
-        f"{np.percentile(per_cycle_us, 90):.1f} µs "
-        f"(goal <= 50 µs)"
+        f"{np.percentile(per_cycle_us, 90):.1f} µs (goal <= 50 µs)"
     )
     print(f"  closest-point query {query_us:.1f} µs, ruckig update {ruckig_us:.1f} µs")
     print(

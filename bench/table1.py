@@ -42,8 +42,7 @@ def main() -> None:
     )
     print(
         "| object | CD mm² (paper) | RMSD mm (paper) | dia. err. mm (paper) | coverage | updates "
-        "| contacts | "
-        "arm time (paper) | wall time | peak MB |"
+        "| contacts | arm time (paper) | wall time | peak MB |"
     )
     print("|---|---|---|---|---|---|---|---|---|---|")
     sums, n = [0.0, 0.0, 0.0], 0
@@ -60,8 +59,7 @@ def main() -> None:
         print(
             f"| {key} | {fmt(m['chamfer_mm2'])} ({p[0]}) | {fmt(m['rmsd_mm'])} ({p[1]}) | "
             f"{fmt(m['diameter_error_mm'])} ({p[2]}) | {m['coverage']:.0%} | {s['updates']} | "
-            f"{s['contacts']} | "
-            f"{mmss(s['arm_time_s'])} ({p[3]}) | {s['wall_time_s']:.0f} s | "
+            f"{s['contacts']} | {mmss(s['arm_time_s'])} ({p[3]}) | {s['wall_time_s']:.0f} s | "
             f"{s['peak_memory_mb']:.0f} |",
             flush=True,
         )

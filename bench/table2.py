@@ -95,10 +95,9 @@ def main() -> None:
             )
             print(
                 f"| ({i}) {name} | {fmt(m['chamfer_mm2'])} ({fmt(paper[0], 2)}) | "
-                f"{fmt(m['rmsd_mm'])} "
-                f"({fmt(paper[1], 2)}) | {fmt(m['diameter_error_mm'])} ({fmt(paper[2], 2)}) | "
-                f"{m['coverage']:.0%} | "
-                f"{s['arm_time_s']:.0f} | {s['wall_time_s']:.0f} |{per_seed}",
+                f"{fmt(m['rmsd_mm'])} ({fmt(paper[1], 2)}) | {fmt(m['diameter_error_mm'])} "
+                f"({fmt(paper[2], 2)}) | {m['coverage']:.0%} | {s['arm_time_s']:.0f} | "
+                f"{s['wall_time_s']:.0f} |{per_seed}",
                 flush=True,
             )
 

@@ -97,16 +97,16 @@ def run(
     r = outcome.results
     m, st = r.metrics, r.stats
     typer.echo(
-        f"{r.job_name}: {st['updates']} ER-GPIS updates, {st['contacts']} contacts, "
-        f"arm time {st['arm_time_s']:.0f} s, wall time {st['wall_time_s']:.0f} s"
+        f"{r.job_name}: {st['updates']} ER-GPIS updates, {st['contacts']} contacts, arm time "
+        f"{st['arm_time_s']:.0f} s, wall time {st['wall_time_s']:.0f} s"
     )
     if m:
         dia = (
             f"{m['diameter_error_mm']:.3f} mm" if m.get("diameter_error_mm") is not None else "n/a"
         )
         typer.echo(
-            f"reconstruction: CD {m['chamfer_mm2']:.3f} mm², RMSD {m['rmsd_mm']:.3f} mm, "
-            f"diameter error {dia}, coverage {m['coverage']:.0%}"
+            f"reconstruction: CD {m['chamfer_mm2']:.3f} mm², RMSD {m['rmsd_mm']:.3f} mm, diameter "
+            f"error {dia}, coverage {m['coverage']:.0%}"
         )
     if r.features:
         from rich.console import Console
@@ -200,8 +200,8 @@ def calibrate_probe(job: JobPath) -> None:
         f"probe {record.probe} on {record.artefact}: r_eff {record.effective_radius_mm:.4f} mm "
         f"(nominal {record.nominal_radius_mm:.4f}), σ {record.sigma_mm * 1000:.1f} µm, "
         f"P_Form.Sph.1x25 {record.p_form_mm * 1000:.1f} µm, P_Size.Sph.1x25 "
-        f"{record.p_size_mm * 1000:+.1f} µm, "
-        f"centre offset {np.round(record.tip_centre_offset_mm, 4).tolist()} mm"
+        f"{record.p_size_mm * 1000:+.1f} µm, centre offset "
+        f"{np.round(record.tip_centre_offset_mm, 4).tolist()} mm"
     )
     typer.echo(f"record: {path}")
 
@@ -216,8 +216,8 @@ def calibrate_ft(job: JobPath) -> None:
         f"F/T: force bias {np.round(record.force_bias_n, 4).tolist()} N, torque bias "
         f"{np.round(record.torque_bias_nmm, 3).tolist()} N·mm, mass {record.mass_kg * 1000:.2f} g, "
         f"centre of mass {np.round(record.com_mm, 2).tolist()} mm (residuals "
-        f"{record.residual_force_n:.4f} N, "
-        f"{record.residual_torque_nmm:.3f} N·mm; condition {record.condition_number:.1f})"
+        f"{record.residual_force_n:.4f} N, {record.residual_torque_nmm:.3f} N·mm; condition "
+        f"{record.condition_number:.1f})"
     )
     typer.echo(f"record: {path}")
 
@@ -232,23 +232,19 @@ def calibrate_arm(job: JobPath) -> None:
     typer.echo(
         f"arm {record.model}: {record.touches} touches on {record.placements} placements, "
         f"{len(record.identified)} parameters identified (condition "
-        f"{record.condition_number:.0f}), "
-        f"unobservable: {', '.join(record.unobservable) or 'none'}"
+        f"{record.condition_number:.0f}), unobservable: {', '.join(record.unobservable) or 'none'}"
     )
     typer.echo(
         f"residual {record.residual_rms_mm * 1000:.1f} µm RMS; fresh touches "
-        f"({record.verify_touches}): "
-        f"sphere residual {record.verify_before_rms_mm * 1000:.1f} → "
+        f"({record.verify_touches}): sphere residual {record.verify_before_rms_mm * 1000:.1f} → "
         f"{record.verify_after_rms_mm * 1000:.1f} µm RMS"
     )
     if record.volumetric_before_mm is not None:
         (b_rms, b_max), (a_rms, a_max) = record.volumetric_before_mm, record.volumetric_after_mm
         typer.echo(
             f"tip error against the simulator's truth before: {record.absolute_before_mm[0]:.3f} "
-            "mm RMS "
-            f"({record.absolute_before_mm[1]:.3f} max); volumetric (rigidly aligned) {b_rms:.3f} "
-            "mm RMS "
-            f"({b_max:.3f} max) → {a_rms:.4f} mm RMS ({a_max:.4f} max)"
+            f"mm RMS ({record.absolute_before_mm[1]:.3f} max); volumetric (rigidly aligned) "
+            f"{b_rms:.3f} mm RMS ({b_max:.3f} max) → {a_rms:.4f} mm RMS ({a_max:.4f} max)"
         )
     typer.echo(f"record: {path}")
 

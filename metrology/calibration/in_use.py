@@ -55,8 +55,8 @@ def calibration_in_use(job: Job, log: logging.Logger) -> CalibrationInUse:
         }
         if age > cal.max_age_days:
             problem = (
-                f"probe record {path.name} is {age:.1f} days old "
-                f"(max_age_days {cal.max_age_days:g})"
+                f"probe record {path.name} is {age:.1f} days old (max_age_days "
+                f"{cal.max_age_days:g})"
             )
     if problem is not None:
         if cal.require:

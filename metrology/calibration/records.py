@@ -91,8 +91,8 @@ class ArmRecord(Record):
         description="Arm base position in the cell frame the model refers to (mm)."
     )
     parameters: list[float] = Field(
-        description="The 27 corrected parameters: per joint α, a, d, θ-offset "
-        "(modified DH, mm and rad), then the tool vector (mm)."
+        description="The 27 corrected parameters: per joint α, a, d, θ-offset (modified DH, mm "
+        "and rad), then the tool vector (mm)."
     )
     identified: list[str] = Field(
         description="Parameters identified; the others keep their nominal values."
@@ -121,8 +121,7 @@ class ArmRecord(Record):
     volumetric_before_mm: list[float] | None = Field(
         None,
         description="Simulator only: the same after the best rigid alignment (what a length "
-        "measurement "
-        "sees: the base pose is unobservable and harmless), nominal model (mm).",
+        "measurement sees: the base pose is unobservable and harmless), nominal model (mm).",
     )
     volumetric_after_mm: list[float] | None = Field(
         None, description="Simulator only: RMS and max after rigid alignment, corrected model (mm)."

@@ -122,8 +122,8 @@ class ArmModel:
                 max(lam / 10.0, 1e-9),
             )
         raise MetrologyError(
-            f"no joint solution for the tip at {np.round(target_p, 3).tolist()} mm "
-            "(outside the arm's reach, or too far from the last pose)"
+            f"no joint solution for the tip at {np.round(target_p, 3).tolist()} mm (outside the "
+            "arm's reach, or too far from the last pose)"
         )
 
     def _pose_error(self, q, target_p, target_r) -> np.ndarray:

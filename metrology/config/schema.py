@@ -211,8 +211,7 @@ class ExplorationSection(Section):
     global_resolution_mm: Positive = Field(
         4.0,
         description="Grid step of the S_recon candidates a global target is picked from (mm): the "
-        "target "
-        "needs no finer grid than the probe's footprint, and each global move pays for the "
+        "target needs no finer grid than the probe's footprint, and each global move pays for the "
         "extraction.",
     )
     global_policy: bool = Field(True, description="Enable the global exploration policy.")
@@ -248,8 +247,8 @@ class GpisSection(Section):
     )
     point_filter: bool = Field(
         False,
-        description="Keep a contact only if it is informative (seed 001): E-GPIS "
-        "variance above 1 % of the prior, or its force normal more than 30° from the model's.",
+        description="Keep a contact only if it is informative (seed 001): E-GPIS variance above 1 "
+        "% of the prior, or its force normal more than 30° from the model's.",
     )
 
 
@@ -263,8 +262,8 @@ class SurfaceSection(Section):
     section_band_mm: Positive = Field(
         1.0,
         description="Half height of the section for the diameter metric (mm); at least the "
-        "extraction grid step: "
-        "on a wall the points lie on levels half a step apart and are carried to the plane.",
+        "extraction grid step: on a wall the points lie on levels half a step apart and are "
+        "carried to the plane.",
     )
     mesh: bool = Field(
         True,
@@ -356,9 +355,8 @@ class FeatureSection(Section):
     section_z_mm: Number | None = Field(
         None,
         description="Circle features: the height of the section plane (mm); the region's points "
-        "are carried to "
-        "it along their tangent planes, so a band across a sloped flank is not widened by its "
-        "height times the slope.",
+        "are carried to it along their tangent planes, so a band across a sloped flank is not "
+        "widened by its height times the slope.",
     )
 
     @model_validator(mode="after")
@@ -457,8 +455,7 @@ class CalibrateSection(Section):
     sphere_positions_mm: list[Vec3] | None = Field(
         None,
         description="Arm calibration: approximate centres of the reference sphere's placements "
-        "(mm); "
-        "none: the artefact's centre only.",
+        "(mm); none: the artefact's centre only.",
     )
     arm_tilt_deg: Annotated[float, Strict(), Field(ge=0, le=45)] = Field(
         20.0, description="Arm calibration: tilt of the tool in the tilted orientations (deg)."

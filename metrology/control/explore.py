@@ -176,8 +176,7 @@ class Explorer:
         if not self.in_contact(self.force):
             raise MetrologyError(
                 f"no contact found moving from {start.round(2).tolist()} to "
-                f"{goal.round(2).tolist()} "
-                "mm: check part.start_mm and the workspace box"
+                f"{goal.round(2).tolist()} mm: check part.start_mm and the workspace box"
             )
         self.planner.policy = SLIDE
         rec, self._record = self._record, None

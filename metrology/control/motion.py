@@ -285,8 +285,8 @@ class MotionController:
             self._stall_count += 1
             if self._stall_count >= STALL_CYCLES:
                 raise ArmStalled(
-                    f"arm stopped following: setpoint {setpoint.round(3).tolist()} mm, "
-                    f"reported {np.round(reported, 3).tolist()} mm at t = {self.cell.time_s:.3f} s"
+                    f"arm stopped following: setpoint {setpoint.round(3).tolist()} mm, reported "
+                    f"{np.round(reported, 3).tolist()} mm at t = {self.cell.time_s:.3f} s"
                 )
         else:
             self._stall_count = 0

@@ -273,8 +273,8 @@ class ExactGP:
             L, info = torch.linalg.cholesky_ex(A)
         if int(info) != 0:
             raise GPError(
-                f"{self.kernel!r}: the kernel matrix is not positive definite while {doing} "
-                f"(noise σ_n = {self.noise_var**0.5:g}); raise gpis.noise_std or change the kernel"
+                f"{self.kernel!r}: the kernel matrix is not positive definite while {doing} (noise "
+                f"σ_n = {self.noise_var**0.5:g}); raise gpis.noise_std or change the kernel"
             )
         return L
 

@@ -20,8 +20,8 @@ class Kernel:
     def __init__(self, length_scale_mm: float, variance: float = 1.0):
         if length_scale_mm <= 0 or variance <= 0:
             raise ValueError(
-                f"{self.name}: length scale and variance must be > 0 "
-                f"(got {length_scale_mm}, {variance})"
+                f"{self.name}: length scale and variance must be > 0 (got {length_scale_mm}, "
+                f"{variance})"
             )
         self.length_scale_mm = float(length_scale_mm)
         self.variance = float(variance)

@@ -303,14 +303,13 @@ def feature_result(
     note = f"{m.n_points} points"
     if feature.type in FORM_TYPES:
         note += (
-            f"; noise floor {m.bias:.4f} {unit} "
-            "(the form a perfect feature shows through this reconstruction)"
+            f"; noise floor {m.bias:.4f} {unit} (the form a perfect feature shows through this "
+            "reconstruction)"
         )
     elif biased(feature):
         note += (
             f"; bias {m.bias:+.4f} {unit} (how this reconstruction's noise moves a perfect "
-            "feature's "
-            f"{feature.method.replace('_', ' ')} diameter)"
+            f"feature's {feature.method.replace('_', ' ')} diameter)"
         )
     return FeatureResult(
         feature.name,

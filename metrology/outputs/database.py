@@ -71,8 +71,8 @@ class ResultsDatabase:
                 self._migrate(row[0])
             elif row[0] > DB_SCHEMA_VERSION:
                 raise MetrologyError(
-                    f"{self.path}: results database schema {row[0]} is newer than this "
-                    f"metrology ({DB_SCHEMA_VERSION}); use a newer metrology or another --db"
+                    f"{self.path}: results database schema {row[0]} is newer than this metrology "
+                    f"({DB_SCHEMA_VERSION}); use a newer metrology or another --db"
                 )
 
     def _migrate(self, version: int) -> None:

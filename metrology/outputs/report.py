@@ -285,8 +285,8 @@ def _calibration_line(cal: dict, probe: dict) -> str:
         p = cal["probe"]
         parts.append(
             f"probe record {Path(p['file']).name} ({p['date_utc'][:10]}): r_eff "
-            f"{p['effective_radius_mm']:.4f} mm, "
-            f"σ {p['sigma_mm'] * 1000:.1f} µm, P_Form {p['p_form_mm'] * 1000:.1f} µm"
+            f"{p['effective_radius_mm']:.4f} mm, σ {p['sigma_mm'] * 1000:.1f} µm, P_Form "
+            f"{p['p_form_mm'] * 1000:.1f} µm"
         )
     else:  # the run's warning says which record is missing and where it was looked for
         parts.append(

@@ -329,8 +329,7 @@ class Run:
         )
         self.log.info(
             "contact errors along the strokes (%d runs): %.4f mm correlated (lag-1 %.2f) and %.4f "
-            "mm "
-            "white; the features' errors are drawn %.2f times the posterior's",
+            "mm white; the features' errors are drawn %.2f times the posterior's",
             scatter.runs,
             scatter.correlated_sd_mm,
             scatter.autocorrelation,
@@ -433,8 +432,8 @@ class Run:
         results.calibration = self.calibration.summary
         contacts = len(self.model.contacts) if self.model is not None else 0
         results.message = message or (
-            f"{self.updates} ER-GPIS updates, {contacts} contacts, "
-            f"{len(results.features)} features: part {results.verdict}"
+            f"{self.updates} ER-GPIS updates, {contacts} contacts, {len(results.features)} "
+            f"features: part {results.verdict}"
         )
         self.recorder.merge_trace()
         self.write_recording()
