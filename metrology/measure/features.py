@@ -28,6 +28,7 @@ tolerance zone, `fail` when it lies wholly outside, otherwise `indeterminate`.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -281,25 +282,21 @@ def feature_result(
         nominal, tol_minus = 0.0, None
     else:
         nominal = feature.nominal_deg if angular else feature.nominal_mm
+    result = partial(
+        FeatureResult,
+        feature.name,
+        feature.type,
+        feature.fit_geometry,
+        feature.method,
+        unit,
+        nominal,
+        tol_plus=tol_plus,
+        tol_minus=tol_minus,
+    )
     try:
         m = measure(feature, points, normals, errors, rng, draws)
     except NotMeasurable as exc:
-        return FeatureResult(
-            feature.name,
-            feature.type,
-            feature.fit_geometry,
-            feature.method,
-            unit,
-            nominal,
-            None,
-            None,
-            tol_plus,
-            tol_minus,
-            None,
-            "not_measured",
-            str(exc),
-        )
-    verdict = decide(m.value, m.U_upper, nominal, tol_plus, tol_minus, m.U_lower)
+        return result(None, None, uncertainty=None, verdict="not_measured", note=str(exc))
     note = f"{m.n_points} points"
     if feature.type in FORM_TYPES:
         note += (
@@ -311,19 +308,11 @@ def feature_result(
             f"; bias {m.bias:+.4f} {unit} (how this reconstruction's noise moves a perfect "
             f"feature's {feature.method.replace('_', ' ')} diameter)"
         )
-    return FeatureResult(
-        feature.name,
-        feature.type,
-        feature.fit_geometry,
-        feature.method,
-        unit,
-        nominal,
+    return result(
         m.value,
         m.value - nominal,
-        tol_plus,
-        tol_minus,
-        m.U_upper,
-        verdict,
-        note,
-        m.U_lower if biased(feature) else None,
+        uncertainty=m.U_upper,
+        verdict=decide(m.value, m.U_upper, nominal, tol_plus, tol_minus, m.U_lower),
+        note=note,
+        uncertainty_lower=m.U_lower if biased(feature) else None,
     )
