@@ -5,13 +5,11 @@ inside it, as an explorer makes them: both ER-GPIS models hold 1.5 N points. Mea
   - add: one update of 20 contacts + 10 void points (both models),
   - refactor: the periodic refactorisation of both factors, per update, amortised over its period,
   - query: σ²_E, ∇σ²_E, μ_R, ∇μ_R at the probe (both models), the first after that update,
-  - planner step = add + refactor + query (the rate the exploration loop can run at), the mean of 20
-  in
-    sequence, so the occasional fold of the factor's tail and the lazy solves are counted; the
+  - planner step = add + refactor + query (the rate the exploration loop can run at), the mean of
+    20 in sequence, so the occasional fold of the factor's tail and the lazy solves are counted; the
     median of three such sequences on fresh models (--repeats), with their range,
-  - a 10,000-point E-GPIS variance batch, surface extraction (points, and the marching-cubes mesh)
-  over
-    the bore workspace,
+  - a 10,000-point E-GPIS variance batch, surface extraction (points, and the marching-cubes
+    mesh) over the bore workspace,
   - peak resident memory (and GPU memory on CUDA).
 The baseline (metrology.gpis.reference: fixed hyperparameters, float64, Cholesky at any size,
 exact variances) is checked to agree with ours to 1e-6 before it is timed; its planner step is

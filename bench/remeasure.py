@@ -3,14 +3,11 @@
 Usage: python bench/remeasure.py [--band MM] [--rebuild] RUNDIR [RUNDIR ...]
 --band overrides the run's [surface] section_band_mm (its job.toml holds every setting it ran with).
 --rebuild extracts the measured surface again from the run's last checkpoint by the runner's own
-path
-(ERGPIS.from_state, then runner.measured_surface) with today's code, instead of reading surface.ply:
-for a change that touches only the final reconstruction, not the exploration.
+path (ERGPIS.from_state, then run.measured_surface) with today's code, instead of reading
+surface.ply: for a change that touches only the final reconstruction, not the exploration.
 --features DIR also measures the features of DIR/<run folder name>.toml (today's job files, e.g.
-jobs/)
-on that surface: their values (with --rebuild, their uncertainty and verdict as the runner gives
-them;
-from surface.ply, which holds no model, U is left out).
+jobs/) on that surface: their values (with --rebuild, their uncertainty and verdict as the runner
+gives them; from surface.ply, which holds no model, U is left out).
 """
 
 from __future__ import annotations

@@ -12,8 +12,7 @@ VERDICTS = ("pass", "fail", "indeterminate", "not_measured")
 
 def fmt_value(value, digits: int = 4) -> str:
     """A value as the CLI, the run log and the report print it: floats to `digits` decimals (four:
-    0.1 µm
-    in mm), "–" for none."""
+    0.1 µm in mm), "–" for none."""
     if value is None:
         return "–"
     if isinstance(value, float):
@@ -23,8 +22,8 @@ def fmt_value(value, digits: int = 4) -> str:
 
 def fmt_uncertainty(U: float | None, U_lower: float | None = None) -> str:  # noqa: N803
     """U as printed: one value, or "+U / −U_lower" where the interval reaches further below (a
-    bias); a
-    no-break space after the slash, so a narrow cell wraps it into "+U" over "/ −U_lower"."""
+    bias); a no-break space after the slash, so a narrow cell wraps it into "+U" over "/
+    −U_lower"."""
     if U_lower is None or U is None:
         return fmt_value(U)
     return f"+{fmt_value(U)} /\u00a0−{fmt_value(U_lower)}"

@@ -91,7 +91,7 @@ def test_records_are_never_overwritten_and_the_newest_wins(project, qualified):
 
 def test_runs_use_the_newest_records(project, qualified, tmp_path):
     from metrology.run import run_job
-    from tests.test_runner import short_job
+    from tests.jobs import short_job
 
     directory = project / "calibration"
     write_record(directory, qualified)
@@ -116,7 +116,7 @@ def test_a_required_record_that_is_missing_refuses_the_run(project, capsys):
 
 def test_an_old_record_is_warned_about(project, qualified, tmp_path):
     from metrology.run import run_job
-    from tests.test_runner import short_job
+    from tests.jobs import short_job
 
     old = qualified.model_copy(update={"date_utc": "2020-01-01T00:00:00+00:00"})
     write_record(project / "calibration", old)
@@ -249,7 +249,7 @@ def test_calibrate_arm_cli_end_to_end_and_runs_use_the_record(
     on the jointed arm then commands it through the recorded model."""
     import metrology.calibration as calibration
     from metrology.run import run_job
-    from tests.test_runner import short_job
+    from tests.jobs import short_job
 
     monkeypatch.setattr(
         calibration,

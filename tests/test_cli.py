@@ -36,7 +36,7 @@ def test_version(capsys):
 
 
 def test_run_writes_the_run_directory_and_the_database_row(project, capsys):
-    from tests.test_runner import short_job
+    from tests.jobs import short_job
 
     short_job(project)
     out, db = project / "run", project / "results.sqlite"

@@ -227,8 +227,7 @@ def test_extreme_point_diameters_reach_their_bias_on_the_side_the_truth_lies():
 
 def test_a_perfect_feature_seen_through_noise_is_not_failed_on_its_noise():
     """A perfect ring measured with 0.02 mm noise shows ≈ 0.12 mm roundness: above a 0.1 tolerance,
-    but
-    the noise floor says a perfect ring would show as much, so the verdict cannot be fail."""
+    but the noise floor says a perfect ring would show as much, so the verdict cannot be fail."""
     rng = np.random.default_rng(9)
     verdicts = []
     for _ in range(5):

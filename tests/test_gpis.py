@@ -412,10 +412,8 @@ def _lobed_wall(th):
 
 def test_extraction_for_compensation_leaves_no_gaps_in_a_pockets_lobes():
     """In a lobe the wall curves round the probe: the centre surface is several times tighter than
-    the
-    wall, so evenly spaced centre points land far apart once compensated, unless extraction knows
-    the
-    offset and samples finer there."""
+    the wall, so evenly spaced centre points land far apart once compensated, unless extraction
+    knows the offset and samples finer there."""
     rng = np.random.default_rng(12)
     p, n = _lobed_wall(rng.uniform(0, 2 * np.pi, 1200))
     contacts = np.c_[p - 10 * n, rng.uniform(-14, -4, 1200)]  # probe centres, r = 10 tip
@@ -501,11 +499,9 @@ def test_surface_errors_are_joint_posterior_draws_along_the_normal():
 
 def test_contact_scatter_separates_correlated_and_white_errors_along_the_strokes():
     """Contacts along 72 horizontal strokes round a bore, 0.6 mm apart, with radial errors: white
-    0.02 mm,
-    plus (the second time) AR(1) 0.04 mm with ρ = 0.6 between consecutive contacts. The estimator is
-    a
-    ratio of variogram differences: on 2,500 contacts it scatters by about ±20 % (seen on raw
-    sequences)."""
+    0.02 mm, plus (the second time) AR(1) 0.04 mm with ρ = 0.6 between consecutive contacts. The
+    estimator is a ratio of variogram differences: on 2,500 contacts it scatters by about ±20 %
+    (seen on raw sequences)."""
     rng = np.random.default_rng(5)
     strokes = [
         (z, th0)

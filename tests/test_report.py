@@ -28,7 +28,7 @@ FLAGS = [
 def run_dir(tmp_path_factory):
     """A small real run (short exploration of OBJ.1 with the demo's two features)."""
     import tests.conftest as conftest
-    from tests.test_runner import short_job
+    from tests.jobs import short_job
 
     root = tmp_path_factory.mktemp("report")
     for name in ("jobs", "probes", "calibration"):

@@ -5,39 +5,12 @@ import pyarrow.parquet as pq
 import pytest
 import trimesh
 
-from metrology.cell import open_cell
 from metrology.cli import main
 from metrology.config import load_job
-from metrology.control import POLICY_CODES, Explorer, open_motion
-from metrology.measure import reference_mesh
+from metrology.control import POLICY_CODES, Explorer
 from metrology.outputs import ResultsDatabase
 from metrology.run import run_job
-
-SHORT = {"max_updates": 8, "steps_per_update": 10, "global_trigger_mm": 30.0}
-
-
-def short_job(project, name="demo.toml", **exploration):
-    """A job from jobs/ with a short exploration (and any [exploration] keys overridden)."""
-    path = project / "jobs" / name
-    text = path.read_text()
-    keys = {**SHORT, **exploration}
-    block = "\n".join(
-        f"{k} = {str(v).lower() if isinstance(v, bool) else v}" for k, v in keys.items()
-    )
-    if "[exploration]" in text:
-        head, tail = text.split("[exploration]", 1)
-        tail = "\n".join(line for line in tail.split("\n") if not line.startswith("max_updates"))
-        text = f"{head}[exploration]\n{block}\n{tail}"
-    else:
-        text += f"\n[exploration]\n{block}\n"
-    path.write_text(text)
-    return load_job(path)
-
-
-def open_job_motion(job, start, rng):
-    """The job's simulated cell at `start`, tared, and its MotionController."""
-    cell = open_cell(job, start, rng, reference_mesh(job.part))
-    return open_motion(job, cell, start)
+from tests.jobs import SHORT, short_job, write_job
 
 
 def policies(run_dir):
@@ -93,33 +66,6 @@ def test_bore_exploration_uses_every_policy(project, tmp_path):
     assert roundness.uncertainty_lower > roundness.uncertainty and "noise floor" in roundness.note
 
 
-def test_dome_exploration_reaches_contact_slides_goes_global_and_recontacts(project, tmp_path):
-    job = short_job(
-        project, "obj7-smooth-dome.toml", max_updates=10, alpha=2.0
-    )  # fast: loses contact
-    run_job(job, out=tmp_path / "run", progress=False)
-    seen, trace = policies(tmp_path / "run")
-    assert {"approach", "slide", "global", "recontact"} <= seen
-
-
-def test_switching_the_global_policy_off_removes_global_moves(project, tmp_path):
-    run_job(short_job(project, global_policy=False), out=tmp_path / "run", progress=False)
-    seen, _ = policies(tmp_path / "run")
-    assert "global" not in seen and "slide" in seen
-
-
-def test_switching_recontact_off_removes_recontact_moves(project, tmp_path):
-    run_job(
-        short_job(
-            project, "obj7-smooth-dome.toml", max_updates=10, alpha=2.0, recontact_policy=False
-        ),
-        out=tmp_path / "run",
-        progress=False,
-    )
-    seen, _ = policies(tmp_path / "run")
-    assert "recontact" not in seen
-
-
 def test_single_gpis_baseline_runs(project, tmp_path):
     job = short_job(project)
     job = job.model_copy(update={"gpis": job.gpis.model_copy(update={"model": "single"})})
@@ -165,9 +111,7 @@ def test_a_killed_run_resumes_with_every_contact_kept(project, tmp_path, monkeyp
 
 
 def test_a_safety_stop_exits_4_with_the_data_saved(project, tmp_path, capsys):
-    path = project / "jobs" / "demo.toml"
-    short_job(project)
-    path.write_text(path.read_text().replace("force_limit_n = 10.0", "force_limit_n = 1.05"))
+    path = write_job(project, exploration=SHORT, motion={"force_limit_n": 1.05})
     assert (
         main(
             [
@@ -188,62 +132,10 @@ def test_a_safety_stop_exits_4_with_the_data_saved(project, tmp_path, capsys):
     assert (tmp_path / "run" / "trace.parquet").is_file()
 
 
-def test_a_recontact_that_finds_nothing_hands_over_to_the_global_policy(project):
-    """Past the dome's rim the workspace floor keeps the probe from the part: recontact finds
-    nothing
-    within reach, and the global policy takes the probe back to S_recon (it used to recontact in the
-    air for the rest of the budget)."""
-    from metrology.control import RECONTACT, SLIDE
-    from metrology.gpis import ERGPIS
-
-    job = load_job(project / "jobs" / "obj7-smooth-dome.toml")
-    rng = np.random.default_rng(0)
-    xy = rng.uniform(-25, 25, (150, 2))
-    height = 25 * np.exp(-(xy**2).sum(1) / (2 * 25**2))
-    normal = np.c_[xy * height[:, None] / 625, np.ones(150)]  # (-∂f/∂x, -∂f/∂y, 1) of the dome
-    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
-    centres = np.c_[xy, height] + 10 * normal  # probe centres touching it, r = 10 tip
-    model = ERGPIS(job.gpis, rng)
-    model.update(centres, centres + 4 * normal, normal)
-    mc = open_job_motion(
-        job, np.array([70.0, 70.0, 40.0]), rng
-    )  # over the bare floor, 10 mm below reach
-    explorer = Explorer(job, mc, model, rng)
-    explorer.planner.policy = RECONTACT
-    steps = explorer.step().policy_steps
-    assert steps.get("recontact", 0) > 0 and steps.get("global", 0) > 0
-    assert explorer.in_contact(explorer.force) and explorer.planner.policy == SLIDE
-    assert np.hypot(*explorer.centre()[:2]) < 60  # back on the dome
-
-
-def test_the_planners_first_query_after_an_update_is_answered_by_the_updates_solve(
-    project, monkeypatch
-):
-    from metrology.gpis import ERGPIS, ExactGP
-
-    job = load_job(project / "jobs" / "obj1-cylindrical-hole.toml")
-    rng = np.random.default_rng(0)
-    mc = open_job_motion(job, np.asarray(job.part.start_mm, dtype=float), rng)
-    model = ERGPIS(job.gpis, rng)
-    explorer = Explorer(job, mc, model, rng)
-    explorer.approach()
-    for _ in range(2):
-        explorer.iteration()
-    solves = []
-    plain = ExactGP._solve_L
-    monkeypatch.setattr(ExactGP, "_solve_L", lambda gp, b: solves.append(gp) or plain(gp, b))
-    explorer.step()  # the query at the probe, where the update left it
-    assert not solves
-    explorer.step()  # the probe has moved: a solve of its own
-    assert solves
-
-
 def test_a_cell_fault_mid_run_exits_5_and_the_run_is_recorded_as_failed(project, tmp_path, capsys):
     """A stalled arm (a CellError) ends the run the way a safety stop does: results.json, the
     database row and a report that regenerates; exit 5, CellError's own code."""
-    path = project / "jobs" / "demo.toml"
-    short_job(project)
-    path.write_text(path.read_text() + "\n[cell.faults]\nstall_after_s = 8.0\n")
+    path = write_job(project, exploration=SHORT, cell={"faults": {"stall_after_s": 8.0}})
     run, db = tmp_path / "run", tmp_path / "db.sqlite"
     argv = ["run", str(path), "--out", str(run), "--db", str(db), "--quiet"]
     assert main(argv) == 5

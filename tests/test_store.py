@@ -111,17 +111,15 @@ def test_a_version_1_database_is_migrated(tmp_path):
     path = tmp_path / "old.sqlite"
     conn = sqlite3.connect(path)
     conn.executescript("""
-        CREATE TABLE schema_version (version INTEGER NOT NULL); INSERT INTO schema_version VALUES
-        (1);
+        CREATE TABLE schema_version (version INTEGER NOT NULL);
+        INSERT INTO schema_version VALUES (1);
         CREATE TABLE runs (run_id TEXT PRIMARY KEY, job_name TEXT NOT NULL, part_name TEXT,
-        part_serial TEXT,
-            operator TEXT, seed INTEGER, started_utc TEXT, finished_utc TEXT, status TEXT NOT NULL,
-            verdict TEXT NOT NULL, run_dir TEXT, metrics_json TEXT);
-        CREATE TABLE features (run_id TEXT NOT NULL, idx INTEGER NOT NULL, name TEXT NOT NULL, type
-        TEXT NOT NULL,
-            geometry TEXT, method TEXT, unit TEXT, nominal REAL, measured REAL, deviation REAL,
-            tol_plus REAL,
-            tol_minus REAL, uncertainty REAL, verdict TEXT NOT NULL, PRIMARY KEY (run_id, idx));
+            part_serial TEXT, operator TEXT, seed INTEGER, started_utc TEXT, finished_utc TEXT,
+            status TEXT NOT NULL, verdict TEXT NOT NULL, run_dir TEXT, metrics_json TEXT);
+        CREATE TABLE features (run_id TEXT NOT NULL, idx INTEGER NOT NULL, name TEXT NOT NULL,
+            type TEXT NOT NULL, geometry TEXT, method TEXT, unit TEXT, nominal REAL, measured REAL,
+            deviation REAL, tol_plus REAL, tol_minus REAL, uncertainty REAL, verdict TEXT NOT NULL,
+            PRIMARY KEY (run_id, idx));
     """)
     conn.close()
     with ResultsDatabase(path) as db:

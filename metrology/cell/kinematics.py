@@ -185,10 +185,9 @@ class KinematicArm:
     """The simulated arm's joints: a Cartesian setpoint goes through the controller's model (IK);
     the tip goes where the true model puts those joints.
 
-    The error e(x) = tip_true(q_ctrl(x)) − x is smooth (≈ 1 mm over the reach), so per control
-    cycle it is e(x0) + J (x − x0), re-linearised exactly every REFRESH_MM or on a new
-    orientation; the linearisation error is ~|∇²e|·REFRESH_MM² ≈ 10⁻⁴ mm (1.6·10⁻⁶ mm measured at 1
-    mm).
+    The error e(x) = tip_true(q_ctrl(x)) − x is smooth (≈ 1 mm over the reach), so per control cycle
+    it is e(x0) + J (x − x0), re-linearised exactly every REFRESH_MM or on a new orientation; the
+    linearisation error is ~|∇²e|·REFRESH_MM² ≈ 10⁻⁴ mm (1.6·10⁻⁶ mm measured at 1 mm).
     """
 
     def __init__(self, true: ArmModel, controller: ArmModel):

@@ -2,15 +2,14 @@
 mesh.
 
 Contact: the commanded tip centre is projected onto the free space {x : dist(x, part) >= r}
-(alternating projections, so a sphere in a corner is pushed off each face); the deflection from
-the commanded centre to the projection, times the probe stiffness, is the normal force. Coulomb
-friction mu*F_n opposes the tip's tangential velocity. Tangential compliance (stick) is not
-modelled. The sensor adds tool gravity, bias and Gaussian noise; the arm reports its setpoint plus
-AR(1) repeatability noise, while the true tip sits at the setpoint plus an unknown TCP offset.
-With [cell.arm] model = "xarm6" the arm is a 6-DoF chain commanded through its nominal (or a
-calibrated) model while the true parameters differ: the tip lands off the setpoint by a smooth,
-pose-dependent error, the arm reports its encoders exactly and the repeatability noise moves the
-tip.
+(alternating projections, so a sphere in a corner is pushed off each face); the deflection from the
+commanded centre to the projection, times the probe stiffness, is the normal force. Coulomb friction
+mu*F_n opposes the tip's tangential velocity. Tangential compliance (stick) is not modelled. The
+sensor adds tool gravity, bias and Gaussian noise; the arm reports its setpoint plus AR(1)
+repeatability noise, while the true tip sits at the setpoint plus an unknown TCP offset. With
+[cell.arm] model = "xarm6" the arm is a 6-DoF chain commanded through its nominal (or a calibrated)
+model while the true parameters differ: the tip lands off the setpoint by a smooth, pose-dependent
+error, the arm reports its encoders exactly and the repeatability noise moves the tip.
 """
 
 from __future__ import annotations

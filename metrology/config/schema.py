@@ -247,8 +247,9 @@ class GpisSection(Section):
     )
     point_filter: bool = Field(
         False,
-        description="Keep a contact only if it is informative (seed 001): E-GPIS variance above 1 "
-        "% of the prior, or its force normal more than 30° from the model's.",
+        description="Keep a contact only if it is informative: E-GPIS variance above 1 % of the "
+        "prior, or its force normal more than 30° from the model's (off by default: it costs "
+        "accuracy, see BENCHMARKS.md).",
     )
 
 

@@ -237,12 +237,10 @@ class Explorer:
 
     def _recontact(self) -> int:
         """Move along ∇μ_R (eq. 13) until contact; fall back on the last force direction. When
-        neither
-        finds the part within reach (the probe slid off the workspace's part, past a rim the
-        workspace
-        box does not let it follow), the global policy, when enabled, takes it back to S_recon: left
-        to
-        itself the probe would spend the rest of the budget recontacting in the air."""
+        neither finds the part within reach (the probe slid off the workspace's part, past a rim the
+        workspace box does not let it follow), the global policy, when enabled, takes it back to
+        S_recon: left to itself the probe would spend the rest of the budget recontacting in the
+        air."""
         q = self.model.query(self.centre())
         d = q.toward_surface if np.any(q.toward_surface) else -self.last_normal
         steps = self._take(

@@ -44,8 +44,7 @@ class SurfacePoints:
 @dataclass(frozen=True)
 class SurfaceMesh:
     """A triangle mesh of S_recon's median level (probe-centre surface, mm): vertices with unit
-    normals
-    toward the material, faces wound so that their normals point away from it."""
+    normals toward the material, faces wound so that their normals point away from it."""
 
     vertices: np.ndarray  # (v, 3)
     normals: np.ndarray  # (v, 3)
@@ -96,14 +95,13 @@ def surface(
 ) -> SurfacePoints:
     """Points of S_recon inside a box, with normals.
 
-    A grid at twice the resolution finds where the mean crosses the band; the grid points
-    around those are refined at the resolution and projected by Newton steps onto the
-    median contact level (inside the band). Dropped: points outside the band after projection,
-    points farther than REACH_FRACTION × length scale from every contact (extrapolation), and
-    points whose normal is more than NORMAL_TOLERANCE_DEG from the mean force normal of their
-    nearest contacts (a level crossing the probe never felt: the mean wraps round past the data's
-    edge). The tolerance covers the friction cone (atan 0.3 = 17°) and the kernel's rounding of
-    edges.
+    A grid at twice the resolution finds where the mean crosses the band; the grid points around
+    those are refined at the resolution and projected by Newton steps onto the median contact level
+    (inside the band). Dropped: points outside the band after projection, points farther than
+    REACH_FRACTION × length scale from every contact (extrapolation), and points whose normal is
+    more than NORMAL_TOLERANCE_DEG from the mean force normal of their nearest contacts (a level
+    crossing the probe never felt: the mean wraps round past the data's edge). The tolerance covers
+    the friction cone (atan 0.3 = 17°) and the kernel's rounding of edges.
 
     offset_mm > 0 asks for the measured surface: the distance the caller will move the points along
     their normals (the tip radius, for compensation). The candidates then lie on a body-centred
@@ -134,8 +132,7 @@ def surface(
 
     def project(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Newton steps onto the level; the points that land in the box and the band, near a
-        contact,
-        with their unit normals toward the material."""
+        contact, with their unit normals toward the material."""
         x = to_level(gp, x, c.level, keep_flat=False)
         p = gp.predict(x, variance=False, gradients=True)
         g = p["mean_grad"]

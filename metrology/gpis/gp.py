@@ -9,14 +9,13 @@ rows appended since (Bᵀ: t x n0, C: t x t lower triangular):
 
     L = [[L0, 0], [Bᵀ, C]]
 
-Appending writes the new rows into a tail buffer sized for a whole tail; the tail is folded into
-the base every `tail_limit` points. (A triangular solve on a strided view of one big preallocated
-buffer copies it first, which cost more than the whole append.) A fold writes the new base into a
-spare buffer kept from the fold before, so it costs one copy: a fresh n x n allocation is three
-times dearer than that (the pages are faulted in and zeroed, 22 ms against 7.5 ms at n = 2650
-here). It copies the lower triangle only: above the diagonal the base (and the tail's C) hold stale
-memory, which the triangular solves never read (torch.linalg.solve_triangular accesses one half of
-A). Past
+Appending writes the new rows into a tail buffer sized for a whole tail; the tail is folded into the
+base every `tail_limit` points. (A triangular solve on a strided view of one big preallocated buffer
+copies it first, which cost more than the whole append.) A fold writes the new base into a spare
+buffer kept from the fold before, so it costs one copy: a fresh n x n allocation is dearer (its
+pages are faulted in and zeroed; figures in docs/decisions.md). It
+copies the lower triangle only: above the diagonal the base (and the tail's C) hold stale memory,
+which the triangular solves never read (torch.linalg.solve_triangular accesses one half of A). Past
 SPARE_LIMIT_BYTES the spare is not kept: it would double the factor's memory where a fold is rare
 beside an update.
 
@@ -76,11 +75,8 @@ class ExactGP:
     prior_mean is a constant m; targets y; noise σ_n; the kernel's variance is the prior variance.
     The factor is recomputed from scratch, to bound drift, once the points appended since the last
     factorisation outnumber both `refactor_every` and the points factorised then: past that size the
-    set has doubled, so the O(N³) refactorisation costs O(N²) per appended point, like the appends.
-    (Measured drift without any: 5e-12 in the mean, 3e-15 in the variance, after 550 appends of 30
-    up to N = 16,500, against a fit from scratch. A refactorisation at N = 3,000 costs ≈ 0.2 s:
-    spread
-    over a period of 4,000 points it was 3.1 ms of an update here, over 16,000 it is 0.5 ms.)
+    set has doubled, so the O(N³) refactorisation costs O(N²) per appended point, like the appends
+    (the drift it bounds and its cost: docs/decisions.md).
     """
 
     def __init__(
@@ -205,8 +201,8 @@ class ExactGP:
         """Factorise K + σ²I from scratch, in one n x n buffer.
 
         K is built a band of columns at a time into a column-major buffer and factorised in place,
-        so the peak is the factor plus a band (was three n x n matrices: K, σ²I and their sum, then
-        the factor beside K; 3.5 GB at n = 12,000 where the factor is 1.1 GB). The result is the
+        so the peak is the factor plus a band, not three n x n matrices (K, σ²I and their sum, then
+        the factor beside K). The result is the
         same to the bit: each column is what k(X, X) computes for it, and the factorisation reads
         the lower triangle, as it did of the row-major K it copied."""
         n = self.n
@@ -262,9 +258,8 @@ class ExactGP:
 
     def _cholesky(self, A: torch.Tensor, doing: str, in_place: bool = False) -> torch.Tensor:
         """The lower Cholesky factor of A; in_place (A column-major) overwrites A with it (torch's
-        out=
-        path copies A into L, which for L = A is nothing, on CPU and CUDA alike, then factorises
-        L)."""
+        out= path copies A into L, which for L = A is nothing, on CPU and CUDA alike, then
+        factorises L)."""
         if in_place:
             L, info = torch.linalg.cholesky_ex(
                 A, out=(A, torch.empty((), dtype=torch.int32, device=A.device))
@@ -293,10 +288,8 @@ class ExactGP:
         'mean_grad' (q, 3), 'var_grad' (q, 3). Chunked so any q fits in memory."""
         Xq = self._t(points).reshape(-1, 3)
         # A variance chunk solves the factor for its columns: fewer, wider chunks read it less
-        # often. A mean
-        # chunk is a few elementwise passes over (chunk, N) matrices: at 4 MB those stay in cache,
-        # and a mean
-        # and gradient query ran 1.5-2x faster than at 16 MB (20,000 points, N = 8,000, one thread).
+        # often. A mean chunk is a few elementwise passes over (chunk, N) matrices, which at 4 MB
+        # stay in cache (docs/decisions.md).
         chunk = max(
             1, (QUERY_CHUNK_ELEMENTS if variance else MEAN_CHUNK_ELEMENTS) // max(self.n, 1)
         )
@@ -306,11 +299,8 @@ class ExactGP:
                 for key, value in self._predict(Xq, variance, gradients).items()
             }
         # Each chunk's answers are copied into outputs allocated once, after the first chunk: kept
-        # one
-        # by one, the small answers lodged in the freed working matrices and split them, so glibc
-        # grew
-        # the heap for every next chunk (a mean query over 60,000 points at N = 4,000 left 3.3 GB
-        # behind).
+        # one by one, the small answers lodged in the freed working matrices and split them, so
+        # glibc grew the heap for every next chunk (docs/decisions.md).
         out: dict[str, torch.Tensor] = {}
         for i in range(0, len(Xq), chunk):
             for key, value in self._predict(Xq[i : i + chunk], variance, gradients).items():
@@ -352,8 +342,7 @@ class ExactGP:
 
     def covariance(self, points) -> np.ndarray:
         """The joint posterior covariance of the latent function at points (q, 3): k(X*, X*) - VᵀV
-        with
-        V = L⁻¹ k(X, X*); (q, q), numpy. O(N² q + N q²): for a few thousand points."""
+        with V = L⁻¹ k(X, X*); (q, q), numpy. O(N² q + N q²): for a few thousand points."""
         Xq = self._t(points).reshape(-1, 3)
         prior = self.kernel(Xq, Xq)
         if self.n == 0:

@@ -1,13 +1,12 @@
 """ER-GPIS (paper §III-A): E-GPIS for exploration uncertainty, R-GPIS for the surface, and the
 single-GPIS baseline of Driess et al. used for both. Points are probe-centre positions (mm).
 
-E-GPIS: contacts -> 0, void points -> 1, prior mean 1; its variance σ²_E guides exploration.
-R-GPIS: contacts -> 1, auxiliary points drawn uniformly from the explored void volume -> 0, prior
-mean 0 (the volume: balls of radius AUX_RADIUS_FRACTION × void spacing round the void points, less a
-shell of the same thickness round the contacts, so R-GPIS sees the void in between E-GPIS's
-samples);
-S_recon = {x : μ_min <= μ_R(x) <= μ_max} with the 5th/95th percentiles of μ_R over the contacts
-(eq. 6), normals ∇μ_R / |∇μ_R| (toward the material).
+E-GPIS: contacts -> 0, void points -> 1, prior mean 1; its variance σ²_E guides exploration. R-GPIS:
+contacts -> 1, auxiliary points drawn uniformly from the explored void volume -> 0, prior mean 0
+(the volume: balls of radius AUX_RADIUS_FRACTION × void spacing round the void points, less a shell
+of the same thickness round the contacts, so R-GPIS sees the void in between E-GPIS's samples);
+S_recon = {x : μ_min <= μ_R(x) <= μ_max} with the 5th/95th percentiles of μ_R over the contacts (eq.
+6), normals ∇μ_R / |∇μ_R| (toward the material).
 """
 
 from __future__ import annotations
@@ -194,7 +193,8 @@ class ERGPIS:
         return np.concatenate(out)[:n]
 
     def _informative(self, contacts: np.ndarray, normals: np.ndarray) -> np.ndarray:
-        """The GP point filter (seed 001): keep a contact the model is still unsure about, or one
+        """The GP point filter (Bimanual Compliant Tactile Exploration, shared/seeds/001): keep a
+        contact the model is still unsure about, or one
         whose measured force normal disagrees with the surface the model predicts there by more
         than FILTER_NORMAL_DEG."""
         var = self.egpis.predict(contacts)["var"]
@@ -280,8 +280,7 @@ class ERGPIS:
         """Posterior standard deviation of the surface position along its normal: σ_μ / |∇μ| (mm).
 
         The variance and the mean's gradient are asked apart: together they would bring the
-        variance's gradient too, a second solve of the factor for every point (on an exterior run's
-        31,000 surface points at N = 12,500, minutes)."""
+        variance's gradient too, a second solve of the factor for every point."""
         gp, _ = self._surface_gp()
         x = check_points(points)
         var = gp.predict(x)["var"]
@@ -290,32 +289,23 @@ class ERGPIS:
 
     def surface_errors(self, points, scatter: ContactScatter | None = None) -> PosteriorErrors:
         """Samples of the surface's position error at points of S_recon, for the features'
-        uncertainty:
-        the joint posterior, inflated by the contacts' autocorrelation (`contact_scatter`, computed
-        here unless given)."""
+        uncertainty: the joint posterior, inflated by the contacts' autocorrelation
+        (`contact_scatter`, computed here unless given)."""
         gp, _ = self._surface_gp()
         scatter = scatter if scatter is not None else self.contact_scatter()
         return PosteriorErrors(gp, check_points(points), scatter.inflation)
 
     def contact_scatter(self) -> ContactScatter:
         """The contacts' errors along the strokes (runs of consecutive contacts each less than a
-        void
-        spacing from the last), from the semi-variogram of d = (μ - level)/|∇μ| at lags k = 1, 2, 3:
-        γ(k) = σw² + σc² (1 - ρᵏ) for white noise σw plus AR(1) noise σc, ρ, so ρ = (γ3 - γ2)/(γ2 -
-        γ1).
-        Differences of d leave out what varies slowly along a stroke (where the reconstruction
-        itself is
-        off), which a plain correlation of d would count as correlated noise.
+        void spacing from the last), from the semi-variogram of d = (μ - level)/|∇μ| at lags k = 1,
+        2, 3: γ(k) = σw² + σc² (1 - ρᵏ) for white noise σw plus AR(1) noise σc, ρ, so ρ = (γ3 -
+        γ2)/(γ2 - γ1). Differences of d leave out what varies slowly along a stroke (where the
+        reconstruction itself is off), which a plain correlation of d would count as correlated
+        noise.
 
-        The GP takes the contacts' errors as independent. On the simulated cell the arm's position
-        noise
-        is AR(1) over 0.2 s (0.05 mm) and the F/T noise through the probe's compliance white (0.02
-        mm):
-        over six demo seeds this finds σc 0.049-0.055, σw 0.022-0.025 mm, ρ 0.62-0.72, so an
-        inflation of
-        1.9-2.3, where the diameter's error had been 1.9 times the posterior's σ; with the arm's
-        noise
-        made white it finds ρ = 0 and the posterior alone was right."""
+        The GP takes the contacts' errors as independent; a robot arm's position noise is not (the
+        simulated arm's is AR(1)). On the simulated cell this recovers the cell's own noise
+        parameters (docs/decisions.md)."""
         c = self.contacts
         if len(c) < 4:
             return ContactScatter(0.0, 0.0, 0.0, 0)

@@ -4,7 +4,7 @@ update.
 It is the benchmark's reference and the tests' cross-check, so its settings are deliberate:
 fixed hyperparameters, float64, Cholesky at any size (gpytorch otherwise switches to CG/Lanczos
 above `max_cholesky_size`, 800 by default, which gives wrong variances at GPIS noise levels) and
-exact predictive variances (no LOVE / `fast_pred_var`, which were off by up to 0.5 at N = 2000).
+exact predictive variances (no LOVE / `fast_pred_var`, which are not: docs/decisions.md).
 """
 
 from __future__ import annotations

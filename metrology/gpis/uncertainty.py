@@ -17,18 +17,14 @@ class PosteriorErrors:
     """The surface's position error at given points, drawn from the surface GP's joint posterior.
 
     A draw of the latent function's error f - μ at the points, divided by |∇μ| there, is a
-    displacement
-    along the normal (mm): σ = σ_μ / |∇μ| per point, as `surface_sigma_mm`, and correlated from
-    point
-    to point over about a length scale, as the reconstruction's errors are (on the demo's bore: 0.9
-    at
-    2 mm apart, 0.1 at 10 mm). Independent errors would average out where a fit uses many points and
-    overstate peak-to-valley where it takes the extremes.
+    displacement along the normal (mm): σ = σ_μ / |∇μ| per point, as `surface_sigma_mm`, and
+    correlated from point to point over about a length scale, as the reconstruction's errors are
+    (docs/decisions.md). Independent errors would average out where a
+    fit uses many points and overstate peak-to-valley where it takes the extremes.
 
     inflation multiplies every draw: the GP's noise model is independent from contact to contact,
-    and
-    where the contacts' errors are correlated along the probe's path (a robot arm's position noise
-    is) the posterior is too sure by that factor (see ERGPIS.contact_scatter)."""
+    and where the contacts' errors are correlated along the probe's path (a robot arm's position
+    noise is) the posterior is too sure by that factor (see ERGPIS.contact_scatter)."""
 
     def __init__(self, gp: ExactGP, points: np.ndarray, inflation: float = 1.0):
         self.gp, self.points, self.inflation = gp, points, float(inflation)
@@ -69,9 +65,8 @@ class ContactScatter:
     @property
     def inflation(self) -> float:
         """sqrt of the variance inflation factor: how much more a local mean of these errors varies
-        than
-        one of independent errors of the same sd, (σc² (1 + ρ)/(1 - ρ) + σw²) / (σc² + σw²) (the
-        large-sample limit for AR(1))."""
+        than one of independent errors of the same sd, (σc² (1 + ρ)/(1 - ρ) + σw²) / (σc² + σw²)
+        (the large-sample limit for AR(1))."""
         var = self.correlated_sd_mm**2 + self.white_sd_mm**2
         if var == 0:
             return 1.0

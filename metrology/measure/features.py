@@ -3,15 +3,13 @@ verdict.
 
 Uncertainty (Monte Carlo): each draw moves the region's points along their normals by one sample of
 the surface's error and resamples them with replacement (the sampling of the surface); the feature
-is
-refitted per draw. The error samples come from a `SurfaceErrors`: in a run, the R-GPIS joint
+is refitted per draw. The error samples come from a `SurfaceErrors`: in a run, the R-GPIS joint
 posterior over the points (`ERGPIS.surface_errors`: errors correlated along the surface over about a
 length scale, as the reconstruction's are, and inflated where the contacts' own errors are
-correlated
-along the strokes, which the GP does not model: `ERGPIS.contact_scatter`); given a σ (mm),
-independent N(0, σ²) per point. The
-standard uncertainty u is the standard deviation over the draws, U = 2u (k = 2). It covers the
-reconstruction's random effects; tip-radius and arm-calibration effects are not included.
+correlated along the strokes, which the GP does not model: `ERGPIS.contact_scatter`); given a σ
+(mm), independent N(0, σ²) per point. The standard uncertainty u is the standard deviation over the
+draws, U = 2u (k = 2). It covers the reconstruction's random effects; tip-radius and arm-calibration
+effects are not included.
 
 Extreme-value features are biased by noise, on a known side: form (roundness, cylindricity,
 flatness, sphericity) is a peak-to-valley, so noise on a perfect feature shows as form; a
@@ -168,8 +166,7 @@ def _centre(geometry, fit, points) -> np.ndarray:
 def ideal(feature, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
     """A form or diameter feature's points moved onto its fitted ideal geometry (circle, cylinder,
     sphere or plane). A circle in a section plane is fitted to the carried points, and each point
-    moves
-    as its carried one must (points too flat to carry stay where they are)."""
+    moves as its carried one must (points too flat to carry stay where they are)."""
     if feature.type == "flatness":
         fit = fit_plane(points, "min_zone" if feature.method == "min_zone" else "lsq")
         return points - np.outer(fit.residuals, fit.normal)
@@ -258,8 +255,8 @@ def decide(
     U_lower: float | None = None,
 ) -> str:  # noqa: N803
     """ISO 14253-1 conformance of the interval [measured - U_lower, measured + U] (U_lower = U
-    unless
-    given): pass inside the tolerance zone, fail wholly outside it, otherwise indeterminate."""
+    unless given): pass inside the tolerance zone, fail wholly outside it, otherwise
+    indeterminate."""
     below = U if U_lower is None else U_lower
     upper = nominal + tol_plus
     lower = nominal - tol_minus if tol_minus is not None else -np.inf

@@ -1,0 +1,39 @@
+"""Jobs for tests: a job file of jobs/ in a project copy, with tables overridden as data (read
+as TOML, merged, written back with tomli_w, loaded and validated like any job file)."""
+
+import tomllib
+from pathlib import Path
+
+import tomli_w
+
+from metrology.config import Job, load_job
+
+# A short exploration: 8 updates of 10 planning steps, global moves only where the probe is stuck.
+SHORT = {"max_updates": 8, "steps_per_update": 10, "global_trigger_mm": 30.0}
+
+
+def _merge(table: dict, overrides: dict) -> dict:
+    for key, value in overrides.items():
+        if isinstance(value, dict) and isinstance(table.get(key), dict):
+            _merge(table[key], value)
+        else:
+            table[key] = value
+    return table
+
+
+def write_job(project: Path, name: str = "demo.toml", **tables: dict) -> Path:
+    """jobs/NAME of the project copy with tables overridden, e.g.
+    write_job(project, cell={"faults": {"stall_after_s": 8.0}}); returns its path."""
+    path = Path(project) / "jobs" / name
+    data = _merge(tomllib.loads(path.read_text(encoding="utf-8")), tables)
+    path.write_text(tomli_w.dumps(data), encoding="utf-8")
+    return path
+
+
+def short_job(
+    project: Path, name: str = "demo.toml", tables: dict | None = None, **exploration
+) -> Job:
+    """A job of jobs/ with the SHORT exploration, any [exploration] keys overridden and any other
+    tables given: short_job(project, "obj7-smooth-dome.toml", max_updates=10)."""
+    path = write_job(project, name, exploration={**SHORT, **exploration}, **(tables or {}))
+    return load_job(path)
