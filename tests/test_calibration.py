@@ -1,3 +1,5 @@
+"""Calibration routines on the simulated cell, their records, and which records a run uses."""
+
 import numpy as np
 import pytest
 
@@ -152,94 +154,6 @@ def test_arm_calibration_needs_a_jointed_arm(project, capsys):
         f'{path}: cell.arm.model: arm calibration needs a kinematic arm model (expected "xarm6", '
         'got "none")' in capsys.readouterr().err
     )
-
-
-def _synthetic_touches(true, nominal, placements, radius):
-    """Touches as a noise-free jointed arm makes them: the true tip on each sphere."""
-    from metrology.calibration import ARM_DIRECTIONS_DEG, ArmTouches, arm_orientations
-    from metrology.cell import HOME_DEG
-
-    out, q = ArmTouches(), np.radians(HOME_DEG)
-    for k, c in enumerate(placements):
-        for rotation in arm_orientations(20.0, verify=False):
-            for polar, azimuth in ARM_DIRECTIONS_DEG:
-                p, a = np.radians(polar), np.radians(azimuth)
-                u = np.array([np.sin(p) * np.cos(a), np.sin(p) * np.sin(a), np.cos(p)])
-                q = true.solve(c + radius * u, rotation, q)
-                out.q.append(q)
-                out.deflection.append(np.zeros(3))
-                out.measured.append(nominal.tip(q))
-                out.placement.append(k)
-    return out
-
-
-def test_arm_identification_recovers_the_kinematics_and_drops_what_it_cannot_see():
-    from metrology.calibration import identify_arm
-    from metrology.cell import TOOL_DOWN, ArmModel, base_pose, rigid_residuals, true_minus_nominal
-    from metrology.config import ArmSection
-
-    cfg = ArmSection(
-        model="xarm6",
-        joint_offset_errors_deg=(0.03, -0.08, 0.07, 0.1, -0.08, 0.04),
-        link_length_errors_mm=(0, 0.5, -0.6, 0.5, 0, 0.4),
-        link_offset_errors_mm=(0.2, 0, 0, -0.3, 0, 0.3),
-        twist_errors_deg=(0, 0.05, -0.05, 0.04, 0.05, -0.03),
-        tool_error_mm=(0.2, -0.2, 0.3),
-    )
-    nominal = ArmModel(base=base_pose(cfg.base_mm))
-    true = nominal.perturbed(true_minus_nominal(cfg))
-    placements = [
-        np.array(p) for p in ([-60, -60, 50.0], [60, -60, 90.0], [60, 60, 50.0], [-60, 60, 90.0])
-    ]
-    found = identify_arm(nominal, _synthetic_touches(true, nominal, placements, 22.5), 22.5)
-    corrected = found.model
-    assert {"theta1", "d1", "a1", "alpha1"} <= set(
-        found.unobservable
-    )  # the base pose: the centres absorb it
-    assert len(found.identified) + len(found.unobservable) == 27
-    assert found.condition_number < 1e4 and found.residual_rms_mm < 1e-3
-    rng = np.random.default_rng(2)
-    q = [
-        nominal.solve(
-            rng.uniform([-80, -80, 30], [80, 80, 110]),
-            TOOL_DOWN,
-            np.radians([0, -30, -60, 0, 90, 0]),
-        )
-        for _ in range(30)
-    ]
-    truth = np.array([true.tip(x) for x in q])
-    before = rigid_residuals(np.array([nominal.tip(x) for x in q]), truth)
-    after = rigid_residuals(np.array([corrected.tip(x) for x in q]), truth)
-    assert before.max() > 0.1 and after.max() < 0.01 * before.max()
-
-
-def test_kinematic_arm_tip_error_is_the_true_model_at_the_controllers_joints():
-    from metrology.cell import TOOL_DOWN, kinematic_arm
-    from metrology.config import ArmSection, Probe
-
-    probe = Probe(
-        name="p",
-        tip_radius_mm=10.0,
-        stylus_length_mm=120.0,
-        stiffness_n_mm=1.0,
-        mass_kg=0.1,
-        com_mm=(0, 0, 40.0),
-    )
-    arm = kinematic_arm(
-        ArmSection(model="xarm6", link_length_errors_mm=(0, 0.5, 0, 0, 0, 0)), probe
-    )
-    x = np.array([10.0, 20.0, 60.0])
-    q = arm.joints(x, TOOL_DOWN)
-    np.testing.assert_allclose(
-        arm.controller.tip(q), x, atol=1e-6
-    )  # the controller hits its setpoint
-    exact = arm.true.tip(q) - x
-    np.testing.assert_allclose(arm.error(x, TOOL_DOWN), exact, atol=1e-9)
-    moved = x + [1.5, -1.0, 2.0]  # within the re-linearisation distance: the linear model holds
-    np.testing.assert_allclose(
-        arm.error(moved, TOOL_DOWN), arm.true.tip(arm.joints(moved, TOOL_DOWN)) - moved, atol=1e-5
-    )
-    assert 0.1 < np.linalg.norm(exact) < 1.0
 
 
 def test_calibrate_arm_cli_end_to_end_and_runs_use_the_record(

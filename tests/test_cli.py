@@ -1,3 +1,5 @@
+"""The command line: what each command prints and the exit codes."""
+
 import json
 
 import pytest

@@ -42,3 +42,32 @@ def test_rigid_residuals_ignore_a_rigid_motion():
     assert rigid_residuals(a, b).max() < 1e-9
     b[0] += [0.1, 0, 0]
     assert rigid_residuals(a, b).max() > 0.05
+
+
+def test_kinematic_arm_tip_error_is_the_true_model_at_the_controllers_joints():
+    from metrology.cell import TOOL_DOWN, kinematic_arm
+    from metrology.config import ArmSection, Probe
+
+    probe = Probe(
+        name="p",
+        tip_radius_mm=10.0,
+        stylus_length_mm=120.0,
+        stiffness_n_mm=1.0,
+        mass_kg=0.1,
+        com_mm=(0, 0, 40.0),
+    )
+    arm = kinematic_arm(
+        ArmSection(model="xarm6", link_length_errors_mm=(0, 0.5, 0, 0, 0, 0)), probe
+    )
+    x = np.array([10.0, 20.0, 60.0])
+    q = arm.joints(x, TOOL_DOWN)
+    np.testing.assert_allclose(
+        arm.controller.tip(q), x, atol=1e-6
+    )  # the controller hits its setpoint
+    exact = arm.true.tip(q) - x
+    np.testing.assert_allclose(arm.error(x, TOOL_DOWN), exact, atol=1e-9)
+    moved = x + [1.5, -1.0, 2.0]  # within the re-linearisation distance: the linear model holds
+    np.testing.assert_allclose(
+        arm.error(moved, TOOL_DOWN), arm.true.tip(arm.joints(moved, TOOL_DOWN)) - moved, atol=1e-5
+    )
+    assert 0.1 < np.linalg.norm(exact) < 1.0

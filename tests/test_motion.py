@@ -1,3 +1,5 @@
+"""control.motion: hybrid steps, ruckig smoothing, compensation and the safety layer."""
+
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings

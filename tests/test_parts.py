@@ -1,3 +1,5 @@
+"""parts: the benchmark parts are closed meshes with their nominal section diameters."""
+
 import numpy as np
 import pytest
 

@@ -1,3 +1,5 @@
+"""outputs.report: the HTML and PDF a run writes, as a browser and a PDF reader show them."""
+
 import html.parser
 import os
 import shutil

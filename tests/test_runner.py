@@ -1,3 +1,5 @@
+"""run.runner: a job end to end, resume, and every way a run can stop."""
+
 import json
 
 import numpy as np

@@ -1,3 +1,5 @@
+"""cell.sim: the simulated cell against the Cell contract, its physics and faults."""
+
 import numpy as np
 import pytest
 import trimesh

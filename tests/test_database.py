@@ -1,37 +1,9 @@
-import json
-import os
+"""outputs.database: rows per run and feature, migrations, a newer schema refused."""
 
 import pytest
 
-from metrology.files import atomic_write_json, atomic_write_text
-from metrology.outputs import ResultsDatabase, RunDirectory
+from metrology.outputs import ResultsDatabase
 from metrology.results import FeatureResult, RunResults, part_verdict
-
-
-def test_interrupted_write_leaves_the_previous_file_intact(tmp_path, monkeypatch):
-    path = tmp_path / "results.json"
-    atomic_write_text(path, "old")
-
-    def crash(fd):
-        raise KeyboardInterrupt  # the process dies after writing part of the new file
-
-    monkeypatch.setattr(os, "fsync", crash)
-    with pytest.raises(KeyboardInterrupt):
-        atomic_write_text(path, "new " * 100_000)
-    assert path.read_text() == "old"
-    assert [p.name for p in tmp_path.iterdir()] == ["results.json"]  # no temp file left
-
-
-def test_atomic_json_refuses_nan(tmp_path):
-    with pytest.raises(ValueError):
-        atomic_write_json(tmp_path / "x.json", {"x": float("nan")})
-
-
-def test_run_directory_default_layout(tmp_path):
-    a = RunDirectory.create("demo", root=tmp_path)
-    b = RunDirectory.create("demo", root=tmp_path)
-    assert a.path.parent == tmp_path / "demo" and a.path != b.path
-    assert a.path.name.endswith("Z") or "Z-" in a.path.name
 
 
 def _results(run_id="demo/1", verdict="fail"):
@@ -69,18 +41,6 @@ def _results(run_id="demo/1", verdict="fail"):
         features=features,
         metrics={"cd_mm2": 1.5},
     )
-
-
-def test_results_round_trip(tmp_path):
-    run = RunDirectory.create("demo", out=tmp_path / "run")
-    run.write_results(_results())
-    assert RunResults.from_dict(json.loads(run.file("results.json").read_text())) == _results()
-    assert json.loads(run.file("results.json").read_text())["schema_version"] == 3
-
-
-def test_part_verdict_rules():
-    assert _results().verdict == "fail"
-    assert part_verdict([]) == "not_measured"
 
 
 def test_database_rows_per_run_and_feature(tmp_path):

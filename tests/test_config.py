@@ -1,3 +1,5 @@
+"""config: the job schema, loading and the one-line messages users read."""
+
 import tomllib
 from pathlib import Path
 
