@@ -57,7 +57,7 @@ def sphere_residuals(
     return np.linalg.norm(tips - centres[placement], axis=1) - radius
 
 
-def fixed_radius_centres(points, placement, radius, count) -> np.ndarray:
+def fixed_radius_centres(points, placement, radius: float, count: int) -> np.ndarray:
     """Per placement, the centre of the sphere of the given radius best fitting its points."""
     out = []
     for k in range(count):

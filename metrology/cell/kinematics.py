@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from metrology.config import ArmSection, Probe
 from metrology.errors import MetrologyError
 
 # xArm 6, UFACTORY's published kinematic parameters: α_(i-1), a_(i-1), d_i, θ-offset_i.
@@ -160,7 +161,7 @@ def rigid_residuals(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.linalg.norm((a - ca) @ rot.T + cb - b, axis=1)
 
 
-def true_minus_nominal(arm_cfg) -> np.ndarray:
+def true_minus_nominal(arm_cfg: ArmSection) -> np.ndarray:
     """The 27-parameter error vector a job's [cell.arm] section injects (mm, rad)."""
     delta = np.zeros((6, 4))
     delta[:, 0] = np.radians(arm_cfg.twist_errors_deg)
@@ -224,7 +225,7 @@ def norm(v) -> float:
     return math.sqrt(float(v @ v))
 
 
-def kinematic_arm(arm_cfg, probe, controller=None):
+def kinematic_arm(arm_cfg: ArmSection, probe: Probe, controller: ArmModel | None = None):
     """The [cell.arm] kinematics (None for a Cartesian arm). `controller` is the model the arm is
     commanded with: a calibration record's, else the nominal one."""
     if arm_cfg.model == "none":

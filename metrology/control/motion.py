@@ -7,6 +7,7 @@ and a contact force above the limit retracts the probe along the force and raise
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -237,7 +238,11 @@ class MotionController:
         return self.run_cycles(self.planning_period_s)
 
     def move_to(
-        self, target_mm, until=None, timeout_s: float = 30.0, speed_mm_s: float | None = None
+        self,
+        target_mm,
+        until: Callable[[np.ndarray], bool] | None = None,
+        timeout_s: float = 30.0,
+        speed_mm_s: float | None = None,
     ) -> MotionChunk:
         """Move to a point and stop there, or stop early when `until(force_n)` becomes true.
 
@@ -251,7 +256,10 @@ class MotionController:
         return self.run_cycles(timeout_s, until=until, stop_when_reached=True)
 
     def run_cycles(
-        self, duration_s: float, until=None, stop_when_reached: bool = False
+        self,
+        duration_s: float,
+        until: Callable[[np.ndarray], bool] | None = None,
+        stop_when_reached: bool = False,
     ) -> MotionChunk:
         n = max(1, int(round(duration_s / self.cell.control_period_s)))
         rows = _Rows(n)

@@ -36,7 +36,7 @@ def workspace_penalty(
     return psi, dpsi
 
 
-def utility(var, z, z_min, z_max, weight) -> np.ndarray:
+def utility(var, z, z_min: float, z_max: float, weight: float) -> np.ndarray:
     """a(x) = σ²_E(x) - ψ_z(x_z) (eq. 8)."""
     return np.asarray(var) - workspace_penalty(z, z_min, z_max, weight)[0]
 

@@ -31,6 +31,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from metrology.config import FeatureSection, RegionSection
 from metrology.errors import NotMeasurable
 from metrology.geometry import carry_to_z, check_points
 from metrology.measure.fit import fit_circle, fit_cone, fit_cylinder, fit_plane, fit_sphere
@@ -88,14 +89,14 @@ class Measurement:
         return self.U + max(self.bias, 0.0)
 
 
-def biased(feature) -> bool:
+def biased(feature: FeatureSection) -> bool:
     """Whether noise moves the feature's value one way: form, and diameters on extreme points."""
     return feature.type in FORM_TYPES or (
         feature.type == "diameter" and feature.method in EXTREME_SIZES
     )
 
 
-def select(points, normals, region) -> np.ndarray:
+def select(points, normals, region: RegionSection) -> np.ndarray:
     """Mask of the points in a region: a box, a z band, and/or normals near a direction."""
     p = check_points(points)
     keep = np.ones(len(p), dtype=bool)
@@ -116,7 +117,7 @@ def select(points, normals, region) -> np.ndarray:
 
 
 def value(
-    feature,
+    feature: FeatureSection,
     points: np.ndarray,
     normals: np.ndarray,
     second: np.ndarray | None = None,
@@ -163,7 +164,7 @@ def _centre(geometry, fit, points) -> np.ndarray:
     return fit.point
 
 
-def ideal(feature, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
+def ideal(feature: FeatureSection, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
     """A form or diameter feature's points moved onto its fitted ideal geometry (circle, cylinder,
     sphere or plane). A circle in a section plane is fitted to the carried points, and each point
     moves as its carried one must (points too flat to carry stay where they are)."""
@@ -189,7 +190,7 @@ def ideal(feature, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
 
 
 def measure(
-    feature, points, normals, errors, rng: np.random.Generator, draws: int = DRAWS
+    feature: FeatureSection, points, normals, errors, rng: np.random.Generator, draws: int = DRAWS
 ) -> Measurement:
     """Value and standard uncertainty of a feature; NotMeasurable says why it could not be measured.
 
@@ -199,6 +200,7 @@ def measure(
         errors = IndependentErrors(errors)
     regions = [np.flatnonzero(select(p, n, feature.region))]
     if feature.type == "depth":
+        assert feature.region_to is not None, "the job schema requires region_to for depth"
         regions.append(np.flatnonzero(select(p, n, feature.region_to)))
     for idx in regions:
         if len(idx) < MIN_POINTS:
@@ -268,17 +270,17 @@ def decide(
 
 
 def feature_result(
-    feature, points, normals, errors, rng: np.random.Generator, draws: int = DRAWS
+    feature: FeatureSection, points, normals, errors, rng: np.random.Generator, draws: int = DRAWS
 ) -> FeatureResult:
     """Measure one job feature and judge it against its tolerance."""
     angular = feature.type == "cone_angle"
     unit = "deg" if angular else "mm"
     tol_plus = feature.tol_plus_deg if angular else feature.tol_plus_mm
     tol_minus = feature.tol_minus_deg if angular else feature.tol_minus_mm
+    nominal: float | None = feature.nominal_deg if angular else feature.nominal_mm
     if feature.type in FORM_TYPES or feature.type == "position":
         nominal, tol_minus = 0.0, None
-    else:
-        nominal = feature.nominal_deg if angular else feature.nominal_mm
+    assert nominal is not None and tol_plus is not None, "the job schema requires both"
     result = partial(
         FeatureResult,
         feature.name,

@@ -15,6 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import trimesh
 
 from metrology.geometry import ClosestPoints, carry_to_z, check_points, min_enclosing_circle
 
@@ -50,7 +51,7 @@ class ReconstructionMetrics:
 
 
 def reference_samples(
-    mesh,
+    mesh: trimesh.Trimesh,
     workspace_min_mm,
     workspace_max_mm,
     tip_radius_mm: float,
@@ -128,7 +129,7 @@ def chamfer_mm2(a, b) -> float:
     return float(np.mean(cKDTree(b).query(a)[0] ** 2) + np.mean(cKDTree(a).query(b)[0] ** 2))
 
 
-def rmsd_mm(points, mesh) -> float:
+def rmsd_mm(points, mesh: trimesh.Trimesh) -> float:
     """RMS of the one-sided distances from points to the mesh surface (mm)."""
     d = ClosestPoints(mesh).distances(check_points(points))
     return float(np.sqrt(np.mean(d**2)))
@@ -155,7 +156,7 @@ def section_diameter_mm(points, z_mm: float, band_mm: float, normals=None) -> fl
 
 def reconstruction_metrics(
     points,
-    mesh,
+    mesh: trimesh.Trimesh,
     reference,
     section_z_mm: float | None,
     nominal_diameter_mm: float | None,

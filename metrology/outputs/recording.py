@@ -9,15 +9,22 @@ import subprocess
 from pathlib import Path
 
 import numpy as np
+import trimesh
 
 from metrology.control import POLICY_CODES, POLICY_COLOURS
+from metrology.outputs.rundir import RunDirectory
 
 FORCE_ARROW_EVERY = 50  # trace rows between force arrows
 ARROW_MM_PER_N = 5.0
 
 
 def write_recording(
-    run_dir, mesh, contacts, surface_points, probe_variance, surface_mesh=None
+    run_dir: RunDirectory,
+    mesh: trimesh.Trimesh,
+    contacts,
+    surface_points,
+    probe_variance: list[float],
+    surface_mesh=None,
 ) -> None:
     """Build recording.rrd from the run directory's trace and the final model (viewer optional);
     surface_mesh: (vertices, faces) of the measured surface's mesh, where one was made."""

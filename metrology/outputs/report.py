@@ -15,6 +15,7 @@ import tomllib
 from pathlib import Path
 
 import numpy as np
+import trimesh
 
 from metrology import __version__
 from metrology.config import PartSection
@@ -36,7 +37,9 @@ VERDICT_MARK = {
 }
 
 
-def write_reports(run_dir: str | Path, formats=("html", "pdf"), mesh=None) -> list[Path]:
+def write_reports(
+    run_dir: str | Path, formats=("html", "pdf"), mesh: trimesh.Trimesh = None
+) -> list[Path]:
     """Render the run's reports into its directory; returns the files written. mesh: the reference
     mesh when the caller already holds it (the runner), else it is rebuilt from the run's job."""
     run = RunDirectory(run_dir)
@@ -65,7 +68,7 @@ def render_html(context: dict) -> str:
     return env.get_template("report.html.j2").render(**context)
 
 
-def build_context(run: RunDirectory, mesh=None) -> dict:
+def build_context(run: RunDirectory, mesh: trimesh.Trimesh = None) -> dict:
     """Everything the templates show, computed from the run directory alone (and the reference mesh
     when given: it is the job's, rebuilt otherwise)."""
     if not run.file("results.json").is_file():
