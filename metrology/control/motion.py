@@ -65,6 +65,8 @@ class WrenchCompensator:
         return cls(force, torque, mass_kg, np.asarray(com_mm, dtype=np.float64))
 
     def contact_force(self, wrench: Wrench, tool_rotation: np.ndarray) -> np.ndarray:
+        """The contact force on the tip (3,) N in the world frame, from a sensor-frame wrench
+        and the tool's rotation (3, 3)."""
         force = wrench.force_n - self.force_bias_n
         if self.mass_kg:
             force = force - tool_rotation.T @ (self.mass_kg * GRAVITY_M_S2 * DOWN)

@@ -241,6 +241,8 @@ class ERGPIS:
     def from_state(
         cls, cfg: GpisSection, rng: np.random.Generator, state: dict[str, np.ndarray]
     ) -> ERGPIS:
+        """The model a `state()` describes: the same training sets (refactorised), the same
+        de-duplication voxels, the update count."""
         model = cls(cfg, rng)
         model.contacts, model.void = np.asarray(state["contacts"]), np.asarray(state["void"])
         model.normals = (
@@ -262,6 +264,7 @@ class ERGPIS:
         return (self.rgpis, 1.0) if self.rgpis is not None else (self.egpis, -1.0)
 
     def query(self, x) -> ProbeQuery:
+        """What the planner needs at the probe-centre position x (3,) mm (see ProbeQuery)."""
         x = np.asarray(x, dtype=np.float64).reshape(1, 3)
         e = self.egpis.predict(x, gradients=True)
         gp, sign = self._surface_gp()
@@ -332,6 +335,7 @@ class ERGPIS:
         return ContactScatter(float(np.sqrt(correlated)), float(np.sqrt(white)), rho, n)
 
     def exploration_variance(self, points) -> np.ndarray:
+        """σ²_E (n,) at points (n, 3) mm: the global policy's utility before the penalty."""
         return self.egpis.predict(check_points(points))["var"]
 
     def _contact_levels(self) -> np.ndarray:

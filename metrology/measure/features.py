@@ -97,7 +97,8 @@ def biased(feature: FeatureSection) -> bool:
 
 
 def select(points, normals, region: RegionSection) -> np.ndarray:
-    """Mask of the points in a region: a box, a z band, and/or normals near a direction."""
+    """Mask (n,) of the points (n, 3) mm in a region: a box, a z band, and/or normals (n, 3) near
+    a direction."""
     p = check_points(points)
     keep = np.ones(len(p), dtype=bool)
     if region.box_min_mm is not None:
@@ -272,7 +273,14 @@ def decide(
 def feature_result(
     feature: FeatureSection, points, normals, errors, rng: np.random.Generator, draws: int = DRAWS
 ) -> FeatureResult:
-    """Measure one job feature and judge it against its tolerance."""
+    """Measure one job feature and judge it against its tolerance.
+
+    Parameters: feature, the job's [[features]] entry; points, normals (n, 3): the measured
+    surface (mm) and its unit normals toward the material; errors, a SurfaceErrors over those
+    points, or σ (mm) for independent errors; rng, the Monte-Carlo stream; draws, their number.
+    Returns: a FeatureResult in the feature's unit (mm, or deg for cone angles), `not_measured`
+    with the reason when the region has too few points or the fit fails.
+    """
     angular = feature.type == "cone_angle"
     unit = "deg" if angular else "mm"
     tol_plus = feature.tol_plus_deg if angular else feature.tol_plus_mm

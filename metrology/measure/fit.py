@@ -91,7 +91,11 @@ class ConeFit:
 
 
 def fit_plane(points, method: str = "lsq") -> PlaneFit:
-    """Least-squares plane (exact, by SVD), or the minimum-zone plane (`min_zone`)."""
+    """Least-squares plane (exact, by SVD), or the minimum-zone plane (`min_zone`).
+
+    Parameters: points (n, 3) mm, n >= 3; method "lsq" or "min_zone".
+    Returns: PlaneFit (point, unit normal, signed residuals (n,) mm).
+    """
     p = _enough(check_points(points), 3, "plane")
     centroid = p.mean(axis=0)
     normal = np.linalg.svd(p - centroid, full_matrices=False)[2][-1]
@@ -120,7 +124,12 @@ def fit_plane(points, method: str = "lsq") -> PlaneFit:
 
 
 def fit_circle(points, method: str = "lsq") -> CircleFit:
-    """A circle in 2-D: points (n, 2), e.g. the x-y coordinates of a z section."""
+    """A circle in 2-D, e.g. through the x-y coordinates of a z section.
+
+    Parameters: points (n, 2) mm, n >= 3; method "lsq", "min_zone", "min_circumscribed" or
+    "max_inscribed".
+    Returns: CircleFit (centre (2,), radius and radial residuals (n,), mm).
+    """
     p = _enough(check_points(points, 2), 3, "circle")
     c0 = _algebraic_centre(p)
     res = least_squares(
@@ -141,6 +150,11 @@ def fit_circle(points, method: str = "lsq") -> CircleFit:
 
 
 def fit_sphere(points, method: str = "lsq") -> SphereFit:
+    """A sphere.
+
+    Parameters: points (n, 3) mm, n >= 4; method as for `fit_circle`.
+    Returns: SphereFit (centre (3,), radius and radial residuals (n,), mm).
+    """
     p = _enough(check_points(points), 4, "sphere")
     c0 = _algebraic_centre(p)
     res = least_squares(
@@ -162,8 +176,12 @@ def fit_sphere(points, method: str = "lsq") -> SphereFit:
 
 
 def fit_cylinder(points, method: str = "lsq", normals=None) -> CylinderFit:
-    """A cylinder; surface normals (n, 3), when given, make the start axis robust on short
-    patches."""
+    """A cylinder.
+
+    Parameters: points (n, 3) mm, n >= 5; method as for `fit_circle`; normals (n, 3), optional:
+    the surface normals, which make the start axis robust on short patches.
+    Returns: CylinderFit (axis point (3,) and unit axis (3,), radius and radial residuals, mm).
+    """
     p = _enough(check_points(points), 5, "cylinder")
     centroid = p.mean(axis=0)
     if normals is not None:  # the direction most perpendicular to the normals: robust on any patch
@@ -209,7 +227,11 @@ def fit_cylinder(points, method: str = "lsq", normals=None) -> CylinderFit:
 
 
 def fit_cone(points, normals=None) -> ConeFit:
-    """Least-squares cone (orthogonal distances to the surface)."""
+    """Least-squares cone (orthogonal distances to the surface).
+
+    Parameters: points (n, 3) mm, n >= 6; normals (n, 3), optional, for the start axis.
+    Returns: ConeFit (apex, unit axis, half angle; `angle_deg` the included angle).
+    """
     p = _enough(check_points(points), 6, "cone")
     centroid = p.mean(axis=0)
     if normals is not None:

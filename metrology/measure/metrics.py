@@ -163,6 +163,14 @@ def reconstruction_metrics(
     band_mm: float,
     normals=None,
 ) -> ReconstructionMetrics:
+    """The paper's metrics of a measured surface against the part's reference.
+
+    Parameters: points (n, 3) mm, the measured (tip-compensated) surface; mesh, the reference;
+    reference (m, 3) mm, its reachable samples (`reference_samples`); section_z_mm and
+    nominal_diameter_mm, the section of the diameter metric (None: no diameter); band_mm, its half
+    height; normals (n, 3), optional, to carry the band's points to the plane.
+    Returns: ReconstructionMetrics.
+    """
     from scipy.spatial import cKDTree
 
     p, ref = check_points(points), check_points(reference, name="reference")
