@@ -31,3 +31,14 @@ def test_no_function_level_imports_of_the_project_outside_the_cli():
                 if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("metrology"):
                     found.append(f"{path.relative_to(PACKAGE)}:{node.lineno} {node.module}")
     assert not found, found
+
+
+def test_validate_and_schema_stay_light():
+    """`metrology validate` and `schema` load no torch, Open3D, trimesh or report libraries."""
+    code = (
+        "import sys, metrology.cli; "
+        "print(sorted(m for m in ('torch', 'open3d', 'trimesh', 'matplotlib', 'weasyprint') "
+        "if m in sys.modules))"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert proc.stdout.strip() == "[]"

@@ -149,4 +149,6 @@ def test_a_cell_fault_mid_run_exits_5_and_the_run_is_recorded_as_failed(project,
     with ResultsDatabase(db) as database:
         assert database.query("SELECT status FROM runs") == [("failed",)]
     assert main(["report", str(run), "--html-only"]) == 0
-    assert (run / "report.html").is_file()
+    html = (run / "report.html").read_text()
+    assert "The run stopped before its result (failed): arm stopped following" in html
+    assert "before its 2 feature(s) were measured" in html
