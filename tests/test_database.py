@@ -3,52 +3,15 @@
 import pytest
 
 from metrology.outputs import ResultsDatabase
-from metrology.results import FeatureResult, RunResults, part_verdict
-
-
-def _results(run_id="demo/1", verdict="fail"):
-    features = [
-        FeatureResult(
-            "bore", "diameter", "cylinder", "lsq", "mm", 60.0, 60.05, 0.05, 0.2, 0.2, 0.03, "pass"
-        ),
-        FeatureResult(
-            "round",
-            "roundness",
-            "circle",
-            "lsq",
-            "mm",
-            0.0,
-            0.2,
-            0.2,
-            0.1,
-            None,
-            0.02,
-            "fail",
-            "900 points; noise floor 0.0300 mm",
-            0.05,
-        ),
-    ]
-    return RunResults(
-        run_id=run_id,
-        job_name="demo",
-        part_name="OBJ.1",
-        part_serial="SN-1",
-        operator="me",
-        seed=7,
-        started_utc="2026-12-13T20:00:00+00:00",
-        status="complete",
-        verdict=part_verdict(features),
-        features=features,
-        metrics={"cd_mm2": 1.5},
-    )
+from tests.samples import results
 
 
 def test_database_rows_per_run_and_feature(tmp_path):
     path = tmp_path / "results.sqlite"
     with ResultsDatabase(path) as db:
-        db.add_run(_results("demo/1"), tmp_path)
-        db.add_run(_results("demo/2"), tmp_path)
-        db.add_run(_results("demo/2"), tmp_path)  # a resumed run replaces its rows
+        db.add_run(results("demo/1"), tmp_path)
+        db.add_run(results("demo/2"), tmp_path)
+        db.add_run(results("demo/2"), tmp_path)  # a resumed run replaces its rows
         assert db.query("SELECT count(*) FROM runs") == [(2,)]
         assert db.query("SELECT count(*) FROM features") == [(4,)]
         assert db.query(
@@ -83,7 +46,7 @@ def test_a_version_1_database_is_migrated(tmp_path):
     """)
     conn.close()
     with ResultsDatabase(path) as db:
-        db.add_run(_results("demo/9"), tmp_path)
+        db.add_run(results("demo/9"), tmp_path)
         assert db.query("SELECT version FROM schema_version") == [(3,)]
         assert db.query(
             "SELECT note, uncertainty_lower FROM features WHERE run_id = 'demo/9' AND idx = 1"

@@ -3,30 +3,8 @@
 import numpy as np
 import pytest
 
-from metrology.config import GpisSection
 from metrology.gpis import ERGPIS
-
-
-def bore_data(n, rng, noise=0.0, radius=20.0):
-    """Probe-centre contacts on a cylinder (a Ø60 bore, r = 10 tip) and void points inside it."""
-    th, z = rng.uniform(0, 2 * np.pi, n), rng.uniform(-18, -2, n)
-    contacts = np.c_[radius * np.cos(th), radius * np.sin(th), z] + rng.normal(0, noise, (n, 3)) * (
-        noise > 0
-    )
-    rv, tv, zv = (
-        (radius - 2) * np.sqrt(rng.uniform(0, 1, 2 * n)),
-        rng.uniform(0, 2 * np.pi, 2 * n),
-        rng.uniform(-18, -2, 2 * n),
-    )
-    return contacts, np.c_[rv * np.cos(tv), rv * np.sin(tv), zv]
-
-
-def _explore(shape_contacts, void, cfg=None, batch=40):
-    er = ERGPIS(cfg or GpisSection(device="cpu"), np.random.default_rng(0))
-    per = max(1, len(void) // max(1, len(shape_contacts) // batch))
-    for i, k in zip(range(0, len(shape_contacts), batch), range(0, len(void), per), strict=False):
-        er.update(shape_contacts[i : i + batch], void[k : k + per])
-    return er
+from tests.samples import bore_data, explore
 
 
 def _check_surface(surface, distance_fn, normal_fn, tol_mm=0.2, tol_deg=3.0):
@@ -39,7 +17,7 @@ def _check_surface(surface, distance_fn, normal_fn, tol_mm=0.2, tol_deg=3.0):
 
 def test_bore_surface_and_normals():
     contacts, void = bore_data(900, np.random.default_rng(8))
-    er = _explore(contacts, void)
+    er = explore(contacts, void)
     s = er.surface([-25, -25, -16], [25, 25, -4])
 
     def radial(p):
@@ -66,7 +44,7 @@ def _check_mesh(mesh, distance_fn, away_fn, area_mm2, tol_mm=0.2, tol_deg=3.0):
 
 def test_bore_mesh(monkeypatch):
     contacts, void = bore_data(900, np.random.default_rng(8))
-    er = _explore(contacts, void)
+    er = explore(contacts, void)
     asked = []
     predict = er.rgpis.predict
     monkeypatch.setattr(
@@ -90,7 +68,7 @@ def test_sphere_mesh():
     u /= np.linalg.norm(u, axis=1, keepdims=True)
     v = rng.normal(size=(1800, 3))
     v[:, 2] = np.abs(v[:, 2])
-    er = _explore(
+    er = explore(
         45.0 * u, v / np.linalg.norm(v, axis=1, keepdims=True) * rng.uniform(47, 60, (1800, 1))
     )
     mesh = er.mesh([-40, -40, 10], [40, 40, 44])
@@ -117,7 +95,7 @@ def test_sphere_surface_and_normals():
     v = rng.normal(size=(1800, 3))
     v[:, 2] = np.abs(v[:, 2])
     void = v / np.linalg.norm(v, axis=1, keepdims=True) * rng.uniform(47, 60, (1800, 1))
-    er = _explore(contacts, void)
+    er = explore(contacts, void)
     s = er.surface([-40, -40, 10], [40, 40, 44])
     # 900 contacts on the hemisphere are ≈ 3.8 mm apart: 99 % of the points within 0.13 mm, all
     # within 0.25
@@ -133,7 +111,7 @@ def test_plane_surface_and_normals():
     rng = np.random.default_rng(10)
     contacts = np.c_[rng.uniform(-30, 30, (800, 2)), np.full(800, 10.0)]
     void = np.c_[rng.uniform(-30, 30, (1600, 2)), rng.uniform(12, 25, 1600)]
-    er = _explore(contacts, void)
+    er = explore(contacts, void)
     s = er.surface([-20, -20, 5], [20, 20, 15])
     _check_surface(s, lambda p: p[:, 2] - 10.0, lambda p: np.tile([0, 0, -1.0], (len(p), 1)))
 
@@ -158,7 +136,7 @@ def test_extraction_for_compensation_leaves_no_gaps_in_a_pockets_lobes():
     contacts = np.c_[p - 10 * n, rng.uniform(-14, -4, 1200)]  # probe centres, r = 10 tip
     p, n = _lobed_wall(rng.uniform(0, 2 * np.pi, 1200))
     void = np.c_[(p - 10 * n) * rng.uniform(0.1, 0.85, (1200, 1)), rng.uniform(-14, -4, 1200)]
-    er = _explore(contacts, void)
+    er = explore(contacts, void)
     p, _ = _lobed_wall(np.linspace(0, 2 * np.pi, 2000))
     wall = np.c_[np.repeat(p, 5, axis=0), np.tile(np.linspace(-11, -7, 5), 2000)]
     from scipy.spatial import cKDTree
@@ -178,20 +156,10 @@ def test_surface_keeps_only_what_the_probe_felt():
     """With force normals the surface is kept where they agree; flipped normals disown it all."""
     contacts, void = bore_data(900, np.random.default_rng(8))
     radial = np.c_[contacts[:, :2], np.zeros(len(contacts))] / 20.0
-    felt = _explore_with_normals(
-        contacts, void, -radial
-    )  # the force pushes the probe toward the axis
+    felt = explore(contacts, void, -radial)  # the force pushes the probe toward the axis
     s = felt.surface([-25, -25, -16], [25, 25, -4])
     assert len(s.points) > 100
-    wrong = _explore_with_normals(contacts, void, radial)
+    wrong = explore(contacts, void, radial)
     assert len(wrong.surface([-25, -25, -16], [25, 25, -4]).points) == 0
     again = ERGPIS.from_state(felt.cfg, np.random.default_rng(0), felt.state())
     np.testing.assert_array_equal(again.normals, felt.normals)
-
-
-def _explore_with_normals(contacts, void, normals, batch=40):
-    er = ERGPIS(GpisSection(device="cpu"), np.random.default_rng(0))
-    per = max(1, len(void) // max(1, len(contacts) // batch))
-    for i, k in zip(range(0, len(contacts), batch), range(0, len(void), per), strict=False):
-        er.update(contacts[i : i + batch], void[k : k + per], normals[i : i + batch])
-    return er

@@ -9,31 +9,13 @@ import pytest
 import torch
 
 from metrology.gpis import ExactGP, GPError, make_kernel, resolve_device
+from tests.samples import labelled
 
 RNG = np.random.default_rng(0)
 
 
-def bore_data(n, rng, noise=0.0, radius=20.0):
-    """Probe-centre contacts on a cylinder (a Ø60 bore, r = 10 tip) and void points inside it."""
-    th, z = rng.uniform(0, 2 * np.pi, n), rng.uniform(-18, -2, n)
-    contacts = np.c_[radius * np.cos(th), radius * np.sin(th), z] + rng.normal(0, noise, (n, 3)) * (
-        noise > 0
-    )
-    rv, tv, zv = (
-        (radius - 2) * np.sqrt(rng.uniform(0, 1, 2 * n)),
-        rng.uniform(0, 2 * np.pi, 2 * n),
-        rng.uniform(-18, -2, 2 * n),
-    )
-    return contacts, np.c_[rv * np.cos(tv), rv * np.sin(tv), zv]
-
-
-def _labelled(rng, n=300):
-    contacts, void = bore_data(n, rng, noise=0.05)
-    return np.r_[contacts, void], np.r_[np.zeros(len(contacts)), np.ones(len(void))]
-
-
 def test_incremental_equals_batch():
-    X, y = _labelled(np.random.default_rng(1))
+    X, y = labelled(np.random.default_rng(1))
     batch = ExactGP(make_kernel("se", 10.0), 0.05, 1.0, "cpu")
     batch.add(X, y)
     inc = ExactGP(
@@ -53,7 +35,7 @@ def test_incremental_equals_batch():
 
 
 def test_refactorisation_comes_when_the_appended_points_outnumber_the_factorised_ones(monkeypatch):
-    X, y = _labelled(np.random.default_rng(1), n=100)
+    X, y = labelled(np.random.default_rng(1), n=100)
     gp = ExactGP(make_kernel("se", 10.0), 0.05, 1.0, "cpu", refactor_every=50)
     sizes = []
     monkeypatch.setattr(gp, "refactor", lambda: sizes.append(gp.n) or ExactGP.refactor(gp))
@@ -71,7 +53,7 @@ def test_refactorisation_comes_when_the_appended_points_outnumber_the_factorised
 
 
 def test_the_next_query_rides_on_the_update_and_equals_a_fresh_solve(monkeypatch):
-    X, y = _labelled(np.random.default_rng(1), n=150)
+    X, y = labelled(np.random.default_rng(1), n=150)
     batch = ExactGP(make_kernel("se", 10.0), 0.05, 1.0, "cpu")
     batch.add(X, y)
     gp = ExactGP(make_kernel("se", 10.0), 0.05, 1.0, "cpu", tail_limit=60)
@@ -98,7 +80,7 @@ def test_the_next_query_rides_on_the_update_and_equals_a_fresh_solve(monkeypatch
 
 
 def test_removal_equals_a_fit_without_the_points():
-    X, y = _labelled(np.random.default_rng(3), n=100)
+    X, y = labelled(np.random.default_rng(3), n=100)
     gp = ExactGP(make_kernel("matern52", 10.0), 0.05, 1.0, "cpu")
     gp.add(X, y)
     gp.remove([0, 5, 17])
@@ -110,7 +92,7 @@ def test_removal_equals_a_fit_without_the_points():
 
 @pytest.mark.parametrize("name, length", [("se", 10.0), ("matern52", 10.0), ("thin_plate", 120.0)])
 def test_refactorisation_is_the_plain_cholesky_to_the_bit_in_one_buffer(name, length):
-    X, _ = _labelled(np.random.default_rng(5), n=200)  # 600 points: three bands of K's columns
+    X, _ = labelled(np.random.default_rng(5), n=200)  # 600 points: three bands of K's columns
     gp = ExactGP(make_kernel(name, length), 0.05, 1.0, "cpu")
     gp.add(X, np.zeros(len(X)))
     kernel = make_kernel(name, length)
@@ -122,7 +104,7 @@ def test_refactorisation_is_the_plain_cholesky_to_the_bit_in_one_buffer(name, le
 
 
 def test_chunked_queries_equal_one_chunk(monkeypatch):
-    X, y = _labelled(np.random.default_rng(6), n=100)
+    X, y = labelled(np.random.default_rng(6), n=100)
     gp = ExactGP(make_kernel("se", 10.0), 0.05, 1.0, "cpu")
     gp.add(X, y)
     q = np.random.default_rng(7).uniform(-25, 25, (333, 3))
@@ -215,7 +197,7 @@ def test_cuda_requested_without_a_gpu_is_a_clear_error():
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
 def test_cpu_equals_cuda():
-    X, y = _labelled(np.random.default_rng(7), n=200)
+    X, y = labelled(np.random.default_rng(7), n=200)
     q = RNG.uniform(-20, 20, (100, 3))
     out = []
     for device in ("cpu", "cuda"):
@@ -227,7 +209,7 @@ def test_cpu_equals_cuda():
 
 
 def test_covariance_is_the_joint_posterior_of_a_fit_from_scratch():
-    X, y = _labelled(np.random.default_rng(21), 150)
+    X, y = labelled(np.random.default_rng(21), 150)
     gp = ExactGP(make_kernel("se", 10.0), 0.05, prior_mean=1.0, device="cpu")
     for i in range(0, len(X), 40):  # appended, so the tail is in the solve
         gp.add(X[i : i + 40], y[i : i + 40])

@@ -4,34 +4,12 @@ import numpy as np
 import pytest
 
 from metrology.config import GpisSection
-from metrology.gpis import ERGPIS
-
-
-def bore_data(n, rng, noise=0.0, radius=20.0):
-    """Probe-centre contacts on a cylinder (a Ø60 bore, r = 10 tip) and void points inside it."""
-    th, z = rng.uniform(0, 2 * np.pi, n), rng.uniform(-18, -2, n)
-    contacts = np.c_[radius * np.cos(th), radius * np.sin(th), z] + rng.normal(0, noise, (n, 3)) * (
-        noise > 0
-    )
-    rv, tv, zv = (
-        (radius - 2) * np.sqrt(rng.uniform(0, 1, 2 * n)),
-        rng.uniform(0, 2 * np.pi, 2 * n),
-        rng.uniform(-18, -2, 2 * n),
-    )
-    return contacts, np.c_[rv * np.cos(tv), rv * np.sin(tv), zv]
-
-
-def _explore(shape_contacts, void, cfg=None, batch=40):
-    er = ERGPIS(cfg or GpisSection(device="cpu"), np.random.default_rng(0))
-    per = max(1, len(void) // max(1, len(shape_contacts) // batch))
-    for i, k in zip(range(0, len(shape_contacts), batch), range(0, len(void), per), strict=False):
-        er.update(shape_contacts[i : i + batch], void[k : k + per])
-    return er
+from tests.samples import bore_data, explore
 
 
 def test_query_gives_planner_quantities():
     contacts, void = bore_data(300, np.random.default_rng(11))
-    er = _explore(contacts, void)
+    er = explore(contacts, void)
     q = er.query([15.0, 0.0, -10.0])
     assert q.exploration_var >= 0 and q.exploration_var_grad.shape == (3,)
     assert q.toward_surface[0] > 0.8  # from inside the bore, the wall is outward
@@ -39,7 +17,7 @@ def test_query_gives_planner_quantities():
 
 def test_surface_sigma_is_the_posterior_sd_along_the_normal_with_one_solve(monkeypatch):
     contacts, void = bore_data(300, np.random.default_rng(8))
-    er = _explore(contacts, void)
+    er = explore(contacts, void)
     x = er.surface([-25, -25, -16], [25, 25, -4]).points[:200]
     p = er.rgpis.predict(x, gradients=True)
     expected = np.sqrt(p["var"]) / np.linalg.norm(p["mean_grad"], axis=1)
@@ -52,7 +30,7 @@ def test_surface_sigma_is_the_posterior_sd_along_the_normal_with_one_solve(monke
 
 def test_single_gpis_baseline_finds_the_bore_too():
     contacts, void = bore_data(600, np.random.default_rng(12))
-    er = _explore(contacts, void, GpisSection(device="cpu", model="single"))
+    er = explore(contacts, void, cfg=GpisSection(device="cpu", model="single"))
     assert er.rgpis is None
     s = er.surface([-25, -25, -16], [25, 25, -4])
     assert np.median(np.abs(np.linalg.norm(s.points[:, :2], axis=1) - 20.0)) < 0.5
@@ -60,8 +38,10 @@ def test_single_gpis_baseline_finds_the_bore_too():
 
 def test_voxel_dedup_and_point_filter_bound_the_training_set():
     contacts, void = bore_data(600, np.random.default_rng(13))
-    free = _explore(contacts, void)
-    bounded = _explore(contacts, void, GpisSection(device="cpu", max_points=500, point_filter=True))
+    free = explore(contacts, void)
+    bounded = explore(
+        contacts, void, cfg=GpisSection(device="cpu", max_points=500, point_filter=True)
+    )
     assert bounded.egpis.n <= 500 and bounded.rgpis.n <= 500 < free.egpis.n
     again = free.update(contacts[:50], void[:50])  # the same points again add nothing
     assert again == (0, 0)
@@ -70,7 +50,7 @@ def test_voxel_dedup_and_point_filter_bound_the_training_set():
 def test_rgpis_auxiliary_points_fill_the_explored_void_not_the_void_samples():
     """R-GPIS's zeros are its own uniform draws from the explored void, so μ_R ≠ 1 − μ_E."""
     contacts, void = bore_data(600, np.random.default_rng(14))
-    er = _explore(
+    er = explore(
         contacts, void, batch=600
     )  # one update: every contact is known when the points are drawn
     aux = er.rgpis.X[er.rgpis.y == 0]
@@ -87,20 +67,12 @@ def test_rgpis_auxiliary_points_fill_the_explored_void_not_the_void_samples():
     assert np.abs(mu_r - (1 - mu_e)).max() > 0.05
 
 
-def _explore_with_normals(contacts, void, normals, batch=40):
-    er = ERGPIS(GpisSection(device="cpu"), np.random.default_rng(0))
-    per = max(1, len(void) // max(1, len(contacts) // batch))
-    for i, k in zip(range(0, len(contacts), batch), range(0, len(void), per), strict=False):
-        er.update(contacts[i : i + batch], void[k : k + per], normals[i : i + batch])
-    return er
-
-
 def test_point_filter_keeps_a_known_place_whose_normal_disagrees():
     """A contact where the model is sure is dropped, unless the force there says the surface
     turned."""
     contacts, void = bore_data(900, np.random.default_rng(15))
     radial = np.c_[contacts[:, :2], np.zeros(len(contacts))] / 20.0
-    er = _explore_with_normals(contacts, void, -radial)
+    er = explore(contacts, void, -radial)
     er.cfg = GpisSection(device="cpu", point_filter=True)
     again, agree = contacts[:30] + 0.3, -radial[:30]
     turned = np.tile([0.0, 0.0, -1.0], (30, 1))  # as if the probe pressed on a floor here

@@ -4,29 +4,11 @@ import numpy as np
 
 from metrology.gpis import ExactGP, make_kernel
 from metrology.gpis.reference import GPyTorchReference
-
-
-def bore_data(n, rng, noise=0.0, radius=20.0):
-    """Probe-centre contacts on a cylinder (a Ø60 bore, r = 10 tip) and void points inside it."""
-    th, z = rng.uniform(0, 2 * np.pi, n), rng.uniform(-18, -2, n)
-    contacts = np.c_[radius * np.cos(th), radius * np.sin(th), z] + rng.normal(0, noise, (n, 3)) * (
-        noise > 0
-    )
-    rv, tv, zv = (
-        (radius - 2) * np.sqrt(rng.uniform(0, 1, 2 * n)),
-        rng.uniform(0, 2 * np.pi, 2 * n),
-        rng.uniform(-18, -2, 2 * n),
-    )
-    return contacts, np.c_[rv * np.cos(tv), rv * np.sin(tv), zv]
-
-
-def _labelled(rng, n=300):
-    contacts, void = bore_data(n, rng, noise=0.05)
-    return np.r_[contacts, void], np.r_[np.zeros(len(contacts)), np.ones(len(void))]
+from tests.samples import labelled
 
 
 def test_matches_gpytorch_configured_exact():
-    X, y = _labelled(np.random.default_rng(4), n=500)  # N = 1500, above gpytorch's 800
+    X, y = labelled(np.random.default_rng(4), n=500)  # N = 1500, above gpytorch's 800
     ours = ExactGP(make_kernel("se", 10.0), 0.05, 1.0, "cpu")
     ours.add(X, y)
     ref = GPyTorchReference("se", 10.0, 0.05, 1.0)
@@ -39,7 +21,7 @@ def test_matches_gpytorch_configured_exact():
 
 def test_gpytorch_defaults_are_the_known_trap():
     """Above max_cholesky_size gpytorch switches to CG and LOVE: measured wrong by > 1e-2 here."""
-    X, y = _labelled(np.random.default_rng(4), n=500)
+    X, y = labelled(np.random.default_rng(4), n=500)
     exact, default = (
         GPyTorchReference("se", 10.0, 0.05, 1.0),
         GPyTorchReference("se", 10.0, 0.05, 1.0, exact=False),

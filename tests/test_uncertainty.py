@@ -5,33 +5,12 @@ import pytest
 
 from metrology.config import GpisSection
 from metrology.gpis import ERGPIS, ContactScatter
-
-
-def bore_data(n, rng, noise=0.0, radius=20.0):
-    """Probe-centre contacts on a cylinder (a Ø60 bore, r = 10 tip) and void points inside it."""
-    th, z = rng.uniform(0, 2 * np.pi, n), rng.uniform(-18, -2, n)
-    contacts = np.c_[radius * np.cos(th), radius * np.sin(th), z] + rng.normal(0, noise, (n, 3)) * (
-        noise > 0
-    )
-    rv, tv, zv = (
-        (radius - 2) * np.sqrt(rng.uniform(0, 1, 2 * n)),
-        rng.uniform(0, 2 * np.pi, 2 * n),
-        rng.uniform(-18, -2, 2 * n),
-    )
-    return contacts, np.c_[rv * np.cos(tv), rv * np.sin(tv), zv]
-
-
-def _explore(shape_contacts, void, cfg=None, batch=40):
-    er = ERGPIS(cfg or GpisSection(device="cpu"), np.random.default_rng(0))
-    per = max(1, len(void) // max(1, len(shape_contacts) // batch))
-    for i, k in zip(range(0, len(shape_contacts), batch), range(0, len(void), per), strict=False):
-        er.update(shape_contacts[i : i + batch], void[k : k + per])
-    return er
+from tests.samples import bore_data, explore
 
 
 def test_surface_errors_are_joint_posterior_draws_along_the_normal():
     contacts, void = bore_data(300, np.random.default_rng(8))
-    er = _explore(contacts, void)
+    er = explore(contacts, void)
     x = er.surface([-25, -25, -16], [25, 25, -4]).points
     th = np.arctan2(x[:, 1], x[:, 0])
     near = np.flatnonzero(np.abs(x[:, 2] + 10) < 1)
