@@ -1,6 +1,11 @@
 """Running a job: the runner, what it records while exploring, and the measured surface."""
 
-from metrology.run.reconstruction import MeasuredSurface, measured_surface, surface_metrics
+from metrology.run.reconstruction import (
+    MeasuredSurface,
+    Reconstruction,
+    measured_surface,
+    surface_metrics,
+)
 from metrology.run.recorder import TRACE_COLUMNS, Checkpoint, Recorder
 from metrology.run.runner import RunFailed, RunOutcome, run_job
 
@@ -8,6 +13,7 @@ __all__ = [
     "TRACE_COLUMNS",
     "Checkpoint",
     "MeasuredSurface",
+    "Reconstruction",
     "Recorder",
     "RunFailed",
     "RunOutcome",

@@ -4,12 +4,13 @@ bench/remeasure.py's when it rebuilds a run's surface from its checkpoint."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import trimesh
 
 from metrology.config import Job
-from metrology.gpis import ERGPIS
+from metrology.gpis import ERGPIS, PosteriorErrors
 from metrology.measure import (
     ReconstructionMetrics,
     compensate,
@@ -29,6 +30,17 @@ class MeasuredSurface:
     centres: np.ndarray  # (n, 3) the probe-centre points they came from
     band: tuple[float, float]  # (μ_min, μ_max) of eq. 6
     extracted: int  # points in the band before outlier removal
+
+
+@dataclass(frozen=True)
+class Reconstruction:
+    """What a run reconstructed: the measured surface, the error model the features draw from,
+    the metrics of results.json and the triangle mesh of surface_mesh.ply (where one was made)."""
+
+    surface: MeasuredSurface
+    errors: PosteriorErrors  # joint posterior draws over surface.points (ERGPIS.surface_errors)
+    metrics: dict[str, Any]
+    mesh: tuple[np.ndarray, np.ndarray] | None  # vertices (v, 3) mm, faces (f, 3); None: not made
 
 
 def measured_surface(model: ERGPIS, job: Job, radius_mm: float) -> MeasuredSurface:

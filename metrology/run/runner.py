@@ -26,7 +26,7 @@ from metrology.control import TARE_CYCLES, Explorer, IterationRecord, MotionCont
 from metrology.errors import CellError, MetrologyError, SafetyStop
 from metrology.files import utc_now
 from metrology.geometry import mesh_area_mm2
-from metrology.gpis import ERGPIS, PosteriorErrors
+from metrology.gpis import ERGPIS
 from metrology.measure import compensate_mesh, feature_result, reference_mesh
 from metrology.outputs import (
     ResultsDatabase,
@@ -39,7 +39,7 @@ from metrology.outputs import (
 )
 from metrology.results import FeatureResult, RunResults, fmt_uncertainty, fmt_value, part_verdict
 from metrology.run.progress import ExplorationProgress
-from metrology.run.reconstruction import measured_surface, surface_metrics
+from metrology.run.reconstruction import Reconstruction, measured_surface, surface_metrics
 from metrology.run.recorder import Checkpoint, Recorder
 
 RESUME_BACKOFF_MM = 4.0  # a resume reopens the cell this far off the surface, and farther
@@ -108,8 +108,7 @@ def run_job(
     try:
         run.prepare()
         run.explore(resume is not None)
-        run.reconstruct()
-        results.features = run.measure_features()
+        results.features = run.measure_features(run.reconstruct())
         results.verdict = part_verdict(results.features)
     except KeyboardInterrupt:
         log.warning(
@@ -169,15 +168,7 @@ class Run:
         self.arm_time_before_s = 0.0  # arm time of the runs before a resume
         self.policy_steps: dict[str, int] = {}
         self.variance_trace: list[float] = []
-        self.metrics: dict[str, Any] = {}
-        self.surface_points: np.ndarray | None = None  # (n, 3) the measured surface (mm)
-        self.surface_normals: np.ndarray | None = None  # (n, 3) toward the material
-        self.surface_errors: PosteriorErrors | None = (
-            None  # the features' error draws over those points
-        )
-        self.surface_mesh: tuple[np.ndarray, np.ndarray] | None = (
-            None  # (vertices, faces) of surface_mesh.ply
-        )
+        self.reconstruction: Reconstruction | None = None  # once `reconstruct` has run
 
     @property
     def updates(self) -> int:
@@ -292,7 +283,9 @@ class Run:
 
     # --- reconstruction and metrics ---------------------------------------------------
 
-    def reconstruct(self) -> None:
+    def reconstruct(self) -> Reconstruction:
+        """The measured surface (written as surface.ply), its error model for the features, the
+        reconstruction metrics and surface_mesh.ply."""
         assert self.model is not None and self.mesh is not None
         job, model = self.job, self.model
         t0 = time.perf_counter()
@@ -304,7 +297,6 @@ class Run:
         )
         self.log.info("tip radius %.4f mm (%s)", radius, source)
         surface = measured_surface(model, job, radius)
-        self.surface_points, self.surface_normals = surface.points, surface.normals
         self.log.info(
             "surface: %d points in the band, %d after outlier removal (%.1f s)",
             surface.extracted,
@@ -313,14 +305,14 @@ class Run:
         )
         t0 = time.perf_counter()
         # σ along the normals, for the metrics' median, at a sample of the points: the features draw
-        # their own errors from the joint posterior over their regions (surface_errors).
+        # their own errors from the joint posterior over their regions (Reconstruction.errors).
         sample = np.random.default_rng([job.seed, SIGMA_STREAM]).permutation(len(surface.centres))[
             :SIGMA_SAMPLE
         ]
         sigma = model.surface_sigma_mm(surface.centres[np.sort(sample)])
         sigma_median = float(np.median(sigma)) if len(sigma) else float("nan")
         scatter = model.contact_scatter()
-        self.surface_errors = model.surface_errors(surface.centres, scatter)
+        errors = model.surface_errors(surface.centres, scatter)
         self.log.info(
             "surface σ along the normals at %d of the points: median %.4f mm (%.1f s)",
             len(sigma),
@@ -338,7 +330,7 @@ class Run:
         )
         write_points(self.run_dir.file("surface.ply"), surface.points, surface.normals)
         m, z = surface_metrics(job, self.mesh, surface, radius)
-        self.metrics = m.as_dict() | {
+        metrics = m.as_dict() | {
             "section_z_mm": z,
             "band": list(surface.band),
             "surface_sigma_mm_median": sigma_median,
@@ -347,9 +339,11 @@ class Run:
             "contact_error_autocorrelation": scatter.autocorrelation,
             "uncertainty_inflation": scatter.inflation,
         }
+        mesh = None
         if job.surface.mesh:
             try:
-                self.metrics["mesh_area_mm2"] = self.write_mesh(radius)
+                mesh = self.write_mesh(radius)
+                metrics["mesh_area_mm2"] = mesh_area_mm2(*mesh)
             except Exception:  # noqa: BLE001 - a mesh problem must not lose the measurement
                 self.log.exception("could not write surface_mesh.ply")
         dia = f"{m.diameter_error_mm:.3f}" if m.diameter_error_mm is not None else "n/a"
@@ -359,17 +353,18 @@ class Run:
             m.rmsd_mm,
             dia,
         )
+        self.reconstruction = Reconstruction(surface, errors, metrics, mesh)
+        return self.reconstruction
 
-    def write_mesh(self, radius: float) -> float:
-        """surface_mesh.ply: the triangle mesh of the probe-centre level, tip-compensated; its area
-        (mm²)."""
+    def write_mesh(self, radius: float) -> tuple[np.ndarray, np.ndarray]:
+        """surface_mesh.ply: the triangle mesh of the probe-centre level, tip-compensated; its
+        vertices (v, 3) mm and faces (f, 3)."""
         assert self.model is not None
         t0 = time.perf_counter()
         part = self.job.part
         mesh = self.model.mesh(part.workspace_min_mm, part.workspace_max_mm)
         vertices, faces = compensate_mesh(mesh.vertices, mesh.normals, mesh.faces, radius)
         write_mesh(self.run_dir.file("surface_mesh.ply"), vertices, faces)
-        self.surface_mesh = (vertices, faces)
         area = mesh_area_mm2(vertices, faces)
         self.log.info(
             "surface mesh: %d vertices, %d faces, %.0f mm²; %d faces folded by the compensation "
@@ -380,16 +375,15 @@ class Run:
             len(mesh.faces) - len(faces),
             time.perf_counter() - t0,
         )
-        return area
+        return vertices, faces
 
-    def measure_features(self) -> list[FeatureResult]:
-        assert self.surface_points is not None and self.surface_normals is not None
+    def measure_features(self, rec: Reconstruction) -> list[FeatureResult]:
+        """The job's features on the measured surface, with their errors drawn from rec.errors."""
+        points, normals = rec.surface.points, rec.surface.normals
         rng = np.random.default_rng([self.job.seed, FEATURE_STREAM])
         results = []
         for feature in self.job.features:
-            r = feature_result(
-                feature, self.surface_points, self.surface_normals, self.surface_errors, rng
-            )
+            r = feature_result(feature, points, normals, rec.errors, rng)
             self.log.info(
                 "feature %s: %s %s (U %s, k = 2) %s — %s",
                 r.name,
@@ -427,7 +421,7 @@ class Run:
         database row."""
         results.status = status
         results.finished_utc = utc_now().isoformat()
-        results.metrics = self.metrics
+        results.metrics = self.reconstruction.metrics if self.reconstruction else {}
         results.stats = self.stats()
         results.calibration = self.calibration.summary
         contacts = len(self.model.contacts) if self.model is not None else 0
@@ -459,14 +453,15 @@ class Run:
                 "no recording.rrd: the run stopped before its reference mesh was built"
             )
             return
+        rec = self.reconstruction
         try:
             write_recording(
                 self.run_dir,
                 self.mesh,
                 self.model.contacts if self.model else None,
-                self.surface_points,
+                rec.surface.points if rec else None,
                 self.variance_trace,
-                self.surface_mesh,
+                rec.mesh if rec else None,
             )
         except Exception:  # noqa: BLE001 - a recording problem must not lose the measurement
             self.log.exception("could not write recording.rrd")
