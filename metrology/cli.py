@@ -331,4 +331,5 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def console() -> None:
+    """The `metrology` console script."""
     sys.exit(main())

@@ -37,6 +37,7 @@ class PartSpec:
     extent: Callable[[Params], float] = field(default=lambda p: 40.0)  # largest radius (mm)
 
     def params(self, overrides: Params | None = None) -> Params:
+        """The part's parameters: its defaults with the given overrides."""
         p = dict(self.defaults)
         p.update(overrides or {})
         return p
@@ -269,13 +270,6 @@ PARTS: dict[str, PartSpec] = {
         ),
     ]
 }
-
-
-def get_part(name: str) -> PartSpec:
-    try:
-        return PARTS[name]
-    except KeyError:
-        raise KeyError(f"unknown part {name!r} (expected one of {', '.join(PARTS)})") from None
 
 
 def build_mesh(spec: PartSpec, p: Params):

@@ -80,10 +80,12 @@ class RunResults:
     schema_version: int = SCHEMA_VERSION
 
     def to_dict(self) -> dict[str, Any]:
+        """The record as results.json holds it."""
         return asdict(self)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> RunResults:
+        """A record read back from results.json."""
         data = dict(data)
         data["features"] = [FeatureResult(**f) for f in data.get("features", [])]
         return cls(**data)

@@ -52,6 +52,7 @@ class ArmModel:
 
     @cached_property
     def chain(self):
+        """The ikpy chain of this model (built once)."""
         from ikpy.chain import Chain
         from ikpy.link import DHLink, OriginLink
 

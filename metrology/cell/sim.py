@@ -113,6 +113,7 @@ class SimCell(Cell):
         return self._t
 
     def read_pose(self) -> np.ndarray:
+        """The arm's reported tool pose (4, 4), translation in mm: what the encoders say."""
         pose = self._pose.copy()
         # A Cartesian arm's repeatability shows in what it reports; a jointed arm reports its
         # encoders exactly (the setpoint) and the noise moves the tip instead (true_position_mm).
@@ -120,9 +121,11 @@ class SimCell(Cell):
         return pose
 
     def read_wrench(self) -> Wrench:
+        """The newest F/T sample (sensor frame), with the sensor's noise, bias and faults."""
         return self._wrench
 
     def command(self, position_mm) -> None:
+        """One control cycle towards the setpoint (3,) mm: contact, friction, sensor, time."""
         if self._stopped:
             raise CellError("the cell is stopped; no further setpoints are accepted")
         f = self.faults
@@ -139,6 +142,7 @@ class SimCell(Cell):
         self._wrench = self._next_wrench(force)
 
     def stop(self) -> None:
+        """Stop the arm; later commands raise CellError."""
         self._stopped = True
 
     def orient(self, rotation: np.ndarray) -> None:

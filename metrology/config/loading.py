@@ -15,6 +15,7 @@ from metrology.errors import JobError
 
 
 def load_artefact(path: str | Path) -> Artefact:
+    """Read and validate a reference-sphere artefact file; JobError with one line per problem."""
     path = Path(path)
     return _validate(Artefact, _read_toml(path), path)
 
@@ -75,6 +76,7 @@ def _resolve_references(data: dict[str, Any], path: Path, problems: list[str]) -
 
 
 def load_probe(path: str | Path) -> Probe:
+    """Read and validate a probe file; JobError with one line per problem."""
     path = Path(path)
     return _validate(Probe, _read_toml(path), path)
 

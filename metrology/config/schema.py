@@ -23,6 +23,8 @@ MESH_SUFFIXES = (".stl", ".ply", ".obj")
 
 
 class Section(BaseModel):
+    """A table of a metrology file: unknown keys refused, no NaN or infinity, frozen."""
+
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
@@ -93,6 +95,8 @@ class PartSection(Section):
 
 
 class ProbeSection(Section):
+    """Which probe the job uses."""
+
     file: str = Field(description="Probe definition (TOML), relative to the job file.")
 
 
@@ -426,6 +430,8 @@ class FeatureSection(Section):
 
 
 class ReportSection(Section):
+    """Which report files a run writes, and their title."""
+
     formats: list[Literal["html", "pdf"]] = Field(
         ["html", "pdf"], description="Report files to write."
     )
@@ -465,6 +471,8 @@ class CalibrateSection(Section):
 
 
 class CalibrationSection(Section):
+    """Where the calibration records are, and how old or missing they may be."""
+
     directory: str | None = Field(
         None,
         description="Folder of calibration records, relative to the job file; none: use no "

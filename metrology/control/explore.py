@@ -111,6 +111,7 @@ class Explorer:
     # --- observation --------------------------------------------------------------------
 
     def in_contact(self, force) -> bool:
+        """Whether a contact force (3,) N exceeds the contact threshold."""
         return float(np.linalg.norm(force)) > self.cfg.contact_threshold_n
 
     def centre(self) -> np.ndarray:

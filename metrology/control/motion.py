@@ -123,6 +123,7 @@ class Smoother:
         minimum_duration_s: float | None = None,
         max_velocity: float | None = None,
     ):
+        """A new target position (3,) mm and the velocity (3,) mm/s to arrive with."""
         limit = self.max_velocity if max_velocity is None else min(max_velocity, self.max_velocity)
         self.inp.max_velocity = [limit] * 3
         v = np.clip(np.asarray(velocity_mm_s, dtype=np.float64), -limit, limit)
@@ -263,6 +264,8 @@ class MotionController:
         until: Callable[[np.ndarray], bool] | None = None,
         stop_when_reached: bool = False,
     ) -> MotionChunk:
+        """Track the current target for duration_s (s), stopping early when until(force_n), or
+        (stop_when_reached) on arrival."""
         n = max(1, int(round(duration_s / self.cell.control_period_s)))
         rows = _Rows(n)
         for _ in range(n):

@@ -99,10 +99,12 @@ class Planner:
     max_displacement_mm: float = 0.0
 
     def begin_iteration(self, x: np.ndarray) -> None:
+        """A new iteration starts with the probe at x (3,) mm."""
         self.iteration_start = np.array(x, dtype=np.float64)
         self.max_displacement_mm = 0.0
 
     def observe(self, x: np.ndarray) -> None:
+        """The probe is at x (3,) mm: keep the iteration's largest displacement."""
         if self.iteration_start is not None:
             d = float(np.linalg.norm(np.asarray(x) - self.iteration_start))
             self.max_displacement_mm = max(self.max_displacement_mm, d)

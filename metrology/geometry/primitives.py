@@ -93,6 +93,7 @@ def cross3(a, b) -> np.ndarray:
 
 
 def norm3(v) -> float:
+    """Length of a 3-vector on Python floats (the control loop's)."""
     return math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
 
 

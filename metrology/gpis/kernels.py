@@ -36,6 +36,7 @@ class Kernel:
     def with_gradient_factor(
         self, a: torch.Tensor, b: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
+        """k(A, B) (a, b) and its gradient factor k'(r)/r, so that ∇k = factor · (a - b)."""
         return self.profile(squared_distances(a, b))
 
     def __repr__(self) -> str:
@@ -49,6 +50,7 @@ class SquaredExponentialKernel(Kernel):
     name = "se"
 
     def profile(self, d2):
+        """k and k'(r)/r as functions of the squared distance d2."""
         inv = 1.0 / self.length_scale_mm**2
         k = torch.exp(d2.mul(-0.5 * inv))
         if self.variance != 1.0:
@@ -62,6 +64,7 @@ class Matern52Kernel(Kernel):
     name = "matern52"
 
     def profile(self, d2):
+        """k and k'(r)/r as functions of the squared distance d2."""
         s = d2.sqrt().mul_(math.sqrt(5.0) / self.length_scale_mm)
         e = torch.exp(-s)
         k = self.variance * (1 + s + s * s / 3) * e
@@ -80,6 +83,7 @@ class ThinPlateKernel(Kernel):
     name = "thin_plate"
 
     def profile(self, d2):
+        """k and k'(r)/r as functions of the squared distance d2."""
         r = d2.sqrt()
         big_r = self.length_scale_mm
         scale = self.variance / big_r**3
@@ -91,6 +95,7 @@ KERNELS = {cls.name: cls for cls in (SquaredExponentialKernel, Matern52Kernel, T
 
 
 def make_kernel(name: str, length_scale_mm: float, variance: float = 1.0) -> Kernel:
+    """The kernel a [gpis] section names, with its length scale (mm) and variance."""
     try:
         return KERNELS[name](length_scale_mm, variance)
     except KeyError:

@@ -75,6 +75,7 @@ class GPyTorchReference:
         self.model: Any = None  # built by the first add
 
     def add(self, points, values) -> None:
+        """Append points (m, 3) with targets (m,) and refit from scratch (the baseline's cost)."""
         self.X = np.r_[self.X, np.asarray(points, float).reshape(-1, 3)]
         self.y = np.r_[self.y, np.asarray(values, float).reshape(-1)]
         gpytorch = self._gpytorch
@@ -93,6 +94,7 @@ class GPyTorchReference:
         likelihood.eval()
 
     def predict(self, points) -> dict[str, np.ndarray]:
+        """Posterior mean and variance (q,) of the latent function at points (q, 3)."""
         gpytorch = self._gpytorch
         x = torch.as_tensor(np.asarray(points, float).reshape(-1, 3))
         size = EXACT_SIZE if self.exact else gpytorch.settings.max_cholesky_size.value()

@@ -62,12 +62,15 @@ class IndependentErrors:
         self.sigma_mm = np.asarray(sigma_mm, dtype=np.float64)
 
     def draws(self, indices: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+        """(n, len(indices)) independent N(0, σ²) displacements (mm)."""
         sigma = self.sigma_mm if self.sigma_mm.ndim == 0 else self.sigma_mm[indices]
         return rng.normal(size=(n, len(indices))) * sigma
 
 
 @dataclass(frozen=True)
 class Measurement:
+    """A feature's value, its standard uncertainty and the bias of extreme-value features."""
+
     value: float  # in the feature's unit (mm, or deg for cone angles)
     u: float  # standard uncertainty
     n_points: int

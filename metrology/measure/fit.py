@@ -26,6 +26,8 @@ SLP_TOLERANCE_MM = 1e-9
 
 @dataclass(frozen=True)
 class PlaneFit:
+    """A plane: a point on it, its unit normal, signed residuals (mm)."""
+
     point: np.ndarray  # (3,) a point on the plane (the centroid)
     normal: np.ndarray  # (3,) unit normal
     residuals: np.ndarray  # (n,) signed distances
@@ -56,22 +58,30 @@ class _RadialFit:
 
 @dataclass(frozen=True)
 class CircleFit(_RadialFit):
+    """A circle in 2-D: its centre (mm) besides the radius and radial residuals."""
+
     centre: np.ndarray = field(default_factory=lambda: np.zeros(2))  # (2,)
 
 
 @dataclass(frozen=True)
 class SphereFit(_RadialFit):
+    """A sphere: its centre (mm) besides the radius and radial residuals."""
+
     centre: np.ndarray = field(default_factory=lambda: np.zeros(3))  # (3,)
 
 
 @dataclass(frozen=True)
 class CylinderFit(_RadialFit):
+    """A cylinder: a point on its axis and the axis direction besides the radius and residuals."""
+
     point: np.ndarray = field(default_factory=lambda: np.zeros(3))  # (3,) nearest the centroid
     axis: np.ndarray = field(default_factory=lambda: np.zeros(3))  # (3,) unit direction
 
 
 @dataclass(frozen=True)
 class ConeFit:
+    """A cone: apex (mm), unit axis into the cone, half angle (rad), residuals (mm)."""
+
     apex: np.ndarray  # (3,)
     axis: np.ndarray  # (3,) unit, from the apex into the cone
     half_angle_rad: float

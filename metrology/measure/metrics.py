@@ -26,6 +26,8 @@ REACH_VOXEL_MM = 1.0
 
 @dataclass(frozen=True)
 class ReconstructionMetrics:
+    """The paper's metrics of one measured surface against the part's reference."""
+
     chamfer_mm2: (
         float  # mean squared NN distance reconstructed -> reference + reference -> reconstructed
     )
@@ -38,6 +40,7 @@ class ReconstructionMetrics:
     n_reference: int
 
     def as_dict(self) -> dict[str, float | int | None]:
+        """The metrics as results.json holds them."""
         return {
             "chamfer_mm2": self.chamfer_mm2,
             "rmsd_mm": self.rmsd_mm,

@@ -133,9 +133,11 @@ class ResultsDatabase:
             )
 
     def query(self, sql: str, params: tuple = ()) -> list[tuple]:
+        """Rows of a read-only SQL query (for reports and tests)."""
         return self._conn.execute(sql, params).fetchall()
 
     def close(self) -> None:
+        """Close the connection."""
         self._conn.close()
 
     def __enter__(self) -> ResultsDatabase:

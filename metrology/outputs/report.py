@@ -56,6 +56,7 @@ def write_reports(
 
 
 def render_html(context: dict) -> str:
+    """The report.html text of a report context (see build_context)."""
     from jinja2 import Environment, FileSystemLoader, select_autoescape
 
     env = Environment(

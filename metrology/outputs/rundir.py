@@ -21,6 +21,8 @@ class RunDirectory:
     def create(
         cls, job_name: str, out: str | Path | None = None, root: str | Path = DEFAULT_RUNS_ROOT
     ) -> RunDirectory:
+        """A new run folder: `out`, or runs/<job>/<UTC stamp> (suffixed when two runs share a
+        second)."""
         if out is None:
             base = Path(root) / job_name / utc_stamp()
             out, k = base, 1
@@ -31,6 +33,7 @@ class RunDirectory:
         return cls(out)
 
     def file(self, name: str) -> Path:
+        """The path of a file in the run folder."""
         return self.path / name
 
     @property
@@ -38,9 +41,11 @@ class RunDirectory:
         return f"{self.path.parent.name}/{self.path.name}"
 
     def write_text(self, name: str, text: str) -> Path:
+        """Write a text file into the run folder atomically."""
         return atomic_write_text(self.file(name), text)
 
     def write_results(self, results: RunResults) -> Path:
+        """Write results.json atomically."""
         return atomic_write_json(self.file("results.json"), results.to_dict())
 
     def open_log(self) -> logging.Logger:

@@ -34,6 +34,7 @@ class ExplorationProgress:
     def update(
         self, updates: int, contacts: int, policy: str, variance: float, arm_time_s: float
     ) -> None:
+        """Show the progress after an update."""
         if self._progress is None:
             return
         info = f"contacts {contacts}  policy {policy}  σ²_E {variance:.2e}  arm {arm_time_s:.0f} s"

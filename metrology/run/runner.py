@@ -53,6 +53,8 @@ SIGMA_STREAM = 2  # the sample of surface points the median σ is taken over
 
 @dataclass(frozen=True)
 class RunOutcome:
+    """What a completed run returns: its directory and its results."""
+
     run_dir: RunDirectory
     results: RunResults
 
@@ -222,6 +224,8 @@ class Run:
         )
 
     def explore(self, resumed: bool) -> None:
+        """Explore to the update budget (from the checkpoint when resumed), recording each
+        update."""
         job = self.job
         if resumed and self.recorder.checkpoint_path.exists():
             saved = self.recorder.load()
@@ -399,6 +403,7 @@ class Run:
     # --- the end of a run, whichever it is -----------------------------------------------
 
     def stats(self) -> dict[str, Any]:
+        """results.json's stats: counts, policy steps, times, memory, the GP's size and device."""
         model = self.model
         return {
             "updates": self.updates,
@@ -438,6 +443,7 @@ class Run:
                 database.add_run(results, self.run_dir.path)
 
     def write_reports(self) -> None:
+        """report.html / report.pdf; a report problem is logged, never fatal."""
         try:
             for path in write_reports(self.run_dir.path, self.job.report.formats, self.mesh):
                 self.log.info("wrote %s", path.name)
@@ -448,6 +454,7 @@ class Run:
             )
 
     def write_recording(self) -> None:
+        """recording.rrd; a recording problem is logged, never fatal."""
         if self.mesh is None:
             self.log.warning(
                 "no recording.rrd: the run stopped before its reference mesh was built"
