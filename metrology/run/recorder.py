@@ -6,6 +6,7 @@ from __future__ import annotations
 import io
 import shutil
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -53,7 +54,7 @@ class Recorder:
         self.contact_threshold_n = contact_threshold_n
 
     @property
-    def checkpoint_path(self):
+    def checkpoint_path(self) -> Path:
         return self.run_dir.file("checkpoint.npz")
 
     def trace_part(self, rec: IterationRecord, arm_time_before_s: float) -> None:

@@ -123,17 +123,9 @@ def run_job(
         run_dir.write_results(results)
         raise
     except MetrologyError as exc:
-        kind = (
-            "safety stop"
-            if isinstance(exc, SafetyStop)
-            else "cell fault"
-            if isinstance(exc, CellError)
-            else "error"
-        )
-        log.error("%s: %s", kind, exc)
-        run.finish(
-            results, "safety_stop" if isinstance(exc, SafetyStop) else "failed", str(exc), db
-        )
+        safety = isinstance(exc, SafetyStop)
+        log.error("%s: %s", "safety stop" if safety else type(exc).__name__, exc)
+        run.finish(results, "safety_stop" if safety else "failed", str(exc), db)
         raise RunFailed(
             f"{exc}; the data so far is in {run_dir.path}", run_dir, exc.exit_code
         ) from None
