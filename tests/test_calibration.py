@@ -1,5 +1,8 @@
 """Calibration routines on the simulated cell, their records, and which records a run uses."""
 
+import json
+import tomllib
+
 import numpy as np
 import pytest
 
@@ -12,16 +15,7 @@ from metrology.calibration import (
 )
 from metrology.cli import main
 from metrology.config import load_job
-
-
-def edited(project, name, *replacements):
-    path = project / "jobs" / name
-    text = path.read_text()
-    for old, new in replacements:
-        assert old in text, old
-        text = text.replace(old, new)
-    path.write_text(text)
-    return path
+from tests.jobs import short_job, write_job
 
 
 def test_iso_10360_5_pattern():
@@ -44,11 +38,11 @@ def qualified(tmp_path_factory):
     root = tmp_path_factory.mktemp("qualify")
     for name in ("jobs", "probes", "calibration"):
         shutil.copytree(ROOT / name, root / name)
-    path = edited(
+    path = write_job(
         root,
         "calibrate-probe.toml",
-        ("dwell_s = 30.0", "dwell_s = 1.0"),
-        ("[probe]", "[cell]\nrepeatability_mm = 0.0\ntcp_offset_mm = [0.3, 0.0, 0.0]\n\n[probe]"),
+        calibrate={"dwell_s": 1.0},
+        cell={"repeatability_mm": 0.0, "tcp_offset_mm": [0.3, 0.0, 0.0]},
     )
     return qualify_probe(load_job(path))
 
@@ -93,7 +87,6 @@ def test_records_are_never_overwritten_and_the_newest_wins(project, qualified):
 
 def test_runs_use_the_newest_records(project, qualified, tmp_path):
     from metrology.run import run_job
-    from tests.jobs import short_job
 
     directory = project / "calibration"
     write_record(directory, qualified)
@@ -107,18 +100,16 @@ def test_runs_use_the_newest_records(project, qualified, tmp_path):
 
 
 def test_a_required_record_that_is_missing_refuses_the_run(project, capsys):
-    path = edited(
-        project,
-        "demo.toml",
-        ('directory = "../calibration"', 'directory = "../calibration"\nrequire = true'),
-    )
-    assert main(["run", str(path), "--quiet", "--out", str(project / "run")]) == 1
+    path = write_job(project, calibration={"require": True})
+    run = project / "run"
+    assert main(["run", str(path), "--quiet", "--out", str(run), "--db", str(project / "db")]) == 1
     assert "no probe qualification record for 'ruby-r10'" in capsys.readouterr().err
+    results = json.loads((run / "results.json").read_text())  # refused, but recorded
+    assert results["status"] == "failed" and "metrology calibrate probe" in results["message"]
 
 
 def test_an_old_record_is_warned_about(project, qualified, tmp_path):
     from metrology.run import run_job
-    from tests.jobs import short_job
 
     old = qualified.model_copy(update={"date_utc": "2020-01-01T00:00:00+00:00"})
     write_record(project / "calibration", old)
@@ -127,11 +118,10 @@ def test_an_old_record_is_warned_about(project, qualified, tmp_path):
 
 
 def test_calibration_jobs_report_bad_input_in_one_line(project, capsys):
-    path = edited(
+    path = write_job(
         project,
         "calibrate-probe.toml",
-        ("dwell_s = 30.0", "dwell_s = -1.0"),
-        ("reference-sphere-25.toml", "no-such-sphere.toml"),
+        calibrate={"dwell_s": -1.0, "artefact": "../calibration/no-such-sphere.toml"},
     )
     assert main(["calibrate", "probe", str(path)]) == 1
     err = capsys.readouterr().err.splitlines()
@@ -163,7 +153,6 @@ def test_calibrate_arm_cli_end_to_end_and_runs_use_the_record(
     on the jointed arm then commands it through the recorded model."""
     import metrology.calibration as calibration
     from metrology.run import run_job
-    from tests.jobs import short_job
 
     monkeypatch.setattr(
         calibration,
@@ -178,18 +167,13 @@ def test_calibrate_arm_cli_end_to_end_and_runs_use_the_record(
             (80.0, 300.0),
         ),
     )
-    path = edited(
+    placements = [[-60.0, -60.0, 50.0], [60.0, -60.0, 90.0], [60.0, 60.0, 50.0]]
+    path = write_job(
         project,
         "calibrate-arm.toml",
-        ("arm_dwell_s = 2.0", "arm_dwell_s = 0.2"),
-        (
-            "[cell.arm]",
-            "[cell]\nrepeatability_mm = 0.0\n\n[motion]\napproach_speed_mm_s = 20.0\n\n[cell.arm]",
-        ),
-        (
-            ", [-60.0, 60.0, 90.0],\n                       [0.0, 0.0, 70.0], [0.0, 70.0, 110.0]]",
-            "]",
-        ),
+        calibrate={"arm_dwell_s": 0.2, "sphere_positions_mm": placements},
+        cell={"repeatability_mm": 0.0},
+        motion={"approach_speed_mm_s": 20.0},
     )
     assert main(["calibrate", "arm", str(path)]) == 0
     out = capsys.readouterr().out
@@ -197,10 +181,7 @@ def test_calibrate_arm_cli_end_to_end_and_runs_use_the_record(
     record, _ = newest_record(project / "calibration", "arm", "ruby-r10")
     assert record.volumetric_after_mm[0] < 0.1 * record.volumetric_before_mm[0]
     assert record.verify_after_rms_mm < 0.2 * record.verify_before_rms_mm
-    arm_block = "\n".join(
-        line
-        for line in path.read_text().split("[cell.arm]")[1].split("[calibration]")[0].splitlines()
-    )
-    demo = edited(project, "demo.toml", ("[probe]", f"[cell.arm]{arm_block}\n[probe]"))
-    outcome = run_job(short_job(project, max_updates=2), out=tmp_path / "run", progress=False)
-    assert demo.is_file() and "arm" in outcome.results.calibration
+    arm = tomllib.loads(path.read_text())["cell"]["arm"]  # the same arm runs the demo
+    job = short_job(project, max_updates=2, tables={"cell": {"arm": arm}})
+    outcome = run_job(job, out=tmp_path / "run", progress=False)
+    assert "arm" in outcome.results.calibration
