@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import itertools
 import logging
 from pathlib import Path
 
+from metrology.errors import MetrologyError
 from metrology.files import atomic_write_json, atomic_write_text, utc_stamp
 from metrology.results import RunResults
 
@@ -21,15 +23,28 @@ class RunDirectory:
     def create(
         cls, job_name: str, out: str | Path | None = None, root: str | Path = DEFAULT_RUNS_ROOT
     ) -> RunDirectory:
-        """A new run folder: `out`, or runs/<job>/<UTC stamp> (suffixed when two runs share a
-        second)."""
+        """A new run folder: `out` (which must not hold anything yet), or
+        runs/<job>/<UTC stamp>, suffixed -1, -2 … when runs start in the same second. The folder
+        is made atomically, so two runs starting together never share one."""
         if out is None:
             base = Path(root) / job_name / utc_stamp()
-            out, k = base, 1
-            while out.exists():  # two runs in the same second
-                out, k = base.with_name(f"{base.name}-{k}"), k + 1
+            _mkdir(base.parent, parents=True)
+            for k in itertools.count():
+                path = base if k == 0 else base.with_name(f"{base.name}-{k}")
+                try:
+                    path.mkdir()
+                except FileExistsError:
+                    continue
+                return cls(path)
         out = Path(out)
-        out.mkdir(parents=True, exist_ok=True)
+        if out.exists() and not out.is_dir():
+            raise MetrologyError(f"{out}: --out is a file, not a directory")
+        if out.is_dir() and any(out.iterdir()):
+            raise MetrologyError(
+                f"{out}: --out is not empty: a run directory holds one run (continue a run with "
+                f"--resume {out}, or choose an empty or new folder)"
+            )
+        _mkdir(out, parents=True)
         return cls(out)
 
     def file(self, name: str) -> Path:
@@ -59,3 +74,10 @@ class RunDirectory:
             handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
             logger.addHandler(handler)
         return logger
+
+
+def _mkdir(path: Path, parents: bool) -> None:
+    try:
+        path.mkdir(parents=parents, exist_ok=True)
+    except OSError as exc:
+        raise MetrologyError(f"{path}: cannot create the run directory ({exc.strerror})") from None
