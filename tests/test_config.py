@@ -271,3 +271,18 @@ def test_a_cavity_section_outside_the_probed_heights_is_refused(project):
         "part.section_z_mm: -25.0 lies outside the workspace's z range [-18.0, -2.0]: no wall is "
         "probed there"
     ]
+
+
+def test_a_symlink_loop_is_a_problem_of_its_key_not_a_crash(project):
+    """Issue 25, item 13: Path.resolve raised RuntimeError on a symlink loop (exit 3)."""
+    (project / "jobs" / "a.stl").symlink_to("b.stl")
+    (project / "jobs" / "b.stl").symlink_to("a.stl")
+    problems = _broken(project, 'generator = "obj1"', 'mesh = "a.stl"')
+    assert any(p.startswith("part.mesh: unusable path 'a.stl' (Symlink loop") for p in problems)
+
+
+def test_a_key_nested_thousands_deep_is_reported_in_one_line(project):
+    """Issue 25, item 13: a 5,000-deep dotted key overflowed the stack formatting its value."""
+    deep = ".".join(["x"] * 5000) + " = 1\n"
+    problems = _broken(project, "[part]", f"{deep}\n[part]")
+    assert len(problems) == 1 and problems[0].startswith("x: unknown key (expected one of: name,")

@@ -122,7 +122,7 @@ def _resolve(
     try:
         resolved = (base / value).resolve()
         ok = resolved.is_file() if want == "file" else resolved.is_dir()
-    except (OSError, ValueError) as exc:
+    except (OSError, ValueError, RuntimeError) as exc:  # RuntimeError: a symlink loop
         problems.append(f"{job_path}: {key}: unusable path {value!r} ({exc})")
         return None
     if not ok:

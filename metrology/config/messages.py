@@ -5,11 +5,15 @@ from __future__ import annotations
 
 import difflib
 import re
+import reprlib
 from typing import Any
 
 from pydantic import ValidationError
 
 from metrology.config.schema import Section
+
+_SHORT = reprlib.Repr()
+_SHORT.maxlevel, _SHORT.maxdict, _SHORT.maxlist = 3, 4, 4
 
 
 def format_errors(exc: ValidationError, model: type[Section]) -> list[str]:
@@ -40,11 +44,14 @@ def _loc_path(loc: tuple) -> str:
 
 
 def _got(value: Any) -> str:
-    text = (
-        repr(value)
-        if isinstance(value, str)
-        else str(value).replace("True", "true").replace("False", "false")
-    )
+    if isinstance(value, str):
+        text = repr(value)
+    elif isinstance(
+        value, dict | list | tuple
+    ):  # reprlib bounds the depth: a table can nest 5,000 deep
+        text = _SHORT.repr(value).replace("True", "true").replace("False", "false")
+    else:
+        text = str(value).replace("True", "true").replace("False", "false")
     return text if len(text) <= 60 else text[:57] + "..."
 
 
