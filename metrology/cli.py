@@ -6,10 +6,13 @@ Open3D, matplotlib and WeasyPrint (seconds), which `validate`, `schema` and `par
 
 from __future__ import annotations
 
+import contextlib
 import json
+import signal
 import sys
 import tempfile
 import traceback
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Annotated
 
@@ -298,8 +301,32 @@ def _crash_log(exc: BaseException) -> Path:
     return path
 
 
+@contextlib.contextmanager
+def _terminate_as_interrupt() -> Iterator[None]:
+    """SIGTERM (a service manager stopping the run, `kill`) ends a command as Ctrl-C does: a run
+    keeps its checkpoint, writes results.json and exits 130."""
+
+    def interrupt(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    try:
+        previous = signal.signal(signal.SIGTERM, interrupt)
+    except ValueError:  # not the main thread: leave signals to its owner
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the console script; returns the exit code."""
+    with _terminate_as_interrupt():
+        return _main(argv)
+
+
+def _main(argv: list[str] | None) -> int:
     try:
         command = typer.main.get_command(app)
         # Non-standalone, typer returns exit codes (130 for Ctrl-C) instead of raising them.

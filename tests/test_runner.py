@@ -152,3 +152,25 @@ def test_a_cell_fault_mid_run_exits_5_and_the_run_is_recorded_as_failed(project,
     html = (run / "report.html").read_text()
     assert "The run stopped before its result (failed): arm stopped following" in html
     assert "before its 2 feature(s) were measured" in html
+
+
+def test_sigterm_ends_a_run_as_ctrl_c_does(project, tmp_path):
+    """Issue 25, item 12: SIGTERM was not handled (no results.json, no message). Now it is
+    Ctrl-C: the checkpoint kept, results.json `incomplete` with the resume command, exit 130."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    path = write_job(project, exploration={**SHORT, "max_updates": 60})
+    run = tmp_path / "run"
+    argv = [sys.executable, "-m", "metrology", "run", str(path), "--out", str(run), "--quiet"]
+    proc = subprocess.Popen(argv, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not (run / "checkpoint.npz").is_file() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    results = json.loads((run / "results.json").read_text())
+    assert results["status"] == "incomplete" and f"--resume {run}" in results["message"]

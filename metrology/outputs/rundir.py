@@ -27,15 +27,7 @@ class RunDirectory:
         runs/<job>/<UTC stamp>, suffixed -1, -2 … when runs start in the same second. The folder
         is made atomically, so two runs starting together never share one."""
         if out is None:
-            base = Path(root) / job_name / utc_stamp()
-            _mkdir(base.parent, parents=True)
-            for k in itertools.count():
-                path = base if k == 0 else base.with_name(f"{base.name}-{k}")
-                try:
-                    path.mkdir()
-                except FileExistsError:
-                    continue
-                return cls(path)
+            return cls(_new_stamped(Path(root) / job_name / utc_stamp()))
         out = Path(out)
         if out.exists() and not out.is_dir():
             raise MetrologyError(f"{out}: --out is a file, not a directory")
@@ -81,3 +73,16 @@ def _mkdir(path: Path, parents: bool) -> None:
         path.mkdir(parents=parents, exist_ok=True)
     except OSError as exc:
         raise MetrologyError(f"{path}: cannot create the run directory ({exc.strerror})") from None
+
+
+def _new_stamped(base: Path) -> Path:
+    """base, or base-1, base-2 …: the first that mkdir could make (atomic: never one taken)."""
+    _mkdir(base.parent, parents=True)
+    for k in itertools.count():
+        path = base if k == 0 else base.with_name(f"{base.name}-{k}")
+        try:
+            path.mkdir()
+        except FileExistsError:
+            continue
+        return path
+    raise AssertionError("itertools.count() does not end")
