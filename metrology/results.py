@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-SCHEMA_VERSION = 3  # v3: features' uncertainty_lower
+SCHEMA_VERSION = 4  # v3: features' uncertainty_lower; v4: run_uuid
 STATUSES = ("complete", "incomplete", "safety_stop", "failed")
 VERDICTS = ("pass", "fail", "indeterminate", "not_measured")
 
@@ -69,6 +69,7 @@ class RunResults:
     status: str = "incomplete"
     verdict: str = "not_measured"
     software_version: str = ""
+    run_uuid: str = ""  # unique to the run (run_id, its folder's name, need not be); kept on resume
     features: list[FeatureResult] = field(default_factory=list)
     metrics: dict[str, float] = field(default_factory=dict)
     stats: dict[str, Any] = field(default_factory=dict)

@@ -95,7 +95,8 @@ def test_a_killed_run_resumes_with_every_contact_kept(project, tmp_path, monkeyp
     killed_contacts = {
         round(t, 6) for t, c in zip(killed["t_s"], killed["contact"], strict=True) if c
     }
-    assert json.loads((run / "results.json").read_text())["status"] == "incomplete"
+    first = json.loads((run / "results.json").read_text())
+    assert first["status"] == "incomplete" and len(first["run_uuid"]) == 32
     assert int(np.load(run / "checkpoint.npz")["updates"]) == 3
 
     # Make the recorded force point into the wall: backing off "along" it starts in contact, so
@@ -104,8 +105,9 @@ def test_a_killed_run_resumes_with_every_contact_kept(project, tmp_path, monkeyp
     state["last_normal"] = -state["last_normal"]
     np.savez(run / "checkpoint.npz", **state)
     monkeypatch.setattr(Explorer, "iteration", real)
-    outcome = run_job(job, resume=run, progress=False)
+    outcome = run_job(job, resume=run, progress=False, db=tmp_path / "db.sqlite")
     assert outcome.results.status == "complete" and outcome.results.stats["updates"] == 8
+    assert outcome.results.run_uuid == first["run_uuid"]  # the same run, resumed
     final = pq.read_table(run / "trace.parquet").to_pydict()
     final_contacts = {round(t, 6) for t, c in zip(final["t_s"], final["contact"], strict=True) if c}
     assert killed_contacts <= final_contacts

@@ -10,14 +10,12 @@ from metrology.errors import MetrologyError
 from metrology.outputs.rundir import DEFAULT_RUNS_ROOT
 from metrology.results import RunResults
 
-DB_SCHEMA_VERSION = 3
+DB_SCHEMA_VERSION = 4  # v4: runs keyed by run_uuid (run_id, the folder's name, need not be unique)
 DEFAULT_DB = DEFAULT_RUNS_ROOT / "results.sqlite"
 
-
-_SCHEMA = """
-CREATE TABLE IF NOT EXISTS schema_version (version INTEGER NOT NULL);
-CREATE TABLE IF NOT EXISTS runs (
-    run_id TEXT PRIMARY KEY,
+_RUNS = """CREATE TABLE {name} (
+    run_uuid TEXT PRIMARY KEY,
+    run_id TEXT NOT NULL,
     job_name TEXT NOT NULL,
     part_name TEXT,
     part_serial TEXT,
@@ -29,9 +27,10 @@ CREATE TABLE IF NOT EXISTS runs (
     verdict TEXT NOT NULL,
     run_dir TEXT,
     metrics_json TEXT
-);
-CREATE TABLE IF NOT EXISTS features (
-    run_id TEXT NOT NULL REFERENCES runs(run_id) ON DELETE CASCADE,
+)"""
+_FEATURES = """CREATE TABLE {name} (
+    run_uuid TEXT NOT NULL REFERENCES runs(run_uuid) ON DELETE CASCADE,
+    run_id TEXT NOT NULL,
     idx INTEGER NOT NULL,
     name TEXT NOT NULL,
     type TEXT NOT NULL,
@@ -47,10 +46,20 @@ CREATE TABLE IF NOT EXISTS features (
     verdict TEXT NOT NULL,
     note TEXT,
     uncertainty_lower REAL,
-    PRIMARY KEY (run_id, idx)
-);
-CREATE INDEX IF NOT EXISTS runs_by_serial ON runs(part_serial);
-"""
+    PRIMARY KEY (run_uuid, idx)
+)"""
+_RUN_COLUMNS = (
+    "job_name, part_name, part_serial, operator, seed, started_utc, finished_utc, status, "
+    "verdict, run_dir, metrics_json"
+)
+_FEATURE_COLUMNS = (
+    "idx, name, type, geometry, method, unit, nominal, measured, deviation, tol_plus, tol_minus, "
+    "uncertainty, verdict, note, uncertainty_lower"
+)
+_INDEXES = (
+    "CREATE INDEX IF NOT EXISTS runs_by_serial ON runs(part_serial)",
+    "CREATE INDEX IF NOT EXISTS runs_by_id ON runs(run_id)",
+)
 
 
 class ResultsDatabase:
@@ -63,36 +72,62 @@ class ResultsDatabase:
         self._conn.execute("PRAGMA journal_mode=WAL")
         self._conn.execute("PRAGMA foreign_keys=ON")
         with self._conn:
-            self._conn.executescript(_SCHEMA)
+            self._conn.execute(
+                "CREATE TABLE IF NOT EXISTS schema_version (version INTEGER NOT NULL)"
+            )
             row = self._conn.execute("SELECT version FROM schema_version").fetchone()
-            if row is None:
+            if row is None and not self._has("runs"):
+                self._conn.execute(_RUNS.format(name="runs"))
+                self._conn.execute(_FEATURES.format(name="features"))
                 self._conn.execute("INSERT INTO schema_version VALUES (?)", (DB_SCHEMA_VERSION,))
-            elif row[0] < DB_SCHEMA_VERSION:
-                self._migrate(row[0])
+            elif row is None or row[0] < DB_SCHEMA_VERSION:
+                self._migrate(row[0] if row is not None else 1)
             elif row[0] > DB_SCHEMA_VERSION:
                 raise MetrologyError(
                     f"{self.path}: results database schema {row[0]} is newer than this metrology "
                     f"({DB_SCHEMA_VERSION}); use a newer metrology or another --db"
                 )
+            for index in _INDEXES:
+                self._conn.execute(index)
+
+    def _has(self, table: str) -> bool:
+        query = "SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = ?"
+        return self._conn.execute(query, (table,)).fetchone() is not None
 
     def _migrate(self, version: int) -> None:
         """Upgrade an older database in place (inside the open transaction)."""
         columns = {r[1] for r in self._conn.execute("PRAGMA table_info(features)")}
         if version < 2 and "note" not in columns:  # v2: features.note
             self._conn.execute("ALTER TABLE features ADD COLUMN note TEXT")
-        if (
-            version < 3 and "uncertainty_lower" not in columns
-        ):  # v3: features.uncertainty_lower (form's noise floor)
+        if version < 3 and "uncertainty_lower" not in columns:  # v3: form's noise floor
             self._conn.execute("ALTER TABLE features ADD COLUMN uncertainty_lower REAL")
+        if version < 4:  # v4: keyed by run_uuid; an older run's id serves as its uuid
+            self._conn.execute("ALTER TABLE features RENAME TO features_v3")
+            self._conn.execute("ALTER TABLE runs RENAME TO runs_v3")
+            self._conn.execute(_RUNS.format(name="runs"))
+            self._conn.execute(_FEATURES.format(name="features"))
+            self._conn.execute(
+                f"INSERT INTO runs SELECT run_id, run_id, {_RUN_COLUMNS} FROM runs_v3"
+            )
+            self._conn.execute(
+                f"INSERT INTO features SELECT run_id, run_id, {_FEATURE_COLUMNS} FROM features_v3"
+            )
+            self._conn.execute("DROP TABLE features_v3")
+            self._conn.execute("DROP TABLE runs_v3")
+        if self._conn.execute("SELECT version FROM schema_version").fetchone() is None:
+            self._conn.execute("INSERT INTO schema_version VALUES (?)", (DB_SCHEMA_VERSION,))
         self._conn.execute("UPDATE schema_version SET version = ?", (DB_SCHEMA_VERSION,))
 
     def add_run(self, results: RunResults, run_dir: str | Path | None = None) -> None:
-        """Insert (or replace, for a resumed run) a run and its feature rows in one transaction."""
+        """Insert a run and its feature rows in one transaction; the same run again (a resumed
+        run, its uuid unchanged) replaces its rows, another run never does."""
+        uuid = results.run_uuid or results.run_id  # results.json before schema 4 had no uuid
         with self._conn:
-            self._conn.execute("DELETE FROM runs WHERE run_id = ?", (results.run_id,))
+            self._conn.execute("DELETE FROM runs WHERE run_uuid = ?", (uuid,))
             self._conn.execute(
-                "INSERT INTO runs VALUES (?,?,?,?,?,?,?,?,?,?,?,?)",
+                "INSERT INTO runs VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?)",
                 (
+                    uuid,
                     results.run_id,
                     results.job_name,
                     results.part_name,
@@ -108,9 +143,10 @@ class ResultsDatabase:
                 ),
             )
             self._conn.executemany(
-                "INSERT INTO features VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
+                "INSERT INTO features VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
                 [
                     (
+                        uuid,
                         results.run_id,
                         i,
                         f.name,

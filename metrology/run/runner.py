@@ -8,9 +8,11 @@ unexpected error) leaves results.json, the database row and a report that can be
 
 from __future__ import annotations
 
+import json
 import logging
 import resource
 import time
+import uuid
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -105,6 +107,7 @@ def run_job(
         started_utc=utc_now().isoformat(),
         software_version=__version__,
         status="incomplete",
+        run_uuid=_run_uuid(run_dir) if resume is not None else uuid.uuid4().hex,
     )
     run = Run(job, run_dir, log, progress, started)
     try:
@@ -142,6 +145,16 @@ def run_job(
     if viewer:
         spawn_viewer(run_dir.file("recording.rrd"), log)
     return RunOutcome(run_dir, results)
+
+
+def _run_uuid(run_dir: RunDirectory) -> str:
+    """A resumed run keeps the uuid its results.json has (its database row is replaced, not
+    doubled); a fresh one where it has none."""
+    try:
+        found = json.loads(run_dir.file("results.json").read_text(encoding="utf-8"))["run_uuid"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return uuid.uuid4().hex
+    return found if isinstance(found, str) and found else uuid.uuid4().hex
 
 
 class Run:
