@@ -147,7 +147,10 @@ def test_a_cell_fault_mid_run_exits_5_and_the_run_is_recorded_as_failed(project,
     assert "stopped following" in err and str(run) in err
     results = json.loads((run / "results.json").read_text())
     assert results["status"] == "failed" and "stopped following" in results["message"]
-    assert pq.read_table(run / "trace.parquet").num_rows > 0  # what the probe did is kept
+    # the trace reaches the fault (issue 25, item 3: it ended with the last whole update)
+    stalled_at = float(results["message"].rsplit("at t = ", 1)[1].split(" s")[0])
+    t = pq.read_table(run / "trace.parquet").column("t_s").to_numpy()
+    assert t.max() > stalled_at - 0.02 and np.all(np.diff(t) > 0)
     with ResultsDatabase(db) as database:
         assert database.query("SELECT status FROM runs") == [("failed",)]
     assert main(["report", str(run), "--html-only"]) == 0
@@ -176,3 +179,35 @@ def test_sigterm_ends_a_run_as_ctrl_c_does(project, tmp_path):
     assert proc.returncode == 130, err
     results = json.loads((run / "results.json").read_text())
     assert results["status"] == "incomplete" and f"--resume {run}" in results["message"]
+
+
+def test_a_kill_between_a_trace_part_and_its_checkpoint_does_not_duplicate_rows(
+    project, tmp_path, monkeypatch
+):
+    """Issue 25, item 9: killed after an update's trace part was written but before its
+    checkpoint, a resume redid the update and kept both parts (the same arm time twice)."""
+    from metrology.run.runner import Run
+
+    job = short_job(project)
+    real = Run._checkpoint
+    calls = {"n": 0}
+
+    def dies_at_the_fourth(self):
+        calls["n"] += 1
+        if calls["n"] == 4:
+            raise KeyboardInterrupt
+        real(self)
+
+    monkeypatch.setattr(Run, "_checkpoint", dies_at_the_fourth)
+    run = tmp_path / "run"
+    with pytest.raises(KeyboardInterrupt):
+        run_job(job, out=run, progress=False)
+    assert int(np.load(run / "checkpoint.npz")["updates"]) == 3
+    assert any(p.name.startswith("part-00003-") for p in (run / "trace").iterdir())
+    monkeypatch.setattr(Run, "_checkpoint", real)
+    outcome = run_job(job, resume=run, progress=False)
+    assert outcome.results.status == "complete"
+    assert "dropped 1 trace part(s) the checkpoint does not cover" in (run / "run.log").read_text()
+    trace = pq.read_table(run / "trace.parquet").to_pydict()
+    assert sorted(set(trace["update"])) == list(range(8))
+    assert np.all(np.diff(trace["t_s"]) > 0)

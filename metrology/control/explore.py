@@ -6,6 +6,8 @@ budget is spent, and checkpoints, logs and records what each returns.
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -82,6 +84,9 @@ class Explorer:
         self.force = np.zeros(3)
         self.last_normal = np.array([-1.0, 0, 0]) if self.cavity else np.array([0, 0, 1.0])
         self._record: IterationRecord | None = None
+        self._moving = APPROACH  # the policy whose motion is under way (every move of a policy
+        # method belongs to it), for the cycles of a motion a fault stops
+        self._partial: IterationRecord | None = None
 
     @property
     def updates(self) -> int:
@@ -163,46 +168,67 @@ class Explorer:
 
     # --- policies -----------------------------------------------------------------------
 
+    @property
+    def partial(self) -> IterationRecord | None:
+        """What the last approach, iteration or step had recorded when a fault or a stop ended
+        it (the cycles of the motion it stopped included); None when it returned."""
+        return self._partial
+
+    @contextlib.contextmanager
+    def _recording(self) -> Iterator[IterationRecord]:
+        self._record = rec = self._new_record()
+        self._partial = None
+        try:
+            yield rec
+        except MetrologyError:
+            if self.mc.interrupted is not None:
+                self._take(self.mc.interrupted, self._moving)
+                self.mc.interrupted = None
+            self._partial = rec
+            raise
+        finally:
+            self._record = None
+
     def approach(self) -> IterationRecord:
         """First contact: cavities move sideways (+x), exterior parts descend, at approach speed."""
-        self._record = self._new_record()
-        start = self.mc.setpoint.copy()
-        goal = (
-            np.array([self.hi[0], start[1], start[2]])
-            if self.cavity
-            else np.array([start[0], start[1], self.lo[2]])
-        )
-        chunk = self.mc.move_to(goal, until=self.in_contact, timeout_s=APPROACH_TIMEOUT_S)
-        self._take(chunk, APPROACH)
-        if not self.in_contact(self.force):
-            raise MetrologyError(
-                f"no contact found moving from {start.round(2).tolist()} to "
-                f"{goal.round(2).tolist()} mm: check part.start_mm and the workspace box"
+        with self._recording() as rec:
+            start = self.mc.setpoint.copy()
+            goal = (
+                np.array([self.hi[0], start[1], start[2]])
+                if self.cavity
+                else np.array([start[0], start[1], self.lo[2]])
             )
-        self.planner.policy = SLIDE
-        rec, self._record = self._record, None
+            self._moving = APPROACH
+            chunk = self.mc.move_to(goal, until=self.in_contact, timeout_s=APPROACH_TIMEOUT_S)
+            self._take(chunk, APPROACH)
+            if not self.in_contact(self.force):
+                raise MetrologyError(
+                    f"no contact found moving from {start.round(2).tolist()} to "
+                    f"{goal.round(2).tolist()} mm: check part.start_mm and the workspace box"
+                )
+            self.planner.policy = SLIDE
         return rec
 
     def iteration(self) -> IterationRecord:
         """Planning steps until `steps_per_update` are spent, then one ER-GPIS update."""
-        self._record = rec = self._new_record()
-        self.planner.begin_iteration(self.centre())
-        steps = 0
-        while steps < self.cfg.steps_per_update:
-            steps += self._step()
-            self.planner.observe(self.centre())
-        if self.planner.wants_global() and self.model.contacts.shape[0] >= GLOBAL_MIN_CONTACTS:
-            self._global()
-        rec.kept = self.model.update(rec.contacts, rec.void, rec.normals, next_query=self.centre())
-        self._record = None
+        with self._recording() as rec:
+            self.planner.begin_iteration(self.centre())
+            steps = 0
+            while steps < self.cfg.steps_per_update:
+                steps += self._step()
+                self.planner.observe(self.centre())
+            if self.planner.wants_global() and len(self.model.contacts) >= GLOBAL_MIN_CONTACTS:
+                self._global()
+            rec.kept = self.model.update(
+                rec.contacts, rec.void, rec.normals, next_query=self.centre()
+            )
         return rec
 
     def step(self) -> IterationRecord:
         """One planning step of the current policy on its own, with no ER-GPIS update: what it
         produced (for tools and tests; `iteration` takes its steps the same way)."""
-        self._record = rec = self._new_record()
-        self._step()
-        self._record = None
+        with self._recording() as rec:
+            self._step()
         return rec
 
     def _step(self) -> int:
@@ -226,6 +252,7 @@ class Explorer:
             self.cfg.f_target_n,
             fallback_tangent=self._fallback_tangent(),
         )
+        self._moving = SLIDE
         return self._take(self.mc.hybrid_step(d, self.cfg.step_dt), SLIDE)
 
     def _fallback_tangent(self) -> np.ndarray:
@@ -242,6 +269,7 @@ class Explorer:
         workspace box does not let it follow), the global policy, when enabled, takes it back to
         S_recon: left to itself the probe would spend the rest of the budget recontacting in the
         air."""
+        self._moving = RECONTACT
         q = self.model.query(self.centre())
         d = q.toward_surface if np.any(q.toward_surface) else -self.last_normal
         steps = self._take(
@@ -266,6 +294,7 @@ class Explorer:
 
     def _global(self) -> int:
         """Redirect to the most uncertain point of S_recon (eq. 11-12)."""
+        self._moving = GLOBAL
         surface = self.model.surface(self.lo, self.hi, self.cfg.global_resolution_mm)
         if not len(surface.points):
             return 0

@@ -220,6 +220,7 @@ class MotionController:
         )
         self.target = self.setpoint.copy()
         self._stall_count = 0
+        self.interrupted: MotionChunk | None = None  # the cycles of a motion a fault stopped
 
     @property
     def planning_period_s(self) -> float:
@@ -268,15 +269,20 @@ class MotionController:
         (stop_when_reached) on arrival."""
         n = max(1, int(round(duration_s / self.cell.control_period_s)))
         rows = _Rows(n)
-        for _ in range(n):
-            force = self._cycle(rows)
-            if until is not None and until(force):
-                # Stop here: brake from the current state (ruckig overshoots as a real arm would).
-                self.target = self.setpoint.copy()
-                self.smoother.set_target(self.target)
-                break
-            if stop_when_reached and self.smoother.at_rest_on_target():
-                break
+        self.interrupted = None
+        try:
+            for _ in range(n):
+                force = self._cycle(rows)
+                if until is not None and until(force):
+                    # Stop here: brake from the current state (ruckig overshoots, as an arm would).
+                    self.target = self.setpoint.copy()
+                    self.smoother.set_target(self.target)
+                    break
+                if stop_when_reached and self.smoother.at_rest_on_target():
+                    break
+        except MetrologyError:
+            self.interrupted = rows.chunk()  # the cycles before a fault or a stop, for the trace
+            raise
         return rows.chunk()
 
     def _cycle(self, rows: _Rows) -> np.ndarray:

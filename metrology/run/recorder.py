@@ -107,6 +107,18 @@ class Recorder:
             arm_time_s=float(state.pop("arm_time_s")),
         )
 
+    def drop_parts_from(self, update: int) -> int:
+        """Remove the trace parts of updates >= `update` (written after the checkpoint a resume
+        starts from: they would be recorded twice); how many there were."""
+        parts = [
+            p
+            for p in self.run_dir.file("trace").glob("part-*.parquet")
+            if int(p.name.split("-")[1]) >= update
+        ]
+        for p in parts:
+            p.unlink()
+        return len(parts)
+
     def merge_trace(self) -> None:
         """trace.parquet: every part's rows in time order."""
         parts = sorted(self.run_dir.file("trace").glob("part-*.parquet"))

@@ -230,13 +230,22 @@ class Run:
 
     def explore(self, resumed: bool) -> None:
         """Explore to the update budget (from the checkpoint when resumed), recording each
-        update."""
+        update; a fault or a stop keeps the trace of the update it ended."""
+        try:
+            self._explore(resumed)
+        except MetrologyError:
+            if self.explorer is not None and self.explorer.partial is not None:
+                self._keep(self.explorer.partial)
+            raise
+
+    def _explore(self, resumed: bool) -> None:
         job = self.job
         if resumed and self.recorder.checkpoint_path.exists():
             saved = self.recorder.load()
-            rng = np.random.default_rng(
-                [job.seed, saved.updates]
-            )  # documented: the resumed stream differs
+            rng = np.random.default_rng([job.seed, saved.updates])  # the resumed stream differs
+            dropped = self.recorder.drop_parts_from(saved.updates)
+            if dropped:
+                self.log.info("dropped %d trace part(s) the checkpoint does not cover", dropped)
             self.model = ERGPIS.from_state(job.gpis, rng, saved.model)
             mc = self._open_free(saved.explorer.setpoint_mm, saved.explorer.last_normal, rng)
             self.explorer = Explorer.from_state(job, mc, self.model, rng, saved.explorer)
