@@ -103,7 +103,7 @@ def run(
         f"{r.job_name}: {st['updates']} ER-GPIS updates, {st['contacts']} contacts, arm time "
         f"{st['arm_time_s']:.0f} s, wall time {st['wall_time_s']:.0f} s"
     )
-    if m:
+    if "chamfer_mm2" in m:
         dia = (
             f"{m['diameter_error_mm']:.3f} mm" if m.get("diameter_error_mm") is not None else "n/a"
         )
@@ -148,6 +148,8 @@ def run(
         typer.echo(f"part verdict: {r.verdict}")
     if r.calibration.get("warning"):
         typer.echo(f"warning: {r.calibration['warning']}", err=True)
+    for stage in r.missing:
+        typer.echo(f"not produced: {stage}", err=True)
     typer.echo(f"run directory: {outcome.run_dir.path}")
     for name in ("report.html", "report.pdf"):
         if outcome.run_dir.file(name).is_file():

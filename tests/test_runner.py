@@ -211,3 +211,30 @@ def test_a_kill_between_a_trace_part_and_its_checkpoint_does_not_duplicate_rows(
     trace = pq.read_table(run / "trace.parquet").to_pydict()
     assert sorted(set(trace["update"])) == list(range(8))
     assert np.all(np.diff(trace["t_s"]) > 0)
+
+
+def test_a_failing_metrics_stage_keeps_the_features(project, tmp_path, monkeypatch, capsys):
+    """Issue 25, item 5: the reference metrics failing after the whole exploration (an inverted
+    mesh: "only 0 reachable reference points") lost the features and results.json. The metrics
+    are optional: the features are measured and the run says what was not produced."""
+    import metrology.run.runner as runner
+
+    def fails(*args, **kwargs):
+        raise ValueError("only 0 reachable reference points")
+
+    monkeypatch.setattr(runner, "surface_metrics", fails)
+    path = write_job(project, exploration=SHORT)
+    run = tmp_path / "run"
+    assert main(["run", str(path), "--out", str(run), "--quiet", "--db", str(tmp_path / "db")]) == 0
+    assert "not produced: reconstruction metrics (ValueError: only 0 reachable" in (
+        capsys.readouterr().err
+    )
+    results = json.loads((run / "results.json").read_text())
+    assert results["status"] == "complete" and len(results["features"]) == 2
+    assert (
+        results["features"][0]["measured"] is not None and "chamfer_mm2" not in results["metrics"]
+    )
+    assert (
+        "No reconstruction metrics (ValueError: only 0 reachable"
+        in (run / "report.html").read_text()
+    )

@@ -123,6 +123,9 @@ def build_context(run: RunDirectory, mesh: trimesh.Trimesh = None) -> dict:
         "software_version": results.get("software_version") or __version__,
         "calibration": _calibration_line(results.get("calibration", {}), probe),
         "policy_steps": stats.get("policy_steps", {}),
+        "metrics_missing": next(
+            (m for m in results.get("missing", []) if m.startswith("reconstruction metrics")), None
+        ),
         "running_header": f"{results.get('job_name', '')} · "
         f"{results.get('part_serial') or 'no serial'} · "
         f"{(results.get('finished_utc') or results.get('started_utc') or '')[:10]}",

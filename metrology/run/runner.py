@@ -176,6 +176,7 @@ class Run:
         self.policy_steps: dict[str, int] = {}
         self.variance_trace: list[float] = []
         self.reconstruction: Reconstruction | None = None  # once `reconstruct` has run
+        self.missing: list[str] = []  # optional stages that produced nothing, and why
 
     @property
     def updates(self) -> int:
@@ -347,9 +348,14 @@ class Run:
             scatter.inflation,
         )
         write_points(self.run_dir.file("surface.ply"), surface.points, surface.normals)
-        m, z = surface_metrics(job, self.mesh, surface, radius)
-        metrics = m.as_dict() | {
-            "section_z_mm": z,
+        try:
+            m, z = surface_metrics(job, self.mesh, surface, radius)
+            reference = m.as_dict() | {"section_z_mm": z}
+        except Exception as exc:  # noqa: BLE001 - the metrics are optional, the features are not
+            self.log.exception("reconstruction metrics not computed")
+            self.missing.append(f"reconstruction metrics ({type(exc).__name__}: {exc})")
+            reference = {}
+        metrics = reference | {
             "band": list(surface.band),
             "surface_sigma_mm_median": sigma_median,
             "contact_error_correlated_mm": scatter.correlated_sd_mm,
@@ -364,13 +370,14 @@ class Run:
                 metrics["mesh_area_mm2"] = mesh_area_mm2(*mesh)
             except Exception:  # noqa: BLE001 - a mesh problem must not lose the measurement
                 self.log.exception("could not write surface_mesh.ply")
-        dia = f"{m.diameter_error_mm:.3f}" if m.diameter_error_mm is not None else "n/a"
-        self.log.info(
-            "metrics: CD %.3f mm², RMSD %.3f mm, diameter error %s mm",
-            m.chamfer_mm2,
-            m.rmsd_mm,
-            dia,
-        )
+        if reference:
+            dia = f"{m.diameter_error_mm:.3f}" if m.diameter_error_mm is not None else "n/a"
+            self.log.info(
+                "metrics: CD %.3f mm², RMSD %.3f mm, diameter error %s mm",
+                m.chamfer_mm2,
+                m.rmsd_mm,
+                dia,
+            )
         self.reconstruction = Reconstruction(surface, errors, metrics, mesh)
         return self.reconstruction
 
@@ -443,6 +450,7 @@ class Run:
         results.metrics = self.reconstruction.metrics if self.reconstruction else {}
         results.stats = self.stats()
         results.calibration = self.calibration.summary
+        results.missing = list(self.missing)
         contacts = len(self.model.contacts) if self.model is not None else 0
         results.message = message or (
             f"{self.updates} ER-GPIS updates, {contacts} contacts, {len(results.features)} "
