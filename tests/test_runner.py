@@ -238,3 +238,30 @@ def test_a_failing_metrics_stage_keeps_the_features(project, tmp_path, monkeypat
         "No reconstruction metrics (ValueError: only 0 reachable"
         in (run / "report.html").read_text()
     )
+
+
+def test_a_resume_continues_only_the_job_that_made_the_run(project, tmp_path, monkeypatch):
+    """Issue 25, item 6: an OBJ.1 checkpoint continued as OBJ.3 gave OBJ.3's verdict on OBJ.1's
+    contacts. A resume may extend the update budget; any other change is refused by name."""
+    from metrology.errors import MetrologyError
+
+    job = short_job(project, max_updates=3)
+    real = Explorer.iteration
+    calls = {"n": 0}
+
+    def dies_at_the_second(self):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise KeyboardInterrupt
+        return real(self)
+
+    monkeypatch.setattr(Explorer, "iteration", dies_at_the_second)
+    run = tmp_path / "run"
+    with pytest.raises(KeyboardInterrupt):
+        run_job(job, out=run, progress=False)
+    monkeypatch.setattr(Explorer, "iteration", real)
+    other = short_job(project, "obj3-irregular-pocket.toml", max_updates=3)
+    with pytest.raises(MetrologyError, match=r"not the job of .*differs in .*part\.generator"):
+        run_job(other, resume=run, progress=False)
+    longer = short_job(project, max_updates=4)  # the same job, a larger budget: allowed
+    assert run_job(longer, resume=run, progress=False).results.stats["updates"] == 4

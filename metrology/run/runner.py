@@ -12,6 +12,7 @@ import json
 import logging
 import resource
 import time
+import tomllib
 import uuid
 from dataclasses import dataclass
 from pathlib import Path
@@ -85,6 +86,8 @@ def run_job(
         if resume is not None
         else RunDirectory.create(job.name, out, runs_root)
     )
+    if resume is not None:
+        _check_same_job(job, run_dir)
     log = run_dir.open_log()
     started = time.perf_counter()
     log.info(
@@ -145,6 +148,44 @@ def run_job(
     if viewer:
         spawn_viewer(run_dir.file("recording.rrd"), log)
     return RunOutcome(run_dir, results)
+
+
+RESUMABLE_CHANGES = {"exploration.max_updates"}  # a resume may extend the budget, nothing else
+
+
+def _check_same_job(job: Job, run_dir: RunDirectory) -> None:
+    """A resume continues the job its run directory was made by: refuse any other."""
+    saved_path = run_dir.file("job.toml")
+    try:
+        saved = tomllib.loads(saved_path.read_text(encoding="utf-8"))
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise MetrologyError(f"{saved_path}: cannot read the run's job ({exc})") from None
+    changed = sorted(set(_flat(saved)) ^ set(_flat(tomllib.loads(job_to_toml(job)))))
+    order = [*Job.model_fields]  # the job's own order: name and part before the features
+    keys = sorted(
+        {key for key, _ in changed} - RESUMABLE_CHANGES,
+        key=lambda k: (order.index(k.split(".")[0].split("[")[0]), k),
+    )
+    if keys:
+        raise MetrologyError(
+            f"{job.source}: not the job of {run_dir.path} (it differs in {', '.join(keys[:6])}"
+            f"{' …' if len(keys) > 6 else ''}); resume a run with the job that made it"
+        )
+
+
+def _flat(table: dict[str, Any], prefix: str = "") -> set[tuple[str, str]]:
+    """(dotted key, value) pairs of a TOML table, arrays of tables by index."""
+    out: set[tuple[str, str]] = set()
+    for key, value in table.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            out |= _flat(value, f"{name}.")
+        elif isinstance(value, list) and value and all(isinstance(v, dict) for v in value):
+            for i, item in enumerate(value):
+                out |= _flat(item, f"{name}[{i}].")
+        else:
+            out.add((name, repr(value)))
+    return out
 
 
 def _run_uuid(run_dir: RunDirectory) -> str:
