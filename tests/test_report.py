@@ -209,3 +209,16 @@ def test_pdf_first_page_is_not_blank(run_dir, tmp_path):
     page = next(tmp_path.glob("page*.png"))
     image = np.asarray(Image.open(page).convert("L")).astype(int)
     assert (image < 200).mean() > 0.02
+
+
+@pytest.mark.parametrize("name", ["results.json", "job.toml", "trace.parquet", "surface.ply"])
+def test_a_damaged_run_file_is_named_not_a_crash(run_dir, tmp_path, capsys, name):
+    """Issue 25, item 14: `metrology report` exited 3 on a truncated results.json, job.toml,
+    trace.parquet or surface.ply. Now exit 1 and the file is named."""
+    copy = tmp_path / "run"
+    shutil.copytree(run_dir, copy)
+    data = (copy / name).read_bytes()
+    (copy / name).write_bytes(data[: len(data) // 2])
+    assert main(["report", str(copy), "--html-only"]) == 1
+    err = capsys.readouterr().err
+    assert f"{copy / name}: damaged or unreadable" in err

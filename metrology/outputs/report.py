@@ -12,7 +12,9 @@ import base64
 import io
 import json
 import tomllib
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import trimesh
@@ -74,13 +76,11 @@ def build_context(run: RunDirectory, mesh: trimesh.Trimesh = None) -> dict:
     when given: it is the job's, rebuilt otherwise)."""
     if not run.file("results.json").is_file():
         raise MetrologyError(f"{run.path}: no results.json (is this a run directory?)")
-    results = json.loads(run.file("results.json").read_text())
-    job = tomllib.loads(run.file("job.toml").read_text()) if run.file("job.toml").is_file() else {}
-    probe = (
-        tomllib.loads(run.file("probe.toml").read_text())
-        if run.file("probe.toml").is_file()
-        else {}
-    )
+    results = _read(run.file("results.json"), json.loads)
+    job = _read(run.file("job.toml"), tomllib.loads) if run.file("job.toml").is_file() else {}
+    probe = _read(run.file("probe.toml"), tomllib.loads) if run.file("probe.toml").is_file() else {}
+    if not isinstance(results, dict) or not isinstance(results.get("features", []), list):
+        raise MetrologyError(f"{run.file('results.json')}: not a results record")
     features = results.get("features", [])
     counts = {
         v: sum(f["verdict"] == v for f in features)
@@ -88,8 +88,8 @@ def build_context(run: RunDirectory, mesh: trimesh.Trimesh = None) -> dict:
     }
     stats, metrics = results.get("stats", {}), results.get("metrics", {})
     figures, deviations = {}, None
-    trace = _read_trace(run)
-    surface = read_points(run.file("surface.ply"))[0] if run.file("surface.ply").is_file() else None
+    trace = _read(run.file("trace.parquet"), None) if run.file("trace.parquet").is_file() else None
+    surface = _read(run.file("surface.ply"), None) if run.file("surface.ply").is_file() else None
     mesh = _reference_mesh(job) if mesh is None else mesh
     if surface is not None and mesh is not None and len(surface):
         deviations = ClosestPoints(mesh).signed_distances(surface)
@@ -135,13 +135,24 @@ def build_context(run: RunDirectory, mesh: trimesh.Trimesh = None) -> dict:
 # --- data ----------------------------------------------------------------------------------
 
 
-def _read_trace(run: RunDirectory) -> dict | None:
-    path = run.file("trace.parquet")
-    if not path.is_file():
-        return None
-    import pyarrow.parquet as pq
+def _read(path: Path, parse: Callable[[str], Any] | None) -> Any:
+    """A run file, parsed: text by `parse`, trace.parquet as columns, surface.ply as its points;
+    a damaged one is a MetrologyError naming it (the report cannot be made without it)."""
+    try:
+        if path.suffix == ".parquet":
+            import pyarrow.parquet as pq
 
-    return {k: np.asarray(v) for k, v in pq.read_table(path).to_pydict().items()}
+            return {k: np.asarray(v) for k, v in pq.read_table(path).to_pydict().items()}
+        if path.suffix == ".ply":
+            return read_points(path)[0]
+        assert parse is not None
+        return parse(path.read_text(encoding="utf-8"))
+    except MetrologyError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - whatever the damage, name the file
+        raise MetrologyError(
+            f"{path}: damaged or unreadable ({type(exc).__name__}: {exc})"
+        ) from None
 
 
 def _reference_mesh(job: dict):
