@@ -91,12 +91,16 @@ def run(
     quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
 ) -> None:
     """Run an inspection job: explore, reconstruct, measure; write the run directory."""
-    from metrology.run import run_job
+    from metrology.run import RunInterrupted, run_job
 
     loaded = load_job(job)
     if resume is not None and not (resume / "checkpoint.npz").is_file():
         raise MetrologyError(f"{resume}: no checkpoint.npz to resume from")
-    outcome = run_job(loaded, out=out, db=db, resume=resume, progress=not quiet, viewer=viewer)
+    try:
+        outcome = run_job(loaded, out=out, db=db, resume=resume, progress=not quiet, viewer=viewer)
+    except RunInterrupted as exc:
+        typer.echo(f"interrupted: {exc}", err=True)
+        raise typer.Exit(EXIT_INTERRUPTED) from None
     r = outcome.results
     m, st = r.metrics, r.stats
     typer.echo(

@@ -144,7 +144,7 @@ def test_a_cell_fault_mid_run_exits_5_and_the_run_is_recorded_as_failed(project,
     argv = ["run", str(path), "--out", str(run), "--db", str(db), "--quiet"]
     assert main(argv) == 5
     err = capsys.readouterr().err
-    assert "stopped following" in err and str(run) in err
+    assert "stopped following" in err and f"--resume {run}" in err
     results = json.loads((run / "results.json").read_text())
     assert results["status"] == "failed" and "stopped following" in results["message"]
     # the trace reaches the fault (issue 25, item 3: it ended with the last whole update)
@@ -177,6 +177,7 @@ def test_sigterm_ends_a_run_as_ctrl_c_does(project, tmp_path):
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
+    assert "interrupted: interrupted after" in err and f"--resume {run}" in err
     results = json.loads((run / "results.json").read_text())
     assert results["status"] == "incomplete" and f"--resume {run}" in results["message"]
 

@@ -7,7 +7,7 @@ from metrology.run.reconstruction import (
     surface_metrics,
 )
 from metrology.run.recorder import TRACE_COLUMNS, Checkpoint, Recorder
-from metrology.run.runner import RunFailed, RunOutcome, run_job
+from metrology.run.runner import RunFailed, RunInterrupted, RunOutcome, run_job
 
 __all__ = [
     "TRACE_COLUMNS",
@@ -16,6 +16,7 @@ __all__ = [
     "Reconstruction",
     "Recorder",
     "RunFailed",
+    "RunInterrupted",
     "RunOutcome",
     "measured_surface",
     "run_job",

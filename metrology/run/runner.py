@@ -26,7 +26,7 @@ from metrology.calibration import CalibrationInUse, calibration_in_use
 from metrology.cell import Cell, open_cell
 from metrology.config import Job, job_to_toml
 from metrology.control import TARE_CYCLES, Explorer, IterationRecord, MotionController, open_motion
-from metrology.errors import CellError, MetrologyError, SafetyStop
+from metrology.errors import CalibrationError, CellError, MetrologyError, SafetyStop
 from metrology.files import utc_now
 from metrology.geometry import mesh_area_mm2
 from metrology.gpis import ERGPIS
@@ -60,6 +60,11 @@ class RunOutcome:
 
     run_dir: RunDirectory
     results: RunResults
+
+
+class RunInterrupted(KeyboardInterrupt):
+    """Ctrl-C or SIGTERM during a run: results.json says `incomplete`; the message says how to go
+    on."""
 
 
 class RunFailed(MetrologyError):
@@ -119,21 +124,26 @@ def run_job(
         results.features = run.measure_features(run.reconstruct())
         results.verdict = part_verdict(results.features)
     except KeyboardInterrupt:
-        log.warning(
-            "interrupted after %d updates; resume with --resume %s", run.updates, run_dir.path
-        )
-        results.message = (
-            f"interrupted after {run.updates} updates; resume with --resume {run_dir.path}"
-        )
+        if run.recorder.checkpoint_path.is_file():
+            then = f"resume with --resume {run_dir.path}"
+        else:  # stopped before the first update: there is nothing to continue from
+            then = "no checkpoint yet: run the job again"
+        results.message = f"interrupted after {run.updates} updates; {then}"
+        log.warning("%s", results.message)
         results.stats = run.stats()
         run_dir.write_results(results)
-        raise
+        raise RunInterrupted(f"{results.message} (the data so far is in {run_dir.path})") from None
     except MetrologyError as exc:
         safety = isinstance(exc, SafetyStop)
         log.error("%s: %s", "safety stop" if safety else type(exc).__name__, exc)
         run.finish(results, "safety_stop" if safety else "failed", str(exc), db)
+        then = (
+            f"; to continue after mending the cause: --resume {run_dir.path}"
+            if run.recorder.checkpoint_path.is_file() and not isinstance(exc, CalibrationError)
+            else ""
+        )
         raise RunFailed(
-            f"{exc}; the data so far is in {run_dir.path}", run_dir, exc.exit_code
+            f"{exc}; the data so far is in {run_dir.path}{then}", run_dir, exc.exit_code
         ) from None
     except Exception as exc:
         log.exception("run failed")
