@@ -286,3 +286,19 @@ def test_a_key_nested_thousands_deep_is_reported_in_one_line(project):
     deep = ".".join(["x"] * 5000) + " = 1\n"
     problems = _broken(project, "[part]", f"{deep}\n[part]")
     assert len(problems) == 1 and problems[0].startswith("x: unknown key (expected one of: name,")
+
+
+def test_a_region_box_must_have_volume_and_a_temperature_be_physical(project):
+    """Issue 25, item 16: `validate` said ok to box_min_mm > box_max_mm and to -273.16 °C."""
+    problems = _broken(
+        project,
+        "region = { z_min_mm = -18.0, z_max_mm = -2.0 }",
+        "region = { box_min_mm = [10.0, -5.0, -18.0], box_max_mm = [-10.0, 5.0, -2.0] }",
+    )
+    assert problems == [
+        "features[0].region.box_max_mm: must be above box_min_mm on x (-10.0 <= 10.0)"
+    ]
+    problems = _broken(
+        project, 'part_serial = "DEMO-0001"', 'part_serial = "DEMO-0001"\ntemperature_c = -273.16'
+    )
+    assert "temperature_c: must be > -273.15 (got -273.16)" in problems  # (the box is still wrong)

@@ -85,10 +85,13 @@ def test_a_safety_stop_retracts_along_the_force():
     mc = MotionController(
         cell, MotionSection(force_limit_n=3.0), *BOX, WrenchCompensator(np.zeros(3), np.zeros(3))
     )
-    with pytest.raises(SafetyStop, match="retracted 5 mm"):
+    with pytest.raises(SafetyStop, match="retracted 5 mm") as info:
         for _ in range(40):
             mc.hybrid_step([4.0, 0, 0], 0.001)
     assert cell.contacts == [] and mc.setpoint[0] < 20.0
+    # the message shows the force above the limit (issue 25: "10.00 N exceeded the limit 10 N")
+    shown = float(str(info.value).split("contact force ")[1].split(" N")[0])
+    assert shown > 3.0
 
 
 def test_move_to_ends_when_the_target_is_reached():

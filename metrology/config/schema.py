@@ -295,6 +295,12 @@ class RegionSection(Section):
     def _check(self) -> RegionSection:
         if (self.box_min_mm is None) != (self.box_max_mm is None):
             raise ValueError("box_max_mm: give both box_min_mm and box_max_mm, or neither")
+        if self.box_min_mm is not None and self.box_max_mm is not None:
+            for axis, lo, hi in zip("xyz", self.box_min_mm, self.box_max_mm, strict=True):
+                if not lo < hi:
+                    raise ValueError(
+                        f"box_max_mm: must be above box_min_mm on {axis} ({hi} <= {lo})"
+                    )
         if (
             self.z_min_mm is not None
             and self.z_max_mm is not None
@@ -528,7 +534,9 @@ class Job(Section):
     part_serial: str = Field(
         "", description="Serial number of the part (report, results database)."
     )
-    temperature_c: Number | None = Field(None, description="Part temperature, if measured (°C).")
+    temperature_c: Annotated[float, Strict(), Field(gt=-273.15)] | None = Field(
+        None, description="Part temperature, if measured (°C; above absolute zero)."
+    )
     part: PartSection
     probe: ProbeSection
     cell: CellSection = Field(default_factory=CellSection)

@@ -323,8 +323,12 @@ class MotionController:
             self.setpoint = setpoint
             if self.smoother.at_rest_on_target():
                 break
+        limit = self.cfg.force_limit_n
+        digits = next(
+            (d for d in range(2, 7) if round(magnitude, d) > limit), 6
+        )  # show it is above
         raise SafetyStop(
-            f"contact force {magnitude:.2f} N exceeded the limit {self.cfg.force_limit_n:g} N at "
+            f"contact force {magnitude:.{digits}f} N exceeded the limit {limit:g} N at "
             f"{np.round(at, 3).tolist()} mm; retracted {RETRACT_MM:g} mm along the force"
         )
 
