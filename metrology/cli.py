@@ -62,8 +62,11 @@ JobPath = Annotated[Path, typer.Argument(help="Job file (TOML).", show_default=F
 
 @app.command()
 def validate(job: JobPath) -> None:
-    """Check a job file: print `ok`, or one line per problem and exit 1."""
-    load_job(job)
+    """Check a job file, its probe and its part (the mesh, the start position): print `ok`, or
+    one line per problem and exit 1."""
+    from metrology.measure import checked_reference
+
+    checked_reference(load_job(job))
     typer.echo("ok")
 
 
@@ -152,6 +155,8 @@ def run(
         typer.echo(f"part verdict: {r.verdict}")
     if r.calibration.get("warning"):
         typer.echo(f"warning: {r.calibration['warning']}", err=True)
+    for warning in r.warnings:
+        typer.echo(f"warning: {warning}", err=True)
     for stage in r.missing:
         typer.echo(f"not produced: {stage}", err=True)
     typer.echo(f"run directory: {outcome.run_dir.path}")
@@ -326,6 +331,26 @@ def _terminate_as_interrupt() -> Iterator[None]:
         signal.signal(signal.SIGTERM, previous)
 
 
+def _os_error(exc: OSError) -> int:
+    """An error of the file system, named by its path (the traceback goes to the log): exit 1,
+    it is the machine's state, not a defect."""
+    where = f"{_printable(exc.filename)}: " if exc.filename else ""
+    try:
+        log = f" (traceback in {_crash_log(exc)})"
+    except OSError:  # the log cannot be written either (the same full disk)
+        log = ""
+    run_dir = getattr(exc, "run_dir", None)
+    kept = f"; the data so far is in {run_dir.path}" if run_dir is not None else ""
+    print(f"error: {where}{exc.strerror or exc}{kept}{log}", file=sys.stderr)
+    return 1
+
+
+def _printable(value: object) -> str:
+    """A path as the terminal shows it: control characters (a newline in a name) escaped."""
+    text = str(value)
+    return text if text.isprintable() else repr(text)[1:-1]
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the console script; returns the exit code."""
     with _terminate_as_interrupt():
@@ -339,16 +364,18 @@ def _main(argv: list[str] | None) -> int:
         code = command.main(args=argv, prog_name="metrology", standalone_mode=False)
     except JobError as exc:
         for line in exc.problems:
-            print(line, file=sys.stderr)
+            print(_printable(line), file=sys.stderr)
         return exc.exit_code
     except MetrologyError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        print(f"error: {_printable(exc)}", file=sys.stderr)
         return exc.exit_code
     except typer.Exit as exc:
         return exc.exit_code
     except (KeyboardInterrupt, typer.Abort):
         print("interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except OSError as exc:  # the file system refused: a full disk, a read-only folder, a lost mount
+        return _os_error(exc)
     except typer.TyperException as exc:  # usage errors of typer's own click
         exc.show()  # type: ignore[attr-defined]  # click's ClickException, which typer re-exports
         return getattr(exc, "exit_code", EXIT_USAGE)

@@ -20,6 +20,8 @@ PLATE_RADIUS_MM = 90.0
 PLATE_THICKNESS_MM = 10.0
 
 Params = dict[str, float]
+SIZE_RANGE_MM = (1.0, 500.0)  # every length parameter of a generator
+ANGLE_RANGE_DEG = (0.0, 75.0)  # every angle parameter
 
 
 @dataclass(frozen=True)
@@ -35,6 +37,7 @@ class PartSpec:
     section_z: Callable[[Params], float]  # default section height for the diameter metric
     description: str = ""
     extent: Callable[[Params], float] = field(default=lambda p: 40.0)  # largest radius (mm)
+    conditions: Callable[[Params], list[str]] = field(default=lambda p: [])  # "key: problem"
 
     def params(self, overrides: Params | None = None) -> Params:
         """The part's parameters: its defaults with the given overrides."""
@@ -53,6 +56,29 @@ class PartSpec:
         theta = np.linspace(0, 2 * np.pi, 7200, endpoint=False)
         _, radius = min_enclosing_circle(self.outline(p, z, theta))
         return 2 * radius
+
+    def problems(self, overrides: Params | None = None) -> list[str]:
+        """What is wrong with these parameters, one line each (`params.<name>: …`): lengths and
+        angles out of range, a part wider than its block or plate, the part's own conditions."""
+        p = self.params(overrides)
+        out = []
+        for key, value in sorted(p.items()):
+            lo, hi = SIZE_RANGE_MM if key.endswith("_mm") else ANGLE_RANGE_DEG
+            unit = "mm" if key.endswith("_mm") else "deg"
+            if not lo <= value <= hi:
+                out.append(f"params.{key}: must be in [{lo:g}, {hi:g}] {unit} (got {value:g})")
+        if out:
+            return out
+        room = BLOCK_RADIUS_MM if self.type == "cavity" else PLATE_RADIUS_MM
+        if self.extent(p) > room - 5.0:
+            what = "block" if self.type == "cavity" else "plate"
+            out.append(
+                f"params: the part reaches {self.extent(p):.1f} mm from its axis; the {what} it "
+                f"is {'cut into' if self.type == 'cavity' else 'standing on'} has radius "
+                f"{room:g} mm (at most {room - 5.0:g})"
+            )
+        out += [f"params.{line}" for line in self.conditions(p)]
+        return out
 
     def mesh(self, overrides: Params | None = None):
         """The part as a watertight trimesh.Trimesh in mm."""
@@ -245,6 +271,13 @@ PARTS: dict[str, PartSpec] = {
             lambda p: p["height_mm"] / 2.5,
             "z = 25·exp(−ρ²/(2·25²)), truncated at ρ = 60",
             lambda p: p["rim_radius_mm"],
+            lambda p: (
+                [
+                    f"rim_radius_mm: must exceed 0.5 mm, where the dome's top is capped (got "
+                    f"{p['rim_radius_mm']:g})"
+                ]
+                * (p["rim_radius_mm"] <= 0.5)
+            ),
         ),
         PartSpec(
             "obj8",
@@ -267,6 +300,18 @@ PARTS: dict[str, PartSpec] = {
             lambda p: p["centre_z_mm"],
             "Ø25 probe-qualification sphere, centre 60 above the plate",
             lambda p: p["diameter_mm"] / 2,
+            lambda p: (
+                [
+                    f"stem_diameter_mm: must be below diameter_mm ({p['stem_diameter_mm']:g} >= "
+                    f"{p['diameter_mm']:g})"
+                ]
+                * (p["stem_diameter_mm"] >= p["diameter_mm"])
+                + [
+                    f"centre_z_mm: the sphere must clear the plate (centre {p['centre_z_mm']:g} <= "
+                    f"radius {p['diameter_mm'] / 2:g})"
+                ]
+                * (p["centre_z_mm"] <= p["diameter_mm"] / 2)
+            ),
         ),
     ]
 }

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-SCHEMA_VERSION = 4  # v3: features' uncertainty_lower; v4: run_uuid
+SCHEMA_VERSION = 5  # v3: features' uncertainty_lower; v4: run_uuid; v5: warnings
 STATUSES = ("complete", "incomplete", "safety_stop", "failed")
 VERDICTS = ("pass", "fail", "indeterminate", "not_measured")
 
@@ -74,6 +74,7 @@ class RunResults:
     metrics: dict[str, float] = field(default_factory=dict)
     stats: dict[str, Any] = field(default_factory=dict)
     missing: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)  # what the result should be read with
     calibration: dict[str, Any] = field(
         default_factory=dict
     )  # the records used (probe, ft) or a warning

@@ -133,7 +133,7 @@ def test_problems_in_the_probe_file_name_the_probe_file(project):
     probe.write_text(probe.read_text().replace("tip_radius_mm = 10.0", "tip_radius_mm = 0.0"))
     with pytest.raises(JobError) as info:
         load_job(project / "jobs" / "demo.toml")
-    assert info.value.problems == [f"{probe.resolve()}: tip_radius_mm: must be > 0 (got 0.0)"]
+    assert info.value.problems == [f"{probe.resolve()}: tip_radius_mm: must be >= 0.1 (got 0.0)"]
 
 
 def test_every_problem_is_reported_at_once(project):
@@ -301,4 +301,150 @@ def test_a_region_box_must_have_volume_and_a_temperature_be_physical(project):
     problems = _broken(
         project, 'part_serial = "DEMO-0001"', 'part_serial = "DEMO-0001"\ntemperature_c = -273.16'
     )
-    assert "temperature_c: must be > -273.15 (got -273.16)" in problems  # (the box is still wrong)
+    assert "temperature_c: must be >= -50 (got -273.16)" in problems  # (the box is still wrong)
+
+
+def _validate(project, capsys, **tables):
+    """`metrology validate` on demo.toml with tables overridden: (exit code, stderr)."""
+    from metrology.cli import main
+    from tests.jobs import write_job
+
+    path = write_job(project, **tables)
+    code = main(["validate", str(path)])
+    return code, capsys.readouterr().err.replace(f"{path}: ", "")
+
+
+@pytest.mark.parametrize(
+    "tables, message",
+    [  # issue 25, item 11: each of these validated, then crashed, hung or ran for ever
+        ({"motion": {"control_period_s": 1e-9}}, "motion.control_period_s: must be >= 0.0001"),
+        ({"motion": {"planning_rate_hz": 1e-9}}, "motion.planning_rate_hz: must be >= 0.1"),
+        ({"gpis": {"length_scale_mm": 1e-300}}, "gpis.length_scale_mm: must be >= 0.5"),
+        ({"gpis": {"grid_resolution_mm": 1e-6}}, "gpis.grid_resolution_mm: must be >= 0.1"),
+        (
+            {"part": {"workspace_min_mm": [-1e6, -1e6, -18.0]}},
+            "part.workspace_min_mm[0]: must be >= -2000",
+        ),
+        (
+            {"part": {"params": {"diameter_mm": 0.0}}},
+            "part.params.diameter_mm: must be in [1, 500]",
+        ),
+        ({"part": {"params": {"depth_mm": 0.0}}}, "part.params.depth_mm: must be in [1, 500] mm"),
+        ({"exploration": {"steps_per_update": 10**12}}, "steps_per_update: must be <= 1000"),
+        (
+            {"exploration": {"steps_per_update": 1000, "max_updates": 5000}},
+            "exploration.steps_per_update: the job asks for 500,000 s of arm time",
+        ),
+        (
+            {
+                "part": {"workspace_min_mm": [-600.0, -600.0, -300.0]},
+                "gpis": {"grid_resolution_mm": 0.5},
+            },
+            "gpis.grid_resolution_mm: the extraction grid over the workspace would have",
+        ),
+        ({"cell": {"force_bias_n": [1e308, 0.0, 0.0]}}, "cell.force_bias_n[0]: must be <= 100"),
+        ({"temperature_c": -273.16}, "temperature_c: must be >= -50"),
+        ({"motion": {"approach_speed_mm_s": 80.0}}, "must not exceed max_velocity_mm_s"),
+        ({"exploration": {"contact_threshold_n": 2.0}}, "must be below f_target_n"),
+        ({"exploration": {"f_target_n": 12.0}}, "exploration.f_target_n: must be below motion"),
+        ({"part": {"start_mm": [25.0, 0.0, -10.0]}}, "part.start_mm: the probe tip (radius 10 mm)"),
+        (
+            {"part": {"start_mm": [0.0, 0.0, -10.0], "workspace_min_mm": [-35.0, -35.0, -60.0]}},
+            "",
+        ),
+    ],
+)
+def test_validate_refuses_what_cannot_run_naming_the_key(project, capsys, tables, message):
+    code, err = _validate(project, capsys, **tables)
+    if not message:
+        assert code == 0, err
+        return
+    assert code == 1 and message in err and "Traceback" not in err, err
+
+
+def test_features_are_bounded(project, capsys):
+    import tomllib
+
+    feature = tomllib.loads((project / "jobs" / "demo.toml").read_text())["features"][0]
+    code, err = _validate(project, capsys, features=[feature] * 201)
+    assert code == 1 and "features: expected at most 200 values" in err
+
+
+def test_the_start_position_inside_the_material_and_a_huge_tip_are_refused(project, capsys):
+    """Issue 25, item 15: "start position … is in contact with the part" was exit 3 at run time
+    (start inside the material, tip radius 40); now validate says so."""
+    code, err = _validate(project, capsys, part={"start_mm": [0.0, 0.0, -17.0], "params": {}})
+    assert code == 0, err
+    code, err = _validate(project, capsys, part={"start_mm": [34.0, 34.0, -10.0]})
+    assert code == 1 and "would start inside the material" in err
+    probe = project / "probes" / "ruby-r10.toml"
+    probe.write_text(probe.read_text().replace("tip_radius_mm = 10.0", "tip_radius_mm = 40.0"))
+    code, err = _validate(project, capsys)
+    assert code == 1 and "tip_radius_mm: must be <= 25 (got 40.0)" in err
+
+
+@pytest.mark.parametrize(
+    "kind, message",
+    [  # issue 25, items 11 and 16: mesh files the run met as crashes or wrong messages
+        ("empty", "holds no triangles"),
+        ("garbage", "holds no triangles"),
+        ("nan", "1 of its 1442 vertices are not finite numbers"),
+        ("inverted", "its faces are wound inward"),
+        ("metres", "is the mesh in metres?"),
+        ("open", "not watertight"),
+        ("binary_ply", ""),
+    ],
+)
+def test_part_mesh_content_is_checked_at_validation(project, capsys, kind, message):
+    import numpy as np
+
+    from metrology.parts import PARTS
+
+    mesh = PARTS["obj1"].mesh()
+    path = (
+        project
+        / f"part-{kind}.{'ply' if kind == 'binary_ply' else 'obj' if kind == 'nan' else 'stl'}"
+    )
+    if kind == "empty":
+        path.write_bytes(b"")
+    elif kind == "garbage":
+        path.write_bytes(np.random.default_rng(0).bytes(5000))
+    elif kind == "nan":
+        v = mesh.vertices.copy()
+        v[5] = np.nan
+        path.write_text(
+            "".join(f"v {a} {b} {c}\n" for a, b, c in v)
+            + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in mesh.faces)
+        )
+    else:
+        if kind == "inverted":
+            mesh.invert()
+        elif kind == "metres":
+            mesh.apply_scale(0.001)
+        elif kind == "open":
+            mesh.update_faces(np.arange(len(mesh.faces)) != 0)
+        mesh.export(path)
+    from tests.jobs import write_job
+
+    job = write_job(project)
+    text = job.read_text().replace('generator = "obj1"', f'mesh = "../{path.name}"')
+    job.write_text(text)
+    from metrology.cli import main
+
+    code = main(["validate", str(job)])
+    err = capsys.readouterr().err
+    if not message:
+        assert code == 0, err
+        return
+    assert code == 1 and f"part.mesh: {path}: " in err and message in err, err
+
+
+def test_an_invalid_artefact_file_is_reported_by_validate(project):
+    """Issue 25, item 16: `validate` said ok to a job whose artefact file was invalid."""
+    artefact = next((project / "calibration").glob("*.toml"))
+    artefact.write_text(artefact.read_text().replace("certified_diameter_mm", "diameter"))
+    with pytest.raises(JobError) as info:
+        load_job(project / "jobs" / "calibrate-probe.toml")
+    assert (
+        f"{artefact.resolve()}: certified_diameter_mm: required key missing" in info.value.problems
+    )

@@ -114,3 +114,26 @@ def test_a_tiny_move_ruckig_cannot_time_falls_back_to_time_optimal():
     for _ in range(200):
         sm.next()
     assert np.abs(sm.velocity).max() <= LIMITS["max_velocity"]
+
+
+def test_the_spike_filter_rejects_a_jump_no_contact_makes_and_follows_real_changes():
+    """Issue 25, item 8: a 5 N spike is rejected (the last plausible force held instead); a
+    friction flip (2 μ |F| in one cycle) and a force building up at the velocity limit are
+    not; a new level that stays is followed after SPIKE_STEP_CYCLES samples."""
+    from metrology.control.motion import SPIKE_STEP_CYCLES, SpikeFilter
+
+    f = SpikeFilter(stiffness_n_mm=1.0, max_velocity_mm_s=50.0, period_s=DT, margin_n=0.3)
+    one = np.array([1.0, 0.0, 0.0])
+    assert f(one)[1]
+    held, ok = f(one + [0.0, 5.0, 0.0])
+    assert not ok and np.array_equal(held, one)
+    assert f(one)[1]  # back at once: the spike was one sample
+    assert f(np.array([1.0, 0.6, 0.0]))[1]  # friction turning round at μ = 0.3
+    rising = np.array([1.0, 0.6, 0.0])
+    for _ in range(100):  # pressing in at the velocity limit: 0.05 N per cycle
+        rising = rising + [0.05, 0.0, 0.0]
+        assert f(rising)[1]
+    level = rising + [0.0, 0.0, 20.0]
+    verdicts = [f(level)[1] for _ in range(SPIKE_STEP_CYCLES + 1)]
+    assert verdicts == [False] * SPIKE_STEP_CYCLES + [True]
+    assert (f.samples, f.rejected) == (104 + SPIKE_STEP_CYCLES + 1, 1 + SPIKE_STEP_CYCLES)

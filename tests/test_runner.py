@@ -1,5 +1,6 @@
 """run.runner: a job end to end, resume, and every way a run can stop."""
 
+import io
 import json
 
 import numpy as np
@@ -266,3 +267,138 @@ def test_a_resume_continues_only_the_job_that_made_the_run(project, tmp_path, mo
         run_job(other, resume=run, progress=False)
     longer = short_job(project, max_updates=4)  # the same job, a larger budget: allowed
     assert run_job(longer, resume=run, progress=False).results.stats["updates"] == 4
+
+
+class Killed(BaseException):
+    """A SIGKILL at a chosen moment: nothing after it runs, no handler sees it."""
+
+
+@pytest.mark.parametrize("window", ["report", "database"])
+def test_a_run_killed_while_finishing_is_not_complete_and_resume_finishes_it(
+    project, tmp_path, monkeypatch, window
+):
+    """Issue 25, item 10: killed while the report was written, results.json said `complete`
+    with no database row and no PDF. `complete` is now written last; a resume of a run whose
+    exploration is done finishes it without opening the cell again."""
+    import metrology.run.runner as runner
+
+    job = short_job(project, max_updates=3)
+    run, db = tmp_path / "run", tmp_path / "db.sqlite"
+
+    def killed(*args, **kwargs):
+        raise Killed
+
+    target = (runner, "write_reports") if window == "report" else (ResultsDatabase, "add_run")
+    real = getattr(*target)
+    monkeypatch.setattr(*target, killed)
+    with pytest.raises(Killed):
+        run_job(job, out=run, db=db, progress=False)
+    left = json.loads((run / "results.json").read_text())
+    assert left["status"] == "incomplete" and f"--resume {run}" in left["message"]
+    with ResultsDatabase(db) as database:
+        assert database.query("SELECT count(*) FROM runs") == [(0,)]
+
+    monkeypatch.setattr(*target, real)
+    monkeypatch.setattr(runner, "open_cell", killed)  # the exploration is done: no cell
+    outcome = run_job(job, resume=run, db=db, progress=False)
+    assert outcome.results.status == "complete" and outcome.results.stats["updates"] == 3
+    assert (run / "report.pdf").is_file() and not (run / "trace").exists()
+    assert json.loads((run / "results.json").read_text())["status"] == "complete"
+    with ResultsDatabase(db) as database:
+        assert database.query("SELECT status FROM runs") == [("complete",)]
+    from metrology.errors import MetrologyError
+
+    with pytest.raises(MetrologyError, match="the run is complete .*metrology report"):
+        run_job(job, resume=run, db=db, progress=False)
+
+
+def test_a_damaged_checkpoint_is_refused_by_name_and_the_run_kept(project, tmp_path, capsys):
+    """Issue 25, item 14: --resume from a truncated checkpoint exited 3 (BadZipFile), one with
+    a key missing likewise; now exit 1 naming the file, results.json untouched."""
+    path = write_job(project, exploration={**SHORT, "max_updates": 2})
+    run = tmp_path / "run"
+    argv = ["run", str(path), "--out", str(run), "--quiet", "--db", str(tmp_path / "db")]
+    assert main(argv) == 0
+    results = (run / "results.json").read_text()
+    data = (run / "checkpoint.npz").read_bytes()
+    resume = ["run", str(path), "--resume", str(run), "--quiet", "--db", str(tmp_path / "db")]
+    (run / "checkpoint.npz").write_bytes(data[: len(data) // 2])
+    assert main(resume) == 1
+    err = capsys.readouterr().err
+    assert f"{run / 'checkpoint.npz'}: damaged checkpoint" in err and "Traceback" not in err
+    state = dict(np.load(io.BytesIO(data)))
+    del state["e_X"]
+    np.savez(run / "checkpoint.npz", **state)
+    assert main(resume) == 1
+    assert "damaged checkpoint (no 'e_X' array)" in capsys.readouterr().err
+    assert (run / "results.json").read_text() == results
+
+
+def test_outputs_that_cannot_be_written_are_refused_before_the_run(project, tmp_path, capsys):
+    """Issue 25, item 14: --db a directory failed after the whole run; --out under a file or a
+    file failed with exit 3. Each is refused first, by path, and nothing is explored."""
+    path = str(write_job(project, exploration=SHORT))
+    (tmp_path / "afile").write_text("x")
+    cases = {
+        "--db": [str(tmp_path), "is a directory"],
+        "--out": [str(tmp_path / "afile"), "--out is a file"],
+        "under a file": [str(tmp_path / "afile" / "run"), "cannot create the run directory"],
+    }
+    for option, (value, message) in cases.items():
+        out = ["--out", value] if option != "--db" else ["--out", str(tmp_path / "new")]
+        db = ["--db", value] if option == "--db" else ["--db", str(tmp_path / "d.sqlite")]
+        assert main(["run", path, *out, *db, "--quiet"]) == 1, option
+        err = capsys.readouterr().err
+        assert value in err and message in err, (option, err)
+    assert not (tmp_path / "new").exists()
+
+
+def test_a_full_disk_is_an_error_naming_the_file_not_a_crash(
+    project, tmp_path, monkeypatch, capsys
+):
+    """Issue 25, item 14: a full disk (Errno 28) exited 3; at report time the run exited 0 with
+    only run.log saying so. Now the file is named (exit 1), or the report is listed as not
+    produced."""
+    import errno
+
+    import metrology.run.recorder as recorder
+    import metrology.run.runner as runner
+
+    def full(path, data):
+        raise OSError(errno.ENOSPC, "No space left on device", str(path))
+
+    path = str(write_job(project, exploration={**SHORT, "max_updates": 2}))
+    monkeypatch.setattr(recorder, "atomic_write_bytes", full)
+    run = tmp_path / "run"
+    argv = ["run", path, "--out", str(run), "--quiet", "--db", str(tmp_path / "db")]
+    assert main(argv) == 1
+    err = capsys.readouterr().err
+    assert f"error: {run / 'trace'}" in err and "No space left on device" in err
+    assert f"the data so far is in {run}" in err and "Traceback" not in err
+    monkeypatch.undo()
+
+    def report_full(*args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device", str(run / "report.pdf"))
+
+    monkeypatch.setattr(runner, "write_reports", report_full)
+    argv[3] = str(tmp_path / "run2")
+    assert main(argv) == 0
+    assert "not produced: report (OSError: [Errno 28] No space left" in capsys.readouterr().err
+    assert json.loads((tmp_path / "run2" / "results.json").read_text())["missing"]
+
+
+def test_f_t_spikes_below_the_force_limit_never_become_contacts(project, tmp_path, capsys):
+    """Issue 25, item 8: 5 N spikes at 10⁻³ per cycle made a perfect Ø60 bore measure 34.662 mm,
+    FAIL, exit 0. Spikes (here 10⁻² per cycle) are rejected and counted, the run warns, and every
+    contact lies on the wall: the tip centre 20 mm from the axis."""
+    faults = {"ft_spike_prob": 0.01, "ft_spike_n": 5.0}
+    path = write_job(project, exploration={**SHORT, "max_updates": 4}, cell={"faults": faults})
+    run = tmp_path / "run"
+    assert main(["run", str(path), "--out", str(run), "--quiet", "--db", str(tmp_path / "db")]) == 0
+    assert "F/T samples (0.9" in capsys.readouterr().err  # the warning, with the rate
+    results = json.loads((run / "results.json").read_text())
+    assert results["stats"]["ft_rejected"] > 0.005 * results["stats"]["ft_samples"]
+    assert "rejected as spikes" in results["warnings"][0]
+    contacts = np.load(run / "checkpoint.npz")["contacts"]
+    radius = np.hypot(contacts[:, 0], contacts[:, 1])
+    assert len(contacts) > 20 and np.abs(radius - 20.0).max() < 0.3

@@ -36,6 +36,11 @@ def load_job(path: str | Path) -> Job:
             probe = load_probe(resolved["probe.file"])
         except JobError as exc:
             problems.extend(exc.problems)
+    if "calibrate.artefact" in resolved:  # validate checks what calibrate would read
+        try:
+            load_artefact(resolved["calibrate.artefact"])
+        except JobError as exc:
+            problems.extend(exc.problems)
     if problems or job is None:
         raise JobError(problems)
     updates = {}

@@ -23,7 +23,7 @@ def format_errors(exc: ValidationError, model: type[Section]) -> list[str]:
     seen = set()
     for err in exc.errors():
         loc, message = _loc_path(err["loc"]), _message(err, model)
-        if err["type"] == "value_error" and re.match(r"^[a-z_]+: ", message):
+        if err["type"] == "value_error" and re.match(r"^[a-z_][a-z0-9_.]*: ", message):
             key, message = message.split(": ", 1)  # validators name the key they reject
             loc = f"{loc}.{key}" if loc else key
         line = f"{loc}: {message}" if loc else message
@@ -134,5 +134,70 @@ def _section_type(annotation: Any) -> type[Section] | None:
     for arg in getattr(annotation, "__args__", ()):
         found = _section_type(arg)
         if found is not None:
+            return found
+    return None
+
+
+def field_range(model: type[Section], name: str) -> str:
+    """The physical range of a key as the README's job reference prints it: `[0.0001, 0.1]`,
+    `(0, 200]`, `each [-2000, 2000]` for a vector, `at most 200` for a list; "" for none."""
+    info = model.model_fields[name]
+    found = _bounds(info.metadata) or _bounds_in(info.annotation)
+    if found is None:
+        return ""
+    kind, (lo, lo_open, hi, hi_open) = found
+    if kind == "list":
+        return f"at most {hi} {'characters' if info.annotation is str else 'entries'}"
+    if lo is None and hi is None:
+        return ""
+    if hi is None:
+        text = f"{'>' if lo_open else '≥'} {_num(lo)}"
+    elif lo is None:
+        text = f"{'<' if hi_open else '≤'} {_num(hi)}"
+    else:
+        text = f"{'(' if lo_open else '['}{_num(lo)}, {_num(hi)}{')' if hi_open else ']'}"
+    return f"each {text}" if kind == "each" else text
+
+
+def _num(value: float) -> str:
+    return f"{value:g}" if abs(value) < 1e6 else f"{value:.0e}".replace("+0", "").replace("+", "")
+
+
+def _bounds(metadata: list) -> tuple[str, tuple] | None:
+    lo = hi = None
+    lo_open = hi_open = False
+    longest = None
+    flat = []
+    for m in metadata:  # a Field(...) inside Annotated holds its constraints in its own metadata
+        flat += [m, *getattr(m, "metadata", [])]
+    for m in flat:
+        for attr, is_lo, is_open in (("ge", 1, 0), ("gt", 1, 1), ("le", 0, 0), ("lt", 0, 1)):
+            value = getattr(m, attr, None)
+            if value is None:
+                continue
+            if is_lo:
+                lo, lo_open = value, bool(is_open)
+            else:
+                hi, hi_open = value, bool(is_open)
+        longest = getattr(m, "max_length", None) or longest
+    if longest is not None:
+        return "list", (None, False, longest, False)
+    if lo is None and hi is None:
+        return None
+    return "value", (lo, lo_open, hi, hi_open)
+
+
+def _bounds_in(annotation: Any) -> tuple[str, tuple] | None:
+    """Bounds inside an annotation: Annotated[...], X | None, tuple[X, X, X] (each)."""
+    metadata = getattr(annotation, "__metadata__", None)
+    if metadata is not None:
+        return _bounds(list(metadata)) or _bounds_in(annotation.__origin__)
+    origin = getattr(annotation, "__origin__", None)
+    args = [a for a in getattr(annotation, "__args__", ()) if a is not type(None)]
+    for arg in args:
+        found = _bounds_in(arg)
+        if found is not None:
+            if origin is tuple and found[0] == "value":
+                return "each", found[1]
             return found
     return None

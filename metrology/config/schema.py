@@ -18,8 +18,22 @@ NonNegative = Annotated[float, Strict(), Field(ge=0)]
 Probability = Annotated[float, Strict(), Field(ge=0, le=1)]
 Count = Annotated[int, Strict(), Field(ge=1)]
 Vec3 = tuple[Number, Number, Number]
-Vec6 = tuple[Number, Number, Number, Number, Number, Number]
+# Physical ranges: every number of a job has one, so a job that validates can run (a 1e-9 s servo
+# period or a 1e-300 mm length scale is refused, not met at run time as a MemoryError).
+CELL_REACH_MM = 2000.0  # positions in the cell frame: an xArm 6 reaches 700 mm
+Coord = Annotated[float, Strict(), Field(ge=-CELL_REACH_MM, le=CELL_REACH_MM)]
+Point = tuple[Coord, Coord, Coord]
+Offset = Annotated[float, Strict(), Field(ge=-100.0, le=100.0)]  # a small error or offset (mm)
+Angle = Annotated[float, Strict(), Field(ge=-10.0, le=10.0)]  # a small angular error (deg)
+Force = Annotated[float, Strict(), Field(ge=-100.0, le=100.0)]  # a bias (N)
+Torque = Annotated[float, Strict(), Field(ge=-10000.0, le=10000.0)]  # a bias (N·mm)
+Tolerance = Annotated[float, Strict(), Field(gt=0, le=100.0)]  # a tolerance (mm or deg)
+Duration = Annotated[float, Strict(), Field(gt=0, le=3600.0)]  # a dwell or hold (s)
 MESH_SUFFIXES = (".stl", ".ply", ".obj")
+MAX_UPDATES = 5000  # ER-GPIS updates a job may ask for (OBJ.5-8 use 400)
+MAX_FEATURES = 200
+MAX_ARM_TIME_S = 86400.0  # the exploration a job asks for: a day of arm time at most
+MAX_GRID_CELLS = 20_000_000  # the surface extraction grid over the workspace box
 
 
 class Section(BaseModel):
@@ -45,10 +59,10 @@ class PartSection(Section):
     params: dict[str, Number] = Field(
         default_factory=dict, description="Generator parameters overriding its defaults (mm, deg)."
     )
-    workspace_min_mm: Vec3 = Field(description="Lower corner of the workspace box (mm).")
-    workspace_max_mm: Vec3 = Field(description="Upper corner of the workspace box (mm).")
-    start_mm: Vec3 = Field(description="Probe-centre start position, in free space (mm).")
-    section_z_mm: Number | None = Field(
+    workspace_min_mm: Point = Field(description="Lower corner of the workspace box (mm).")
+    workspace_max_mm: Point = Field(description="Upper corner of the workspace box (mm).")
+    start_mm: Point = Field(description="Probe-centre start position, in free space (mm).")
+    section_z_mm: Coord | None = Field(
         None, description="Height of the section for the circumscribed-diameter metric (mm)."
     )
 
@@ -70,6 +84,9 @@ class PartSection(Section):
                 raise ValueError(
                     f"params: unknown parameter {unknown[0]!r} (expected one of {allowed})"
                 )
+            wrong = PARTS[self.generator].problems(self.params)
+            if wrong:
+                raise ValueError(wrong[0])
         for axis, lo, hi in zip("xyz", self.workspace_min_mm, self.workspace_max_mm, strict=True):
             if not lo < hi:
                 raise ValueError(
@@ -105,12 +122,14 @@ class FaultSection(Section):
 
     ft_dropout_prob: Probability = Field(0.0, description="Chance per cycle of no new F/T sample.")
     ft_spike_prob: Probability = Field(0.0, description="Chance per cycle of a force spike.")
-    ft_spike_n: NonNegative = Field(50.0, description="Magnitude of an injected spike (N).")
+    ft_spike_n: Annotated[float, Strict(), Field(ge=0, le=1000)] = Field(
+        50.0, description="Magnitude of an injected spike (N)."
+    )
     ft_nan_prob: Probability = Field(0.0, description="Chance per cycle of a NaN sample.")
     setpoint_reject_prob: Probability = Field(
         0.0, description="Chance per cycle the arm rejects a setpoint."
     )
-    stall_after_s: NonNegative | None = Field(
+    stall_after_s: Annotated[float, Strict(), Field(ge=0, le=86400)] | None = Field(
         None, description="Arm stops following after this arm time (s)."
     )
 
@@ -124,20 +143,22 @@ class ArmSection(Section):
     model: Literal["none", "xarm6"] = Field(
         "none", description="Kinematic model of the simulated arm."
     )
-    base_mm: Vec3 = Field(
+    base_mm: Point = Field(
         (-400.0, 0.0, -250.0), description="Arm base position in the cell frame (mm)."
     )
-    joint_offset_errors_deg: Vec6 = Field(
+    joint_offset_errors_deg: tuple[Angle, Angle, Angle, Angle, Angle, Angle] = Field(
         (0.0,) * 6, description="True minus nominal joint zero offsets (deg)."
     )
-    link_length_errors_mm: Vec6 = Field(
+    link_length_errors_mm: tuple[Offset, Offset, Offset, Offset, Offset, Offset] = Field(
         (0.0,) * 6, description="True minus nominal DH lengths a (mm)."
     )
-    link_offset_errors_mm: Vec6 = Field(
+    link_offset_errors_mm: tuple[Offset, Offset, Offset, Offset, Offset, Offset] = Field(
         (0.0,) * 6, description="True minus nominal DH offsets d (mm)."
     )
-    twist_errors_deg: Vec6 = Field((0.0,) * 6, description="True minus nominal DH twists α (deg).")
-    tool_error_mm: Vec3 = Field(
+    twist_errors_deg: tuple[Angle, Angle, Angle, Angle, Angle, Angle] = Field(
+        (0.0,) * 6, description="True minus nominal DH twists α (deg)."
+    )
+    tool_error_mm: tuple[Offset, Offset, Offset] = Field(
         (0.0, 0.0, 0.0), description="True minus nominal tool vector, flange frame (mm)."
     )
 
@@ -148,18 +169,26 @@ class CellSection(Section):
     backend: Literal["sim"] = Field(
         "sim", description="Cell backend (only the simulator exists yet)."
     )
-    friction: NonNegative = Field(0.3, description="Coulomb friction coefficient, probe on part.")
-    force_noise_n: NonNegative = Field(0.02, description="F/T force noise, standard deviation (N).")
-    torque_noise_nmm: NonNegative = Field(
+    friction: Annotated[float, Strict(), Field(ge=0, le=2)] = Field(
+        0.3, description="Coulomb friction coefficient, probe on part."
+    )
+    force_noise_n: Annotated[float, Strict(), Field(ge=0, le=5)] = Field(
+        0.02, description="F/T force noise, standard deviation (N)."
+    )
+    torque_noise_nmm: Annotated[float, Strict(), Field(ge=0, le=500)] = Field(
         0.5, description="F/T torque noise, standard deviation (N·mm)."
     )
-    force_bias_n: Vec3 = Field((0.15, -0.08, 0.05), description="F/T force bias (N).")
-    torque_bias_nmm: Vec3 = Field((2.0, -1.5, 0.8), description="F/T torque bias (N·mm).")
+    force_bias_n: tuple[Force, Force, Force] = Field(
+        (0.15, -0.08, 0.05), description="F/T force bias (N)."
+    )
+    torque_bias_nmm: tuple[Torque, Torque, Torque] = Field(
+        (2.0, -1.5, 0.8), description="F/T torque bias (N·mm)."
+    )
     gravity: bool = Field(True, description="Tool gravity acts on the F/T sensor.")
-    repeatability_mm: NonNegative = Field(
+    repeatability_mm: Annotated[float, Strict(), Field(ge=0, le=5)] = Field(
         0.05, description="Arm position noise, standard deviation (mm)."
     )
-    tcp_offset_mm: Vec3 = Field(
+    tcp_offset_mm: tuple[Offset, Offset, Offset] = Field(
         (0.0, 0.0, 0.0), description="True TCP offset the controller does not know (mm)."
     )
     arm: ArmSection = Field(default_factory=ArmSection)
@@ -169,50 +198,82 @@ class CellSection(Section):
 class MotionSection(Section):
     """Control rates, jerk-limited smoothing limits and the safety limits."""
 
-    control_period_s: Annotated[float, Strict(), Field(gt=0, le=0.1)] = Field(
+    control_period_s: Annotated[float, Strict(), Field(ge=1e-4, le=0.1)] = Field(
         0.001, description="Servo (ruckig) period (s)."
     )
-    planning_rate_hz: Annotated[float, Strict(), Field(gt=0, le=1000)] = Field(
+    planning_rate_hz: Annotated[float, Strict(), Field(ge=0.1, le=1000)] = Field(
         10.0, description="Planning steps per second of arm time (Hz)."
     )
-    max_velocity_mm_s: Positive = Field(
+    max_velocity_mm_s: Annotated[float, Strict(), Field(gt=0, le=1000)] = Field(
         50.0, description="Cartesian velocity limit per axis (mm/s)."
     )
-    max_acceleration_mm_s2: Positive = Field(
+    max_acceleration_mm_s2: Annotated[float, Strict(), Field(gt=0, le=50000)] = Field(
         500.0, description="Acceleration limit per axis (mm/s²)."
     )
-    max_jerk_mm_s3: Positive = Field(10000.0, description="Jerk limit per axis (mm/s³).")
-    approach_speed_mm_s: Positive = Field(
+    max_jerk_mm_s3: Annotated[float, Strict(), Field(gt=0, le=1e7)] = Field(
+        10000.0, description="Jerk limit per axis (mm/s³)."
+    )
+    approach_speed_mm_s: Annotated[float, Strict(), Field(gt=0, le=100)] = Field(
         5.0, description="Speed of moves that end on contact (mm/s)."
     )
-    force_limit_n: Positive = Field(10.0, description="Safety stop above this contact force (N).")
+    force_limit_n: Annotated[float, Strict(), Field(gt=0, le=200)] = Field(
+        10.0, description="Safety stop above this contact force (N)."
+    )
+    spike_margin_n: Annotated[float, Strict(), Field(gt=0, le=50)] = Field(
+        0.3,
+        description="F/T spike filter: a sample that jumps from the last plausible one by more "
+        "than the probe's stiffness, the velocity limit and friction allow, plus this margin for "
+        "the sensor's noise, is rejected, counted and never becomes a contact (N).",
+    )
+
+    @model_validator(mode="after")
+    def _check(self) -> MotionSection:
+        if self.planning_rate_hz * self.control_period_s > 1.0:
+            raise ValueError(
+                f"planning_rate_hz: a planning step must last at least one control period "
+                f"({self.planning_rate_hz:g} Hz > 1 / {self.control_period_s:g} s)"
+            )
+        if self.approach_speed_mm_s > self.max_velocity_mm_s:
+            raise ValueError(
+                f"approach_speed_mm_s: must not exceed max_velocity_mm_s "
+                f"({self.approach_speed_mm_s:g} > {self.max_velocity_mm_s:g})"
+            )
+        return self
 
 
 class ExplorationSection(Section):
     """The planner's parameters (paper §III-B, §IV-A) and ablation switches."""
 
-    step_dt: Positive = Field(0.001, description="Paper Δt: a planning step moves |d|·Δt metres.")
-    alpha: NonNegative = Field(
+    step_dt: Annotated[float, Strict(), Field(gt=0, le=0.1)] = Field(
+        0.001, description="Paper Δt: a planning step moves |d|·Δt metres."
+    )
+    alpha: Annotated[float, Strict(), Field(ge=0, le=100)] = Field(
         0.4, description="Weight of the tangential (exploration) term, eq. 10."
     )
-    gamma: NonNegative = Field(1.0, description="Weight of the normal (force) term, eq. 10.")
-    workspace_penalty: NonNegative = Field(
+    gamma: Annotated[float, Strict(), Field(ge=0, le=100)] = Field(
+        1.0, description="Weight of the normal (force) term, eq. 10."
+    )
+    workspace_penalty: Annotated[float, Strict(), Field(ge=0, le=1e6)] = Field(
         1000.0, description="λ of the workspace penalty ψ_z, eq. 9."
     )
-    f_target_n: Positive = Field(1.0, description="Target contact force while sliding (N).")
-    contact_threshold_n: Positive = Field(
+    f_target_n: Annotated[float, Strict(), Field(gt=0, le=50)] = Field(
+        1.0, description="Target contact force while sliding (N)."
+    )
+    contact_threshold_n: Annotated[float, Strict(), Field(gt=0, le=50)] = Field(
         0.3, description="Force above which the probe is in contact (N)."
     )
-    max_updates: Count | None = Field(
+    max_updates: Annotated[int, Strict(), Field(ge=1, le=MAX_UPDATES)] | None = Field(
         None, description="ER-GPIS update budget; default 120 for cavities, 400 for exterior parts."
     )
-    steps_per_update: Count = Field(30, description="Planning steps per ER-GPIS update.")
-    global_trigger_mm: Positive = Field(
+    steps_per_update: Annotated[int, Strict(), Field(ge=1, le=1000)] = Field(
+        30, description="Planning steps per ER-GPIS update."
+    )
+    global_trigger_mm: Annotated[float, Strict(), Field(gt=0, le=1000)] = Field(
         2.0,
         description="δ: global move when the iteration's largest displacement stays below this "
         "(mm).",
     )
-    global_resolution_mm: Positive = Field(
+    global_resolution_mm: Annotated[float, Strict(), Field(ge=0.5, le=100)] = Field(
         4.0,
         description="Grid step of the S_recon candidates a global target is picked from (mm): the "
         "target needs no finer grid than the probe's footprint, and each global move pays for the "
@@ -220,6 +281,15 @@ class ExplorationSection(Section):
     )
     global_policy: bool = Field(True, description="Enable the global exploration policy.")
     recontact_policy: bool = Field(True, description="Enable the contact recovery policy.")
+
+    @model_validator(mode="after")
+    def _check(self) -> ExplorationSection:
+        if self.contact_threshold_n >= self.f_target_n:
+            raise ValueError(
+                f"contact_threshold_n: must be below f_target_n ({self.contact_threshold_n:g} >= "
+                f"{self.f_target_n:g}): the probe would slide out of contact"
+            )
+        return self
 
 
 class GpisSection(Section):
@@ -231,22 +301,28 @@ class GpisSection(Section):
     kernel: Literal["se", "matern52", "thin_plate"] = Field(
         "se", description="Covariance function."
     )
-    length_scale_mm: Positive = Field(10.0, description="Kernel length scale (mm).")
-    signal_variance: Positive = Field(
+    length_scale_mm: Annotated[float, Strict(), Field(ge=0.5, le=1000)] = Field(
+        10.0, description="Kernel length scale (mm)."
+    )
+    signal_variance: Annotated[float, Strict(), Field(ge=1e-4, le=1e4)] = Field(
         1.0, description="Kernel signal variance (prior variance far from data)."
     )
-    noise_std: Positive = Field(0.05, description="Observation noise σ_n on the labels.")
+    noise_std: Annotated[float, Strict(), Field(ge=1e-4, le=10)] = Field(
+        0.05, description="Observation noise σ_n on the labels."
+    )
     device: Literal["auto", "cpu", "cuda"] = Field(
         "auto", description="auto: CUDA when present, else CPU."
     )
-    void_spacing_mm: Positive = Field(
+    void_spacing_mm: Annotated[float, Strict(), Field(ge=0.1, le=100)] = Field(
         2.0, description="Spacing of void points along the probe path (mm)."
     )
-    aux_per_contact: Positive = Field(
+    aux_per_contact: Annotated[float, Strict(), Field(gt=0, le=10)] = Field(
         0.25, description="R-GPIS auxiliary void points drawn per new contact."
     )
-    grid_resolution_mm: Positive = Field(1.0, description="Surface extraction grid step (mm).")
-    max_points: Count | None = Field(
+    grid_resolution_mm: Annotated[float, Strict(), Field(ge=0.1, le=50)] = Field(
+        1.0, description="Surface extraction grid step (mm)."
+    )
+    max_points: Annotated[int, Strict(), Field(ge=10, le=1_000_000)] | None = Field(
         None, description="Bound on each training set (the GP point filter)."
     )
     point_filter: bool = Field(
@@ -260,11 +336,13 @@ class GpisSection(Section):
 class SurfaceSection(Section):
     """Turning S_recon into measured surface points."""
 
-    outlier_neighbors: Count = Field(20, description="Neighbours of statistical outlier removal.")
-    outlier_std_ratio: Positive = Field(
+    outlier_neighbors: Annotated[int, Strict(), Field(ge=1, le=1000)] = Field(
+        20, description="Neighbours of statistical outlier removal."
+    )
+    outlier_std_ratio: Annotated[float, Strict(), Field(gt=0, le=100)] = Field(
         2.0, description="Outlier removal threshold, in standard deviations."
     )
-    section_band_mm: Positive = Field(
+    section_band_mm: Annotated[float, Strict(), Field(gt=0, le=100)] = Field(
         1.0,
         description="Half height of the section for the diameter metric (mm); at least the "
         "extraction grid step: on a wall the points lie on levels half a step apart and are "
@@ -280,10 +358,10 @@ class SurfaceSection(Section):
 class RegionSection(Section):
     """Which reconstructed points a feature is fitted to."""
 
-    box_min_mm: Vec3 | None = Field(None, description="Lower corner of a selection box (mm).")
-    box_max_mm: Vec3 | None = Field(None, description="Upper corner of a selection box (mm).")
-    z_min_mm: Number | None = Field(None, description="Lower bound of a z band (mm).")
-    z_max_mm: Number | None = Field(None, description="Upper bound of a z band (mm).")
+    box_min_mm: Point | None = Field(None, description="Lower corner of a selection box (mm).")
+    box_max_mm: Point | None = Field(None, description="Upper corner of a selection box (mm).")
+    z_min_mm: Coord | None = Field(None, description="Lower bound of a z band (mm).")
+    z_max_mm: Coord | None = Field(None, description="Upper bound of a z band (mm).")
     normal: Vec3 | None = Field(
         None, description="Keep points whose normal is near this direction."
     )
@@ -346,24 +424,26 @@ class FeatureSection(Section):
     method: Literal["lsq", "min_zone", "min_circumscribed", "max_inscribed"] = Field(
         "lsq", description="Fit criterion."
     )
-    nominal_mm: Number | None = Field(
+    nominal_mm: Annotated[float, Strict(), Field(ge=-10000, le=10000)] | None = Field(
         None, description="Nominal value (mm); form features default to 0."
     )
-    nominal_deg: Number | None = Field(None, description="Nominal value of cone_angle (deg).")
-    nominal_position_mm: Vec3 | None = Field(None, description="Nominal centre for position (mm).")
-    tol_plus_mm: Positive | None = Field(None, description="Upper tolerance (mm).")
-    tol_minus_mm: NonNegative | None = Field(
+    nominal_deg: Annotated[float, Strict(), Field(ge=0, le=180)] | None = Field(
+        None, description="Nominal value of cone_angle (deg)."
+    )
+    nominal_position_mm: Point | None = Field(None, description="Nominal centre for position (mm).")
+    tol_plus_mm: Tolerance | None = Field(None, description="Upper tolerance (mm).")
+    tol_minus_mm: Annotated[float, Strict(), Field(ge=0, le=100)] | None = Field(
         None, description="Lower tolerance, as a magnitude (mm)."
     )
-    tol_plus_deg: Positive | None = Field(None, description="Upper tolerance of cone_angle (deg).")
-    tol_minus_deg: NonNegative | None = Field(
+    tol_plus_deg: Tolerance | None = Field(None, description="Upper tolerance of cone_angle (deg).")
+    tol_minus_deg: Annotated[float, Strict(), Field(ge=0, le=100)] | None = Field(
         None, description="Lower tolerance of cone_angle (deg)."
     )
     region: RegionSection = Field(default_factory=RegionSection)
     region_to: RegionSection | None = Field(
         None, description="Second region, for depth (plane to plane)."
     )
-    section_z_mm: Number | None = Field(
+    section_z_mm: Coord | None = Field(
         None,
         description="Circle features: the height of the section plane (mm); the region's points "
         "are carried to it along their tangent planes, so a band across a sloped flank is not "
@@ -450,22 +530,22 @@ class CalibrateSection(Section):
     artefact: str | None = Field(
         None, description="Reference-sphere artefact file (TOML), relative to the job."
     )
-    dwell_s: Positive = Field(
+    dwell_s: Duration = Field(
         10.0, description="Hold time at each probing point; the mean is recorded (s)."
     )
-    standoff_mm: Positive = Field(
+    standoff_mm: Annotated[float, Strict(), Field(gt=0, le=100)] = Field(
         5.0, description="Start of each touch, this far off the expected surface (mm)."
     )
     orientations: Annotated[int, Strict(), Field(ge=6, le=200)] = Field(
         12, description="Tool orientations held for F/T calibration (at least 6)."
     )
-    ft_dwell_s: Positive = Field(
+    ft_dwell_s: Duration = Field(
         1.0, description="Hold time per orientation for F/T calibration (s)."
     )
     tilt_deg: Annotated[float, Strict(), Field(gt=0, le=90)] = Field(
         60.0, description="Largest tilt of the tool from straight down for F/T calibration (deg)."
     )
-    sphere_positions_mm: list[Vec3] | None = Field(
+    sphere_positions_mm: Annotated[list[Point], Field(max_length=50)] | None = Field(
         None,
         description="Arm calibration: approximate centres of the reference sphere's placements "
         "(mm); none: the artefact's centre only.",
@@ -473,7 +553,7 @@ class CalibrateSection(Section):
     arm_tilt_deg: Annotated[float, Strict(), Field(ge=0, le=45)] = Field(
         20.0, description="Arm calibration: tilt of the tool in the tilted orientations (deg)."
     )
-    arm_dwell_s: Positive = Field(1.0, description="Arm calibration: hold time at each touch (s).")
+    arm_dwell_s: Duration = Field(1.0, description="Arm calibration: hold time at each touch (s).")
 
 
 class CalibrationSection(Section):
@@ -484,7 +564,7 @@ class CalibrationSection(Section):
         description="Folder of calibration records, relative to the job file; none: use no "
         "records.",
     )
-    max_age_days: Positive = Field(
+    max_age_days: Annotated[float, Strict(), Field(gt=0, le=3650)] = Field(
         30.0, description="Warn (or refuse) when the newest record is older (days)."
     )
     require: bool = Field(False, description="Refuse to run without a valid, recent probe record.")
@@ -495,30 +575,38 @@ class Artefact(Section):
 
     name: str = Field(description="Artefact name.")
     serial: str = Field(description="Serial number on its certificate.")
-    certified_diameter_mm: Positive = Field(description="Calibrated diameter (mm).")
-    diameter_uncertainty_mm: NonNegative = Field(
+    certified_diameter_mm: Annotated[float, Strict(), Field(gt=0, le=500)] = Field(
+        description="Calibrated diameter (mm)."
+    )
+    diameter_uncertainty_mm: Annotated[float, Strict(), Field(ge=0, le=1)] = Field(
         0.0, description="Expanded uncertainty of the diameter (mm)."
     )
-    centre_mm: Vec3 = Field(description="Approximate centre in the cell's frame (mm).")
+    centre_mm: Point = Field(description="Approximate centre in the cell's frame (mm).")
 
 
 class Probe(Section):
     """A probe definition file (probes/*.toml)."""
 
     name: str = Field(description="Probe name.")
-    tip_radius_mm: Positive = Field(description="Nominal radius of the spherical tip (mm).")
-    stylus_length_mm: Positive = Field(
+    tip_radius_mm: Annotated[float, Strict(), Field(ge=0.1, le=25)] = Field(
+        description="Nominal radius of the spherical tip (mm)."
+    )
+    stylus_length_mm: Annotated[float, Strict(), Field(gt=0, le=1000)] = Field(
         description="From the F/T sensor origin to the tip centre (mm)."
     )
-    stiffness_n_mm: Positive = Field(
+    stiffness_n_mm: Annotated[float, Strict(), Field(ge=0.01, le=1e5)] = Field(
         description="Contact stiffness of tip + stylus + sensor (N/mm)."
     )
-    mass_kg: NonNegative = Field(
+    mass_kg: Annotated[float, Strict(), Field(ge=0, le=10)] = Field(
         description="Mass carried by the sensor: stylus, tip, adapter (kg)."
     )
-    com_mm: Vec3 = Field(description="Centre of mass in the sensor frame (mm).")
+    com_mm: tuple[Coord, Coord, Coord] = Field(
+        description="Centre of mass in the sensor frame (mm)."
+    )
     sensor: str = Field("", description="F/T sensor model.")
-    force_range_n: Positive = Field(200.0, description="Sensor force range (N).")
+    force_range_n: Annotated[float, Strict(), Field(gt=0, le=10000)] = Field(
+        200.0, description="Sensor force range (N)."
+    )
 
 
 class Job(Section):
@@ -534,8 +622,8 @@ class Job(Section):
     part_serial: str = Field(
         "", description="Serial number of the part (report, results database)."
     )
-    temperature_c: Annotated[float, Strict(), Field(gt=-273.15)] | None = Field(
-        None, description="Part temperature, if measured (°C; above absolute zero)."
+    temperature_c: Annotated[float, Strict(), Field(ge=-50, le=150)] | None = Field(
+        None, description="Part temperature, if measured (°C)."
     )
     part: PartSection
     probe: ProbeSection
@@ -544,7 +632,9 @@ class Job(Section):
     exploration: ExplorationSection = Field(default_factory=ExplorationSection)
     gpis: GpisSection = Field(default_factory=GpisSection)
     surface: SurfaceSection = Field(default_factory=SurfaceSection)
-    features: list[FeatureSection] = Field(default_factory=list)
+    features: Annotated[list[FeatureSection], Field(max_length=MAX_FEATURES)] = Field(
+        default_factory=list
+    )
     report: ReportSection = Field(default_factory=ReportSection)
     calibration: CalibrationSection = Field(default_factory=CalibrationSection)
     calibrate: CalibrateSection = Field(default_factory=CalibrateSection)
@@ -569,6 +659,33 @@ class Job(Section):
         if self._probe is None:
             raise JobError("job has no loaded probe; use load_job()")
         return self._probe
+
+    @model_validator(mode="after")
+    def _check(self) -> Job:
+        if self.exploration.f_target_n >= self.motion.force_limit_n:
+            raise ValueError(
+                f"exploration.f_target_n: must be below motion.force_limit_n "
+                f"({self.exploration.f_target_n:g} >= {self.motion.force_limit_n:g})"
+            )
+        arm_time = (
+            self.update_budget * self.exploration.steps_per_update / (self.motion.planning_rate_hz)
+        )
+        if arm_time > MAX_ARM_TIME_S:
+            raise ValueError(
+                f"exploration.steps_per_update: the job asks for {arm_time:,.0f} s of arm time "
+                f"({self.update_budget} updates × {self.exploration.steps_per_update} steps at "
+                f"{self.motion.planning_rate_hz:g} Hz; at most {MAX_ARM_TIME_S:,.0f} s)"
+            )
+        lo, hi = self.part.workspace_min_mm, self.part.workspace_max_mm
+        step = self.gpis.grid_resolution_mm
+        cells = math.prod((h - lo_) / step + 1 for lo_, h in zip(lo, hi, strict=True))
+        if cells > MAX_GRID_CELLS:
+            raise ValueError(
+                f"gpis.grid_resolution_mm: the extraction grid over the workspace would have "
+                f"{cells:,.0f} cells at {step:g} mm (at most {MAX_GRID_CELLS:,}): coarsen it or "
+                "shrink the workspace box"
+            )
+        return self
 
     @property
     def update_budget(self) -> int:

@@ -22,6 +22,12 @@ NUDGE_MM = 1e-7
 STALL_TOLERANCE_MM = 1.0
 STALL_CYCLES = 50
 TARE_CYCLES = 200  # free-space samples a tare averages
+# The spike filter's physics: between two F/T samples the contact force on a compliant tip moves
+# by at most stiffness × relative speed × time (twice, for margin), plus a friction flip, which
+# turns the tangential force μ|F| around in one cycle (2μ|F|, μ up to 0.5), plus the noise margin.
+SPIKE_FRICTION_JUMP = 1.0  # 2 μ_max: a friction flip moves the force by up to this times |F|
+SPIKE_RATE_MARGIN = 2.0  # times stiffness × the velocity limit
+SPIKE_STEP_CYCLES = 5  # rejected samples in a row that agree are a new level, not a spike
 
 
 def hybrid_step_mm(d: np.ndarray, step_dt: float) -> np.ndarray:
@@ -71,6 +77,44 @@ class WrenchCompensator:
         if self.mass_kg:
             force = force - tool_rotation.T @ (self.mass_kg * GRAVITY_M_S2 * DOWN)
         return tool_rotation @ force
+
+
+class SpikeFilter:
+    """Rejects F/T samples no contact can produce: a force jump, from the last plausible sample,
+    beyond what the probe's stiffness, the arm's velocity limit and friction allow in the time
+    between them. A rejected sample is replaced by the last plausible one for control and never
+    becomes a contact. SPIKE_STEP_CYCLES rejected samples in a row are a real change of level
+    (the filter follows it); a force above the force limit stops the arm whatever this says."""
+
+    def __init__(
+        self, stiffness_n_mm: float, max_velocity_mm_s: float, period_s: float, margin_n: float
+    ):
+        self.rate_n = SPIKE_RATE_MARGIN * stiffness_n_mm * max_velocity_mm_s * period_s
+        self.margin_n = margin_n
+        self.last: np.ndarray | None = None
+        self.cycles = 0  # since the last plausible sample
+        self.run = 0  # rejected samples in a row
+        self.samples = 0
+        self.rejected = 0
+
+    def bound_n(self) -> float:
+        """The largest jump from the last plausible sample a contact could make now (N)."""
+        assert self.last is not None
+        return SPIKE_FRICTION_JUMP * norm3(self.last) + self.rate_n * self.cycles + self.margin_n
+
+    def __call__(self, force: np.ndarray) -> tuple[np.ndarray, bool]:
+        """The force to use for this cycle's sample, and whether the sample was plausible."""
+        self.samples += 1
+        if self.last is None:
+            self.last = force
+            return force, True
+        self.cycles += 1
+        if norm3(force - self.last) <= self.bound_n() or self.run >= SPIKE_STEP_CYCLES:
+            self.last, self.cycles, self.run = force, 0, 0
+            return force, True
+        self.run += 1
+        self.rejected += 1
+        return self.last, False
 
 
 @dataclass
@@ -201,8 +245,10 @@ class MotionController:
         workspace_max_mm,
         compensator: WrenchCompensator,
         start_mm=None,
+        spike_filter: SpikeFilter | None = None,
     ):
         self.cell = cell
+        self.spikes = spike_filter
         self.cfg = motion
         self.lo = np.asarray(workspace_min_mm, dtype=np.float64)
         self.hi = np.asarray(workspace_max_mm, dtype=np.float64)
@@ -291,12 +337,13 @@ class MotionController:
         self.setpoint = setpoint
         wrench = self.cell.read_wrench()
         pose = self.cell.read_pose()
-        force = self.compensator.contact_force(wrench, pose[:3, :3])
-        rows.add(self.cell.time_s, setpoint, pose[:3, 3], force, wrench.fresh)
+        raw = self.compensator.contact_force(wrench, pose[:3, :3])
+        force, plausible = (raw, True) if self.spikes is None else self.spikes(raw)
+        rows.add(self.cell.time_s, setpoint, pose[:3, 3], force, wrench.fresh and plausible)
         self._check_tracking(setpoint, pose[:3, 3])
-        magnitude = norm3(force)
-        if magnitude > self.cfg.force_limit_n:
-            self._safety_stop(force, magnitude)
+        magnitude = norm3(raw)
+        if magnitude > self.cfg.force_limit_n:  # safety trusts no filter
+            self._safety_stop(raw, magnitude)
         return force
 
     def _check_tracking(self, setpoint, reported) -> None:
@@ -373,13 +420,20 @@ def open_motion(
     file's mass and centre of mass model the tool's weight, for routines that turn the tool),
     else not at all (for F/T calibration itself).
     """
+    probe = job.probe_spec
+    spikes = SpikeFilter(
+        probe.stiffness_n_mm,
+        job.motion.max_velocity_mm_s,
+        cell.control_period_s,
+        job.motion.spike_margin_n,
+    )
     if compensator is None:
         if tare:
             samples = []
             for _ in range(TARE_CYCLES):
                 cell.command(start_mm)
                 samples.append(cell.read_wrench())
-            probe = job.probe_spec
+            samples = _without_spikes(samples, spikes)
             if tool_gravity:
                 compensator = WrenchCompensator.from_tare(
                     samples, probe.mass_kg, probe.com_mm, cell.tool_rotation
@@ -396,4 +450,15 @@ def open_motion(
         part.workspace_max_mm,
         compensator,
         start_mm=start_mm,
+        spike_filter=spikes,
     )
+
+
+def _without_spikes(samples: list[Wrench], spikes: SpikeFilter) -> list[Wrench]:
+    """The tare's free-space samples less those a spike moved from their median by more than the
+    filter's bound at rest (the count goes to the filter's)."""
+    forces = np.array([w.force_n for w in samples])
+    far = np.linalg.norm(forces - np.median(forces, axis=0), axis=1) > spikes.margin_n
+    spikes.samples += len(samples)
+    spikes.rejected += int(far.sum())
+    return [w for w, bad in zip(samples, far, strict=True) if not bad] or samples

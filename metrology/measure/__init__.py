@@ -32,7 +32,7 @@ from metrology.measure.metrics import (
     rmsd_mm,
     section_diameter_mm,
 )
-from metrology.measure.reference import nominal_section, reference_mesh
+from metrology.measure.reference import checked_reference, nominal_section, reference_mesh
 
 __all__ = [
     "COVERAGE_K",
@@ -46,6 +46,7 @@ __all__ = [
     "SphereFit",
     "SurfaceErrors",
     "chamfer_mm2",
+    "checked_reference",
     "compensate",
     "compensate_mesh",
     "decide",

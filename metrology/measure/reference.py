@@ -3,24 +3,88 @@ circumscribed diameter of its section."""
 
 from __future__ import annotations
 
+import numpy as np
 import trimesh
 
-from metrology.config import PartSection
-from metrology.errors import MetrologyError
+from metrology.config import Job, PartSection
+from metrology.errors import JobError, MetrologyError
+from metrology.geometry import ClosestPoints
 from metrology.measure.metrics import section_diameter_mm
 from metrology.parts import PARTS
 
 SECTION_BAND_MM = 1e-6  # a mesh's own section lies in its plane: no band to carry across
+METRES_SUSPECT_MM = 2.0  # a part mesh smaller than this across was drawn in metres, not mm
 
 
 def reference_mesh(part: PartSection) -> trimesh.Trimesh:
-    """The part's reference mesh (mm): the generator's, or the file's (which must be closed)."""
+    """The part's reference mesh (mm): the generator's, or the file's, which must be a closed,
+    outward-wound surface of finite vertices in millimetres (MetrologyError naming the file)."""
     if part.generator is not None:
         return PARTS[part.generator].mesh(part.params)
-    mesh = trimesh.load(part.mesh, force="mesh")
+    assert part.mesh is not None
+    try:
+        mesh = trimesh.load(part.mesh, force="mesh", process=False)  # NaN vertices kept to see
+    except Exception as exc:  # noqa: BLE001 - trimesh raises anything on a damaged file
+        raise MetrologyError(
+            f"{part.mesh}: not a readable STL, PLY or OBJ mesh ({type(exc).__name__}: {exc})"
+        ) from None
+    vertices = np.asarray(getattr(mesh, "vertices", np.empty((0, 3))), dtype=np.float64)
+    faces = np.asarray(getattr(mesh, "faces", np.empty((0, 3))))
+    if not isinstance(mesh, trimesh.Trimesh) or len(faces) == 0:
+        raise MetrologyError(f"{part.mesh}: holds no triangles (an empty or unreadable mesh)")
+    bad = int((~np.isfinite(vertices).all(axis=1)).sum())
+    if bad:
+        raise MetrologyError(
+            f"{part.mesh}: {bad} of its {len(vertices)} vertices are not finite numbers (NaN or "
+            "infinite)"
+        )
+    mesh.process()  # what trimesh.load does by default: merge duplicate vertices
+    size = float(np.ptp(vertices, axis=0).max())
+    if size < METRES_SUSPECT_MM:
+        raise MetrologyError(
+            f"{part.mesh}: the part is {size:g} mm across: is the mesh in metres? (part meshes "
+            "are in millimetres)"
+        )
     if not mesh.is_watertight:
         raise MetrologyError(
             f"{part.mesh}: the part mesh is not watertight (the simulator needs a closed surface)"
+        )
+    if mesh.volume < 0:
+        raise MetrologyError(
+            f"{part.mesh}: its faces are wound inward (the enclosed volume is "
+            f"{mesh.volume:.0f} mm³): the material would be outside; flip the normals"
+        )
+    return mesh
+
+
+def checked_reference(job: Job) -> trimesh.Trimesh:
+    """The job's reference mesh, checked against the job: the workspace box meets the part and
+    the probe starts in free space. JobError naming the job file and the key otherwise (what
+    `metrology validate` reports and a run refuses before it opens the cell)."""
+    where = f"{job.source}: " if job.source is not None else ""
+    try:
+        mesh = reference_mesh(job.part)
+    except MetrologyError as exc:
+        key = "part.mesh" if job.part.mesh is not None else "part.params"
+        raise JobError(f"{where}{key}: {exc}") from None
+    part = job.part
+    lo, hi = np.asarray(part.workspace_min_mm), np.asarray(part.workspace_max_mm)
+    low, high = mesh.bounds
+    if np.any(hi < low) or np.any(lo > high):
+        raise JobError(
+            f"{where}part.workspace_max_mm: the workspace box {lo.tolist()} – {hi.tolist()} mm "
+            f"does not meet the part (its bounds {np.round(low, 2).tolist()} – "
+            f"{np.round(high, 2).tolist()} mm)"
+        )
+    radius = job.probe_spec.tip_radius_mm
+    start = np.asarray(part.start_mm, dtype=np.float64)
+    distance = float(ClosestPoints(mesh).signed_distances(start[None])[0])
+    if distance < radius:
+        inside = "inside the material" if distance < 0 else "in contact with the part"
+        raise JobError(
+            f"{where}part.start_mm: the probe tip (radius {radius:g} mm) at {start.tolist()} mm "
+            f"would start {inside} (its centre is {distance:.2f} mm from the surface): start in "
+            "free space"
         )
     return mesh
 

@@ -67,8 +67,16 @@ class ResultsDatabase:
 
     def __init__(self, path: str | Path = DEFAULT_DB):
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._conn = sqlite3.connect(self.path)
+        if self.path.is_dir():
+            raise MetrologyError(f"{self.path}: is a directory, not a results database file")
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._conn = sqlite3.connect(self.path)
+            self._open()
+        except (sqlite3.Error, OSError) as exc:
+            raise MetrologyError(f"{self.path}: cannot open the results database ({exc})") from None
+
+    def _open(self) -> None:
         self._conn.execute("PRAGMA journal_mode=WAL")
         self._conn.execute("PRAGMA foreign_keys=ON")
         with self._conn:
@@ -117,6 +125,18 @@ class ResultsDatabase:
         if self._conn.execute("SELECT version FROM schema_version").fetchone() is None:
             self._conn.execute("INSERT INTO schema_version VALUES (?)", (DB_SCHEMA_VERSION,))
         self._conn.execute("UPDATE schema_version SET version = ?", (DB_SCHEMA_VERSION,))
+
+    def check_writable(self) -> None:
+        """Refuse, naming the file, a database a run could not add its row to (read-only, on a
+        read-only or full file system): checked before a run, not after its exploration."""
+        try:
+            with self._conn:
+                self._conn.execute("CREATE TABLE IF NOT EXISTS write_check (x INTEGER)")
+                self._conn.execute("DROP TABLE write_check")
+        except sqlite3.Error as exc:
+            raise MetrologyError(
+                f"{self.path}: cannot write the results database ({exc})"
+            ) from None
 
     def add_run(self, results: RunResults, run_dir: str | Path | None = None) -> None:
         """Insert a run and its feature rows in one transaction; the same run again (a resumed

@@ -40,12 +40,17 @@ VERDICT_MARK = {
 
 
 def write_reports(
-    run_dir: str | Path, formats=("html", "pdf"), mesh: trimesh.Trimesh = None
+    run_dir: str | Path,
+    formats=("html", "pdf"),
+    mesh: trimesh.Trimesh = None,
+    results: dict[str, Any] | None = None,
 ) -> list[Path]:
     """Render the run's reports into its directory; returns the files written. mesh: the reference
-    mesh when the caller already holds it (the runner), else it is rebuilt from the run's job."""
+    mesh when the caller already holds it (the runner), else it is rebuilt from the run's job;
+    results: the record to report when results.json does not hold it yet (the runner writes it
+    last)."""
     run = RunDirectory(run_dir)
-    html = render_html(build_context(run, mesh))
+    html = render_html(build_context(run, mesh, results))
     written = []
     if "html" in formats:
         written.append(atomic_write_text(run.file("report.html"), html))
@@ -71,12 +76,15 @@ def render_html(context: dict) -> str:
     return env.get_template("report.html.j2").render(**context)
 
 
-def build_context(run: RunDirectory, mesh: trimesh.Trimesh = None) -> dict:
+def build_context(
+    run: RunDirectory, mesh: trimesh.Trimesh = None, results: dict[str, Any] | None = None
+) -> dict:
     """Everything the templates show, computed from the run directory alone (and the reference mesh
-    when given: it is the job's, rebuilt otherwise)."""
-    if not run.file("results.json").is_file():
-        raise MetrologyError(f"{run.path}: no results.json (is this a run directory?)")
-    results = _read(run.file("results.json"), json.loads)
+    when given: it is the job's, rebuilt otherwise; and the results record when given)."""
+    if results is None:
+        if not run.file("results.json").is_file():
+            raise MetrologyError(f"{run.path}: no results.json (is this a run directory?)")
+        results = _read(run.file("results.json"), json.loads)
     job = _read(run.file("job.toml"), tomllib.loads) if run.file("job.toml").is_file() else {}
     probe = _read(run.file("probe.toml"), tomllib.loads) if run.file("probe.toml").is_file() else {}
     if not isinstance(results, dict) or not isinstance(results.get("features", []), list):

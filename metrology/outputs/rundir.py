@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import itertools
 import logging
+import os
+import tempfile
 from pathlib import Path
 
 from metrology.errors import MetrologyError
@@ -38,6 +40,18 @@ class RunDirectory:
             )
         _mkdir(out, parents=True)
         return cls(out)
+
+    def check_writable(self) -> None:
+        """Refuse, naming the folder, a run directory files cannot be written to (read-only, a
+        full file system): before the run, not when its first checkpoint is due."""
+        try:
+            fd, probe = tempfile.mkstemp(dir=self.path, prefix=".write-check-")
+            os.close(fd)
+            os.unlink(probe)
+        except OSError as exc:
+            raise MetrologyError(
+                f"{self.path}: cannot write the run directory ({exc.strerror})"
+            ) from None
 
     def file(self, name: str) -> Path:
         """The path of a file in the run folder."""

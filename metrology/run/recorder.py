@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import io
 import shutil
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -14,6 +15,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from metrology.control import ExplorerState, IterationRecord
+from metrology.errors import MetrologyError
 from metrology.files import atomic_write_bytes
 from metrology.outputs import RunDirectory
 
@@ -29,6 +31,10 @@ TRACE_COLUMNS = (
     "update",
 )
 
+# The model arrays every checkpoint holds (ERGPIS.state()); an ER-GPIS one adds R_GPIS_KEYS.
+CHECKPOINT_MODEL_KEYS = ("contacts", "void", "e_X", "e_y", "updates")
+R_GPIS_KEYS = ("r_X", "r_y")
+
 
 @dataclass
 class Checkpoint:
@@ -40,6 +46,8 @@ class Checkpoint:
     policy_steps: dict[str, int] = field(default_factory=dict)
     variance_trace: list[float] = field(default_factory=list)
     arm_time_s: float = 0.0
+    ft_samples: int = 0  # F/T samples read, and rejected by the spike filter, before it
+    ft_rejected: int = 0
 
     @property
     def updates(self) -> int:
@@ -89,23 +97,49 @@ class Recorder:
             "policy_counts": np.array(list(checkpoint.policy_steps.values())),
             "variance_trace": np.array(checkpoint.variance_trace),
             "arm_time_s": np.array(checkpoint.arm_time_s),
+            "ft_counts": np.array([checkpoint.ft_samples, checkpoint.ft_rejected]),
         }
         buf = io.BytesIO()
         np.savez(buf, **state)
         atomic_write_bytes(self.checkpoint_path, buf.getvalue())
 
-    def load(self) -> Checkpoint:
-        """The last checkpoint saved."""
-        state = dict(np.load(self.checkpoint_path))
-        names, counts = state.pop("policy_names"), state.pop("policy_counts")
-        explorer = ExplorerState(state.pop("setpoint"), state.pop("last_normal"))
-        return Checkpoint(
-            model=state,
-            explorer=explorer,
-            policy_steps={str(k): int(v) for k, v in zip(names, counts, strict=True)},
-            variance_trace=list(state.pop("variance_trace")),
-            arm_time_s=float(state.pop("arm_time_s")),
-        )
+    def load(self, with_rgpis: bool = True) -> Checkpoint:
+        """The last checkpoint saved; a damaged one (truncated, a key missing) is refused by name.
+        with_rgpis: the job's model is ER-GPIS, so the R-GPIS training set must be there too."""
+        path = self.checkpoint_path
+        try:
+            with np.load(path) as npz:
+                state = {key: npz[key] for key in npz.files}
+            names, counts = state.pop("policy_names"), state.pop("policy_counts")
+            ft = state.pop("ft_counts", np.zeros(2, dtype=int))  # none before the spike filter
+            explorer = ExplorerState(state.pop("setpoint"), state.pop("last_normal"))
+            checkpoint = Checkpoint(
+                model=state,
+                explorer=explorer,
+                policy_steps={str(k): int(v) for k, v in zip(names, counts, strict=True)},
+                variance_trace=list(state.pop("variance_trace")),
+                arm_time_s=float(state.pop("arm_time_s")),
+                ft_samples=int(ft[0]),
+                ft_rejected=int(ft[1]),
+            )
+            required = CHECKPOINT_MODEL_KEYS + (R_GPIS_KEYS if with_rgpis else ())
+            missing = [key for key in required if key not in state]
+            if missing:
+                raise KeyError(missing[0])
+            checkpoint.updates  # noqa: B018 - an unreadable count fails here, not in the resume
+        except FileNotFoundError:
+            raise MetrologyError(f"{path}: no checkpoint to resume from") from None
+        except KeyError as exc:
+            raise MetrologyError(
+                f"{path}: damaged checkpoint (no {exc.args[0]!r} array); it cannot be resumed: "
+                "run the job again"
+            ) from None
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+            raise MetrologyError(
+                f"{path}: damaged checkpoint ({type(exc).__name__}: {exc}); it cannot be "
+                "resumed: run the job again"
+            ) from None
+        return checkpoint
 
     def drop_parts_from(self, update: int) -> int:
         """Remove the trace parts of updates >= `update` (written after the checkpoint a resume

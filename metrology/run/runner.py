@@ -8,12 +8,14 @@ unexpected error) leaves results.json, the database row and a report that can be
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import resource
 import time
 import tomllib
 import uuid
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -30,7 +32,7 @@ from metrology.errors import CalibrationError, CellError, MetrologyError, Safety
 from metrology.files import utc_now
 from metrology.geometry import mesh_area_mm2
 from metrology.gpis import ERGPIS
-from metrology.measure import compensate_mesh, feature_result, reference_mesh
+from metrology.measure import checked_reference, compensate_mesh, feature_result
 from metrology.outputs import (
     ResultsDatabase,
     RunDirectory,
@@ -49,6 +51,7 @@ RESUME_BACKOFF_MM = 4.0  # a resume reopens the cell this far off the surface, a
 SIGMA_SAMPLE = (
     4000  # surface points the reported median σ is taken over (exterior runs have 31,000)
 )
+SPIKE_WARN_RATE = 1e-4  # rejected F/T samples above this fraction of all are a warning
 # Random streams of a run besides the exploration's (seeded [job.seed, stream]).
 FEATURE_STREAM = 1  # the features' Monte-Carlo draws
 SIGMA_STREAM = 2  # the sample of surface points the median σ is taken over
@@ -86,23 +89,56 @@ def run_job(
     viewer: bool = False,
 ) -> RunOutcome:
     """Run an inspection job end to end (or resume one) into its run directory."""
-    run_dir = (
-        RunDirectory(resume)
-        if resume is not None
-        else RunDirectory.create(job.name, out, runs_root)
-    )
+    mesh = checked_reference(job)  # a part the probe cannot start on is refused before the run
+    if db is not None:  # a run that cannot record its row is refused before it starts
+        with ResultsDatabase(db) as database:
+            database.check_writable()
+    saved = None
     if resume is not None:
+        run_dir = RunDirectory(resume)
         _check_same_job(job, run_dir)
+        run_dir.check_writable()
+        saved = Recorder(run_dir, job.exploration.contact_threshold_n).load(job.gpis.model == "er")
+        _check_not_complete(run_dir, saved, job)
+    else:
+        run_dir = RunDirectory.create(job.name, out, runs_root)
+        run_dir.check_writable()
     log = run_dir.open_log()
+    with warnings.catch_warnings():
+        # numpy's RuntimeWarnings (a fit on degenerate points) go to run.log, not the terminal
+        warnings.simplefilter("default")
+        warnings.showwarning = _to_log(log)
+        return _run(job, run_dir, log, saved, mesh, db, progress, viewer)
+
+
+def _to_log(log: logging.Logger):
+    def show(message, category, filename, lineno, file=None, line=None) -> None:
+        log.warning("%s: %s (%s:%d)", category.__name__, message, filename, lineno)
+
+    return show
+
+
+def _run(
+    job: Job,
+    run_dir: RunDirectory,
+    log: logging.Logger,
+    saved: Checkpoint | None,
+    mesh: trimesh.Trimesh,
+    db: str | Path | None,
+    progress: bool,
+    viewer: bool,
+) -> RunOutcome:
+    """run_job's run, once its inputs and outputs are checked (`saved`: the checkpoint a resume
+    goes on from)."""
     started = time.perf_counter()
     log.info(
         "metrology %s: job %s from %s%s",
         __version__,
         job.name,
         job.source,
-        " (resumed)" if resume else "",
+        f" (resumed at update {saved.updates})" if saved is not None else "",
     )
-    if resume is None:
+    if saved is None:
         run_dir.write_text("job.toml", job_to_toml(job))
         run_dir.write_text("probe.toml", Path(job.probe.file).read_text(encoding="utf-8"))
     results = RunResults(
@@ -115,20 +151,16 @@ def run_job(
         started_utc=utc_now().isoformat(),
         software_version=__version__,
         status="incomplete",
-        run_uuid=_run_uuid(run_dir) if resume is not None else uuid.uuid4().hex,
+        run_uuid=_run_uuid(run_dir) if saved is not None else uuid.uuid4().hex,
     )
     run = Run(job, run_dir, log, progress, started)
     try:
-        run.prepare()
-        run.explore(resume is not None)
+        run.prepare(mesh)
+        run.explore(saved)
         results.features = run.measure_features(run.reconstruct())
         results.verdict = part_verdict(results.features)
     except KeyboardInterrupt:
-        if run.recorder.checkpoint_path.is_file():
-            then = f"resume with --resume {run_dir.path}"
-        else:  # stopped before the first update: there is nothing to continue from
-            then = "no checkpoint yet: run the job again"
-        results.message = f"interrupted after {run.updates} updates; {then}"
+        results.message = f"interrupted after {run.updates} updates; {run.next_step()}"
         log.warning("%s", results.message)
         results.stats = run.stats()
         run_dir.write_results(results)
@@ -153,7 +185,12 @@ def run_job(
             log.exception("could not record the failed run")
         exc.run_dir = run_dir  # type: ignore[attr-defined]  # the CLI's crash log goes there
         raise
-    run.finish(results, "complete", "", db)
+    try:
+        run.finish(results, "complete", "", db)
+    except KeyboardInterrupt:
+        raise RunInterrupted(
+            f"interrupted while writing the run's files; {run.next_step()}"
+        ) from None
     run.recorder.drop_trace_parts()
     if viewer:
         spawn_viewer(run_dir.file("recording.rrd"), log)
@@ -198,6 +235,20 @@ def _flat(table: dict[str, Any], prefix: str = "") -> set[tuple[str, str]]:
     return out
 
 
+def _check_not_complete(run_dir: RunDirectory, saved: Checkpoint, job: Job) -> None:
+    """A complete run has nothing to resume unless the budget grew."""
+    try:
+        status = json.loads(run_dir.file("results.json").read_text(encoding="utf-8"))["status"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return  # killed before its results were written: resume finishes it
+    if status == "complete" and saved.updates >= job.update_budget:
+        raise MetrologyError(
+            f"{run_dir.path}: the run is complete ({saved.updates} updates); regenerate its "
+            f"report with: metrology report {run_dir.path} (or raise exploration.max_updates to "
+            "explore further)"
+        )
+
+
 def _run_uuid(run_dir: RunDirectory) -> str:
     """A resumed run keeps the uuid its results.json has (its database row is replaced, not
     doubled); a fresh one where it has none."""
@@ -223,6 +274,8 @@ class Run:
         self.model: ERGPIS | None = None
         self.explorer: Explorer | None = None
         self.cell: Cell | None = None
+        self.motion: MotionController | None = None
+        self.ft_before = (0, 0)  # F/T samples read and rejected in the runs before a resume
         self.arm_time_before_s = 0.0  # arm time of the runs before a resume
         self.policy_steps: dict[str, int] = {}
         self.variance_trace: list[float] = []
@@ -231,15 +284,40 @@ class Run:
 
     @property
     def updates(self) -> int:
-        return self.explorer.updates if self.explorer is not None else 0
+        return self.model.updates if self.model is not None else 0
+
+    def next_step(self) -> str:
+        """How to go on from a run that stopped here: its resume command, when it has a
+        checkpoint."""
+        if self.recorder.checkpoint_path.is_file():
+            return f"resume with --resume {self.run_dir.path}"
+        return "no checkpoint yet: run the job again"  # stopped before the first update
+
+    @property
+    def ft_counts(self) -> tuple[int, int]:
+        """F/T samples read and rejected as spikes, over the whole run."""
+        spikes = self.motion.spikes if self.motion is not None else None
+        now = (spikes.samples, spikes.rejected) if spikes is not None else (0, 0)
+        return self.ft_before[0] + now[0], self.ft_before[1] + now[1]
+
+    def warnings(self) -> list[str]:
+        """What the result must be read with: a sensor delivering spikes."""
+        samples, rejected = self.ft_counts
+        if samples and rejected > SPIKE_WARN_RATE * samples:
+            return [
+                f"{rejected} of {samples} F/T samples ({rejected / samples:.2%}) were rejected as "
+                "spikes (a jump no contact can make); none became a contact, but a sensor that "
+                "spikes this often needs checking (cable, grounding, overload)"
+            ]
+        return []
 
     @property
     def arm_time_s(self) -> float:
         return self.arm_time_before_s + (self.cell.time_s if self.cell is not None else 0.0)
 
-    def prepare(self) -> None:
-        """The part's reference mesh and the calibration records in use."""
-        self.mesh = reference_mesh(self.job.part)
+    def prepare(self, mesh: trimesh.Trimesh) -> None:
+        """The part's (checked) reference mesh and the calibration records in use."""
+        self.mesh = mesh
         self.calibration = calibration_in_use(self.job, self.log)
 
     # --- exploration ----------------------------------------------------------------
@@ -249,6 +327,7 @@ class Run:
         cal = self.calibration
         self.cell = open_cell(self.job, start, rng, self.mesh, arm_model=cal.arm_model)
         mc = open_motion(self.job, self.cell, start, compensator=cal.compensator)
+        self.motion = mc
         how = (
             "F/T calibration record"
             if cal.compensator is not None
@@ -280,30 +359,37 @@ class Run:
             f"cannot resume: every start near {np.round(setpoint, 3).tolist()} mm is in contact"
         )
 
-    def explore(self, resumed: bool) -> None:
-        """Explore to the update budget (from the checkpoint when resumed), recording each
+    def explore(self, saved: Checkpoint | None) -> None:
+        """Explore to the update budget (from the checkpoint `saved` when resumed), recording each
         update; a fault or a stop keeps the trace of the update it ended."""
         try:
-            self._explore(resumed)
+            self._explore(saved)
         except MetrologyError:
             if self.explorer is not None and self.explorer.partial is not None:
                 self._keep(self.explorer.partial)
             raise
 
-    def _explore(self, resumed: bool) -> None:
+    def _explore(self, saved: Checkpoint | None) -> None:
         job = self.job
-        if resumed and self.recorder.checkpoint_path.exists():
-            saved = self.recorder.load()
+        if saved is not None:
             rng = np.random.default_rng([job.seed, saved.updates])  # the resumed stream differs
             dropped = self.recorder.drop_parts_from(saved.updates)
             if dropped:
                 self.log.info("dropped %d trace part(s) the checkpoint does not cover", dropped)
             self.model = ERGPIS.from_state(job.gpis, rng, saved.model)
-            mc = self._open_free(saved.explorer.setpoint_mm, saved.explorer.last_normal, rng)
-            self.explorer = Explorer.from_state(job, mc, self.model, rng, saved.explorer)
             self.policy_steps = dict(saved.policy_steps)
             self.variance_trace = list(saved.variance_trace)
             self.arm_time_before_s = saved.arm_time_s
+            self.ft_before = (saved.ft_samples, saved.ft_rejected)
+            if saved.updates >= job.update_budget:  # killed while finishing: the cell stays shut
+                self.log.info(
+                    "exploration was done (%d updates, %d contacts): finishing the run",
+                    saved.updates,
+                    len(self.model.contacts),
+                )
+                return
+            mc = self._open_free(saved.explorer.setpoint_mm, saved.explorer.last_normal, rng)
+            self.explorer = Explorer.from_state(job, mc, self.model, rng, saved.explorer)
             self.log.info(
                 "resumed at update %d with %d contacts", saved.updates, len(self.model.contacts)
             )
@@ -348,6 +434,7 @@ class Run:
                 self.policy_steps,
                 self.variance_trace,
                 self.arm_time_s,
+                *self.ft_counts,
             )
         )
 
@@ -482,6 +569,8 @@ class Run:
             "contacts": int(len(model.contacts)) if model else 0,
             "void_points": int(len(model.void)) if model else 0,
             "policy_steps": dict(self.policy_steps),
+            "ft_samples": self.ft_counts[0],
+            "ft_rejected": self.ft_counts[1],
             "arm_time_s": round(self.arm_time_s, 3),
             "wall_time_s": round(time.perf_counter() - self.started, 3),
             "peak_memory_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
@@ -502,6 +591,9 @@ class Run:
         results.stats = self.stats()
         results.calibration = self.calibration.summary
         results.missing = list(self.missing)
+        results.warnings = self.warnings()
+        for warning in results.warnings:
+            self.log.warning("%s", warning)
         contacts = len(self.model.contacts) if self.model is not None else 0
         results.message = message or (
             f"{self.updates} ER-GPIS updates, {contacts} contacts, {len(results.features)} "
@@ -509,21 +601,37 @@ class Run:
         )
         self.recorder.merge_trace()
         self.write_recording()
-        self.run_dir.write_results(results)
-        self.write_reports()
+        # "complete" (or the failure) is written last: killed while the report or the database
+        # row is written, results.json says the run is unfinished and how to finish it.
+        unfinished = dataclasses.replace(
+            results,
+            status="incomplete",
+            message=f"killed while writing the run's files ({status}); {self.next_step()}",
+        )
+        self.run_dir.write_results(unfinished)
+        self.write_reports(results)
+        results.missing = list(self.missing)
         if db is not None:
             with ResultsDatabase(db) as database:
                 database.add_run(results, self.run_dir.path)
+        self.run_dir.write_results(results)
 
-    def write_reports(self) -> None:
-        """report.html / report.pdf; a report problem is logged, never fatal."""
+    def write_reports(self, results: RunResults) -> None:
+        """report.html / report.pdf of these results; a report problem is logged and listed in
+        `missing`, never fatal."""
         try:
-            for path in write_reports(self.run_dir.path, self.job.report.formats, self.mesh):
+            for path in write_reports(
+                self.run_dir.path, self.job.report.formats, self.mesh, results.to_dict()
+            ):
                 self.log.info("wrote %s", path.name)
-        except Exception:  # noqa: BLE001 - a report problem must not lose the measurement
+        except Exception as exc:  # noqa: BLE001 - a report problem must not lose the measurement
             self.log.exception(
                 "could not write the report; regenerate it with: metrology report %s",
                 self.run_dir.path,
+            )
+            self.missing.append(
+                f"report ({type(exc).__name__}: {exc}; regenerate it with: metrology report "
+                f"{self.run_dir.path})"
             )
 
     def write_recording(self) -> None:
