@@ -32,15 +32,11 @@ def load_job(path: str | Path) -> Job:
     resolved = _resolve_references(data, path, problems)
     probe = None
     if "probe.file" in resolved:
-        try:
-            probe = load_probe(resolved["probe.file"])
-        except JobError as exc:
-            problems.extend(exc.problems)
+        probe = _load_referenced(Probe, resolved["probe.file"], "probe.file", path, problems)
     if "calibrate.artefact" in resolved:  # validate checks what calibrate would read
-        try:
-            load_artefact(resolved["calibrate.artefact"])
-        except JobError as exc:
-            problems.extend(exc.problems)
+        _load_referenced(
+            Artefact, resolved["calibrate.artefact"], "calibrate.artefact", path, problems
+        )
     if problems or job is None:
         raise JobError(problems)
     updates = {}
@@ -78,6 +74,23 @@ def _resolve_references(data: dict[str, Any], path: Path, problems: list[str]) -
             continue
         resolved[key] = found
     return resolved
+
+
+def _load_referenced(
+    model: type[Section], file: Path, key: str, job_path: Path, problems: list[str]
+):
+    """A file the job refers to, validated; its problems added (one it cannot read at all is
+    named with the job's key that points at it)."""
+    try:
+        data = _read_toml(file)
+    except JobError as exc:
+        problems.extend(f"{job_path}: {key}: {line}" for line in exc.problems)
+        return None
+    try:
+        return _validate(model, data, file)
+    except JobError as exc:
+        problems.extend(exc.problems)
+        return None
 
 
 def load_probe(path: str | Path) -> Probe:

@@ -16,6 +16,7 @@ Number = Annotated[float, Strict()]
 Positive = Annotated[float, Strict(), Field(gt=0)]
 NonNegative = Annotated[float, Strict(), Field(ge=0)]
 Probability = Annotated[float, Strict(), Field(ge=0, le=1)]
+Flag = Annotated[bool, Strict()]  # true or false, not 0, 1 or "yes"
 Count = Annotated[int, Strict(), Field(ge=1)]
 Vec3 = tuple[Number, Number, Number]
 # Physical ranges: every number of a job has one, so a job that validates can run (a 1e-9 s servo
@@ -28,7 +29,7 @@ Angle = Annotated[float, Strict(), Field(ge=-10.0, le=10.0)]  # a small angular 
 Force = Annotated[float, Strict(), Field(ge=-100.0, le=100.0)]  # a bias (N)
 Torque = Annotated[float, Strict(), Field(ge=-10000.0, le=10000.0)]  # a bias (N·mm)
 Tolerance = Annotated[float, Strict(), Field(gt=0, le=100.0)]  # a tolerance (mm or deg)
-Duration = Annotated[float, Strict(), Field(gt=0, le=3600.0)]  # a dwell or hold (s)
+Duration = Annotated[float, Strict(), Field(ge=0.01, le=3600.0)]  # a dwell or hold (s)
 MESH_SUFFIXES = (".stl", ".ply", ".obj")
 MAX_UPDATES = 5000  # ER-GPIS updates a job may ask for (OBJ.5-8 use 400)
 MAX_FEATURES = 200
@@ -184,7 +185,7 @@ class CellSection(Section):
     torque_bias_nmm: tuple[Torque, Torque, Torque] = Field(
         (2.0, -1.5, 0.8), description="F/T torque bias (N·mm)."
     )
-    gravity: bool = Field(True, description="Tool gravity acts on the F/T sensor.")
+    gravity: Flag = Field(True, description="Tool gravity acts on the F/T sensor.")
     repeatability_mm: Annotated[float, Strict(), Field(ge=0, le=5)] = Field(
         0.05, description="Arm position noise, standard deviation (mm)."
     )
@@ -204,22 +205,22 @@ class MotionSection(Section):
     planning_rate_hz: Annotated[float, Strict(), Field(ge=0.1, le=1000)] = Field(
         10.0, description="Planning steps per second of arm time (Hz)."
     )
-    max_velocity_mm_s: Annotated[float, Strict(), Field(gt=0, le=1000)] = Field(
+    max_velocity_mm_s: Annotated[float, Strict(), Field(ge=0.1, le=1000)] = Field(
         50.0, description="Cartesian velocity limit per axis (mm/s)."
     )
-    max_acceleration_mm_s2: Annotated[float, Strict(), Field(gt=0, le=50000)] = Field(
+    max_acceleration_mm_s2: Annotated[float, Strict(), Field(ge=1, le=50000)] = Field(
         500.0, description="Acceleration limit per axis (mm/s²)."
     )
-    max_jerk_mm_s3: Annotated[float, Strict(), Field(gt=0, le=1e7)] = Field(
+    max_jerk_mm_s3: Annotated[float, Strict(), Field(ge=10, le=1e7)] = Field(
         10000.0, description="Jerk limit per axis (mm/s³)."
     )
-    approach_speed_mm_s: Annotated[float, Strict(), Field(gt=0, le=100)] = Field(
+    approach_speed_mm_s: Annotated[float, Strict(), Field(ge=0.01, le=100)] = Field(
         5.0, description="Speed of moves that end on contact (mm/s)."
     )
     force_limit_n: Annotated[float, Strict(), Field(gt=0, le=200)] = Field(
         10.0, description="Safety stop above this contact force (N)."
     )
-    spike_margin_n: Annotated[float, Strict(), Field(gt=0, le=50)] = Field(
+    spike_margin_n: Annotated[float, Strict(), Field(ge=0.01, le=50)] = Field(
         0.3,
         description="F/T spike filter: a sample that jumps from the last plausible one by more "
         "than the probe's stiffness, the velocity limit and friction allow, plus this margin for "
@@ -244,7 +245,7 @@ class MotionSection(Section):
 class ExplorationSection(Section):
     """The planner's parameters (paper §III-B, §IV-A) and ablation switches."""
 
-    step_dt: Annotated[float, Strict(), Field(gt=0, le=0.1)] = Field(
+    step_dt: Annotated[float, Strict(), Field(ge=1e-6, le=0.1)] = Field(
         0.001, description="Paper Δt: a planning step moves |d|·Δt metres."
     )
     alpha: Annotated[float, Strict(), Field(ge=0, le=100)] = Field(
@@ -256,10 +257,10 @@ class ExplorationSection(Section):
     workspace_penalty: Annotated[float, Strict(), Field(ge=0, le=1e6)] = Field(
         1000.0, description="λ of the workspace penalty ψ_z, eq. 9."
     )
-    f_target_n: Annotated[float, Strict(), Field(gt=0, le=50)] = Field(
+    f_target_n: Annotated[float, Strict(), Field(ge=0.05, le=50)] = Field(
         1.0, description="Target contact force while sliding (N)."
     )
-    contact_threshold_n: Annotated[float, Strict(), Field(gt=0, le=50)] = Field(
+    contact_threshold_n: Annotated[float, Strict(), Field(ge=0.05, le=50)] = Field(
         0.3, description="Force above which the probe is in contact (N)."
     )
     max_updates: Annotated[int, Strict(), Field(ge=1, le=MAX_UPDATES)] | None = Field(
@@ -279,8 +280,8 @@ class ExplorationSection(Section):
         "target needs no finer grid than the probe's footprint, and each global move pays for the "
         "extraction.",
     )
-    global_policy: bool = Field(True, description="Enable the global exploration policy.")
-    recontact_policy: bool = Field(True, description="Enable the contact recovery policy.")
+    global_policy: Flag = Field(True, description="Enable the global exploration policy.")
+    recontact_policy: Flag = Field(True, description="Enable the contact recovery policy.")
 
     @model_validator(mode="after")
     def _check(self) -> ExplorationSection:
@@ -325,7 +326,7 @@ class GpisSection(Section):
     max_points: Annotated[int, Strict(), Field(ge=10, le=1_000_000)] | None = Field(
         None, description="Bound on each training set (the GP point filter)."
     )
-    point_filter: bool = Field(
+    point_filter: Flag = Field(
         False,
         description="Keep a contact only if it is informative: E-GPIS variance above 1 % of the "
         "prior, or its force normal more than 30° from the model's (off by default: it costs "
@@ -339,16 +340,16 @@ class SurfaceSection(Section):
     outlier_neighbors: Annotated[int, Strict(), Field(ge=1, le=1000)] = Field(
         20, description="Neighbours of statistical outlier removal."
     )
-    outlier_std_ratio: Annotated[float, Strict(), Field(gt=0, le=100)] = Field(
+    outlier_std_ratio: Annotated[float, Strict(), Field(ge=0.5, le=100)] = Field(
         2.0, description="Outlier removal threshold, in standard deviations."
     )
-    section_band_mm: Annotated[float, Strict(), Field(gt=0, le=100)] = Field(
+    section_band_mm: Annotated[float, Strict(), Field(ge=0.05, le=100)] = Field(
         1.0,
         description="Half height of the section for the diameter metric (mm); at least the "
         "extraction grid step: on a wall the points lie on levels half a step apart and are "
         "carried to the plane.",
     )
-    mesh: bool = Field(
+    mesh: Flag = Field(
         True,
         description="Also write surface_mesh.ply: a triangle mesh of the measured surface "
         "(marching cubes on the surface GP at the extraction grid step, tip-compensated).",
@@ -533,7 +534,7 @@ class CalibrateSection(Section):
     dwell_s: Duration = Field(
         10.0, description="Hold time at each probing point; the mean is recorded (s)."
     )
-    standoff_mm: Annotated[float, Strict(), Field(gt=0, le=100)] = Field(
+    standoff_mm: Annotated[float, Strict(), Field(ge=0.5, le=100)] = Field(
         5.0, description="Start of each touch, this far off the expected surface (mm)."
     )
     orientations: Annotated[int, Strict(), Field(ge=6, le=200)] = Field(
@@ -567,7 +568,7 @@ class CalibrationSection(Section):
     max_age_days: Annotated[float, Strict(), Field(gt=0, le=3650)] = Field(
         30.0, description="Warn (or refuse) when the newest record is older (days)."
     )
-    require: bool = Field(False, description="Refuse to run without a valid, recent probe record.")
+    require: Flag = Field(False, description="Refuse to run without a valid, recent probe record.")
 
 
 class Artefact(Section):
