@@ -367,21 +367,25 @@ def run_job_file(
     cmd = [sys.executable, "-m", "metrology", "run", str(path), "--quiet", "--db", str(db)]
     cmd += list(resume) if resume else ["--out", str(out)]
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env
+    )
     try:
-        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s, env=env)
-    except subprocess.TimeoutExpired:
-        return -1, "timed out"
-    return proc.returncode, proc.stderr
+        _, err = proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:  # a long job, or a hang: stopped as a service manager would
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=120)
+        return -1, f"stopped by SIGTERM after {timeout_s:.0f} s (exit {proc.returncode}): {err}"
+    return proc.returncode, err
 
 
 def shorten(path: Path, overrides: dict[str, Any]) -> None:
-    """The job file at path with exploration keys set (a short run), unless the mutation set
-    them."""
+    """The job file at path with these exploration keys set (a short run; the caller leaves out
+    the one the mutation changed)."""
     data = tomllib.loads(path.read_text(encoding="utf-8"))
     exploration = data.setdefault("exploration", {})
     if isinstance(exploration, dict):
-        for key, value in overrides.items():
-            exploration.setdefault(key, value)
+        exploration.update(overrides)
     path.write_text(_dump(data), encoding="utf-8")
 
 
@@ -395,8 +399,7 @@ def run_campaign(accepted: list[Mutation], n: int, timeout_s: float, seed: int =
         db = Path(tmp) / "results.sqlite"
         for i, m in enumerate(sample):
             path = write_mutation(m, proj)
-            mutated_exploration = m.key.startswith("exploration.")
-            shorten(path, {} if mutated_exploration else SHORT)
+            shorten(path, {k: v for k, v in SHORT.items() if m.key != f"exploration.{k}"})
             out = Path(tmp) / f"run-{i}"
             t0 = time.perf_counter()
             code, err = run_job_file(path, out, db, timeout_s)
@@ -413,13 +416,18 @@ def run_campaign(accepted: list[Mutation], n: int, timeout_s: float, seed: int =
 
 
 def _recorded(out: Path, db: Path) -> bool | None:
-    """Whether a run directory's results.json has its database row (None: no run directory)."""
+    """Whether a run directory's results.json has its database row, or says `incomplete` with
+    the resume command (a run stopped by a signal is recorded when it is finished); None: no run
+    directory."""
     results = out / "results.json"
     if not out.exists():
         return None
     if not results.is_file():
         return False
-    uuid = json.loads(results.read_text())["run_uuid"]
+    record = json.loads(results.read_text())
+    if record["status"] == "incomplete":
+        return "--resume" in record["message"] or "run the job again" in record["message"]
+    uuid = record["run_uuid"]
     with contextlib.closing(sqlite3.connect(db)) as conn:
         return (
             conn.execute("SELECT count(*) FROM runs WHERE run_uuid = ?", (uuid,)).fetchone()[0] == 1
@@ -559,12 +567,13 @@ def kill_campaign(
     updates: int,
     seed: int = 2,
     timeout_s: float = 600.0,
-    delays_s: tuple[float, float] = (2.0, 25.0),
+    delays_s: tuple[float, float] | None = None,
     most_kills: int = 3,
 ) -> list[dict]:
-    """n runs, each killed 1 to `most_kills` times, at a random moment in `delays_s` after its
-    start, by a random signal, and resumed to the end: the rows before each kill's checkpoint
-    kept, none twice, one database row, integrity ok."""
+    """n runs, each killed 1 to `most_kills` times, at a random moment after its start (in
+    `delays_s`; default from 1 s to 90 % of an uninterrupted run's time, measured first), by a
+    random signal, and resumed to the end: the rows before each kill's checkpoint kept, none
+    twice, one database row, integrity ok."""
     import numpy as np
     import pyarrow.parquet as pq
 
@@ -578,6 +587,10 @@ def kill_campaign(
         path = proj / "jobs" / "kill.toml"
         path.write_text(_dump(data))
         env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+        if delays_s is None:
+            t0 = time.perf_counter()
+            run_job_file(path, Path(tmp) / "uninterrupted", db, timeout_s)
+            delays_s = (1.0, 0.9 * (time.perf_counter() - t0))
         for i in range(n):
             out = Path(tmp) / f"kill-{i}"
             kept: set[float] = set()
@@ -645,7 +658,7 @@ def main() -> None:
     ap.add_argument("--mutations", type=int, default=None, help="sample size (default: all)")
     ap.add_argument("--runs", type=int, default=40, help="mutated jobs that validated, run short")
     ap.add_argument("--fault-updates", type=int, default=40)
-    ap.add_argument("--kills", type=int, default=12)
+    ap.add_argument("--kills", type=int, default=25, help="runs killed and resumed")
     ap.add_argument("--kill-updates", type=int, default=30)
     ap.add_argument(
         "--skip", nargs="*", default=[], choices=["validate", "runs", "faults", "kills"]

@@ -12,6 +12,7 @@ import signal
 import sys
 import tempfile
 import traceback
+import warnings
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Annotated
@@ -353,8 +354,14 @@ def _printable(value: object) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the console script; returns the exit code."""
-    with _terminate_as_interrupt():
+    with _terminate_as_interrupt(), warnings.catch_warnings():
+        warnings.showwarning = _one_line_warning  # a run sends its own to run.log
         return _main(argv)
+
+
+def _one_line_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """A Python warning on the terminal as one line, without the source line under it."""
+    print(f"warning: {category.__name__}: {_printable(message)}", file=sys.stderr)
 
 
 def _main(argv: list[str] | None) -> int:

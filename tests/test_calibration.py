@@ -125,7 +125,7 @@ def test_calibration_jobs_report_bad_input_in_one_line(project, capsys):
     )
     assert main(["calibrate", "probe", str(path)]) == 1
     err = capsys.readouterr().err.splitlines()
-    assert f"{path}: calibrate.dwell_s: must be > 0 (got -1.0)" in err
+    assert f"{path}: calibrate.dwell_s: must be >= 0.01 (got -1.0)" in err
     assert any(line.startswith(f"{path}: calibrate.artefact: file not found") for line in err)
 
 

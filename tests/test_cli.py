@@ -129,3 +129,26 @@ def test_parts_list(capsys):
     assert main(["parts", "list"]) == 0
     out = capsys.readouterr().out
     assert "obj8" in out and "62.117" in out
+
+
+def test_a_warning_outside_a_run_is_one_line(monkeypatch, capsys):
+    import warnings
+
+    import metrology.cli
+
+    def warns(path):
+        warnings.warn("something odd", RuntimeWarning, stacklevel=1)
+        raise metrology.cli.JobError(f"{path}: file not found")
+
+    monkeypatch.setattr(metrology.cli, "load_job", warns)
+    assert main(["validate", "x.toml"]) == 1
+    err = capsys.readouterr().err
+    assert "warning: RuntimeWarning: something odd\n" in err and "warnings.warn" not in err
+
+
+def test_a_path_with_a_newline_is_printed_escaped(tmp_path, capsys):
+    """Issue 25, item 16: paths with a newline were printed raw (a forged second line)."""
+    odd = tmp_path / "a\nerror: fake.toml"
+    assert main(["validate", str(odd)]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "a\\nerror: fake.toml" in err

@@ -204,3 +204,15 @@ def test_feature_results_with_regions():
     )
     r = feature_result(empty, pts, normals, 0.005, rng)
     assert r.verdict == "not_measured" and "only 0" in r.note
+
+
+def test_an_interval_wider_than_its_region_gives_no_verdict():
+    """Issue 24, item 6 (one clause of it): U = 5,483.57 mm on a bore's diameter was judged.
+    An uncertainty larger than the region itself is `not_measured`, with the reason."""
+    rng = np.random.default_rng(8)
+    pts, normals = _bore_patch(400, rng)
+    ok = feature_result(DIAMETER, pts, normals, 0.02, rng)
+    assert ok.verdict == "pass"
+    wild = feature_result(DIAMETER, pts, normals, 500.0, rng)
+    assert wild.verdict == "not_measured" and wild.measured is None
+    assert "is larger than the region itself" in wild.note

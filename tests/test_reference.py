@@ -30,3 +30,26 @@ def test_gpytorch_defaults_are_the_known_trap():
     default.add(X, y)
     q = np.random.default_rng(5).uniform(-20, 20, (300, 3))
     assert np.abs(exact.predict(q)["var"] - default.predict(q)["var"]).max() > 1e-2
+
+
+def test_a_mesh_part_s_nominal_section_is_the_touchable_surface_not_the_block(tmp_path):
+    """Issue 24, item 7: for a part given as a mesh, the nominal circumscribed diameter was the
+    block's outer outline (184.391 mm for a Ø60 bore), so diameter_error_mm read 124 mm."""
+    from metrology.config import PartSection
+    from metrology.measure import nominal_section, reference_mesh
+    from metrology.parts import PARTS
+
+    path = tmp_path / "bore.stl"
+    PARTS["obj1"].mesh().export(path)
+    part = PartSection(
+        type="cavity",
+        mesh=str(path),
+        workspace_min_mm=(-35.0, -35.0, -18.0),
+        workspace_max_mm=(35.0, 35.0, -2.0),
+        start_mm=(0.0, 0.0, -10.0),
+        section_z_mm=-15.0,
+    )
+    mesh = reference_mesh(part)
+    z, nominal = nominal_section(part, mesh, tip_radius_mm=10.0)
+    assert z == -15.0 and abs(nominal - 60.0) < 0.01
+    assert nominal_section(part, mesh)[1] > 150.0  # without the tip: every outline of the plane

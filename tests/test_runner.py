@@ -233,9 +233,8 @@ def test_a_failing_metrics_stage_keeps_the_features(project, tmp_path, monkeypat
     )
     results = json.loads((run / "results.json").read_text())
     assert results["status"] == "complete" and len(results["features"]) == 2
-    assert (
-        results["features"][0]["measured"] is not None and "chamfer_mm2" not in results["metrics"]
-    )
+    assert any(f["measured"] is not None for f in results["features"])
+    assert "chamfer_mm2" not in results["metrics"]
     assert (
         "No reconstruction metrics (ValueError: only 0 reachable"
         in (run / "report.html").read_text()
@@ -402,3 +401,24 @@ def test_f_t_spikes_below_the_force_limit_never_become_contacts(project, tmp_pat
     contacts = np.load(run / "checkpoint.npz")["contacts"]
     radius = np.hypot(contacts[:, 0], contacts[:, 1])
     assert len(contacts) > 20 and np.abs(radius - 20.0).max() < 0.3
+
+
+def test_numpy_warnings_go_to_the_run_log_not_the_terminal(project, tmp_path, monkeypatch, capsys):
+    """Issue 25, item 16: numpy RuntimeWarnings reached the terminal with their source lines."""
+    import numpy as np
+
+    import metrology.run.runner as runner
+
+    real = runner.Run.measure_features
+
+    def warns(self, rec):
+        np.log(np.zeros(1))  # RuntimeWarning: divide by zero encountered in log
+        return real(self, rec)
+
+    monkeypatch.setattr(runner.Run, "measure_features", warns)
+    path = write_job(project, exploration={**SHORT, "max_updates": 2})
+    run = tmp_path / "run"
+    assert main(["run", str(path), "--out", str(run), "--quiet", "--db", str(tmp_path / "db")]) == 0
+    captured = capsys.readouterr()
+    assert "RuntimeWarning" not in captured.err + captured.out
+    assert "RuntimeWarning: divide by zero encountered in log" in (run / "run.log").read_text()

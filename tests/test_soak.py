@@ -16,8 +16,8 @@ def test_mutated_job_files_are_answered_by_file_and_key():
 
 
 def test_every_file_mutation_is_refused_by_name():
-    from pathlib import Path
     import tempfile
+    from pathlib import Path
 
     with tempfile.TemporaryDirectory() as tmp:
         proj = soak.project(Path(tmp))

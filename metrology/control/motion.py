@@ -146,7 +146,8 @@ class Smoother:
         from ruckig import InputParameter, OutputParameter, Result, Ruckig, RuckigError
 
         self._ok = (Result.Working, Result.Finished)
-        self._error = RuckigError
+        # ruckig raises ValueError ("-101 is not a valid Result") for a code its enum lacks
+        self._error = (RuckigError, ValueError)
         self.otg = Ruckig(3, control_period_s)
         self.inp = InputParameter(3)
         self.out = OutputParameter(3)

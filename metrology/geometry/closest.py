@@ -83,3 +83,10 @@ class ClosestPoints:
         the material (the mesh must be closed)."""
         query = self._o3d.core.Tensor(np.asarray(points, dtype=np.float32))  # type: ignore[call-overload]
         return self.scene.compute_signed_distance(query).numpy().astype(np.float64)
+
+    def face_normals_at(self, points: np.ndarray) -> np.ndarray:
+        """The unit normals (n, 3) of the faces nearest to many points (as the mesh winds them:
+        outward for a closed, outward-wound mesh)."""
+        query = self._o3d.core.Tensor(np.asarray(points, dtype=np.float32))  # type: ignore[call-overload]
+        faces = self.scene.compute_closest_points(query)["primitive_ids"].numpy()
+        return self.face_normals[faces.astype(np.int64)]

@@ -247,9 +247,30 @@ def measure(
             bias = float(np.mean(perfect)) - evaluate([(on_ideal, n[s])])
     except (ValueError, np.linalg.LinAlgError) as exc:
         raise NotMeasurable(f"fit failed: {exc}") from None
-    return Measurement(
+    m = Measurement(
         float(measured), float(np.std(samples, ddof=1)), sum(len(idx) for idx in regions), bias
     )
+    _check_determined(feature, m, [p[idx] for idx in regions])
+    return m
+
+
+def _check_determined(feature: FeatureSection, m: Measurement, regions: list[np.ndarray]) -> None:
+    """NotMeasurable when the interval is wider than what it measures (U larger than the region
+    itself, or than a right angle for a cone): no verdict can come from such a value (issue 24:
+    U = 5,483.57 mm on a bore's diameter)."""
+    reach = max(m.U_upper, m.U_lower)
+    if not np.isfinite(reach):
+        raise NotMeasurable(f"the uncertainty is not finite ({reach})")
+    if feature.type == "cone_angle":
+        if reach > 90.0:
+            raise NotMeasurable(f"U = {reach:.1f} deg: the reconstruction does not fix the angle")
+        return
+    size = max(float(np.linalg.norm(np.ptp(r, axis=0))) for r in regions)
+    if reach > size:
+        raise NotMeasurable(
+            f"U = {reach:.3f} mm is larger than the region itself ({size:.1f} mm across): the "
+            "reconstruction there does not determine the feature"
+        )
 
 
 def decide(

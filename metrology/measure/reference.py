@@ -9,7 +9,7 @@ import trimesh
 from metrology.config import Job, PartSection
 from metrology.errors import JobError, MetrologyError
 from metrology.geometry import ClosestPoints
-from metrology.measure.metrics import section_diameter_mm
+from metrology.measure.metrics import REACH_TOLERANCE_MM, section_diameter_mm
 from metrology.parts import PARTS
 
 SECTION_BAND_MM = 1e-6  # a mesh's own section lies in its plane: no band to carry across
@@ -89,9 +89,12 @@ def checked_reference(job: Job) -> trimesh.Trimesh:
     return mesh
 
 
-def nominal_section(part: PartSection, mesh: trimesh.Trimesh) -> tuple[float | None, float | None]:
+def nominal_section(
+    part: PartSection, mesh: trimesh.Trimesh, tip_radius_mm: float | None = None
+) -> tuple[float | None, float | None]:
     """The section height of the diameter metric and the reference's circumscribed diameter there
-    (mm); a part from a file without `section_z_mm` has neither."""
+    (mm); a part from a file without `section_z_mm` has neither. A file's section is that of the
+    surface the probe (`tip_radius_mm`) can touch from the workspace box."""
     if part.generator is not None:
         spec = PARTS[part.generator]
         p = spec.params(part.params)
@@ -102,6 +105,24 @@ def nominal_section(part: PartSection, mesh: trimesh.Trimesh) -> tuple[float | N
     section = mesh.section(plane_origin=[0, 0, part.section_z_mm], plane_normal=[0, 0, 1])
     if section is None:
         return part.section_z_mm, None
-    return part.section_z_mm, section_diameter_mm(
-        section.vertices, part.section_z_mm, SECTION_BAND_MM
-    )
+    points = _touchable(mesh, np.asarray(section.vertices, dtype=np.float64), part, tip_radius_mm)
+    return part.section_z_mm, section_diameter_mm(points, part.section_z_mm, SECTION_BAND_MM)
+
+
+def _touchable(
+    mesh: trimesh.Trimesh, points: np.ndarray, part: PartSection, tip_radius_mm: float | None
+) -> np.ndarray:
+    """The surface points the probe can touch from inside the workspace box: the tip's centre,
+    one radius out along the surface normal, in the box and off the part (as the metrics'
+    reference points are). A block's outer outline is not the pocket's section."""
+    if tip_radius_mm is None or not len(points):
+        return points
+    surface = ClosestPoints(mesh)
+    centres = points + tip_radius_mm * surface.face_normals_at(points)
+    lo, hi = np.asarray(part.workspace_min_mm), np.asarray(part.workspace_max_mm)
+    inside = np.all((centres >= lo - 1e-6) & (centres <= hi + 1e-6), axis=1)
+    clear = np.zeros(len(points), dtype=bool)
+    if inside.any():
+        distances = surface.distances(centres[inside])
+        clear[inside] = distances >= tip_radius_mm - REACH_TOLERANCE_MM
+    return points[clear]

@@ -63,7 +63,7 @@ def surface_metrics(
     """Reconstruction metrics of a measured surface against the reference mesh (the section band
     from the job unless given), and the section height they used (mm)."""
     part = job.part
-    z, nominal = nominal_section(part, mesh)
+    z, nominal = nominal_section(part, mesh, radius_mm)
     reference = reference_samples(
         mesh,
         part.workspace_min_mm,
