@@ -213,8 +213,6 @@ def write_mutation(m: Mutation, proj: Path) -> Path:
 def _file_mutation(kind: str, data: dict[str, Any], proj: Path, path: Path) -> Path:
     import numpy as np
 
-    from metrology.parts import PARTS
-
     rng = np.random.default_rng(0)
     bad = proj / "bad"
     bad.mkdir(exist_ok=True)
@@ -238,27 +236,9 @@ def _file_mutation(kind: str, data: dict[str, Any], proj: Path, path: Path) -> P
                 target.write_text(text.replace("stiffness_n_mm", "stiffnes_n_mm"))
             data["probe"]["file"] = "../bad/probe.toml" if kind != "probe_missing" else "../no.toml"
     elif kind.startswith("mesh_"):
-        mesh = PARTS["obj1" if data["part"]["type"] == "cavity" else "obj5"].mesh()
         target = bad / f"{kind}.{'obj' if kind == 'mesh_nan' else 'stl'}"
-        if kind == "mesh_empty":
-            target.write_bytes(b"")
-        elif kind == "mesh_garbage":
-            target.write_bytes(rng.bytes(5000))
-        elif kind == "mesh_nan":
-            v = mesh.vertices.copy()
-            v[5] = np.nan
-            target.write_text(
-                "".join(f"v {a} {b} {c}\n" for a, b, c in v)
-                + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in mesh.faces)
-            )
-        else:
-            if kind == "mesh_inverted":
-                mesh.invert()
-            elif kind == "mesh_metres":
-                mesh.apply_scale(0.001)
-            elif kind == "mesh_open":
-                mesh.update_faces(np.arange(len(mesh.faces)) != 0)
-            mesh.export(target)
+        part = "obj1" if data["part"]["type"] == "cavity" else "obj5"
+        write_damaged_mesh(kind.removeprefix("mesh_"), target, part)
         data["part"].pop("generator", None)
         data["part"].pop("params", None)
         data["part"]["mesh"] = f"../bad/{target.name}"
@@ -280,6 +260,39 @@ def _file_mutation(kind: str, data: dict[str, Any], proj: Path, path: Path) -> P
         text = f'name = "x"\n{text}'
     path.write_text(text, encoding="utf-8")
     return path
+
+
+MESH_DAMAGE = ("empty", "garbage", "nan", "inverted", "metres", "open")
+
+
+def write_damaged_mesh(kind: str, target: Path, part: str = "obj1") -> Path:
+    """A benchmark part's mesh written damaged one way (MESH_DAMAGE; an .obj for "nan", which
+    STL cannot hold), or whole for any other kind (the format from target's suffix)."""
+    import numpy as np
+
+    from metrology.parts import PARTS
+
+    mesh = PARTS[part].mesh()
+    if kind == "empty":
+        target.write_bytes(b"")
+    elif kind == "garbage":
+        target.write_bytes(np.random.default_rng(0).bytes(5000))
+    elif kind == "nan":
+        v = mesh.vertices.copy()
+        v[5] = np.nan
+        target.write_text(
+            "".join(f"v {a} {b} {c}\n" for a, b, c in v)
+            + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in mesh.faces)
+        )
+    else:
+        if kind == "inverted":
+            mesh.invert()
+        elif kind == "metres":
+            mesh.apply_scale(0.001)
+        elif kind == "open":
+            mesh.update_faces(np.arange(len(mesh.faces)) != 0)
+        mesh.export(target)
+    return target
 
 
 def named_key(m: Mutation) -> str:

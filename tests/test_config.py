@@ -396,41 +396,14 @@ def test_the_start_position_inside_the_material_and_a_huge_tip_are_refused(proje
     ],
 )
 def test_part_mesh_content_is_checked_at_validation(project, capsys, kind, message):
-    import numpy as np
-
-    from metrology.parts import PARTS
-
-    mesh = PARTS["obj1"].mesh()
-    path = (
-        project
-        / f"part-{kind}.{'ply' if kind == 'binary_ply' else 'obj' if kind == 'nan' else 'stl'}"
-    )
-    if kind == "empty":
-        path.write_bytes(b"")
-    elif kind == "garbage":
-        path.write_bytes(np.random.default_rng(0).bytes(5000))
-    elif kind == "nan":
-        v = mesh.vertices.copy()
-        v[5] = np.nan
-        path.write_text(
-            "".join(f"v {a} {b} {c}\n" for a, b, c in v)
-            + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in mesh.faces)
-        )
-    else:
-        if kind == "inverted":
-            mesh.invert()
-        elif kind == "metres":
-            mesh.apply_scale(0.001)
-        elif kind == "open":
-            mesh.update_faces(np.arange(len(mesh.faces)) != 0)
-        mesh.export(path)
+    from bench.soak import write_damaged_mesh
+    from metrology.cli import main
     from tests.jobs import write_job
 
+    suffix = "ply" if kind == "binary_ply" else "obj" if kind == "nan" else "stl"
+    path = write_damaged_mesh(kind, project / f"part-{kind}.{suffix}")
     job = write_job(project)
-    text = job.read_text().replace('generator = "obj1"', f'mesh = "../{path.name}"')
-    job.write_text(text)
-    from metrology.cli import main
-
+    job.write_text(job.read_text().replace('generator = "obj1"', f'mesh = "../{path.name}"'))
     code = main(["validate", str(job)])
     err = capsys.readouterr().err
     if not message:
