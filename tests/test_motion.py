@@ -137,3 +137,20 @@ def test_the_spike_filter_rejects_a_jump_no_contact_makes_and_follows_real_chang
     verdicts = [f(level)[1] for _ in range(SPIKE_STEP_CYCLES + 1)]
     assert verdicts == [False] * SPIKE_STEP_CYCLES + [True]
     assert (f.samples, f.rejected) == (104 + SPIKE_STEP_CYCLES + 1, 1 + SPIKE_STEP_CYCLES)
+
+
+def test_a_tare_leaves_out_its_spikes():
+    """The free-space tare averaged every sample: one 5 N spike in 200 moved the bias 25 mN."""
+    from metrology.cell import Wrench
+    from metrology.control.motion import SpikeFilter
+
+    rng = np.random.default_rng(3)
+    samples = [
+        Wrench(np.array([0.15, -0.08, 0.05]) + rng.normal(0, 0.02, 3), np.zeros(3), 0.0)
+        for _ in range(199)
+    ]
+    samples.append(Wrench(np.array([5.15, -0.08, 0.05]), np.zeros(3), 0.0))
+    f = SpikeFilter(stiffness_n_mm=1.0, max_velocity_mm_s=50.0, period_s=DT, margin_n=0.3)
+    kept = f.at_rest(samples)
+    assert len(kept) == 199 and (f.samples, f.rejected) == (200, 1)
+    assert abs(np.mean([w.force_n[0] for w in kept]) - 0.15) < 0.005

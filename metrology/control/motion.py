@@ -102,6 +102,15 @@ class SpikeFilter:
         assert self.last is not None
         return SPIKE_FRICTION_JUMP * norm3(self.last) + self.rate_n * self.cycles + self.margin_n
 
+    def at_rest(self, samples: list[Wrench]) -> list[Wrench]:
+        """Samples taken at rest in free space (a tare's) less those a spike moved from their
+        median by more than the margin; they are counted with the rest."""
+        forces = np.array([w.force_n for w in samples])
+        far = np.linalg.norm(forces - np.median(forces, axis=0), axis=1) > self.margin_n
+        self.samples += len(samples)
+        self.rejected += int(far.sum())
+        return [w for w, bad in zip(samples, far, strict=True) if not bad] or samples
+
     def __call__(self, force: np.ndarray) -> tuple[np.ndarray, bool]:
         """The force to use for this cycle's sample, and whether the sample was plausible."""
         self.samples += 1
@@ -434,7 +443,7 @@ def open_motion(
             for _ in range(TARE_CYCLES):
                 cell.command(start_mm)
                 samples.append(cell.read_wrench())
-            samples = _without_spikes(samples, spikes)
+            samples = spikes.at_rest(samples)
             if tool_gravity:
                 compensator = WrenchCompensator.from_tare(
                     samples, probe.mass_kg, probe.com_mm, cell.tool_rotation
@@ -453,13 +462,3 @@ def open_motion(
         start_mm=start_mm,
         spike_filter=spikes,
     )
-
-
-def _without_spikes(samples: list[Wrench], spikes: SpikeFilter) -> list[Wrench]:
-    """The tare's free-space samples less those a spike moved from their median by more than the
-    filter's bound at rest (the count goes to the filter's)."""
-    forces = np.array([w.force_n for w in samples])
-    far = np.linalg.norm(forces - np.median(forces, axis=0), axis=1) > spikes.margin_n
-    spikes.samples += len(samples)
-    spikes.rejected += int(far.sum())
-    return [w for w, bad in zip(samples, far, strict=True) if not bad] or samples
