@@ -67,7 +67,10 @@ def validate(job: JobPath) -> None:
     one line per problem and exit 1."""
     from metrology.measure import checked_reference
 
-    checked_reference(load_job(job))
+    loaded = load_job(job)
+    checked_reference(loaded)
+    for line in loaded.warnings():
+        typer.echo(f"warning: {_printable(job)}: {line}", err=True)
     typer.echo("ok")
 
 
@@ -98,6 +101,8 @@ def run(
     from metrology.run import RunInterrupted, run_job
 
     loaded = load_job(job)
+    for line in loaded.warnings():  # before any arm time is spent; results.json keeps them too
+        typer.echo(f"warning: {_printable(job)}: {line}", err=True)
     if resume is not None and not (resume / "checkpoint.npz").is_file():
         raise MetrologyError(f"{resume}: no checkpoint.npz to resume from")
     try:

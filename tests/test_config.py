@@ -421,3 +421,23 @@ def test_an_invalid_artefact_file_is_reported_by_validate(project):
     assert (
         f"{artefact.resolve()}: certified_diameter_mm: required key missing" in info.value.problems
     )
+
+
+def test_a_region_beyond_the_tip_s_reach_is_a_warning(project, capsys):
+    """Issue 24, item 5 (the workspace half): a feature region wholly beyond what the tip can
+    touch from the workspace box can only be not_measured; validate says so before the run."""
+    import tomllib
+
+    original = tomllib.loads((project / "jobs" / "demo.toml").read_text())["features"]
+    features = tomllib.loads((project / "jobs" / "demo.toml").read_text())["features"]
+    features[1]["region"] = {"z_min_mm": -45.0, "z_max_mm": -40.0}  # reach: z in [-28, 8]
+    code, err = _validate(project, capsys, features=features)
+    assert code == 0
+    assert "warning: features[1].region: the z band [-45.0, -40.0] mm lies outside" in err
+    assert "(z [-28, 8] mm): 'bore roundness' will be not_measured" in err
+    features[1]["region"] = {"box_min_mm": [50.0, -5.0, -20.0], "box_max_mm": [60.0, 5.0, -10.0]}
+    code, err = _validate(project, capsys, features=features)
+    assert code == 0 and "the selection box lies outside what the tip can touch" in err
+    assert "(on x)" in err
+    code, err = _validate(project, capsys, features=original)
+    assert code == 0 and "warning" not in err

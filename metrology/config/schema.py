@@ -688,6 +688,44 @@ class Job(Section):
             )
         return self
 
+    def warnings(self) -> list[str]:
+        """What a valid job asks for that it will not get, one `key: message` line each: a
+        feature region that lies wholly beyond the tip's reach from the workspace box (every
+        point the tip touches is within its radius of the box), which can only be `not_measured`.
+        """
+        radius = self.probe_spec.tip_radius_mm
+        lo = [v - radius for v in self.part.workspace_min_mm]
+        hi = [v + radius for v in self.part.workspace_max_mm]
+        reach = f"[{lo[2]:g}, {hi[2]:g}] mm"
+        out = []
+        for i, feature in enumerate(self.features):
+            for name, region in (("region", feature.region), ("region_to", feature.region_to)):
+                if region is None:
+                    continue
+                key = f"features[{i}].{name}"
+                z_lo, z_hi = region.z_min_mm, region.z_max_mm
+                if (z_lo is not None and z_lo > hi[2]) or (z_hi is not None and z_hi < lo[2]):
+                    out.append(
+                        f"{key}: the z band [{z_lo}, {z_hi}] mm lies outside what the tip can "
+                        f"touch from the workspace box (z {reach}): {feature.name!r} will be "
+                        "not_measured"
+                    )
+                if region.box_min_mm is not None and region.box_max_mm is not None:
+                    apart = [
+                        axis
+                        for axis, a, b, l_, h in zip(
+                            "xyz", region.box_min_mm, region.box_max_mm, lo, hi, strict=True
+                        )
+                        if b < l_ or a > h
+                    ]
+                    if apart:
+                        out.append(
+                            f"{key}: the selection box lies outside what the tip can touch from "
+                            f"the workspace box (on {', '.join(apart)}): {feature.name!r} will be "
+                            "not_measured"
+                        )
+        return out
+
     @property
     def update_budget(self) -> int:
         if self.exploration.max_updates is not None:

@@ -301,15 +301,17 @@ class Run:
         return self.ft_before[0] + now[0], self.ft_before[1] + now[1]
 
     def warnings(self) -> list[str]:
-        """What the result must be read with: a sensor delivering spikes."""
+        """What the result must be read with: the job's own warnings (a region out of reach), a
+        sensor delivering spikes."""
+        out = list(self.job.warnings())
         samples, rejected = self.ft_counts
         if samples and rejected > SPIKE_WARN_RATE * samples:
-            return [
+            out.append(
                 f"{rejected} of {samples} F/T samples ({rejected / samples:.2%}) were rejected as "
                 "spikes (a jump no contact can make); none became a contact, but a sensor that "
                 "spikes this often needs checking (cable, grounding, overload)"
-            ]
-        return []
+            )
+        return out
 
     @property
     def arm_time_s(self) -> float:
