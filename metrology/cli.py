@@ -65,13 +65,18 @@ JobPath = Annotated[Path, typer.Argument(help="Job file (TOML).", show_default=F
 def validate(job: JobPath) -> None:
     """Check a job file, its probe and its part (the mesh, the start position): print `ok`, or
     one line per problem and exit 1."""
-    from metrology.measure import checked_reference
-
     loaded = load_job(job)
-    checked_reference(loaded)
-    for line in loaded.warnings():
-        typer.echo(f"warning: {_printable(job)}: {line}", err=True)
+    _warn(job, loaded)
     typer.echo("ok")
+
+
+def _warn(path: Path, job: Job) -> None:
+    """The part checked against the job (JobError when it cannot run), and what a valid job will
+    not get, as warnings before any arm time is spent."""
+    from metrology.measure import checked_reference, job_warnings
+
+    for line in job_warnings(job, checked_reference(job)):
+        typer.echo(f"warning: {_printable(path)}: {line}", err=True)
 
 
 @app.command()
@@ -101,8 +106,7 @@ def run(
     from metrology.run import RunInterrupted, run_job
 
     loaded = load_job(job)
-    for line in loaded.warnings():  # before any arm time is spent; results.json keeps them too
-        typer.echo(f"warning: {_printable(job)}: {line}", err=True)
+    _warn(job, loaded)  # results.json keeps the warnings too
     if resume is not None and not (resume / "checkpoint.npz").is_file():
         raise MetrologyError(f"{resume}: no checkpoint.npz to resume from")
     try:

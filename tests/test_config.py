@@ -441,3 +441,18 @@ def test_a_region_beyond_the_tip_s_reach_is_a_warning(project, capsys):
     assert "(on x)" in err
     code, err = _validate(project, capsys, features=original)
     assert code == 0 and "warning" not in err
+
+
+def test_a_region_on_surface_the_tip_cannot_touch_is_a_warning(project, capsys):
+    """Issue 24, item 5 (against the mesh): the bore's floor (z = -30) and the wall's last 2 mm
+    lie below what the tip reaches from a box ending at z = -18, though the band [-31, -27]
+    overlaps the box's reach (-28): only the reference mesh shows it."""
+    import tomllib
+
+    original = tomllib.loads((project / "jobs" / "demo.toml").read_text())["features"]
+    features = [dict(f) for f in original]
+    features[1]["region"] = {"z_min_mm": -31.0, "z_max_mm": -27.0}
+    code, err = _validate(project, capsys, features=features)
+    assert code == 0, err
+    assert "warning: features[1].region: holds none of the surface the tip can touch" in err
+    assert "'bore roundness' will be not_measured" in err and "lies outside" not in err

@@ -422,3 +422,20 @@ def test_numpy_warnings_go_to_the_run_log_not_the_terminal(project, tmp_path, mo
     captured = capsys.readouterr()
     assert "RuntimeWarning" not in captured.err + captured.out
     assert "RuntimeWarning: divide by zero encountered in log" in (run / "run.log").read_text()
+
+
+def test_a_region_out_of_reach_is_warned_before_and_recorded_after(project, tmp_path, capsys):
+    """Issue 24, item 5: the warning comes before the run (no arm time spent unwarned) and stays
+    in results.json beside the `not_measured` it foretold."""
+    import tomllib
+
+    features = tomllib.loads((project / "jobs" / "demo.toml").read_text())["features"]
+    features[1]["region"] = {"z_min_mm": -31.0, "z_max_mm": -27.0}
+    path = write_job(project, exploration={**SHORT, "max_updates": 2}, features=features)
+    run = tmp_path / "run"
+    assert main(["run", str(path), "--out", str(run), "--quiet", "--db", str(tmp_path / "db")]) == 0
+    err = capsys.readouterr().err
+    assert err.count("features[1].region: holds none of the surface the tip can touch") == 2
+    results = json.loads((run / "results.json").read_text())
+    assert any("features[1].region: holds none" in w for w in results["warnings"])
+    assert results["features"][1]["verdict"] == "not_measured"

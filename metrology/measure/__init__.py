@@ -32,7 +32,12 @@ from metrology.measure.metrics import (
     rmsd_mm,
     section_diameter_mm,
 )
-from metrology.measure.reference import checked_reference, nominal_section, reference_mesh
+from metrology.measure.reference import (
+    checked_reference,
+    job_warnings,
+    nominal_section,
+    reference_mesh,
+)
 
 __all__ = [
     "COVERAGE_K",
@@ -56,6 +61,7 @@ __all__ = [
     "fit_cylinder",
     "fit_plane",
     "fit_sphere",
+    "job_warnings",
     "measure",
     "nominal_section",
     "reconstruction_metrics",

@@ -9,11 +9,13 @@ import trimesh
 from metrology.config import Job, PartSection
 from metrology.errors import JobError, MetrologyError
 from metrology.geometry import ClosestPoints
-from metrology.measure.metrics import REACH_TOLERANCE_MM, section_diameter_mm
+from metrology.measure.features import select
+from metrology.measure.metrics import REACH_TOLERANCE_MM, reference_samples, section_diameter_mm
 from metrology.parts import PARTS
 
 SECTION_BAND_MM = 1e-6  # a mesh's own section lies in its plane: no band to carry across
 METRES_SUSPECT_MM = 2.0  # a part mesh smaller than this across was drawn in metres, not mm
+REACH_SAMPLES = 5000  # samples of the touchable surface a feature region is checked against
 
 
 def reference_mesh(part: PartSection) -> trimesh.Trimesh:
@@ -126,3 +128,39 @@ def _touchable(
         distances = surface.distances(centres[inside])
         clear[inside] = distances >= tip_radius_mm - REACH_TOLERANCE_MM
     return points[clear]
+
+
+def job_warnings(job: Job, mesh: trimesh.Trimesh) -> list[str]:
+    """What a valid job will not get, one `key: message` line each: `Job.warnings()`, and a
+    feature region holding none of the surface the tip can touch from the workspace box (the
+    tip's centre one radius out along the normal, in the box and off the part; shadowed surface,
+    a floor below the box's reach, fails it), which can only end `not_measured`."""
+    out = job.warnings()
+    if not job.features:
+        return out
+    part = job.part
+    try:
+        points = reference_samples(
+            mesh,
+            part.workspace_min_mm,
+            part.workspace_max_mm,
+            job.probe_spec.tip_radius_mm,
+            n=REACH_SAMPLES,
+            rng=np.random.default_rng(job.seed),
+        )
+    except ValueError:  # hardly any touchable surface: the regions cannot be judged from it
+        return out + ["part: the tip can touch almost none of the part from the workspace box"]
+    inward = -ClosestPoints(mesh).face_normals_at(points)  # features' normals face the material
+    for i, feature in enumerate(job.features):
+        for name, region in (("region", feature.region), ("region_to", feature.region_to)):
+            if region is None:
+                continue
+            key = f"features[{i}].{name}"
+            if any(line.startswith(f"{key}: ") for line in out):
+                continue  # already beyond the workspace's reach
+            if not select(points, inward, region).any():
+                out.append(
+                    f"{key}: holds none of the surface the tip can touch from the workspace box "
+                    f"(0 of {len(points)} samples of it): {feature.name!r} will be not_measured"
+                )
+    return out

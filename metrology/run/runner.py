@@ -32,7 +32,7 @@ from metrology.errors import CalibrationError, CellError, MetrologyError, Safety
 from metrology.files import utc_now
 from metrology.geometry import mesh_area_mm2
 from metrology.gpis import ERGPIS
-from metrology.measure import checked_reference, compensate_mesh, feature_result
+from metrology.measure import checked_reference, compensate_mesh, feature_result, job_warnings
 from metrology.outputs import (
     ResultsDatabase,
     RunDirectory,
@@ -303,7 +303,7 @@ class Run:
     def warnings(self) -> list[str]:
         """What the result must be read with: the job's own warnings (a region out of reach), a
         sensor delivering spikes."""
-        out = list(self.job.warnings())
+        out = job_warnings(self.job, self.mesh) if self.mesh is not None else self.job.warnings()
         samples, rejected = self.ft_counts
         if samples and rejected > SPIKE_WARN_RATE * samples:
             out.append(
