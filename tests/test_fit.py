@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
@@ -51,6 +51,7 @@ def test_cylinder_any_orientation_exact(seed, radius, length):
 
 @settings(max_examples=30, deadline=None)
 @given(seed=seeds, half_deg=st.floats(10, 60))
+@example(seed=2452, half_deg=27.75)  # a nearly isotropic cloud: its principal axes miss the axis
 def test_cone_any_orientation_exact(seed, half_deg):
     R, t, rng = pose(seed)
     a = np.radians(half_deg)

@@ -250,8 +250,11 @@ def fit_cone(points, normals=None) -> ConeFit:
         axis0 = _unit(np.linalg.svd(np.c_[nrm, -np.ones(len(nrm))], full_matrices=False)[2][-1][:3])
         starts = [axis0, -axis0]
     else:
+        # The axis of the quadric through the points (a cone's matrix has one distinct
+        # eigenvalue, along its axis), then the cloud's principal directions: a short, wide
+        # cone's cloud is nearly isotropic, and its principal directions miss the axis.
         vt = np.linalg.svd(p - centroid, full_matrices=False)[2]
-        starts = [s * d for d in vt for s in (1, -1)]
+        starts = [s * d for d in (_quadric_axis(p - centroid), *vt) for s in (1, -1)]
     best = None
     for axis0 in starts:
         fit = _lsq_cone(p, centroid, axis0)
@@ -285,6 +288,18 @@ def _lsq_cylinder(p, centroid, axis0) -> CylinderFit:
     point = centroid + res.x[0] * u + res.x[1] * v
     point = point + ((centroid - point) @ axis) * axis
     return CylinderFit(float(res.x[4]), residuals(res.x), "lsq", point=point, axis=axis)
+
+
+def _quadric_axis(d: np.ndarray) -> np.ndarray:
+    """The symmetry axis of the least-squares quadric through points d (n, 3) (centred): the
+    eigenvector of its quadratic form whose eigenvalue stands apart from the other two."""
+    x, y, z = d.T
+    design = np.c_[x * x, y * y, z * z, 2 * x * y, 2 * x * z, 2 * y * z, x, y, z, np.ones(len(d))]
+    q = np.linalg.svd(design / np.linalg.norm(d, axis=1).max() ** 2, full_matrices=False)[2][-1]
+    a = np.array([[q[0], q[3], q[4]], [q[3], q[1], q[5]], [q[4], q[5], q[2]]])
+    values, vectors = np.linalg.eigh(a)
+    apart = np.argmax([abs(values[i] - np.mean(np.delete(values, i))) for i in range(3)])
+    return vectors[:, apart]
 
 
 def _lsq_cone(p, centroid, axis0) -> ConeFit | None:
