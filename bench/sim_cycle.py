@@ -16,7 +16,7 @@ import numpy as np
 
 from metrology.cell import SimCell
 from metrology.config import load_job
-from metrology.control import MotionController, WrenchCompensator
+from metrology.control import open_motion
 from metrology.parts import PARTS
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -37,18 +37,7 @@ def main() -> None:
         np.array([0.0, 0.0, -10.0]),
         np.random.default_rng(0),
     )
-    tare = []
-    for _ in range(200):
-        cell.command(np.array([0.0, 0.0, -10.0]))
-        tare.append(cell.read_wrench())
-    mc = MotionController(
-        cell,
-        job.motion,
-        job.part.workspace_min_mm,
-        job.part.workspace_max_mm,
-        WrenchCompensator.from_tare(tare),
-        start_mm=[0, 0, -10],
-    )
+    mc = open_motion(job, cell, np.array([0.0, 0.0, -10.0]))  # the tare and the spike filter
     chunk = mc.move_to([25.0, 0.0, -10.0], until=lambda f: np.linalg.norm(f) > 0.5)
     per_cycle, contact_cycles, forces = [], 0, []
     for _ in range(args.steps):

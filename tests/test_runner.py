@@ -16,6 +16,22 @@ from metrology.run import run_job
 from tests.jobs import SHORT, short_job, write_job
 
 
+def interrupt_at(monkeypatch, owner, name: str, n: int):
+    """owner.name raising KeyboardInterrupt (Ctrl-C) on its n-th call; returns the original, to
+    put back for the resume."""
+    real = getattr(owner, name)
+    calls = {"n": 0}
+
+    def interrupted(self, *args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] == n:
+            raise KeyboardInterrupt
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(owner, name, interrupted)
+    return real
+
+
 def policies(run_dir):
     trace = pq.read_table(run_dir / "trace.parquet").to_pydict()
     names = {v: k for k, v in POLICY_CODES.items()}
@@ -79,16 +95,7 @@ def test_single_gpis_baseline_runs(project, tmp_path):
 
 def test_a_killed_run_resumes_with_every_contact_kept(project, tmp_path, monkeypatch):
     job = short_job(project)
-    real = Explorer.iteration
-    calls = {"n": 0}
-
-    def dies_at_the_fourth(self):
-        calls["n"] += 1
-        if calls["n"] == 4:
-            raise KeyboardInterrupt
-        return real(self)
-
-    monkeypatch.setattr(Explorer, "iteration", dies_at_the_fourth)
+    real = interrupt_at(monkeypatch, Explorer, "iteration", 4)
     with pytest.raises(KeyboardInterrupt):
         run_job(job, out=tmp_path / "run", progress=False)
     run = tmp_path / "run"
@@ -191,16 +198,7 @@ def test_a_kill_between_a_trace_part_and_its_checkpoint_does_not_duplicate_rows(
     from metrology.run.runner import Run
 
     job = short_job(project)
-    real = Run._checkpoint
-    calls = {"n": 0}
-
-    def dies_at_the_fourth(self):
-        calls["n"] += 1
-        if calls["n"] == 4:
-            raise KeyboardInterrupt
-        real(self)
-
-    monkeypatch.setattr(Run, "_checkpoint", dies_at_the_fourth)
+    real = interrupt_at(monkeypatch, Run, "_checkpoint", 4)
     run = tmp_path / "run"
     with pytest.raises(KeyboardInterrupt):
         run_job(job, out=run, progress=False)
@@ -247,16 +245,7 @@ def test_a_resume_continues_only_the_job_that_made_the_run(project, tmp_path, mo
     from metrology.errors import MetrologyError
 
     job = short_job(project, max_updates=3)
-    real = Explorer.iteration
-    calls = {"n": 0}
-
-    def dies_at_the_second(self):
-        calls["n"] += 1
-        if calls["n"] == 2:
-            raise KeyboardInterrupt
-        return real(self)
-
-    monkeypatch.setattr(Explorer, "iteration", dies_at_the_second)
+    real = interrupt_at(monkeypatch, Explorer, "iteration", 2)
     run = tmp_path / "run"
     with pytest.raises(KeyboardInterrupt):
         run_job(job, out=run, progress=False)

@@ -7,6 +7,7 @@ and a contact force above the limit retracts the probe along the force and raise
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -92,6 +93,8 @@ class SpikeFilter:
         self.rate_n = SPIKE_RATE_MARGIN * stiffness_n_mm * max_velocity_mm_s * period_s
         self.margin_n = margin_n
         self.last: np.ndarray | None = None
+        self._last = (0.0, 0.0, 0.0)  # the same as Python floats: this runs every control cycle
+        self._last_norm = 0.0
         self.cycles = 0  # since the last plausible sample
         self.run = 0  # rejected samples in a row
         self.samples = 0
@@ -99,8 +102,7 @@ class SpikeFilter:
 
     def bound_n(self) -> float:
         """The largest jump from the last plausible sample a contact could make now (N)."""
-        assert self.last is not None
-        return SPIKE_FRICTION_JUMP * norm3(self.last) + self.rate_n * self.cycles + self.margin_n
+        return SPIKE_FRICTION_JUMP * self._last_norm + self.rate_n * self.cycles + self.margin_n
 
     def at_rest(self, samples: list[Wrench]) -> list[Wrench]:
         """Samples taken at rest in free space (a tare's) less those a spike moved from their
@@ -114,16 +116,18 @@ class SpikeFilter:
     def __call__(self, force: np.ndarray) -> tuple[np.ndarray, bool]:
         """The force to use for this cycle's sample, and whether the sample was plausible."""
         self.samples += 1
-        if self.last is None:
-            self.last = force
-            return force, True
-        self.cycles += 1
-        if norm3(force - self.last) <= self.bound_n() or self.run >= SPIKE_STEP_CYCLES:
-            self.last, self.cycles, self.run = force, 0, 0
-            return force, True
-        self.run += 1
-        self.rejected += 1
-        return self.last, False
+        fx, fy, fz = force.tolist()
+        if self.last is not None:
+            self.cycles += 1
+            lx, ly, lz = self._last
+            jump = math.sqrt((fx - lx) ** 2 + (fy - ly) ** 2 + (fz - lz) ** 2)
+            if jump > self.bound_n() and self.run < SPIKE_STEP_CYCLES:
+                self.run += 1
+                self.rejected += 1
+                return self.last, False
+        self.last, self._last, self.cycles, self.run = force, (fx, fy, fz), 0, 0
+        self._last_norm = math.sqrt(fx * fx + fy * fy + fz * fz)
+        return force, True
 
 
 @dataclass

@@ -281,6 +281,7 @@ class Run:
         self.variance_trace: list[float] = []
         self.reconstruction: Reconstruction | None = None  # once `reconstruct` has run
         self.missing: list[str] = []  # optional stages that produced nothing, and why
+        self.job_warnings: list[str] = job.warnings()  # with the mesh's, once `prepare` has run
 
     @property
     def updates(self) -> int:
@@ -303,7 +304,7 @@ class Run:
     def warnings(self) -> list[str]:
         """What the result must be read with: the job's own warnings (a region out of reach), a
         sensor delivering spikes."""
-        out = job_warnings(self.job, self.mesh) if self.mesh is not None else self.job.warnings()
+        out = list(self.job_warnings)
         samples, rejected = self.ft_counts
         if samples and rejected > SPIKE_WARN_RATE * samples:
             out.append(
@@ -320,6 +321,7 @@ class Run:
     def prepare(self, mesh: trimesh.Trimesh) -> None:
         """The part's (checked) reference mesh and the calibration records in use."""
         self.mesh = mesh
+        self.job_warnings = job_warnings(self.job, mesh)
         self.calibration = calibration_in_use(self.job, self.log)
 
     # --- exploration ----------------------------------------------------------------
