@@ -38,6 +38,7 @@ class PartSpec:
     description: str = ""
     extent: Callable[[Params], float] = field(default=lambda p: 40.0)  # largest radius (mm)
     conditions: Callable[[Params], list[str]] = field(default=lambda p: [])  # "key: problem"
+    apex: Callable[[Params], float] | None = None  # exterior parts closed by a point: its height
 
     def params(self, overrides: Params | None = None) -> Params:
         """The part's parameters: its defaults with the given overrides."""
@@ -183,6 +184,86 @@ def _dome_levels(p):
     return np.concatenate([[0.0], h * np.exp(-(rho**2) / (2 * s**2))])
 
 
+STEP_MM = 1e-4  # a step's face: two rings this far apart in z, the upper one at the upper radius
+
+
+def _stepped(p, z, theta):
+    upper = z >= -p["step_depth_mm"] - STEP_MM / 2
+    return _polar(
+        np.full_like(theta, p["upper_diameter_mm" if upper else "lower_diameter_mm"] / 2), theta
+    )
+
+
+def _stepped_levels(p):
+    step = p["step_depth_mm"]
+    return np.array([0.0, -step, -step - STEP_MM, -p["depth_mm"]])
+
+
+def _rounded(p, z, theta):
+    """A rectangle (length along x, width along y) with round corners; a slot when the corner
+    radius is half the width."""
+    a, b, rc = p["length_mm"] / 2, p["width_mm"] / 2, p["corner_radius_mm"]
+    c, s = np.abs(np.cos(theta)), np.abs(np.sin(theta))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_side = np.where(c > 0, a / c, np.inf)  # on the x = ±a side
+        t_top = np.where(s > 0, b / s, np.inf)  # on the y = ±b side
+    cx, cy = a - rc, b - rc  # the corner's centre
+    uc = c * cx + s * cy
+    t_corner = uc + np.sqrt(np.maximum(uc**2 - cx**2 - cy**2 + rc**2, 0.0))
+    r = np.where(t_side * s <= cy, t_side, np.where(t_top * c <= cx, t_top, t_corner))
+    return _polar(r, theta)
+
+
+def _elliptical(p, z, theta):
+    a, b = p["major_axis_mm"] / 2, p["minor_axis_mm"] / 2
+    return _polar(a * b / np.hypot(b * np.cos(theta), a * np.sin(theta)), theta)
+
+
+def _countersink(p, z, theta):
+    top, bottom = p["top_diameter_mm"] / 2, p["bottom_diameter_mm"] / 2
+    frac = np.clip(-z / p["depth_mm"], 0, 1)
+    return _polar(np.full_like(theta, top + frac * (bottom - top)), theta)
+
+
+def _boss_radius(p, z):
+    r, h = p["diameter_mm"] / 2, p["height_mm"]
+    if "chamfer_mm" in p:
+        return r - max(z - (h - p["chamfer_mm"]), 0.0)
+    f = p["fillet_mm"]
+    below = max(z - (h - f), 0.0)
+    return r - f + np.sqrt(max(f**2 - below**2, 0.0))
+
+
+def _boss(p, z, theta):
+    return _polar(np.full_like(theta, _boss_radius(p, z)), theta)
+
+
+def _boss_levels(p):
+    h = p["height_mm"]
+    if "chamfer_mm" in p:
+        return np.array([0.0, h - p["chamfer_mm"], h])
+    f = p["fillet_mm"]
+    return np.concatenate([[0.0], h - f + f * np.sin(np.linspace(0, np.pi / 2, 25))])
+
+
+def _sphere_cap(p, z, theta):
+    big_r, h = p["diameter_mm"] / 2, p["centre_z_mm"]
+    return _polar(np.full_like(theta, np.sqrt(max(big_r**2 - (z - h) ** 2, 0.0))), theta)
+
+
+def _sphere_cap_levels(p):
+    big_r, h = p["diameter_mm"] / 2, p["centre_z_mm"]
+    phi = np.linspace(np.arcsin(-h / big_r), np.pi / 2, 181)[:-1]
+    return h + big_r * np.sin(phi)
+
+
+def _smaller(small: str, big: str):
+    """The condition that one length stays below another."""
+    return lambda p: (
+        [f"{small}: must be below {big} ({p[small]:g} >= {p[big]:g})"] * (p[small] >= p[big])
+    )
+
+
 PARTS: dict[str, PartSpec] = {
     spec.name: spec
     for spec in [
@@ -260,6 +341,7 @@ PARTS: dict[str, PartSpec] = {
             lambda p: p["radius_mm"] / 3.5,
             "R35 hemisphere",
             lambda p: p["radius_mm"],
+            apex=lambda p: p["radius_mm"],
         ),
         PartSpec(
             "obj7",
@@ -278,6 +360,7 @@ PARTS: dict[str, PartSpec] = {
                 ]
                 * (p["rim_radius_mm"] <= 0.5)
             ),
+            apex=lambda p: p["height_mm"],
         ),
         PartSpec(
             "obj8",
@@ -312,6 +395,128 @@ PARTS: dict[str, PartSpec] = {
                 ]
                 * (p["centre_z_mm"] <= p["diameter_mm"] / 2)
             ),
+            apex=lambda p: p["centre_z_mm"] + p["diameter_mm"] / 2,
+        ),
+        PartSpec(
+            "stepped_bore",
+            "Stepped bore",
+            "cavity",
+            {
+                "upper_diameter_mm": 70.0,
+                "step_depth_mm": 10.0,
+                "lower_diameter_mm": 46.0,
+                "depth_mm": 30.0,
+            },
+            _stepped,
+            _stepped_levels,
+            lambda p: -(p["step_depth_mm"] + p["depth_mm"]) / 2,
+            "Ø70 counterbore 10 deep over a Ø46 bore, 30 deep in all",
+            lambda p: p["upper_diameter_mm"] / 2,
+            lambda p: (
+                _smaller("lower_diameter_mm", "upper_diameter_mm")(p)
+                + _smaller("step_depth_mm", "depth_mm")(p)
+            ),
+        ),
+        PartSpec(
+            "rounded_pocket",
+            "Rectangular pocket with round corners",
+            "cavity",
+            {"length_mm": 70.0, "width_mm": 50.0, "corner_radius_mm": 15.0, "depth_mm": 20.0},
+            _rounded,
+            _straight("depth_mm"),
+            lambda p: -p["depth_mm"] / 2,
+            "70 × 50 pocket, corner radius 15, 20 deep (a slot when the radius is half the width)",
+            lambda p: float(np.hypot(p["length_mm"], p["width_mm"])) / 2,
+            lambda p: (
+                _smaller("width_mm", "length_mm")(p)
+                + [
+                    f"corner_radius_mm: must be at most half the width "
+                    f"({p['corner_radius_mm']:g} > "
+                    f"{p['width_mm'] / 2:g})"
+                ]
+                * (p["corner_radius_mm"] > p["width_mm"] / 2)
+            ),
+        ),
+        PartSpec(
+            "elliptical_pocket",
+            "Elliptical pocket",
+            "cavity",
+            {"major_axis_mm": 70.0, "minor_axis_mm": 50.0, "depth_mm": 20.0},
+            _elliptical,
+            _straight("depth_mm"),
+            lambda p: -p["depth_mm"] / 2,
+            "ellipse 70 × 50 (major axis along x), 20 deep",
+            lambda p: p["major_axis_mm"] / 2,
+            _smaller("minor_axis_mm", "major_axis_mm"),
+        ),
+        PartSpec(
+            "countersink",
+            "Conical countersink",
+            "cavity",
+            {"top_diameter_mm": 90.0, "bottom_diameter_mm": 40.0, "depth_mm": 25.0},
+            _countersink,
+            _straight("depth_mm"),
+            lambda p: -p["depth_mm"] / 2,
+            "cone Ø90 at the top to Ø40 at a flat floor 25 down (90° included)",
+            lambda p: p["top_diameter_mm"] / 2,
+            _smaller("bottom_diameter_mm", "top_diameter_mm"),
+        ),
+        PartSpec(
+            "chamfered_boss",
+            "Cylindrical boss, chamfered",
+            "exterior",
+            {"diameter_mm": 50.0, "height_mm": 25.0, "chamfer_mm": 5.0},
+            _boss,
+            _boss_levels,
+            lambda p: (p["height_mm"] - p["chamfer_mm"]) / 2,
+            "Ø50 boss 25 high, 5 × 45° chamfer on its top edge",
+            lambda p: p["diameter_mm"] / 2,
+            lambda p: (
+                _smaller("chamfer_mm", "height_mm")(p)
+                + [
+                    f"chamfer_mm: must be below the radius ({p['chamfer_mm']:g} >= "
+                    f"{p['diameter_mm'] / 2:g})"
+                ]
+                * (p["chamfer_mm"] >= p["diameter_mm"] / 2)
+            ),
+        ),
+        PartSpec(
+            "filleted_boss",
+            "Cylindrical boss, filleted",
+            "exterior",
+            {"diameter_mm": 50.0, "height_mm": 25.0, "fillet_mm": 8.0},
+            _boss,
+            _boss_levels,
+            lambda p: (p["height_mm"] - p["fillet_mm"]) / 2,
+            "Ø50 boss 25 high, R8 fillet on its top edge",
+            lambda p: p["diameter_mm"] / 2,
+            lambda p: (
+                _smaller("fillet_mm", "height_mm")(p)
+                + [
+                    f"fillet_mm: must be below the radius ({p['fillet_mm']:g} >= "
+                    f"{p['diameter_mm'] / 2:g})"
+                ]
+                * (p["fillet_mm"] >= p["diameter_mm"] / 2)
+            ),
+        ),
+        PartSpec(
+            "sphere_cap",
+            "Sphere on a plate",
+            "exterior",
+            {"diameter_mm": 60.0, "centre_z_mm": 5.0},
+            _sphere_cap,
+            _sphere_cap_levels,
+            lambda p: p["centre_z_mm"] + p["diameter_mm"] / 4,
+            "Ø60 sphere, centre 5 above the plate it sinks into",
+            lambda p: p["diameter_mm"] / 2,
+            lambda p: (
+                [
+                    f"centre_z_mm: must be below the radius so the sphere meets the plate "
+                    f"({p['centre_z_mm']:g} >= {p['diameter_mm'] / 2:g})"
+                ]
+                * (p["centre_z_mm"] >= p["diameter_mm"] / 2)
+            ),
+            apex=lambda p: p["centre_z_mm"] + p["diameter_mm"] / 2,
         ),
     ]
 }
@@ -341,15 +546,8 @@ def build_mesh(spec: PartSpec, p: Params):
         rings += [ring(spec.outline(p, z, theta), z) for z in levels]
         first_cap = np.array([0.0, 0.0, -PLATE_THICKNESS_MM])
         top = levels[-1]
-        apex = spec.name in ("obj6", "obj7", "refsphere")
-        last_cap = np.array([0.0, 0.0, _apex_height(spec, p) if apex else top])
+        last_cap = np.array([0.0, 0.0, spec.apex(p) if spec.apex is not None else top])
     return _mesh_from_rings(rings, first_cap, last_cap)
-
-
-def _apex_height(spec: PartSpec, p: Params) -> float:
-    if spec.name == "refsphere":
-        return p["centre_z_mm"] + p["diameter_mm"] / 2
-    return p["radius_mm"] if spec.name == "obj6" else p["height_mm"]
 
 
 def _mesh_from_rings(rings: list[np.ndarray], first_cap: np.ndarray, last_cap: np.ndarray):

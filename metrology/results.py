@@ -5,7 +5,8 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-SCHEMA_VERSION = 5  # v3: features' uncertainty_lower; v4: run_uuid; v5: warnings
+SCHEMA_VERSION = 6  # v3: features' uncertainty_lower; v4: run_uuid; v5: warnings;
+# v6: features' fitted_to, model_bias_mm, edge_points_dropped
 STATUSES = ("complete", "incomplete", "safety_stop", "failed")
 VERDICTS = ("pass", "fail", "indeterminate", "not_measured")
 
@@ -52,6 +53,9 @@ class FeatureResult:
         # extreme-value features: the reach below (U + a positive bias, e.g. form's noise floor)
         None
     )
+    fitted_to: str | None = None  # "contacts" or "surface": what the feature was fitted to
+    model_bias_mm: float | None = None  # the largest real misfit of the contacts to S_recon there
+    edge_points_dropped: int | None = None  # region points left out as too near an edge
 
 
 @dataclass

@@ -18,7 +18,7 @@ def test_database_rows_per_run_and_feature(tmp_path):
             "SELECT name, measured, verdict FROM features WHERE run_id='demo/1' ORDER BY idx"
         ) == [("bore", 60.05, "pass"), ("round", 0.2, "fail")]
         assert db.query("PRAGMA journal_mode") == [("wal",)]
-        assert db.query("SELECT version FROM schema_version") == [(4,)]
+        assert db.query("SELECT version FROM schema_version") == [(5,)]
         assert db.query(
             "SELECT uncertainty, uncertainty_lower FROM features WHERE run_id='demo/1' ORDER BY idx"
         ) == [(0.03, None), (0.02, 0.05)]
@@ -47,7 +47,7 @@ def test_a_version_1_database_is_migrated(tmp_path):
     conn.close()
     with ResultsDatabase(path) as db:
         db.add_run(results("demo/9"), tmp_path)
-        assert db.query("SELECT version FROM schema_version") == [(4,)]
+        assert db.query("SELECT version FROM schema_version") == [(5,)]
         assert db.query(
             "SELECT note, uncertainty_lower FROM features WHERE run_id = 'demo/9' AND idx = 1"
         ) == [("900 points; noise floor 0.0300 mm", 0.05)]
@@ -112,7 +112,7 @@ def test_a_version_3_database_keeps_its_rows_keyed_by_their_old_ids(tmp_path):
     """)
     conn.close()
     with ResultsDatabase(path) as db:
-        assert db.query("SELECT version FROM schema_version") == [(4,)]
+        assert db.query("SELECT version FROM schema_version") == [(5,)]
         assert db.query("SELECT run_uuid, run_id, verdict FROM runs") == [
             ("demo/1", "demo/1", "pass")
         ]

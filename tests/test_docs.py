@@ -19,6 +19,7 @@ MODELS = [
     jobmod.FeatureSection,
     jobmod.RegionSection,
     jobmod.SurfaceSection,
+    jobmod.MeasureSection,
     jobmod.ReportSection,
     jobmod.CalibrationSection,
     jobmod.CalibrateSection,
@@ -45,6 +46,7 @@ def test_every_key_is_documented(model):
             "region",
             "region_to",
             "surface",
+            "measure",
             "calibrate",
             "arm",
         ):
@@ -68,6 +70,7 @@ def test_the_range_column_is_the_schema_s():
         "**`[exploration]`**": jobmod.ExplorationSection,
         "**`[gpis]`**": jobmod.GpisSection,
         "**`[surface]`**": jobmod.SurfaceSection,
+        "**`[measure]`**": jobmod.MeasureSection,
         "**`[[features]]`**": jobmod.FeatureSection,
         "**`[features.region]": jobmod.RegionSection,
         "**`[calibration]`**": jobmod.CalibrationSection,

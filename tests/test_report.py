@@ -180,7 +180,8 @@ def test_report_renders_in_a_real_browser(run_dir, tmp_path):
         (248, 215, 215),
         (255, 241, 194),
         (220, 241, 220),
-    ]  # fail / indeterminate / pass fills
+        (238, 238, 238),
+    ]  # fail / indeterminate / pass fills, and the verdict box's not-measured grey
     assert any((np.abs(top - c).sum(axis=2) < 8).sum() > 500 for c in row_colours)
 
 

@@ -38,9 +38,17 @@ def policies(run_dir):
     return {names[c] for c in set(trace["policy"])}, trace
 
 
+# An 8-update exploration covers a patch of the bore: fitted to it as it is (the surface, no edge
+# rule) its features have values, where the default rules rightly say `not_measured`.
+AS_IS = {"measure": {"points": "surface", "edge_margin_mm": 0.0}}
+
+
 def test_bore_exploration_uses_every_policy(project, tmp_path):
     outcome = run_job(
-        short_job(project), out=tmp_path / "run", db=tmp_path / "db.sqlite", progress=False
+        short_job(project, tables=AS_IS),
+        out=tmp_path / "run",
+        db=tmp_path / "db.sqlite",
+        progress=False,
     )
     seen, trace = policies(tmp_path / "run")
     assert {"approach", "slide", "global"} <= seen
@@ -223,7 +231,7 @@ def test_a_failing_metrics_stage_keeps_the_features(project, tmp_path, monkeypat
         raise ValueError("only 0 reachable reference points")
 
     monkeypatch.setattr(runner, "surface_metrics", fails)
-    path = write_job(project, exploration=SHORT)
+    path = write_job(project, exploration=SHORT, **AS_IS)
     run = tmp_path / "run"
     assert main(["run", str(path), "--out", str(run), "--quiet", "--db", str(tmp_path / "db")]) == 0
     assert "not produced: reconstruction metrics (ValueError: only 0 reachable" in (

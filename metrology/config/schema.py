@@ -356,6 +356,26 @@ class SurfaceSection(Section):
     )
 
 
+class MeasureSection(Section):
+    """How the features are measured from the exploration's evidence."""
+
+    points: Literal["contacts", "surface"] = Field(
+        "contacts",
+        description="What a feature is fitted to: the tip-compensated contacts, as a CMM fits its "
+        "probed points (normals from the reconstruction; a region with fewer than 20 contacts "
+        "falls back to the surface), or the reconstructed surface (the paper's way), whose bias "
+        "where the contacts misfit it then goes into U.",
+    )
+    edge_margin_mm: Annotated[float, Strict(), Field(ge=0, le=50)] = Field(
+        2.0,
+        description="Region points this close to an edge (where the surface turns more than "
+        "edge_angle_deg from the fitted feature) are left out (mm); 0 keeps them all.",
+    )
+    edge_angle_deg: Annotated[float, Strict(), Field(ge=1, le=80)] = Field(
+        10.0, description="How far the surface's normal may turn from the feature's (deg)."
+    )
+
+
 class RegionSection(Section):
     """Which reconstructed points a feature is fitted to."""
 
@@ -633,6 +653,7 @@ class Job(Section):
     exploration: ExplorationSection = Field(default_factory=ExplorationSection)
     gpis: GpisSection = Field(default_factory=GpisSection)
     surface: SurfaceSection = Field(default_factory=SurfaceSection)
+    measure: MeasureSection = Field(default_factory=MeasureSection)
     features: Annotated[list[FeatureSection], Field(max_length=MAX_FEATURES)] = Field(
         default_factory=list
     )

@@ -334,6 +334,25 @@ class ERGPIS:
         white = max(g1 - correlated * (1 - rho), 0.0)
         return ContactScatter(float(np.sqrt(correlated)), float(np.sqrt(white)), rho, n)
 
+    def contact_residuals(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The contacts as evidence against the reconstruction, in acquisition order: the surface's
+        unit normals toward the material at them (n, 3), their signed distances from S_recon's
+        level along those normals (n,) mm — positive where a contact lies deeper in the material
+        than the reconstructed surface — and where a new stroke starts (n,) bool (a contact a void
+        spacing or more from the one before, as `contact_scatter` splits them)."""
+        c = self.contacts
+        if not len(c):
+            return np.empty((0, 3)), np.empty(0), np.empty(0, dtype=bool)
+        gp, sign = self._surface_gp()
+        p = gp.predict(c, variance=False, gradients=True)
+        norm = np.maximum(np.linalg.norm(p["mean_grad"], axis=1), 1e-12)
+        normals = sign * p["mean_grad"] / norm[:, None]
+        residuals = sign * (p["mean"] - float(np.median(p["mean"]))) / norm
+        new_stroke = np.r_[
+            True, np.linalg.norm(np.diff(c, axis=0), axis=1) >= self.cfg.void_spacing_mm
+        ]
+        return normals, residuals, new_stroke
+
     def exploration_variance(self, points) -> np.ndarray:
         """σ²_E (n,) at points (n, 3) mm: the global policy's utility before the penalty."""
         return self.egpis.predict(check_points(points))["var"]

@@ -2,10 +2,12 @@
 metrics, and the part's nominal."""
 
 from metrology.measure.compensation import compensate, compensate_mesh, remove_outliers
+from metrology.measure.contacts import ContactErrors, Misfit, ResidualField
 from metrology.measure.features import (
     COVERAGE_K,
     IndependentErrors,
     Measurement,
+    PointSet,
     SurfaceErrors,
     decide,
     feature_result,
@@ -42,12 +44,16 @@ from metrology.measure.reference import (
 __all__ = [
     "COVERAGE_K",
     "CircleFit",
+    "ContactErrors",
     "ConeFit",
     "CylinderFit",
     "IndependentErrors",
     "Measurement",
+    "Misfit",
+    "PointSet",
     "PlaneFit",
     "ReconstructionMetrics",
+    "ResidualField",
     "SphereFit",
     "SurfaceErrors",
     "chamfer_mm2",

@@ -25,15 +25,17 @@ tolerance zone, `fail` when it lies wholly outside, otherwise `indeterminate`.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import partial
 from typing import Protocol, runtime_checkable
 
 import numpy as np
+from scipy.spatial import cKDTree
 
-from metrology.config import FeatureSection, RegionSection
+from metrology.config import FeatureSection, MeasureSection, RegionSection
 from metrology.errors import NotMeasurable
 from metrology.geometry import carry_to_z, check_points
+from metrology.measure.contacts import ContactErrors, ResidualField
 from metrology.measure.fit import fit_circle, fit_cone, fit_cylinder, fit_plane, fit_sphere
 from metrology.results import FeatureResult
 
@@ -42,6 +44,12 @@ COVERAGE_K = 2.0
 FORM_TYPES = ("roundness", "cylindricity", "flatness", "sphericity")
 EXTREME_SIZES = ("min_circumscribed", "max_inscribed")  # diameter fits on a region's extreme points
 MIN_POINTS = 8
+MIN_CONTACTS = 20  # a region with fewer compensated contacts is fitted to the surface instead
+ROBUST_START_DEG = 10.0  # a cylinder's start: normals within this of square to the axis
+TRIM_MAD = 4.0  # and points farther off the fitted feature than this many (normal-scaled) MADs
+MAX_GAP_DEG = 30.0  # a circumscribed/inscribed circle's section may leave no wider gap
+MIN_AGREEING = 0.25  # fewer of a region's points agreeing with its feature: not that shape
+LEVEL_NORMAL = 0.5  # a circle's point whose normal is within 60° of vertical is off the wall
 # a region's points that carry the Monte-Carlo draws, at most (a joint posterior over n costs n²)
 JOINT_POINTS = 2000
 
@@ -75,6 +83,10 @@ class Measurement:
     u: float  # standard uncertainty
     n_points: int
     bias: float = 0.0  # extreme-value features: how the same errors move a perfect feature's value
+    model_bias: float = 0.0  # how far the reconstruction's bias moves the value (value - corrected)
+    fitted_to: str = "surface"  # "surface" (S_recon, compensated) or "contacts" (compensated)
+    edge_dropped: int = 0  # region points left out as too near an edge
+    misfit_mm: float | None = None  # the largest real misfit of the contacts in the region (mm)
 
     @property
     def U(self) -> float:  # noqa: N802 - the metrology symbol
@@ -82,14 +94,20 @@ class Measurement:
 
     @property
     def U_upper(self) -> float:  # noqa: N802
-        """How far the interval reaches above the value: U, and a negative bias's size."""
-        return self.U + max(-self.bias, 0.0)
+        """How far the interval reaches above the value: U, and a negative bias's size (of the
+        noise, and of the reconstruction: ISO 15530-3's uncorrected bias, on its side)."""
+        return self.U + max(-self.bias, 0.0) + max(-self.model_bias, 0.0)
 
     @property
     def U_lower(self) -> float:  # noqa: N802
         """How far the interval reaches below the value: U, and a positive bias (form's noise
-        floor)."""
-        return self.U + max(self.bias, 0.0)
+        floor; a reconstruction that puts the value too high)."""
+        return self.U + max(self.bias, 0.0) + max(self.model_bias, 0.0)
+
+    @property
+    def one_sided(self) -> bool:
+        """Whether the interval reaches further one way than the other."""
+        return self.bias != 0.0 or self.model_bias != 0.0
 
 
 def biased(feature: FeatureSection) -> bool:
@@ -193,30 +211,82 @@ def ideal(feature: FeatureSection, points: np.ndarray, normals: np.ndarray) -> n
     return out
 
 
+@dataclass(frozen=True)
+class PointSet:
+    """Points a feature can be fitted to: (n, 3) mm, their unit normals toward the material, and
+    their errors (a SurfaceErrors over these points)."""
+
+    points: np.ndarray
+    normals: np.ndarray
+    errors: SurfaceErrors
+
+
 def measure(
-    feature: FeatureSection, points, normals, errors, rng: np.random.Generator, draws: int = DRAWS
+    feature: FeatureSection,
+    points,
+    normals,
+    errors,
+    rng: np.random.Generator,
+    draws: int = DRAWS,
+    *,
+    contacts: PointSet | None = None,
+    misfit: ResidualField | None = None,
+    rules: MeasureSection | None = None,
 ) -> Measurement:
     """Value and standard uncertainty of a feature; NotMeasurable says why it could not be measured.
 
-    errors: a SurfaceErrors, or σ (mm, one value or one per point) for independent errors."""
+    points, normals: the measured surface (S_recon compensated); errors: a SurfaceErrors over it,
+    or σ (mm, one value or one per point) for independent errors. With rules (the job's [measure]):
+    the feature is fitted to the compensated contacts where rules.points says so and the region
+    holds enough of them (else to the surface), points near an edge are left out of its region,
+    and, fitted to the surface, the contacts' misfit (`misfit`) gives the reconstruction's bias,
+    which the interval takes on its side. Without rules: the paper's way, the surface as it is."""
     p, n = check_points(points), check_points(normals, name="normals")
     if not isinstance(errors, SurfaceErrors):
         errors = IndependentErrors(errors)
-    regions = [np.flatnonzero(select(p, n, feature.region))]
-    if feature.type == "depth":
-        assert feature.region_to is not None, "the job schema requires region_to for depth"
-        regions.append(np.flatnonzero(select(p, n, feature.region_to)))
+    surface = PointSet(p, n, errors)
+    source, fallback = surface, None
+    if rules is not None and rules.points == "contacts" and contacts is not None:
+        try:
+            regions, dropped = _select(feature, contacts, surface, rules)
+            if min(len(idx) for idx in regions) >= MIN_CONTACTS:
+                source = contacts
+                if feature.method in EXTREME_SIZES and feature.fit_geometry == "circle":
+                    _check_closed(feature, contacts, regions[0])
+            else:
+                fallback = f"only {min(len(idx) for idx in regions)} contacts in the region"
+        except NotMeasurable as exc:
+            source, fallback = surface, f"the contacts: {exc}"
+    if source is surface:
+        regions, dropped = _select(feature, surface, surface, rules)
     for idx in regions:
         if len(idx) < MIN_POINTS:
+            clear = " clear of edges" if dropped else ""
             raise NotMeasurable(
-                f"only {len(idx)} reconstructed points in the region (need {MIN_POINTS})"
+                f"only {len(idx)} {'contacts' if source is contacts else 'reconstructed points'} "
+                f"in the region{clear} (need {MIN_POINTS})"
             )
+    if rules is not None and feature.method in EXTREME_SIZES and feature.fit_geometry == "circle":
+        _check_closed(feature, source, regions[0])
+    sp, sn = source.points, source.normals
+    errors_of_source = source.errors
+    if (
+        source is contacts
+        and isinstance(source.errors, ContactErrors)
+        and feature.method not in EXTREME_SIZES
+    ):  # the region's own scatter about its fitted feature
+        try:
+            every = np.concatenate(regions)
+            residuals = np.concatenate([_residuals(feature, sp[idx], sn[idx]) for idx in regions])
+            errors_of_source = source.errors.local(every, residuals)
+        except (ValueError, np.linalg.LinAlgError) as exc:
+            raise NotMeasurable(f"fit failed: {exc}") from None
 
     def evaluate(sets):
         return value(feature, *[a for pts, nrm in sets for a in (pts, nrm)])
 
     try:
-        measured = evaluate([(p[idx], n[idx]) for idx in regions])
+        measured = evaluate([(sp[idx], sn[idx]) for idx in regions])
         subsets = [
             idx
             if len(idx) <= JOINT_POINTS
@@ -226,32 +296,245 @@ def measure(
         union, where = np.unique(
             np.concatenate(subsets), return_inverse=True
         )  # one joint draw over all regions
-        shifts = errors.draws(union, draws, rng)
+        shifts = errors_of_source.draws(union, draws, rng)
         columns = np.split(where, np.cumsum([len(s) for s in subsets])[:-1])
         samples = []
         for d in range(draws):
             drawn = []
             for s, col in zip(subsets, columns, strict=True):
                 boot = rng.integers(0, len(s), len(s))
-                drawn.append((p[s[boot]] + shifts[d, col[boot]][:, None] * n[s[boot]], n[s[boot]]))
+                drawn.append(
+                    (sp[s[boot]] + shifts[d, col[boot]][:, None] * sn[s[boot]], sn[s[boot]])
+                )
             samples.append(evaluate(drawn))
         bias = 0.0
         if biased(
             feature
         ):  # the same errors on a perfect feature, every point of the subset (the value uses all)
             s, col = subsets[0], columns[0]
-            on_ideal = ideal(feature, p[s], n[s])
+            on_ideal = ideal(feature, sp[s], sn[s])
             perfect = [
-                evaluate([(on_ideal + shifts[d, col][:, None] * n[s], n[s])]) for d in range(draws)
+                evaluate([(on_ideal + shifts[d, col][:, None] * sn[s], sn[s])])
+                for d in range(draws)
             ]
-            bias = float(np.mean(perfect)) - evaluate([(on_ideal, n[s])])
+            bias = float(np.mean(perfect)) - evaluate([(on_ideal, sn[s])])
+        model_bias, misfit_mm = 0.0, None
+        if misfit is not None and rules is not None:
+            found = [misfit.at(sp[idx]) for idx in regions]
+            misfit_mm = max(f.largest_mm for f in found)
+            if source is surface:  # the value on the surface moved onto the contacts
+                # a fit averages the misfit's noise over the region; a form's peak-to-valley would
+                # take its extremes, so form moves by the real misfit only
+                use = [f.significant if feature.type in FORM_TYPES else f.supported for f in found]
+                moved = [
+                    (sp[idx] + np.where(u, f.estimate, 0.0)[:, None] * sn[idx], sn[idx])
+                    for idx, f, u in zip(regions, found, use, strict=True)
+                ]
+                model_bias = float(measured) - evaluate(moved)
     except (ValueError, np.linalg.LinAlgError) as exc:
         raise NotMeasurable(f"fit failed: {exc}") from None
     m = Measurement(
-        float(measured), float(np.std(samples, ddof=1)), sum(len(idx) for idx in regions), bias
+        float(measured),
+        float(np.std(samples, ddof=1)),
+        sum(len(idx) for idx in regions),
+        bias,
+        model_bias,
+        "contacts" if source is contacts else "surface",
+        dropped,
+        misfit_mm,
     )
-    _check_determined(feature, m, [p[idx] for idx in regions])
+    if fallback is not None:
+        m = replace(m, fitted_to=f"surface ({fallback})")
+    _check_determined(feature, m, [sp[idx] for idx in regions])
     return m
+
+
+def _robust_axis(normals: np.ndarray) -> np.ndarray:
+    """The direction most square to the normals, by reweighted least squares: normals far from
+    square to it (a wedged tip's, an edge's) weigh little (Cauchy weights at ROBUST_START_DEG)."""
+    axis = np.linalg.svd(normals, full_matrices=False)[2][-1]
+    scale = np.sin(np.radians(ROBUST_START_DEG))
+    for _ in range(10):
+        w = 1.0 / (1.0 + ((normals @ axis) / scale) ** 2)
+        axis = np.linalg.svd(normals * np.sqrt(w)[:, None], full_matrices=False)[2][-1]
+    return axis
+
+
+def _select(
+    feature: FeatureSection, points: PointSet, surface: PointSet, rules: MeasureSection | None
+) -> tuple[list[np.ndarray], int]:
+    """The region's (and region_to's) points, clear of edges by the rules: their indices, and how
+    many the edge rule left out."""
+    regions = _regions(feature, points)
+    if rules is None or rules.edge_margin_mm <= 0 or feature.method in EXTREME_SIZES:
+        return regions, 0
+    try:
+        cleared = [
+            _clear_of_edges(feature, points, idx, surface, rules) if len(idx) >= MIN_POINTS else idx
+            for idx in regions
+        ]
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        raise NotMeasurable(f"fit failed: {exc}") from None
+    return cleared, sum(len(a) - len(b) for a, b in zip(regions, cleared, strict=True))
+
+
+def _check_closed(feature: FeatureSection, points: PointSet, idx: np.ndarray) -> None:
+    """NotMeasurable when a circumscribed or inscribed circle's points leave a gap round the
+    section wider than MAX_GAP_DEG: its extremes may lie in the gap, unprobed."""
+    q, use = points.points[idx], np.ones(len(idx), dtype=bool)
+    if feature.section_z_mm is not None:
+        q, use = carry_to_z(q, points.normals[idx], feature.section_z_mm)
+    xy = q[use][:, :2]
+    try:
+        centre = fit_circle(xy).centre
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        raise NotMeasurable(f"fit failed: {exc}") from None
+    angles = np.sort(np.arctan2(xy[:, 1] - centre[1], xy[:, 0] - centre[0]))
+    gap = float(np.degrees(np.max(np.diff(np.r_[angles, angles[0] + 2 * np.pi]))))
+    if gap > MAX_GAP_DEG:
+        raise NotMeasurable(
+            f"the section's points leave a {gap:.0f}° gap round its centre (at most "
+            f"{MAX_GAP_DEG:g}°): a {feature.method.replace('_', ' ')} circle's extremes may lie "
+            "where nothing was probed"
+        )
+
+
+def _residuals(feature: FeatureSection, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """Each point's signed distance (mm) from the feature's least-squares geometry fitted to one
+    region's points (a circle's points too flat to carry to its section: 0)."""
+    if feature.type in ("flatness", "depth"):
+        return fit_plane(points).residuals
+    if feature.type == "cone_angle":
+        return fit_cone(points, normals).residuals
+    q, use = points, np.ones(len(points), dtype=bool)
+    if feature.fit_geometry == "circle" and feature.section_z_mm is not None:
+        q, use = carry_to_z(points, normals, feature.section_z_mm)
+    out = np.zeros(len(points))
+    out[use] = _fit(feature.fit_geometry, "lsq", q[use], normals[use]).residuals
+    return out
+
+
+def _regions(feature: FeatureSection, points: PointSet) -> list[np.ndarray]:
+    """Indices of the points in the feature's region (and in region_to, for depth)."""
+    out = [np.flatnonzero(select(points.points, points.normals, feature.region))]
+    if feature.type == "depth":
+        assert feature.region_to is not None, "the job schema requires region_to for depth"
+        out.append(np.flatnonzero(select(points.points, points.normals, feature.region_to)))
+    return out
+
+
+def _clear_of_edges(
+    feature: FeatureSection,
+    source: PointSet,
+    idx: np.ndarray,
+    surface: PointSet,
+    rules: MeasureSection,
+) -> np.ndarray:
+    """The region's points (indices into source) clear of edges, as a CMM operator keeps off them.
+
+    The feature is fitted to the region's points whose normals agree with it (to within
+    rules.edge_angle_deg) and that lie within TRIM_MAD robust deviations of it (refitted until that
+    set settles, from a plane's mean normal, a cylinder's robust axis, or a plain fit). A point of
+    the region, or of the measured surface near it, that disagrees lies where the surface bends
+    away from the feature — an edge, a step, a fillet, or the reconstruction's rounding of one, or
+    a tip wedged in a corner — and every region point within rules.edge_margin_mm of such a point
+    is left out. NotMeasurable when fewer than MIN_AGREEING of the region's points agree: the
+    region is not the feature's shape where it was explored."""
+    margin, cos_max = rules.edge_margin_mm, np.cos(np.radians(rules.edge_angle_deg))
+    region, region_n = source.points[idx], source.normals[idx]
+    on = np.ones(len(idx), dtype=bool)
+    agree = _agreement(feature, region, region_n, first=True)
+    for _ in range(6):
+        now = agree(region, region_n) >= cos_max
+        if on.sum() >= MIN_POINTS and now.sum() >= MIN_POINTS:  # and the points far off the fit
+            r = np.abs(_residuals(feature, region[now], region_n[now]))
+            trimmed = np.zeros_like(now)
+            trimmed[np.flatnonzero(now)] = r <= TRIM_MAD * 1.4826 * float(np.median(r)) + 1e-9
+            now = trimmed
+        if now.sum() < MIN_POINTS or np.array_equal(now, on):
+            on = now
+            break
+        on = now
+        agree = _agreement(feature, region[on], region_n[on])
+    if on.mean() < MIN_AGREEING:
+        raise NotMeasurable(
+            f"only {int(on.sum())} of the region's {len(idx)} points agree with the fitted "
+            f"{feature.fit_geometry or 'feature'} (normal within {rules.edge_angle_deg:g}°, "
+            "not far off it): the region is not that shape where it was explored (an edge or "
+            "corner in it, or too little of it explored)"
+        )
+    near_region = cKDTree(region).query(surface.points, distance_upper_bound=margin)[0] < np.inf
+    context_p, context_n = surface.points[near_region], surface.normals[near_region]
+    bent = np.r_[context_p[agree(context_p, context_n) < cos_max], region[~on]]
+    if not len(bent):
+        return idx
+    return idx[cKDTree(bent).query(region, distance_upper_bound=margin)[0] > margin]
+
+
+def _agreement(
+    feature: FeatureSection, points: np.ndarray, normals: np.ndarray, first: bool = False
+):
+    """From the feature fitted to these points: a function giving, at points q (m, 3) with normals
+    (m, 3), |cos| of the angle between each normal and the fitted feature's normal there (for a
+    circle, in the section's plane: a normal far from level agrees with no circle). first: a
+    plane's normal is the points' mean normal (robust to a minority of points off the plane)."""
+    if feature.type in ("flatness", "depth"):
+        if first:
+            mean = normals.mean(axis=0)
+            plane = mean / max(float(np.linalg.norm(mean)), 1e-12)
+        else:
+            plane = fit_plane(points).normal
+        return lambda q, nq: np.abs(nq @ plane)
+    if feature.type == "cone_angle":
+        cone = fit_cone(points, normals)
+        sin_a, cos_a = np.sin(cone.half_angle_rad), np.cos(cone.half_angle_rad)
+
+        def on_cone(q, nq):
+            d = q - cone.apex
+            e = d - np.outer(d @ cone.axis, cone.axis)
+            e /= np.maximum(np.linalg.norm(e, axis=1), 1e-12)[:, None]
+            return np.abs(
+                np.einsum("ij,ij->i", nq, e * cos_a - np.outer(np.ones(len(q)), cone.axis) * sin_a)
+            )
+
+        return on_cone
+    geometry = feature.fit_geometry
+    if geometry == "circle":
+        q0, use = points, np.ones(len(points), dtype=bool)
+        if feature.section_z_mm is not None:
+            q0, use = carry_to_z(points, normals, feature.section_z_mm)
+        centre = fit_circle(q0[use][:, :2]).centre
+        # the wall's slope: level on a bore, the flank's on a cone's section
+        sin_t = float(np.median(normals[:, 2]))
+        cos_t = np.sqrt(max(1.0 - sin_t**2, 0.0))
+
+        def on_circle(q, nq):
+            radial = q[:, :2] - centre
+            radial /= np.maximum(np.linalg.norm(radial, axis=1), 1e-12)[:, None]
+            level = np.linalg.norm(nq[:, :2], axis=1)
+            cos = np.abs(np.einsum("ij,ij->i", nq[:, :2], radial) * cos_t + nq[:, 2] * sin_t)
+            return np.where(level > LEVEL_NORMAL, cos, 0.0)
+
+        return on_circle
+    if geometry == "sphere":
+        centre = fit_sphere(points).centre
+    elif first:  # the start: the points whose normals are square to a robust axis
+        square = np.abs(normals @ _robust_axis(normals)) < np.sin(np.radians(ROBUST_START_DEG))
+        use = square if square.sum() >= MIN_POINTS else np.ones(len(points), dtype=bool)
+        cyl = fit_cylinder(points[use], normals=normals[use])
+    else:
+        cyl = fit_cylinder(points, normals=normals)
+
+    def radial_agreement(q, nq):
+        if geometry == "sphere":
+            d = q - centre
+        else:
+            d = q - cyl.point
+            d = d - np.outer(d @ cyl.axis, cyl.axis)
+        d /= np.maximum(np.linalg.norm(d, axis=1), 1e-12)[:, None]
+        return np.abs(np.einsum("ij,ij->i", nq, d))
+
+    return radial_agreement
 
 
 def _check_determined(feature: FeatureSection, m: Measurement, regions: list[np.ndarray]) -> None:
@@ -295,13 +578,24 @@ def decide(
 
 
 def feature_result(
-    feature: FeatureSection, points, normals, errors, rng: np.random.Generator, draws: int = DRAWS
+    feature: FeatureSection,
+    points,
+    normals,
+    errors,
+    rng: np.random.Generator,
+    draws: int = DRAWS,
+    *,
+    contacts: PointSet | None = None,
+    misfit: ResidualField | None = None,
+    rules: MeasureSection | None = None,
 ) -> FeatureResult:
     """Measure one job feature and judge it against its tolerance.
 
     Parameters: feature, the job's [[features]] entry; points, normals (n, 3): the measured
     surface (mm) and its unit normals toward the material; errors, a SurfaceErrors over those
-    points, or σ (mm) for independent errors; rng, the Monte-Carlo stream; draws, their number.
+    points, or σ (mm) for independent errors; rng, the Monte-Carlo stream; draws, their number;
+    contacts, misfit, rules: the compensated contacts, their misfit to the surface and the job's
+    [measure] rules (see `measure`; without rules, the paper's way on the surface).
     Returns: a FeatureResult in the feature's unit (mm, or deg for cone angles), `not_measured`
     with the reason when the region has too few points or the fit fails.
     """
@@ -325,25 +619,62 @@ def feature_result(
         tol_minus=tol_minus,
     )
     try:
-        m = measure(feature, points, normals, errors, rng, draws)
+        m = measure(
+            feature,
+            points,
+            normals,
+            errors,
+            rng,
+            draws,
+            contacts=contacts,
+            misfit=misfit,
+            rules=rules,
+        )
     except NotMeasurable as exc:
         return result(None, None, uncertainty=None, verdict="not_measured", note=str(exc))
-    note = f"{m.n_points} points"
-    if feature.type in FORM_TYPES:
-        note += (
-            f"; noise floor {m.bias:.4f} {unit} (the form a perfect feature shows through this "
-            "reconstruction)"
-        )
-    elif biased(feature):
-        note += (
-            f"; bias {m.bias:+.4f} {unit} (how this reconstruction's noise moves a perfect "
-            f"feature's {feature.method.replace('_', ' ')} diameter)"
-        )
     return result(
         m.value,
         m.value - nominal,
         uncertainty=m.U_upper,
         verdict=decide(m.value, m.U_upper, nominal, tol_plus, tol_minus, m.U_lower),
-        note=note,
-        uncertainty_lower=m.U_lower if biased(feature) else None,
+        note=_note(feature, m, unit, rules),
+        uncertainty_lower=m.U_lower if m.one_sided else None,
+        fitted_to=m.fitted_to if rules is not None else None,
+        model_bias_mm=m.misfit_mm,
+        edge_points_dropped=m.edge_dropped if rules is not None else None,
     )
+
+
+def _note(feature: FeatureSection, m: Measurement, unit: str, rules: MeasureSection | None) -> str:
+    """How the feature was measured, in a line of clauses."""
+    if rules is None:
+        clauses = [f"{m.n_points} points"]
+    elif m.fitted_to == "contacts":
+        clauses = [f"fitted to {m.n_points} compensated contacts"]
+    else:
+        clauses = [f"fitted to {m.n_points} points of the reconstructed {m.fitted_to}"]
+    if m.edge_dropped and rules is not None:
+        clauses.append(
+            f"{m.edge_dropped} left out within {rules.edge_margin_mm:g} mm of an edge (where the "
+            f"surface turns more than {rules.edge_angle_deg:g}° from the feature)"
+        )
+    if feature.type in FORM_TYPES:
+        clauses.append(
+            f"noise floor {m.bias:.4f} {unit} (the form a perfect feature shows through this "
+            "reconstruction)"
+        )
+    elif biased(feature):
+        clauses.append(
+            f"bias {m.bias:+.4f} {unit} (how this reconstruction's noise moves a perfect "
+            f"feature's {feature.method.replace('_', ' ')} diameter)"
+        )
+    if m.model_bias:
+        clauses.append(
+            f"the reconstruction's bias moves the value by {m.model_bias:+.4f} {unit} (in U, on "
+            "its side)"
+        )
+    if m.misfit_mm:
+        clauses.append(
+            f"the reconstructed surface misses the contacts here by up to {m.misfit_mm:.3f} mm"
+        )
+    return "; ".join(clauses)

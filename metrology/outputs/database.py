@@ -10,7 +10,8 @@ from metrology.errors import MetrologyError
 from metrology.outputs.rundir import DEFAULT_RUNS_ROOT
 from metrology.results import RunResults
 
-DB_SCHEMA_VERSION = 4  # v4: runs keyed by run_uuid (run_id, the folder's name, need not be unique)
+DB_SCHEMA_VERSION = 5  # v4: runs keyed by run_uuid (run_id, the folder's name, need not be unique);
+# v5: features' fitted_to, model_bias_mm, edge_points_dropped
 DEFAULT_DB = DEFAULT_RUNS_ROOT / "results.sqlite"
 
 _RUNS = """CREATE TABLE {name} (
@@ -46,16 +47,21 @@ _FEATURES = """CREATE TABLE {name} (
     verdict TEXT NOT NULL,
     note TEXT,
     uncertainty_lower REAL,
+    fitted_to TEXT,
+    model_bias_mm REAL,
+    edge_points_dropped INTEGER,
     PRIMARY KEY (run_uuid, idx)
 )"""
 _RUN_COLUMNS = (
     "job_name, part_name, part_serial, operator, seed, started_utc, finished_utc, status, "
     "verdict, run_dir, metrics_json"
 )
-_FEATURE_COLUMNS = (
+_V3_FEATURE_COLUMNS = (
     "idx, name, type, geometry, method, unit, nominal, measured, deviation, tol_plus, tol_minus, "
     "uncertainty, verdict, note, uncertainty_lower"
 )
+_V5_FEATURE_COLUMNS = ("fitted_to TEXT", "model_bias_mm REAL", "edge_points_dropped INTEGER")
+_FEATURE_COLUMNS = _V3_FEATURE_COLUMNS + ", fitted_to, model_bias_mm, edge_points_dropped"
 _INDEXES = (
     "CREATE INDEX IF NOT EXISTS runs_by_serial ON runs(part_serial)",
     "CREATE INDEX IF NOT EXISTS runs_by_id ON runs(run_id)",
@@ -118,10 +124,15 @@ class ResultsDatabase:
                 f"INSERT INTO runs SELECT run_id, run_id, {_RUN_COLUMNS} FROM runs_v3"
             )
             self._conn.execute(
-                f"INSERT INTO features SELECT run_id, run_id, {_FEATURE_COLUMNS} FROM features_v3"
+                f"INSERT INTO features ({('run_uuid, run_id, ' + _V3_FEATURE_COLUMNS)}) "
+                f"SELECT run_id, run_id, {_V3_FEATURE_COLUMNS} FROM features_v3"
             )
             self._conn.execute("DROP TABLE features_v3")
             self._conn.execute("DROP TABLE runs_v3")
+        columns = {r[1] for r in self._conn.execute("PRAGMA table_info(features)")}
+        for column in _V5_FEATURE_COLUMNS:  # v5: how each feature was measured (issue 24)
+            if column.split()[0] not in columns:
+                self._conn.execute(f"ALTER TABLE features ADD COLUMN {column}")
         if self._conn.execute("SELECT version FROM schema_version").fetchone() is None:
             self._conn.execute("INSERT INTO schema_version VALUES (?)", (DB_SCHEMA_VERSION,))
         self._conn.execute("UPDATE schema_version SET version = ?", (DB_SCHEMA_VERSION,))
@@ -163,7 +174,7 @@ class ResultsDatabase:
                 ),
             )
             self._conn.executemany(
-                "INSERT INTO features VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
+                "INSERT INTO features VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
                 [
                     (
                         uuid,
@@ -183,6 +194,9 @@ class ResultsDatabase:
                         f.verdict,
                         f.note,
                         f.uncertainty_lower,
+                        f.fitted_to,
+                        f.model_bias_mm,
+                        f.edge_points_dropped,
                     )
                     for i, f in enumerate(results.features)
                 ],

@@ -1,8 +1,12 @@
 """Running a job: the runner, what it records while exploring, and the measured surface."""
 
 from metrology.run.reconstruction import (
+    PAPER,
     MeasuredSurface,
     Reconstruction,
+    contact_evidence,
+    measure_features,
+    measure_run,
     measured_surface,
     surface_metrics,
 )
@@ -10,10 +14,14 @@ from metrology.run.recorder import TRACE_COLUMNS, Checkpoint, Recorder
 from metrology.run.runner import RunFailed, RunInterrupted, RunOutcome, run_job
 
 __all__ = [
+    "PAPER",
     "TRACE_COLUMNS",
+    "contact_evidence",
     "Checkpoint",
     "MeasuredSurface",
     "Reconstruction",
+    "measure_features",
+    "measure_run",
     "Recorder",
     "RunFailed",
     "RunInterrupted",

@@ -3,22 +3,32 @@ bench/remeasure.py's when it rebuilds a run's surface from its checkpoint."""
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import trimesh
 
-from metrology.config import Job
-from metrology.gpis import ERGPIS, PosteriorErrors
+from metrology.calibration import calibration_in_use
+from metrology.config import FeatureSection, Job, MeasureSection, load_job
+from metrology.gpis import ERGPIS, ContactScatter, PosteriorErrors
 from metrology.measure import (
+    ContactErrors,
+    PointSet,
     ReconstructionMetrics,
+    ResidualField,
     compensate,
+    feature_result,
     nominal_section,
     reconstruction_metrics,
     reference_samples,
     remove_outliers,
 )
+from metrology.results import FeatureResult, fmt_uncertainty, fmt_value
+
+FEATURE_STREAM = 1  # a run's random stream of the features' Monte-Carlo draws ([job.seed, 1])
 
 
 @dataclass(frozen=True)
@@ -41,6 +51,8 @@ class Reconstruction:
     errors: PosteriorErrors  # joint posterior draws over surface.points (ERGPIS.surface_errors)
     metrics: dict[str, Any]
     mesh: tuple[np.ndarray, np.ndarray] | None  # vertices (v, 3) mm, faces (f, 3); None: not made
+    contacts: PointSet | None = None  # the compensated contacts and their errors
+    misfit: ResidualField | None = None  # the contacts' misfit to the surface
 
 
 def measured_surface(model: ERGPIS, job: Job, radius_mm: float) -> MeasuredSurface:
@@ -51,6 +63,23 @@ def measured_surface(model: ERGPIS, job: Job, radius_mm: float) -> MeasuredSurfa
     points = compensate(s.points, s.normals, radius_mm)
     keep = remove_outliers(points, job.surface.outlier_neighbors, job.surface.outlier_std_ratio)
     return MeasuredSurface(points[keep], s.normals[keep], s.points[keep], s.band, len(points))
+
+
+def contact_evidence(
+    model: ERGPIS, radius_mm: float, scatter: ContactScatter
+) -> tuple[PointSet, ResidualField]:
+    """The contacts as the features' evidence: compensated by the tip radius along the surface's
+    normals, with their errors as the probe made them (the run's `scatter`), and their misfit to
+    the reconstructed surface. Contacts where the surface has no normal are left out."""
+    normals, residuals, new_stroke = model.contact_residuals()
+    ok = np.linalg.norm(normals, axis=1) > 0.5
+    points = compensate(model.contacts[ok], normals[ok], radius_mm) if ok.any() else normals[ok]
+    errors = ContactErrors(
+        scatter.correlated_sd_mm, scatter.autocorrelation, scatter.white_sd_mm, new_stroke[ok]
+    )
+    noise = float(np.hypot(scatter.correlated_sd_mm, scatter.white_sd_mm))
+    misfit = ResidualField(points, residuals[ok], noise, scatter.inflation)
+    return PointSet(points, normals[ok], errors), misfit
 
 
 def surface_metrics(
@@ -77,3 +106,69 @@ def surface_metrics(
         surface.points, mesh, reference, z, nominal, band, surface.normals
     )
     return metrics, z
+
+
+PAPER = "paper"  # measure_features' rules: the surface as it is, no edge rule, no bias term
+
+
+def measure_features(
+    job: Job,
+    rec: Reconstruction,
+    log: logging.Logger | None = None,
+    rules: MeasureSection | str | None = None,
+) -> list[FeatureResult]:
+    """The job's features from a run's reconstruction by the job's [measure] rules (or the rules
+    given; PAPER for the paper's way); each logged when a log is given."""
+    use = job.measure if rules is None else None if rules == PAPER else rules
+    assert use is None or isinstance(use, MeasureSection)
+    rng = np.random.default_rng([job.seed, FEATURE_STREAM])
+    results = []
+    surface = rec.surface
+    for feature in job.features:
+        r = feature_result(
+            feature,
+            surface.points,
+            surface.normals,
+            rec.errors,
+            rng,
+            contacts=rec.contacts,
+            misfit=rec.misfit,
+            rules=use,
+        )
+        if log is not None:
+            log.info(
+                "feature %s: %s %s (U %s, k = 2) %s — %s",
+                r.name,
+                fmt_value(r.measured),
+                r.unit,
+                fmt_uncertainty(r.uncertainty, r.uncertainty_lower),
+                r.verdict,
+                r.note,
+            )
+        results.append(r)
+    return results
+
+
+def measure_run(
+    run_dir: str | Path,
+    rules: MeasureSection | str | None = None,
+    features: list[FeatureSection] | None = None,
+) -> list[FeatureResult]:
+    """A run's features measured again from its last checkpoint with today's code, by the runner's
+    path (the model rebuilt, the surface extracted, the features' errors from its posterior): for
+    benchmarks of a change that touches only the measurement, not the exploration. rules: as
+    `measure_features`; features: these instead of the run's own."""
+    run_dir = Path(run_dir)
+    job = load_job(run_dir / "job.toml")
+    if features is not None:
+        job = job.model_copy(update={"features": features})
+    state = dict(np.load(run_dir / "checkpoint.npz", allow_pickle=True))
+    model = ERGPIS.from_state(job.gpis, np.random.default_rng(job.seed), state)
+    radius = calibration_in_use(job, logging.getLogger(__name__)).tip_radius_mm
+    surface = measured_surface(model, job, radius)
+    scatter = model.contact_scatter()
+    contacts, misfit = contact_evidence(model, radius, scatter)
+    rec = Reconstruction(
+        surface, model.surface_errors(surface.centres, scatter), {}, None, contacts, misfit
+    )
+    return measure_features(job, rec, rules=rules)

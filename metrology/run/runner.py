@@ -32,7 +32,7 @@ from metrology.errors import CalibrationError, CellError, MetrologyError, Safety
 from metrology.files import utc_now
 from metrology.geometry import mesh_area_mm2
 from metrology.gpis import ERGPIS
-from metrology.measure import checked_reference, compensate_mesh, feature_result, job_warnings
+from metrology.measure import checked_reference, compensate_mesh, job_warnings
 from metrology.outputs import (
     ResultsDatabase,
     RunDirectory,
@@ -42,9 +42,15 @@ from metrology.outputs import (
     write_recording,
     write_reports,
 )
-from metrology.results import FeatureResult, RunResults, fmt_uncertainty, fmt_value, part_verdict
+from metrology.results import FeatureResult, RunResults, part_verdict
 from metrology.run.progress import ExplorationProgress
-from metrology.run.reconstruction import Reconstruction, measured_surface, surface_metrics
+from metrology.run.reconstruction import (
+    Reconstruction,
+    contact_evidence,
+    measure_features,
+    measured_surface,
+    surface_metrics,
+)
 from metrology.run.recorder import Checkpoint, Recorder
 
 RESUME_BACKOFF_MM = 4.0  # a resume reopens the cell this far off the surface, and farther
@@ -53,7 +59,6 @@ SIGMA_SAMPLE = (
 )
 SPIKE_WARN_RATE = 1e-4  # rejected F/T samples above this fraction of all are a warning
 # Random streams of a run besides the exploration's (seeded [job.seed, stream]).
-FEATURE_STREAM = 1  # the features' Monte-Carlo draws
 SIGMA_STREAM = 2  # the sample of surface points the median σ is taken over
 
 
@@ -520,7 +525,8 @@ class Run:
                 m.rmsd_mm,
                 dia,
             )
-        self.reconstruction = Reconstruction(surface, errors, metrics, mesh)
+        contacts, misfit = contact_evidence(model, radius, scatter)
+        self.reconstruction = Reconstruction(surface, errors, metrics, mesh, contacts, misfit)
         return self.reconstruction
 
     def write_mesh(self, radius: float) -> tuple[np.ndarray, np.ndarray]:
@@ -546,22 +552,7 @@ class Run:
 
     def measure_features(self, rec: Reconstruction) -> list[FeatureResult]:
         """The job's features on the measured surface, with their errors drawn from rec.errors."""
-        points, normals = rec.surface.points, rec.surface.normals
-        rng = np.random.default_rng([self.job.seed, FEATURE_STREAM])
-        results = []
-        for feature in self.job.features:
-            r = feature_result(feature, points, normals, rec.errors, rng)
-            self.log.info(
-                "feature %s: %s %s (U %s, k = 2) %s — %s",
-                r.name,
-                fmt_value(r.measured),
-                r.unit,
-                fmt_uncertainty(r.uncertainty, r.uncertainty_lower),
-                r.verdict,
-                r.note,
-            )
-            results.append(r)
-        return results
+        return measure_features(self.job, rec, self.log)
 
     # --- the end of a run, whichever it is -----------------------------------------------
 
