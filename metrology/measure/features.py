@@ -44,7 +44,8 @@ COVERAGE_K = 2.0
 FORM_TYPES = ("roundness", "cylindricity", "flatness", "sphericity")
 EXTREME_SIZES = ("min_circumscribed", "max_inscribed")  # diameter fits on a region's extreme points
 MIN_POINTS = 8
-MIN_CONTACTS = 20  # a region with fewer compensated contacts is fitted to the surface instead
+MIN_CONTACTS = 20  # a region with fewer compensated contacts is fitted to the surface instead;
+# with [measure] rules, no region is measured from fewer points, whichever they are
 ROBUST_START_DEG = 10.0  # a cylinder's start: normals within this of square to the axis
 TRIM_MAD = 4.0  # and points farther off the fitted feature than this many (normal-scaled) MADs
 MAX_GAP_DEG = 30.0  # a circumscribed/inscribed circle's section may leave no wider gap
@@ -111,9 +112,12 @@ class Measurement:
 
 
 def biased(feature: FeatureSection) -> bool:
-    """Whether noise moves the feature's value one way: form, and diameters on extreme points."""
-    return feature.type in FORM_TYPES or (
-        feature.type == "diameter" and feature.method in EXTREME_SIZES
+    """Whether noise moves the feature's value one way: form, diameters on extreme points, and
+    position (a distance: noise on a centre exactly at its nominal reads as a positive one)."""
+    return (
+        feature.type in FORM_TYPES
+        or feature.type == "position"
+        or (feature.type == "diameter" and feature.method in EXTREME_SIZES)
     )
 
 
@@ -259,12 +263,13 @@ def measure(
             source, fallback = surface, f"the contacts: {exc}"
     if source is surface:
         regions, dropped = _select(feature, surface, surface, rules)
+    need = MIN_POINTS if rules is None else MIN_CONTACTS
     for idx in regions:
-        if len(idx) < MIN_POINTS:
+        if len(idx) < need:
             clear = " clear of edges" if dropped else ""
             raise NotMeasurable(
                 f"only {len(idx)} {'contacts' if source is contacts else 'reconstructed points'} "
-                f"in the region{clear} (need {MIN_POINTS})"
+                f"in the region{clear} (need {need})"
             )
     if rules is not None and feature.method in EXTREME_SIZES and feature.fit_geometry == "circle":
         _check_closed(feature, source, regions[0])
@@ -662,6 +667,11 @@ def _note(feature: FeatureSection, m: Measurement, unit: str, rules: MeasureSect
         clauses.append(
             f"noise floor {m.bias:.4f} {unit} (the form a perfect feature shows through this "
             "reconstruction)"
+        )
+    elif feature.type == "position":
+        clauses.append(
+            f"bias {m.bias:+.4f} {unit} (how the noise moves the distance of a centre that is "
+            "where this one was fitted)"
         )
     elif biased(feature):
         clauses.append(
