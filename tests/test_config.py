@@ -441,7 +441,7 @@ def test_a_region_beyond_the_tip_s_reach_is_a_warning(project, capsys):
     assert code == 0 and "the selection box lies outside what the tip can touch" in err
     assert "(on x)" in err
     code, err = _validate(project, capsys, features=original)
-    assert code == 0 and "warning" not in err
+    assert code == 0 and "lies outside" not in err
 
 
 def test_a_region_on_surface_the_tip_cannot_touch_is_a_warning(project, capsys):
@@ -457,3 +457,18 @@ def test_a_region_on_surface_the_tip_cannot_touch_is_a_warning(project, capsys):
     assert code == 0, err
     assert "warning: features[1].region: holds none of the surface the tip can touch" in err
     assert "'bore roundness' will be not_measured" in err and "lies outside" not in err
+
+
+def test_a_form_tolerance_below_the_cell_s_noise_is_a_warning(tmp_path):
+    """Issue 24, item 5: the demo's 0.1 mm roundness on a cell whose probing noise is 0.054 mm (a
+    perfect bore's roundness reads 0.3 mm of noise) can at best be indeterminate: said before."""
+    job = load_job(ROOT / "jobs" / "demo.toml")
+    (line,) = [w for w in job.warnings() if "resolves" in w]
+    assert line.startswith("features[1].tol_plus_mm: 0.1 mm of roundness is below what this cell")
+    assert "σ 0.054 mm" in line and "about 0.22 mm" in line
+    quiet = job.model_copy(
+        update={
+            "cell": job.cell.model_copy(update={"repeatability_mm": 0.01, "force_noise_n": 0.005})
+        }
+    )
+    assert not [w for w in quiet.warnings() if "resolves" in w]

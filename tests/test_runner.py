@@ -394,7 +394,7 @@ def test_f_t_spikes_below_the_force_limit_never_become_contacts(project, tmp_pat
     assert "F/T samples (0.9" in capsys.readouterr().err  # the warning, with the rate
     results = json.loads((run / "results.json").read_text())
     assert results["stats"]["ft_rejected"] > 0.005 * results["stats"]["ft_samples"]
-    assert "rejected as spikes" in results["warnings"][0]
+    assert any("rejected as spikes" in w for w in results["warnings"])
     contacts = np.load(run / "checkpoint.npz")["contacts"]
     radius = np.hypot(contacts[:, 0], contacts[:, 1])
     assert len(contacts) > 20 and np.abs(radius - 20.0).max() < 0.3

@@ -34,6 +34,7 @@ MESH_SUFFIXES = (".stl", ".ply", ".obj")
 MAX_UPDATES = 5000  # ER-GPIS updates a job may ask for (OBJ.5-8 use 400)
 MAX_FEATURES = 200
 MAX_ARM_TIME_S = 86400.0  # the exploration a job asks for: a day of arm time at most
+FORM_NOISE_SIGMAS = 4.0  # a perfect form reads 3.5-7 σ of probing noise (BENCHMARKS, issue 24)
 MAX_GRID_CELLS = 20_000_000  # the surface extraction grid over the workspace box
 
 
@@ -745,6 +746,28 @@ class Job(Section):
                             f"the workspace box (on {', '.join(apart)}): {feature.name!r} will be "
                             "not_measured"
                         )
+        out += self._resolution_warnings()
+        return out
+
+    def _resolution_warnings(self) -> list[str]:
+        """Form tolerances below what the cell resolves: its probing noise alone shows a form of
+        FORM_NOISE_SIGMAS (3.5-7 measured) standard deviations, so such a feature can at best be
+        `indeterminate` (issue 24, item 5)."""
+        cell, probe = self.cell, self.probe_spec
+        sigma = math.hypot(cell.repeatability_mm, cell.force_noise_n / probe.stiffness_n_mm)
+        out = []
+        for i, feature in enumerate(self.features):
+            tol = feature.tol_plus_mm
+            form = feature.type in ("roundness", "cylindricity", "flatness", "sphericity")
+            if form and tol is not None and sigma > 0 and tol < FORM_NOISE_SIGMAS * sigma:
+                out.append(
+                    f"features[{i}].tol_plus_mm: {tol:g} mm of {feature.type} is below what this "
+                    f"cell resolves: its probing noise (σ {sigma:.3f} mm: repeatability "
+                    f"{cell.repeatability_mm:g} mm, F/T noise {cell.force_noise_n:g} N at "
+                    f"{probe.stiffness_n_mm:g} N/mm) alone shows a form of about "
+                    f"{FORM_NOISE_SIGMAS * sigma:.2f} mm or more: {feature.name!r} can at best be "
+                    "indeterminate"
+                )
         return out
 
     @property
