@@ -257,6 +257,17 @@ def _sphere_cap_levels(p):
     return h + big_r * np.sin(phi)
 
 
+def _edge_fits(key: str):
+    """The conditions on a boss's top-edge chamfer or fillet: below its height and its radius."""
+
+    def problems(p):
+        return _smaller(key, "height_mm")(p) + [
+            f"{key}: must be below the radius ({p[key]:g} >= {p['diameter_mm'] / 2:g})"
+        ] * (p[key] >= p["diameter_mm"] / 2)
+
+    return problems
+
+
 def _smaller(small: str, big: str):
     """The condition that one length stays below another."""
     return lambda p: (
@@ -471,14 +482,7 @@ PARTS: dict[str, PartSpec] = {
             lambda p: (p["height_mm"] - p["chamfer_mm"]) / 2,
             "Ø50 boss 25 high, 5 × 45° chamfer on its top edge",
             lambda p: p["diameter_mm"] / 2,
-            lambda p: (
-                _smaller("chamfer_mm", "height_mm")(p)
-                + [
-                    f"chamfer_mm: must be below the radius ({p['chamfer_mm']:g} >= "
-                    f"{p['diameter_mm'] / 2:g})"
-                ]
-                * (p["chamfer_mm"] >= p["diameter_mm"] / 2)
-            ),
+            _edge_fits("chamfer_mm"),
         ),
         PartSpec(
             "filleted_boss",
@@ -490,14 +494,7 @@ PARTS: dict[str, PartSpec] = {
             lambda p: (p["height_mm"] - p["fillet_mm"]) / 2,
             "Ø50 boss 25 high, R8 fillet on its top edge",
             lambda p: p["diameter_mm"] / 2,
-            lambda p: (
-                _smaller("fillet_mm", "height_mm")(p)
-                + [
-                    f"fillet_mm: must be below the radius ({p['fillet_mm']:g} >= "
-                    f"{p['diameter_mm'] / 2:g})"
-                ]
-                * (p["fillet_mm"] >= p["diameter_mm"] / 2)
-            ),
+            _edge_fits("fillet_mm"),
         ),
         PartSpec(
             "sphere_cap",

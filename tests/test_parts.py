@@ -101,6 +101,7 @@ def test_the_generalisation_shapes_have_their_drawn_dimensions():
         ("rounded_pocket", {"corner_radius_mm": 30.0}, "corner_radius_mm"),
         ("elliptical_pocket", {"minor_axis_mm": 90.0}, "minor_axis_mm"),
         ("sphere_cap", {"centre_z_mm": 40.0}, "centre_z_mm"),
+        ("filleted_boss", {"fillet_mm": 30.0}, "fillet_mm"),
     ],
 )
 def test_impossible_shapes_are_refused_by_the_key(name, params, key):

@@ -126,13 +126,15 @@ class ResidualField:
         if self.tree is None or not len(q):
             return Misfit(est, se, support)
         h = self.radius_mm
-        for i, near in enumerate(self.tree.query_ball_point(q, MISFIT_REACH * h)):
-            if not near:
-                continue
-            d2 = np.sum((self.points[near] - q[i]) ** 2, axis=1)
-            w = np.exp(-d2 / (2 * h * h))
-            sw, sw2 = w.sum(), (w * w).sum()
-            est[i] = float(w @ self.residuals[near]) / sw
-            support[i] = sw * sw / sw2
-            se[i] = self.noise_sd_mm * self.inflation / np.sqrt(support[i])
+        pairs = cKDTree(q).sparse_distance_matrix(
+            self.tree, MISFIT_REACH * h, output_type="coo_matrix"
+        )
+        w = np.exp(-(pairs.data**2) / (2 * h * h))
+        sw = np.bincount(pairs.row, w, len(q))
+        sw2 = np.bincount(pairs.row, w * w, len(q))
+        swr = np.bincount(pairs.row, w * self.residuals[pairs.col], len(q))
+        near = sw > 0
+        est[near] = swr[near] / sw[near]
+        support[near] = sw[near] ** 2 / sw2[near]
+        se[near] = self.noise_sd_mm * self.inflation / np.sqrt(support[near])
         return Misfit(est, se, support)

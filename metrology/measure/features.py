@@ -271,7 +271,8 @@ def measure(
                 f"only {len(idx)} {'contacts' if source is contacts else 'reconstructed points'} "
                 f"in the region{clear} (need {need})"
             )
-    if rules is not None and feature.method in EXTREME_SIZES and feature.fit_geometry == "circle":
+    closed = rules is not None and feature.method in EXTREME_SIZES
+    if closed and source is surface and feature.fit_geometry == "circle":  # contacts: done above
         _check_closed(feature, source, regions[0])
     sp, sn = source.points, source.normals
     errors_of_source = source.errors
