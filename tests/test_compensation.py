@@ -10,6 +10,7 @@ from metrology.measure import (
     compensate,
     compensate_mesh,
     remove_outliers,
+    tip_intrusion,
 )
 
 
@@ -60,6 +61,61 @@ def test_mesh_compensation_keeps_a_smooth_offset_and_drops_what_folds():
     )  # the crests curve at ≈ 4 mm: they fold, the troughs do not
     assert 0.1 * len(faces) < len(faces) - len(f) < 0.6 * len(faces)
     assert f.max() == len(v) - 1 and len(np.unique(f)) == len(v)
+
+
+def _rolled_over_an_edge(radius=10.0):
+    """The tip rolled over a block's edge along y (material where x < 0 and z < 0): its centres
+    along the top face, round the edge and down the side, and the true normals toward the material
+    at them."""
+    a = np.linspace(-30.0, 0.0, 31)
+    phi = np.radians(np.linspace(0.0, 90.0, 19))[1:-1]
+    b = np.linspace(0.0, -30.0, 31)
+    centres = np.r_[
+        np.c_[a, 0 * a, radius + 0 * a],
+        np.c_[radius * np.sin(phi), 0 * phi, radius * np.cos(phi)],
+        np.c_[radius + 0 * b, 0 * b, b],
+    ]
+    normals = np.r_[
+        np.tile([0.0, 0.0, -1.0], (31, 1)),
+        -np.c_[np.sin(phi), 0 * phi, np.cos(phi)],
+        np.tile([-1.0, 0.0, 0.0], (31, 1)),
+    ]
+    return centres, normals
+
+
+def test_points_where_the_tip_had_been_are_found_by_how_deep_they_lie_in_its_balls():
+    centres, normals = _rolled_over_an_edge()
+    true = compensate(centres, normals, 10.0)  # the faces and the edge itself
+    assert np.all(tip_intrusion(true, centres, 10.0) < 1e-9)
+    # a kernel that rounds the edge: the normals turn smoothly from the top's to the side's from
+    # 10 mm before the roll to 10 mm after it along the centres' path
+    path = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(centres, axis=0), axis=1))] - 30.0
+    t = np.clip((path + 10.0) / (10.0 * np.pi / 2 + 20.0), 0, 1)
+    smooth = -np.c_[np.sin(t * np.pi / 2), 0 * t, np.cos(t * np.pi / 2)]
+    moved = compensate(centres, smooth, 10.0)
+    depth = tip_intrusion(moved, centres, 10.0)
+    free = np.hypot(np.maximum(moved[:, 0], 0), np.maximum(moved[:, 2], 0))  # from the block
+    assert (free > 0.5).sum() > 10  # off the part, in the open, by over 0.5 mm
+    assert np.all(depth[free > 0.5] > 0.2)  # each where the tip had been and felt nothing
+    assert np.all(depth <= free + 1e-9)  # the depth never overstates how far off a point is
+
+
+def test_mesh_compensation_drops_the_faces_where_the_tip_had_been():
+    centres, normals = _rolled_over_an_edge()
+    y = np.array([-5.0, 5.0])
+    vertices = np.concatenate([centres + [0, yy, 0] for yy in y])
+    n = len(centres)
+    i = np.arange(n - 1)
+    faces = np.r_[np.c_[i, i + 1, n + i + 1], np.c_[i, n + i + 1, n + i]]
+    both = np.r_[normals, normals]
+    _, kept = compensate_mesh(vertices, both, faces, 10.0, vertices, 0.2)
+    _, every = compensate_mesh(vertices, both, faces, 10.0)
+    assert len(kept) == len(every)  # the true offset: nothing where the tip had been
+    bent = both.copy()
+    bent[: n // 2] = bent[n : n + n // 2] = [0.0, 0.0, -1.0]  # the top's normal carried round
+    _, kept = compensate_mesh(vertices, bent, faces, 10.0, vertices, 0.2)
+    _, every = compensate_mesh(vertices, bent, faces, 10.0)
+    assert len(kept) < len(every)
 
 
 def test_outlier_removal_drops_the_far_points():

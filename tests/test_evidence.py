@@ -13,7 +13,7 @@ from metrology.measure import (
     feature_result,
     measure,
 )
-from metrology.run import contact_evidence
+from metrology.run import MeasuredSurface, contact_evidence, reconstruction_warnings
 from tests.samples import bore_data, explore
 
 RULES = MeasureSection()
@@ -134,11 +134,14 @@ def test_contact_evidence_of_a_model_compensates_along_the_surface_normals():
     contacts, void = bore_data(300, rng, noise=0.0)
     model = explore(contacts, void)
     scatter = model.contact_scatter()
-    points, field = contact_evidence(model, 10.0, scatter)
+    points, field, dropped = contact_evidence(model, 10.0, scatter)
     radii = np.linalg.norm(points.points[:, :2], axis=1)
     assert np.median(radii) == pytest.approx(30.0, abs=0.05)
     assert np.all(np.abs(points.normals[:, 2]) < 0.3)
-    assert len(field.residuals) == len(points.points)
+    assert len(field.residuals) == len(points.points) and dropped == 0
+    kept, _, dropped = contact_evidence(model, 10.0, scatter, margin_mm=0.2)
+    assert dropped == len(points.points) - len(kept.points) < 0.02 * len(points.points)
+    assert len(kept.errors.new_stroke) == len(kept.points)
 
 
 def test_a_circumscribed_circle_with_a_gap_in_its_section_is_not_judged():
@@ -161,3 +164,24 @@ def test_a_circumscribed_circle_with_a_gap_in_its_section_is_not_judged():
     assert r.measured == pytest.approx(46.0, abs=0.01)
     r = feature_result(feature, full[half], fn[half], 0.001, rng, contacts=c, rules=RULES)
     assert r.verdict == "not_measured" and "gap round its centre" in r.note
+
+
+def test_a_reconstruction_its_contacts_contradict_is_a_warning_with_how_far():
+    def surface(dropped, depth):
+        return MeasuredSurface(
+            np.empty((0, 3)), np.empty((0, 3)), np.empty((0, 3)), (0.9, 1.1), 10_000, dropped, depth
+        )
+
+    rng = np.random.default_rng(8)
+    points = rng.normal(size=(2000, 3))
+    noise = ResidualField(points, rng.normal(0, 0.054, 2000), 0.054)  # a surface that fits
+    assert reconstruction_warnings(surface(0, 0.0), noise, 0.054, 10.0) == []
+    assert reconstruction_warnings(surface(100, 0.4), None, 0.054, 10.0) == []  # 1 %: strays
+    (warning,) = reconstruction_warnings(surface(1_510, 4.99), noise, 0.054, 10.0)
+    assert "1510 of its 10000 surface points (15.1%) up to 4.99 mm inside where the tip" in warning
+    assert "the kernel's 10 mm length scale" in warning
+    residuals = np.r_[rng.normal(0, 0.054, 1700), rng.uniform(-0.9, -0.2, 300)]  # misfit at edges
+    (warning,) = reconstruction_warnings(
+        surface(0, 0.0), ResidualField(points, residuals, 0.054), 0.054, 10.0
+    )
+    assert "the contacts spread 0.7" in warning and "explains about 0.18 mm" in warning

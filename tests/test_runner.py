@@ -83,6 +83,17 @@ def test_bore_exploration_uses_every_policy(project, tmp_path):
     )
     assert np.mean(toward_axis > 0.5) > 0.95  # wound away from the material
     assert r.metrics["mesh_area_mm2"] == pytest.approx(mesh.area)
+    # 8 updates explore a patch: round its rim the kernel puts a little surface where the tip had
+    # been; dropped, and a warning once over 1 %
+    dropped, extracted = (
+        r.metrics[k] for k in ("surface_points_in_free_space", "surface_points_extracted")
+    )
+    assert (
+        dropped < 0.05 * extracted
+        and 0 <= r.metrics["contacts_in_free_space"] < 0.1 * r.stats["contacts"]
+    )
+    warned = any("where the tip had been" in w for w in r.warnings)
+    assert warned == (dropped > 0.01 * extracted)
     # the features' errors: the sim's arm noise is correlated along the strokes, so they are
     # inflated
     assert (

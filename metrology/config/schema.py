@@ -350,6 +350,13 @@ class SurfaceSection(Section):
         "extraction grid step: on a wall the points lie on levels half a step apart and are "
         "carried to the plane.",
     )
+    free_space_margin_mm: Annotated[float, Strict(), Field(ge=0.01, le=1000)] = Field(
+        0.2,
+        description="A measured point (of the surface, the mesh or the compensated contacts) "
+        "deeper than this inside the tip's ball at a contact is dropped: the tip was there and "
+        "felt no material (mm; a few times the contacts' noise; above the tip radius keeps "
+        "every point, as the paper's extraction does).",
+    )
     mesh: Flag = Field(
         True,
         description="Also write surface_mesh.ply: a triangle mesh of the measured surface "
@@ -749,12 +756,21 @@ class Job(Section):
         out += self._resolution_warnings()
         return out
 
+    @property
+    def probing_sigma_mm(self) -> float:
+        """One contact's noise on this cell (σ, mm): the arm's repeatability and the F/T noise
+        through the probe's stiffness."""
+        cell = self.cell
+        return math.hypot(
+            cell.repeatability_mm, cell.force_noise_n / self.probe_spec.stiffness_n_mm
+        )
+
     def _resolution_warnings(self) -> list[str]:
         """Form tolerances below what the cell resolves: its probing noise alone shows a form of
         FORM_NOISE_SIGMAS (3.5-7 measured) standard deviations, so such a feature can at best be
         `indeterminate` (issue 24, item 5)."""
         cell, probe = self.cell, self.probe_spec
-        sigma = math.hypot(cell.repeatability_mm, cell.force_noise_n / probe.stiffness_n_mm)
+        sigma = self.probing_sigma_mm
         out = []
         for i, feature in enumerate(self.features):
             tol = feature.tol_plus_mm

@@ -1,7 +1,12 @@
 """Measurement: tip compensation, fits, features with uncertainty and verdicts, reconstruction
 metrics, and the part's nominal."""
 
-from metrology.measure.compensation import compensate, compensate_mesh, remove_outliers
+from metrology.measure.compensation import (
+    compensate,
+    compensate_mesh,
+    remove_outliers,
+    tip_intrusion,
+)
 from metrology.measure.contacts import ContactErrors, Misfit, ResidualField
 from metrology.measure.features import (
     COVERAGE_K,
@@ -60,6 +65,7 @@ __all__ = [
     "checked_reference",
     "compensate",
     "compensate_mesh",
+    "tip_intrusion",
     "decide",
     "feature_result",
     "fit_circle",

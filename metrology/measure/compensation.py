@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from metrology.geometry import check_points
 
@@ -22,18 +23,46 @@ def compensate(points, normals, tip_radius_mm: float) -> np.ndarray:
     return p + tip_radius_mm * n / lengths
 
 
+def tip_intrusion(points, centres, tip_radius_mm: float) -> np.ndarray:
+    """How deep (mm) each of points (n, 3) lies inside the tip's ball at the nearest contact centre
+    of centres (m, 3); 0 outside every ball.
+
+    In contact the tip's ball holds no material but the point it touches, so all of the part lies
+    outside every contact's ball: a measured point d inside one is at least d (less the centres'
+    noise) from any material — where the tip has been, and felt nothing. A compensated contact
+    lies exactly on its own ball; a point deep inside another is a compensation along a normal
+    the reconstruction got wrong (the kernel rounding an edge or a step sharper than its length
+    scale)."""
+    p = check_points(points)
+    c = check_points(centres, name="centres")
+    if not len(p) or not len(c):
+        return np.zeros(len(p))
+    d, _ = cKDTree(c).query(p)
+    return np.maximum(tip_radius_mm - d, 0.0)
+
+
 def compensate_mesh(
-    vertices, normals, faces, tip_radius_mm: float
+    vertices,
+    normals,
+    faces,
+    tip_radius_mm: float,
+    centres=None,
+    margin_mm: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """A probe-centre mesh moved by the tip radius: (vertices, faces).
 
     Where the centre surface curves tighter than the tip the offset folds over itself, and the faces
     there turn over (the probe cannot have touched such a part surface with those normals); those
-    faces are dropped, and the vertices no face uses with them."""
+    faces are dropped, and the vertices no face uses with them. With the contact centres (m, 3)
+    and a margin, so are the faces with a vertex deeper than the margin inside a contact's tip
+    ball (`tip_intrusion`)."""
     moved = compensate(vertices, normals, tip_radius_mm) if len(vertices) else np.empty((0, 3))
     f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     if not len(f):
         return moved, f
+    if centres is not None and margin_mm is not None:
+        free = tip_intrusion(moved, centres, tip_radius_mm) > margin_mm
+        f = f[~free[f].any(axis=1)]
 
     def face_normals(v):
         return np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])

@@ -8,6 +8,7 @@ from metrology.run.reconstruction import (
     measure_features,
     measure_run,
     measured_surface,
+    reconstruction_warnings,
     surface_metrics,
 )
 from metrology.run.recorder import TRACE_COLUMNS, Checkpoint, Recorder
@@ -27,6 +28,7 @@ __all__ = [
     "RunInterrupted",
     "RunOutcome",
     "measured_surface",
+    "reconstruction_warnings",
     "run_job",
     "surface_metrics",
 ]

@@ -25,21 +25,31 @@ from metrology.measure import (
     reconstruction_metrics,
     reference_samples,
     remove_outliers,
+    tip_intrusion,
 )
 from metrology.results import FeatureResult, fmt_uncertainty, fmt_value
 
+FREE_SPACE_WARN = 0.01  # surface points dropped where the tip had been: a warning above this share
+# The contacts' 90 % range about S_recon: noise alone makes 3.29 σ (3.1-3.9 σ on Table I's parts and
+# the demo); the generalisation parts the kernel cannot follow, 5-46 σ (BENCHMARKS, issue 24).
+SPREAD_OF_NOISE = 3.29
+MISFIT_SPREAD_SIGMAS = 4.5
+MIN_SPREAD_CONTACTS = 200  # fewer: too few for a 90 % range
 FEATURE_STREAM = 1  # a run's random stream of the features' Monte-Carlo draws ([job.seed, 1])
 
 
 @dataclass(frozen=True)
 class MeasuredSurface:
-    """S_recon compensated by the tip radius, outliers removed."""
+    """S_recon compensated by the tip radius, the points where the tip had been dropped, outliers
+    removed."""
 
     points: np.ndarray  # (n, 3) surface points (mm)
     normals: np.ndarray  # (n, 3) unit normals toward the material
     centres: np.ndarray  # (n, 3) the probe-centre points they came from
     band: tuple[float, float]  # (μ_min, μ_max) of eq. 6
-    extracted: int  # points in the band before outlier removal
+    extracted: int  # points in the band before the free-space rule and outlier removal
+    in_free_space: int = 0  # of those, dropped: inside a contact's tip ball by over the margin
+    free_space_depth_mm: float = 0.0  # the deepest of them
 
 
 @dataclass(frozen=True)
@@ -57,29 +67,91 @@ class Reconstruction:
 
 def measured_surface(model: ERGPIS, job: Job, radius_mm: float) -> MeasuredSurface:
     """The run's measured surface from its model: S_recon extracted for an offset of the tip
-    radius, compensated, statistical outliers removed."""
+    radius, compensated; points deeper than `[surface] free_space_margin_mm` inside the tip's ball
+    at a contact dropped (`tip_intrusion`); statistical outliers removed."""
     part = job.part
     s = model.surface(part.workspace_min_mm, part.workspace_max_mm, offset_mm=radius_mm)
     points = compensate(s.points, s.normals, radius_mm)
-    keep = remove_outliers(points, job.surface.outlier_neighbors, job.surface.outlier_std_ratio)
-    return MeasuredSurface(points[keep], s.normals[keep], s.points[keep], s.band, len(points))
+    depth = tip_intrusion(points, model.contacts, radius_mm)
+    free = depth > job.surface.free_space_margin_mm
+    keep = np.flatnonzero(~free)
+    keep = keep[
+        remove_outliers(points[keep], job.surface.outlier_neighbors, job.surface.outlier_std_ratio)
+    ]
+    return MeasuredSurface(
+        points[keep],
+        s.normals[keep],
+        s.points[keep],
+        s.band,
+        len(points),
+        int(free.sum()),
+        float(depth[free].max()) if free.any() else 0.0,
+    )
+
+
+def reconstruction_warnings(
+    surface: MeasuredSurface,
+    misfit: ResidualField | None,
+    probing_sigma_mm: float,
+    length_scale_mm: float,
+) -> list[str]:
+    """What a reconstruction must be read with: more than FREE_SPACE_WARN of its surface put where
+    the tip had been, or its contacts spread about it wider than MISFIT_SPREAD_SIGMAS of the
+    probe's noise (the contact band widened: the kernel does not follow the part)."""
+    out = []
+    why = (
+        f"where the part turns faster than the kernel's {length_scale_mm:g} mm length scale (an "
+        "edge, a step, or the rim of what was explored)"
+    )
+    after = (
+        "surface.ply, the mesh, the surface metrics and features fitted to the surface may be off "
+        "there{}; features fitted to the contacts keep off the edges"
+    )
+    n, of = surface.in_free_space, surface.extracted
+    if n > FREE_SPACE_WARN * of:
+        out.append(
+            f"the reconstruction put {n} of its {of} surface points ({n / of:.1%}) up to "
+            f"{surface.free_space_depth_mm:.2f} mm inside where the tip had been and felt nothing, "
+            f"{why}. Those points are dropped, but {after.format('')}"
+        )
+    if misfit is not None and len(misfit.residuals) >= MIN_SPREAD_CONTACTS and probing_sigma_mm:
+        lo, hi = np.percentile(misfit.residuals, [5, 95])
+        if hi - lo > MISFIT_SPREAD_SIGMAS * probing_sigma_mm:
+            out.append(
+                f"the contacts spread {hi - lo:.2f} mm about the reconstructed surface (90 % of "
+                f"them; the probe's noise, σ {probing_sigma_mm:.3f} mm, explains about "
+                f"{SPREAD_OF_NOISE * probing_sigma_mm:.2f} mm): the contact band widened {why}; "
+                + after.format(" (each feature's model_bias_mm says how far)")
+            )
+    return out
 
 
 def contact_evidence(
-    model: ERGPIS, radius_mm: float, scatter: ContactScatter
-) -> tuple[PointSet, ResidualField]:
+    model: ERGPIS, radius_mm: float, scatter: ContactScatter, margin_mm: float | None = None
+) -> tuple[PointSet, ResidualField, int]:
     """The contacts as the features' evidence: compensated by the tip radius along the surface's
     normals, with their errors as the probe made them (the run's `scatter`), and their misfit to
-    the reconstructed surface. Contacts where the surface has no normal are left out."""
+    the reconstructed surface; and how many were left out of the evidence for lying deeper than
+    margin_mm inside another contact's tip ball (compensated along a wrong normal; None: none
+    left out). Contacts where the surface has no normal are left out of both."""
     normals, residuals, new_stroke = model.contact_residuals()
     ok = np.linalg.norm(normals, axis=1) > 0.5
     points = compensate(model.contacts[ok], normals[ok], radius_mm) if ok.any() else normals[ok]
-    errors = ContactErrors(
-        scatter.correlated_sd_mm, scatter.autocorrelation, scatter.white_sd_mm, new_stroke[ok]
-    )
     noise = float(np.hypot(scatter.correlated_sd_mm, scatter.white_sd_mm))
     misfit = ResidualField(points, residuals[ok], noise, scatter.inflation)
-    return PointSet(points, normals[ok], errors), misfit
+    free = (
+        tip_intrusion(points, model.contacts, radius_mm) > margin_mm
+        if margin_mm is not None
+        else np.zeros(len(points), dtype=bool)
+    )
+    stroke = np.cumsum(new_stroke[ok])[~free]  # a stroke whose first contact went still starts
+    errors = ContactErrors(
+        scatter.correlated_sd_mm,
+        scatter.autocorrelation,
+        scatter.white_sd_mm,
+        np.r_[True, np.diff(stroke) > 0][: len(stroke)],
+    )
+    return PointSet(points[~free], normals[ok][~free], errors), misfit, int(free.sum())
 
 
 def surface_metrics(
@@ -167,7 +239,7 @@ def measure_run(
     radius = calibration_in_use(job, logging.getLogger(__name__)).tip_radius_mm
     surface = measured_surface(model, job, radius)
     scatter = model.contact_scatter()
-    contacts, misfit = contact_evidence(model, radius, scatter)
+    contacts, misfit, _ = contact_evidence(model, radius, scatter, job.surface.free_space_margin_mm)
     rec = Reconstruction(
         surface, model.surface_errors(surface.centres, scatter), {}, None, contacts, misfit
     )

@@ -49,6 +49,7 @@ from metrology.run.reconstruction import (
     contact_evidence,
     measure_features,
     measured_surface,
+    reconstruction_warnings,
     surface_metrics,
 )
 from metrology.run.recorder import Checkpoint, Recorder
@@ -308,7 +309,8 @@ class Run:
 
     def warnings(self) -> list[str]:
         """What the result must be read with: the job's own warnings (a region out of reach), a
-        sensor delivering spikes."""
+        sensor delivering spikes, a reconstruction that put surface where the tip had been or that
+        its contacts misfit."""
         out = list(self.job_warnings)
         samples, rejected = self.ft_counts
         if samples and rejected > SPIKE_WARN_RATE * samples:
@@ -316,6 +318,11 @@ class Run:
                 f"{rejected} of {samples} F/T samples ({rejected / samples:.2%}) were rejected as "
                 "spikes (a jump no contact can make); none became a contact, but a sensor that "
                 "spikes this often needs checking (cable, grounding, overload)"
+            )
+        rec = self.reconstruction
+        if rec is not None:
+            out += reconstruction_warnings(
+                rec.surface, rec.misfit, self.job.probing_sigma_mm, self.job.gpis.length_scale_mm
             )
         return out
 
@@ -464,8 +471,11 @@ class Run:
         self.log.info("tip radius %.4f mm (%s)", radius, source)
         surface = measured_surface(model, job, radius)
         self.log.info(
-            "surface: %d points in the band, %d after outlier removal (%.1f s)",
+            "surface: %d points in the band, %d inside a contact's tip ball (up to %.3f mm) "
+            "dropped, %d after outlier removal (%.1f s)",
             surface.extracted,
+            surface.in_free_space,
+            surface.free_space_depth_mm,
             len(surface.points),
             time.perf_counter() - t0,
         )
@@ -509,6 +519,9 @@ class Run:
             "contact_error_white_mm": scatter.white_sd_mm,
             "contact_error_autocorrelation": scatter.autocorrelation,
             "uncertainty_inflation": scatter.inflation,
+            "surface_points_extracted": surface.extracted,
+            "surface_points_in_free_space": surface.in_free_space,
+            "free_space_depth_mm": surface.free_space_depth_mm,
         }
         mesh = None
         if job.surface.mesh:
@@ -525,7 +538,15 @@ class Run:
                 m.rmsd_mm,
                 dia,
             )
-        contacts, misfit = contact_evidence(model, radius, scatter)
+        contacts, misfit, free = contact_evidence(
+            model, radius, scatter, job.surface.free_space_margin_mm
+        )
+        metrics["contacts_in_free_space"] = free
+        self.log.info(
+            "contacts as evidence: %d compensated, %d left out inside another contact's tip ball",
+            len(contacts.points),
+            free,
+        )
         self.reconstruction = Reconstruction(surface, errors, metrics, mesh, contacts, misfit)
         return self.reconstruction
 
@@ -536,12 +557,19 @@ class Run:
         t0 = time.perf_counter()
         part = self.job.part
         mesh = self.model.mesh(part.workspace_min_mm, part.workspace_max_mm)
-        vertices, faces = compensate_mesh(mesh.vertices, mesh.normals, mesh.faces, radius)
+        vertices, faces = compensate_mesh(
+            mesh.vertices,
+            mesh.normals,
+            mesh.faces,
+            radius,
+            self.model.contacts,
+            self.job.surface.free_space_margin_mm,
+        )
         write_mesh(self.run_dir.file("surface_mesh.ply"), vertices, faces)
         area = mesh_area_mm2(vertices, faces)
         self.log.info(
-            "surface mesh: %d vertices, %d faces, %.0f mm²; %d faces folded by the compensation "
-            "dropped (%.1f s)",
+            "surface mesh: %d vertices, %d faces, %.0f mm²; %d faces dropped, folded by the "
+            "compensation or where the tip had been (%.1f s)",
             len(vertices),
             len(faces),
             area,
