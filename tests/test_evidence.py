@@ -10,6 +10,7 @@ from metrology.measure import (
     IndependentErrors,
     PointSet,
     ResidualField,
+    along_the_fit,
     feature_result,
     measure,
 )
@@ -185,3 +186,34 @@ def test_a_reconstruction_its_contacts_contradict_is_a_warning_with_how_far():
         surface(0, 0.0), ResidualField(points, residuals, 0.054), 0.054, 10.0
     )
     assert "the contacts spread 0.7" in warning and "explains about 0.18 mm" in warning
+
+
+def test_contacts_are_compensated_along_the_fitted_feature_not_the_tilted_model_normals():
+    rng = np.random.default_rng(9)
+    th, z = rng.uniform(0, 2 * np.pi, 600), rng.uniform(-16.0, -11.0, 600)
+    radial = np.c_[np.cos(th), np.sin(th), 0 * z]
+    centres = np.c_[13.0 * radial[:, :2], z]  # a Ø46 wall felt by a 10 mm tip
+    tilt = np.radians(8.0) * (z + 16.0) / 5.0  # the kernel tilts the normals toward a rim above
+    model_normals = radial * np.cos(tilt)[:, None] + np.c_[0 * z, 0 * z, np.sin(tilt)]
+    compensated = centres + 10.0 * model_normals
+    errors = ContactErrors(0.0, 0.0, 0.005, np.ones(600, dtype=bool))
+    as_modelled = PointSet(compensated, model_normals, errors)
+    along_fit = PointSet(compensated, model_normals, errors, centres, 10.0)
+    tilted = measure(
+        DIAMETER, compensated, model_normals, 0.005, rng, contacts=as_modelled, rules=RULES
+    )
+    fitted = measure(
+        DIAMETER, compensated, model_normals, 0.005, rng, contacts=along_fit, rules=RULES
+    )
+    assert tilted.value < 45.97  # 2 × 10 × (1 − cos 8°) short at the top of the band
+    assert fitted.value == pytest.approx(46.0, abs=1e-3) and fitted.fitted_to == "contacts"
+    points, normals = along_the_fit(DIAMETER, centres, compensated, model_normals, 10.0)
+    np.testing.assert_allclose(np.linalg.norm(points[:, :2], axis=1), 23.0, atol=1e-4)
+    np.testing.assert_allclose(normals[:, 2], 0.0, atol=5e-3)  # the axis within 0.3°
+    floor = FeatureSection(name="floor", type="flatness", tol_plus_mm=0.1, region={"z_max_mm": 1.0})
+    xy = rng.uniform(-10, 10, (300, 2))
+    above = np.c_[xy, np.full(300, 10.0)]  # the tip on a floor at z = 0
+    n = np.c_[0.1 * xy / 10.0, -np.ones(300)]
+    n /= np.linalg.norm(n, axis=1, keepdims=True)  # tilted toward the walls round it
+    points, _ = along_the_fit(floor, above, above + 10.0 * n, n, 10.0)
+    np.testing.assert_allclose(points[:, 2], 0.0, atol=1e-5)

@@ -370,9 +370,10 @@ class MeasureSection(Section):
     points: Literal["contacts", "surface"] = Field(
         "contacts",
         description="What a feature is fitted to: the tip-compensated contacts, as a CMM fits its "
-        "probed points (normals from the reconstruction; a region with fewer than 20 contacts "
-        "falls back to the surface), or the reconstructed surface (the paper's way), whose bias "
-        "where the contacts misfit it then goes into U.",
+        "probed points (the region chosen by the reconstruction's normals, each contact then "
+        "compensated along the normal of the shape fitted to the region's probe centres; a region "
+        "with fewer than 20 contacts falls back to the surface), or the reconstructed surface "
+        "(the paper's way), whose bias where the contacts misfit it then goes into U.",
     )
     edge_margin_mm: Annotated[float, Strict(), Field(ge=0, le=50)] = Field(
         2.0,

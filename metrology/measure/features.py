@@ -218,11 +218,59 @@ def ideal(feature: FeatureSection, points: np.ndarray, normals: np.ndarray) -> n
 @dataclass(frozen=True)
 class PointSet:
     """Points a feature can be fitted to: (n, 3) mm, their unit normals toward the material, and
-    their errors (a SurfaceErrors over these points)."""
+    their errors (a SurfaceErrors over these points). Compensated contacts also carry the probe
+    centres they came from and the tip radius, so that a region's can be compensated again along
+    its fitted feature's normals (`along_the_fit`)."""
 
     points: np.ndarray
     normals: np.ndarray
     errors: SurfaceErrors
+    centres: np.ndarray | None = None
+    tip_radius_mm: float = 0.0
+
+
+def along_the_fit(
+    feature: FeatureSection, centres: np.ndarray, points: np.ndarray, normals: np.ndarray, r: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """A region's probe centres compensated along the normals of the feature fitted to them, as a
+    CMM compensates along the nominal or fitted geometry, not along the reconstruction's normals
+    (which the kernel tilts for several millimetres round an edge): (points, normals).
+
+    The feature's shape (plane, circle, cylinder, sphere) is fitted by least squares to the probe
+    centres themselves — the centres of a plane, a circle, a cylinder or a sphere lie on the same
+    shape offset by the tip radius, whatever the reconstruction's normals — and each centre then
+    moves by the tip radius along that shape's normal at it, toward the material as the
+    reconstruction's normals say on the whole. A circle in a section plane keeps each normal's
+    slope and takes its direction round the fitted centre. A cone angle keeps the reconstruction's
+    normals (points: those compensated along them)."""
+    if feature.type == "cone_angle":
+        return points, normals
+    if feature.type in ("flatness", "depth"):
+        plane = fit_plane(centres)
+        n = np.tile(plane.normal, (len(centres), 1))
+    else:
+        geometry = feature.fit_geometry
+        if geometry == "circle":
+            q, use = centres, np.ones(len(centres), dtype=bool)
+            if feature.section_z_mm is not None:
+                q, use = carry_to_z(centres, normals, feature.section_z_mm)
+            centre = fit_circle(q[use, :2]).centre
+            radial = centres[:, :2] - centre
+            radial /= np.maximum(np.linalg.norm(radial, axis=1), 1e-12)[:, None]
+            slope = np.clip(np.abs(normals[:, 2]), 0.0, 1.0)
+            n = np.c_[radial * np.sqrt(1.0 - slope**2)[:, None], normals[:, 2]]
+        elif geometry == "sphere":
+            n = centres - fit_sphere(centres).centre
+        else:
+            cyl = fit_cylinder(centres, "lsq", normals=normals)
+            d = centres - cyl.point
+            n = d - np.outer(d @ cyl.axis, cyl.axis)
+        n = n / np.maximum(np.linalg.norm(n, axis=1), 1e-12)[:, None]
+    if np.sum(np.einsum("ij,ij->i", n, normals)) < 0:  # toward the material
+        n = -n
+    if feature.type not in ("flatness", "depth") and feature.fit_geometry == "circle":
+        n[:, 2] = normals[:, 2]  # the slope is the reconstruction's, whichever way round
+    return centres + r * n, n
 
 
 def measure(
@@ -275,6 +323,15 @@ def measure(
     if closed and source is surface and feature.fit_geometry == "circle":  # contacts: done above
         _check_closed(feature, source, regions[0])
     sp, sn = source.points, source.normals
+    if source is contacts and source.centres is not None and source.tip_radius_mm > 0:
+        sp, sn = sp.copy(), sn.copy()
+        try:
+            for idx in regions:
+                sp[idx], sn[idx] = along_the_fit(
+                    feature, source.centres[idx], sp[idx], sn[idx], source.tip_radius_mm
+                )
+        except (ValueError, np.linalg.LinAlgError) as exc:
+            raise NotMeasurable(f"fit failed: {exc}") from None
     errors_of_source = source.errors
     if (
         source is contacts

@@ -151,7 +151,9 @@ def contact_evidence(
         scatter.white_sd_mm,
         np.r_[True, np.diff(stroke) > 0][: len(stroke)],
     )
-    return PointSet(points[~free], normals[ok][~free], errors), misfit, int(free.sum())
+    centres = model.contacts[ok][~free]
+    evidence = PointSet(points[~free], normals[ok][~free], errors, centres, radius_mm)
+    return evidence, misfit, int(free.sum())
 
 
 def surface_metrics(
