@@ -50,6 +50,8 @@ def test_every_interval_holds_the_truth_and_no_verdict_contradicts_it(run):
         if r.verdict in ("pass", "fail"):
             assert r.verdict == _truth_verdict(truth, r), name
         assert r.fitted_to.startswith("contacts") or r.fitted_to.startswith("surface"), name
+    if run == "counterbore-s3":  # the rim above: contacts compensated into the open, counted
+        assert "left out where the tip had been" in results["counterbore Ø"].note
 
 
 def test_the_papers_way_on_the_same_run_is_the_issues_confident_miss():

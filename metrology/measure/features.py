@@ -88,6 +88,7 @@ class Measurement:
     fitted_to: str = "surface"  # "surface" (S_recon, compensated) or "contacts" (compensated)
     edge_dropped: int = 0  # region points left out as too near an edge
     misfit_mm: float | None = None  # the largest real misfit of the contacts in the region (mm)
+    in_free_space: int = 0  # the region's contacts left out where the tip had been
 
     @property
     def U(self) -> float:  # noqa: N802 - the metrology symbol
@@ -227,6 +228,7 @@ class PointSet:
     errors: SurfaceErrors
     centres: np.ndarray | None = None
     tip_radius_mm: float = 0.0
+    left_out: PointSet | None = None  # contacts left out where the tip had been (their points)
 
 
 def along_the_fit(
@@ -408,6 +410,8 @@ def measure(
     )
     if fallback is not None:
         m = replace(m, fitted_to=f"surface ({fallback})")
+    if source is contacts and contacts.left_out is not None and len(contacts.left_out.points):
+        m = replace(m, in_free_space=sum(len(idx) for idx in _regions(feature, contacts.left_out)))
     _check_determined(feature, m, [sp[idx] for idx in regions])
     return m
 
@@ -720,6 +724,11 @@ def _note(feature: FeatureSection, m: Measurement, unit: str, rules: MeasureSect
         clauses.append(
             f"{m.edge_dropped} left out within {rules.edge_margin_mm:g} mm of an edge (where the "
             f"surface turns more than {rules.edge_angle_deg:g}° from the feature)"
+        )
+    if m.in_free_space:
+        clauses.append(
+            f"{m.in_free_space} left out where the tip had been (inside another contact's tip "
+            "ball: compensated along a normal the reconstruction got wrong)"
         )
     if feature.type in FORM_TYPES:
         clauses.append(

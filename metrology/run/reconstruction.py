@@ -16,6 +16,7 @@ from metrology.config import FeatureSection, Job, MeasureSection, load_job
 from metrology.gpis import ERGPIS, ContactScatter, PosteriorErrors
 from metrology.measure import (
     ContactErrors,
+    IndependentErrors,
     PointSet,
     ReconstructionMetrics,
     ResidualField,
@@ -152,7 +153,8 @@ def contact_evidence(
         np.r_[True, np.diff(stroke) > 0][: len(stroke)],
     )
     centres = model.contacts[ok][~free]
-    evidence = PointSet(points[~free], normals[ok][~free], errors, centres, radius_mm)
+    left_out = PointSet(points[free], normals[ok][free], IndependentErrors(0.0))  # notes only
+    evidence = PointSet(points[~free], normals[ok][~free], errors, centres, radius_mm, left_out)
     return evidence, misfit, int(free.sum())
 
 
