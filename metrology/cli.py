@@ -25,7 +25,7 @@ from metrology.config import Job, load_job
 from metrology.errors import EXIT_INTERRUPTED, EXIT_UNEXPECTED, EXIT_USAGE, JobError, MetrologyError
 from metrology.files import atomic_write_bytes
 from metrology.parts import PARTS
-from metrology.results import fmt_uncertainty, fmt_value
+from metrology.results import fmt_interval, fmt_value
 
 app = typer.Typer(
     name="metrology",
@@ -155,7 +155,7 @@ def run(
                 fmt_value(f.deviation),
                 fmt_value(f.tol_plus),
                 fmt_value(f.tol_minus),
-                fmt_uncertainty(f.uncertainty, f.uncertainty_lower),
+                fmt_interval(f.type, f.measured, f.uncertainty, f.uncertainty_lower),
                 f.verdict.upper() if f.verdict != "pass" else f.verdict,
             )
         console = Console()

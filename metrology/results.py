@@ -30,6 +30,27 @@ def fmt_uncertainty(U: float | None, U_lower: float | None = None) -> str:  # no
     return f"+{fmt_value(U)} /\u00a0−{fmt_value(U_lower)}"
 
 
+NON_NEGATIVE = ("roundness", "cylindricity", "flatness", "sphericity", "position")
+
+
+def fmt_interval(
+    kind: str,
+    measured: float | None,
+    U: float | None,  # noqa: N803
+    U_lower: float | None = None,  # noqa: N803
+) -> str:
+    """A feature's U as the CLI and the report show it: a form or a position cannot be negative,
+    so the interval's reach below stops at zero ("0.2893 +0.0672 / −0.2893", not a reach to
+    −0.0752); results.json keeps the reach as computed (it is what the verdict used; a form's
+    zone has no lower limit, so the verdict is the same)."""
+    if measured is None or U is None or kind not in NON_NEGATIVE:
+        return fmt_uncertainty(U, U_lower)
+    below = U if U_lower is None else U_lower
+    if below <= measured:
+        return fmt_uncertainty(U, U_lower)
+    return fmt_uncertainty(U, max(measured, 0.0))
+
+
 @dataclass(frozen=True)
 class FeatureResult:
     """One measured feature; values in `unit` (mm, or deg for cone angles)."""

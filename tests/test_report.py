@@ -82,10 +82,10 @@ def test_html_holds_every_feature_row_and_is_self_contained(run_dir):
             assert row[4] == f"{f['measured']:.4f}"
         if (
             f["type"] == "roundness" and f["measured"] is not None
-        ):  # form: the interval reaches its noise floor lower
+        ):  # form: the interval reaches its noise floor lower, and stops at zero
+            below = min(f["uncertainty_lower"], f["measured"])
             assert (
-                row[8] == f"+{f['uncertainty']:.4f} /\u00a0−{f['uncertainty_lower']:.4f}"
-                and "noise floor" in text
+                row[8] == f"+{f['uncertainty']:.4f} /\u00a0−{below:.4f}" and "noise floor" in text
             )
         elif f["uncertainty"] is not None:
             assert row[8] == f"{f['uncertainty']:.4f}"

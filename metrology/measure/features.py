@@ -732,8 +732,9 @@ def _note(feature: FeatureSection, m: Measurement, unit: str, rules: MeasureSect
         )
     if feature.type in FORM_TYPES:
         clauses.append(
-            f"noise floor {m.bias:.4f} {unit} (the form a perfect feature shows through this "
-            "reconstruction)"
+            f"noise floor {m.bias:.4f} {unit}: a perfect feature reads about this much "
+            f"{feature.type} through this cell and reconstruction, so {feature.type} below "
+            f"≈{m.bias:.2f} {unit} cannot be resolved here (the interval reaches down toward it)"
         )
     elif feature.type == "position":
         clauses.append(

@@ -28,7 +28,7 @@ from metrology.geometry import ClosestPoints
 from metrology.measure import reference_mesh
 from metrology.outputs.ply import read_points
 from metrology.outputs.rundir import RunDirectory
-from metrology.results import fmt_uncertainty, fmt_value
+from metrology.results import fmt_interval, fmt_value
 
 TEMPLATES = Path(__file__).resolve().parents[2] / "report_templates"
 VERDICT_MARK = {
@@ -70,7 +70,9 @@ def render_html(context: dict) -> str:
         loader=FileSystemLoader(TEMPLATES), autoescape=select_autoescape(["html", "j2"])
     )
     env.filters["num"] = fmt_value
-    env.filters["uncertainty"] = fmt_uncertainty
+    env.filters["interval"] = lambda f: fmt_interval(
+        f["type"], f["measured"], f["uncertainty"], f.get("uncertainty_lower")
+    )
     env.filters["css_string"] = _css_string
     context = dict(context, css=(TEMPLATES / "report.css").read_text(encoding="utf-8"))
     return env.get_template("report.html.j2").render(**context)
