@@ -247,31 +247,26 @@ def along_the_fit(
     normals (points: those compensated along them)."""
     if feature.type == "cone_angle":
         return points, normals
-    if feature.type in ("flatness", "depth"):
-        plane = fit_plane(centres)
-        n = np.tile(plane.normal, (len(centres), 1))
+    geometry = "plane" if feature.type in ("flatness", "depth") else feature.fit_geometry
+    if geometry == "plane":
+        n = np.tile(fit_plane(centres).normal, (len(centres), 1))
+    elif geometry == "circle":  # the direction round the fitted centre; the slope comes after
+        q, use = centres, np.ones(len(centres), dtype=bool)
+        if feature.section_z_mm is not None:
+            q, use = carry_to_z(centres, normals, feature.section_z_mm)
+        n = np.c_[centres[:, :2] - fit_circle(q[use, :2]).centre, np.zeros(len(centres))]
+    elif geometry == "sphere":
+        n = centres - fit_sphere(centres).centre
     else:
-        geometry = feature.fit_geometry
-        if geometry == "circle":
-            q, use = centres, np.ones(len(centres), dtype=bool)
-            if feature.section_z_mm is not None:
-                q, use = carry_to_z(centres, normals, feature.section_z_mm)
-            centre = fit_circle(q[use, :2]).centre
-            radial = centres[:, :2] - centre
-            radial /= np.maximum(np.linalg.norm(radial, axis=1), 1e-12)[:, None]
-            slope = np.clip(np.abs(normals[:, 2]), 0.0, 1.0)
-            n = np.c_[radial * np.sqrt(1.0 - slope**2)[:, None], normals[:, 2]]
-        elif geometry == "sphere":
-            n = centres - fit_sphere(centres).centre
-        else:
-            cyl = fit_cylinder(centres, "lsq", normals=normals)
-            d = centres - cyl.point
-            n = d - np.outer(d @ cyl.axis, cyl.axis)
-        n = n / np.maximum(np.linalg.norm(n, axis=1), 1e-12)[:, None]
+        cyl = fit_cylinder(centres, "lsq", normals=normals)
+        d = centres - cyl.point
+        n = d - np.outer(d @ cyl.axis, cyl.axis)
+    n /= np.maximum(np.linalg.norm(n, axis=1), 1e-12)[:, None]
     if np.sum(np.einsum("ij,ij->i", n, normals)) < 0:  # toward the material
         n = -n
-    if feature.type not in ("flatness", "depth") and feature.fit_geometry == "circle":
-        n[:, 2] = normals[:, 2]  # the slope is the reconstruction's, whichever way round
+    if geometry == "circle":  # keep the reconstruction's slope
+        nz = np.clip(normals[:, 2], -1.0, 1.0)
+        n = np.c_[n[:, :2] * np.sqrt(1.0 - nz**2)[:, None], nz]
     return centres + r * n, n
 
 
