@@ -217,3 +217,33 @@ def test_contacts_are_compensated_along_the_fitted_feature_not_the_tilted_model_
     n /= np.linalg.norm(n, axis=1, keepdims=True)  # tilted toward the walls round it
     points, _ = along_the_fit(floor, above, above + 10.0 * n, n, 10.0)
     np.testing.assert_allclose(points[:, 2], 0.0, atol=1e-5)
+
+
+def test_a_section_is_carried_along_the_wall_the_centres_show_not_the_model_slope():
+    """A slot's Ø36 end felt 2-4 mm below its rim and measured at a section 3 mm below that: the
+    kernel's normals lean 6° toward the rim, and carried along them the section read 35.7 (issue
+    24). The wall's slope fitted to the probe centres carries it right, a vertical wall's and a
+    45° flank's alike, and the slope's own uncertainty widens U."""
+    rng = np.random.default_rng(3)
+    th = rng.uniform(-np.pi / 2, np.pi / 2, 400)
+    z = rng.uniform(-8.0, -5.0, 400)
+    radial = np.c_[np.cos(th), np.sin(th), 0 * z]
+    lean = np.radians(6.0)
+    model_normals = radial * np.cos(lean) + np.c_[0 * z, 0 * z, np.full(400, -np.sin(lean))]
+    errors = ContactErrors(0.0, 0.0, 0.01, np.ones(400, dtype=bool))
+    section = dict(geometry="circle", section_z_mm=-10.0, region={"z_max_mm": 0.0})
+    end = FeatureSection(
+        name="end", type="diameter", nominal_mm=36.0, tol_plus_mm=0.1, tol_minus_mm=0.1, **section
+    )
+    for slope in (0.0, 1.0):  # d radius / d z: a bore's wall, a countersink's 45° flank
+        noise = 0.01 * rng.normal(size=400)
+        centres = np.c_[(8.0 + slope * (z + 10.0) + noise)[:, None] * radial[:, :2], z]
+        compensated = centres + 10.0 * model_normals
+        contacts = PointSet(compensated, model_normals, errors, centres, 10.0)
+        m = measure(end, compensated, model_normals, 0.01, rng, contacts=contacts, rules=RULES)
+        true_d = 2 * (8.0 + 10.0 * np.sqrt(1 + slope**2))  # the section through the flank
+        assert m.fitted_to == "contacts"
+        assert m.value == pytest.approx(true_d, abs=0.02), slope
+        assert abs(m.value - true_d) <= m.U
+    _, normals = along_the_fit(end, centres, compensated, model_normals, 10.0)
+    np.testing.assert_allclose(normals[:, 2], -np.sqrt(0.5), atol=0.01)

@@ -12,6 +12,7 @@ from metrology.measure import (
     fit_cylinder,
     fit_plane,
     fit_sphere,
+    fit_wall,
 )
 
 UM = 1e-3
@@ -114,3 +115,17 @@ def test_cylinder_minimum_zone_and_ordering():
     assert fit_cylinder(pts, "min_zone", normals).form <= lsq.form + 1e-9
     assert fit_cylinder(pts, "min_circumscribed", normals).diameter >= lsq.diameter
     assert fit_cylinder(pts, "max_inscribed", normals).diameter <= lsq.diameter
+
+
+def test_wall_fits_a_flank_slope_and_all_or_holds_a_given_slope():
+    rng = np.random.default_rng(5)
+    th, z = rng.uniform(-1.5, 1.5, 300), rng.uniform(-8.0, -4.0, 300)
+    rho = 8.0 + 0.5 * (z + 6.0)  # a flank: 0.5 mm of radius per mm of height about (22, -3)
+    pts = np.c_[22.0 + rho * np.cos(th), -3.0 + rho * np.sin(th), z]
+    wall = fit_wall(pts)
+    np.testing.assert_allclose(wall.centre, [22.0, -3.0], atol=1e-9)
+    assert wall.slope == pytest.approx(0.5, abs=1e-9)
+    assert wall.radius + wall.slope * (-6.0 - wall.z0) == pytest.approx(8.0, abs=1e-9)
+    np.testing.assert_allclose(wall.residuals, 0.0, atol=1e-9)
+    held = fit_wall(pts, slope=0.0)  # held vertical: the flank's height shows in the residuals
+    assert held.slope == 0.0 and np.ptp(held.residuals) > 1.5

@@ -31,6 +31,7 @@ from metrology.measure.fit import (
     fit_cylinder,
     fit_plane,
     fit_sphere,
+    fit_wall,
 )
 from metrology.measure.metrics import (
     ReconstructionMetrics,
@@ -75,6 +76,7 @@ __all__ = [
     "fit_cylinder",
     "fit_plane",
     "fit_sphere",
+    "fit_wall",
     "job_warnings",
     "measure",
     "nominal_section",

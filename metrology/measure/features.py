@@ -36,7 +36,14 @@ from metrology.config import FeatureSection, MeasureSection, RegionSection
 from metrology.errors import NotMeasurable
 from metrology.geometry import carry_to_z, check_points
 from metrology.measure.contacts import ContactErrors, ResidualField
-from metrology.measure.fit import fit_circle, fit_cone, fit_cylinder, fit_plane, fit_sphere
+from metrology.measure.fit import (
+    fit_circle,
+    fit_cone,
+    fit_cylinder,
+    fit_plane,
+    fit_sphere,
+    fit_wall,
+)
 from metrology.results import FeatureResult
 
 DRAWS = 30
@@ -51,6 +58,7 @@ TRIM_MAD = 4.0  # and points farther off the fitted feature than this many (norm
 MAX_GAP_DEG = 30.0  # a circumscribed/inscribed circle's section may leave no wider gap
 MIN_AGREEING = 0.25  # fewer of a region's points agreeing with its feature: not that shape
 LEVEL_NORMAL = 0.5  # a circle's point whose normal is within 60° of vertical is off the wall
+WALL_SLOPE_SPAN_MM = 1.0  # a circle's probe centres spanning this much height give its wall's slope
 # a region's points that carry the Monte-Carlo draws, at most (a joint posterior over n costs n²)
 JOINT_POINTS = 2000
 
@@ -242,19 +250,16 @@ def along_the_fit(
     centres themselves — the centres of a plane, a circle, a cylinder or a sphere lie on the same
     shape offset by the tip radius, whatever the reconstruction's normals — and each centre then
     moves by the tip radius along that shape's normal at it, toward the material as the
-    reconstruction's normals say on the whole. A circle in a section plane keeps each normal's
-    slope and takes its direction round the fitted centre. A cone angle keeps the reconstruction's
-    normals (points: those compensated along them)."""
+    reconstruction's normals say on the whole. A circle's wall is a cone about a vertical axis
+    (a bore's: of zero slope), its slope fitted to the centres too (`_wall_normals`). A cone angle
+    keeps the reconstruction's normals (points: those compensated along them)."""
     if feature.type == "cone_angle":
         return points, normals
     geometry = "plane" if feature.type in ("flatness", "depth") else feature.fit_geometry
     if geometry == "plane":
         n = np.tile(fit_plane(centres).normal, (len(centres), 1))
-    elif geometry == "circle":  # the direction round the fitted centre; the slope comes after
-        q, use = centres, np.ones(len(centres), dtype=bool)
-        if feature.section_z_mm is not None:
-            q, use = carry_to_z(centres, normals, feature.section_z_mm)
-        n = np.c_[centres[:, :2] - fit_circle(q[use, :2]).centre, np.zeros(len(centres))]
+    elif geometry == "circle":
+        n = _wall_normals(centres, normals)
     elif geometry == "sphere":
         n = centres - fit_sphere(centres).centre
     else:
@@ -264,10 +269,31 @@ def along_the_fit(
     n /= np.maximum(np.linalg.norm(n, axis=1), 1e-12)[:, None]
     if np.sum(np.einsum("ij,ij->i", n, normals)) < 0:  # toward the material
         n = -n
-    if geometry == "circle":  # keep the reconstruction's slope
-        nz = np.clip(normals[:, 2], -1.0, 1.0)
-        n = np.c_[n[:, :2] * np.sqrt(1.0 - nz**2)[:, None], nz]
     return centres + r * n, n
+
+
+def _wall_normals(centres: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """A circle's wall normals, on the reconstruction's side, from its probe centres alone: the
+    wall about a vertical axis whose radius changes linearly with height (`fit_wall`: a bore's of
+    zero slope, a countersink's flank), its axis and slope fitted to the centres together.
+
+    Not the reconstruction's slope where the centres span WALL_SLOPE_SPAN_MM of height: the kernel
+    tilts a wall's normals by several degrees toward a rim or a floor, and a section carries each
+    point along its slope to the section's plane (6° over 2.5 mm: 0.28 mm on a slot's Ø36, issue
+    24). Over a narrower band the slope is ill-determined and the reconstruction's median stands.
+    The slope's own uncertainty reaches U through the draws, each refitting the wall."""
+    level = np.maximum(np.linalg.norm(normals[:, :2], axis=1), 1e-12)
+    given = None
+    if np.ptp(centres[:, 2]) < WALL_SLOPE_SPAN_MM:
+        given = float(np.median(normals[:, 2] / level))  # n_z per unit outward along the normal
+    wall = fit_wall(centres, given)  # with a slope given: its sign settled below
+    d = centres[:, :2] - wall.centre
+    away = d / np.maximum(np.linalg.norm(d, axis=1), 1e-12)[:, None]
+    side = 1.0 if np.sum(away * normals[:, :2]) >= 0 else -1.0  # outward, as the reconstruction
+    if given is not None:  # the reconstruction's slope, on its side: d radius / d z = -n_z / n_r
+        wall = fit_wall(centres, -side * given)
+    out = np.c_[side * away, np.full(len(d), -side * wall.slope)]  # outward ∝ (ρ̂, -slope)
+    return out / np.linalg.norm(out, axis=1, keepdims=True)
 
 
 def measure(
@@ -320,7 +346,10 @@ def measure(
     if closed and source is surface and feature.fit_geometry == "circle":  # contacts: done above
         _check_closed(feature, source, regions[0])
     sp, sn = source.points, source.normals
-    if source is contacts and source.centres is not None and source.tip_radius_mm > 0:
+    along = source is contacts and source.centres is not None and source.tip_radius_mm > 0
+    refit_wall = along and feature.fit_geometry == "circle" and feature.type != "cone_angle"
+    if along:
+        assert source.centres is not None
         sp, sn = sp.copy(), sn.copy()
         try:
             for idx in regions:
@@ -363,9 +392,11 @@ def measure(
             drawn = []
             for s, col in zip(subsets, columns, strict=True):
                 boot = rng.integers(0, len(s), len(s))
-                drawn.append(
-                    (sp[s[boot]] + shifts[d, col[boot]][:, None] * sn[s[boot]], sn[s[boot]])
-                )
+                pts, nrm = sp[s[boot]] + shifts[d, col[boot]][:, None] * sn[s[boot]], sn[s[boot]]
+                if refit_wall:  # the drawn centres' own wall: its slope's uncertainty in U
+                    r = source.tip_radius_mm
+                    pts, nrm = along_the_fit(feature, pts - r * nrm, pts, nrm, r)
+                drawn.append((pts, nrm))
             samples.append(evaluate(drawn))
         bias = 0.0
         if biased(

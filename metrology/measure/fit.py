@@ -1,4 +1,5 @@
-"""Geometric fits for metrology: plane, circle, sphere, cylinder, cone.
+"""Geometric fits for metrology: plane, circle, sphere, cylinder, cone, and a wall about a vertical
+axis.
 
 Least squares (`lsq`) minimises the sum of squared orthogonal distances
 (`scipy.optimize.least_squares`, started from algebraic or normal-based estimates). For circle,
@@ -180,6 +181,46 @@ def fit_sphere(points, method: str = "lsq") -> SphereFit:
     r = np.linalg.norm(p - centre, axis=1)
     radius = _radius(r, method, res.x[3])
     return SphereFit(radius, r - radius, method, centre=centre)
+
+
+@dataclass(frozen=True)
+class WallFit:
+    """A wall about a vertical axis whose radius changes linearly with height (a bore's wall, a
+    countersink's flank): radius(z) = radius + slope (z - z0); radial residuals (mm)."""
+
+    centre: np.ndarray  # (2,) the axis's x, y
+    radius: float  # at z0
+    slope: float  # d radius / d z
+    z0: float
+    residuals: np.ndarray  # (n,)
+
+
+def fit_wall(points, slope: float | None = None) -> WallFit:
+    """A wall about a vertical axis by least squares on the radial distances, its slope fitted
+    too, or held at slope (d radius / d z) where given.
+
+    Parameters: points (n, 3) mm, n >= 4; slope, optional.
+    Returns: WallFit (axis x, y, radius at the points' mean height, slope, residuals, mm).
+    """
+    p = _enough(check_points(points), 4, "wall")
+    z0 = float(p[:, 2].mean())
+    dz = p[:, 2] - z0
+    start = fit_circle(p[:, :2])
+
+    def residuals(x):
+        b = x[3] if slope is None else slope
+        return np.linalg.norm(p[:, :2] - x[:2], axis=1) - (x[2] + b * dz)
+
+    x0 = np.r_[start.centre, start.radius, 0.0 if slope is None else slope]
+    res = least_squares(
+        residuals if slope is None else lambda x: residuals(np.r_[x, slope]),
+        x0 if slope is None else x0[:3],
+        method="lm",
+        xtol=1e-15,
+        ftol=1e-15,
+    )
+    x = res.x if slope is None else np.r_[res.x, slope]
+    return WallFit(x[:2], float(x[2]), float(x[3]), z0, residuals(x))
 
 
 # --- cylinder and cone -------------------------------------------------------------------
