@@ -37,3 +37,19 @@ def short_job(
     tables given: short_job(project, "obj7-smooth-dome.toml", max_updates=10)."""
     path = write_job(project, name, exploration={**SHORT, **exploration}, **(tables or {}))
     return load_job(path)
+
+
+def interrupt_at(monkeypatch, owner, name: str, n: int):
+    """owner.name raising KeyboardInterrupt (Ctrl-C) on its n-th call; returns the original, to
+    put back for the resume."""
+    real = getattr(owner, name)
+    calls = {"n": 0}
+
+    def interrupted(self, *args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] == n:
+            raise KeyboardInterrupt
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(owner, name, interrupted)
+    return real

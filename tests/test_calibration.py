@@ -15,7 +15,7 @@ from metrology.calibration import (
 )
 from metrology.cli import main
 from metrology.config import load_job
-from tests.jobs import short_job, write_job
+from tests.jobs import interrupt_at, short_job, write_job
 
 
 def test_iso_10360_5_pattern():
@@ -96,7 +96,8 @@ def test_runs_use_the_newest_records(project, qualified, tmp_path):
     assert cal["probe"]["effective_radius_mm"] == pytest.approx(10.0, abs=0.002) and "ft" in cal
     log = (tmp_path / "run" / "run.log").read_text()
     assert "probe qualification record" in log and "F/T calibration record" in log
-    assert "r_eff" in (tmp_path / "run" / "report.html").read_text()
+    html = (tmp_path / "run" / "report.html").read_text()
+    assert "r_eff" in html and f"tip r {cal['tip_radius_applied_mm']:.4f} mm applied ± " in html
 
 
 def test_a_required_record_that_is_missing_refuses_the_run(project, capsys):
@@ -185,3 +186,27 @@ def test_calibrate_arm_cli_end_to_end_and_runs_use_the_record(
     job = short_job(project, max_updates=2, tables={"cell": {"arm": arm}})
     outcome = run_job(job, out=tmp_path / "run", progress=False)
     assert "arm" in outcome.results.calibration
+
+
+def test_a_stopped_run_s_report_says_only_what_is_true(project, qualified, tmp_path, monkeypatch):
+    """Issue 23, items 4-5: the report of a run stopped by Ctrl-C names the probe record it used
+    and the radius it applied, draws the trace it has, and counts no feature it never measured."""
+    from metrology.control import Explorer
+    from metrology.run import run_job
+
+    write_record(project / "calibration", qualified)
+    interrupt_at(monkeypatch, Explorer, "iteration", 4)
+    with pytest.raises(KeyboardInterrupt):
+        run_job(short_job(project), out=tmp_path / "run", progress=False)
+    run = tmp_path / "run"
+    results = json.loads((run / "results.json").read_text())
+    assert results["status"] == "incomplete"
+    applied = results["calibration"]["tip_radius_applied_mm"]
+    assert applied == qualified.effective_radius_mm
+    assert main(["report", str(run), "--html-only"]) == 0
+    html = (run / "report.html").read_text()
+    assert "no probe qualification record" not in html and "r_eff" in html
+    assert f"tip r {applied:.4f} mm applied ± " in html  # the applied radius, not the nominal
+    assert "No trace was recorded" not in html and 'alt="trajectory"' in html
+    assert "The job lists no features" not in html and "before its 2 feature(s)" in html
+    assert "0 not measured" not in html and "no feature measured of the job's 2" in html

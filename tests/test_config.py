@@ -101,6 +101,13 @@ def _broken(project, old, new):
             "name: must use only letters, digits, '_', '.', '-' (got 'my demo')",
         ),
         ("nominal_mm = 60.0\n", "", "features[0].nominal_mm: required for type 'diameter'"),
+        (  # a job file from before the ⌀ zone (issue 23, item 2)
+            'type = "roundness"\ntol_plus_mm = 0.1',
+            'type = "position"\nnominal_position_mm = [0.0, 0.0, -15.0]\ntol_plus_mm = 0.05',
+            "features[1].tol_plus_mm: a position's tolerance is the diameter of its zone (ISO "
+            "1101: ⌀t) — write tol_diameter_mm; tol_plus_mm = 0.05 was a radius here before, the "
+            "zone tol_diameter_mm = 0.1",
+        ),
         (
             "z_min_mm = -16.0, z_max_mm = -14.0 }",
             "z_min_mm = -16.0, z_max_mm = -14.0 }\nsection_z_mm = -13.0",

@@ -216,3 +216,24 @@ def test_an_interval_wider_than_its_region_gives_no_verdict():
     wild = feature_result(DIAMETER, pts, normals, 500.0, rng)
     assert wild.verdict == "not_measured" and wild.measured is None
     assert "is larger than the region itself" in wild.note
+
+
+def test_position_is_the_diameter_of_the_zone_its_centre_lies_on():
+    """ISO 1101 / ASME Y14.5: a centre 0.05 mm from its nominal has a position of ⌀0.1, judged
+    against the zone's diameter (issue 23, item 2: a radius zone checked a drawing's ⌀ twice as
+    loosely)."""
+    rng = np.random.default_rng(4)
+    pts, normals = _bore_patch(4000, rng, sigma=0.002)
+    pts = pts + [0.03, 0.04, 0.0]
+    feature = FeatureSection(
+        name="bore position",
+        type="position",
+        nominal_position_mm=[0.0, 0.0, -10.0],
+        tol_diameter_mm=0.12,
+        region={"z_min_mm": -12.0, "z_max_mm": -8.0},
+    )
+    r = feature_result(feature, pts, normals, 0.002, rng)
+    assert r.measured == pytest.approx(0.1, abs=0.002) and r.tol_plus == 0.12
+    assert r.verdict == "pass"
+    tighter = feature.model_copy(update={"tol_diameter_mm": 0.09})
+    assert feature_result(tighter, pts, normals, 0.002, rng).verdict == "fail"

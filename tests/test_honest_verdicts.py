@@ -16,7 +16,7 @@ TRUTHS = {
     "stepped-s1": {
         "lower bore Ø, 1 below the step": 45.9988,
         "lower bore roundness": 0.0009,
-        "lower bore position": 0.0500,
+        "lower bore position": 0.1000,  # 2 × the distance: the ⌀ zone
     },
     "counterbore-s3": {
         "counterbore Ø": 79.9980,

@@ -13,23 +13,7 @@ from metrology.config import load_job
 from metrology.control import POLICY_CODES, Explorer
 from metrology.outputs import ResultsDatabase
 from metrology.run import run_job
-from tests.jobs import SHORT, short_job, write_job
-
-
-def interrupt_at(monkeypatch, owner, name: str, n: int):
-    """owner.name raising KeyboardInterrupt (Ctrl-C) on its n-th call; returns the original, to
-    put back for the resume."""
-    real = getattr(owner, name)
-    calls = {"n": 0}
-
-    def interrupted(self, *args, **kwargs):
-        calls["n"] += 1
-        if calls["n"] == n:
-            raise KeyboardInterrupt
-        return real(self, *args, **kwargs)
-
-    monkeypatch.setattr(owner, name, interrupted)
-    return real
+from tests.jobs import SHORT, interrupt_at, short_job, write_job
 
 
 def policies(run_dir):

@@ -52,6 +52,10 @@ def calibration_in_use(job: Job, log: logging.Logger) -> CalibrationInUse:
             "effective_radius_mm": record.effective_radius_mm,
             "sigma_mm": record.sigma_mm,
             "p_form_mm": record.p_form_mm,
+            "points": len(record.points_mm),
+            # the fitted radius's standard uncertainty from its residuals (the artefact's
+            # certificate not included)
+            "radius_u_mm": record.sigma_mm / max(len(record.points_mm), 1) ** 0.5,
         }
         if age > cal.max_age_days:
             problem = (
@@ -95,4 +99,5 @@ def calibration_in_use(job: Job, log: logging.Logger) -> CalibrationInUse:
                 "date_utc": record.date_utc,
                 "volumetric_after_mm": volumetric,
             }
+    use.summary["tip_radius_applied_mm"] = use.tip_radius_mm
     return use

@@ -462,6 +462,11 @@ class FeatureSection(Section):
     )
     nominal_position_mm: Point | None = Field(None, description="Nominal centre for position (mm).")
     tol_plus_mm: Tolerance | None = Field(None, description="Upper tolerance (mm).")
+    tol_diameter_mm: Tolerance | None = Field(
+        None,
+        description="Position: the diameter of its tolerance zone (mm), ⌀t as ISO 1101 and ASME "
+        "Y14.5 give it; the value is 2 × the centre's distance from its nominal.",
+    )
     tol_minus_mm: Annotated[float, Strict(), Field(ge=0, le=100)] | None = Field(
         None, description="Lower tolerance, as a magnitude (mm)."
     )
@@ -499,19 +504,27 @@ class FeatureSection(Section):
                 "tol_minus_mm",
                 "tol_plus_deg",
                 "tol_minus_deg",
+                "tol_diameter_mm",
             )
             if getattr(self, k) is not None
         }
         wrong = {k for k in given if k.endswith("_deg") != angular}
         if self.type == "position":
-            wrong = {k for k in given if k not in ("nominal_position_mm", "tol_plus_mm")}
-        elif "nominal_position_mm" in given:
-            wrong.add("nominal_position_mm")
+            if self.tol_plus_mm is not None:  # a job file from before the ⌀ zone
+                raise ValueError(
+                    f"tol_plus_mm: a position's tolerance is the diameter of its zone (ISO 1101: "
+                    f"⌀t) — write tol_diameter_mm; tol_plus_mm = {self.tol_plus_mm:g} was a "
+                    f"radius here before, the zone tol_diameter_mm = {2 * self.tol_plus_mm:g}"
+                )
+            wrong = {k for k in given if k not in ("nominal_position_mm", "tol_diameter_mm")}
+        else:
+            wrong |= {k for k in ("nominal_position_mm", "tol_diameter_mm") if k in given}
         if wrong:
             raise ValueError(f"{sorted(wrong)[0]}: does not apply to type {self.type!r}")
-        if "tol_plus_mm" not in given and "tol_plus_deg" not in given:
+        if not given & {"tol_plus_mm", "tol_plus_deg", "tol_diameter_mm"}:
             raise ValueError(
-                "a tolerance is required (tol_plus_mm, or tol_plus_deg for cone_angle)"
+                "a tolerance is required (tol_plus_mm; tol_plus_deg for cone_angle; "
+                "tol_diameter_mm for position)"
             )
         needs_nominal = {
             "diameter": "nominal_mm",

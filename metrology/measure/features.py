@@ -122,7 +122,7 @@ class Measurement:
 
 def biased(feature: FeatureSection) -> bool:
     """Whether noise moves the feature's value one way: form, diameters on extreme points, and
-    position (a distance: noise on a centre exactly at its nominal reads as a positive one)."""
+    position (2 × a distance: noise on a centre exactly at its nominal reads as a positive one)."""
     return (
         feature.type in FORM_TYPES
         or feature.type == "position"
@@ -176,8 +176,10 @@ def value(
     if kind in FORM_TYPES:
         return fit.form
     if kind == "position":
-        centre = _centre(geometry, fit, points)
-        return float(np.linalg.norm(centre - np.asarray(feature.nominal_position_mm)))
+        off = _centre(geometry, fit, points) - np.asarray(feature.nominal_position_mm)
+        if geometry == "circle":  # in its section's plane: the nominal's z says which section
+            off = off[:2]
+        return 2.0 * float(np.linalg.norm(off))  # ISO 1101: the ⌀ of the zone it lies on
     raise ValueError(f"unknown feature type {kind!r}")
 
 
@@ -695,6 +697,8 @@ def feature_result(
     angular = feature.type == "cone_angle"
     unit = "deg" if angular else "mm"
     tol_plus = feature.tol_plus_deg if angular else feature.tol_plus_mm
+    if feature.type == "position":
+        tol_plus = feature.tol_diameter_mm
     tol_minus = feature.tol_minus_deg if angular else feature.tol_minus_mm
     nominal: float | None = feature.nominal_deg if angular else feature.nominal_mm
     if feature.type in FORM_TYPES or feature.type == "position":
@@ -764,8 +768,8 @@ def _note(feature: FeatureSection, m: Measurement, unit: str, rules: MeasureSect
         )
     elif feature.type == "position":
         clauses.append(
-            f"bias {m.bias:+.4f} {unit} (how the noise moves the distance of a centre that is "
-            "where this one was fitted)"
+            f"value 2 × the centre's distance from its nominal (ISO 1101's ⌀ zone); bias "
+            f"{m.bias:+.4f} {unit} (how the noise moves that of a centre where this one was fitted)"
         )
     elif biased(feature):
         clauses.append(

@@ -34,8 +34,8 @@ TEMPLATES = Path(__file__).resolve().parents[2] / "report_templates"
 VERDICT_MARK = {
     "pass": "✓ PASS",
     "fail": "✗ FAIL",
-    "indeterminate": "? INDETERMINATE",
-    "not_measured": "– NOT MEASURED",
+    "indeterminate": "INDETERMINATE",
+    "not_measured": "NOT MEASURED",
 }
 
 
@@ -132,6 +132,7 @@ def build_context(
         "deviation_summary": _summary(deviations),
         "software_version": results.get("software_version") or __version__,
         "calibration": _calibration_line(results.get("calibration", {}), probe),
+        "probe_line": _probe_line(results.get("calibration", {}), probe),
         "policy_steps": stats.get("policy_steps", {}),
         "metrics_missing": next(
             (m for m in results.get("missing", []) if m.startswith("reconstruction metrics")), None
@@ -307,7 +308,34 @@ def _force(trace: dict, target: float) -> str:
     return _uri(fig, "svg")
 
 
+def _probe_line(cal: dict, probe: dict) -> str:
+    """The probe and the tip radius the run compensated with: the qualification record's r_eff
+    (with its standard uncertainty) where one was used, else the nominal radius, said as such."""
+    name = f"{probe.get('name') or '–'}, "
+    sensor = f", {probe['sensor']}" if probe.get("sensor") else ""
+    nominal = probe.get("tip_radius_mm")
+    if "probe" in cal:
+        p = cal["probe"]
+        u = p.get("radius_u_mm")
+        u_text = (
+            f" ± {2 * u * 1000:.1f} µm (k = 2, from the qualification's residuals)" if u else ""
+        )
+        return (
+            f"{name}tip r {p['effective_radius_mm']:.4f} mm applied{u_text} — r_eff of "
+            f"{Path(p['file']).name}; nominal {_mm(nominal)}{sensor}"
+        )
+    if not cal:
+        return f"{name}tip r {_mm(nominal)} nominal (the run recorded no calibration){sensor}"
+    return f"{name}tip r {_mm(nominal)} applied, nominal (no qualification record){sensor}"
+
+
+def _mm(value) -> str:
+    return f"{value:.4f} mm" if isinstance(value, int | float) else "? mm"
+
+
 def _calibration_line(cal: dict, probe: dict) -> str:
+    if not cal:  # a run stopped before it looked its records up, or an older run
+        return "not recorded: the run stopped before it looked up its calibration records."
     parts = []
     if "probe" in cal:
         p = cal["probe"]

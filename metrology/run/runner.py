@@ -169,6 +169,11 @@ def _run(
         results.message = f"interrupted after {run.updates} updates; {run.next_step()}"
         log.warning("%s", results.message)
         results.stats = run.stats()
+        results.calibration = run.calibration.summary  # what a report of it may say, and no more
+        try:  # the trace so far, for a report of the stopped run (its parts stay for a resume)
+            run.recorder.merge_trace()
+        except (OSError, ValueError) as exc:
+            results.missing = [f"trace.parquet ({type(exc).__name__}: {exc})"]
         run_dir.write_results(results)
         raise RunInterrupted(f"{results.message} (the data so far is in {run_dir.path})") from None
     except MetrologyError as exc:
