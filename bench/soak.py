@@ -353,7 +353,16 @@ def _is_free_text(m: Mutation) -> bool:
     """Keys any string is fine for (a name, a serial, a title) take "x"; tables of numbers
     (params) take a table."""
     leaf = m.key.rsplit(".", 1)[-1]
-    free = {"name", "operator", "part_serial", "title", "sensor", "serial"}
+    free = {
+        "name",
+        "operator",
+        "part_serial",
+        "title",
+        "sensor",
+        "serial",
+        "drawing_number",
+        "drawing_revision",
+    }
     return (leaf in free and m.kind == "string") or (leaf == "params" and m.kind == "table")
 
 

@@ -79,6 +79,38 @@ def _warn(path: Path, job: Job) -> None:
         typer.echo(f"warning: {_printable(path)}: {line}", err=True)
 
 
+def _say_calibration(job: Job) -> None:
+    """The calibration records the run will use, or the warning that it has none, before any arm
+    time is spent (a required record that is missing: the run refuses it, and records why)."""
+    import logging
+
+    from metrology.calibration import calibration_in_use
+    from metrology.errors import CalibrationError
+
+    quiet = logging.getLogger("metrology.cli.calibration")  # the run logs it to run.log itself
+    quiet.addHandler(logging.NullHandler())
+    quiet.propagate = False
+    try:
+        summary = calibration_in_use(job, quiet).summary
+    except CalibrationError:
+        return
+    if "probe" in summary:
+        p = summary["probe"]
+        ft = f"; F/T record {Path(summary['ft']['file']).name}" if "ft" in summary else ""
+        typer.echo(
+            f"calibration: probe record {Path(p['file']).name} ({p['date_utc'][:10]}): tip r "
+            f"{p['effective_radius_mm']:.4f} mm{ft}",
+            err=True,
+        )
+    if "warning" in summary:
+        used = (
+            "it"
+            if "probe" in summary
+            else f"the nominal tip radius {summary['tip_radius_applied_mm']} mm"
+        )
+        typer.echo(f"warning: {summary['warning']}: using {used}", err=True)
+
+
 @app.command()
 def schema() -> None:
     """Print the JSON Schema of job files (for editor completion)."""
@@ -101,11 +133,30 @@ def run(
         bool, typer.Option("--viewer", help="Open the rerun viewer on the recording.")
     ] = False,
     quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
+    part_serial: Annotated[
+        str | None,
+        typer.Option(
+            "--part-serial",
+            "--serial",
+            help="The part's serial (instead of the job's part_serial).",
+        ),
+    ] = None,
+    operator: Annotated[
+        str | None, typer.Option("--operator", help="Who runs it (instead of the job's operator).")
+    ] = None,
 ) -> None:
     """Run an inspection job: explore, reconstruct, measure; write the run directory."""
     from metrology.run import RunInterrupted, run_job
 
     loaded = load_job(job)
+    overrides = {
+        key: value
+        for key, value in (("part_serial", part_serial), ("operator", operator))
+        if value is not None
+    }
+    if overrides:  # the next part needs no job edit; the run's job.toml records the values
+        loaded = loaded.model_copy(update=overrides).bound(loaded.source, loaded.probe_spec)
+    _say_calibration(loaded)
     _warn(job, loaded)  # results.json keeps the warnings too
     if resume is not None and not (resume / "checkpoint.npz").is_file():
         raise MetrologyError(f"{resume}: no checkpoint.npz to resume from")
@@ -163,8 +214,6 @@ def run(
             console = Console(width=140)  # a pipe or a log: do not squeeze the table to 80 columns
         console.print(table)
         typer.echo(f"part verdict: {r.verdict}")
-    if r.calibration.get("warning"):
-        typer.echo(f"warning: {r.calibration['warning']}", err=True)
     for warning in r.warnings:
         typer.echo(f"warning: {warning}", err=True)
     for stage in r.missing:

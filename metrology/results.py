@@ -5,8 +5,9 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-SCHEMA_VERSION = 6  # v3: features' uncertainty_lower; v4: run_uuid; v5: warnings;
-# v6: features' fitted_to, model_bias_mm, edge_points_dropped
+SCHEMA_VERSION = 7  # v3: features' uncertainty_lower; v4: run_uuid; v5: warnings;
+# v6: features' fitted_to, model_bias_mm, edge_points_dropped; v7: traceability (software_commit,
+# job_file, job_sha256, drawing, temperature_c, cell, local times), features' n_points and element
 STATUSES = ("complete", "incomplete", "safety_stop", "failed")
 VERDICTS = ("pass", "fail", "indeterminate", "not_measured")
 
@@ -77,6 +78,10 @@ class FeatureResult:
     fitted_to: str | None = None  # "contacts" or "surface": what the feature was fitted to
     model_bias_mm: float | None = None  # the largest real misfit of the contacts to S_recon there
     edge_points_dropped: int | None = None  # region points left out as too near an edge
+    n_points: int | None = None  # the points the feature was fitted to
+    # the fitted element (mm; unit vectors): centre_mm / axis (IJK) / radius_mm for circles,
+    # cylinders and spheres, point_mm / normal for planes, apex_mm / axis / half_angle_deg for cones
+    element: dict[str, Any] | None = None
 
 
 @dataclass
@@ -94,6 +99,15 @@ class RunResults:
     status: str = "incomplete"
     verdict: str = "not_measured"
     software_version: str = ""
+    software_commit: str = ""  # the source's git commit (+"-dirty"), "" where not a checkout
+    job_file: str = ""  # the job file as given
+    job_sha256: str = ""  # of its bytes: which version of it made the run
+    drawing_number: str = ""
+    drawing_revision: str = ""
+    temperature_c: float | None = None  # the part's, None: not recorded
+    cell: str = ""  # the backend: "sim" for the simulated cell
+    started_local: str = ""  # the start and end with the machine's UTC offset
+    finished_local: str = ""
     run_uuid: str = ""  # unique to the run (run_id, its folder's name, need not be); kept on resume
     features: list[FeatureResult] = field(default_factory=list)
     metrics: dict[str, float] = field(default_factory=dict)

@@ -43,7 +43,20 @@ def results(run_id="demo/1", verdict="fail"):
     """A results record with a passing diameter and a failing roundness."""
     features = [
         FeatureResult(
-            "bore", "diameter", "cylinder", "lsq", "mm", 60.0, 60.05, 0.05, 0.2, 0.2, 0.03, "pass"
+            "bore",
+            "diameter",
+            "cylinder",
+            "lsq",
+            "mm",
+            60.0,
+            60.05,
+            0.05,
+            0.2,
+            0.2,
+            0.03,
+            "pass",
+            n_points=2580,
+            element={"centre_mm": [0.0, 0.0, -10.0], "axis": [0.0, 0.0, 1.0], "radius_mm": 30.025},
         ),
         FeatureResult(
             "round",
@@ -74,4 +87,10 @@ def results(run_id="demo/1", verdict="fail"):
         verdict=part_verdict(features),
         features=features,
         metrics={"cd_mm2": 1.5},
+        software_version="0.1.0",
+        software_commit="0123abc",
+        job_sha256="ab" * 32,
+        drawing_number="DRW-100",
+        drawing_revision="C",
+        cell="sim",
     )

@@ -18,13 +18,50 @@ def test_database_rows_per_run_and_feature(tmp_path):
             "SELECT name, measured, verdict FROM features WHERE run_id='demo/1' ORDER BY idx"
         ) == [("bore", 60.05, "pass"), ("round", 0.2, "fail")]
         assert db.query("PRAGMA journal_mode") == [("wal",)]
-        assert db.query("SELECT version FROM schema_version") == [(5,)]
+        assert db.query("SELECT version FROM schema_version") == [(6,)]
         assert db.query(
             "SELECT uncertainty, uncertainty_lower FROM features WHERE run_id='demo/1' ORDER BY idx"
         ) == [(0.03, None), (0.02, 0.05)]
+        assert db.query(
+            "SELECT software_commit, job_sha256, drawing_number, drawing_revision, cell FROM runs "
+            "WHERE run_id='demo/1'"
+        ) == [("0123abc", "ab" * 32, "DRW-100", "C", "sim")]
+        (n, element), _ = db.query("SELECT n_points, element_json FROM features ORDER BY idx")[:2]
+        assert n == 2580 and '"radius_mm": 30.025' in element
     with ResultsDatabase(path) as db:  # reopening keeps everything
         assert db.query("SELECT part_serial, verdict FROM runs WHERE run_id='demo/2'") == [
             ("SN-1", "fail")
+        ]
+
+
+def test_a_version_5_database_gains_the_traceability_columns(tmp_path):
+    import sqlite3
+
+    path = tmp_path / "v5.sqlite"
+    conn = sqlite3.connect(path)
+    conn.executescript("""
+        CREATE TABLE schema_version (version INTEGER NOT NULL);
+        INSERT INTO schema_version VALUES (5);
+        CREATE TABLE runs (run_uuid TEXT PRIMARY KEY, run_id TEXT NOT NULL, job_name TEXT NOT NULL,
+            part_name TEXT, part_serial TEXT, operator TEXT, seed INTEGER, started_utc TEXT,
+            finished_utc TEXT, status TEXT NOT NULL, verdict TEXT NOT NULL, run_dir TEXT,
+            metrics_json TEXT);
+        CREATE TABLE features (run_uuid TEXT NOT NULL, run_id TEXT NOT NULL, idx INTEGER NOT NULL,
+            name TEXT NOT NULL, type TEXT NOT NULL, geometry TEXT, method TEXT, unit TEXT,
+            nominal REAL, measured REAL, deviation REAL, tol_plus REAL, tol_minus REAL,
+            uncertainty REAL, verdict TEXT NOT NULL, note TEXT, uncertainty_lower REAL,
+            fitted_to TEXT, model_bias_mm REAL, edge_points_dropped INTEGER,
+            PRIMARY KEY (run_uuid, idx));
+        INSERT INTO runs VALUES ('u1', 'old/1', 'demo', 'OBJ.1', 'SN-0', 'me', 1, 't0', 't1',
+            'complete', 'pass', NULL, '{}');
+    """)
+    conn.close()
+    with ResultsDatabase(path) as db:
+        db.add_run(results("demo/3"), tmp_path)
+        assert db.query("SELECT version FROM schema_version") == [(6,)]
+        assert db.query("SELECT run_id, software_commit FROM runs ORDER BY run_id") == [
+            ("demo/3", "0123abc"),
+            ("old/1", None),
         ]
 
 
@@ -47,7 +84,7 @@ def test_a_version_1_database_is_migrated(tmp_path):
     conn.close()
     with ResultsDatabase(path) as db:
         db.add_run(results("demo/9"), tmp_path)
-        assert db.query("SELECT version FROM schema_version") == [(5,)]
+        assert db.query("SELECT version FROM schema_version") == [(6,)]
         assert db.query(
             "SELECT note, uncertainty_lower FROM features WHERE run_id = 'demo/9' AND idx = 1"
         ) == [("900 points; noise floor 0.0300 mm", 0.05)]
@@ -112,7 +149,7 @@ def test_a_version_3_database_keeps_its_rows_keyed_by_their_old_ids(tmp_path):
     """)
     conn.close()
     with ResultsDatabase(path) as db:
-        assert db.query("SELECT version FROM schema_version") == [(5,)]
+        assert db.query("SELECT version FROM schema_version") == [(6,)]
         assert db.query("SELECT run_uuid, run_id, verdict FROM runs") == [
             ("demo/1", "demo/1", "pass")
         ]

@@ -431,3 +431,47 @@ def test_a_region_out_of_reach_is_warned_before_and_recorded_after(project, tmp_
     results = json.loads((run / "results.json").read_text())
     assert any("features[1].region: holds none" in w for w in results["warnings"])
     assert results["features"][1]["verdict"] == "not_measured"
+
+
+def test_a_run_records_where_it_came_from_and_says_so_on_the_report(project, tmp_path):
+    """Issue 23, traceability: software commit, the job file's hash, drawing, serial and operator
+    from the command line, times, temperature ("not recorded"), the SIMULATED cell on every page,
+    and each feature's fitted element — in results.json, the database and the report."""
+    import hashlib
+
+    path = write_job(project, exploration=SHORT, **AS_IS)
+    text = path.read_text().replace(
+        'operator = "demo"',
+        'drawing_number = "DRW-0042"\ndrawing_revision = "B"\noperator = "demo"',
+    )
+    path.write_text(text)
+    run, db = tmp_path / "run", tmp_path / "db.sqlite"
+    argv = ["run", str(path), "--out", str(run), "--quiet", "--db", str(db)]
+    assert main([*argv, "--serial", "SN-42", "--operator", "A. Inspector"]) == 0
+    r = json.loads((run / "results.json").read_text())
+    assert r["part_serial"] == "SN-42" and r["operator"] == "A. Inspector"
+    assert r["job_sha256"] == hashlib.sha256(path.read_bytes()).hexdigest()
+    assert r["drawing_number"] == "DRW-0042" and r["drawing_revision"] == "B"
+    assert r["cell"] == "sim" and r["temperature_c"] is None
+    assert r["started_local"] and r["finished_local"]
+    commit = r["software_commit"]  # "" only where the source is not a git checkout
+    assert commit == "" or len(commit.removesuffix("-dirty")) == 40
+    measured = [f for f in r["features"] if f["measured"] is not None]
+    assert measured and all(f["n_points"] and "radius_mm" in f["element"] for f in measured)
+    assert 'part_serial = "SN-42"' in (run / "job.toml").read_text()  # what the run was
+    html = (run / "report.html").read_text()
+    for shown in (
+        "DRW-0042, rev. B",
+        "SN-42",
+        "A. Inspector",
+        r["job_sha256"][:16],
+        "not recorded",
+        "SIMULATED CELL",
+        "Fitted element (",
+        " UTC (",
+    ):
+        assert shown in html, shown
+    with ResultsDatabase(db) as database:
+        assert database.query("SELECT part_serial, drawing_number, job_sha256 FROM runs") == [
+            ("SN-42", "DRW-0042", r["job_sha256"])
+        ]

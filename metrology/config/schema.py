@@ -668,6 +668,8 @@ class Job(Section):
     temperature_c: Annotated[float, Strict(), Field(ge=-50, le=150)] | None = Field(
         None, description="Part temperature, if measured (°C)."
     )
+    drawing_number: str = Field("", description="The part's drawing number (report header).")
+    drawing_revision: str = Field("", description="The drawing's revision (report header).")
     part: PartSection
     probe: ProbeSection
     cell: CellSection = Field(default_factory=CellSection)

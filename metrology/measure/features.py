@@ -97,6 +97,7 @@ class Measurement:
     edge_dropped: int = 0  # region points left out as too near an edge
     misfit_mm: float | None = None  # the largest real misfit of the contacts in the region (mm)
     in_free_space: int = 0  # the region's contacts left out where the tip had been
+    element: dict | None = None  # the fitted element (`element`), for the record
 
     @property
     def U(self) -> float:  # noqa: N802 - the metrology symbol
@@ -199,6 +200,40 @@ def _centre(geometry, fit, points) -> np.ndarray:
     if geometry == "sphere":
         return fit.centre
     return fit.point
+
+
+def element(feature: FeatureSection, points: np.ndarray, normals: np.ndarray) -> dict:
+    """The geometric element fitted to a feature's (first) region, as a CMM reports it: centre_mm,
+    axis (IJK) and radius_mm of a circle (in its section's plane, when it has one), cylinder or
+    sphere; point_mm and normal of a plane; apex_mm, axis and half_angle_deg of a cone. mm, unit
+    vectors, the feature's own fit method."""
+
+    def vec(v) -> list[float]:
+        return [round(float(x), 6) for x in v]
+
+    if feature.type in ("flatness", "depth"):
+        plane = fit_plane(points, "min_zone" if feature.method == "min_zone" else "lsq")
+        return {"point_mm": vec(plane.point), "normal": vec(plane.normal)}
+    if feature.type == "cone_angle":
+        cone = fit_cone(points, normals)
+        return {
+            "apex_mm": vec(cone.apex),
+            "axis": vec(cone.axis),
+            "half_angle_deg": round(float(np.degrees(cone.half_angle_rad)), 6),
+        }
+    geometry = feature.fit_geometry
+    q, use = points, np.ones(len(points), dtype=bool)
+    if geometry == "circle" and feature.section_z_mm is not None:
+        q, use = carry_to_z(points, normals, feature.section_z_mm)
+    fit = _fit(geometry, feature.method, q[use], normals[use])
+    out: dict[str, list[float] | float] = {"centre_mm": vec(_centre(geometry, fit, q[use]))}
+    if geometry == "circle":
+        out["axis"] = [0.0, 0.0, 1.0]
+    elif geometry == "cylinder":  # a direction either way: shown pointing up (+z), or +x, +y
+        axis = np.asarray(fit.axis, dtype=float)
+        out["axis"] = vec(axis if axis[np.argmax(np.abs(axis))] >= 0 else -axis)
+    out["radius_mm"] = round(float(fit.radius), 6)
+    return out
 
 
 def ideal(feature: FeatureSection, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
@@ -426,6 +461,10 @@ def measure(
                 model_bias = float(measured) - evaluate(moved)
     except (ValueError, np.linalg.LinAlgError) as exc:
         raise NotMeasurable(f"fit failed: {exc}") from None
+    try:
+        fitted = element(feature, sp[regions[0]], sn[regions[0]])
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        raise NotMeasurable(f"fit failed: {exc}") from None
     m = Measurement(
         float(measured),
         float(np.std(samples, ddof=1)),
@@ -435,6 +474,7 @@ def measure(
         "contacts" if source is contacts else "surface",
         dropped,
         misfit_mm,
+        element=fitted,
     )
     if fallback is not None:
         m = replace(m, fitted_to=f"surface ({fallback})")
@@ -739,6 +779,8 @@ def feature_result(
         fitted_to=m.fitted_to if rules is not None else None,
         model_bias_mm=m.misfit_mm,
         edge_points_dropped=m.edge_dropped if rules is not None else None,
+        n_points=m.n_points,
+        element=m.element,
     )
 
 

@@ -10,8 +10,9 @@ from metrology.errors import MetrologyError
 from metrology.outputs.rundir import DEFAULT_RUNS_ROOT
 from metrology.results import RunResults
 
-DB_SCHEMA_VERSION = 5  # v4: runs keyed by run_uuid (run_id, the folder's name, need not be unique);
-# v5: features' fitted_to, model_bias_mm, edge_points_dropped
+DB_SCHEMA_VERSION = 6  # v4: runs keyed by run_uuid (run_id, the folder's name, need not be unique);
+# v5: features' fitted_to, model_bias_mm, edge_points_dropped; v6: runs' traceability columns,
+# features' n_points and element_json (the fitted element)
 DEFAULT_DB = DEFAULT_RUNS_ROOT / "results.sqlite"
 
 _RUNS = """CREATE TABLE {name} (
@@ -27,7 +28,13 @@ _RUNS = """CREATE TABLE {name} (
     status TEXT NOT NULL,
     verdict TEXT NOT NULL,
     run_dir TEXT,
-    metrics_json TEXT
+    metrics_json TEXT,
+    software_version TEXT,
+    software_commit TEXT,
+    job_sha256 TEXT,
+    drawing_number TEXT,
+    drawing_revision TEXT,
+    cell TEXT
 )"""
 _FEATURES = """CREATE TABLE {name} (
     run_uuid TEXT NOT NULL REFERENCES runs(run_uuid) ON DELETE CASCADE,
@@ -50,6 +57,8 @@ _FEATURES = """CREATE TABLE {name} (
     fitted_to TEXT,
     model_bias_mm REAL,
     edge_points_dropped INTEGER,
+    n_points INTEGER,
+    element_json TEXT,
     PRIMARY KEY (run_uuid, idx)
 )"""
 _RUN_COLUMNS = (
@@ -62,6 +71,15 @@ _V3_FEATURE_COLUMNS = (
 )
 _V5_FEATURE_COLUMNS = ("fitted_to TEXT", "model_bias_mm REAL", "edge_points_dropped INTEGER")
 _FEATURE_COLUMNS = _V3_FEATURE_COLUMNS + ", fitted_to, model_bias_mm, edge_points_dropped"
+_V6_RUN_COLUMNS = (
+    "software_version TEXT",
+    "software_commit TEXT",
+    "job_sha256 TEXT",
+    "drawing_number TEXT",
+    "drawing_revision TEXT",
+    "cell TEXT",
+)
+_V6_FEATURE_COLUMNS = ("n_points INTEGER", "element_json TEXT")
 _INDEXES = (
     "CREATE INDEX IF NOT EXISTS runs_by_serial ON runs(part_serial)",
     "CREATE INDEX IF NOT EXISTS runs_by_id ON runs(run_id)",
@@ -121,7 +139,8 @@ class ResultsDatabase:
             self._conn.execute(_RUNS.format(name="runs"))
             self._conn.execute(_FEATURES.format(name="features"))
             self._conn.execute(
-                f"INSERT INTO runs SELECT run_id, run_id, {_RUN_COLUMNS} FROM runs_v3"
+                f"INSERT INTO runs (run_uuid, run_id, {_RUN_COLUMNS}) "
+                f"SELECT run_id, run_id, {_RUN_COLUMNS} FROM runs_v3"
             )
             self._conn.execute(
                 f"INSERT INTO features ({('run_uuid, run_id, ' + _V3_FEATURE_COLUMNS)}) "
@@ -130,9 +149,13 @@ class ResultsDatabase:
             self._conn.execute("DROP TABLE features_v3")
             self._conn.execute("DROP TABLE runs_v3")
         columns = {r[1] for r in self._conn.execute("PRAGMA table_info(features)")}
-        for column in _V5_FEATURE_COLUMNS:  # v5: how each feature was measured (issue 24)
-            if column.split()[0] not in columns:
+        for column in _V5_FEATURE_COLUMNS + _V6_FEATURE_COLUMNS:  # v5: how each feature was
+            if column.split()[0] not in columns:  # measured (issue 24); v6: its element
                 self._conn.execute(f"ALTER TABLE features ADD COLUMN {column}")
+        run_columns = {r[1] for r in self._conn.execute("PRAGMA table_info(runs)")}
+        for column in _V6_RUN_COLUMNS:  # v6: traceability (issue 23)
+            if column.split()[0] not in run_columns:
+                self._conn.execute(f"ALTER TABLE runs ADD COLUMN {column}")
         if self._conn.execute("SELECT version FROM schema_version").fetchone() is None:
             self._conn.execute("INSERT INTO schema_version VALUES (?)", (DB_SCHEMA_VERSION,))
         self._conn.execute("UPDATE schema_version SET version = ?", (DB_SCHEMA_VERSION,))
@@ -156,7 +179,9 @@ class ResultsDatabase:
         with self._conn:
             self._conn.execute("DELETE FROM runs WHERE run_uuid = ?", (uuid,))
             self._conn.execute(
-                "INSERT INTO runs VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?)",
+                f"INSERT INTO runs (run_uuid, run_id, {_RUN_COLUMNS}, "
+                f"{', '.join(c.split()[0] for c in _V6_RUN_COLUMNS)}) "
+                f"VALUES ({','.join('?' * 19)})",
                 (
                     uuid,
                     results.run_id,
@@ -171,10 +196,17 @@ class ResultsDatabase:
                     results.verdict,
                     str(run_dir) if run_dir else None,
                     json.dumps(results.metrics),
+                    results.software_version,
+                    results.software_commit,
+                    results.job_sha256,
+                    results.drawing_number,
+                    results.drawing_revision,
+                    results.cell,
                 ),
             )
             self._conn.executemany(
-                "INSERT INTO features VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
+                f"INSERT INTO features (run_uuid, run_id, {_FEATURE_COLUMNS}, n_points, "
+                f"element_json) VALUES ({','.join('?' * 22)})",
                 [
                     (
                         uuid,
@@ -197,6 +229,8 @@ class ResultsDatabase:
                         f.fitted_to,
                         f.model_bias_mm,
                         f.edge_points_dropped,
+                        f.n_points,
+                        json.dumps(f.element) if f.element is not None else None,
                     )
                     for i, f in enumerate(results.features)
                 ],

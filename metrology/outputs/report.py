@@ -74,6 +74,7 @@ def render_html(context: dict) -> str:
         f["type"], f["measured"], f["uncertainty"], f.get("uncertainty_lower")
     )
     env.filters["css_string"] = _css_string
+    env.filters["element"] = element_line
     context = dict(context, css=(TEMPLATES / "report.css").read_text(encoding="utf-8"))
     return env.get_template("report.html.j2").render(**context)
 
@@ -133,6 +134,8 @@ def build_context(
         "software_version": results.get("software_version") or __version__,
         "calibration": _calibration_line(results.get("calibration", {}), probe),
         "probe_line": _probe_line(results.get("calibration", {}), probe),
+        "times": _times(results),
+        "simulated": (results.get("cell") or job.get("cell", {}).get("backend", "sim")) == "sim",
         "policy_steps": stats.get("policy_steps", {}),
         "metrics_missing": next(
             (m for m in results.get("missing", []) if m.startswith("reconstruction metrics")), None
@@ -327,6 +330,50 @@ def _probe_line(cal: dict, probe: dict) -> str:
     if not cal:
         return f"{name}tip r {_mm(nominal)} nominal (the run recorded no calibration){sensor}"
     return f"{name}tip r {_mm(nominal)} applied, nominal (no qualification record){sensor}"
+
+
+def element_line(feature: dict) -> str:
+    """A feature's fitted element in a line, as a CMM's printout gives it (mm, IJK unit vectors)."""
+    e = feature.get("element")
+    if not e:
+        return ""
+
+    def xyz(v) -> str:
+        return "(" + ", ".join(f"{x:.4f}" for x in v) + ")"
+
+    def ijk(v) -> str:
+        return "(" + ", ".join(f"{x:.5f}" for x in v) + ")"
+
+    parts = []
+    for key, label in (("centre_mm", "centre"), ("point_mm", "point"), ("apex_mm", "apex")):
+        if key in e:
+            parts.append(f"{label} {xyz(e[key])} mm")
+    for key, label in (("axis", "axis"), ("normal", "normal")):
+        if key in e:
+            parts.append(f"{label} IJK {ijk(e[key])}")
+    if "radius_mm" in e:
+        parts.append(f"r {e['radius_mm']:.4f} mm")
+    if "half_angle_deg" in e:
+        parts.append(f"half angle {e['half_angle_deg']:.3f}°")
+    n = feature.get("n_points")
+    fit = f"{feature.get('geometry') or ''} {feature.get('method') or ''}".strip()
+    tail = f"{n} points, {fit}" if n else fit
+    return f"Fitted element ({tail}): " + ", ".join(parts)
+
+
+def _times(results: dict) -> str:
+    """Start and end, UTC and the machine's local time (where the run recorded it)."""
+
+    def stamp(utc, local) -> str:
+        if not utc:
+            return "–"
+        text = utc[:19].replace("T", " ") + " UTC"
+        return text + (f" ({local[:19].replace('T', ' ')} {local[19:]} local)" if local else "")
+
+    start = stamp(results.get("started_utc"), results.get("started_local"))
+    if not results.get("finished_utc"):
+        return f"{start} – not finished"
+    return f"{start} – {stamp(results.get('finished_utc'), results.get('finished_local'))}"
 
 
 def _mm(value) -> str:

@@ -9,14 +9,17 @@ unexpected error) leaves results.json, the database row and a report that can be
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import logging
 import resource
+import subprocess
 import time
 import tomllib
 import uuid
 import warnings
 from dataclasses import dataclass
+from datetime import datetime
 from pathlib import Path
 from typing import Any
 
@@ -155,7 +158,15 @@ def _run(
         operator=job.operator,
         seed=job.seed,
         started_utc=utc_now().isoformat(),
+        started_local=datetime.now().astimezone().isoformat(timespec="seconds"),
         software_version=__version__,
+        software_commit=source_commit(),
+        job_file=str(job.source or ""),
+        job_sha256=_sha256(job.source),
+        drawing_number=job.drawing_number,
+        drawing_revision=job.drawing_revision,
+        temperature_c=job.temperature_c,
+        cell=job.cell.backend,
         status="incomplete",
         run_uuid=_run_uuid(run_dir) if saved is not None else uuid.uuid4().hex,
     )
@@ -206,6 +217,36 @@ def _run(
     if viewer:
         spawn_viewer(run_dir.file("recording.rrd"), log)
     return RunOutcome(run_dir, results)
+
+
+def source_commit() -> str:
+    """The git commit of the source this package runs from, with "-dirty" when tracked files are
+    changed; "" where it is not a git checkout (an installed wheel) or git is not there."""
+    here = Path(__file__).resolve().parent
+    try:
+
+        def git(*args: str) -> str:
+            return subprocess.run(
+                ["git", "-C", str(here), *args],
+                capture_output=True,
+                text=True,
+                timeout=5,
+                check=True,
+            ).stdout.strip()
+
+        commit = git("rev-parse", "HEAD")
+        dirty = git("status", "--porcelain", "--untracked-files=no")
+    except (OSError, subprocess.SubprocessError):
+        return ""
+    return f"{commit}-dirty" if dirty else commit
+
+
+def _sha256(path: Path | None) -> str:
+    """The SHA-256 of a file's bytes, "" when there is no file to read."""
+    try:
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest() if path else ""
+    except OSError:
+        return ""
 
 
 RESUMABLE_CHANGES = {"exploration.max_updates"}  # a resume may extend the budget, nothing else
@@ -615,6 +656,7 @@ class Run:
         database row."""
         results.status = status
         results.finished_utc = utc_now().isoformat()
+        results.finished_local = datetime.now().astimezone().isoformat(timespec="seconds")
         results.metrics = self.reconstruction.metrics if self.reconstruction else {}
         results.stats = self.stats()
         results.calibration = self.calibration.summary
