@@ -22,7 +22,15 @@ import typer
 
 from metrology import __version__
 from metrology.config import Job, load_job
-from metrology.errors import EXIT_INTERRUPTED, EXIT_UNEXPECTED, EXIT_USAGE, JobError, MetrologyError
+from metrology.errors import (
+    EXIT_INTERRUPTED,
+    EXIT_PART_FAIL,
+    EXIT_PART_UNPROVEN,
+    EXIT_UNEXPECTED,
+    EXIT_USAGE,
+    JobError,
+    MetrologyError,
+)
 from metrology.files import atomic_write_bytes
 from metrology.parts import PARTS
 from metrology.results import fmt_interval, fmt_value
@@ -34,7 +42,11 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
 )
-parts_app = typer.Typer(help="The eight benchmark parts (OBJ.1-OBJ.8).", no_args_is_help=True)
+parts_app = typer.Typer(
+    help="The built-in parts: the paper's eight (OBJ.1-OBJ.8), the reference sphere and other "
+    "shapes, for `[part] generator`.",
+    no_args_is_help=True,
+)
 calibrate_app = typer.Typer(
     help="Probe qualification, F/T and arm calibration.", no_args_is_help=True
 )
@@ -121,7 +133,8 @@ def schema() -> None:
 def run(
     job: JobPath,
     out: Annotated[
-        Path | None, typer.Option(help="Run directory (default runs/<job>/<UTC time>/).")
+        Path | None,
+        typer.Option("--out", "-o", help="Run directory (default runs/<job>/<UTC time>/)."),
     ] = None,
     db: Annotated[Path, typer.Option(help="Results database (SQLite).")] = Path(
         "runs/results.sqlite"
@@ -132,7 +145,23 @@ def run(
     viewer: Annotated[
         bool, typer.Option("--viewer", help="Open the rerun viewer on the recording.")
     ] = False,
-    quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
+    quiet: Annotated[
+        bool, typer.Option("--quiet", "-q", help="Print the part verdict line only (no progress).")
+    ] = False,
+    no_progress: Annotated[
+        bool, typer.Option("--no-progress", help="The whole summary, without the progress bar.")
+    ] = False,
+    as_json: Annotated[
+        bool, typer.Option("--json", help="Print results.json on stdout (no progress).")
+    ] = False,
+    fail_exit_code: Annotated[
+        bool,
+        typer.Option(
+            "--fail-exit-code",
+            help="Exit 6 when the part fails, 7 when it is indeterminate or not measured (for "
+            "scripts; without it a run that ends exits 0 whatever its verdict).",
+        ),
+    ] = False,
     part_serial: Annotated[
         str | None,
         typer.Option(
@@ -161,10 +190,51 @@ def run(
     if resume is not None and not (resume / "checkpoint.npz").is_file():
         raise MetrologyError(f"{resume}: no checkpoint.npz to resume from")
     try:
-        outcome = run_job(loaded, out=out, db=db, resume=resume, progress=not quiet, viewer=viewer)
+        outcome = run_job(
+            loaded,
+            out=out,
+            db=db,
+            resume=resume,
+            progress=not (quiet or no_progress or as_json),
+            viewer=viewer,
+        )
     except RunInterrupted as exc:
         typer.echo(f"interrupted: {exc}", err=True)
         raise typer.Exit(EXIT_INTERRUPTED) from None
+    r = outcome.results
+    if as_json:
+        typer.echo(outcome.run_dir.file("results.json").read_text(encoding="utf-8"), nl=False)
+    elif quiet:
+        typer.echo(f"part verdict: {r.verdict}")
+    else:
+        _print_summary(outcome, db)
+    for warning in r.warnings:
+        typer.echo(f"warning: {warning}", err=True)
+    for stage in r.missing:
+        typer.echo(f"not produced: {stage}", err=True)
+    if fail_exit_code and r.verdict != "pass":
+        raise typer.Exit(EXIT_PART_FAIL if r.verdict == "fail" else EXIT_PART_UNPROVEN)
+
+
+@app.command()
+def report(
+    run_dir: Annotated[
+        Path, typer.Argument(help="A run directory, or a folder of runs (its latest).")
+    ],
+    html_only: Annotated[bool, typer.Option("--html-only", help="Write report.html only.")] = False,
+) -> None:
+    """(Re)generate the HTML and PDF reports of a run directory (or of the latest run in a folder
+    of runs, e.g. runs/demo)."""
+    from metrology.outputs import write_reports
+
+    run_dir = _latest_run(run_dir)
+    for path in write_reports(run_dir, ("html",) if html_only else ("html", "pdf")):
+        typer.echo(f"wrote {path}")
+
+
+def _print_summary(outcome, db: Path) -> None:
+    """The run's summary on stdout: counts, reconstruction figures, the feature table, the
+    files it wrote."""
     r = outcome.results
     m, st = r.metrics, r.stats
     typer.echo(
@@ -191,7 +261,7 @@ def run(
             "measured",
             "deviation",
             "+tol",
-            "-tol",
+            "−tol",
             "U (k=2)",
             "verdict",
         )
@@ -214,10 +284,6 @@ def run(
             console = Console(width=140)  # a pipe or a log: do not squeeze the table to 80 columns
         console.print(table)
         typer.echo(f"part verdict: {r.verdict}")
-    for warning in r.warnings:
-        typer.echo(f"warning: {warning}", err=True)
-    for stage in r.missing:
-        typer.echo(f"not produced: {stage}", err=True)
     typer.echo(f"run directory: {outcome.run_dir.path}")
     for name in ("report.html", "report.pdf"):
         if outcome.run_dir.file(name).is_file():
@@ -230,16 +296,17 @@ def run(
     typer.echo(f"database: {db}")
 
 
-@app.command()
-def report(
-    run_dir: Annotated[Path, typer.Argument(help="A run directory.")],
-    html_only: Annotated[bool, typer.Option("--html-only", help="Write report.html only.")] = False,
-) -> None:
-    """(Re)generate the HTML and PDF reports of a run directory."""
-    from metrology.outputs import write_reports
-
-    for path in write_reports(run_dir, ("html",) if html_only else ("html", "pdf")):
-        typer.echo(f"wrote {path}")
+def _latest_run(path: Path) -> Path:
+    """path itself when it is a run directory, else its newest run (by its results.json's time),
+    said on stderr; path unchanged when it holds none (the report then says what is missing)."""
+    if (path / "results.json").is_file() or not path.is_dir():
+        return path
+    runs = [p for p in path.iterdir() if (p / "results.json").is_file()]
+    if not runs:
+        return path
+    latest = max(runs, key=lambda p: (p / "results.json").stat().st_mtime)
+    typer.echo(f"latest run in {path}: {latest}", err=True)
+    return latest
 
 
 def _calibrate(job: Path, routine, label: str):
@@ -324,11 +391,20 @@ def calibrate_arm(job: JobPath) -> None:
 
 @parts_app.command("list")
 def parts_list() -> None:
-    """List the benchmark parts with their nominal section diameters."""
+    """List the built-in parts with their nominal section diameters, and how many there are."""
     from rich.console import Console
     from rich.table import Table
 
-    table = Table("name", "part", "type", "section z (mm)", "circumscribed Ø (mm)")
+    paper = sum(name.startswith("obj") for name in PARTS)
+    table = Table(
+        "name",
+        "part",
+        "type",
+        "section z (mm)",
+        "circumscribed Ø (mm)",
+        caption=f"{len(PARTS)} built-in parts ({paper} of them the paper's benchmark, "
+        f"OBJ.1-OBJ.{paper})",
+    )
     for spec in PARTS.values():
         p = spec.params()
         table.add_row(

@@ -44,6 +44,8 @@ class SafetyStop(MetrologyError):
 
 EXIT_USAGE = 2
 EXIT_UNEXPECTED = 3
+EXIT_PART_FAIL = 6  # `run --fail-exit-code`: the part failed (4, 5: safety stop, cell fault)
+EXIT_PART_UNPROVEN = 7  # ... or is indeterminate or not measured: not shown to conform
 EXIT_INTERRUPTED = 130
 
 

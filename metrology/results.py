@@ -7,28 +7,32 @@ from typing import Any
 
 SCHEMA_VERSION = 7  # v3: features' uncertainty_lower; v4: run_uuid; v5: warnings;
 # v6: features' fitted_to, model_bias_mm, edge_points_dropped; v7: traceability (software_commit,
-# job_file, job_sha256, drawing, temperature_c, cell, local times), features' n_points and element
+# job_file, job_sha256, drawing, temperature_c, cell, local times), features' n_points, element
+# and profile
 STATUSES = ("complete", "incomplete", "safety_stop", "failed")
 VERDICTS = ("pass", "fail", "indeterminate", "not_measured")
 
 
+MINUS = "\u2212"  # one minus sign wherever a value is printed for people (U+2212, as in "−U")
+
+
 def fmt_value(value, digits: int = 4) -> str:
     """A value as the CLI, the run log and the report print it: floats to `digits` decimals (four:
-    0.1 µm in mm), "–" for none."""
+    0.1 µm in mm) with the minus sign U+2212 (the one "+U / −U" uses), "–" for none."""
     if value is None:
         return "–"
     if isinstance(value, float):
-        return f"{value:.{digits}f}"
+        return f"{value:.{digits}f}".replace("-", MINUS)
     return str(value)
 
 
 def fmt_uncertainty(U: float | None, U_lower: float | None = None) -> str:  # noqa: N803
     """U as printed: one value, or "+U / −U_lower" where the interval reaches further below (a
-    bias); a no-break space after the slash, so a narrow cell wraps it into "+U" over "/
-    −U_lower"."""
+    bias); a no-break space before the slash, so a narrow cell wraps it into "+U /" over
+    "−U_lower" (Unicode's line breaking never breaks before a slash, even after a space)."""
     if U_lower is None or U is None:
         return fmt_value(U)
-    return f"+{fmt_value(U)} /\u00a0−{fmt_value(U_lower)}"
+    return f"+{fmt_value(U)}\u00a0/ −{fmt_value(U_lower)}"
 
 
 NON_NEGATIVE = ("roundness", "cylindricity", "flatness", "sphericity", "position")
@@ -82,6 +86,9 @@ class FeatureResult:
     # the fitted element (mm; unit vectors): centre_mm / axis (IJK) / radius_mm for circles,
     # cylinders and spheres, point_mm / normal for planes, apex_mm / axis / half_angle_deg for cones
     element: dict[str, Any] | None = None
+    # roundness and cylindricity: angle_deg, deviation_mm (from the least-squares circle or
+    # cylinder), filtered_mm (a filtered roundness), radius_mm, filter_upr: the polar plot's data
+    profile: dict[str, Any] | None = None
 
 
 @dataclass

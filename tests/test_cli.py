@@ -51,7 +51,7 @@ def test_run_writes_the_run_directory_and_the_database_row(project, capsys):
                 str(out),
                 "--db",
                 str(db),
-                "--quiet",
+                "--no-progress",
             ]
         )
         == 0
@@ -129,6 +129,7 @@ def test_parts_list(capsys):
     assert main(["parts", "list"]) == 0
     out = capsys.readouterr().out
     assert "obj8" in out and "62.117" in out
+    assert "16 built-in parts (8 of them the paper's benchmark" in out
 
 
 def test_a_warning_outside_a_run_is_one_line(monkeypatch, capsys):
@@ -152,3 +153,42 @@ def test_a_path_with_a_newline_is_printed_escaped(tmp_path, capsys):
     assert main(["validate", str(odd)]) == 1
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "a\\nerror: fake.toml" in err
+
+
+def test_scripts_get_the_verdict_the_json_and_an_exit_code(project, tmp_path, capsys):
+    """Issue 23, CLI: -q prints the verdict line only, --json results.json, --fail-exit-code
+    exits 6 on a failed part and 7 on one not shown to conform; `report` on a folder of runs takes
+    the latest; progress and stages go to stderr as plain lines off a terminal."""
+    from tests.jobs import SHORT, write_job
+
+    path = write_job(project, exploration=SHORT)
+    runs, db = tmp_path / "runs", str(tmp_path / "db.sqlite")
+    assert main(["run", str(path), "-o", str(runs / "a"), "--db", db, "-q"]) == 0
+    captured = capsys.readouterr()
+    verdict = json.loads((runs / "a" / "results.json").read_text())["verdict"]
+    assert captured.out == f"part verdict: {verdict}\n"
+    assert "exploring:" not in captured.err  # -q: no progress either
+    code = main(["run", str(path), "-o", str(runs / "b"), "--db", db, "--json", "--fail-exit-code"])
+    captured = capsys.readouterr()
+    printed = json.loads(captured.out)
+    assert printed == json.loads((runs / "b" / "results.json").read_text())
+    assert code == {"pass": 0, "fail": 6}.get(printed["verdict"], 7)
+    assert main(["run", str(path), "-o", str(runs / "c"), "--db", db, "--no-progress"]) == 0
+    assert "exploring:" not in capsys.readouterr().err
+    assert main(["report", str(runs), "--html-only"]) == 0
+    assert f"latest run in {runs}: {runs / 'c'}" in capsys.readouterr().err
+
+
+def test_progress_off_a_terminal_is_plain_lines_on_stderr_then_each_stage(capsys):
+    from metrology.run.progress import ExplorationProgress, stage
+
+    with ExplorationProgress(True, 20, 0) as bar:
+        for i in range(1, 21):
+            bar.update(i, 10 * i, "sliding", 1.5e-3, 2.0 * i)
+    stage(True, "reconstructing the surface")
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    lines = captured.err.splitlines()
+    assert lines[0] == "exploring: 0 of 20 updates done" and len(lines) == 12
+    assert "uncertainty at the probe 1.50e-03" in lines[-2] and " left" in lines[-2]
+    assert lines[-1] == "reconstructing the surface …"

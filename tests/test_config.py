@@ -472,7 +472,7 @@ def test_a_form_tolerance_below_the_cell_s_noise_is_a_warning(tmp_path):
     job = load_job(ROOT / "jobs" / "demo.toml")
     (line,) = [w for w in job.warnings() if "resolves" in w]
     assert line.startswith("features[1].tol_plus_mm: 0.1 mm of roundness is below what this cell")
-    assert "σ 0.054 mm" in line and "about 0.22 mm" in line
+    assert "σ 0.054 mm" in line and "about 0.13 mm or more (filtered at 50 UPR)" in line
     quiet = job.model_copy(
         update={
             "cell": job.cell.model_copy(update={"repeatability_mm": 0.01, "force_noise_n": 0.005})

@@ -70,8 +70,12 @@ def test_decision_rule_of_iso_14253_1():
     )  # the upper side decides a pass
 
 
-ROUNDNESS = FeatureSection(
-    name="ring", type="roundness", tol_plus_mm=0.1, region={"z_min_mm": -11, "z_max_mm": -9}
+ROUNDNESS = FeatureSection(  # the raw profile: the noise floor's own logic, without the filter
+    name="ring",
+    type="roundness",
+    tol_plus_mm=0.1,
+    region={"z_min_mm": -11, "z_max_mm": -9},
+    filter_upr=0,
 )
 
 
@@ -237,3 +241,40 @@ def test_position_is_the_diameter_of_the_zone_its_centre_lies_on():
     assert r.verdict == "pass"
     tighter = feature.model_copy(update={"tol_diameter_mm": 0.09})
     assert feature_result(tighter, pts, normals, 0.002, rng).verdict == "fail"
+
+
+def test_the_roundness_filter_passes_half_an_undulation_at_its_cut_off():
+    """ISO 16610-21's Gaussian on a closed profile: exp(-π (α k / UPR)²) of an undulation of k
+    per revolution passes, 50 % at the cut-off; uneven sampling changes nothing of that."""
+    from metrology.measure.filters import gaussian_closed_profile
+
+    rng = np.random.default_rng(2)
+    theta = np.sort(rng.uniform(0, 2 * np.pi, 6000))
+    alpha = np.sqrt(np.log(2) / np.pi)
+    even = np.linspace(0, 2 * np.pi, 3600, endpoint=False)
+    for k in (5, 15, 50, 150):  # uneven: a random sampling leaks ~0.1 of what it cannot resolve
+        for angles, tol in ((theta, 0.02), (even, 0.005)):
+            if k == 150 and angles is theta:
+                continue
+            out = gaussian_closed_profile(angles, np.cos(k * angles), 50)
+            passed = np.sqrt(2 * np.mean(out**2))
+            assert passed == pytest.approx(np.exp(-np.pi * (alpha * k / 50) ** 2), abs=tol), k
+    assert np.array_equal(gaussian_closed_profile(theta, np.cos(theta), 0), np.cos(theta))
+
+
+def test_a_filtered_roundness_reads_the_form_and_not_the_probe_noise():
+    """A 0.05 mm three-lobed bore under 0.02 mm of white noise: the raw profile's peak-to-valley
+    reads the noise too; filtered at 50 UPR it reads the lobes (and the note says so)."""
+    rng = np.random.default_rng(6)
+    th = rng.uniform(0, 2 * np.pi, 3000)
+    r = 30 + 0.025 * np.cos(3 * th) + rng.normal(0, 0.02, 3000)
+    normals = np.c_[np.cos(th), np.sin(th), 0 * th]
+    pts = np.c_[r * np.cos(th), r * np.sin(th), np.full(3000, -15.0)]
+    kw = dict(name="round", type="roundness", tol_plus_mm=0.1, region={"z_max_mm": 0.0})
+    raw = feature_result(FeatureSection(**kw, filter_upr=0), pts, normals, 0.02, rng)
+    filtered = feature_result(FeatureSection(**kw), pts, normals, 0.02, rng)
+    assert raw.measured > 0.12 and "unfiltered" in raw.note
+    assert filtered.measured == pytest.approx(0.05, abs=0.012)
+    assert "Gaussian, 50 UPR (ISO 12181-2)" in filtered.note
+    with pytest.raises(ValueError, match="filter_upr: applies to roundness only"):
+        FeatureSection(name="d", type="flatness", tol_plus_mm=0.1, filter_upr=50)

@@ -85,16 +85,21 @@ def test_html_holds_every_feature_row_and_is_self_contained(run_dir):
         ):  # form: the interval reaches its noise floor lower, and stops at zero
             below = min(f["uncertainty_lower"], f["measured"])
             assert (
-                row[8] == f"+{f['uncertainty']:.4f} /\u00a0−{below:.4f}" and "noise floor" in text
+                row[7] == f"+{f['uncertainty']:.4f}\u00a0/ −{below:.4f}" and "noise floor" in text
             )
         elif f["uncertainty"] is not None:
-            assert row[8] == f"{f['uncertainty']:.4f}"
+            assert row[7] == f"{f['uncertainty']:.4f}"
+        if f["measured"] is not None:  # issue 23: a tolerance bar on every measured row
+            assert 'aria-label="tolerance bar"' in text
     assert (
         text.count("no probe qualification record for") == 1
     )  # said once, with where it was looked for
     assert "Contact errors" in text and "the features' uncertainty draws ×" in text
     assert "http://" not in text and "https://" not in text  # no network: figures are data URIs
     assert text.count("data:image/") >= 4
+    for f in results["features"]:  # issue 23: a polar plot for each measured roundness
+        if f["type"] == "roundness" and f["measured"] is not None:
+            assert f'alt="polar plot of {f["name"]}"' in text and f["profile"]["filter_upr"] == 50
 
 
 def test_pdf_has_pages_verdict_and_values(run_dir):
@@ -107,6 +112,17 @@ def test_pdf_has_pages_verdict_and_values(run_dir):
     results = json.loads((run_dir / "results.json").read_text())
     assert len(reader.pages) >= 2
     assert f"Page 1 of {len(reader.pages)}" in text
+    for i, page in enumerate(reader.pages, 1):  # issue 23: every page marked SIMULATED, and
+        lines = [line.strip() for line in page.extract_text().splitlines() if line.strip()]
+        assert any("SIMULATED CELL" in line for line in lines), i
+        body = [  # none that is only a heading (a figure's page has its caption too)
+            line
+            for line in lines
+            if "SIMULATED CELL" not in line
+            and not line.startswith(f"Page {i} of")
+            and results["job_name"] not in line
+        ]
+        assert len(body) > 1, (i, body)
     assert "Part verdict" in text and results["verdict"].upper().replace("_", " ") in text.upper()
     for f in results["features"]:
         assert f["name"] in text
@@ -134,8 +150,11 @@ def test_report_command_regenerates(run_dir, tmp_path, capsys):
     (copy / "report.html").unlink()
     assert main(["report", str(copy)]) == 0
     assert (copy / "report.html").is_file() and (copy / "report.pdf").is_file()
-    assert main(["report", str(tmp_path)]) == 1
+    (tmp_path / "empty").mkdir()
+    assert main(["report", str(tmp_path / "empty")]) == 1
     assert "no results.json" in capsys.readouterr().err
+    assert main(["report", str(tmp_path), "--html-only"]) == 0  # a folder of runs: its latest
+    assert f"latest run in {tmp_path}: {copy}" in capsys.readouterr().err
 
 
 def _chromium_screenshot(page, png, tmp_path):

@@ -20,9 +20,9 @@ def test_part_verdict_rules():
 
 
 def test_a_form_or_position_interval_is_shown_stopping_at_zero():
-    assert fmt_interval("roundness", 0.2893, 0.0672, 0.3645) == "+0.0672 /\u00a0−0.2893"
-    assert fmt_interval("roundness", 0.4, 0.0672, 0.3645) == "+0.0672 /\u00a0−0.3645"
-    assert fmt_interval("position", 0.0469, 0.0537) == "+0.0537 /\u00a0−0.0469"
+    assert fmt_interval("roundness", 0.2893, 0.0672, 0.3645) == "+0.0672\u00a0/ −0.2893"
+    assert fmt_interval("roundness", 0.4, 0.0672, 0.3645) == "+0.0672\u00a0/ −0.3645"
+    assert fmt_interval("position", 0.0469, 0.0537) == "+0.0537\u00a0/ −0.0469"
     assert fmt_interval("position", 0.2, 0.0537) == "0.0537"
     assert fmt_interval("diameter", 0.01, 0.05) == "0.0500"  # a size may lie on either side
     assert fmt_interval("flatness", None, None) == "–"

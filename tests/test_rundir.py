@@ -48,3 +48,30 @@ def test_out_must_be_empty_or_new(tmp_path):
     empty = tmp_path / "empty"
     empty.mkdir()
     assert RunDirectory.create("demo", out=empty).path == empty
+
+
+def test_surface_ply_normals_point_out_of_the_material_as_scan_software_expects(tmp_path):
+    """Issue 23: surface.ply's normals point outward (away from the material), as
+    surface_mesh.ply's faces are wound; read back they point toward it again, the package's way,
+    and a file from before (normals toward the material, said in its header) reads the same."""
+    import numpy as np
+
+    from metrology.outputs import read_points, write_points
+
+    th = np.linspace(0, 2 * np.pi, 50, endpoint=False)
+    points = np.c_[30 * np.cos(th), 30 * np.sin(th), np.zeros(50)]  # a bore's wall
+    toward = np.c_[np.cos(th), np.sin(th), np.zeros(50)]  # the material lies outside the bore
+    path = write_points(tmp_path / "surface.ply", points, toward)
+    data = path.read_bytes()
+    assert b"normals outward, away from the material" in data
+    end = data.index(b"end_header\n") + len(b"end_header\n")
+    stored = np.frombuffer(data[end:], dtype="<f8").reshape(50, 6)
+    np.testing.assert_allclose(stored[:, 3:], -toward)  # into the bore: the open side
+    p, n = read_points(path)
+    np.testing.assert_allclose(p, points) and np.testing.assert_allclose(n, toward)
+    old = data[:end].replace(
+        b"normals outward, away from the material", b"normals toward the material"
+    )
+    body = np.hstack([points, toward]).astype("<f8").tobytes()
+    (tmp_path / "old.ply").write_bytes(old + body)
+    np.testing.assert_allclose(read_points(tmp_path / "old.ply")[1], toward)

@@ -35,6 +35,7 @@ MAX_UPDATES = 5000  # ER-GPIS updates a job may ask for (OBJ.5-8 use 400)
 MAX_FEATURES = 200
 MAX_ARM_TIME_S = 86400.0  # the exploration a job asks for: a day of arm time at most
 FORM_NOISE_SIGMAS = 4.0  # a perfect form reads 3.5-7 σ of probing noise (BENCHMARKS, issue 24)
+FILTERED_ROUNDNESS_SIGMAS = 2.5  # ... a roundness filtered at 50 UPR 2.6-3.4 σ (issue 23)
 MAX_GRID_CELLS = 20_000_000  # the surface extraction grid over the workspace box
 
 
@@ -422,6 +423,7 @@ class RegionSection(Section):
         return self
 
 
+DEFAULT_FILTER_UPR = 50  # ISO 12181-2's usual roundness cut-off on a CMM
 FEATURE_GEOMETRIES = {
     "diameter": ("circle", "cylinder", "sphere"),
     "roundness": ("circle",),
@@ -477,6 +479,11 @@ class FeatureSection(Section):
     region: RegionSection = Field(default_factory=RegionSection)
     region_to: RegionSection | None = Field(
         None, description="Second region, for depth (plane to plane)."
+    )
+    filter_upr: Annotated[int, Strict(), Field(ge=0, le=1500)] | None = Field(
+        None,
+        description="Roundness: the Gaussian profile filter's cut-off in undulations per "
+        "revolution (ISO 12181-2, ISO 16610-21); none: 50 UPR, 0: the raw profile.",
     )
     section_z_mm: Coord | None = Field(
         None,
@@ -535,6 +542,10 @@ class FeatureSection(Section):
         key = needs_nominal.get(self.type)
         if key is not None and key not in given:
             raise ValueError(f"{key}: required for type {self.type!r}")
+        if self.filter_upr is not None and self.type != "roundness":
+            raise ValueError(
+                f"filter_upr: applies to roundness only (this feature is {self.type!r})"
+            )
         if self.type == "depth" and self.region_to is None:
             raise ValueError("region_to: required for type 'depth' (the second plane)")
         if self.section_z_mm is not None:
@@ -556,6 +567,13 @@ class FeatureSection(Section):
     @property
     def fit_geometry(self) -> str:
         return self.geometry or FEATURE_GEOMETRIES[self.type][0]
+
+    @property
+    def upr(self) -> int:
+        """A roundness's filter cut-off (UPR; 0: unfiltered); 0 for any other feature."""
+        if self.type != "roundness":
+            return 0
+        return DEFAULT_FILTER_UPR if self.filter_upr is None else self.filter_upr
 
 
 class ReportSection(Section):
@@ -783,7 +801,8 @@ class Job(Section):
 
     def _resolution_warnings(self) -> list[str]:
         """Form tolerances below what the cell resolves: its probing noise alone shows a form of
-        FORM_NOISE_SIGMAS (3.5-7 measured) standard deviations, so such a feature can at best be
+        FORM_NOISE_SIGMAS (3.5-7 measured) standard deviations (a roundness filtered at 50 UPR:
+        FILTERED_ROUNDNESS_SIGMAS, 2.6-3.4 measured), so such a feature can at best be
         `indeterminate` (issue 24, item 5)."""
         cell, probe = self.cell, self.probe_spec
         sigma = self.probing_sigma_mm
@@ -791,13 +810,15 @@ class Job(Section):
         for i, feature in enumerate(self.features):
             tol = feature.tol_plus_mm
             form = feature.type in ("roundness", "cylindricity", "flatness", "sphericity")
-            if form and tol is not None and sigma > 0 and tol < FORM_NOISE_SIGMAS * sigma:
+            shows = FILTERED_ROUNDNESS_SIGMAS if feature.upr else FORM_NOISE_SIGMAS
+            if form and tol is not None and sigma > 0 and tol < shows * sigma:
+                filtered = f" (filtered at {feature.upr} UPR)" if feature.upr else ""
                 out.append(
                     f"features[{i}].tol_plus_mm: {tol:g} mm of {feature.type} is below what this "
                     f"cell resolves: its probing noise (σ {sigma:.3f} mm: repeatability "
                     f"{cell.repeatability_mm:g} mm, F/T noise {cell.force_noise_n:g} N at "
                     f"{probe.stiffness_n_mm:g} N/mm) alone shows a form of about "
-                    f"{FORM_NOISE_SIGMAS * sigma:.2f} mm or more: {feature.name!r} can at best be "
+                    f"{shows * sigma:.2f} mm or more{filtered}: {feature.name!r} can at best be "
                     "indeterminate"
                 )
         return out

@@ -36,6 +36,7 @@ from metrology.config import FeatureSection, MeasureSection, RegionSection
 from metrology.errors import NotMeasurable
 from metrology.geometry import carry_to_z, check_points
 from metrology.measure.contacts import ContactErrors, ResidualField
+from metrology.measure.filters import filtered_section
 from metrology.measure.fit import (
     fit_circle,
     fit_cone,
@@ -98,6 +99,7 @@ class Measurement:
     misfit_mm: float | None = None  # the largest real misfit of the contacts in the region (mm)
     in_free_space: int = 0  # the region's contacts left out where the tip had been
     element: dict | None = None  # the fitted element (`element`), for the record
+    profile: dict | None = None  # a form's profile (`form_profile`), for its polar plot
 
     @property
     def U(self) -> float:  # noqa: N802 - the metrology symbol
@@ -171,6 +173,9 @@ def value(
     if feature.section_z_mm is not None:  # a circle in the section plane
         carried, steep = carry_to_z(points, normals, feature.section_z_mm)
         points, normals = carried[steep], normals[steep]
+    if kind == "roundness" and feature.upr > 0:  # ISO 12181-2: the form of the filtered profile
+        xy = points[:, :2]
+        return fit_circle(filtered_section(xy, fit_circle(xy).centre, feature.upr), method).form
     fit = _fit(geometry, method, points, normals)
     if kind == "diameter":
         return fit.diameter
@@ -233,6 +238,50 @@ def element(feature: FeatureSection, points: np.ndarray, normals: np.ndarray) ->
         axis = np.asarray(fit.axis, dtype=float)
         out["axis"] = vec(axis if axis[np.argmax(np.abs(axis))] >= 0 else -axis)
     out["radius_mm"] = round(float(fit.radius), 6)
+    return out
+
+
+PROFILE_POINTS = 720  # a form's profile as results.json keeps it, at most
+
+
+def form_profile(feature: FeatureSection, points: np.ndarray, normals: np.ndarray) -> dict | None:
+    """A roundness's or cylindricity's profile for its polar plot: each point's angle about the
+    least-squares circle's centre (the cylinder's axis) and its radial deviation from it (mm),
+    with a roundness's filtered profile (`filter_upr`), sorted by angle and thinned to at most
+    PROFILE_POINTS; None for other features."""
+    if feature.type not in ("roundness", "cylindricity"):
+        return None
+    filtered = None
+    if feature.type == "roundness":
+        q, use = points, np.ones(len(points), dtype=bool)
+        if feature.section_z_mm is not None:
+            q, use = carry_to_z(points, normals, feature.section_z_mm)
+        xy = q[use][:, :2]
+        circle = fit_circle(xy)
+        d, radius = xy - circle.centre, circle.radius
+        r = np.linalg.norm(d, axis=1)
+        angles = np.arctan2(d[:, 1], d[:, 0])
+        if feature.upr:
+            filtered = np.linalg.norm(
+                filtered_section(xy, circle.centre, feature.upr) - circle.centre, axis=1
+            )
+    else:
+        cyl = fit_cylinder(points, "lsq", normals=normals)
+        u = np.cross(cyl.axis, [1.0, 0.0, 0.0] if abs(cyl.axis[0]) < 0.9 else [0.0, 1.0, 0.0])
+        u /= np.linalg.norm(u)
+        v = np.cross(cyl.axis, u)
+        d3 = points - cyl.point
+        angles = np.arctan2(d3 @ v, d3 @ u)
+        r, radius = cyl.radius + cyl.residuals, cyl.radius
+    order = np.argsort(angles)[:: max(1, int(np.ceil(len(angles) / PROFILE_POINTS)))]
+    out = {
+        "angle_deg": np.round(np.degrees(angles[order]), 4).tolist(),
+        "deviation_mm": np.round(r[order] - radius, 6).tolist(),
+        "radius_mm": round(float(radius), 6),
+        "filter_upr": feature.upr,
+    }
+    if filtered is not None:
+        out["filtered_mm"] = np.round(filtered[order] - radius, 6).tolist()
     return out
 
 
@@ -463,6 +512,7 @@ def measure(
         raise NotMeasurable(f"fit failed: {exc}") from None
     try:
         fitted = element(feature, sp[regions[0]], sn[regions[0]])
+        profile = form_profile(feature, sp[regions[0]], sn[regions[0]])
     except (ValueError, np.linalg.LinAlgError) as exc:
         raise NotMeasurable(f"fit failed: {exc}") from None
     m = Measurement(
@@ -475,6 +525,7 @@ def measure(
         dropped,
         misfit_mm,
         element=fitted,
+        profile=profile,
     )
     if fallback is not None:
         m = replace(m, fitted_to=f"surface ({fallback})")
@@ -781,6 +832,7 @@ def feature_result(
         edge_points_dropped=m.edge_dropped if rules is not None else None,
         n_points=m.n_points,
         element=m.element,
+        profile=m.profile,
     )
 
 
@@ -801,6 +853,12 @@ def _note(feature: FeatureSection, m: Measurement, unit: str, rules: MeasureSect
         clauses.append(
             f"{m.in_free_space} left out where the tip had been (inside another contact's tip "
             "ball: compensated along a normal the reconstruction got wrong)"
+        )
+    if feature.type == "roundness":
+        clauses.append(
+            f"profile filtered: Gaussian, {feature.upr} UPR (ISO 12181-2)"
+            if feature.upr
+            else "raw profile, unfiltered (filter_upr = 0)"
         )
     if feature.type in FORM_TYPES:
         clauses.append(

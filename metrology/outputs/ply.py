@@ -17,24 +17,27 @@ _FACES = "element face {n}\nproperty list uchar int vertex_indices\n"
 _END = "end_header\n"
 
 
+OUTWARD = "normals outward, away from the material"  # the files' convention, as scan software's
+_OLD_INWARD = "normals toward the material"  # surface.ply before issue 23
+
+
 def write_points(path: str | Path, points: np.ndarray, normals: np.ndarray) -> Path:
-    """surface.ply: tip-compensated points (n, 3) mm with unit normals (n, 3) toward the
-    material."""
+    """surface.ply: tip-compensated points (n, 3) mm; normals (n, 3) given toward the material
+    (the package's convention) are written outward, away from it, as scan and inspection software
+    expect and as surface_mesh.ply's faces are wound; the header says so."""
     p, n = check_points(points), check_points(normals, name="normals")
     header = (
-        _HEADER.format(
-            comment="metrology surface: tip-compensated points, mm; normals toward the material"
-        )
+        _HEADER.format(comment=f"metrology surface: tip-compensated points, mm; {OUTWARD}")
         + _VERTEX.format(n=len(p))
         + _NORMALS
         + _END
     )
-    return atomic_write_bytes(path, header.encode() + np.hstack([p, n]).astype("<f8").tobytes())
+    return atomic_write_bytes(path, header.encode() + np.hstack([p, -n]).astype("<f8").tobytes())
 
 
 def write_mesh(path: str | Path, vertices: np.ndarray, faces: np.ndarray) -> Path:
     """surface_mesh.ply: a triangle mesh, vertices (v, 3) mm and faces (f, 3) vertex indices."""
-    comment = "metrology surface mesh: tip-compensated, mm; faces wound away from the material"
+    comment = f"metrology surface mesh: tip-compensated, mm; faces wound so their {OUTWARD}"
     header = (
         _HEADER.format(comment=comment)
         + _VERTEX.format(n=len(vertices))
@@ -48,7 +51,8 @@ def write_mesh(path: str | Path, vertices: np.ndarray, faces: np.ndarray) -> Pat
 
 
 def read_points(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
-    """The points (n, 3) and normals (n, 3) of a file `write_points` wrote."""
+    """The points (n, 3) and normals (n, 3) of a file `write_points` wrote, the normals toward
+    the material again (the package's convention; a file from before issue 23 had them so)."""
     data = Path(path).read_bytes()
     end = data.index(_END.encode()) + len(_END)
     header = data[:end].decode()
@@ -56,4 +60,5 @@ def read_points(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
         next(line.split()[2] for line in header.splitlines() if line.startswith("element vertex"))
     )
     rows = np.frombuffer(data[end:], dtype="<f8", count=6 * n).reshape(n, 6)
-    return rows[:, :3].copy(), rows[:, 3:].copy()
+    inward = _OLD_INWARD in header
+    return rows[:, :3].copy(), rows[:, 3:].copy() * (1.0 if inward else -1.0)

@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 import trimesh
+from markupsafe import Markup
 
 from metrology import __version__
 from metrology.config import PartSection
@@ -25,7 +26,7 @@ from metrology.control import POLICY_CODES, POLICY_COLOURS
 from metrology.errors import MetrologyError
 from metrology.files import atomic_write_bytes, atomic_write_text
 from metrology.geometry import ClosestPoints
-from metrology.measure import reference_mesh
+from metrology.measure import fit_circle, reference_mesh
 from metrology.outputs.ply import read_points
 from metrology.outputs.rundir import RunDirectory
 from metrology.results import fmt_interval, fmt_value
@@ -75,6 +76,10 @@ def render_html(context: dict) -> str:
     )
     env.filters["css_string"] = _css_string
     env.filters["element"] = element_line
+    env.filters["tolbar"] = tolerance_bar
+    env.filters["exceeds"] = exceeds
+    env.filters["tolerance"] = tolerance_text
+    env.filters["deg"] = lambda f: " °" if f.get("unit") == "deg" else ""
     context = dict(context, css=(TEMPLATES / "report.css").read_text(encoding="utf-8"))
     return env.get_template("report.html.j2").render(**context)
 
@@ -98,7 +103,8 @@ def build_context(
         for v in ("pass", "fail", "indeterminate", "not_measured")
     }
     stats, metrics = results.get("stats", {}), results.get("metrics", {})
-    figures, deviations = {}, None
+    figures: dict[str, Any] = {}
+    deviations = None
     trace = _read(run.file("trace.parquet"), None) if run.file("trace.parquet").is_file() else None
     surface = _read(run.file("surface.ply"), None) if run.file("surface.ply").is_file() else None
     mesh = _reference_mesh(job) if mesh is None else mesh
@@ -113,6 +119,11 @@ def build_context(
         figures["force"] = _force(trace, job.get("exploration", {}).get("f_target_n", 1.0))
     if stats.get("probe_variance"):
         figures["variance"] = _variance(stats["probe_variance"])
+    figures["polar"] = [
+        (f["name"], _polar(f))
+        for f in features
+        if f.get("profile") and f.get("measured") is not None and f["profile"]["angle_deg"]
+    ]
     part = job.get("part", {})
     return {
         "title": job.get("report", {}).get("title")
@@ -135,6 +146,7 @@ def build_context(
         "calibration": _calibration_line(results.get("calibration", {}), probe),
         "probe_line": _probe_line(results.get("calibration", {}), probe),
         "times": _times(results),
+        "unit_head": "mm" if {f.get("unit") for f in features} <= {"mm"} else "mm; ° where marked",
         "simulated": (results.get("cell") or job.get("cell", {}).get("backend", "sim")) == "sim",
         "policy_steps": stats.get("policy_steps", {}),
         "metrics_missing": next(
@@ -242,6 +254,73 @@ def _deviation_map(points: np.ndarray, dev: np.ndarray, cavity: bool) -> str:
     return _uri(fig, "png")
 
 
+POLAR_GAP_DEG = 20.0  # a polar plot's profile line is not drawn across a wider unprobed arc
+
+
+def _polar(feature: dict) -> str:
+    """A roundness's or cylindricity's polar plot: the radial deviations from the least-squares
+    circle (cylinder) against angle, magnified about a unit reference circle, the filtered profile
+    and its minimum-zone circles (ISO 12181-1's reference for the zone), the grid rings in µm."""
+    plt = _plt()
+    prof = feature["profile"]
+    theta = np.radians(np.asarray(prof["angle_deg"], dtype=float))
+    raw = np.asarray(prof["deviation_mm"], dtype=float)
+    filtered = np.asarray(prof["filtered_mm"], dtype=float) if "filtered_mm" in prof else None
+    shown = filtered if filtered is not None else raw
+    span = max(float(np.ptp(raw)), 1e-6)
+    gain = 0.6 / span  # the raw profile's range fills 0.6 of the reference radius
+
+    def at(dev):
+        return 1.0 + gain * np.asarray(dev)
+
+    fig, ax = plt.subplots(figsize=(3.4, 3.4), subplot_kw={"projection": "polar"})
+    ax.scatter(theta, at(raw), s=2, color="#999", linewidths=0, label="measured points")
+    if filtered is not None:  # a line through the probed arcs only: broken across their gaps
+        t, f = np.r_[theta, theta[:1] + 2 * np.pi], np.r_[filtered, filtered[:1]]
+        cut = np.flatnonzero(np.diff(t) > np.radians(POLAR_GAP_DEG))
+        t, f = np.insert(t, cut + 1, np.nan), np.insert(f, cut + 1, np.nan)
+        ax.plot(
+            t, at(f), color="#1f5fa8", lw=0.9, label=f"filtered, Gaussian {prof['filter_upr']} UPR"
+        )
+    ring = np.linspace(0, 2 * np.pi, 361)
+    ax.plot(ring, np.ones_like(ring), color="k", lw=0.7, ls="--", label="least-squares circle")
+    if feature["type"] == "roundness" and len(shown) >= 4:  # its zone, about its own centre
+        radius = float(prof["radius_mm"])
+        xy = (radius + shown)[:, None] * np.c_[np.cos(theta), np.sin(theta)]
+        zone = fit_circle(xy, "min_zone")
+        u = np.c_[np.cos(ring), np.sin(ring)]
+        d = zone.centre
+        for rho in (zone.radius + zone.form / 2, zone.radius - zone.form / 2):
+            along = u @ d
+            t = along + np.sqrt(np.maximum(along**2 - d @ d + rho**2, 0.0))
+            ax.plot(
+                ring,
+                at(t - radius),
+                color="#b00",
+                lw=0.7,
+                label="minimum-zone circles" if rho > zone.radius else None,
+            )
+    step = _nice(span / 2)
+    ticks = [k * step for k in range(int(np.floor(raw.min() / step)), int(raw.max() / step) + 1)]
+    ax.set_rticks([float(at(t)) for t in ticks])
+    ax.set_yticklabels([f"{t * 1000:+.0f}".replace("-", "\u2212") for t in ticks], fontsize=6)
+    ax.set_rlim(0, float(at(raw.max())) * 1.08)
+    ax.set_rlabel_position(90)
+    ax.set_title(
+        f"{feature['name']}: deviation (µm) from the least-squares "
+        f"{'circle' if feature['type'] == 'roundness' else 'cylinder'}",
+        fontsize=7,
+    )
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.06), fontsize=6, ncol=2, frameon=False)
+    return _uri(fig, "svg")
+
+
+def _nice(x: float) -> float:
+    """A round step (1, 2 or 5 × a power of ten) near x."""
+    power = 10.0 ** np.floor(np.log10(max(x, 1e-9)))
+    return float(min((m * power for m in (1, 2, 5, 10)), key=lambda v: abs(v - x)))
+
+
 def _histogram(dev: np.ndarray) -> str:
     plt = _plt()
     fig, ax = plt.subplots(figsize=(4.2, 2.6))
@@ -332,6 +411,72 @@ def _probe_line(cal: dict, probe: dict) -> str:
     return f"{name}tip r {_mm(nominal)} applied, nominal (no qualification record){sensor}"
 
 
+ONE_SIDED = ("roundness", "cylindricity", "flatness", "sphericity", "position")  # zone [0, tol]
+
+
+def _zone(f: dict) -> tuple[float, float] | None:
+    """A feature's tolerance zone [lower, upper] in its unit (form, position: from 0)."""
+    if f.get("nominal") is None or f.get("tol_plus") is None:
+        return None
+    if f["type"] in ONE_SIDED or f.get("tol_minus") is None:
+        return (0.0 if f["type"] in ONE_SIDED else -np.inf), f["nominal"] + f["tol_plus"]
+    return f["nominal"] - f["tol_minus"], f["nominal"] + f["tol_plus"]
+
+
+def tolerance_text(f: dict) -> str:
+    """The tolerance as a drawing gives it: +a / −b about a nominal, ≤ t for form, ⌀ t for a
+    position."""
+    if f.get("tol_plus") is None:
+        return "–"
+    if f["type"] == "position":
+        return f"⌀ {fmt_value(float(f['tol_plus']))}"
+    if f["type"] in ONE_SIDED or f.get("tol_minus") is None:
+        return f"≤ {fmt_value(float(f['tol_plus']))}"
+    return f"+{fmt_value(float(f['tol_plus']))}\u00a0/ −{fmt_value(float(f['tol_minus']))}"
+
+
+def exceeds(f: dict) -> str:
+    """How far a failed feature's value lies outside its zone (blank for any other verdict)."""
+    zone = _zone(f)
+    if f.get("verdict") != "fail" or zone is None or f.get("measured") is None:
+        return ""
+    v = float(f["measured"])
+    over = v - zone[1] if v > zone[1] else zone[0] - v
+    return fmt_value(max(over, 0.0))
+
+
+def tolerance_bar(f: dict) -> Markup:
+    """An inline SVG: the tolerance zone (grey), the measured value (a tick) and its interval (a
+    line), red where they leave the zone; empty for a feature not measured."""
+    zone = _zone(f)
+    if zone is None or f.get("measured") is None or f.get("uncertainty") is None:
+        return Markup("")
+    v, up = float(f["measured"]), float(f["uncertainty"])
+    down = float(f["uncertainty_lower"]) if f.get("uncertainty_lower") is not None else up
+    lo_i, hi_i = v - down, v + up
+    if f["type"] in ONE_SIDED:
+        lo_i = max(lo_i, 0.0)
+    lower = zone[0] if np.isfinite(zone[0]) else min(lo_i, zone[1] - (zone[1] - v) * 2)
+    left, right = min(lower, lo_i), max(zone[1], hi_i)
+    pad = 0.08 * max(right - left, 1e-9)
+    left, right = left - pad, right + pad
+    width, height = 56.0, 12.0
+
+    def x(value: float) -> float:
+        return round((value - left) / (right - left) * width, 2)
+
+    inside = zone[0] <= lo_i and hi_i <= zone[1]
+    colour = "#1b5e20" if inside else "#b00020"
+    tick = "#111" if zone[0] <= v <= zone[1] else "#b00020"
+    return Markup(
+        f'<svg xmlns="http://www.w3.org/2000/svg" width="{width:g}" height="{height:g}" '
+        f'viewBox="0 0 {width:g} {height:g}" role="img" aria-label="tolerance bar">'
+        f'<rect x="{x(lower)}" y="2" width="{x(zone[1]) - x(lower)}" height="8" fill="#d9dde3"/>'
+        f'<line x1="{x(lo_i)}" y1="6" x2="{x(hi_i)}" y2="6" stroke="{colour}" stroke-width="2"/>'
+        f'<line x1="{x(v)}" y1="0" x2="{x(v)}" y2="12" stroke="{tick}" stroke-width="1.5"/></svg>'
+    )
+
+
 def element_line(feature: dict) -> str:
     """A feature's fitted element in a line, as a CMM's printout gives it (mm, IJK unit vectors)."""
     e = feature.get("element")
@@ -339,10 +484,10 @@ def element_line(feature: dict) -> str:
         return ""
 
     def xyz(v) -> str:
-        return "(" + ", ".join(f"{x:.4f}" for x in v) + ")"
+        return "(" + ", ".join(fmt_value(float(x)) for x in v) + ")"
 
     def ijk(v) -> str:
-        return "(" + ", ".join(f"{x:.5f}" for x in v) + ")"
+        return "(" + ", ".join(fmt_value(float(x), 5) for x in v) + ")"
 
     parts = []
     for key, label in (("centre_mm", "centre"), ("point_mm", "point"), ("apex_mm", "apex")):
@@ -352,9 +497,9 @@ def element_line(feature: dict) -> str:
         if key in e:
             parts.append(f"{label} IJK {ijk(e[key])}")
     if "radius_mm" in e:
-        parts.append(f"r {e['radius_mm']:.4f} mm")
+        parts.append(f"r {fmt_value(float(e['radius_mm']))} mm")
     if "half_angle_deg" in e:
-        parts.append(f"half angle {e['half_angle_deg']:.3f}°")
+        parts.append(f"half angle {fmt_value(float(e['half_angle_deg']), 3)}°")
     n = feature.get("n_points")
     fit = f"{feature.get('geometry') or ''} {feature.get('method') or ''}".strip()
     tail = f"{n} points, {fit}" if n else fit
@@ -412,7 +557,5 @@ def _calibration_line(cal: dict, probe: dict) -> str:
 
 def _css_string(text: str):
     """A CSS string literal (for @page content), safe whatever the job's names contain."""
-    from markupsafe import Markup
-
     escaped = "".join(c if c.isalnum() or c in " ·-_.:/" else f"\\{ord(c):x} " for c in str(text))
     return Markup(f'"{escaped}"')

@@ -1,44 +1,83 @@
-"""The terminal's progress bar of an exploration."""
+"""What a run shows while it goes, on stderr: a progress bar of the exploration on a terminal,
+plain lines elsewhere (a log, a pipe, CI), and each stage after it as it starts."""
 
 from __future__ import annotations
 
+import sys
+import time
 from types import TracebackType
 
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.console import Console
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
+
+PLAIN_LINES = 10  # a non-terminal gets about this many lines over an exploration
+
+
+def _words(contacts: int, policy: str, variance: float, arm_time_s: float) -> str:
+    return (
+        f"{contacts} contacts, policy {policy}, uncertainty at the probe {variance:.2e}, "
+        f"arm time {arm_time_s:.0f} s"
+    )
 
 
 class ExplorationProgress:
-    """A rich progress bar of updates, contacts, policy, σ²_E at the probe and arm time (and the
-    wall time); a context manager that draws nothing when disabled."""
+    """The exploration's progress: updates done of the budget, contacts, the planner's policy,
+    the uncertainty at the probe (σ²_E) and the arm time, with the time left; a rich bar on a
+    terminal, a plain line every tenth of the budget elsewhere; nothing when disabled."""
 
     def __init__(self, enabled: bool, budget: int, done: int):
         self.enabled, self.budget, self.done = enabled, budget, done
         self._progress: Progress | None = None
+        self._plain = enabled and not sys.stderr.isatty()
+        self._every = max(1, budget // PLAIN_LINES)
+        self._started = time.perf_counter()
 
     def __enter__(self) -> ExplorationProgress:
-        if self.enabled:
+        if self.enabled and not self._plain:
             self._progress = Progress(
                 TextColumn("exploring"),
                 BarColumn(),
                 MofNCompleteColumn(),
-                TextColumn("{task.fields[info]}"),
+                TextColumn("updates · {task.fields[info]}"),
                 TimeElapsedColumn(),
+                TextColumn("elapsed, about"),
+                TimeRemainingColumn(),
+                TextColumn("left"),
+                console=Console(stderr=True),
                 transient=False,
             )
             self._progress.__enter__()
             self._task = self._progress.add_task(
                 "updates", total=self.budget, completed=self.done, info=""
             )
+        elif self._plain:
+            print(f"exploring: {self.done} of {self.budget} updates done", file=sys.stderr)
         return self
 
     def update(
         self, updates: int, contacts: int, policy: str, variance: float, arm_time_s: float
     ) -> None:
         """Show the progress after an update."""
-        if self._progress is None:
-            return
-        info = f"contacts {contacts}  policy {policy}  σ²_E {variance:.2e}  arm {arm_time_s:.0f} s"
-        self._progress.update(self._task, completed=updates, info=info)
+        info = _words(contacts, policy, variance, arm_time_s)
+        if self._progress is not None:
+            self._progress.update(self._task, completed=updates, info=info)
+        elif self._plain and (updates % self._every == 0 or updates == self.budget):
+            elapsed = time.perf_counter() - self._started
+            rate = elapsed / max(updates - self.done, 1)
+            left = rate * (self.budget - updates)
+            when = f"{left:.0f} s" if left < 120 else f"{left / 60:.0f} min"
+            print(
+                f"exploring: {updates} of {self.budget} updates, {info}; about {when} left",
+                file=sys.stderr,
+                flush=True,
+            )
 
     def __exit__(
         self,
@@ -48,3 +87,10 @@ class ExplorationProgress:
     ) -> None:
         if self._progress is not None:
             self._progress.__exit__(kind, exc, tb)
+
+
+def stage(enabled: bool, text: str) -> None:
+    """A stage of the run after the exploration, said on stderr as it starts (no silent minute
+    after the last update)."""
+    if enabled:
+        print(f"{text} …", file=sys.stderr, flush=True)

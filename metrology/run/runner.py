@@ -46,7 +46,7 @@ from metrology.outputs import (
     write_reports,
 )
 from metrology.results import FeatureResult, RunResults, part_verdict
-from metrology.run.progress import ExplorationProgress
+from metrology.run.progress import ExplorationProgress, stage
 from metrology.run.reconstruction import (
     Reconstruction,
     contact_evidence,
@@ -174,7 +174,12 @@ def _run(
     try:
         run.prepare(mesh)
         run.explore(saved)
-        results.features = run.measure_features(run.reconstruct())
+        stage(
+            progress, "reconstructing the surface (ER-GPIS extraction, tip compensation, metrics)"
+        )
+        rec = run.reconstruct()
+        stage(progress, f"measuring {len(job.features)} feature(s)")
+        results.features = run.measure_features(rec)
         results.verdict = part_verdict(results.features)
     except KeyboardInterrupt:
         results.message = f"interrupted after {run.updates} updates; {run.next_step()}"
@@ -208,6 +213,7 @@ def _run(
         exc.run_dir = run_dir  # type: ignore[attr-defined]  # the CLI's crash log goes there
         raise
     try:
+        stage(progress, "writing the run's files, reports and database row")
         run.finish(results, "complete", "", db)
     except KeyboardInterrupt:
         raise RunInterrupted(
