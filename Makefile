@@ -41,10 +41,12 @@ system-deps:
 	fi
 
 $(STAMP): pyproject.toml
+	@echo "installing dependencies into $(VENV) (a few minutes on first use: torch, Open3D; pip's progress follows)"
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e '.[dev]'
+	$(PY) -m pip install --progress-bar on -e '.[dev]'
 	@touch $(STAMP)
+	@echo "installed; run commands with $(VENV)/bin/metrology, or first: . $(VENV)/bin/activate"
 
 clean-venv:
 	rm -rf $(VENV)
