@@ -33,7 +33,7 @@ from metrology.errors import (
 )
 from metrology.files import atomic_write_bytes
 from metrology.parts import PARTS
-from metrology.results import fmt_interval, fmt_value
+from metrology.results import digits_of, fmt_interval, fmt_value
 
 app = typer.Typer(
     name="metrology",
@@ -271,12 +271,14 @@ def _print_summary(outcome, db: Path) -> None:
                 f.name,
                 f.type,
                 f"{f.geometry} {f.method}",
-                fmt_value(f.nominal),
-                fmt_value(f.measured),
-                fmt_value(f.deviation),
-                fmt_value(f.tol_plus),
-                fmt_value(f.tol_minus),
-                fmt_interval(f.type, f.measured, f.uncertainty, f.uncertainty_lower),
+                fmt_value(f.nominal, digits_of(f.unit)),
+                fmt_value(f.measured, digits_of(f.unit)),
+                fmt_value(f.deviation, digits_of(f.unit)),
+                fmt_value(f.tol_plus, digits_of(f.unit)),
+                fmt_value(f.tol_minus, digits_of(f.unit)),
+                fmt_interval(
+                    f.type, f.measured, f.uncertainty, f.uncertainty_lower, digits_of(f.unit)
+                ),
                 f.verdict.upper() if f.verdict != "pass" else f.verdict,
             )
         console = Console()

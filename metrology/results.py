@@ -26,13 +26,25 @@ def fmt_value(value, digits: int = 4) -> str:
     return str(value)
 
 
-def fmt_uncertainty(U: float | None, U_lower: float | None = None) -> str:  # noqa: N803
+UNIT_DIGITS = {"mm": 4, "deg": 3}  # decimals by quantity: 0.1 µm of a length, 0.001° of an angle
+
+
+def digits_of(unit: str | None) -> int:
+    """The decimals a value in this unit is printed with."""
+    return UNIT_DIGITS.get(unit or "mm", 4)
+
+
+def fmt_uncertainty(
+    U: float | None,  # noqa: N803
+    U_lower: float | None = None,  # noqa: N803
+    digits: int = 4,
+) -> str:
     """U as printed: one value, or "+U / −U_lower" where the interval reaches further below (a
     bias); a no-break space before the slash, so a narrow cell wraps it into "+U /" over
     "−U_lower" (Unicode's line breaking never breaks before a slash, even after a space)."""
     if U_lower is None or U is None:
-        return fmt_value(U)
-    return f"+{fmt_value(U)}\u00a0/ −{fmt_value(U_lower)}"
+        return fmt_value(U, digits)
+    return f"+{fmt_value(U, digits)}\u00a0/ −{fmt_value(U_lower, digits)}"
 
 
 NON_NEGATIVE = ("roundness", "cylindricity", "flatness", "sphericity", "position")
@@ -43,17 +55,18 @@ def fmt_interval(
     measured: float | None,
     U: float | None,  # noqa: N803
     U_lower: float | None = None,  # noqa: N803
+    digits: int = 4,
 ) -> str:
-    """A feature's U as the CLI and the report show it: a form or a position cannot be negative,
-    so the interval's reach below stops at zero ("0.2893 +0.0672 / −0.2893", not a reach to
-    −0.0752); results.json keeps the reach as computed (it is what the verdict used; a form's
-    zone has no lower limit, so the verdict is the same)."""
+    """A feature's U as the CLI and the report show it, to `digits` decimals: a form or a
+    position cannot be negative, so the interval's reach below stops at zero ("0.2893 +0.0672 /
+    −0.2893", not a reach to −0.0752); results.json keeps the reach as computed (it is what the
+    verdict used; a form's zone has no lower limit, so the verdict is the same)."""
     if measured is None or U is None or kind not in NON_NEGATIVE:
-        return fmt_uncertainty(U, U_lower)
+        return fmt_uncertainty(U, U_lower, digits)
     below = U if U_lower is None else U_lower
     if below <= measured:
-        return fmt_uncertainty(U, U_lower)
-    return fmt_uncertainty(U, max(measured, 0.0))
+        return fmt_uncertainty(U, U_lower, digits)
+    return fmt_uncertainty(U, max(measured, 0.0), digits)
 
 
 @dataclass(frozen=True)

@@ -29,7 +29,7 @@ from metrology.geometry import ClosestPoints
 from metrology.measure import fit_circle, reference_mesh
 from metrology.outputs.ply import read_points
 from metrology.outputs.rundir import RunDirectory
-from metrology.results import fmt_interval, fmt_value
+from metrology.results import digits_of, fmt_interval, fmt_value
 
 TEMPLATES = Path(__file__).resolve().parents[2] / "report_templates"
 VERDICT_MARK = {
@@ -72,8 +72,9 @@ def render_html(context: dict) -> str:
     )
     env.filters["num"] = fmt_value
     env.filters["interval"] = lambda f: fmt_interval(
-        f["type"], f["measured"], f["uncertainty"], f.get("uncertainty_lower")
+        f["type"], f["measured"], f["uncertainty"], f.get("uncertainty_lower"), digits_of(f["unit"])
     )
+    env.filters["q"] = lambda value, f: fmt_value(value, digits_of(f.get("unit")))
     env.filters["css_string"] = _css_string
     env.filters["element"] = element_line
     env.filters["tolbar"] = tolerance_bar
@@ -428,11 +429,13 @@ def tolerance_text(f: dict) -> str:
     position."""
     if f.get("tol_plus") is None:
         return "–"
+    d = digits_of(f.get("unit"))
+    plus = fmt_value(float(f["tol_plus"]), d)
     if f["type"] == "position":
-        return f"⌀ {fmt_value(float(f['tol_plus']))}"
+        return f"⌀ {plus}"
     if f["type"] in ONE_SIDED or f.get("tol_minus") is None:
-        return f"≤ {fmt_value(float(f['tol_plus']))}"
-    return f"+{fmt_value(float(f['tol_plus']))}\u00a0/ −{fmt_value(float(f['tol_minus']))}"
+        return f"≤ {plus}"
+    return f"+{plus}\u00a0/ −{fmt_value(float(f['tol_minus']), d)}"
 
 
 def exceeds(f: dict) -> str:
@@ -442,7 +445,7 @@ def exceeds(f: dict) -> str:
         return ""
     v = float(f["measured"])
     over = v - zone[1] if v > zone[1] else zone[0] - v
-    return fmt_value(max(over, 0.0))
+    return fmt_value(max(over, 0.0), digits_of(f.get("unit")))
 
 
 def tolerance_bar(f: dict) -> Markup:
