@@ -335,9 +335,12 @@ def _progress(label: str):
 @calibrate_app.command("probe")
 def calibrate_probe(job: JobPath) -> None:
     """Probe qualification: 25 touches on a reference sphere (ISO 10360-5 pattern), LSQ sphere."""
-    from metrology.calibration import qualify_probe
+    from metrology.calibration import ProbeRecord, qualify_probe
+    from metrology.outputs import write_qualification_report
+    from metrology.run import source_commit
 
     record, path = _calibrate(job, qualify_probe, "probing")
+    assert isinstance(record, ProbeRecord)
     typer.echo(
         f"probe {record.probe} on {record.artefact}: r_eff {record.effective_radius_mm:.4f} mm "
         f"(nominal {record.nominal_radius_mm:.4f}), σ {record.sigma_mm * 1000:.1f} µm, "
@@ -345,7 +348,24 @@ def calibrate_probe(job: JobPath) -> None:
         f"{record.p_size_mm * 1000:+.1f} µm, centre offset "
         f"{np.round(record.tip_centre_offset_mm, 4).tolist()} mm"
     )
+    for line in record.acceptance():
+        typer.echo(f"acceptance (ISO 10360-5): {line}")
+    if record.accepted is None:
+        typer.echo(
+            "acceptance: not judged (no MPE: set [calibrate] mpe_p_form_mm / mpe_p_size_mm, or the "
+            "probe file's)"
+        )
     typer.echo(f"record: {path}")
+    loaded = load_job(job)
+    for written in write_qualification_report(
+        record, path, str(job), loaded.cell.backend == "sim", source_commit()
+    ):
+        typer.echo(f"report: {written}")
+    if record.accepted is False:
+        raise MetrologyError(
+            f"{path.name}: the probe failed its acceptance test; the record is kept, and runs will "
+            "not apply its r_eff"
+        )
 
 
 @calibrate_app.command("ft")

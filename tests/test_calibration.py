@@ -210,3 +210,47 @@ def test_a_stopped_run_s_report_says_only_what_is_true(project, qualified, tmp_p
     assert "No trace was recorded" not in html and 'alt="trajectory"' in html
     assert "The job lists no features" not in html and "before its 2 feature(s)" in html
     assert "0 not measured" not in html and "no feature measured of the job's 2" in html
+
+
+def test_a_qualification_is_judged_against_its_mpes_and_a_failed_one_is_not_applied(
+    project, qualified, tmp_path
+):
+    """Issue 23: P_Form and |P_Size| against the probe file's MPEs, pass/fail in the record and
+    its report; a record that failed is kept, but a run warns and uses the nominal radius."""
+    import logging
+
+    from metrology.calibration import calibration_in_use
+    from metrology.outputs import write_qualification_report
+
+    assert qualified.accepted is True and qualified.mpe_p_form_mm == 0.05
+    assert [line.endswith(": pass") for line in qualified.acceptance()] == [True, True]
+    bad = qualified.model_copy(update={"mpe_p_form_mm": qualified.p_form_mm / 2, "accepted": False})
+    write_record(project / "calibration", bad)
+    use = calibration_in_use(short_job(project), logging.getLogger("test"))
+    assert use.tip_radius_mm == 10.0 and "probe" not in use.summary
+    assert "failed its acceptance test (P_Form.Sph.1x25" in use.summary["warning"]
+    (html,) = write_qualification_report(
+        bad, tmp_path / "q.toml", "job.toml", True, "abc", ("html",)
+    )
+    text = html.read_text()
+    assert "✗ FAIL" in text and "SIMULATED" in text and ": FAIL" in text
+    assert 'alt="radial residuals"' in text
+
+
+def test_calibrate_probe_prints_its_acceptance_and_writes_a_qualification_report(project, capsys):
+    path = write_job(
+        project,
+        "calibrate-probe.toml",
+        calibrate={"dwell_s": 1.0, "mpe_p_form_mm": 0.0001},  # the job's MPE over the probe file's
+        cell={"repeatability_mm": 0.0},
+    )
+    assert main(["calibrate", "probe", str(path)]) == 1  # failed its acceptance: exit 1
+    captured = capsys.readouterr()
+    assert "acceptance (ISO 10360-5): P_Form.Sph.1x25" in captured.out
+    assert (
+        "against MPE 0.1 µm: FAIL" in captured.out and "against MPE 20.0 µm: pass" in captured.out
+    )
+    assert "failed its acceptance test; the record is kept" in captured.err
+    (record,) = (project / "calibration").glob("probe-ruby-r10-*.toml")
+    assert record.with_suffix(".html").is_file() and record.with_suffix(".pdf").is_file()
+    assert "accepted = false" in record.read_text()

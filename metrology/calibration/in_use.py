@@ -43,25 +43,32 @@ def calibration_in_use(job: Job, log: logging.Logger) -> CalibrationInUse:
     else:
         record, path = found
         assert isinstance(record, ProbeRecord)
-        age = age_days(record)
-        use.tip_radius_mm = record.effective_radius_mm
-        use.summary["probe"] = {
-            "file": str(path),
-            "date_utc": record.date_utc,
-            "age_days": round(age, 2),
-            "effective_radius_mm": record.effective_radius_mm,
-            "sigma_mm": record.sigma_mm,
-            "p_form_mm": record.p_form_mm,
-            "points": len(record.points_mm),
-            # the fitted radius's standard uncertainty from its residuals (the artefact's
-            # certificate not included)
-            "radius_u_mm": record.sigma_mm / max(len(record.points_mm), 1) ** 0.5,
-        }
-        if age > cal.max_age_days:
+        if record.accepted is False:  # qualified, and failed its acceptance: not applied
             problem = (
-                f"probe record {path.name} is {age:.1f} days old (max_age_days "
-                f"{cal.max_age_days:g})"
+                f"probe record {path.name} failed its acceptance test "
+                f"({'; '.join(record.acceptance())}): its r_eff is not applied"
             )
+            found = None
+        else:
+            age = age_days(record)
+            use.tip_radius_mm = record.effective_radius_mm
+            use.summary["probe"] = {
+                "file": str(path),
+                "date_utc": record.date_utc,
+                "age_days": round(age, 2),
+                "effective_radius_mm": record.effective_radius_mm,
+                "sigma_mm": record.sigma_mm,
+                "p_form_mm": record.p_form_mm,
+                "points": len(record.points_mm),
+                # the fitted radius's standard uncertainty from its residuals (the artefact's
+                # certificate not included)
+                "radius_u_mm": record.sigma_mm / max(len(record.points_mm), 1) ** 0.5,
+            }
+            if age > cal.max_age_days:
+                problem = (
+                    f"probe record {path.name} is {age:.1f} days old (max_age_days "
+                    f"{cal.max_age_days:g})"
+                )
     if problem is not None:
         if cal.require:
             raise CalibrationError(

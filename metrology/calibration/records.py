@@ -55,6 +55,26 @@ class ProbeRecord(Record):
     trigger_force_n: Positive = Field(description="Contact detection threshold (N).")
     probing_force_n: Positive = Field(description="Force held while each point is recorded (N).")
     points_mm: list[Vec3] = Field(description="The recorded tip-centre positions.")
+    mpe_p_form_mm: Positive | None = Field(None, description="The MPE P_Form was judged against.")
+    mpe_p_size_mm: Positive | None = Field(None, description="The MPE |P_Size| was judged against.")
+    accepted: bool | None = Field(
+        None, description="P_Form and |P_Size| within their MPEs; none: no MPE was given."
+    )
+
+    def acceptance(self) -> list[str]:
+        """The acceptance test in words, one line per MPE (ISO 10360-5: each value against its
+        MPE; this record's values, without a test uncertainty)."""
+        out = []
+        for label, value, mpe in (
+            ("P_Form.Sph.1x25", self.p_form_mm, self.mpe_p_form_mm),
+            ("|P_Size.Sph.1x25|", abs(self.p_size_mm), self.mpe_p_size_mm),
+        ):
+            if mpe is not None:
+                verdict = "pass" if value <= mpe else "FAIL"
+                out.append(
+                    f"{label} {value * 1000:.1f} µm against MPE {mpe * 1000:.1f} µm: {verdict}"
+                )
+        return out
 
 
 class FtRecord(Record):

@@ -93,6 +93,11 @@ def qualify_probe(job: Job, progress: Callable[[int, int], None] | None = None) 
     fit = fit_sphere(tips)
     residuals = fit.residuals
     r_eff = fit.radius - big_r
+    p_form = float(np.ptp(residuals))
+    p_size = float(2 * (fit.radius - r) - artefact.certified_diameter_mm)
+    mpe_form = cfg.mpe_p_form_mm if cfg.mpe_p_form_mm is not None else probe.mpe_p_form_mm
+    mpe_size = cfg.mpe_p_size_mm if cfg.mpe_p_size_mm is not None else probe.mpe_p_size_mm
+    judged = [(v, m) for v, m in ((p_form, mpe_form), (abs(p_size), mpe_size)) if m is not None]
     return ProbeRecord(
         probe=probe.name,
         date_utc=utc_now().isoformat(),
@@ -104,11 +109,14 @@ def qualify_probe(job: Job, progress: Callable[[int, int], None] | None = None) 
         effective_radius_mm=r_eff,
         tip_centre_offset_mm=tuple(fit.centre - centre),
         sigma_mm=float(np.std(residuals, ddof=4)),
-        p_form_mm=float(np.ptp(residuals)),
-        p_size_mm=float(2 * (fit.radius - r) - artefact.certified_diameter_mm),
+        p_form_mm=p_form,
+        p_size_mm=p_size,
         trigger_force_n=threshold,
         probing_force_n=force,
         points_mm=[tuple(p) for p in tips],
+        mpe_p_form_mm=mpe_form,
+        mpe_p_size_mm=mpe_size,
+        accepted=all(v <= m for v, m in judged) if judged else None,
     )
 
 

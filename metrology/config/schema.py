@@ -615,6 +615,16 @@ class CalibrateSection(Section):
         20.0, description="Arm calibration: tilt of the tool in the tilted orientations (deg)."
     )
     arm_dwell_s: Duration = Field(1.0, description="Arm calibration: hold time at each touch (s).")
+    mpe_p_form_mm: Annotated[float, Strict(), Field(gt=0, le=10)] | None = Field(
+        None,
+        description="Probe qualification's acceptance: the MPE of P_Form.Sph.1x25 (mm); none: "
+        "the probe file's.",
+    )
+    mpe_p_size_mm: Annotated[float, Strict(), Field(gt=0, le=10)] | None = Field(
+        None,
+        description="Probe qualification's acceptance: the MPE of |P_Size.Sph.1x25| (mm); none: "
+        "the probe file's.",
+    )
 
 
 class CalibrationSection(Section):
@@ -667,6 +677,12 @@ class Probe(Section):
     sensor: str = Field("", description="F/T sensor model.")
     force_range_n: Annotated[float, Strict(), Field(gt=0, le=10000)] = Field(
         200.0, description="Sensor force range (N)."
+    )
+    mpe_p_form_mm: Annotated[float, Strict(), Field(gt=0, le=10)] | None = Field(
+        None, description="ISO 10360-5 MPE of P_Form.Sph.1x25, the probing form error (mm)."
+    )
+    mpe_p_size_mm: Annotated[float, Strict(), Field(gt=0, le=10)] | None = Field(
+        None, description="ISO 10360-5 MPE of |P_Size.Sph.1x25|, the probing size error (mm)."
     )
 
 

@@ -3,7 +3,12 @@
 from metrology.outputs.database import DB_SCHEMA_VERSION, DEFAULT_DB, ResultsDatabase
 from metrology.outputs.ply import read_points, write_mesh, write_points
 from metrology.outputs.recording import spawn_viewer, write_recording
-from metrology.outputs.report import build_context, render_html, write_reports
+from metrology.outputs.report import (
+    build_context,
+    render_html,
+    write_qualification_report,
+    write_reports,
+)
 from metrology.outputs.rundir import DEFAULT_RUNS_ROOT, RunDirectory
 
 __all__ = [
@@ -18,6 +23,7 @@ __all__ = [
     "spawn_viewer",
     "write_mesh",
     "write_points",
+    "write_qualification_report",
     "write_recording",
     "write_reports",
 ]

@@ -21,12 +21,13 @@ import trimesh
 from markupsafe import Markup
 
 from metrology import __version__
+from metrology.calibration import ProbeRecord
 from metrology.config import PartSection
 from metrology.control import POLICY_CODES, POLICY_COLOURS
 from metrology.errors import MetrologyError
 from metrology.files import atomic_write_bytes, atomic_write_text
 from metrology.geometry import ClosestPoints
-from metrology.measure import fit_circle, reference_mesh
+from metrology.measure import fit_circle, fit_sphere, reference_mesh
 from metrology.outputs.ply import read_points
 from metrology.outputs.rundir import RunDirectory
 from metrology.results import digits_of, fmt_interval, fmt_value
@@ -60,6 +61,61 @@ def write_reports(
 
         pdf = HTML(string=html, base_url=str(run.path)).write_pdf()
         written.append(atomic_write_bytes(run.file("report.pdf"), pdf))
+    return written
+
+
+def write_qualification_report(
+    record: ProbeRecord,
+    record_path: str | Path,
+    job_file: str,
+    simulated: bool,
+    commit: str = "",
+    formats=("html", "pdf"),
+) -> list[Path]:
+    """The probe qualification's report beside its record (<record>.html, .pdf): the values, the
+    acceptance test against the MPEs, the residual of each touch; commit: the source's."""
+    from jinja2 import Environment, FileSystemLoader, select_autoescape
+
+    record_path = Path(record_path)
+    tips = np.asarray(record.points_mm, dtype=float)
+    residuals = fit_sphere(tips).residuals
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6.0, 2.2))
+    ax.bar(np.arange(1, len(residuals) + 1), residuals * 1000, color="#1f5fa8")
+    ax.axhline(0, color="k", lw=0.6)
+    ax.set_xlabel("touch")
+    ax.set_ylabel("radial residual (µm)")
+    verdict = {True: "pass", False: "fail", None: "not_measured"}[record.accepted]
+    u_um = 2 * record.sigma_mm / max(len(tips), 1) ** 0.5 * 1000
+    env = Environment(
+        loader=FileSystemLoader(TEMPLATES), autoescape=select_autoescape(["html", "j2"])
+    )
+    env.filters["num"] = fmt_value
+    env.filters["css_string"] = _css_string
+    html = env.get_template("qualification.html.j2").render(
+        title=f"Probe qualification — {record.probe}",
+        css=(TEMPLATES / "report.css").read_text(encoding="utf-8"),
+        running_header=f"{record.probe} · qualification · {record.date_utc[:10]}",
+        simulated=simulated,
+        r=record,
+        record_file=record_path.name,
+        job_file=job_file,
+        commit=commit,
+        verdict=verdict,
+        verdict_text={"pass": "✓ PASS", "fail": "✗ FAIL", "not_measured": "NOT JUDGED"}[verdict],
+        acceptance=record.acceptance(),
+        u_radius_um=fmt_value(u_um, 1),
+        offset=", ".join(fmt_value(float(x)) for x in record.tip_centre_offset_mm),
+        residual_plot=_uri(fig, "svg"),
+    )
+    written = []
+    if "html" in formats:
+        written.append(atomic_write_text(record_path.with_suffix(".html"), html))
+    if "pdf" in formats:
+        from weasyprint import HTML
+
+        pdf = HTML(string=html, base_url=str(record_path.parent)).write_pdf()
+        written.append(atomic_write_bytes(record_path.with_suffix(".pdf"), pdf))
     return written
 
 

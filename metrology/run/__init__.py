@@ -12,7 +12,7 @@ from metrology.run.reconstruction import (
     surface_metrics,
 )
 from metrology.run.recorder import TRACE_COLUMNS, Checkpoint, Recorder
-from metrology.run.runner import RunFailed, RunInterrupted, RunOutcome, run_job
+from metrology.run.runner import RunFailed, RunInterrupted, RunOutcome, run_job, source_commit
 
 __all__ = [
     "PAPER",
@@ -30,5 +30,6 @@ __all__ = [
     "measured_surface",
     "reconstruction_warnings",
     "run_job",
+    "source_commit",
     "surface_metrics",
 ]
