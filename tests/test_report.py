@@ -97,6 +97,8 @@ def test_html_holds_every_feature_row_and_is_self_contained(run_dir):
     assert "Contact errors" in text and "the features' uncertainty draws ×" in text
     assert "http://" not in text and "https://" not in text  # no network: figures are data URIs
     assert text.count("data:image/") >= 4
+    # issue 23: the deviation map's colours tied to the tolerance, and said
+    assert "colours span ±0.100 mm, the tightest tolerance of the job" in text
     for f in results["features"]:  # issue 23: a polar plot for each measured roundness
         if f["type"] == "roundness" and f["measured"] is not None:
             assert f'alt="polar plot of {f["name"]}"' in text and f["profile"]["filter_upr"] == 50
@@ -242,3 +244,16 @@ def test_a_damaged_run_file_is_named_not_a_crash(run_dir, tmp_path, capsys, name
     assert main(["report", str(copy), "--html-only"]) == 1
     err = capsys.readouterr().err
     assert f"{copy / name}: damaged or unreadable" in err
+
+
+def test_the_deviation_scale_is_the_job_s_setting_else_its_tightest_tolerance():
+    from metrology.outputs.report import _deviation_scale
+
+    features = [{"type": "diameter", "tol_plus_mm": 0.2, "tol_minus_mm": 0.05}]
+    assert _deviation_scale({"features": features}) == (
+        0.05,
+        "the tightest tolerance of the job's features",
+    )
+    job = {"features": features, "report": {"deviation_scale_mm": 0.5}}
+    assert _deviation_scale(job) == (0.5, "[report] deviation_scale_mm")
+    assert _deviation_scale({"features": [{"type": "cone_angle", "tol_plus_deg": 1.0}]})[0] is None

@@ -583,6 +583,11 @@ class ReportSection(Section):
         ["html", "pdf"], description="Report files to write."
     )
     title: str | None = Field(None, description="Report title; default: the job name.")
+    deviation_scale_mm: Annotated[float, Strict(), Field(gt=0, le=100)] | None = Field(
+        None,
+        description="The deviation map's colour scale, ± this (mm); none: the tightest tolerance "
+        "of the job's features (the 99th percentile of the deviations when there is none).",
+    )
 
 
 class CalibrateSection(Section):

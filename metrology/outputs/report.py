@@ -167,9 +167,16 @@ def build_context(
     mesh = _reference_mesh(job) if mesh is None else mesh
     if surface is not None and mesh is not None and len(surface):
         deviations = ClosestPoints(mesh).signed_distances(surface)
+        scale, basis = _deviation_scale(job)
         figures["deviation_map"] = _deviation_map(
-            surface, deviations, job.get("part", {}).get("type") == "cavity"
+            surface, deviations, job.get("part", {}).get("type") == "cavity", scale
         )
+        figures["deviation_scale"] = {
+            "limit_mm": scale if scale is not None else _p99(deviations),
+            "basis": basis,
+            "beyond": int(np.sum(np.abs(deviations) > scale)) if scale is not None else 0,
+            "points": len(deviations),
+        }
         figures["deviation_histogram"] = _histogram(deviations)
     if trace is not None:
         figures["trajectory"] = _trajectory(trace)
@@ -280,10 +287,35 @@ def _uri(fig, fmt: str) -> str:
     return f"data:{mime};base64,{base64.b64encode(buf.getvalue()).decode()}"
 
 
-def _deviation_map(points: np.ndarray, dev: np.ndarray, cavity: bool) -> str:
-    """Cavities unrolled (angle about z against height); exterior parts seen from above."""
+def _p99(dev: np.ndarray) -> float:
+    return max(float(np.percentile(np.abs(dev), 99)), 1e-3)
+
+
+def _deviation_scale(job: dict) -> tuple[float | None, str]:
+    """The deviation map's colour limit (mm) and what it is: `[report] deviation_scale_mm`, else
+    the tightest tolerance of the job's length features, else none (the deviations' own 99 %)."""
+    given = job.get("report", {}).get("deviation_scale_mm")
+    if given is not None:
+        return float(given), "[report] deviation_scale_mm"
+    tolerances = [
+        t
+        for f in job.get("features", [])
+        if f.get("type") != "cone_angle"
+        for t in (f.get("tol_plus_mm"), f.get("tol_minus_mm"), f.get("tol_diameter_mm"))
+        if t
+    ]
+    if tolerances:
+        return float(min(tolerances)), "the tightest tolerance of the job's features"
+    return None, "the deviations' own 99th percentile (no tolerance in the job)"
+
+
+def _deviation_map(
+    points: np.ndarray, dev: np.ndarray, cavity: bool, scale: float | None = None
+) -> str:
+    """Cavities unrolled (angle about z against height); exterior parts seen from above; the
+    colours span ±scale (mm), points beyond it drawn as black-edged triangles."""
     plt = _plt()
-    limit = max(float(np.percentile(np.abs(dev), 99)), 1e-3)
+    limit = scale if scale is not None else _p99(dev)
     fig, ax = plt.subplots(figsize=(6.4, 3.2 if cavity else 4.6))
     if cavity:
         x, y = np.degrees(np.arctan2(points[:, 1], points[:, 0])), points[:, 2]
@@ -306,7 +338,23 @@ def _deviation_map(points: np.ndarray, dev: np.ndarray, cavity: bool) -> str:
         s=4,
         linewidths=0,
     )
-    cb = fig.colorbar(sc, ax=ax, pad=0.02)
+    beyond = np.abs(dev) > limit
+    if beyond.any():
+        ax.scatter(
+            x[beyond],
+            y[beyond],
+            c=np.clip(dev[beyond], -limit, limit),
+            cmap="coolwarm",
+            vmin=-limit,
+            vmax=limit,
+            marker="^",
+            s=14,
+            edgecolors="k",
+            linewidths=0.4,
+            label=f"beyond ±{limit:g} mm",
+        )
+        ax.legend(loc="upper right", fontsize=7)
+    cb = fig.colorbar(sc, ax=ax, pad=0.02, extend="both" if beyond.any() else "neither")
     cb.set_label("deviation (mm), + = in free space")
     return _uri(fig, "png")
 
