@@ -53,15 +53,32 @@ def write_reports(
     last)."""
     run = RunDirectory(run_dir)
     html = render_html(build_context(run, mesh, results))
+    return _write(html, run.file("report.html"), formats)
+
+
+def _write(html: str, html_path: Path, formats) -> list[Path]:
+    """An HTML report and its PDF (html_path with .pdf), as formats ask: the files written."""
     written = []
     if "html" in formats:
-        written.append(atomic_write_text(run.file("report.html"), html))
+        written.append(atomic_write_text(html_path, html))
     if "pdf" in formats:
         from weasyprint import HTML
 
-        pdf = HTML(string=html, base_url=str(run.path)).write_pdf()
-        written.append(atomic_write_bytes(run.file("report.pdf"), pdf))
+        pdf = HTML(string=html, base_url=str(html_path.parent)).write_pdf()
+        written.append(atomic_write_bytes(html_path.with_suffix(".pdf"), pdf))
     return written
+
+
+def _environment():
+    """The templates' Jinja2 environment with the filters every report uses."""
+    from jinja2 import Environment, FileSystemLoader, select_autoescape
+
+    env = Environment(
+        loader=FileSystemLoader(TEMPLATES), autoescape=select_autoescape(["html", "j2"])
+    )
+    env.filters["num"] = fmt_value
+    env.filters["css_string"] = _css_string
+    return env
 
 
 def write_qualification_report(
@@ -74,8 +91,6 @@ def write_qualification_report(
 ) -> list[Path]:
     """The probe qualification's report beside its record (<record>.html, .pdf): the values, the
     acceptance test against the MPEs, the residual of each touch; commit: the source's."""
-    from jinja2 import Environment, FileSystemLoader, select_autoescape
-
     record_path = Path(record_path)
     tips = np.asarray(record.points_mm, dtype=float)
     residuals = fit_sphere(tips).residuals
@@ -87,51 +102,38 @@ def write_qualification_report(
     ax.set_ylabel("radial residual (µm)")
     verdict = {True: "pass", False: "fail", None: "not_measured"}[record.accepted]
     u_um = 2 * record.sigma_mm / max(len(tips), 1) ** 0.5 * 1000
-    env = Environment(
-        loader=FileSystemLoader(TEMPLATES), autoescape=select_autoescape(["html", "j2"])
+    html = (
+        _environment()
+        .get_template("qualification.html.j2")
+        .render(
+            title=f"Probe qualification — {record.probe}",
+            css=(TEMPLATES / "report.css").read_text(encoding="utf-8"),
+            running_header=f"{record.probe} · qualification · {record.date_utc[:10]}",
+            simulated=simulated,
+            r=record,
+            record_file=record_path.name,
+            job_file=job_file,
+            commit=commit,
+            verdict=verdict,
+            verdict_text={"pass": "✓ PASS", "fail": "✗ FAIL", "not_measured": "NOT JUDGED"}[
+                verdict
+            ],
+            acceptance=record.acceptance(),
+            u_radius_um=fmt_value(u_um, 1),
+            offset=", ".join(fmt_value(float(x)) for x in record.tip_centre_offset_mm),
+            residual_plot=_uri(fig, "svg"),
+        )
     )
-    env.filters["num"] = fmt_value
-    env.filters["css_string"] = _css_string
-    html = env.get_template("qualification.html.j2").render(
-        title=f"Probe qualification — {record.probe}",
-        css=(TEMPLATES / "report.css").read_text(encoding="utf-8"),
-        running_header=f"{record.probe} · qualification · {record.date_utc[:10]}",
-        simulated=simulated,
-        r=record,
-        record_file=record_path.name,
-        job_file=job_file,
-        commit=commit,
-        verdict=verdict,
-        verdict_text={"pass": "✓ PASS", "fail": "✗ FAIL", "not_measured": "NOT JUDGED"}[verdict],
-        acceptance=record.acceptance(),
-        u_radius_um=fmt_value(u_um, 1),
-        offset=", ".join(fmt_value(float(x)) for x in record.tip_centre_offset_mm),
-        residual_plot=_uri(fig, "svg"),
-    )
-    written = []
-    if "html" in formats:
-        written.append(atomic_write_text(record_path.with_suffix(".html"), html))
-    if "pdf" in formats:
-        from weasyprint import HTML
-
-        pdf = HTML(string=html, base_url=str(record_path.parent)).write_pdf()
-        written.append(atomic_write_bytes(record_path.with_suffix(".pdf"), pdf))
-    return written
+    return _write(html, record_path.with_suffix(".html"), formats)
 
 
 def render_html(context: dict) -> str:
     """The report.html text of a report context (see build_context)."""
-    from jinja2 import Environment, FileSystemLoader, select_autoescape
-
-    env = Environment(
-        loader=FileSystemLoader(TEMPLATES), autoescape=select_autoescape(["html", "j2"])
-    )
-    env.filters["num"] = fmt_value
+    env = _environment()
     env.filters["interval"] = lambda f: fmt_interval(
         f["type"], f["measured"], f["uncertainty"], f.get("uncertainty_lower"), digits_of(f["unit"])
     )
     env.filters["q"] = lambda value, f: fmt_value(value, digits_of(f.get("unit")))
-    env.filters["css_string"] = _css_string
     env.filters["element"] = element_line
     env.filters["tolbar"] = tolerance_bar
     env.filters["exceeds"] = exceeds
