@@ -368,16 +368,15 @@ def _wall_normals(centres: np.ndarray, normals: np.ndarray) -> np.ndarray:
     point along its slope to the section's plane (6° over 2.5 mm: 0.28 mm on a slot's Ø36, issue
     24). Over a narrower band the slope is ill-determined and the reconstruction's median stands.
     The slope's own uncertainty reaches U through the draws, each refitting the wall."""
-    level = np.maximum(np.linalg.norm(normals[:, :2], axis=1), 1e-12)
+    outward = centres[:, :2] - fit_circle(centres[:, :2]).centre
+    side = 1.0 if np.sum(outward * normals[:, :2]) >= 0 else -1.0  # the reconstruction's side
     given = None
-    if np.ptp(centres[:, 2]) < WALL_SLOPE_SPAN_MM:
-        given = float(np.median(normals[:, 2] / level))  # n_z per unit outward along the normal
-    wall = fit_wall(centres, given)  # with a slope given: its sign settled below
+    if np.ptp(centres[:, 2]) < WALL_SLOPE_SPAN_MM:  # its median slope: d radius / d z = -n_z / n_r
+        level = np.maximum(np.linalg.norm(normals[:, :2], axis=1), 1e-12)
+        given = -side * float(np.median(normals[:, 2] / level))
+    wall = fit_wall(centres, given)
     d = centres[:, :2] - wall.centre
     away = d / np.maximum(np.linalg.norm(d, axis=1), 1e-12)[:, None]
-    side = 1.0 if np.sum(away * normals[:, :2]) >= 0 else -1.0  # outward, as the reconstruction
-    if given is not None:  # the reconstruction's slope, on its side: d radius / d z = -n_z / n_r
-        wall = fit_wall(centres, -side * given)
     out = np.c_[side * away, np.full(len(d), -side * wall.slope)]  # outward ∝ (ρ̂, -slope)
     return out / np.linalg.norm(out, axis=1, keepdims=True)
 
