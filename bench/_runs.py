@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import subprocess
 import sys
 import tempfile
+import tomllib
 from pathlib import Path
+
+import tomli_w
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -16,32 +18,9 @@ ROOT = Path(__file__).resolve().parents[1]
 def run(job_path: Path, out_root: Path, overrides: str = "") -> dict:
     """Run `metrology run` on a job (optionally with TOML appended to a copy) in a fresh process."""
     job_path = Path(job_path)
+    out = out_root / job_path.stem
     if overrides:
-        # beside the original, so its relative paths (../probes, ../calibration) still resolve
-        fd, copy = tempfile.mkstemp(dir=job_path.parent, prefix=".bench-", suffix=".toml")
-        os.close(fd)
-        text = job_path.read_text()
-        for line in (
-            overrides.strip().splitlines()
-        ):  # "section.key = value" or top-level "key = value" lines
-            key, value = (s.strip() for s in line.split("=", 1))
-            if "." not in key:
-                text, n = re.subn(
-                    rf"(?m)^{re.escape(key)}\s*=.*$", f"{key} = {value}", text, count=1
-                )
-                if not n:
-                    text = f"{key} = {value}\n{text}"
-                continue
-            section, name = key.split(".")
-            if f"[{section}]" in text:
-                text = text.replace(f"[{section}]", f"[{section}]\n{name} = {value}", 1)
-            else:
-                text += f"\n[{section}]\n{name} = {value}\n"
-        out = out_root / job_path.stem
-        job_path = Path(copy)
-        job_path.write_text(text)
-    else:
-        out = out_root / job_path.stem
+        job_path = with_overrides(job_path, overrides)
     cmd = [
         sys.executable,
         "-m",
@@ -68,3 +47,21 @@ def run(job_path: Path, out_root: Path, overrides: str = "") -> dict:
 
 def fmt(value, digits=3) -> str:
     return "–" if value is None else f"{value:.{digits}f}"
+
+
+def with_overrides(job_path: Path, overrides: str) -> Path:
+    """A copy of the job with `overrides` ("table.key = value" or top-level "key = value" lines,
+    TOML values; "cell.xarm.host" is the key host of [cell.xarm]) merged in; beside the original,
+    so its relative paths (../probes, ../calibration) still resolve. The caller deletes it."""
+    data = tomllib.loads(job_path.read_text())
+    for line in overrides.strip().splitlines():
+        key, value = (s.strip() for s in line.split("=", 1))
+        *tables, name = key.split(".")
+        table = data
+        for t in tables:
+            table = table.setdefault(t, {})
+        table[name] = tomllib.loads(f"v = {value}")["v"]
+    fd, copy = tempfile.mkstemp(dir=job_path.parent, prefix=".bench-", suffix=".toml")
+    os.close(fd)
+    Path(copy).write_text(tomli_w.dumps(data))
+    return Path(copy)

@@ -4,7 +4,8 @@
     (GP queries and updates, planning steps) costs no arm time; deterministic.
 (b) `[cell] realtime = true`: a control thread streams the setpoints at the servo period in wall
     time while the planner thread works; where the planner is late the arm holds.
-(c) the xArm backend over its emulator: not built yet (issue 17, items 2-4).
+(c) `[cell] backend = "xarm"`: the xArm backend through UFACTORY's SDK, talking to
+    `metrology emulate xarm` (its own process, on the loopback) with the same job's physics.
 
 Per run: arm time, wall time, the time the arm waited for the planner (and its share of the arm
 time), servo jitter p50/p99/max (ms), late cycles (more than half a period late), CD, RMSD and
@@ -16,14 +17,20 @@ the planner thread makes ER-GPIS updates (20 contacts + 10 void points, and the 
 models of N contacts (+ N/2 void points) — does the servo keep its period while an update runs?
 
 Usage: OMP_NUM_THREADS=1 python -u bench/realtime.py [--only obj1 obj6] [--seeds 7] [--out DIR]
+           [--modes clock realtime xarm] [--run-period 0.004]
        OMP_NUM_THREADS=1 python -u bench/realtime.py --gp-load 15000 [--period 0.001]
+       OMP_NUM_THREADS=1 python -u bench/realtime.py --xarm-load 15000
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import platform
+import subprocess
+import sys
 import tempfile
+import time
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -109,6 +116,105 @@ def gp_load(n: int, period_s: float, updates: int) -> None:
         )
 
 
+class emulator:
+    """`metrology emulate xarm` on the job (with the run's overrides) in its own process."""
+
+    def __init__(self, job: Path, overrides: str, port: int):
+        from _runs import with_overrides
+
+        self.copy = with_overrides(job, overrides)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "metrology", "emulate", "xarm", "--port", str(port)]
+            + [str(self.copy)],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            env=os.environ | {"OMP_NUM_THREADS": "1"},
+        )
+
+    def __enter__(self) -> emulator:
+        assert self.proc.stdout is not None
+        deadline, said = time.monotonic() + 60, []
+        for line in self.proc.stdout:
+            if line.startswith("serving"):
+                return self
+            said.append(line)
+            if time.monotonic() > deadline:
+                break
+        self.__exit__()
+        raise RuntimeError("the emulator did not start: " + "".join(said[-5:]))
+
+    def __exit__(self, *exc) -> None:
+        self.proc.terminate()
+        self.proc.wait(10)
+        self.copy.unlink(missing_ok=True)
+
+
+def xarm_load(n: int, port: int, updates: int, switch_s: float | None) -> None:
+    """The xArm backend's control thread over the emulator (its own process), holding the probe
+    in free space: idle, then while the planner thread makes ER-GPIS updates at N contacts."""
+    from gpis_speed import bore
+
+    from metrology.cell import open_cell
+    from metrology.config import GpisSection, load_job
+    from metrology.control import open_motion
+    from metrology.control.servo import DeadlineMonitor
+    from metrology.gpis import ERGPIS
+
+    path = ROOT / "jobs" / "xarm-obj1-emulated.toml"
+    overrides = f"cell.xarm.control_port = {port}"
+    with emulator(path, overrides, port) as emu:
+        job = load_job(emu.copy)
+        rng = np.random.default_rng(0)
+        er = ERGPIS(GpisSection(), rng)
+        contacts, void = bore(n, rng)
+        for i in range(0, n, 200):
+            er.update(contacts[i : i + 200], void[i // 2 : (i + 200) // 2])
+        cell = open_cell(job, np.asarray(job.part.start_mm, float), rng, None)
+        mc = open_motion(job, cell, np.asarray(job.part.start_mm, float))
+        if switch_s is not None:  # the servo loop takes the smaller of this and its own
+            sys.setswitchinterval(switch_s)
+        mc.start_realtime(max_late_cycles=10**9)
+        servo = mc.servo
+        assert servo is not None
+        print(
+            f"# xArm backend over the emulator — {datetime.now(UTC):%Y-%m-%d %H:%M} UTC: period "
+            f"{servo.period_s * 1000:g} ms, switch interval {sys.getswitchinterval() * 1000:g} "
+            f"ms; E-GPIS {er.egpis.n} points"
+        )
+        rows = []
+        servo.monitor = DeadlineMonitor(servo.period_s, 10**9)
+        time.sleep(10.0)
+        rows.append(("idle, 10 s", servo.monitor.summary(), ""))
+        servo.monitor = DeadlineMonitor(servo.period_s, 10**9)
+        spent = []
+        more, more_void = bore(20 * updates, rng)
+        for k in range(updates):
+            t = time.perf_counter()
+            er.update(
+                more[20 * k : 20 * k + 20], more_void[10 * k : 10 * k + 10], next_query=np.zeros(3)
+            )
+            er.query(np.zeros(3))
+            spent.append(time.perf_counter() - t)
+        rows.append(
+            (
+                f"{updates} updates + queries",
+                servo.monitor.summary(),
+                f"{np.median(spent) * 1000:.0f} ms median, {max(spent) * 1000:.0f} max",
+            )
+        )
+        mc.close()
+        cell.close()
+    print("| servo while | cycles | jitter p50 / p99 / max ms | late cycles | update time |")
+    print("|---|---|---|---|---|")
+    for what, sv, upd in rows:
+        rate = sv["late_cycles"] / sv["cycles"]
+        print(
+            f"| {what} | {sv['cycles']} | {sv['jitter_p50_ms']:.3f} / {sv['jitter_p99_ms']:.3f} / "
+            f"{sv['jitter_max_ms']:.2f} | {sv['late_cycles']} ({rate:.3%}) | {upd} |"
+        )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--only", nargs="*", default=["obj1", "obj6"])
@@ -116,11 +222,22 @@ def main() -> None:
     ap.add_argument("--modes", nargs="*", default=["clock", "realtime"])
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--gp-load", type=int, default=None, metavar="N")
+    ap.add_argument(
+        "--xarm-load", type=int, default=None, metavar="N", help="--gp-load on the xArm backend"
+    )
     ap.add_argument("--period", type=float, default=0.001, help="servo period for --gp-load (s)")
     ap.add_argument("--updates", type=int, default=20, help="updates timed with --gp-load")
+    ap.add_argument(
+        "--run-period", type=float, default=None, help="[motion] control_period_s of the runs (s)"
+    )
+    ap.add_argument("--switch", type=float, default=None, help="thread switch interval (s)")
+    ap.add_argument("--port", type=int, default=5020, help="the emulated controller's port")
     args = ap.parse_args()
     if args.gp_load:
         gp_load(args.gp_load, args.period, args.updates)
+        return
+    if args.xarm_load:
+        xarm_load(args.xarm_load, args.port + 1, args.updates, args.switch)
         return
     out = args.out or Path(tempfile.mkdtemp(prefix="realtime-"))
     print(f"# Real time — {datetime.now(UTC):%Y-%m-%d %H:%M} UTC, {platform.machine()}, in {out}")
@@ -135,11 +252,24 @@ def main() -> None:
             continue
         for seed in args.seeds or [None]:
             for mode in args.modes:
-                lines = [f"cell.realtime = {'true' if mode == 'realtime' else 'false'}"]
+                if mode == "xarm":
+                    lines = [
+                        'cell.backend = "xarm"',
+                        'cell.xarm.host = "127.0.0.1"',
+                        f"cell.xarm.control_port = {args.port}",
+                    ]
+                else:
+                    lines = [f"cell.realtime = {'true' if mode == 'realtime' else 'false'}"]
                 if seed is not None:
                     lines.append(f"seed = {seed}")
+                if args.run_period is not None:
+                    lines.append(f"motion.control_period_s = {args.run_period}")
                 tag = f"{key}-{mode}" + (f"-s{seed}" if seed is not None else "")
-                r = run(job, out / tag, "\n".join(lines))
+                if mode == "xarm":
+                    with emulator(job, "\n".join(lines), args.port):
+                        r = run(job, out / tag, "\n".join(lines))
+                else:
+                    r = run(job, out / tag, "\n".join(lines))
                 if "error" in r:
                     print(f"| {key} | {seed} | {mode} | failed: {r['error']} |", flush=True)
                     continue

@@ -53,6 +53,12 @@ calibrate_app = typer.Typer(
 )
 app.add_typer(parts_app, name="parts")
 app.add_typer(calibrate_app, name="calibrate")
+emulate_app = typer.Typer(
+    help="Serve a real cell's protocols on the loopback interface, with the simulator's physics "
+    "behind them (to test a real backend without the hardware).",
+    no_args_is_help=True,
+)
+app.add_typer(emulate_app, name="emulate")
 
 
 def _version(value: bool) -> None:
@@ -148,6 +154,25 @@ def schema() -> None:
     typer.echo(json.dumps(Job.model_json_schema(), indent=2))
 
 
+HostOption = Annotated[
+    str | None,
+    typer.Option("--host", help="The xArm controller's address (instead of [cell.xarm] host)."),
+]
+
+
+def _with_host(job: Job, host: str | None) -> Job:
+    """The job with the xArm's address from the command line (its job.toml records it)."""
+    if host is None:
+        return job
+    if job.cell.backend != "xarm":
+        raise MetrologyError(
+            f'--host: the job\'s cell is [cell] backend = "{job.cell.backend}", not "xarm"'
+        )
+    xarm = job.cell.xarm.model_copy(update={"host": host})
+    cell = job.cell.model_copy(update={"xarm": xarm})
+    return job.model_copy(update={"cell": cell}).bound(job.source, job.probe_spec)
+
+
 @app.command()
 def run(
     job: JobPath,
@@ -201,11 +226,12 @@ def run(
         str | None,
         typer.Option("--operator", "-u", help="Who runs it (instead of the job's operator)."),
     ] = None,
+    host: HostOption = None,
 ) -> None:
     """Run an inspection job: explore, reconstruct, measure; write the run directory."""
     from metrology.run import RunInterrupted, run_job
 
-    loaded = load_job(job)
+    loaded = _with_host(load_job(job), host)
     overrides = {
         key: value
         for key, value in (("part_serial", part_serial), ("operator", operator))
@@ -447,6 +473,66 @@ def calibrate_arm(job: JobPath) -> None:
             f"{b_rms:.3f} mm RMS ({b_max:.3f} max) → {a_rms:.4f} mm RMS ({a_max:.4f} max)"
         )
     typer.echo(f"record: {path}")
+
+
+@emulate_app.command("xarm")
+def emulate_xarm(
+    job: JobPath,
+    port: Annotated[
+        int, typer.Option("--port", "-p", help="The controller's command port (UFACTORY: 502).")
+    ] = 502,
+    ft: Annotated[
+        str,
+        typer.Option("--ft", help='The F/T sensor: "xarm" (in the report) or "netft" (ATI RDT).'),
+    ] = "xarm",
+    rdt_port: Annotated[int, typer.Option("--rdt-port", help="Net F/T RDT port (UDP).")] = 49152,
+    http_port: Annotated[
+        int, typer.Option("--http-port", help="Net F/T configuration page port (TCP).")
+    ] = 80,
+    host: Annotated[
+        str, typer.Option("--host", help="Loopback address to serve on (127.x.x.x).")
+    ] = "127.0.0.1",
+) -> None:
+    """An xArm controller (UFACTORY's protocol, real-time report on port 30003) with the job's
+    simulated part, probe, noise, faults and xArm 6 kinematics behind it; with --ft netft an ATI
+    Net F/T beside it. Serves until Ctrl-C."""
+    import time
+
+    from metrology.emulate import XArmEmulator
+
+    if ft not in ("xarm", "netft"):
+        raise MetrologyError(f'--ft: expected "xarm" or "netft", got {ft!r}')
+    loaded = load_job(job)
+    try:
+        emulator = XArmEmulator(loaded, port, ft, rdt_port, http_port, host)
+    except (OSError, ValueError) as exc:
+        raise MetrologyError(f"emulate xarm: {exc}") from exc
+    with emulator:
+        typer.echo(
+            f"xArm controller on {host}:{emulator.control_port} (real-time report "
+            f"{host}:30003), part {loaded.part.name or loaded.part.generator}"
+        )
+        if emulator.netft is not None:
+            typer.echo(
+                f"Net F/T on {host}: RDT udp/{emulator.netft.rdt_port}, configuration "
+                f"http://{host}:{emulator.netft.http_port}/netftapi2.xml"
+            )
+        typer.echo(
+            f'the job\'s cell: [cell] backend = "xarm", ft = "{ft}"; [cell.xarm] host = '
+            f'"{host}", control_port = {emulator.control_port}'
+            + (
+                f'; [cell.netft] host = "{host}", rdt_port = {emulator.netft.rdt_port}, '
+                f"http_port = {emulator.netft.http_port}"
+                if emulator.netft is not None
+                else ""
+            )
+        )
+        typer.echo("serving; Ctrl-C stops")
+        try:
+            while True:
+                time.sleep(1.0)
+        except KeyboardInterrupt:
+            typer.echo(f"stopped after {emulator.servo_commands} servo setpoints")
 
 
 @parts_app.command("list")

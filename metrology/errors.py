@@ -74,3 +74,16 @@ class SetpointRejected(CellError):
 
 class ArmStalled(CellError):
     """The arm stopped following its setpoints (tracking error beyond tolerance)."""
+
+
+class ControllerFault(CellError):
+    """The arm's controller reported an error (its code and what the maker says it means): it
+    stopped the arm itself."""
+
+
+class ConnectionLost(CellError):
+    """The connection to the arm's controller or to the F/T sensor broke mid-run."""
+
+
+class StartInContact(CellError):
+    """The cell could not open at its start position: the probe is (or came) in contact there."""

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from metrology.cell import Cell
+from metrology.control import WallClock
 from metrology.errors import CellError
 
 
@@ -25,14 +26,21 @@ class CellContract:
         assert np.isfinite(w.force_n).all() and np.isfinite(w.torque_nmm).all()
 
     def test_each_command_is_one_control_cycle(self):
+        """On the arm clock a command advances time one period; a real-time cell keeps the wall
+        clock and its caller paces the commands (WallClock)."""
         cell = self.make_cell()
         p = cell.read_pose()[:3, 3]
         t0 = cell.time_s
-        stamps = []
+        stamps, wall = [], WallClock.of(cell)
         for _ in range(10):
+            if wall is not None:
+                wall.wait()
             cell.command(p)
             stamps.append(cell.read_wrench().t_s)
-        assert cell.time_s == pytest.approx(t0 + 10 * cell.control_period_s)
+        if cell.realtime:
+            assert cell.time_s - t0 >= 9 * cell.control_period_s
+        else:
+            assert cell.time_s == pytest.approx(t0 + 10 * cell.control_period_s)
         assert np.all(np.diff(stamps) >= 0)
 
     def test_commands_after_stop_raise(self):

@@ -26,6 +26,8 @@ MODELS = [
     jobmod.Artefact,
     jobmod.Probe,
     jobmod.ArmSection,
+    jobmod.XArmSection,
+    jobmod.NetFTSection,
 ]
 
 
@@ -49,6 +51,8 @@ def test_every_key_is_documented(model):
             "measure",
             "calibrate",
             "arm",
+            "xarm",
+            "netft",
         ):
             assert f"| `{name}` |" in README, f"README job reference lacks {model.__name__}.{name}"
 
@@ -65,6 +69,8 @@ def test_the_range_column_is_the_schema_s():
         "**`[part]`**": jobmod.PartSection,
         "**`[cell]`**": jobmod.CellSection,
         "**`[cell.arm]`**": jobmod.ArmSection,
+        "**`[cell.xarm]`**": jobmod.XArmSection,
+        "**`[cell.netft]`**": jobmod.NetFTSection,
         "**`[cell.faults]`**": jobmod.FaultSection,
         "**`[motion]`**": jobmod.MotionSection,
         "**`[exploration]`**": jobmod.ExplorationSection,

@@ -27,7 +27,7 @@ from metrology.cell import (
     rigid_residuals,
 )
 from metrology.config import Job, load_artefact
-from metrology.control import MotionController, open_motion
+from metrology.control import MotionController, WallClock, open_motion
 from metrology.errors import CalibrationError, JobError
 from metrology.files import utc_now
 from metrology.measure import fit_sphere, reference_mesh
@@ -89,6 +89,7 @@ def qualify_probe(job: Job, progress: Callable[[int, int], None] | None = None) 
         mc.move_to(standoff)
         if progress is not None:
             progress(i + 1, len(directions))
+    cell.close()
     tips = np.array(points)
     fit = fit_sphere(tips)
     residuals = fit.residuals
@@ -149,8 +150,10 @@ def calibrate_ft(job: Job, progress: Callable[[int, int], None] | None = None) -
     rotations = ft_orientations(cfg.orientations, cfg.tilt_deg)
     for i, rotation in enumerate(rotations):
         cell.orient(rotation)
-        samples = []
+        samples, wall = [], WallClock.of(cell)
         for k in range(int((SETTLE_S + cfg.ft_dwell_s) / cell.control_period_s)):
+            if wall is not None:
+                wall.wait()
             cell.command(start)
             w = cell.read_wrench()
             if k * cell.control_period_s >= SETTLE_S and w.fresh:
@@ -161,6 +164,7 @@ def calibrate_ft(job: Job, progress: Callable[[int, int], None] | None = None) -
         gravities.append(rotation.T @ gravity)
         if progress is not None:
             progress(i + 1, len(rotations))
+    cell.close()
     f_s, t_s, g_s = np.array(forces), np.array(torques), np.array(gravities)
     n = len(rotations)
     # force rows: [I3 | g_s] [b_f; m] = f
@@ -282,6 +286,7 @@ def _arm_touches(
                 done += 1
                 if progress is not None:
                     progress(done, total)
+        cell.close()
     return out
 
 
@@ -325,6 +330,13 @@ def calibrate_arm(job: Job, progress: Callable[[int, int], None] | None = None) 
         )
     if job.calibrate.artefact is None:
         raise JobError(f"{job.source}: calibrate.artefact: required for arm calibration")
+    positions = job.calibrate.sphere_positions_mm
+    if job.cell.backend != "sim" and positions and len(positions) > 1:
+        raise CalibrationError(
+            f"{job.source}: calibrate.sphere_positions_mm: on a real arm the reference sphere "
+            "stays where it is mounted; the routine cannot yet ask the operator to move it "
+            "between placements — calibrate at one placement (one position), or on the simulator"
+        )
     artefact = load_artefact(job.calibrate.artefact)
     big_r = artefact.certified_diameter_mm / 2
     radius = big_r + job.probe_spec.tip_radius_mm

@@ -34,8 +34,11 @@ class Cell(ABC):
 
     One `command` is one control cycle: the setpoint is taken, the arm moves, time advances by
     `control_period_s`, and a new wrench sample becomes readable. Faults raise the CellError
-    subclasses of `metrology.errors`.
+    subclasses of `metrology.errors`. A `realtime` cell (real hardware) keeps its own wall
+    clock: the caller paces its commands at the period (`control.servo.ServoLoop`).
     """
+
+    realtime = False
 
     @property
     @abstractmethod
@@ -72,6 +75,10 @@ class Cell(ABC):
         raise CellError(
             f"{type(self).__name__} does not report joint angles (set [cell.arm] model)"
         )
+
+    def ft_out_of_order(self) -> int:
+        """F/T samples the sensor's driver dropped for arriving after a newer one."""
+        return 0
 
     def close(self) -> None:
         """Release the cell (default: stop)."""

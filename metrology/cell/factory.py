@@ -1,4 +1,4 @@
-"""The cell a job names: today the simulated one; the xArm backend is chosen here too."""
+"""The cell a job names: the simulated one, or a UFACTORY xArm."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ import numpy as np
 from metrology.cell.base import Cell
 from metrology.cell.kinematics import ArmModel
 from metrology.cell.sim import SimCell
+from metrology.cell.xarm import XArmCell
 from metrology.config import Job
 
 if TYPE_CHECKING:
@@ -33,6 +34,8 @@ def open_cell(
     arm_model : the kinematic model a jointed arm is commanded with (an arm calibration
         record's); None: its nominal one.
     """
+    if job.cell.backend == "xarm":  # the arm moves to start_mm; rng and mesh are the sim's
+        return XArmCell(job.cell, job.probe_spec, job.motion.control_period_s, start_mm, arm_model)
     return SimCell(
         mesh,
         job.probe_spec,

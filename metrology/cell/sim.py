@@ -22,7 +22,7 @@ import numpy as np
 
 from metrology.cell.base import DOWN, GRAVITY_M_S2, TOOL_DOWN, Cell, Wrench
 from metrology.cell.kinematics import kinematic_arm
-from metrology.errors import CellError, SensorFault, SetpointRejected
+from metrology.errors import CellError, SensorFault, SetpointRejected, StartInContact
 from metrology.geometry import ClosestPoints, cross3, norm3
 
 NOISE_BLOCK = 4096
@@ -98,7 +98,7 @@ class SimCell(Cell):
         self._wrench = self._sample_wrench(np.zeros(3), np.zeros(3))
         self.update_contact(self.true_position_mm)
         if self.contacts:
-            raise CellError(
+            raise StartInContact(
                 f"start position {self._setpoint.round(3).tolist()} mm is in contact with the part"
             )
 

@@ -16,6 +16,7 @@ from metrology.config.schema import (
     Job,
     MeasureSection,
     MotionSection,
+    NetFTSection,
     NonNegative,
     PartSection,
     Positive,
@@ -26,6 +27,7 @@ from metrology.config.schema import (
     Section,
     SurfaceSection,
     Vec3,
+    XArmSection,
 )
 
 __all__ = [
@@ -43,6 +45,7 @@ __all__ = [
     "MeasureSection",
     "Job",
     "MotionSection",
+    "NetFTSection",
     "NonNegative",
     "PartSection",
     "Positive",
@@ -53,6 +56,7 @@ __all__ = [
     "Section",
     "SurfaceSection",
     "Vec3",
+    "XArmSection",
     "job_to_toml",
     "load_artefact",
     "load_job",

@@ -170,18 +170,64 @@ class ArmSection(Section):
     )
 
 
+Port = Annotated[int, Strict(), Field(ge=1, le=65535)]
+
+
+class XArmSection(Section):
+    """Where the xArm controller is ([cell] backend = "xarm"). The command port is UFACTORY's
+    502; an emulator on a non-root account serves another (`metrology emulate xarm --port`)."""
+
+    host: str | None = Field(
+        None, description="The controller's address (or `metrology run --host`)."
+    )
+    control_port: Port = Field(
+        502,
+        description="The controller's command port (TCP); its real-time report is on 30003, "
+        "which the SDK does not let change.",
+    )
+    connect_timeout_s: Annotated[float, Strict(), Field(ge=0.1, le=120)] = Field(
+        10.0,
+        description="How long to wait at open for the controller's report and for it to be "
+        "ready in servo mode (s).",
+    )
+    move_speed_mm_s: Annotated[float, Strict(), Field(ge=1, le=200)] = Field(
+        20.0,
+        description="Peak speed of the straight move to the job's start when the cell opens, and "
+        "of a turn of the tool (mm/s, or deg/s for the turn).",
+    )
+
+
+class NetFTSection(Section):
+    """Where the ATI Net F/T is ([cell] ft = "netft")."""
+
+    host: str | None = Field(None, description="The Net F/T's address.")
+    rdt_port: Port = Field(49152, description="Its RDT streaming port (UDP).")
+    http_port: Port = Field(
+        80, description="Its web server, where the counts per unit are read (TCP)."
+    )
+
+
 class CellSection(Section):
     """Which cell runs the job, and the physics of the simulated one."""
 
-    backend: Literal["sim"] = Field(
-        "sim", description="Cell backend (only the simulator exists yet)."
+    backend: Literal["sim", "xarm"] = Field(
+        "sim",
+        description="Cell backend: the embedded simulator, or a UFACTORY xArm through its SDK "
+        "([cell.xarm]).",
     )
     realtime: Flag = Field(
         False,
         description="Run the cycles on a control thread at the servo period in wall time, the "
-        "planner on its own (as a real arm needs); false: the simulator's arm clock, advanced "
-        "one period per cycle, deterministic.",
+        "planner on its own (as a real arm needs; always so for the xArm); false: the "
+        "simulator's arm clock, advanced one period per cycle, deterministic.",
     )
+    ft: Literal["xarm", "netft"] = Field(
+        "xarm",
+        description="The xArm backend's F/T sensor: UFACTORY's own through the controller's "
+        "real-time report, or an ATI Net F/T over UDP ([cell.netft]).",
+    )
+    xarm: XArmSection = Field(default_factory=XArmSection)
+    netft: NetFTSection = Field(default_factory=NetFTSection)
     friction: Annotated[float, Strict(), Field(ge=0, le=2)] = Field(
         0.3, description="Coulomb friction coefficient, probe on part."
     )
@@ -206,6 +252,19 @@ class CellSection(Section):
     )
     arm: ArmSection = Field(default_factory=ArmSection)
     faults: FaultSection = Field(default_factory=FaultSection)
+
+    @model_validator(mode="after")
+    def _check(self) -> CellSection:
+        if self.backend == "xarm":
+            if "realtime" in self.model_fields_set and not self.realtime:
+                raise ValueError(
+                    "realtime: a real arm does not wait for the planner; the xArm backend always "
+                    "runs in real time (remove the key, or set it true)"
+                )
+            object.__setattr__(self, "realtime", True)
+            if self.ft == "netft" and self.netft.host is None:
+                raise ValueError('netft.host: ft = "netft" needs the Net F/T\'s address')
+        return self
 
 
 class MotionSection(Section):

@@ -19,6 +19,7 @@ from metrology.control.planner import (
     SLIDE,
     Planner,
 )
+from metrology.control.servo import WallClock
 
 __all__ = [
     "APPROACH",
@@ -35,6 +36,7 @@ __all__ = [
     "MotionController",
     "Planner",
     "Smoother",
+    "WallClock",
     "WrenchCompensator",
     "hybrid_step_mm",
     "open_motion",

@@ -17,7 +17,7 @@ import numpy as np
 from metrology.cell import DOWN, GRAVITY_M_S2, Cell, Wrench
 from metrology.config import Job
 from metrology.control.chunks import FixedRows, GrowingRows, MotionChunk
-from metrology.control.servo import ServoLoop
+from metrology.control.servo import ServoLoop, WallClock
 from metrology.errors import ArmStalled, MetrologyError, SafetyStop, StaleSensor
 from metrology.geometry import norm3
 
@@ -294,17 +294,20 @@ class MotionController:
         self.interrupted: MotionChunk | None = None  # the cycles of a motion a fault stopped
         self.servo: ServoLoop | None = None  # the control thread of a real-time run
         self.pace: Callable[[], None] | None = None  # sleeps to the next period, in real time
+        self.wall_clock = WallClock.of(cell)  # a real cell's cycles outside the servo loop
 
     def start_realtime(self, max_late_cycles: int) -> None:
         """From now on a control thread runs the cycles at the cell's period in wall time (the
         planner's calls hand it motions and wait for them)."""
         if self.servo is None:
+            self.wall_clock = None  # the loop keeps the period from now on
             self.servo = ServoLoop(self, max_late_cycles)
 
     def close(self) -> None:
         """Stop the control thread, if one runs (the arm holds where it is)."""
         if self.servo is not None:
-            self.servo.close()
+            self.servo.close()  # its figures stay for servo_stats
+            self.wall_clock = WallClock.of(self.cell)
 
     def servo_stats(self) -> dict[str, Any]:
         """The servo figures results.json keeps: real time or the arm clock, and for real time
@@ -404,6 +407,8 @@ class MotionController:
         """One control cycle: the next smoothed setpoint to the cell, its wrench and pose read
         back, compensated, filtered, recorded in rows and checked (tracking, force limit)."""
         setpoint = self.clamp(self.smoother.next())
+        if self.wall_clock is not None:
+            self.wall_clock.wait()
         self.cell.command(setpoint)
         self.setpoint = setpoint
         wrench = self._sample()
@@ -459,6 +464,8 @@ class MotionController:
             setpoint = self.clamp(self.smoother.next())
             if self.pace is not None:
                 self.pace()
+            elif self.wall_clock is not None:
+                self.wall_clock.wait()
             self.cell.command(setpoint)
             self.setpoint = setpoint
             if self.smoother.at_rest_on_target():
@@ -498,8 +505,10 @@ def open_motion(
     )
     if compensator is None:
         if tare:
-            samples = []
+            samples, wall = [], WallClock.of(cell)
             for _ in range(TARE_CYCLES):
+                if wall is not None:
+                    wall.wait()
                 cell.command(start_mm)
                 samples.append(cell.read_wrench())
             samples = spikes.at_rest(samples)

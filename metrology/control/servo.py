@@ -43,6 +43,32 @@ SWITCH_FRACTION = 0.25  # the planner holds the GIL at most this much of a perio
 JOIN_TIMEOUT_S = 5.0
 
 
+class WallClock:
+    """Paces a caller's cycles at a real-time cell's period on the wall clock (the simulator's arm
+    clock needs none): for the loops that drive a cell directly, outside a servo loop (a tare,
+    a calibration pose, a motion before real time starts)."""
+
+    def __init__(self, period_s: float):
+        self.period_s = period_s
+        self._slot: float | None = None
+
+    @classmethod
+    def of(cls, cell) -> WallClock | None:
+        """The pacer a cell needs: None for one on the arm clock."""
+        return cls(cell.control_period_s) if cell.realtime else None
+
+    def wait(self) -> None:
+        """Sleep to the next slot (a caller more than a period behind starts a new grid)."""
+        now = time.perf_counter()
+        if self._slot is None or now - self._slot > self.period_s:
+            self._slot = now
+            return
+        self._slot += self.period_s
+        delay = self._slot - now
+        if delay > 0:
+            time.sleep(delay)
+
+
 class DeadlineMonitor:
     """Every servo cycle's lateness (s) against its slot: p50/p99/max, late cycles, and a safety
     stop after `max_late_cycles` late cycles in a row."""

@@ -31,7 +31,7 @@ from metrology.calibration import CalibrationInUse, calibration_in_use
 from metrology.cell import Cell, open_cell
 from metrology.config import Job, job_to_toml
 from metrology.control import TARE_CYCLES, Explorer, IterationRecord, MotionController, open_motion
-from metrology.errors import CalibrationError, CellError, MetrologyError, SafetyStop
+from metrology.errors import CalibrationError, MetrologyError, SafetyStop, StartInContact
 from metrology.files import utc_now
 from metrology.geometry import mesh_area_mm2
 from metrology.gpis import ERGPIS
@@ -434,7 +434,7 @@ class Run:
         for start in tries:
             try:
                 return self._open(np.clip(start, lo, hi), rng)
-            except CellError:
+            except StartInContact:
                 continue
         raise MetrologyError(
             f"cannot resume: every start near {np.round(setpoint, 3).tolist()} mm is in contact"
@@ -452,6 +452,8 @@ class Run:
         finally:
             if self.motion is not None:  # a control thread stops with the exploration
                 self.motion.close()
+            if self.cell is not None:  # a real arm is stopped and let go on every exit path
+                self.cell.close()
 
     def _explore(self, saved: Checkpoint | None) -> None:
         job = self.job
@@ -670,7 +672,11 @@ class Run:
             "policy_steps": dict(self.policy_steps),
             "ft_samples": self.ft_counts[0],
             "ft_rejected": self.ft_counts[1],
-            "ft_out_of_order": self.motion.out_of_order if self.motion is not None else 0,
+            "ft_out_of_order": (
+                self.motion.out_of_order + self.motion.cell.ft_out_of_order()
+                if self.motion is not None
+                else 0
+            ),
             "arm_time_s": round(self.arm_time_s, 3),
             "wall_time_s": round(time.perf_counter() - self.started, 3),
             "peak_memory_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),

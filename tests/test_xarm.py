@@ -1,0 +1,265 @@
+"""The xArm backend over its emulator (issue 17): UFACTORY's unmodified SDK talks to
+`metrology.emulate`'s controller (and an ATI Net F/T) on a loopback address, with the simulator's
+physics behind them. The cell contract, whole runs, and the faults a real cell has: a controller
+error, a dropped connection, a silent F/T, a late planner, Ctrl-C. Each emulator gets its own
+127.x.y.z address (the SDK reads its real-time report from port 30003 only); every test stops its
+servers. Timings belong to bench/realtime.py."""
+
+import random
+import socket
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from metrology.cell import open_cell
+from metrology.cli import main
+from metrology.emulate import XArmEmulator
+from metrology.errors import ConnectionLost, JobError
+from metrology.run import run_job
+from metrology.run.runner import Run, RunFailed
+from tests.cell_contract import CellContract
+from tests.jobs import short_job
+
+PERIOD = 0.004  # 250 Hz servo-Cartesian streaming
+
+
+def loopback_address() -> str:
+    """A loopback address whose port 30003 is free."""
+    rng = random.Random(time.monotonic_ns())
+    for _ in range(100):
+        host = f"127.{rng.randint(1, 250)}.{rng.randint(1, 250)}.{rng.randint(2, 250)}"
+        with socket.socket() as s:
+            try:
+                s.bind((host, 30003))
+            except OSError:
+                continue
+        return host
+    raise RuntimeError("no free loopback address for port 30003")
+
+
+@pytest.fixture
+def emulated(project):
+    """make(ft, **exploration) -> (the demo job, short, on the xArm backend; its emulator)."""
+    emulators = []
+
+    def make(ft="xarm", **exploration):
+        host, motion = loopback_address(), {"control_period_s": PERIOD}
+        sim_job = short_job(project, tables={"motion": motion}, **exploration)
+        emulator = XArmEmulator(sim_job, 0, ft, 0, 0, host).start()
+        emulators.append(emulator)
+        cell = {"backend": "xarm", "ft": ft, "xarm": {"host": host, "control_port": 0}}
+        cell["xarm"]["control_port"] = emulator.control_port
+        if ft == "netft":
+            netft = emulator.netft
+            cell["netft"] = {"host": host, "rdt_port": netft.rdt_port, "http_port": netft.http_port}
+        return short_job(project, tables={"motion": motion, "cell": cell}, **exploration), emulator
+
+    yield make
+    for emulator in emulators:
+        emulator.close()
+    time.sleep(0.05)
+    assert not any(t.name.startswith("xarm-emu") for t in threading.enumerate())
+
+
+def _open(job):
+    return open_cell(job, np.asarray(job.part.start_mm, dtype=np.float64), None, None)
+
+
+class TestXArmCellContract(CellContract):
+    @pytest.fixture(autouse=True)
+    def _emulator(self, emulated):
+        self.job, self.emulator = emulated()
+        self.cells = []
+        yield
+        for cell in self.cells:
+            cell.close()
+        assert self.emulator.state == 4  # every cell left the arm stopped
+        assert not self.emulator.unknown_registers  # the SDK asked only what the emulator serves
+
+    def make_cell(self):
+        self.cells.append(_open(self.job))
+        return self.cells[-1]
+
+
+def test_the_cell_opens_at_the_start_in_servo_mode_and_reads_the_sensor(emulated):
+    job, emulator = emulated()
+    cell = _open(job)
+    try:
+        start = np.asarray(job.part.start_mm)
+        assert emulator.mode == 1 and emulator.state in (1, 2) and emulator.enabled
+        assert emulator.tcp_offset[:3] == pytest.approx([0.0, 0.0, 120.0])  # the probe's stylus
+        # moved in from 5 mm above, jerk-free; the arm's 0.05 mm repeatability shows in the pose
+        np.testing.assert_allclose(emulator.setpoint, start, atol=1e-4)
+        np.testing.assert_allclose(cell.read_pose()[:3, 3], start, atol=0.3)
+        np.testing.assert_allclose(cell.read_pose()[:3, :3], np.diag([1.0, -1.0, -1.0]), atol=1e-6)
+        w = cell.read_wrench()  # the tool's weight and the bias, in N and N·mm
+        assert 0.5 < np.linalg.norm(w.force_n) < 3.0 and np.isfinite(w.torque_nmm).all()
+        assert cell.read_joints().shape == (6,)
+    finally:
+        cell.close()
+    assert emulator.state == 4
+
+
+def test_a_run_on_the_emulator_completes_and_the_arm_holds_for_a_late_planner(
+    emulated, project, monkeypatch
+):
+    from metrology.gpis import ERGPIS
+
+    job, emulator = emulated(max_updates=3)
+    real = ERGPIS.update
+
+    def slow(self, *args, **kwargs):  # an update that takes 0.3 s longer
+        time.sleep(0.3)
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(ERGPIS, "update", slow)
+    outcome = run_job(job, out=project / "run", progress=False)
+    assert outcome.results.status == "complete" and outcome.results.stats["updates"] == 3
+    servo = outcome.results.stats["servo"]
+    assert servo["realtime"] and servo["period_ms"] == 4.0
+    assert servo["planner_wait_s"] >= 0.6  # the arm held through the slow updates
+    assert outcome.results.stats["contacts"] > 0
+    assert emulator.servo_commands > 1000 and emulator.state == 4  # stopped when it ended
+    assert not emulator.error_code
+
+
+FAULTS = [  # (fault, sensor, exit code: 5 a cell fault, 4 a safety stop, the message)
+    ("error", "xarm", 5, r"C31: Collision Caused Abnormal Current"),
+    ("drop", "xarm", 5, r"connection to the xArm controller .* was lost"),
+    ("silent", "netft", 4, r"no fresh F/T sample"),
+    ("silent", "xarm", 5, r"C18: Force Torque Sensor Communication Error"),
+]
+
+
+@pytest.mark.parametrize(("fault", "ft", "exit_code", "message"), FAULTS, ids=lambda v: str(v))
+def test_a_fault_mid_run_stops_the_arm_keeps_the_data_and_the_run_resumes(
+    emulated, project, monkeypatch, fault, ft, exit_code, message
+):
+    job, emulator = emulated(ft, max_updates=4)
+    real, calls = Run._checkpoint, {"n": 0}
+    inject = {
+        "error": lambda: emulator.raise_error(31),
+        "drop": emulator.drop_connections,
+        "silent": emulator.silence_ft,
+    }[fault]
+
+    def checkpoint(self):
+        real(self)
+        calls["n"] += 1
+        if calls["n"] == 2:
+            inject()
+
+    monkeypatch.setattr(Run, "_checkpoint", checkpoint)
+    run = project / "run"
+    with pytest.raises(RunFailed, match=message) as failed:
+        run_job(job, out=run, progress=False)
+    assert failed.value.exit_code == exit_code
+    assert int(np.load(run / "checkpoint.npz")["updates"]) == 2  # nothing measured is lost
+    assert emulator.state == 4 or fault == "drop"  # stopped (a dropped link: by the controller)
+    monkeypatch.setattr(Run, "_checkpoint", real)
+    if emulator.netft is not None:
+        emulator.netft.silent = False  # the sensor's cable back in
+    emulator._silent = False
+    outcome = run_job(job, resume=run, progress=False)  # the cell clears the error at open
+    assert outcome.results.status == "complete" and outcome.results.stats["updates"] == 4
+
+
+def test_a_controller_error_exits_5_with_what_the_code_means(
+    emulated, project, monkeypatch, capsys
+):
+    job, emulator = emulated(max_updates=3)
+    real = Run._checkpoint
+
+    def checkpoint(self):
+        real(self)
+        emulator.raise_error(22)
+
+    monkeypatch.setattr(Run, "_checkpoint", checkpoint)
+    path = job.source
+    code = main(["run", str(path), "--out", str(project / "run"), "--no-progress", "--db",
+                 str(project / "r.sqlite")])  # fmt: skip
+    assert code == 5
+    assert "C22: Self-Collision Error" in capsys.readouterr().err
+
+
+def test_ctrl_c_stops_the_arm_and_the_run_resumes(emulated, project, monkeypatch):
+    import _thread
+
+    job, emulator = emulated(max_updates=4)
+    real, calls, timers = Run._checkpoint, {"n": 0}, []
+
+    def checkpoint(self):
+        real(self)
+        calls["n"] += 1
+        if calls["n"] == 2:
+            timers.append(threading.Timer(0.3, _thread.interrupt_main))
+            timers[-1].start()
+
+    monkeypatch.setattr(Run, "_checkpoint", checkpoint)
+    run = project / "run"
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            run_job(job, out=run, progress=False)
+    finally:
+        for timer in timers:
+            timer.cancel()
+    assert emulator.state == 4  # the arm was stopped
+    monkeypatch.setattr(Run, "_checkpoint", real)
+    outcome = run_job(job, resume=run, progress=False)
+    assert outcome.results.status == "complete" and outcome.results.stats["updates"] == 4
+
+
+def test_a_net_ft_sample_out_of_order_is_dropped_and_counted(emulated):
+    job, emulator = emulated("netft")
+    cell = _open(job)
+    try:
+        emulator.netft.reorder_next = True
+        deadline = time.monotonic() + 2.0
+        while cell.ft_out_of_order() == 0 and time.monotonic() < deadline:
+            cell.read_wrench()
+            time.sleep(0.01)
+        assert cell.ft_out_of_order() == 1
+        w = cell.read_wrench()  # in N and N·mm, from counts per N and per N·m
+        assert 0.5 < np.linalg.norm(w.force_n) < 3.0
+    finally:
+        cell.close()
+
+
+def test_no_controller_at_the_address_is_a_clear_error(project):
+    host = loopback_address()
+    with socket.socket() as s:
+        s.bind((host, 0))
+        port = s.getsockname()[1]  # nothing listens there
+    job = short_job(project, tables={"cell": {"backend": "xarm", "xarm": {"host": host}}})
+    job = job.model_copy(
+        update={
+            "cell": job.cell.model_copy(
+                update={"xarm": job.cell.xarm.model_copy(update={"control_port": port})}
+            )
+        }  # fmt: skip
+    ).bound(job.source, job.probe_spec)
+    with pytest.raises(ConnectionLost, match=rf"cannot connect to the xArm controller at {host}"):
+        _open(job)
+
+
+def test_the_xarm_backend_is_always_real_time_and_netft_needs_an_address(project):
+    with pytest.raises(JobError, match="realtime: a real arm does not wait"):
+        short_job(project, tables={"cell": {"backend": "xarm", "realtime": False}})
+    with pytest.raises(JobError, match="netft.host"):
+        short_job(project, tables={"cell": {"backend": "xarm", "realtime": True, "ft": "netft"}})
+    job = short_job(project, tables={"cell": {"backend": "xarm", "ft": "xarm", "realtime": True}})
+    assert job.cell.realtime
+
+
+def test_the_emulators_refuse_any_address_but_the_loopback(project):
+    job = short_job(project)
+    with pytest.raises(ValueError, match="loopback interface only"):
+        XArmEmulator(job, 0, "xarm", 0, 0, "0.0.0.0")
+
+
+def test_host_on_a_simulated_job_is_refused(project, capsys):
+    short_job(project)
+    assert main(["run", str(project / "jobs" / "demo.toml"), "--host", "10.0.0.5"]) == 1
+    assert 'not "xarm"' in capsys.readouterr().err
