@@ -125,7 +125,7 @@ class RunResults:
     drawing_number: str = ""
     drawing_revision: str = ""
     temperature_c: float | None = None  # the part's, None: not recorded
-    cell: str = ""  # the backend: "sim" for the simulated cell
+    cell: str = ""  # the backend: "sim", or the xArm's "xarm ADDRESS (serials, firmware, ...)"
     started_local: str = ""  # the start and end with the machine's UTC offset
     finished_local: str = ""
     run_uuid: str = ""  # unique to the run (run_id, its folder's name, need not be); kept on resume

@@ -123,6 +123,11 @@ def test_a_run_on_the_emulator_completes_and_the_arm_holds_for_a_late_planner(
     assert outcome.results.stats["contacts"] > 0
     assert emulator.servo_commands > 1000 and emulator.state == 4  # stopped when it ended
     assert not emulator.error_code
+    cell = outcome.results.cell  # what the controller said: an emulator, so SIMULATED
+    assert cell.startswith("xarm-emulated 127.") and "control box METROLOGY-EMU" in cell
+    assert "firmware v2.5.0" in cell and "F/T xarm" in cell
+    report = (project / "run" / "report.html").read_text(encoding="utf-8")
+    assert 'id="simulated"' in report and "xarm-emulated" in report
 
 
 FAULTS = [  # (fault, sensor, exit code: 5 a cell fault, 4 a safety stop, the message)

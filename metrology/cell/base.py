@@ -76,6 +76,10 @@ class Cell(ABC):
             f"{type(self).__name__} does not report joint angles (set [cell.arm] model)"
         )
 
+    def describe(self) -> str:
+        """The backend as results.json's `cell` names it ("sim": the simulated cell)."""
+        return "sim"
+
     def ft_out_of_order(self) -> int:
         """F/T samples the sensor's driver dropped for arriving after a newer one."""
         return 0

@@ -50,6 +50,7 @@ ERR_TIMEOUT = 3  # the SDK's code for a reply that did not come (XCONF.UxbusStat
 MOVE_STOP_FORCE_N = 2.0  # a move to the start that feels this much more force stops: a contact
 MIN_MOVE_S = 0.5
 TESTED_SDK = "1.18.4"
+EMULATOR_BOX = "METROLOGY-EMU"  # the control box serial `metrology emulate xarm` answers with
 REPORT_PORT = 30003  # the real-time report's: the SDK parses reports from this port only
 
 
@@ -79,6 +80,12 @@ def rotation_of(roll: float, pitch: float, yaw: float) -> np.ndarray:
             [-sp, cp * sr, cp * cr],
         ]
     )
+
+
+def _sdk_version() -> str:
+    from xarm.version import __version__
+
+    return str(__version__)
 
 
 def controller_error_text(code: int) -> str:
@@ -330,6 +337,24 @@ class XArmCell(Cell):
     @property
     def tool_rotation(self) -> np.ndarray:
         return self._rotation.copy()
+
+    def describe(self) -> str:
+        """ "xarm" with the controller's serials, firmware and sensor; "xarm-emulated …" when the
+        controller is `metrology emulate` (its control box says so), which a report marks
+        SIMULATED like the simulator."""
+        api = self.api
+        kind = "xarm-emulated" if self.emulated else "xarm"
+        if api is None:
+            return kind
+        firmware = ".".join(map(str, api.version_number))
+        return (
+            f"{kind} {self.address} (arm {api.sn or '?'}, control box {api.control_box_sn or '?'}, "
+            f"firmware v{firmware}, F/T {self.cfg.ft}, SDK {_sdk_version()})"
+        )
+
+    @property
+    def emulated(self) -> bool:
+        return self.api is not None and self.api.control_box_sn == EMULATOR_BOX
 
     def ft_out_of_order(self) -> int:
         return self.ft.out_of_order if self.ft is not None else 0

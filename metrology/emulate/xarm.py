@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from metrology.cell import ArmModel, KinematicArm, SimCell, base_pose
-from metrology.cell.xarm import REPORT_PORT, rotation_of, rpy_of
+from metrology.cell.xarm import EMULATOR_BOX, REPORT_PORT, rotation_of, rpy_of
 from metrology.emulate.netft import LOOPBACK, NetFTEmulator, check_loopback
 from metrology.errors import CellError, SensorFault
 from metrology.measure import reference_mesh
@@ -38,8 +38,9 @@ from metrology.measure import reference_mesh
 if TYPE_CHECKING:
     from metrology.config import Job
 
-VERSION = "6,5,XS1304EMU001,AC1304EMU001,v2.5.0"  # axis, type, arm SN, box SN, firmware
 SERIAL = "XS1304EMU001"
+# axis, type, arm serial, control box serial (which tells the xArm backend it is emulated), firmware
+VERSION = f"6,5,{SERIAL},{EMULATOR_BOX},v2.5.0"
 REPORT_HZ = 100.0
 REPORT_SIZE = 135
 MAX_STEP_MM = 5.0  # one servo setpoint may move the TCP this far (250 mm/s at 50 Hz)

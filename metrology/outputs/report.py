@@ -127,6 +127,12 @@ def write_qualification_report(
     return _write(html, record_path.with_suffix(".html"), formats)
 
 
+def _simulated(cell: str) -> bool:
+    """A run on the simulator, or on the xArm backend against its emulator (the simulator behind
+    the controller's protocol): either is marked SIMULATED."""
+    return cell == "sim" or cell.startswith("xarm-emulated")
+
+
 def render_html(context: dict) -> str:
     """The report.html text of a report context (see build_context)."""
     env = _environment()
@@ -222,7 +228,7 @@ def build_context(
         "probe_line": _probe_line(results.get("calibration", {}), probe),
         "times": _times(results),
         "unit_head": "mm" if {f.get("unit") for f in features} <= {"mm"} else "mm; ° where marked",
-        "simulated": (results.get("cell") or job.get("cell", {}).get("backend", "sim")) == "sim",
+        "simulated": _simulated(results.get("cell") or job.get("cell", {}).get("backend", "sim")),
         "policy_steps": stats.get("policy_steps", {}),
         "metrics_missing": next(
             (m for m in results.get("missing", []) if m.startswith("reconstruction metrics")), None

@@ -342,6 +342,7 @@ class Run:
         self.model: ERGPIS | None = None
         self.explorer: Explorer | None = None
         self.cell: Cell | None = None
+        self.cell_description = ""
         self.motion: MotionController | None = None
         self.ft_before = (0, 0)  # F/T samples read and rejected in the runs before a resume
         self.arm_time_before_s = 0.0  # arm time of the runs before a resume
@@ -405,6 +406,7 @@ class Run:
         assert self.mesh is not None
         cal = self.calibration
         self.cell = open_cell(self.job, start, rng, self.mesh, arm_model=cal.arm_model)
+        self.cell_description = self.cell.describe()
         mc = open_motion(self.job, self.cell, start, compensator=cal.compensator)
         if self.job.cell.realtime:  # the cycles on a control thread at the servo period
             mc.start_realtime(self.job.motion.max_late_cycles)
@@ -706,6 +708,8 @@ class Run:
         """Write what the run has, whatever it is: trace, recording, results.json, reports, the
         database row."""
         results.status = status
+        if self.cell_description:  # which arm and controller, as the cell said when it opened
+            results.cell = self.cell_description
         results.finished_utc = utc_now().isoformat()
         results.finished_local = datetime.now().astimezone().isoformat(timespec="seconds")
         results.metrics = self.reconstruction.metrics if self.reconstruction else {}
