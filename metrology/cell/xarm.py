@@ -45,7 +45,9 @@ log = logging.getLogger(__name__)
 
 SERVO_CARTESIAN_MODE = 1
 STATE_READY, STATE_STOPPED = 0, 4
-REPLY_PERIODS = 25  # a servo setpoint unanswered this many periods (at least 0.1 s): link lost
+# a servo setpoint unanswered this long is a lost link: longer than the ~190 ms stalls the SDK's
+# users report when streaming at 60-100 Hz (which the deadline monitor rides out: 50 × 4 ms)
+REPLY_TIMEOUT_S = 0.5
 ERR_TIMEOUT = 3  # the SDK's code for a reply that did not come (XCONF.UxbusState.ERR_TOUT)
 MOVE_STOP_FORCE_N = 2.0  # a move to the start that feels this much more force stops: a contact
 MIN_MOVE_S = 0.5
@@ -124,7 +126,7 @@ class XArmCell(Cell):
                 "or run with --host"
             )
         self._dt = float(control_period_s)
-        self._reply_timeout_s = max(0.1, REPLY_PERIODS * self._dt)
+        self._reply_timeout_s = max(REPLY_TIMEOUT_S, 10 * self._dt)
         self._base = np.asarray(cfg.arm.base_mm, dtype=np.float64)
         nominal = ArmModel(
             tool_mm=np.array([0.0, 0.0, probe.stylus_length_mm]), base=base_pose(cfg.arm.base_mm)
