@@ -47,7 +47,6 @@ def gp_load(n: int, period_s: float, updates: int) -> None:
     from metrology.cell import SimCell
     from metrology.config import CellSection, GpisSection, MotionSection, Probe
     from metrology.control import MotionController, WrenchCompensator
-    from metrology.control.servo import DeadlineMonitor
     from metrology.gpis import ERGPIS
     from metrology.parts import PARTS
 
@@ -84,11 +83,23 @@ def gp_load(n: int, period_s: float, updates: int) -> None:
     servo = mc.servo
     assert servo is not None
     time.sleep(1.0)
+    rows = servo_idle_then_loaded(servo, er, rng, updates, idle_s=5.0)
+    mc.close()
+    print_servo_rows(rows)
+
+
+def servo_idle_then_loaded(servo, er, rng, updates: int, idle_s: float) -> list:
+    """The servo's figures idle for idle_s, then while `updates` ER-GPIS updates (20 contacts +
+    10 void points, each with its next query) run on the planner's thread."""
+    from gpis_speed import bore
+
+    from metrology.control.servo import DeadlineMonitor
+
     rows = []
-    servo.monitor = DeadlineMonitor(period_s, 10**9)
-    time.sleep(5.0)
-    rows.append(("idle, 5 s", servo.monitor.summary(), ""))
-    servo.monitor = DeadlineMonitor(period_s, 10**9)
+    servo.monitor = DeadlineMonitor(servo.period_s, 10**9)
+    time.sleep(idle_s)
+    rows.append((f"idle, {idle_s:g} s", servo.monitor.summary(), ""))
+    servo.monitor = DeadlineMonitor(servo.period_s, 10**9)
     spent = []
     more, more_void = bore(20 * updates, rng)
     for k in range(updates):
@@ -105,7 +116,10 @@ def gp_load(n: int, period_s: float, updates: int) -> None:
             f"{np.median(spent) * 1000:.0f} ms median, {max(spent) * 1000:.0f} max",
         )
     )
-    mc.close()
+    return rows
+
+
+def print_servo_rows(rows: list) -> None:
     print("| servo while | cycles | jitter p50 / p99 / max ms | late cycles | update time |")
     print("|---|---|---|---|---|")
     for what, sv, upd in rows:
@@ -158,7 +172,6 @@ def xarm_load(n: int, port: int, updates: int, switch_s: float | None) -> None:
     from metrology.cell import open_cell
     from metrology.config import GpisSection, load_job
     from metrology.control import open_motion
-    from metrology.control.servo import DeadlineMonitor
     from metrology.gpis import ERGPIS
 
     path = ROOT / "jobs" / "xarm-obj1-emulated.toml"
@@ -182,37 +195,10 @@ def xarm_load(n: int, port: int, updates: int, switch_s: float | None) -> None:
             f"{servo.period_s * 1000:g} ms, switch interval {sys.getswitchinterval() * 1000:g} "
             f"ms; E-GPIS {er.egpis.n} points"
         )
-        rows = []
-        servo.monitor = DeadlineMonitor(servo.period_s, 10**9)
-        time.sleep(10.0)
-        rows.append(("idle, 10 s", servo.monitor.summary(), ""))
-        servo.monitor = DeadlineMonitor(servo.period_s, 10**9)
-        spent = []
-        more, more_void = bore(20 * updates, rng)
-        for k in range(updates):
-            t = time.perf_counter()
-            er.update(
-                more[20 * k : 20 * k + 20], more_void[10 * k : 10 * k + 10], next_query=np.zeros(3)
-            )
-            er.query(np.zeros(3))
-            spent.append(time.perf_counter() - t)
-        rows.append(
-            (
-                f"{updates} updates + queries",
-                servo.monitor.summary(),
-                f"{np.median(spent) * 1000:.0f} ms median, {max(spent) * 1000:.0f} max",
-            )
-        )
+        rows = servo_idle_then_loaded(servo, er, rng, updates, idle_s=10.0)
         mc.close()
         cell.close()
-    print("| servo while | cycles | jitter p50 / p99 / max ms | late cycles | update time |")
-    print("|---|---|---|---|---|")
-    for what, sv, upd in rows:
-        rate = sv["late_cycles"] / sv["cycles"]
-        print(
-            f"| {what} | {sv['cycles']} | {sv['jitter_p50_ms']:.3f} / {sv['jitter_p99_ms']:.3f} / "
-            f"{sv['jitter_max_ms']:.2f} | {sv['late_cycles']} ({rate:.3%}) | {upd} |"
-        )
+    print_servo_rows(rows)
 
 
 def main() -> None:

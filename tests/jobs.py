@@ -1,7 +1,10 @@
 """Jobs for tests: a job file of jobs/ in a project copy, with tables overridden as data (read
 as TOML, merged, written back with tomli_w, loaded and validated like any job file)."""
 
+import _thread
+import threading
 import tomllib
+from contextlib import contextmanager
 from pathlib import Path
 
 import tomli_w
@@ -53,3 +56,39 @@ def interrupt_at(monkeypatch, owner, name: str, n: int):
 
     monkeypatch.setattr(owner, name, interrupted)
     return real
+
+
+def after_checkpoint(monkeypatch, n: int, action):
+    """Run._checkpoint calling action() just after its n-th checkpoint is written (a fault or an
+    interrupt mid-run, with n updates kept); returns the original, to put back for the resume."""
+    from metrology.run.runner import Run
+
+    real, calls = Run._checkpoint, {"n": 0}
+
+    def checkpoint(self):
+        real(self)
+        calls["n"] += 1
+        if calls["n"] == n:
+            action()
+
+    monkeypatch.setattr(Run, "_checkpoint", checkpoint)
+    return real
+
+
+@contextmanager
+def ctrl_c_after_checkpoint(monkeypatch, n: int, delay_s: float = 0.3):
+    """Ctrl-C (the main thread interrupted) delay_s after the n-th checkpoint: in real time it
+    reaches the planner's thread while that waits for the control thread. Yields the original
+    Run._checkpoint, to put back for the resume."""
+    timers: list[threading.Timer] = []
+
+    def arm():
+        timers.append(threading.Timer(delay_s, _thread.interrupt_main))
+        timers[-1].start()
+
+    real = after_checkpoint(monkeypatch, n, arm)
+    try:
+        yield real
+    finally:
+        for timer in timers:
+            timer.cancel()

@@ -128,29 +128,13 @@ def test_ctrl_c_in_real_time_stops_the_control_thread_and_the_run_resumes(projec
     """Ctrl-C reaches the planner's thread while it waits for the control thread (0.3 s after
     the second checkpoint): the motion is withdrawn, the control thread stops with the
     exploration, and the run resumes from its checkpoint to the end."""
-    import _thread
-
     from metrology.run.runner import Run
-    from tests.jobs import short_job
+    from tests.jobs import ctrl_c_after_checkpoint, short_job
 
     job = short_job(project, max_updates=6, tables={"cell": {"realtime": True}})
     run = project / "run"
-    real, calls, timers = Run._checkpoint, {"n": 0}, []
-
-    def checkpoint(self):
-        real(self)
-        calls["n"] += 1
-        if calls["n"] == 2:
-            timers.append(threading.Timer(0.3, _thread.interrupt_main))
-            timers[-1].start()
-
-    monkeypatch.setattr(Run, "_checkpoint", checkpoint)
-    try:
-        with pytest.raises(KeyboardInterrupt):
-            run_job(job, out=run, progress=False)
-    finally:
-        for timer in timers:
-            timer.cancel()
+    with ctrl_c_after_checkpoint(monkeypatch, 2) as real, pytest.raises(KeyboardInterrupt):
+        run_job(job, out=run, progress=False)
     assert not any(t.name == "metrology-servo" for t in threading.enumerate())
     assert int(np.load(run / "checkpoint.npz")["updates"]) == 2
     monkeypatch.setattr(Run, "_checkpoint", real)

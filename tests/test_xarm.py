@@ -20,7 +20,7 @@ from metrology.errors import ConnectionLost, JobError
 from metrology.run import run_job
 from metrology.run.runner import Run, RunFailed
 from tests.cell_contract import CellContract
-from tests.jobs import short_job
+from tests.jobs import after_checkpoint, ctrl_c_after_checkpoint, short_job
 
 PERIOD = 0.004  # 250 Hz servo-Cartesian streaming
 
@@ -143,20 +143,12 @@ def test_a_fault_mid_run_stops_the_arm_keeps_the_data_and_the_run_resumes(
     emulated, project, monkeypatch, fault, ft, exit_code, message
 ):
     job, emulator = emulated(ft, max_updates=4)
-    real, calls = Run._checkpoint, {"n": 0}
     inject = {
         "error": lambda: emulator.raise_error(31),
         "drop": emulator.drop_connections,
         "silent": emulator.silence_ft,
     }[fault]
-
-    def checkpoint(self):
-        real(self)
-        calls["n"] += 1
-        if calls["n"] == 2:
-            inject()
-
-    monkeypatch.setattr(Run, "_checkpoint", checkpoint)
+    real = after_checkpoint(monkeypatch, 2, inject)
     run = project / "run"
     with pytest.raises(RunFailed, match=message) as failed:
         run_job(job, out=run, progress=False)
@@ -175,13 +167,7 @@ def test_a_controller_error_exits_5_with_what_the_code_means(
     emulated, project, monkeypatch, capsys
 ):
     job, emulator = emulated(max_updates=3)
-    real = Run._checkpoint
-
-    def checkpoint(self):
-        real(self)
-        emulator.raise_error(22)
-
-    monkeypatch.setattr(Run, "_checkpoint", checkpoint)
+    after_checkpoint(monkeypatch, 1, lambda: emulator.raise_error(22))
     path = job.source
     code = main(["run", str(path), "--out", str(project / "run"), "--no-progress", "--db",
                  str(project / "r.sqlite")])  # fmt: skip
@@ -190,26 +176,10 @@ def test_a_controller_error_exits_5_with_what_the_code_means(
 
 
 def test_ctrl_c_stops_the_arm_and_the_run_resumes(emulated, project, monkeypatch):
-    import _thread
-
     job, emulator = emulated(max_updates=4)
-    real, calls, timers = Run._checkpoint, {"n": 0}, []
-
-    def checkpoint(self):
-        real(self)
-        calls["n"] += 1
-        if calls["n"] == 2:
-            timers.append(threading.Timer(0.3, _thread.interrupt_main))
-            timers[-1].start()
-
-    monkeypatch.setattr(Run, "_checkpoint", checkpoint)
     run = project / "run"
-    try:
-        with pytest.raises(KeyboardInterrupt):
-            run_job(job, out=run, progress=False)
-    finally:
-        for timer in timers:
-            timer.cancel()
+    with ctrl_c_after_checkpoint(monkeypatch, 2) as real, pytest.raises(KeyboardInterrupt):
+        run_job(job, out=run, progress=False)
     assert emulator.state == 4  # the arm was stopped
     monkeypatch.setattr(Run, "_checkpoint", real)
     outcome = run_job(job, resume=run, progress=False)
