@@ -2,6 +2,7 @@
 as TOML, merged, written back with tomli_w, loaded and validated like any job file)."""
 
 import _thread
+import signal
 import threading
 import tomllib
 from contextlib import contextmanager
@@ -87,8 +88,11 @@ def ctrl_c_after_checkpoint(monkeypatch, n: int, delay_s: float = 0.3):
         timers[-1].start()
 
     real = after_checkpoint(monkeypatch, n, arm)
+    # a shell's background job inherits SIGINT ignored, and interrupt_main then does nothing
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         yield real
     finally:
         for timer in timers:
             timer.cancel()
+        signal.signal(signal.SIGINT, previous)

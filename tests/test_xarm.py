@@ -45,7 +45,10 @@ def emulated(project):
     emulators = []
 
     def make(ft="xarm", **exploration):
-        host, motion = loopback_address(), {"control_period_s": PERIOD}
+        host = loopback_address()
+        # behaviour, not timing: watchdogs a loaded CI machine (two workers on two cores, the
+        # emulators' threads beside them) does not trip; the silent sensor still trips them
+        motion = {"control_period_s": PERIOD, "ft_stale_s": 0.5, "max_late_cycles": 500}
         sim_job = short_job(project, tables={"motion": motion}, **exploration)
         emulator = XArmEmulator(sim_job, 0, ft, 0, 0, host).start()
         emulators.append(emulator)
