@@ -241,3 +241,21 @@ def test_host_on_a_simulated_job_is_refused(project, capsys):
     short_job(project)
     assert main(["run", str(project / "jobs" / "demo.toml"), "--host", "10.0.0.5"]) == 1
     assert 'not "xarm"' in capsys.readouterr().err
+
+
+def test_orient_turns_the_tool_where_it_stands(emulated):
+    """What F/T calibration asks of the arm: a jerk-free turn at the current position."""
+    from scipy.spatial.transform import Rotation
+
+    job, emulator = emulated()
+    cell = _open(job)
+    try:
+        before = emulator.setpoint.copy()
+        turned = Rotation.from_euler("x", 15, degrees=True).as_matrix() @ np.diag([1.0, -1, -1])
+        cell.orient(turned)
+        time.sleep(0.05)
+        np.testing.assert_allclose(emulator.rotation, turned, atol=1e-6)
+        np.testing.assert_allclose(emulator.setpoint, before, atol=1e-4)  # it did not move
+        np.testing.assert_allclose(cell.tool_rotation, turned, atol=1e-12)
+    finally:
+        cell.close()

@@ -32,6 +32,7 @@ import time
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from metrology.cell.base import TOOL_DOWN, Cell, Wrench
 from metrology.cell.ft import FTSource, NetFT, XArmFT
@@ -58,30 +59,13 @@ REPORT_PORT = 30003  # the real-time report's: the SDK parses reports from this 
 
 def rpy_of(rotation: np.ndarray) -> tuple[float, float, float]:
     """The xArm's roll, pitch, yaw (rad) of a rotation: R = Rz(yaw) Ry(pitch) Rx(roll)."""
-    r = np.asarray(rotation, dtype=np.float64)
-    pitch = math.asin(max(-1.0, min(1.0, -r[2, 0])))
-    if abs(r[2, 0]) < 1.0 - 1e-12:
-        return math.atan2(r[2, 1], r[2, 2]), pitch, math.atan2(r[1, 0], r[0, 0])
-    return math.atan2(-r[1, 2], r[1, 1]), pitch, 0.0  # gimbal lock: yaw folded into roll
+    roll, pitch, yaw = Rotation.from_matrix(rotation).as_euler("xyz")
+    return float(roll), float(pitch), float(yaw)
 
 
 def rotation_of(roll: float, pitch: float, yaw: float) -> np.ndarray:
     """The rotation (3, 3) of the xArm's roll, pitch, yaw (rad)."""
-    cr, sr, cp, sp, cy, sy = (
-        math.cos(roll),
-        math.sin(roll),
-        math.cos(pitch),
-        math.sin(pitch),
-        math.cos(yaw),
-        math.sin(yaw),
-    )
-    return np.array(
-        [
-            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-            [-sp, cp * sr, cp * cr],
-        ]
-    )
+    return Rotation.from_euler("xyz", [roll, pitch, yaw]).as_matrix()
 
 
 def _sdk_version() -> str:
@@ -246,17 +230,17 @@ class XArmCell(Cell):
         pose = self.read_pose()
         p0, r0 = pose[:3, 3], pose[:3, :3]
         distance = float(np.linalg.norm(target - p0))
-        turn = math.degrees(math.acos(max(-1.0, min(1.0, (np.trace(r0.T @ rotation) - 1.0) / 2.0))))
+        turn_vector = Rotation.from_matrix(r0.T @ rotation).as_rotvec()
+        turn = math.degrees(float(np.linalg.norm(turn_vector)))
         speed = self.cfg.xarm.move_speed_mm_s
         duration = max(MIN_MOVE_S, 1.875 * max(distance, turn) / speed)  # quintic peak: 1.875 v̄
-        axis, angle = _axis_angle(r0.T @ rotation)
         f0 = self.read_wrench().force_n
         steps = max(1, math.ceil(duration / self._dt))
         start = time.monotonic()
         for k in range(1, steps + 1):
             tau = k / steps
             s = tau**3 * (10.0 - 15.0 * tau + 6.0 * tau**2)
-            self._rotation = r0 @ _rotation_about(axis, s * angle)
+            self._rotation = r0 @ Rotation.from_rotvec(s * turn_vector).as_matrix()
             self._rpy = rpy_of(self._rotation)
             self.command(p0 + s * (target - p0))
             if watch_force:
@@ -414,26 +398,3 @@ def _at_time(frames: list[tuple[float, np.ndarray, np.ndarray]], t: float) -> np
     out = a + w * (b - a)
     out[3:] = a[3:] + w * ((b[3:] - a[3:] + math.pi) % (2 * math.pi) - math.pi)
     return out
-
-
-def _axis_angle(rotation: np.ndarray) -> tuple[np.ndarray, float]:
-    angle = math.acos(max(-1.0, min(1.0, (np.trace(rotation) - 1.0) / 2.0)))
-    if angle < 1e-12:
-        return np.array([0.0, 0.0, 1.0]), 0.0
-    if math.pi - angle < 1e-6:  # a half turn: the axis from the symmetric part
-        m = (rotation + np.eye(3)) / 2.0
-        axis = m[:, int(np.argmax(np.diag(m)))]
-        return axis / np.linalg.norm(axis), angle
-    axis = np.array(
-        [
-            rotation[2, 1] - rotation[1, 2],
-            rotation[0, 2] - rotation[2, 0],
-            rotation[1, 0] - rotation[0, 1],
-        ]
-    )
-    return axis / np.linalg.norm(axis), angle
-
-
-def _rotation_about(axis: np.ndarray, angle: float) -> np.ndarray:
-    k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
-    return np.eye(3) + math.sin(angle) * k + (1.0 - math.cos(angle)) * (k @ k)
