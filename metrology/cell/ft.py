@@ -104,7 +104,7 @@ class NetFT(FTSource):
     stamped with their arrival. pynetft drops and counts samples that come out of order."""
 
     def __init__(self, cfg: NetFTSection, opened_at: float):
-        from pynetft import Client, Config, RecoveryPolicy
+        from pynetft import Client, Config
 
         self.host = f"{cfg.host}:{cfg.rdt_port}"
         self._opened_at = opened_at
@@ -113,8 +113,7 @@ class NetFT(FTSource):
                 sensor_host=cfg.host or "",
                 rdt_port=cfg.rdt_port,
                 http_port=cfg.http_port,
-                recovery_policy=RecoveryPolicy.FAIL_STOP,
-            )
+            )  # pynetft reconnects after a gap; a gap longer than ft_stale_s stops the arm
         )
         self._client.start()
         if not self._client.wait_for_first_sample(FIRST_SAMPLE_TIMEOUT_S):
@@ -131,7 +130,7 @@ class NetFT(FTSource):
     def read(self) -> Wrench:
         sample = self._client.latest_sample()
         if sample is None or sample.rdt_sequence == self._last_sequence:
-            if sample is None and self._client.health().state.value == "faulted":
+            if self._client.health().state.value == "faulted":
                 raise ConnectionLost(
                     f"the Net F/T at {self.host} stopped: {self._client.health().last_error}"
                 )
