@@ -5,10 +5,10 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-SCHEMA_VERSION = 7  # v3: features' uncertainty_lower; v4: run_uuid; v5: warnings;
+SCHEMA_VERSION = 8  # v3: features' uncertainty_lower; v4: run_uuid; v5: warnings;
 # v6: features' fitted_to, model_bias_mm, edge_points_dropped; v7: traceability (software_commit,
 # job_file, job_sha256, drawing, temperature_c, cell, local times), features' n_points, element
-# and profile
+# and profile; v8: alignments, features' datum and datums
 STATUSES = ("complete", "incomplete", "safety_stop", "failed")
 VERDICTS = ("pass", "fail", "indeterminate", "not_measured")
 
@@ -47,7 +47,20 @@ def fmt_uncertainty(
     return f"+{fmt_value(U, digits)}\u00a0/ −{fmt_value(U_lower, digits)}"
 
 
-NON_NEGATIVE = ("roundness", "cylindricity", "flatness", "sphericity", "position")
+NON_NEGATIVE = (
+    "roundness",
+    "cylindricity",
+    "flatness",
+    "sphericity",
+    "position",
+    "parallelism",
+    "perpendicularity",
+    "angularity",
+    "coaxiality",
+    "concentricity",
+    "circular_runout",
+    "total_runout",
+)
 
 
 def fmt_interval(
@@ -102,6 +115,9 @@ class FeatureResult:
     # roundness and cylindricity: angle_deg, deviation_mm (from the least-squares circle or
     # cylinder), filtered_mm (a filtered roundness), radius_mm, filter_upr: the polar plot's data
     profile: dict[str, Any] | None = None
+    datum: str | None = None  # the datum label this feature is the datum feature of
+    datums: list[str] | None = None  # the datums its tolerance refers to, primary first
+    diameter_zone: bool = False  # its tolerance is the ⌀ of a cylindrical or circular zone
 
 
 @dataclass
@@ -130,6 +146,9 @@ class RunResults:
     finished_local: str = ""
     run_uuid: str = ""  # unique to the run (run_id, its folder's name, need not be); kept on resume
     features: list[FeatureResult] = field(default_factory=list)
+    # the part coordinate systems: name, datums, origin_mm, x/y/z_axis, pose_mm_deg, free,
+    # residuals_mm; or name, datums and not_measured (why it could not be built)
+    alignments: list[dict[str, Any]] = field(default_factory=list)
     metrics: dict[str, float] = field(default_factory=dict)
     stats: dict[str, Any] = field(default_factory=dict)
     missing: list[str] = field(default_factory=list)

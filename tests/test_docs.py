@@ -28,6 +28,7 @@ MODELS = [
     jobmod.ArmSection,
     jobmod.XArmSection,
     jobmod.NetFTSection,
+    jobmod.AlignmentSection,
 ]
 
 
@@ -78,6 +79,7 @@ def test_the_range_column_is_the_schema_s():
         "**`[surface]`**": jobmod.SurfaceSection,
         "**`[measure]`**": jobmod.MeasureSection,
         "**`[[features]]`**": jobmod.FeatureSection,
+        "**`[[alignments]]`**": jobmod.AlignmentSection,
         "**`[features.region]": jobmod.RegionSection,
         "**`[calibration]`**": jobmod.CalibrationSection,
         "**`[calibrate]`**": jobmod.CalibrateSection,

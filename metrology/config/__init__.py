@@ -3,6 +3,9 @@
 from metrology.config.loading import job_to_toml, load_artefact, load_job, load_probe
 from metrology.config.schema import (
     FEATURE_GEOMETRIES,
+    ORIENTATIONS,
+    TO_AXIS,
+    AlignmentSection,
     ArmSection,
     Artefact,
     CalibrateSection,
@@ -28,10 +31,14 @@ from metrology.config.schema import (
     SurfaceSection,
     Vec3,
     XArmSection,
+    frame_fixes,
 )
 
 __all__ = [
     "FEATURE_GEOMETRIES",
+    "ORIENTATIONS",
+    "TO_AXIS",
+    "AlignmentSection",
     "ArmSection",
     "Artefact",
     "CalibrateSection",
@@ -57,6 +64,7 @@ __all__ = [
     "SurfaceSection",
     "Vec3",
     "XArmSection",
+    "frame_fixes",
     "job_to_toml",
     "load_artefact",
     "load_job",

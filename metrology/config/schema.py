@@ -69,6 +69,12 @@ class PartSection(Section):
     section_z_mm: Coord | None = Field(
         None, description="Height of the section for the circumscribed-diameter metric (mm)."
     )
+    pose_mm_deg: tuple[Coord, Coord, Coord, Coord, Coord, Coord] | None = Field(
+        None,
+        description="Simulator: where the part stands in the cell, [x, y, z, rx, ry, rz] (mm, deg: "
+        "its mesh turned about the cell's fixed x, y, z in that order, then moved), unknown to the "
+        "measuring side, which finds it through its alignments.",
+    )
 
     @model_validator(mode="after")
     def _check(self) -> PartSection:
@@ -513,7 +519,22 @@ FEATURE_GEOMETRIES = {
     "cone_angle": ("cone",),
     "depth": ("plane",),
     "position": ("circle", "cylinder", "sphere"),
+    "parallelism": ("plane", "cylinder"),
+    "perpendicularity": ("plane", "cylinder"),
+    "angularity": ("plane", "cylinder"),
+    "coaxiality": ("cylinder",),
+    "concentricity": ("circle",),
+    "circular_runout": ("circle",),
+    "total_runout": ("cylinder",),
 }
+ORIENTATIONS = ("parallelism", "perpendicularity", "angularity")  # ISO 1101: to one datum
+# characteristics toleranced against a datum axis (ISO 1101 location and run-out)
+TO_AXIS = ("coaxiality", "concentricity", "circular_runout", "total_runout")
+DIAMETER_ZONES = ("position", "coaxiality", "concentricity")  # a ⌀t zone: tol_diameter_mm
+# what a datum feature's element is (ISO 5459): a plane, an axis (a cylinder's; a circle's,
+# vertical through its centre, as its section is a horizontal one) or a point (a sphere's centre)
+DATUM_ELEMENTS = {"plane": "plane", "cylinder": "axis", "circle": "axis", "sphere": "point"}
+DatumLabel = Annotated[str, Field(pattern=r"^[A-Z][A-Z0-9]{0,3}$")]
 
 
 class FeatureSection(Section):
@@ -529,7 +550,14 @@ class FeatureSection(Section):
         "cone_angle",
         "depth",
         "position",
-    ] = Field(description="What is measured.")
+        "parallelism",
+        "perpendicularity",
+        "angularity",
+        "coaxiality",
+        "concentricity",
+        "circular_runout",
+        "total_runout",
+    ] = Field(description="What is measured (ISO 1101's word for a geometrical tolerance).")
     geometry: Literal["circle", "cylinder", "sphere", "plane", "cone"] | None = Field(
         None, description="Geometry fitted; defaults to the first one the type allows."
     )
@@ -540,9 +568,30 @@ class FeatureSection(Section):
         None, description="Nominal value (mm); form features default to 0."
     )
     nominal_deg: Annotated[float, Strict(), Field(ge=0, le=180)] | None = Field(
-        None, description="Nominal value of cone_angle (deg)."
+        None,
+        description="Nominal value of cone_angle; angularity: angle to the datum (deg).",
     )
-    nominal_position_mm: Point | None = Field(None, description="Nominal centre for position (mm).")
+    nominal_position_mm: Point | None = Field(
+        None,
+        description="Nominal centre for position (mm): in the frame of its datums where it names "
+        "them, else in its alignment's, else the cell's.",
+    )
+    datum: DatumLabel | None = Field(
+        None,
+        description="This feature is the datum feature of this label (ISO 5459: A, B, C, …); its "
+        "element (plane, axis or point) is fitted by least squares.",
+    )
+    datums: Annotated[list[DatumLabel], Field(min_length=1, max_length=3)] | None = Field(
+        None,
+        description="The datums a geometrical tolerance refers to, primary first (labels given "
+        "by features' datum key): one for an orientation, coaxiality, concentricity or run-out, "
+        "up to three (a datum reference frame) for a position.",
+    )
+    alignment: str | None = Field(
+        None,
+        description="The [[alignments]] entry whose coordinate system the fitted element (and a "
+        "position's nominal, without datums) is given in; none: the cell's frame.",
+    )
     tol_plus_mm: Tolerance | None = Field(None, description="Upper tolerance (mm).")
     tol_diameter_mm: Tolerance | None = Field(
         None,
@@ -610,24 +659,67 @@ class FeatureSection(Section):
                     f"radius here before, the zone tol_diameter_mm = {2 * self.tol_plus_mm:g}"
                 )
             wrong = {k for k in given if k not in ("nominal_position_mm", "tol_diameter_mm")}
+        elif self.geometrical:
+            keys = {"tol_plus_mm", "tol_diameter_mm"} if self.type in ORIENTATIONS else set()
+            keys |= {"tol_diameter_mm"} if self.type in DIAMETER_ZONES else set()
+            runout = self.type in ("circular_runout", "total_runout")
+            keys |= {"tol_plus_mm"} if runout else set()
+            keys |= {"nominal_deg"} if self.type == "angularity" else set()
+            wrong = given - keys
         else:
             wrong |= {k for k in ("nominal_position_mm", "tol_diameter_mm") if k in given}
         if wrong:
             raise ValueError(f"{sorted(wrong)[0]}: does not apply to type {self.type!r}")
+        if self.type in ORIENTATIONS:
+            if self.tol_plus_mm is not None and self.tol_diameter_mm is not None:
+                raise ValueError(
+                    "tol_diameter_mm: give one zone, tol_plus_mm (between two planes) or "
+                    "tol_diameter_mm (a cylinder ⌀t about an axis's nominal direction)"
+                )
+            if self.tol_diameter_mm is not None and self.fit_geometry == "plane":
+                raise ValueError(
+                    f"tol_diameter_mm: a plane's {self.type} zone lies between two planes "
+                    "(ISO 1101): write tol_plus_mm"
+                )
         if not given & {"tol_plus_mm", "tol_plus_deg", "tol_diameter_mm"}:
             raise ValueError(
                 "a tolerance is required (tol_plus_mm; tol_plus_deg for cone_angle; "
-                "tol_diameter_mm for position)"
+                "tol_diameter_mm for position, coaxiality and concentricity, or an axis's "
+                "orientation in a ⌀ zone)"
             )
         needs_nominal = {
             "diameter": "nominal_mm",
             "depth": "nominal_mm",
             "cone_angle": "nominal_deg",
             "position": "nominal_position_mm",
+            "angularity": "nominal_deg",
         }
         key = needs_nominal.get(self.type)
         if key is not None and key not in given:
             raise ValueError(f"{key}: required for type {self.type!r}")
+        if self.type in ORIENTATIONS + TO_AXIS:
+            if not self.datums:
+                raise ValueError(
+                    f"datums: required for type {self.type!r} (the label of the datum it refers "
+                    'to, e.g. datums = ["A"])'
+                )
+            if len(self.datums) > 1:
+                raise ValueError(
+                    f"datums: {self.type} refers to one datum here (got {len(self.datums)}: "
+                    f"{', '.join(self.datums)})"
+                )
+        elif self.datums is not None and self.type != "position":
+            raise ValueError(f"datums: does not apply to type {self.type!r}")
+        if self.datums is not None and len(set(self.datums)) != len(self.datums):
+            raise ValueError(f"datums: a datum named twice ({', '.join(self.datums)})")
+        if self.datum is not None:
+            if self.type == "depth" or self.fit_geometry not in DATUM_ELEMENTS:
+                raise ValueError(
+                    f"datum: a datum feature is a plane, circle, cylinder or sphere (this one "
+                    f"is a {self.type} of a {self.fit_geometry})"
+                )
+            if self.datums is not None and self.datum in self.datums:
+                raise ValueError(f"datums: a feature cannot refer to its own datum {self.datum}")
         if self.filter_upr is not None and self.type not in ("roundness", "cylindricity"):
             raise ValueError(
                 "filter_upr: applies to roundness and cylindricity only (this feature is "
@@ -658,6 +750,12 @@ class FeatureSection(Section):
     @property
     def fit_geometry(self) -> str:
         return self.geometry or FEATURE_GEOMETRIES[self.type][0]
+
+    @property
+    def geometrical(self) -> bool:
+        """Whether this is a geometrical tolerance to datums (orientation, coaxiality,
+        concentricity, run-out) whose value is a zone's width from 0."""
+        return self.type in ORIENTATIONS + TO_AXIS
 
     @property
     def upr(self) -> int:
@@ -694,6 +792,49 @@ class FeatureSection(Section):
         parts = [f"{self.upr} UPR round it" if self.upr else "unfiltered round it"]
         parts.append(f"{self.cutoff_mm:g} mm along it" if self.cutoff_mm else "unfiltered along it")
         return f"surface filtered: Gaussian, {' and '.join(parts)} (ISO 12180-2, ISO 16610-61)"
+
+
+class AlignmentSection(Section):
+    """A part coordinate system from datum features, the 3-2-1 construction (ISO 5459)."""
+
+    name: Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$", max_length=40)] = Field(
+        description="The alignment's name, which features' alignment key gives."
+    )
+    datums: Annotated[list[DatumLabel], Field(min_length=1, max_length=3)] = Field(
+        description="Its datums, primary first: the primary's plane (or axis) gives z, the next "
+        "that fixes a direction gives x, and each fixes the origin's coordinates it can."
+    )
+
+    @model_validator(mode="after")
+    def _check(self) -> AlignmentSection:
+        if len(set(self.datums)) != len(self.datums):
+            raise ValueError(f"datums: a datum named twice ({', '.join(self.datums)})")
+        return self
+
+
+def frame_fixes(kinds: list[str]) -> set[str]:
+    """What a datum reference frame of datum elements of these kinds ("plane", "axis", "point",
+    primary first) fixes, as `measure.datums.datum_frame` builds it: "x", "y", "z", "rotation"
+    (about z); a plane after an axis primary taken to lie across it (a flange's face)."""
+    if not kinds or kinds[0] == "point":
+        return set()
+    fixed = {"z"} if kinds[0] == "plane" else {"x", "y"}
+    for kind in kinds[1:]:
+        if kind == "plane":
+            if kinds[0] == "axis" and "z" not in fixed:
+                fixed.add("z")
+            elif "rotation" not in fixed:
+                fixed |= {"rotation", "x"}
+            else:
+                fixed.add("y" if "x" in fixed else "x")
+        else:
+            if "x" not in fixed:
+                fixed |= {"x", "y"}
+            elif "rotation" not in fixed:
+                fixed.add("rotation")
+            else:
+                fixed.add("y")
+    return fixed
 
 
 class ReportSection(Section):
@@ -837,6 +978,10 @@ class Job(Section):
     gpis: GpisSection = Field(default_factory=GpisSection)
     surface: SurfaceSection = Field(default_factory=SurfaceSection)
     measure: MeasureSection = Field(default_factory=MeasureSection)
+    alignments: Annotated[list[AlignmentSection], Field(max_length=20)] = Field(
+        default_factory=list,
+        description="Part coordinate systems (3-2-1 from datum features), which features name.",
+    )
     features: Annotated[list[FeatureSection], Field(max_length=MAX_FEATURES)] = Field(
         default_factory=list
     )
@@ -890,7 +1035,105 @@ class Job(Section):
                 f"{cells:,.0f} cells at {step:g} mm (at most {MAX_GRID_CELLS:,}): coarsen it or "
                 "shrink the workspace box"
             )
+        self._check_datums()
         return self
+
+    def datum_feature(self, label: str) -> FeatureSection:
+        """The feature that is datum `label`."""
+        for feature in self.features:
+            if feature.datum == label:
+                return feature
+        raise KeyError(label)
+
+    def alignment_named(self, name: str) -> AlignmentSection:
+        for alignment in self.alignments:
+            if alignment.name == name:
+                return alignment
+        raise KeyError(name)
+
+    def datums_of(self, feature: FeatureSection) -> list[FeatureSection]:
+        """The datum features a feature refers to, primary first: its datums; for a position
+        without them, its alignment's (its nominal is in that frame)."""
+        labels = feature.datums
+        if labels is None and feature.type == "position" and feature.alignment is not None:
+            labels = self.alignment_named(feature.alignment).datums
+        return [self.datum_feature(label) for label in labels or ()]
+
+    def _check_datums(self) -> None:
+        """Datum labels given once, every datum and alignment a feature names defined, and each
+        datum of the kind its use needs (ISO 5459, ISO 1101)."""
+        given: dict[str, int] = {}
+        for i, feature in enumerate(self.features):
+            if feature.datum is None:
+                continue
+            if feature.datum in given:
+                j = given[feature.datum]
+                raise ValueError(
+                    f"features[{i}].datum: datum {feature.datum} is given twice (features[{j}] "
+                    f"{self.features[j].name!r} is datum {feature.datum} too)"
+                )
+            given[feature.datum] = i
+        known = ", ".join(sorted(given)) or "none"
+        names = [a.name for a in self.alignments]
+        if len(set(names)) != len(names):
+            raise ValueError("alignments: an alignment name is given twice")
+
+        def kinds(key: str, labels: list[str]) -> list[str]:
+            for label in labels:
+                if label not in given:
+                    raise ValueError(
+                        f"{key}: no feature is datum {label} (datum features: {known})"
+                    )
+            return [DATUM_ELEMENTS[self.features[given[label]].fit_geometry] for label in labels]
+
+        for i, alignment in enumerate(self.alignments):
+            found = kinds(f"alignments[{i}].datums", alignment.datums)
+            if found[0] == "point":
+                raise ValueError(
+                    f"alignments[{i}].datums: the primary datum {alignment.datums[0]} is a "
+                    "sphere's centre; a primary datum is a plane or an axis"
+                )
+        for i, feature in enumerate(self.features):
+            key = f"features[{i}]"
+            if feature.alignment is not None and feature.alignment not in names:
+                raise ValueError(
+                    f"{key}.alignment: no [[alignments]] entry {feature.alignment!r} (expected "
+                    f"one of: {', '.join(names) or 'none defined'})"
+                )
+            labels = feature.datums
+            if labels is None and feature.type == "position" and feature.alignment is not None:
+                labels = self.alignment_named(feature.alignment).datums
+            if not labels:
+                continue
+            source = "datums" if feature.datums is not None else "alignment"
+            found = kinds(f"{key}.{source}", labels)
+            if feature.type in ORIENTATIONS and found[0] == "point":
+                raise ValueError(
+                    f"{key}.datums: datum {labels[0]} is a sphere's centre; an orientation "
+                    "refers to a plane or an axis"
+                )
+            if feature.type in TO_AXIS and found[0] != "axis":
+                raise ValueError(
+                    f"{key}.datums: datum {labels[0]} is a {found[0]}; a {feature.type} refers "
+                    "to an axis (a cylinder's or a circle's)"
+                )
+            if feature.type == "position":
+                if found[0] == "point":
+                    raise ValueError(
+                        f"{key}.{source}: the primary datum {labels[0]} is a sphere's centre; a "
+                        "primary datum is a plane or an axis"
+                    )
+                assert feature.nominal_position_mm is not None
+                x, y, _ = feature.nominal_position_mm
+                need = {"x", "y", "z"} if feature.fit_geometry == "sphere" else {"x", "y"}
+                if math.hypot(x, y) > 1e-9:
+                    need.add("rotation")
+                loose = sorted(need - frame_fixes(found))
+                if loose:
+                    raise ValueError(
+                        f"{key}.{source}: the datums {'|'.join(labels)} leave the frame's "
+                        f"{', '.join(loose)} free, which its nominal_position_mm needs fixed"
+                    )
 
     def warnings(self) -> list[str]:
         """What a valid job asks for that it will not get, one `key: message` line each: a

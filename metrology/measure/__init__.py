@@ -8,6 +8,7 @@ from metrology.measure.compensation import (
     tip_intrusion,
 )
 from metrology.measure.contacts import ContactErrors, Misfit, ResidualField
+from metrology.measure.datums import DatumElement, Frame, datum_element, datum_frame
 from metrology.measure.features import (
     COVERAGE_K,
     IndependentErrors,
@@ -19,6 +20,7 @@ from metrology.measure.features import (
     feature_result,
     fitted_deviations,
     measure,
+    measure_frame,
     select,
 )
 from metrology.measure.fit import (
@@ -50,6 +52,11 @@ from metrology.measure.reference import (
 )
 
 __all__ = [
+    "DatumElement",
+    "Frame",
+    "datum_element",
+    "datum_frame",
+    "measure_frame",
     "COVERAGE_K",
     "CircleFit",
     "ContactErrors",

@@ -25,6 +25,7 @@ tolerance zone, `fail` when it lies wholly outside, otherwise `indeterminate`.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from functools import partial
 from typing import Protocol, runtime_checkable
@@ -32,10 +33,20 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 from scipy.spatial import cKDTree
 
-from metrology.config import FeatureSection, MeasureSection, RegionSection
+from metrology.config import ORIENTATIONS, TO_AXIS, FeatureSection, MeasureSection, RegionSection
 from metrology.errors import NotMeasurable
 from metrology.geometry import carry_to_z, check_points
 from metrology.measure.contacts import ContactErrors, ResidualField
+from metrology.measure.datums import (
+    Frame,
+    datum_element,
+    datum_frame,
+    expressed,
+    orientation,
+    position_in,
+    to_axis,
+    toleranced,
+)
 from metrology.measure.filters import filtered_cylinder, filtered_section
 from metrology.measure.fit import (
     fit_circle,
@@ -85,6 +96,9 @@ class IndependentErrors:
         return rng.normal(size=(n, len(indices))) * sigma
 
 
+_NO_ERRORS = IndependentErrors(0.0)  # where only a fit is wanted, no uncertainty
+
+
 @dataclass(frozen=True)
 class Measurement:
     """A feature's value, its standard uncertainty and the bias of extreme-value features."""
@@ -124,11 +138,13 @@ class Measurement:
 
 
 def biased(feature: FeatureSection) -> bool:
-    """Whether noise moves the feature's value one way: form, diameters on extreme points, and
-    position (2 × a distance: noise on a centre exactly at its nominal reads as a positive one)."""
+    """Whether noise moves the feature's value one way: form, diameters on extreme points,
+    position (2 × a distance: noise on a centre exactly at its nominal reads as a positive one)
+    and the geometrical tolerances to datums (a zone's width, or 2 × a distance)."""
     return (
         feature.type in FORM_TYPES
         or feature.type == "position"
+        or feature.geometrical
         or (feature.type == "diameter" and feature.method in EXTREME_SIZES)
     )
 
@@ -220,7 +236,7 @@ def element(feature: FeatureSection, points: np.ndarray, normals: np.ndarray) ->
     def vec(v) -> list[float]:
         return [round(float(x), 6) for x in v]
 
-    if feature.type in ("flatness", "depth"):
+    if feature.fit_geometry == "plane":
         plane = fit_plane(points, "min_zone" if feature.method == "min_zone" else "lsq")
         return {"point_mm": vec(plane.point), "normal": vec(plane.normal)}
     if feature.type == "cone_angle":
@@ -299,7 +315,7 @@ def ideal(feature: FeatureSection, points: np.ndarray, normals: np.ndarray) -> n
     """A form or diameter feature's points moved onto its fitted ideal geometry (circle, cylinder,
     sphere or plane). A circle in a section plane is fitted to the carried points, and each point
     moves as its carried one must (points too flat to carry stay where they are)."""
-    if feature.type == "flatness":
+    if feature.fit_geometry == "plane":
         fit = fit_plane(points, "min_zone" if feature.method == "min_zone" else "lsq")
         return points - np.outer(fit.residuals, fit.normal)
     geometry = feature.fit_geometry
@@ -359,7 +375,7 @@ def _deviation_from_ideal(
     """Signed distances (n,) of points from the least-squares ideal geometry of the feature's
     kind fitted to them (NaN where a point does not carry to a circle's section), and the unit
     directions (n, 3) in which they grow."""
-    if feature.type in ("flatness", "depth"):
+    if feature.fit_geometry == "plane":
         plane = fit_plane(points)
         return plane.residuals, np.broadcast_to(plane.normal, points.shape)
     if feature.type == "cone_angle":
@@ -419,7 +435,7 @@ def along_the_fit(
     keeps the reconstruction's normals (points: those compensated along them)."""
     if feature.type == "cone_angle":
         return points, normals
-    geometry = "plane" if feature.type in ("flatness", "depth") else feature.fit_geometry
+    geometry = feature.fit_geometry
     if geometry == "plane":
         n = np.tile(fit_plane(centres).normal, (len(centres), 1))
     elif geometry == "circle":
@@ -459,6 +475,81 @@ def _wall_normals(centres: np.ndarray, normals: np.ndarray) -> np.ndarray:
     return out / np.linalg.norm(out, axis=1, keepdims=True)
 
 
+def _source(
+    feature: FeatureSection,
+    datums: Sequence[FeatureSection],
+    surface: PointSet,
+    contacts: PointSet | None,
+    rules: MeasureSection | None,
+) -> tuple[PointSet, list[FeatureSection], list[np.ndarray], int, str | None]:
+    """What a feature (with its datums' regions) is fitted to: the source (the compensated
+    contacts where the rules say so and every region holds MIN_CONTACTS of them, else the
+    surface), each region's own feature (the feature's, its datums'), the regions' indices clear
+    of edges, how many the edge rule left out, and why the surface stands in for the contacts."""
+    fallback = None
+    if rules is not None and rules.points == "contacts" and contacts is not None:
+        try:
+            sections, regions, dropped = _select(feature, datums, contacts, surface, rules)
+            if min(len(idx) for idx in regions) >= MIN_CONTACTS:
+                if feature.method in EXTREME_SIZES and feature.fit_geometry == "circle":
+                    _check_closed(feature, contacts, regions[0])
+                return contacts, sections, regions, dropped, None
+            fallback = f"only {min(len(idx) for idx in regions)} contacts in the region"
+        except NotMeasurable as exc:
+            fallback = f"the contacts: {exc}"
+    sections, regions, dropped = _select(feature, datums, surface, surface, rules)
+    return surface, sections, regions, dropped, fallback
+
+
+def _compensated(
+    source: PointSet, sections: list[FeatureSection], regions: list[np.ndarray]
+) -> tuple[np.ndarray, np.ndarray, bool]:
+    """The source's points and normals, each region's contacts compensated again along its own
+    feature's fit (`along_the_fit`) where the source is contacts with their probe centres; and
+    whether it was."""
+    sp, sn = source.points, source.normals
+    if source.centres is None or source.tip_radius_mm <= 0:
+        return sp, sn, False
+    sp, sn = sp.copy(), sn.copy()
+    try:
+        for section, idx in zip(sections, regions, strict=True):
+            sp[idx], sn[idx] = along_the_fit(
+                section, source.centres[idx], sp[idx], sn[idx], source.tip_radius_mm
+            )
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        raise NotMeasurable(f"fit failed: {exc}") from None
+    return sp, sn, True
+
+
+def measure_frame(
+    datums: Sequence[FeatureSection],
+    points,
+    normals,
+    *,
+    contacts: PointSet | None = None,
+    rules: MeasureSection | None = None,
+) -> Frame:
+    """The datum reference frame (an alignment's) of these datum features, primary first, on the
+    measured surface (or the compensated contacts, by the rules, as their features are fitted);
+    NotMeasurable says why it cannot be built."""
+    surface = PointSet(check_points(points), check_points(normals, name="normals"), _NO_ERRORS)
+    source, sections, regions, _, _ = _source(datums[0], datums[1:], surface, contacts, rules)
+    need = MIN_POINTS if rules is None else MIN_CONTACTS
+    for section, idx in zip(sections, regions, strict=True):
+        if len(idx) < need:
+            raise NotMeasurable(
+                f"datum {section.datum} ({section.name!r}): only {len(idx)} points in its region "
+                f"(need {need})"
+            )
+    sp, sn, _ = _compensated(source, sections, regions)
+    try:
+        return datum_frame(
+            [datum_element(d, sp[idx], sn[idx]) for d, idx in zip(sections, regions, strict=True)]
+        )
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        raise NotMeasurable(f"fit failed: {exc}") from None
+
+
 def measure(
     feature: FeatureSection,
     points,
@@ -470,6 +561,8 @@ def measure(
     contacts: PointSet | None = None,
     misfit: ResidualField | None = None,
     rules: MeasureSection | None = None,
+    datums: Sequence[FeatureSection] = (),
+    frame: Frame | None = None,
 ) -> Measurement:
     """Value and standard uncertainty of a feature; NotMeasurable says why it could not be measured.
 
@@ -478,49 +571,31 @@ def measure(
     the feature is fitted to the compensated contacts where rules.points says so and the region
     holds enough of them (else to the surface), points near an edge are left out of its region,
     and, fitted to the surface, the contacts' misfit (`misfit`) gives the reconstruction's bias,
-    which the interval takes on its side. Without rules: the paper's way, the surface as it is."""
+    which the interval takes on its side. Without rules: the paper's way, the surface as it is.
+    datums: the datum features a geometrical tolerance refers to, primary first (their regions
+    drawn with the feature's, jointly, and refitted in every draw); frame: the alignment the
+    fitted element is given in."""
     p, n = check_points(points), check_points(normals, name="normals")
     if not isinstance(errors, SurfaceErrors):
         errors = IndependentErrors(errors)
     surface = PointSet(p, n, errors)
-    source, fallback = surface, None
-    if rules is not None and rules.points == "contacts" and contacts is not None:
-        try:
-            regions, dropped = _select(feature, contacts, surface, rules)
-            if min(len(idx) for idx in regions) >= MIN_CONTACTS:
-                source = contacts
-                if feature.method in EXTREME_SIZES and feature.fit_geometry == "circle":
-                    _check_closed(feature, contacts, regions[0])
-            else:
-                fallback = f"only {min(len(idx) for idx in regions)} contacts in the region"
-        except NotMeasurable as exc:
-            source, fallback = surface, f"the contacts: {exc}"
-    if source is surface:
-        regions, dropped = _select(feature, surface, surface, rules)
+    source, sections, regions, dropped, fallback = _source(
+        feature, datums, surface, contacts, rules
+    )
     need = MIN_POINTS if rules is None else MIN_CONTACTS
-    for idx in regions:
+    for section, idx in zip(sections, regions, strict=True):
         if len(idx) < need:
             clear = " clear of edges" if dropped else ""
+            whose = "" if section is feature else f" of datum {section.datum} ({section.name!r})"
             raise NotMeasurable(
                 f"only {len(idx)} {'contacts' if source is contacts else 'reconstructed points'} "
-                f"in the region{clear} (need {need})"
+                f"in the region{whose}{clear} (need {need})"
             )
     closed = rules is not None and feature.method in EXTREME_SIZES
     if closed and source is surface and feature.fit_geometry == "circle":  # contacts: done above
         _check_closed(feature, source, regions[0])
-    sp, sn = source.points, source.normals
-    along = source is contacts and source.centres is not None and source.tip_radius_mm > 0
-    refit_wall = along and feature.fit_geometry == "circle" and feature.type != "cone_angle"
-    if along:
-        assert source.centres is not None
-        sp, sn = sp.copy(), sn.copy()
-        try:
-            for idx in regions:
-                sp[idx], sn[idx] = along_the_fit(
-                    feature, source.centres[idx], sp[idx], sn[idx], source.tip_radius_mm
-                )
-        except (ValueError, np.linalg.LinAlgError) as exc:
-            raise NotMeasurable(f"fit failed: {exc}") from None
+    sp, sn, along = _compensated(source, sections, regions)
+    refit_wall = [along and s.fit_geometry == "circle" and s.type != "cone_angle" for s in sections]
     errors_of_source = source.errors
     if (
         source is contacts
@@ -529,20 +604,23 @@ def measure(
     ):  # the region's own scatter about its fitted feature
         try:
             every = np.concatenate(regions)
-            residuals = np.concatenate([_residuals(feature, sp[idx], sn[idx]) for idx in regions])
+            residuals = np.concatenate(
+                [_residuals(s, sp[idx], sn[idx]) for s, idx in zip(sections, regions, strict=True)]
+            )
             errors_of_source = source.errors.local(every, residuals)
         except (ValueError, np.linalg.LinAlgError) as exc:
             raise NotMeasurable(f"fit failed: {exc}") from None
 
     def evaluate(sets):
+        if feature.geometrical or datums:
+            return referenced_value(feature, datums, sets)
         return value(feature, *[a for pts, nrm in sets for a in (pts, nrm)])
 
     try:
         measured = evaluate([(sp[idx], sn[idx]) for idx in regions])
+        joint = max(JOINT_POINTS // len(regions), MIN_CONTACTS)
         subsets = [
-            idx
-            if len(idx) <= JOINT_POINTS
-            else np.sort(rng.choice(idx, JOINT_POINTS, replace=False))
+            idx if len(idx) <= joint else np.sort(rng.choice(idx, joint, replace=False))
             for idx in regions
         ]
         union, where = np.unique(
@@ -553,25 +631,31 @@ def measure(
         samples = []
         for d in range(draws):
             drawn = []
-            for s, col in zip(subsets, columns, strict=True):
+            for s, col, section, wall in zip(subsets, columns, sections, refit_wall, strict=True):
                 boot = rng.integers(0, len(s), len(s))
                 pts, nrm = sp[s[boot]] + shifts[d, col[boot]][:, None] * sn[s[boot]], sn[s[boot]]
-                if refit_wall:  # the drawn centres' own wall: its slope's uncertainty in U
+                if wall:  # the drawn centres' own wall: its slope's uncertainty in U
                     r = source.tip_radius_mm
-                    pts, nrm = along_the_fit(feature, pts - r * nrm, pts, nrm, r)
+                    pts, nrm = along_the_fit(section, pts - r * nrm, pts, nrm, r)
                 drawn.append((pts, nrm))
             samples.append(evaluate(drawn))
         bias = 0.0
-        if biased(
-            feature
-        ):  # the same errors on a perfect feature, every point of the subset (the value uses all)
-            s, col = subsets[0], columns[0]
-            on_ideal = ideal(feature, sp[s], sn[s])
+        if biased(feature):  # the same errors on perfect features (every point of the subsets)
+            on_ideal = [
+                ideal(section, sp[s], sn[s]) for s, section in zip(subsets, sections, strict=True)
+            ]
             perfect = [
-                evaluate([(on_ideal + shifts[d, col][:, None] * sn[s], sn[s])])
+                evaluate(
+                    [
+                        (q + shifts[d, col][:, None] * sn[s], sn[s])
+                        for q, s, col in zip(on_ideal, subsets, columns, strict=True)
+                    ]
+                )
                 for d in range(draws)
             ]
-            bias = float(np.mean(perfect)) - evaluate([(on_ideal, sn[s])])
+            bias = float(np.mean(perfect)) - evaluate(
+                [(q, sn[s]) for q, s in zip(on_ideal, subsets, strict=True)]
+            )
         model_bias, misfit_mm = 0.0, None
         if misfit is not None and rules is not None:
             found = [misfit.at(sp[idx]) for idx in regions]
@@ -579,7 +663,8 @@ def measure(
             if source is surface:  # the value on the surface moved onto the contacts
                 # a fit averages the misfit's noise over the region; a form's peak-to-valley would
                 # take its extremes, so form moves by the real misfit only
-                use = [f.significant if feature.type in FORM_TYPES else f.supported for f in found]
+                zone = feature.type in FORM_TYPES or feature.geometrical
+                use = [f.significant if zone else f.supported for f in found]
                 moved = [
                     (sp[idx] + np.where(u, f.estimate, 0.0)[:, None] * sn[idx], sn[idx])
                     for idx, f, u in zip(regions, found, use, strict=True)
@@ -592,6 +677,8 @@ def measure(
         profile = form_profile(feature, sp[regions[0]], sn[regions[0]])
     except (ValueError, np.linalg.LinAlgError) as exc:
         raise NotMeasurable(f"fit failed: {exc}") from None
+    if frame is not None:
+        fitted = expressed(fitted, frame, feature.alignment or "")
     m = Measurement(
         float(measured),
         float(np.std(samples, ddof=1)),
@@ -612,6 +699,22 @@ def measure(
     return m
 
 
+def referenced_value(
+    feature: FeatureSection, datums: Sequence[FeatureSection], sets: list
+) -> float:
+    """One evaluation of a geometrical tolerance to datums (or a position in a datum reference
+    frame): sets, the (points, normals) of the feature's region and of each datum's, in order."""
+    own = toleranced(feature, *sets[0])
+    elements = [datum_element(d, *s) for d, s in zip(datums, sets[1:], strict=True)]
+    if feature.type in ORIENTATIONS:
+        return orientation(feature, own, elements[0])
+    if feature.type in TO_AXIS:
+        return to_axis(feature, own, elements[0])
+    if feature.type == "position":
+        return position_in(feature, own, datum_frame(elements))
+    raise ValueError(f"{feature.type!r} refers to no datum")
+
+
 def _robust_axis(normals: np.ndarray) -> np.ndarray:
     """The direction most square to the normals, by reweighted least squares: normals far from
     square to it (a wedged tip's, an edge's) weigh little (Cauchy weights at ROBUST_START_DEG)."""
@@ -624,21 +727,29 @@ def _robust_axis(normals: np.ndarray) -> np.ndarray:
 
 
 def _select(
-    feature: FeatureSection, points: PointSet, surface: PointSet, rules: MeasureSection | None
-) -> tuple[list[np.ndarray], int]:
-    """The region's (and region_to's) points, clear of edges by the rules: their indices, and how
-    many the edge rule left out."""
-    regions = _regions(feature, points)
-    if rules is None or rules.edge_margin_mm <= 0 or feature.method in EXTREME_SIZES:
-        return regions, 0
+    feature: FeatureSection,
+    datums: Sequence[FeatureSection],
+    points: PointSet,
+    surface: PointSet,
+    rules: MeasureSection | None,
+) -> tuple[list[FeatureSection], list[np.ndarray], int]:
+    """The region's (and region_to's, and each datum feature's) points, clear of edges by the
+    rules: each region's own feature, their indices, and how many the edge rule left out."""
+    own = _regions(feature, points)
+    sections = [feature] * len(own) + list(datums)
+    regions = own + [_regions(d, points)[0] for d in datums]
+    if rules is None or rules.edge_margin_mm <= 0:
+        return sections, regions, 0
     try:
         cleared = [
-            _clear_of_edges(feature, points, idx, surface, rules) if len(idx) >= MIN_POINTS else idx
-            for idx in regions
+            _clear_of_edges(s, points, idx, surface, rules)
+            if len(idx) >= MIN_POINTS and s.method not in EXTREME_SIZES
+            else idx
+            for s, idx in zip(sections, regions, strict=True)
         ]
     except (ValueError, np.linalg.LinAlgError) as exc:
         raise NotMeasurable(f"fit failed: {exc}") from None
-    return cleared, sum(len(a) - len(b) for a, b in zip(regions, cleared, strict=True))
+    return sections, cleared, sum(len(a) - len(b) for a, b in zip(regions, cleared, strict=True))
 
 
 def _check_closed(feature: FeatureSection, points: PointSet, idx: np.ndarray) -> None:
@@ -665,7 +776,7 @@ def _check_closed(feature: FeatureSection, points: PointSet, idx: np.ndarray) ->
 def _residuals(feature: FeatureSection, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
     """Each point's signed distance (mm) from the feature's least-squares geometry fitted to one
     region's points (a circle's points too flat to carry to its section: 0)."""
-    if feature.type in ("flatness", "depth"):
+    if feature.fit_geometry == "plane":
         return fit_plane(points).residuals
     if feature.type == "cone_angle":
         return fit_cone(points, normals).residuals
@@ -741,7 +852,7 @@ def _agreement(
     (m, 3), |cos| of the angle between each normal and the fitted feature's normal there (for a
     circle, in the section's plane: a normal far from level agrees with no circle). first: a
     plane's normal is the points' mean normal (robust to a minority of points off the plane)."""
-    if feature.type in ("flatness", "depth"):
+    if feature.fit_geometry == "plane":
         if first:
             mean = normals.mean(axis=0)
             plane = mean / max(float(np.linalg.norm(mean)), 1e-12)
@@ -851,6 +962,8 @@ def feature_result(
     contacts: PointSet | None = None,
     misfit: ResidualField | None = None,
     rules: MeasureSection | None = None,
+    datums: Sequence[FeatureSection] = (),
+    frame: Frame | None = None,
 ) -> FeatureResult:
     """Measure one job feature and judge it against its tolerance.
 
@@ -858,18 +971,20 @@ def feature_result(
     surface (mm) and its unit normals toward the material; errors, a SurfaceErrors over those
     points, or σ (mm) for independent errors; rng, the Monte-Carlo stream; draws, their number;
     contacts, misfit, rules: the compensated contacts, their misfit to the surface and the job's
-    [measure] rules (see `measure`; without rules, the paper's way on the surface).
+    [measure] rules (see `measure`; without rules, the paper's way on the surface); datums: the
+    datum features of its `datums` (for a position without them, its alignment's), primary first;
+    frame: its alignment's coordinate system, which the fitted element is given in.
     Returns: a FeatureResult in the feature's unit (mm, or deg for cone angles), `not_measured`
     with the reason when the region has too few points or the fit fails.
     """
     angular = feature.type == "cone_angle"
     unit = "deg" if angular else "mm"
     tol_plus = feature.tol_plus_deg if angular else feature.tol_plus_mm
-    if feature.type == "position":
+    if feature.type == "position" or feature.tol_diameter_mm is not None:
         tol_plus = feature.tol_diameter_mm
     tol_minus = feature.tol_minus_deg if angular else feature.tol_minus_mm
     nominal: float | None = feature.nominal_deg if angular else feature.nominal_mm
-    if feature.type in FORM_TYPES or feature.type == "position":
+    if feature.type in FORM_TYPES or feature.type == "position" or feature.geometrical:
         nominal, tol_minus = 0.0, None
     assert nominal is not None and tol_plus is not None, "the job schema requires both"
     result = partial(
@@ -882,6 +997,9 @@ def feature_result(
         nominal,
         tol_plus=tol_plus,
         tol_minus=tol_minus,
+        datum=feature.datum,
+        datums=[d.datum or "" for d in datums] or None,
+        diameter_zone=feature.tol_diameter_mm is not None,
     )
     try:
         m = measure(
@@ -894,6 +1012,8 @@ def feature_result(
             contacts=contacts,
             misfit=misfit,
             rules=rules,
+            datums=datums,
+            frame=frame,
         )
     except NotMeasurable as exc:
         return result(None, None, uncertainty=None, verdict="not_measured", note=str(exc))
@@ -902,7 +1022,7 @@ def feature_result(
         m.value - nominal,
         uncertainty=m.U_upper,
         verdict=decide(m.value, m.U_upper, nominal, tol_plus, tol_minus, m.U_lower),
-        note=_note(feature, m, unit, rules),
+        note=_note(feature, m, unit, rules, datums),
         uncertainty_lower=m.U_lower if m.one_sided else None,
         fitted_to=m.fitted_to if rules is not None else None,
         model_bias_mm=m.misfit_mm,
@@ -913,7 +1033,44 @@ def feature_result(
     )
 
 
-def _note(feature: FeatureSection, m: Measurement, unit: str, rules: MeasureSection | None) -> str:
+DATUM_WORDS = {
+    "plane": "plane",
+    "cylinder": "axis",
+    "circle": "axis (vertical, through its centre)",
+    "sphere": "centre",
+}
+ZONE_WORDS = {
+    "planes": "zone: two parallel planes, oriented to the datum, that hold the surface",
+    "axis_planes": "zone: two parallel planes, oriented to the datum, that hold the fitted axis "
+    "over its length",
+    "axis_cylinder": "zone: a cylinder ⌀t about the axis's nominal direction that holds the "
+    "fitted axis over its length",
+    "coaxial": "value 2 × the largest distance of the fitted axis's ends from the datum axis",
+    "concentric": "value 2 × the distance of the circle's centre from the datum axis",
+    "runout": "value the spread of the points' distances from the datum axis (full indicator "
+    "movement)",
+}
+
+
+def _zone(feature: FeatureSection) -> str:
+    if feature.type in ("circular_runout", "total_runout"):
+        return "runout"
+    if feature.type == "coaxiality":
+        return "coaxial"
+    if feature.type == "concentricity":
+        return "concentric"
+    if feature.fit_geometry == "plane":
+        return "planes"
+    return "axis_cylinder" if feature.tol_diameter_mm is not None else "axis_planes"
+
+
+def _note(
+    feature: FeatureSection,
+    m: Measurement,
+    unit: str,
+    rules: MeasureSection | None,
+    datums: Sequence[FeatureSection] = (),
+) -> str:
     """How the feature was measured, in a line of clauses."""
     if rules is None:
         clauses = [f"{m.n_points} points"]
@@ -940,9 +1097,21 @@ def _note(feature: FeatureSection, m: Measurement, unit: str, rules: MeasureSect
             f"≈{m.bias:.2f} {unit} cannot be resolved here (the interval reaches down toward it)"
         )
     elif feature.type == "position":
+        where = (
+            f"in the datum reference frame {'|'.join(d.datum or '' for d in datums)}"
+            if datums
+            else "in the cell's frame"
+        )
         clauses.append(
-            f"value 2 × the centre's distance from its nominal (ISO 1101's ⌀ zone); bias "
+            f"value 2 × the centre's distance from its nominal {where} (ISO 1101's ⌀ zone); bias "
             f"{m.bias:+.4f} {unit} (how the noise moves that of a centre where this one was fitted)"
+        )
+    elif feature.geometrical:
+        clauses.append(
+            f"to datum {datums[0].datum} ({datums[0].name!r}, its least-squares "
+            f"{DATUM_WORDS[datums[0].fit_geometry]}); {ZONE_WORDS[_zone(feature)]}; bias "
+            f"{m.bias:+.4f} {unit} (how this reconstruction's noise widens a perfect feature's "
+            "zone: the interval reaches down toward it)"
         )
     elif biased(feature):
         clauses.append(

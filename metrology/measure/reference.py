@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import trimesh
+from scipy.spatial.transform import Rotation
 
 from metrology.config import Job, PartSection
 from metrology.errors import JobError, MetrologyError
@@ -18,9 +19,27 @@ METRES_SUSPECT_MM = 2.0  # a part mesh smaller than this across was drawn in met
 REACH_SAMPLES = 5000  # samples of the touchable surface a feature region is checked against
 
 
+def part_pose(pose_mm_deg) -> np.ndarray:
+    """The 4 × 4 transform of [x, y, z, rx, ry, rz] (mm, deg; turned about the fixed x, y, z in
+    that order, then moved)."""
+    out = np.eye(4)
+    out[:3, :3] = Rotation.from_euler("xyz", pose_mm_deg[3:], degrees=True).as_matrix()
+    out[:3, 3] = pose_mm_deg[:3]
+    return out
+
+
 def reference_mesh(part: PartSection) -> trimesh.Trimesh:
-    """The part's reference mesh (mm): the generator's, or the file's, which must be a closed,
-    outward-wound surface of finite vertices in millimetres (MetrologyError naming the file)."""
+    """The part's reference mesh (mm) where it stands in the cell (`pose_mm_deg`): the
+    generator's, or the file's, which must be a closed, outward-wound surface of finite vertices
+    in millimetres (MetrologyError naming the file)."""
+    mesh = _unposed_mesh(part)
+    if part.pose_mm_deg is not None:
+        mesh = mesh.copy()
+        mesh.apply_transform(part_pose(part.pose_mm_deg))
+    return mesh
+
+
+def _unposed_mesh(part: PartSection) -> trimesh.Trimesh:
     if part.generator is not None:
         return PARTS[part.generator].mesh(part.params)
     assert part.mesh is not None
@@ -95,20 +114,22 @@ def nominal_section(
     part: PartSection, mesh: trimesh.Trimesh, tip_radius_mm: float | None = None
 ) -> tuple[float | None, float | None]:
     """The section height of the diameter metric and the reference's circumscribed diameter there
-    (mm); a part from a file without `section_z_mm` has neither. A file's section is that of the
-    surface the probe (`tip_radius_mm`) can touch from the workspace box."""
+    (mm); a part from a file without `section_z_mm` has neither. A file's (or a posed part's)
+    section is that of the surface the probe (`tip_radius_mm`) can touch from the workspace box."""
+    z = part.section_z_mm
     if part.generator is not None:
         spec = PARTS[part.generator]
         p = spec.params(part.params)
-        z = part.section_z_mm if part.section_z_mm is not None else spec.section_z(p)
-        return z, spec.nominal_diameter_mm(p, z)
-    if part.section_z_mm is None:
+        z = z if z is not None else spec.section_z(p)
+        if part.pose_mm_deg is None:
+            return z, spec.nominal_diameter_mm(p, z)
+    if z is None:
         return None, None
-    section = mesh.section(plane_origin=[0, 0, part.section_z_mm], plane_normal=[0, 0, 1])
+    section = mesh.section(plane_origin=[0, 0, z], plane_normal=[0, 0, 1])  # a posed part's
     if section is None:
-        return part.section_z_mm, None
+        return z, None
     points = _touchable(mesh, np.asarray(section.vertices, dtype=np.float64), part, tip_radius_mm)
-    return part.section_z_mm, section_diameter_mm(points, part.section_z_mm, SECTION_BAND_MM)
+    return z, section_diameter_mm(points, z, SECTION_BAND_MM)
 
 
 def _touchable(

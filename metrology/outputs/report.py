@@ -30,7 +30,7 @@ from metrology.geometry import ClosestPoints
 from metrology.measure import fit_circle, fit_sphere, fitted_deviations, reference_mesh
 from metrology.outputs.ply import read_points
 from metrology.outputs.rundir import RunDirectory
-from metrology.results import digits_of, fmt_interval, fmt_value
+from metrology.results import NON_NEGATIVE, digits_of, fmt_interval, fmt_value
 
 TEMPLATES = Path(__file__).resolve().parents[2] / "report_templates"
 VERDICT_MARK = {
@@ -556,7 +556,7 @@ def _probe_line(cal: dict, probe: dict) -> str:
     return f"{name}tip r {_mm(nominal)} applied, nominal (no qualification record){sensor}"
 
 
-ONE_SIDED = ("roundness", "cylindricity", "flatness", "sphericity", "position")  # zone [0, tol]
+ONE_SIDED = NON_NEGATIVE  # zone [0, tol]: form, position and the tolerances to datums
 
 
 def _zone(f: dict) -> tuple[float, float] | None:
@@ -575,7 +575,7 @@ def tolerance_text(f: dict) -> str:
         return "–"
     d = digits_of(f.get("unit"))
     plus = fmt_value(float(f["tol_plus"]), d)
-    if f["type"] == "position":
+    if f["type"] == "position" or f.get("diameter_zone"):
         return f"⌀ {plus}"
     if f["type"] in ONE_SIDED or f.get("tol_minus") is None:
         return f"≤ {plus}"
@@ -650,7 +650,8 @@ def element_line(feature: dict) -> str:
     n = feature.get("n_points")
     fit = f"{feature.get('geometry') or ''} {feature.get('method') or ''}".strip()
     tail = f"{n} points, {fit}" if n else fit
-    return f"Fitted element ({tail}): " + ", ".join(parts)
+    where = f"in alignment {e['frame']}" if e.get("frame") else "in the cell's frame"
+    return f"Fitted element ({tail}), {where}: " + ", ".join(parts)
 
 
 def _times(results: dict) -> str:

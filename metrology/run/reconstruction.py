@@ -4,7 +4,7 @@ bench/remeasure.py's when it rebuilds a run's surface from its checkpoint."""
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -13,15 +13,18 @@ import trimesh
 
 from metrology.calibration import calibration_in_use
 from metrology.config import FeatureSection, Job, MeasureSection, load_job
+from metrology.errors import NotMeasurable
 from metrology.gpis import ERGPIS, ContactScatter, PosteriorErrors
 from metrology.measure import (
     ContactErrors,
+    Frame,
     IndependentErrors,
     PointSet,
     ReconstructionMetrics,
     ResidualField,
     compensate,
     feature_result,
+    measure_frame,
     nominal_section,
     reconstruction_metrics,
     reference_samples,
@@ -187,20 +190,55 @@ def surface_metrics(
 PAPER = "paper"  # measure_features' rules: the surface as it is, no edge rule, no bias term
 
 
+def measure_alignments(
+    job: Job, rec: Reconstruction, rules: MeasureSection | str | None = None
+) -> dict[str, Frame | str]:
+    """Each of the job's [[alignments]]: its frame from its datum features (fitted as the
+    features are, by the rules as `measure_features` takes them), or why it could not be built."""
+    use = job.measure if rules is None else None if rules == PAPER else rules
+    assert use is None or isinstance(use, MeasureSection)
+    out: dict[str, Frame | str] = {}
+    for alignment in job.alignments:
+        datums = [job.datum_feature(label) for label in alignment.datums]
+        try:
+            out[alignment.name] = measure_frame(
+                datums, rec.surface.points, rec.surface.normals, contacts=rec.contacts, rules=use
+            )
+        except NotMeasurable as exc:
+            out[alignment.name] = str(exc)
+    return out
+
+
+def alignment_records(job: Job, frames: dict[str, Frame | str]) -> list[dict[str, Any]]:
+    """results.json's alignments: each frame's record, or why it is missing."""
+    out = []
+    for alignment in job.alignments:
+        frame = frames[alignment.name]
+        head = {"name": alignment.name, "datums": list(alignment.datums)}
+        built = frame.record() if isinstance(frame, Frame) else {"not_measured": frame}
+        out.append({**head, **built})
+    return out
+
+
 def measure_features(
     job: Job,
     rec: Reconstruction,
     log: logging.Logger | None = None,
     rules: MeasureSection | str | None = None,
+    frames: dict[str, Frame | str] | None = None,
 ) -> list[FeatureResult]:
     """The job's features from a run's reconstruction by the job's [measure] rules (or the rules
-    given; PAPER for the paper's way); each logged when a log is given."""
+    given; PAPER for the paper's way), each in its alignment's frame (`frames`, or measured here);
+    each logged when a log is given."""
     use = job.measure if rules is None else None if rules == PAPER else rules
     assert use is None or isinstance(use, MeasureSection)
+    if frames is None:
+        frames = measure_alignments(job, rec, use)
     rng = np.random.default_rng([job.seed, FEATURE_STREAM])
     results = []
     surface = rec.surface
     for feature in job.features:
+        frame = frames.get(feature.alignment) if feature.alignment is not None else None
         r = feature_result(
             feature,
             surface.points,
@@ -210,7 +248,15 @@ def measure_features(
             contacts=rec.contacts,
             misfit=rec.misfit,
             rules=use,
+            datums=job.datums_of(feature),
+            frame=frame if isinstance(frame, Frame) else None,
         )
+        if isinstance(frame, str):
+            r = replace(
+                r,
+                note=f"{r.note}; alignment {feature.alignment} not built ({frame}): its element "
+                "is in the cell's frame",
+            )
         if log is not None:
             log.info(
                 "feature %s: %s %s (U %s, k = 2) %s — %s",

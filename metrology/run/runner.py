@@ -35,7 +35,7 @@ from metrology.errors import CalibrationError, MetrologyError, SafetyStop, Start
 from metrology.files import utc_now
 from metrology.geometry import mesh_area_mm2
 from metrology.gpis import ERGPIS
-from metrology.measure import checked_reference, compensate_mesh, job_warnings
+from metrology.measure import Frame, checked_reference, compensate_mesh, job_warnings
 from metrology.outputs import (
     LiveView,
     ResultsDatabase,
@@ -49,13 +49,30 @@ from metrology.results import FeatureResult, RunResults, part_verdict
 from metrology.run.progress import ExplorationProgress, stage
 from metrology.run.reconstruction import (
     Reconstruction,
+    alignment_records,
     contact_evidence,
+    measure_alignments,
     measure_features,
     measured_surface,
     reconstruction_warnings,
     surface_metrics,
 )
 from metrology.run.recorder import Checkpoint, Recorder
+
+
+def _alignment_line(record: dict[str, Any]) -> str:
+    """An alignment's record in a line of the run log."""
+    head = f"{record['name']} ({'|'.join(record['datums'])})"
+    if "not_measured" in record:
+        return f"{head}: not built — {record['not_measured']}"
+    x, y, z, rx, ry, rz = record["pose_mm_deg"]
+    free = f"; free: {', '.join(record['free'])}" if record["free"] else ""
+    rms = ", ".join(f"{k} {v * 1000:.1f} µm" for k, v in record["residuals_mm"].items())
+    return (
+        f"{head}: origin ({x:.4f}, {y:.4f}, {z:.4f}) mm, rotation ({rx:.4f}, {ry:.4f}, {rz:.4f})° "
+        f"about the cell's x, y, z; datum residuals rms {rms}{free}"
+    )
+
 
 RESUME_BACKOFF_MM = 4.0  # a resume reopens the cell this far off the surface, and farther
 SIGMA_SAMPLE = (
@@ -184,7 +201,11 @@ def _run(
         )
         rec = run.reconstruct()
         stage(progress, f"measuring {len(job.features)} feature(s)")
-        results.features = run.measure_features(rec)
+        frames = measure_alignments(job, rec)
+        results.alignments = alignment_records(job, frames)
+        for record in results.alignments:
+            log.info("alignment %s", _alignment_line(record))
+        results.features = run.measure_features(rec, frames)
         results.verdict = part_verdict(results.features)
     except KeyboardInterrupt:
         results.message = f"interrupted after {run.updates} updates; {run.next_step()}"
@@ -658,9 +679,12 @@ class Run:
         )
         return vertices, faces
 
-    def measure_features(self, rec: Reconstruction) -> list[FeatureResult]:
-        """The job's features on the measured surface, with their errors drawn from rec.errors."""
-        return measure_features(self.job, rec, self.log)
+    def measure_features(
+        self, rec: Reconstruction, frames: dict[str, Frame | str] | None = None
+    ) -> list[FeatureResult]:
+        """The job's features on the measured surface, with their errors drawn from rec.errors,
+        in their alignments' frames."""
+        return measure_features(self.job, rec, self.log, frames=frames)
 
     # --- the end of a run, whichever it is -----------------------------------------------
 
