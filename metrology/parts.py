@@ -39,6 +39,8 @@ class PartSpec:
     extent: Callable[[Params], float] = field(default=lambda p: 40.0)  # largest radius (mm)
     conditions: Callable[[Params], list[str]] = field(default=lambda p: [])  # "key: problem"
     apex: Callable[[Params], float] | None = None  # exterior parts closed by a point: its height
+    # a cavity's block as a rectangle (its half sides along x and y, mm) instead of the round one
+    block_half_mm: Callable[[Params], tuple[float, float]] | None = None
 
     def params(self, overrides: Params | None = None) -> Params:
         """The part's parameters: its defaults with the given overrides."""
@@ -71,6 +73,8 @@ class PartSpec:
         if out:
             return out
         room = BLOCK_RADIUS_MM if self.type == "cavity" else PLATE_RADIUS_MM
+        if self.block_half_mm is not None:
+            room = min(self.block_half_mm(p))
         if self.extent(p) > room - 5.0:
             what = "block" if self.type == "cavity" else "plate"
             out.append(
@@ -88,6 +92,22 @@ class PartSpec:
 
 def _polar(r: np.ndarray, theta: np.ndarray, cx: float = 0.0, cy: float = 0.0) -> np.ndarray:
     return np.column_stack([cx + r * np.cos(theta), cy + r * np.sin(theta)])
+
+
+def _rectangle(half_x: float, half_y: float, n: int) -> np.ndarray:
+    """n points round a rectangle centred on the axis, counter-clockwise from +x, its four corners
+    among them (so each side is one exact plane), the rest spread by angle between them."""
+    corner = np.degrees(np.arctan2(half_y, half_x))
+    corners = np.array([corner, 180 - corner, 180 + corner, 360 - corner])
+    angles = np.sort(np.r_[corners, np.linspace(0, 360, n - 4, endpoint=False)])
+    t = np.radians(angles)
+    c, s = np.cos(t), np.sin(t)
+    with np.errstate(divide="ignore"):
+        r = np.minimum(
+            np.where(np.abs(c) > 1e-12, half_x / np.abs(c), np.inf),
+            np.where(np.abs(s) > 1e-12, half_y / np.abs(s), np.inf),
+        )
+    return np.column_stack([r * c, r * s])
 
 
 def _bore(p, z, theta):
@@ -449,6 +469,19 @@ PARTS: dict[str, PartSpec] = {
             ),
         ),
         PartSpec(
+            "bored_block",
+            "Bored block",
+            "cavity",
+            {"diameter_mm": 60.0, "depth_mm": 30.0, "length_mm": 140.0, "width_mm": 110.0},
+            _bore,
+            _straight("depth_mm"),
+            lambda p: -p["depth_mm"] / 2,
+            "Ø60 bore 30 deep in the middle of a 140 × 110 block (x, y), 45 high: datum faces "
+            "for an inspection program",
+            lambda p: p["diameter_mm"] / 2,
+            block_half_mm=lambda p: (p["length_mm"] / 2, p["width_mm"] / 2),
+        ),
+        PartSpec(
             "elliptical_pocket",
             "Elliptical pocket",
             "cavity",
@@ -532,6 +565,8 @@ def build_mesh(spec: PartSpec, p: Params):
         depth = spec.height(p)
         bottom = -(depth + 15.0)
         outer = _polar(np.full_like(theta, BLOCK_RADIUS_MM), theta)
+        if spec.block_half_mm is not None:
+            outer = _rectangle(*spec.block_half_mm(p), N_THETA)
         rings = [ring(outer, bottom), ring(outer, 0.0)]
         rings += [ring(spec.outline(p, z, theta), z) for z in levels]
         first_cap = np.array([0.0, 0.0, bottom])

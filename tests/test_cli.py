@@ -129,7 +129,7 @@ def test_parts_list(capsys):
     assert main(["parts", "list"]) == 0
     out = capsys.readouterr().out
     assert "obj8" in out and "62.117" in out
-    assert "16 built-in parts (8 of them the paper's benchmark" in out
+    assert "17 built-in parts (8 of them the paper's benchmark" in out
 
 
 def test_a_warning_outside_a_run_is_one_line(monkeypatch, capsys):

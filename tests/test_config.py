@@ -86,9 +86,9 @@ def _broken(project, old, new):
         (
             'generator = "obj1"',
             'generator = "obj9"',
-            "part.generator: unknown part 'obj9' (expected one of chamfered_boss, countersink, "
-            "elliptical_pocket, filleted_boss, obj1, obj2, obj3, obj4, obj5, obj6, obj7, obj8, "
-            "refsphere, rounded_pocket, sphere_cap, stepped_bore)",
+            "part.generator: unknown part 'obj9' (expected one of bored_block, chamfered_boss, "
+            "countersink, elliptical_pocket, filleted_boss, obj1, obj2, obj3, obj4, obj5, obj6, "
+            "obj7, obj8, refsphere, rounded_pocket, sphere_cap, stepped_bore)",
         ),
         (
             'device = "auto"' if False else 'kernel = "se"',

@@ -29,6 +29,7 @@ MODELS = [
     jobmod.XArmSection,
     jobmod.NetFTSection,
     jobmod.AlignmentSection,
+    jobmod.StepSection,
 ]
 
 
@@ -80,6 +81,7 @@ def test_the_range_column_is_the_schema_s():
         "**`[measure]`**": jobmod.MeasureSection,
         "**`[[features]]`**": jobmod.FeatureSection,
         "**`[[alignments]]`**": jobmod.AlignmentSection,
+        "**`[[steps]]`**": jobmod.StepSection,
         "**`[features.region]": jobmod.RegionSection,
         "**`[calibration]`**": jobmod.CalibrationSection,
         "**`[calibrate]`**": jobmod.CalibrateSection,

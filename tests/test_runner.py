@@ -417,9 +417,9 @@ def test_numpy_warnings_go_to_the_run_log_not_the_terminal(project, tmp_path, mo
 
     real = runner.Run.measure_features
 
-    def warns(self, rec):
+    def warns(self, rec, frames=None):
         np.log(np.zeros(1))  # RuntimeWarning: divide by zero encountered in log
-        return real(self, rec)
+        return real(self, rec, frames)
 
     monkeypatch.setattr(runner.Run, "measure_features", warns)
     path = write_job(project, exploration={**SHORT, "max_updates": 2})

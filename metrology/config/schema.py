@@ -38,6 +38,7 @@ FORM_NOISE_SIGMAS = 4.0  # a perfect form reads 3.5-7 σ of probing noise (BENCH
 FILTERED_ROUNDNESS_SIGMAS = 2.5  # ... a roundness filtered at 50 UPR 2.6-3.4 σ (issue 23); a
 # cylindricity filtered at 50 UPR and 2.5 mm still 3.5-5.6 σ at 300-3000 points: FORM_NOISE_SIGMAS
 MAX_GRID_CELLS = 20_000_000  # the surface extraction grid over the workspace box
+CLEARANCE_MM = 10.0  # moves between steps pass this far above the program's highest point
 
 
 class Section(BaseModel):
@@ -312,6 +313,13 @@ class MotionSection(Section):
         description="F/T spike filter: a sample that jumps from the last plausible one by more "
         "than the probe's stiffness, the velocity limit and friction allow, plus this margin for "
         "the sensor's noise, is rejected, counted and never becomes a contact (N).",
+    )
+
+    clearance_z_mm: Coord | None = Field(
+        None,
+        description="Moves between steps (and between a touch step's points with retract = "
+        '"clearance") rise to this height first (mm); none: 10 mm above the program\'s highest '
+        "point (the workspace box's top, the start, every touch's standoff and via point).",
     )
 
     @model_validator(mode="after")
@@ -794,6 +802,183 @@ class FeatureSection(Section):
         return f"surface filtered: Gaussian, {' and '.join(parts)} (ISO 12180-2, ISO 16610-61)"
 
 
+Dimension = Annotated[float, Strict(), Field(gt=0, le=CELL_REACH_MM)]
+GridCount = Annotated[int, Strict(), Field(ge=1, le=100)]
+Margin = Annotated[float, Strict(), Field(gt=0, le=100)]
+
+
+class StepSection(Section):
+    """One step of an inspection program: the exploration, or discrete touches."""
+
+    name: str = Field(description="The step's name (progress, run log, trace).")
+    type: Literal["explore", "touch"] = Field(
+        description="explore: the autonomous ER-GPIS exploration of [part]'s workspace box to "
+        "[exploration]'s budget; touch: discrete touches, each approached along its direction "
+        "from a standoff until contact, pressed to f_target_n and held."
+    )
+    points_mm: Annotated[list[Point], Field(min_length=1, max_length=500)] | None = Field(
+        None, description="Touch: the nominal surface points to touch (mm)."
+    )
+    direction: Vec3 | None = Field(
+        None,
+        description="Touch: the approach direction into the material, for every point (a grid's "
+        "too; the grid lies square to it).",
+    )
+    directions: Annotated[list[Vec3], Field(max_length=500)] | None = Field(
+        None, description="Touch: one approach direction per point of points_mm."
+    )
+    pattern: Literal["grid", "circle"] | None = Field(
+        None,
+        description="Touch: the points from a pattern instead of points_mm: grid (a rectangle "
+        "of grid points square to direction) or circle (count points round an axis, approached "
+        "radially).",
+    )
+    centre_mm: Point | None = Field(None, description="Touch pattern: its centre (mm).")
+    size_mm: tuple[Dimension, Dimension] | None = Field(
+        None, description="Grid: its sides (mm), along u then v square to direction."
+    )
+    grid: tuple[GridCount, GridCount] | None = Field(
+        None,
+        description="Grid: points along u and v (u: the cell's x made square to direction, or "
+        "its y when direction is near x; v = direction × u).",
+    )
+    radius_mm: Dimension | None = Field(None, description="Circle: its radius (mm).")
+    count: Annotated[int, Strict(), Field(ge=3, le=500)] | None = Field(
+        None, description="Circle: its number of points, evenly spaced."
+    )
+    axis: Vec3 = Field((0.0, 0.0, 1.0), description="Circle: its axis.")
+    side: Literal["inside", "outside"] = Field(
+        "inside",
+        description="Circle: inside (a bore: approached outward from the axis) or outside (a "
+        "boss: approached inward).",
+    )
+    standoff_mm: Margin = Field(
+        3.0, description="Touch: each approach starts this far off the nominal point (mm)."
+    )
+    search_mm: Margin = Field(
+        3.0, description="Touch: how far past the nominal point it searches for contact (mm)."
+    )
+    dwell_s: Duration = Field(0.3, description="Touch: hold time at each point; its mean (s).")
+    retract: Literal["standoff", "clearance"] = Field(
+        "standoff",
+        description="Touch: between its points, back to the standoff (straight on to the next) "
+        "or up to the clearance height.",
+    )
+    via_mm: Annotated[list[Point], Field(max_length=50)] = Field(
+        default_factory=list,
+        description="Points the probe passes through, in order, on its way to this step (mm), "
+        "after rising to the clearance height.",
+    )
+
+    @model_validator(mode="after")
+    def _check(self) -> StepSection:
+        touch_keys = (
+            "points_mm",
+            "direction",
+            "directions",
+            "pattern",
+            "centre_mm",
+            "size_mm",
+            "grid",
+            "radius_mm",
+            "count",
+        )
+        given = [k for k in touch_keys if getattr(self, k) is not None]
+        if self.type == "explore":
+            if given:
+                raise ValueError(
+                    f"{given[0]}: does not apply to an explore step (its box and start are "
+                    "[part]'s, its budget [exploration]'s)"
+                )
+            return self
+        if (self.points_mm is None) == (self.pattern is None):
+            raise ValueError("points_mm: give the touch points, or a pattern (grid or circle)")
+        if self.points_mm is not None:
+            if (self.direction is None) == (self.directions is None):
+                raise ValueError("direction: give one approach direction, or directions per point")
+            if self.directions is not None and len(self.directions) != len(self.points_mm):
+                raise ValueError(
+                    f"directions: one per point ({len(self.directions)} for "
+                    f"{len(self.points_mm)} points)"
+                )
+        need = {
+            "grid": ("centre_mm", "size_mm", "grid", "direction"),
+            "circle": ("centre_mm", "radius_mm", "count"),
+        }
+        if self.pattern is not None:
+            for key in need[self.pattern]:
+                if getattr(self, key) is None:
+                    raise ValueError(f"{key}: required for a {self.pattern} pattern")
+            wrong = {
+                "grid": ("radius_mm", "count", "directions"),
+                "circle": ("size_mm", "grid", "direction", "directions"),
+            }[self.pattern]
+            for key in wrong:
+                if getattr(self, key) is not None:
+                    raise ValueError(f"{key}: does not apply to a {self.pattern} pattern")
+        for key in ("direction", "axis"):
+            v = getattr(self, key)
+            if v is not None and math.hypot(*v) == 0:
+                raise ValueError(f"{key}: must not be the zero vector")
+        for i, v in enumerate(self.directions or ()):
+            if math.hypot(*v) == 0:
+                raise ValueError(f"directions[{i}]: must not be the zero vector")
+        return self
+
+    def touches(self) -> list[tuple[tuple[float, float, float], tuple[float, float, float]]]:
+        """A touch step's (nominal point, unit approach direction) pairs, in order (mm)."""
+
+        def unit(v) -> tuple[float, float, float]:
+            n = math.hypot(*v)
+            return (v[0] / n, v[1] / n, v[2] / n)
+
+        def add(a, b, k=1.0):
+            return tuple(x + k * y for x, y in zip(a, b, strict=True))
+
+        def cross(a, b):
+            return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+        def square_basis(d):
+            e = (1.0, 0.0, 0.0) if abs(d[0]) < 0.9 else (0.0, 1.0, 0.0)
+            dot = sum(x * y for x, y in zip(e, d, strict=True))
+            u = unit(add(e, d, -dot))
+            return u, cross(d, u)
+
+        if self.points_mm is not None:
+            if self.directions is not None:
+                dirs = list(self.directions)
+            else:
+                assert self.direction is not None, "the validator requires one of them"
+                dirs = [self.direction] * len(self.points_mm)
+            return [(p, unit(d)) for p, d in zip(self.points_mm, dirs, strict=True)]
+        assert self.centre_mm is not None
+        out = []
+        if self.pattern == "grid":
+            assert self.direction is not None and self.size_mm is not None and self.grid
+            d = unit(self.direction)
+            u, v = square_basis(d)
+            for i in range(self.grid[0]):
+                for j in range(self.grid[1]):
+                    a = (i / (self.grid[0] - 1) - 0.5) * self.size_mm[0] if self.grid[0] > 1 else 0
+                    b = (j / (self.grid[1] - 1) - 0.5) * self.size_mm[1] if self.grid[1] > 1 else 0
+                    out.append((add(add(self.centre_mm, u, a), v, b), d))
+            return out
+        assert self.radius_mm is not None and self.count is not None
+        axis = unit(self.axis)
+        u, v = square_basis(axis)
+        outward = 1.0 if self.side == "inside" else -1.0
+        for k in range(self.count):
+            t = 2 * math.pi * k / self.count
+            radial = add(tuple(math.cos(t) * x for x in u), tuple(math.sin(t) * x for x in v))
+            out.append(
+                (
+                    add(self.centre_mm, radial, self.radius_mm),
+                    unit(tuple(outward * x for x in radial)),
+                )
+            )
+        return out
+
+
 class AlignmentSection(Section):
     """A part coordinate system from datum features, the 3-2-1 construction (ISO 5459)."""
 
@@ -978,6 +1163,11 @@ class Job(Section):
     gpis: GpisSection = Field(default_factory=GpisSection)
     surface: SurfaceSection = Field(default_factory=SurfaceSection)
     measure: MeasureSection = Field(default_factory=MeasureSection)
+    steps: Annotated[list[StepSection], Field(max_length=50)] = Field(
+        default_factory=list,
+        description="The inspection program's steps, in order: [[steps]] tables (none: one "
+        "explore step, the job as it reads).",
+    )
     alignments: Annotated[list[AlignmentSection], Field(max_length=20)] = Field(
         default_factory=list,
         description="Part coordinate systems (3-2-1 from datum features), which features name.",
@@ -1036,7 +1226,62 @@ class Job(Section):
                 "shrink the workspace box"
             )
         self._check_datums()
+        if self.steps:
+            explores = [i for i, step in enumerate(self.steps) if step.type == "explore"]
+            if len(explores) != 1:
+                raise ValueError(
+                    f"steps: a program has one explore step here (got {len(explores)}): the "
+                    "exploration of [part]'s workspace box, its touches before or after it"
+                )
+            names = [step.name for step in self.steps]
+            for i, name in enumerate(names):
+                if name in names[:i]:
+                    raise ValueError(f"steps[{i}].name: {name!r} names two steps")
         return self
+
+    @property
+    def program(self) -> list[StepSection]:
+        """The steps run in order: [[steps]], or the one explore step of a job without them."""
+        return self.steps or [StepSection(name="explore", type="explore")]
+
+    def clearance_z(self) -> float:
+        """The height moves between steps rise to (mm): [motion] clearance_z_mm, or
+        CLEARANCE_MM above the highest of the workspace box, the start, every touch's standoff
+        and every via point."""
+        if self.motion.clearance_z_mm is not None:
+            return self.motion.clearance_z_mm
+        return max(p[2] for p in self._program_points()) + CLEARANCE_MM
+
+    def reach_box(self) -> tuple[list[float], list[float]]:
+        """The box round everywhere the program takes the probe (mm): the workspace box, the
+        touches' standoffs and search ends, the via points and the clearance height."""
+        points = self._program_points()
+        points.append((*self.part.start_mm[:2], self.clearance_z()))
+        lo = [min(p[i] for p in points) for i in range(3)]
+        hi = [max(p[i] for p in points) for i in range(3)]
+        return lo, hi
+
+    def _program_points(self) -> list[tuple[float, ...]]:
+        r = self.probe_spec.tip_radius_mm
+        points: list[tuple[float, ...]] = [
+            tuple(self.part.workspace_min_mm),
+            tuple(self.part.workspace_max_mm),
+            tuple(self.part.start_mm),
+        ]
+        for step in self.program:
+            points += [tuple(v) for v in step.via_mm]
+            if step.type != "touch":
+                continue
+            for p, u in step.touches():
+                for reach in (-(r + step.standoff_mm), -(r - step.search_mm)):
+                    points.append(tuple(a + reach * b for a, b in zip(p, u, strict=True)))
+        return points
+
+    @property
+    def total_updates(self) -> int:
+        """The ER-GPIS updates a complete run makes: the exploration's budget and one per touch
+        step (its touches join the model together)."""
+        return self.update_budget + sum(step.type == "touch" for step in self.program)
 
     def datum_feature(self, label: str) -> FeatureSection:
         """The feature that is datum `label`."""
@@ -1138,11 +1383,19 @@ class Job(Section):
     def warnings(self) -> list[str]:
         """What a valid job asks for that it will not get, one `key: message` line each: a
         feature region that lies wholly beyond the tip's reach from the workspace box (every
-        point the tip touches is within its radius of the box), which can only be `not_measured`.
-        """
+        point the tip touches is within its radius of the box; in a program, of the box round
+        every step), which can only be `not_measured`."""
         radius = self.probe_spec.tip_radius_mm
-        lo = [v - radius for v in self.part.workspace_min_mm]
-        hi = [v + radius for v in self.part.workspace_max_mm]
+        box_lo, box_hi = (
+            self.reach_box()
+            if self.steps
+            else (
+                self.part.workspace_min_mm,
+                self.part.workspace_max_mm,
+            )
+        )
+        lo = [v - radius for v in box_lo]
+        hi = [v + radius for v in box_hi]
         reach = f"[{lo[2]:g}, {hi[2]:g}] mm"
         out = []
         for i, feature in enumerate(self.features):

@@ -12,15 +12,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from metrology.config import Job
+from metrology.config import Job, StepSection
 from metrology.control.chunks import MotionChunk
 from metrology.control.motion import MotionController
 from metrology.control.planner import (
     APPROACH,
     GLOBAL,
+    MOVE,
     POLICY_CODES,
     RECONTACT,
     SLIDE,
+    TOUCH,
     Planner,
     global_target,
     local_direction,
@@ -39,6 +41,7 @@ DETACH_MM = 2.0  # a global move first backs off the surface this far
 APPROACH_ZONE_MM = 4.0  # the last stretch before an expected contact runs at approach speed
 GLOBAL_MIN_CONTACTS = 20  # a global move needs an S_recon: at least this many contacts
 APPROACH_TIMEOUT_S = 120.0  # the first contact must come within this much arm time
+BOX_MARGIN_MM = 1.0  # a step's moves are clamped to the box round its path, this much wider
 
 
 @dataclass(frozen=True)
@@ -165,6 +168,103 @@ class Explorer:
             if self.in_contact(self.force):
                 self.last_normal = unit(self.force)
         return steps
+
+    def _take_path(self, chunk: MotionChunk, policy: str) -> None:
+        """A touch step's motion: its cycles in the trace and its free path as void points, but
+        no contacts (a touch is one contact, its dwell's mean)."""
+        rec = self._record
+        assert rec is not None
+        n_contacts, n_normals = len(rec.contacts), len(rec.normals)
+        void_before = len(rec.void)
+        self._take(chunk, policy)
+        rec.void = np.r_[
+            rec.void[:void_before], rec.void[void_before + (len(rec.contacts) - n_contacts) :]
+        ]
+        rec.contacts, rec.normals = rec.contacts[:n_contacts], rec.normals[:n_normals]
+
+    @contextlib.contextmanager
+    def _box(self, points) -> Iterator[None]:
+        """The motion's workspace clamp widened to the box round these points for a step's
+        moves (and the probe's position), the exploration's box again after."""
+        p = np.vstack([np.asarray(points, dtype=np.float64), self.mc.setpoint[None, :]])
+        lo, hi = self.mc.lo, self.mc.hi
+        self.mc.lo, self.mc.hi = p.min(axis=0) - BOX_MARGIN_MM, p.max(axis=0) + BOX_MARGIN_MM
+        try:
+            yield
+        finally:
+            self.mc.lo, self.mc.hi = lo, hi
+
+    def transfer(self, goal, via, clearance_z: float) -> IterationRecord:
+        """From where the probe is to `goal` (mm) through the clearance: straight up to
+        clearance_z, through the via points, over the goal at clearance_z, down to it."""
+        with self._recording() as rec:
+            self._go(goal, via, clearance_z)
+        return rec
+
+    def _go(self, goal, via, clearance_z: float) -> None:
+        here = self.mc.setpoint.copy()
+        goal = np.asarray(goal, dtype=np.float64)
+        path = [
+            [here[0], here[1], max(clearance_z, here[2])],
+            *[np.asarray(v, dtype=np.float64) for v in via],
+            [goal[0], goal[1], max(clearance_z, goal[2])],
+            goal,
+        ]
+        self._moving = MOVE
+        fast = self.job.motion.max_velocity_mm_s
+        with self._box(path):
+            for point in path:
+                self._take_path(self.mc.move_to(point, speed_mm_s=fast), MOVE)
+
+    def touch(self, step: StepSection, clearance_z: float) -> IterationRecord:
+        """A touch step: each of its points approached along its direction from the standoff
+        until the trigger force, pressed to the target force and held for dwell_s; the dwell's
+        mean tip centre is the contact (its force's direction the normal). Between points the
+        probe backs off to the standoff (or up to the clearance). One ER-GPIS update takes the
+        step's contacts and the free paths' void points. MetrologyError naming the step and the
+        point where no contact comes within search_mm past it, or the contact is lost."""
+        r = self.job.probe_spec.tip_radius_mm
+        threshold, target = self.cfg.contact_threshold_n, self.cfg.f_target_n
+        touches = step.touches()
+        with self._recording() as rec:
+            for i, (point, d) in enumerate(touches):
+                p, u = np.asarray(point), np.asarray(d)
+                standoff = p - (r + step.standoff_mm) * u
+                end = p - (r - step.search_mm) * u
+                path = [standoff, end]
+                if i == 0 or step.retract == "clearance":  # through the clearance (and vias)
+                    self._go(standoff, step.via_mm if i == 0 else [], clearance_z)
+                with self._box(path):
+                    self._moving = TOUCH
+                    self._take_path(self.mc.move_to(standoff), TOUCH)
+                    chunk = self.mc.move_to(end, until=self.in_contact)
+                    self._take_path(chunk, TOUCH)
+                    where = (
+                        f"step {step.name!r}, touch {i + 1} of {len(touches)} at "
+                        f"{np.round(p, 3).tolist()} mm along {np.round(u, 3).tolist()}"
+                    )
+                    if not self.in_contact(self.force):
+                        raise MetrologyError(
+                            f"{where}: no contact within {step.search_mm:g} mm past the nominal "
+                            "point (check the point, the direction and the part's placement)"
+                        )
+                    press = (target - float(np.linalg.norm(self.force))) / self.stiffness
+                    self._take_path(self.mc.move_to(self.mc.setpoint + press * u), TOUCH)
+                    hold = self.mc.run_cycles(step.dwell_s)
+                    self._take_path(hold, TOUCH)
+                    above = np.linalg.norm(hold.force_n, axis=1) > threshold
+                    held = hold.fresh & above
+                    if (hold.fresh & ~above).any() or not held.any():
+                        raise MetrologyError(f"{where}: the contact was lost while dwelling")
+                    f = hold.force_n[held]
+                    centre = (hold.reported_mm[held] + f / self.stiffness).mean(axis=0)
+                    normal = unit(f.mean(axis=0))
+                    rec.contacts = np.r_[rec.contacts, centre[None, :]]
+                    rec.normals = np.r_[rec.normals, normal[None, :]]
+                    rec.void = np.r_[rec.void, (centre + VOID_OFFSET_MM * normal)[None, :]]
+                    self._take_path(self.mc.move_to(standoff), TOUCH)
+            rec.kept = self.model.update(rec.contacts, rec.void, rec.normals, touched=True)
+        return rec
 
     def _new_record(self) -> IterationRecord:
         return IterationRecord(

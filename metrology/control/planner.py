@@ -12,12 +12,15 @@ from dataclasses import dataclass
 import numpy as np
 
 SLIDE, GLOBAL, RECONTACT, APPROACH = "slide", "global", "recontact", "approach"
-POLICY_CODES = {APPROACH: 0, SLIDE: 1, GLOBAL: 2, RECONTACT: 3}
+TOUCH, MOVE = "touch", "move"  # a touch step's cycles; moves between steps
+POLICY_CODES = {APPROACH: 0, SLIDE: 1, GLOBAL: 2, RECONTACT: 3, TOUCH: 4, MOVE: 5}
 POLICY_COLOURS = {
     SLIDE: (0, 0, 0),
     GLOBAL: (220, 30, 30),
     RECONTACT: (30, 80, 230),
     APPROACH: (120, 120, 120),
+    TOUCH: (0, 150, 60),
+    MOVE: (190, 150, 0),
 }
 
 

@@ -105,6 +105,7 @@ class ERGPIS:
         self.normals = np.empty(
             (0, 3)
         )  # unit force directions at the contacts (away from the part); 0 = unknown
+        self.touched = np.empty(0, dtype=bool)  # which contacts are discrete touches
         self.void = np.empty((0, 3))
         self._contact_voxels = VoxelSet(cfg.void_spacing_mm * DEDUP_FRACTION)
         self._void_voxels = VoxelSet(cfg.void_spacing_mm)
@@ -120,11 +121,16 @@ class ERGPIS:
 
     # --- training ---------------------------------------------------------------------
 
-    def update(self, contacts, void, normals=None, next_query=None) -> tuple[int, int]:
+    def update(
+        self, contacts, void, normals=None, next_query=None, touched: bool = False
+    ) -> tuple[int, int]:
         """One ER-GPIS update with new contact (m, 3) and void (k, 3) probe-centre points.
 
         normals (m, 3), optional: the unit force directions measured at the contacts; with them
         S_recon keeps only points whose normal agrees with what the probe felt there.
+        touched: the contacts are discrete touches (a touch step's, each a dwell's mean, pressed
+        straight on): all kept (no point filter), and their own force direction is their normal
+        as evidence (`contact_residuals`), where the surface between sparse touches says little.
         next_query (3,), optional: the probe position the planner will `query` next; its solves
         ride on the update's, so that query costs almost nothing.
         Returns how many contacts and void points were kept after voxel de-duplication.
@@ -141,7 +147,7 @@ class ERGPIS:
         novel = self._contact_voxels.novel(contacts)
         contacts, normals = contacts[novel], normals[novel]
         void = void[self._void_voxels.novel(void)]
-        if self.cfg.point_filter and len(contacts) and self.egpis.n:
+        if self.cfg.point_filter and len(contacts) and self.egpis.n and not touched:
             informative = self._informative(contacts, normals)
             contacts, normals = contacts[informative], normals[informative]
         ahead = (
@@ -152,6 +158,7 @@ class ERGPIS:
         )
         self.contacts = np.r_[self.contacts, contacts]
         self.normals = np.r_[self.normals, normals]
+        self.touched = np.r_[self.touched, np.full(len(contacts), touched)]
         self.void = np.r_[self.void, void]
         if self.rgpis is not None and len(contacts):
             aux = self._auxiliary(int(round(self.cfg.aux_per_contact * len(contacts))))
@@ -228,6 +235,7 @@ class ERGPIS:
         out = {
             "contacts": self.contacts,
             "normals": self.normals,
+            "touched": self.touched,
             "void": self.void,
             "e_X": self.egpis.X,
             "e_y": self.egpis.y,
@@ -247,6 +255,11 @@ class ERGPIS:
         model.contacts, model.void = np.asarray(state["contacts"]), np.asarray(state["void"])
         model.normals = (
             np.asarray(state["normals"]) if "normals" in state else np.zeros_like(model.contacts)
+        )
+        model.touched = (
+            np.asarray(state["touched"], dtype=bool)
+            if "touched" in state
+            else np.zeros(len(model.contacts), dtype=bool)
         )
         model._contact_voxels.novel(model.contacts)
         model._void_voxels.novel(model.void)
@@ -348,6 +361,11 @@ class ERGPIS:
         norm = np.maximum(np.linalg.norm(p["mean_grad"], axis=1), 1e-12)
         normals = sign * p["mean_grad"] / norm[:, None]
         residuals = sign * (p["mean"] - float(np.median(p["mean"]))) / norm
+        force = np.linalg.norm(self.normals, axis=1) > 0.5
+        touched = self.touched & force  # a touch's own force direction, toward the material
+        normals[touched] = -self.normals[touched] / np.linalg.norm(
+            self.normals[touched], axis=1, keepdims=True
+        )
         new_stroke = np.r_[
             True, np.linalg.norm(np.diff(c, axis=0), axis=1) >= self.cfg.void_spacing_mm
         ]

@@ -107,7 +107,40 @@ def checked_reference(job: Job) -> trimesh.Trimesh:
             f"would start {inside} (its centre is {distance:.2f} mm from the surface): start in "
             "free space"
         )
+    _check_touches(job, mesh, where)
     return mesh
+
+
+def _check_touches(job: Job, mesh: trimesh.Trimesh, where: str) -> None:
+    """Each touch's standoff in free space, and its nominal point within its search of the
+    part's surface along the approach (what the program asks must be touchable): JobError naming
+    the step and the touch otherwise."""
+    radius = job.probe_spec.tip_radius_mm
+    surface = ClosestPoints(mesh)
+    for i, step in enumerate(job.steps):
+        if step.type != "touch":
+            continue
+        touches = step.touches()
+        points = np.array([p for p, _ in touches])
+        dirs = np.array([u for _, u in touches])
+        standoff = points - (radius + step.standoff_mm) * dirs
+        clear = surface.signed_distances(standoff)
+        for k in np.flatnonzero(clear < radius):
+            inside = "inside the material" if clear[k] < 0 else "in contact with the part"
+            raise JobError(
+                f"{where}steps[{i}]: touch {k + 1} of {len(touches)} ({step.name!r}) would start "
+                f"{inside}: the tip (radius {radius:g} mm) at its standoff "
+                f"{np.round(standoff[k], 3).tolist()} mm has its centre {clear[k]:.2f} mm from "
+                "the surface (check the point and its direction)"
+            )
+        off = np.abs(surface.signed_distances(points))
+        for k in np.flatnonzero(off > step.standoff_mm + step.search_mm):
+            raise JobError(
+                f"{where}steps[{i}]: touch {k + 1} of {len(touches)} ({step.name!r}) at "
+                f"{np.round(points[k], 3).tolist()} mm lies {off[k]:.2f} mm from the part's "
+                f"surface, beyond its standoff and search ({step.standoff_mm:g} + "
+                f"{step.search_mm:g} mm): it would find nothing"
+            )
 
 
 def nominal_section(
@@ -155,7 +188,8 @@ def job_warnings(job: Job, mesh: trimesh.Trimesh) -> list[str]:
     """What a valid job will not get, one `key: message` line each: `Job.warnings()`, and a
     feature region holding none of the surface the tip can touch from the workspace box (the
     tip's centre one radius out along the normal, in the box and off the part; shadowed surface,
-    a floor below the box's reach, fails it), which can only end `not_measured`."""
+    a floor below the box's reach, fails it) nor any touch step's point, which can only end
+    `not_measured`."""
     out = job.warnings()
     if not job.features:
         return out
@@ -172,6 +206,10 @@ def job_warnings(job: Job, mesh: trimesh.Trimesh) -> list[str]:
     except ValueError:  # hardly any touchable surface: the regions cannot be judged from it
         return out + ["part: the tip can touch almost none of the part from the workspace box"]
     inward = -ClosestPoints(mesh).face_normals_at(points)  # features' normals face the material
+    touched = [t for step in job.program if step.type == "touch" for t in step.touches()]
+    if touched:  # a touch lands near its nominal point, its normal along the approach
+        points = np.r_[points, np.array([p for p, _ in touched])]
+        inward = np.r_[inward, np.array([u for _, u in touched])]
     for i, feature in enumerate(job.features):
         for name, region in (("region", feature.region), ("region_to", feature.region_to)):
             if region is None:
@@ -182,6 +220,7 @@ def job_warnings(job: Job, mesh: trimesh.Trimesh) -> list[str]:
             if not select(points, inward, region).any():
                 out.append(
                     f"{key}: holds none of the surface the tip can touch from the workspace box "
-                    f"(0 of {len(points)} samples of it): {feature.name!r} will be not_measured"
+                    f"{'or the touch steps ' if touched else ''}(0 of {len(points)} samples of "
+                    f"it): {feature.name!r} will be not_measured"
                 )
     return out

@@ -32,8 +32,8 @@ class ExplorationProgress:
     the uncertainty at the probe (σ²_E) and the arm time, with the time left; a rich bar on a
     terminal, a plain line every tenth of the budget elsewhere; nothing when disabled."""
 
-    def __init__(self, enabled: bool, budget: int, done: int):
-        self.enabled, self.budget, self.done = enabled, budget, done
+    def __init__(self, enabled: bool, budget: int, done: int, label: str = "exploring"):
+        self.enabled, self.budget, self.done, self.label = enabled, budget, done, label
         self._progress: Progress | None = None
         self._plain = enabled and not sys.stderr.isatty()
         self._every = max(1, budget // PLAIN_LINES)
@@ -42,7 +42,7 @@ class ExplorationProgress:
     def __enter__(self) -> ExplorationProgress:
         if self.enabled and not self._plain:
             self._progress = Progress(
-                TextColumn("exploring"),
+                TextColumn(self.label.replace("[", "\\[")),
                 BarColumn(),
                 MofNCompleteColumn(),
                 TextColumn("updates · {task.fields[info]}"),
@@ -58,7 +58,7 @@ class ExplorationProgress:
                 "updates", total=self.budget, completed=self.done, info=""
             )
         elif self._plain:
-            print(f"exploring: {self.done} of {self.budget} updates done", file=sys.stderr)
+            print(f"{self.label}: {self.done} of {self.budget} updates done", file=sys.stderr)
         return self
 
     def update(
@@ -74,7 +74,7 @@ class ExplorationProgress:
             left = rate * (self.budget - updates)
             when = f"{left:.0f} s" if left < 120 else f"{left / 60:.0f} min"
             print(
-                f"exploring: {updates} of {self.budget} updates, {info}; about {when} left",
+                f"{self.label}: {updates} of {self.budget} updates, {info}; about {when} left",
                 file=sys.stderr,
                 flush=True,
             )

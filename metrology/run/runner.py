@@ -29,7 +29,7 @@ import trimesh
 from metrology import __version__
 from metrology.calibration import CalibrationInUse, calibration_in_use
 from metrology.cell import Cell, open_cell
-from metrology.config import Job, job_to_toml
+from metrology.config import Job, StepSection, job_to_toml
 from metrology.control import TARE_CYCLES, Explorer, IterationRecord, MotionController, open_motion
 from metrology.errors import CalibrationError, MetrologyError, SafetyStop, StartInContact
 from metrology.files import utc_now
@@ -323,7 +323,7 @@ def _check_not_complete(run_dir: RunDirectory, saved: Checkpoint, job: Job) -> N
         status = json.loads(run_dir.file("results.json").read_text(encoding="utf-8"))["status"]
     except (OSError, ValueError, KeyError, TypeError):
         return  # killed before its results were written: resume finishes it
-    if status == "complete" and saved.updates >= job.update_budget:
+    if status == "complete" and saved.updates >= job.total_updates:
         raise MetrologyError(
             f"{run_dir.path}: the run is complete ({saved.updates} updates); regenerate its "
             f"report with: metrology report {run_dir.path} (or raise exploration.max_updates to "
@@ -447,7 +447,7 @@ class Run:
         force, farther each try, then straight up to the top of the workspace, then the job's
         start; the recontact policy brings the probe back to the surface from there."""
         part = self.job.part
-        lo, hi = np.asarray(part.workspace_min_mm), np.asarray(part.workspace_max_mm)
+        lo, hi = self.job.reach_box()
         tries = [
             setpoint + d * normal
             for d in (RESUME_BACKOFF_MM, 2 * RESUME_BACKOFF_MM, 4 * RESUME_BACKOFF_MM)
@@ -490,7 +490,7 @@ class Run:
             self.variance_trace = list(saved.variance_trace)
             self.arm_time_before_s = saved.arm_time_s
             self.ft_before = (saved.ft_samples, saved.ft_rejected)
-            if saved.updates >= job.update_budget:  # killed while finishing: the cell stays shut
+            if saved.updates >= job.total_updates:  # killed while finishing: the cell stays shut
                 self.log.info(
                     "exploration was done (%d updates, %d contacts): finishing the run",
                     saved.updates,
@@ -509,17 +509,54 @@ class Run:
             self.model = ERGPIS(job.gpis, rng)
             mc = self._open(np.asarray(job.part.start_mm, float), rng)
             self.explorer = Explorer(job, mc, self.model, rng)
+        done = saved.updates if saved is not None else 0
+        program, clearance = job.program, job.clearance_z()
+        begins = 0  # the updates made before a step begins
+        for index, step in enumerate(program):
+            ends = begins + (job.update_budget if step.type == "explore" else 1)
+            if done >= ends:  # done before the checkpoint
+                begins = ends
+                continue
+            where = f"step {index + 1}/{len(program)} {step.name!r}" if job.steps else ""
+            if step.type == "touch":
+                touches = len(step.touches())
+                stage(self.show_progress, f"{where}: {touches} touches")
+                self.log.info("%s: %d touches", where, touches)
+                self._keep(self.explorer.touch(step, clearance))
+                self._checkpoint()
+                self.log.info("%s: done, %d contacts in the model", where, len(self.model.contacts))
+            else:
+                self._explore_step(step, index, where, begins, ends, resumed=done > begins)
+            begins = ends
+
+    def _explore_step(
+        self, step: StepSection, index: int, where: str, begins: int, ends: int, resumed: bool
+    ) -> None:
+        """The exploration to its budget: moved to the start through the clearance when other
+        steps came first, the first contact, then update after update, each checkpointed."""
+        job = self.job
+        assert self.explorer is not None and self.model is not None
+        if not resumed:
+            if index > 0:
+                start = np.asarray(job.part.start_mm, float)
+                self._keep(self.explorer.transfer(start, step.via_mm, job.clearance_z()))
             self._keep(self.explorer.approach())
         self.log.info(
-            "exploring: budget %d updates, GP device %s", job.update_budget, self.model.device
+            "%sexploring: budget %d updates, GP device %s",
+            f"{where}: " if where else "",
+            job.update_budget,
+            self.model.device,
         )
-        with ExplorationProgress(self.show_progress, job.update_budget, self.updates) as bar:
-            while self.updates < job.update_budget:
+        label = f"{where}: exploring" if where else "exploring"
+        with ExplorationProgress(
+            self.show_progress, job.update_budget, self.updates - begins, label
+        ) as bar:
+            while self.updates < ends:
                 self._keep(self.explorer.iteration())
                 self._checkpoint()
                 var = self.variance_trace[-1] if self.variance_trace else float("nan")
                 bar.update(
-                    self.updates,
+                    self.updates - begins,
                     len(self.model.contacts),
                     self.explorer.planner.policy,
                     var,
@@ -585,13 +622,13 @@ class Run:
             :SIGMA_SAMPLE
         ]
         sigma = model.surface_sigma_mm(surface.centres[np.sort(sample)])
-        sigma_median = float(np.median(sigma)) if len(sigma) else float("nan")
+        sigma_median = float(np.median(sigma)) if len(sigma) else None
         scatter = model.contact_scatter()
         errors = model.surface_errors(surface.centres, scatter)
         self.log.info(
-            "surface σ along the normals at %d of the points: median %.4f mm (%.1f s)",
+            "surface σ along the normals at %d of the points: median %s mm (%.1f s)",
             len(sigma),
-            sigma_median,
+            "–" if sigma_median is None else f"{sigma_median:.4f}",
             time.perf_counter() - t0,
         )
         self.log.info(
@@ -605,8 +642,16 @@ class Run:
         )
         write_points(self.run_dir.file("surface.ply"), surface.points, surface.normals)
         try:
+            if not len(surface.points):
+                raise ValueError(
+                    "the measured surface is empty: every extracted point was dropped (where the "
+                    "tip had been, or as an outlier); too short an exploration?"
+                )
             m, z = surface_metrics(job, self.mesh, surface, radius)
-            reference = m.as_dict() | {"section_z_mm": z}
+            reference = {
+                k: v if not isinstance(v, float) or np.isfinite(v) else None
+                for k, v in m.as_dict().items()
+            } | {"section_z_mm": z}
         except Exception as exc:  # noqa: BLE001 - the metrics are optional, the features are not
             self.log.exception("reconstruction metrics not computed")
             self.missing.append(f"reconstruction metrics ({type(exc).__name__}: {exc})")

@@ -1,0 +1,149 @@
+"""Inspection programs (issue 19): [[steps]] of touches and the exploration, moves through the
+clearance, a checkpoint per step and --resume, and a program's mistakes refused before it runs."""
+
+import json
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from metrology.cli import main
+from metrology.config import StepSection, load_job
+from metrology.control import POLICY_CODES, Explorer
+from metrology.run import run_job
+from tests.jobs import SHORT, interrupt_at, write_job
+
+TOP = {  # OBJ.1's top face, round the bore (Ø60) in its Ø150 block
+    "name": "top face",
+    "type": "touch",
+    "points_mm": [[-45.0, 0.0, 0.0], [45.0, 0.0, 0.0], [0.0, 45.0, 0.0], [0.0, -45.0, 0.0]],
+    "direction": [0.0, 0.0, -1.0],
+}
+OUTSIDE = {  # the block's outer wall, r 75, approached inward
+    "name": "outer wall",
+    "type": "touch",
+    "pattern": "circle",
+    "centre_mm": [0.0, 0.0, -20.0],
+    "radius_mm": 75.0,
+    "count": 6,
+    "side": "outside",
+}
+EXPLORE = {"name": "bore", "type": "explore"}
+
+
+def _program(project, steps, **tables):
+    return write_job(project, exploration={**SHORT, "max_updates": 3}, steps=steps, **tables)
+
+
+def test_patterns_give_points_on_the_part_and_directions_into_it():
+    grid = StepSection(
+        name="g",
+        type="touch",
+        pattern="grid",
+        centre_mm=(0.0, 0.0, 0.0),
+        size_mm=(20.0, 10.0),
+        grid=(3, 2),
+        direction=(0.0, 0.0, -2.0),
+    )
+    touches = grid.touches()
+    assert len(touches) == 6 and all(d == (0.0, 0.0, -1.0) for _, d in touches)
+    xs = sorted({round(p[0], 9) for p, _ in touches})
+    assert xs == [-10.0, 0.0, 10.0] and {round(p[2], 12) for p, _ in touches} == {0.0}
+    circle = StepSection(**OUTSIDE)
+    touches = circle.touches()
+    assert len(touches) == 6
+    for p, d in touches:  # on the r 75 circle, each approached toward the axis
+        assert np.hypot(p[0], p[1]) == pytest.approx(75.0)
+        assert np.dot(d, [p[0], p[1], 0.0]) == pytest.approx(-75.0)
+
+
+def test_a_program_touches_explores_and_keeps_each_step(project, tmp_path):
+    path = _program(project, [TOP, OUTSIDE, EXPLORE])
+    job = load_job(path)
+    assert job.total_updates == 3 + 2
+    outcome = run_job(job, out=tmp_path / "run", db=tmp_path / "db.sqlite", progress=False)
+    r = outcome.results
+    assert r.status == "complete" and r.stats["updates"] == 5
+    state = np.load(tmp_path / "run" / "checkpoint.npz")
+    touched = state["touched"]
+    assert touched.sum() == 10 and not touched[10:].any()  # the touches came first, all kept
+    contacts = state["contacts"]
+    # tip centres one radius off the surface: above the top face, outside the r 75 wall
+    assert np.allclose(contacts[:4, 2], 10.0, atol=0.3)
+    assert np.allclose(np.hypot(contacts[4:10, 0], contacts[4:10, 1]), 85.0, atol=0.3)
+    trace = pq.read_table(tmp_path / "run" / "trace.parquet").to_pydict()
+    names = {v: k for k, v in POLICY_CODES.items()}
+    assert {"touch", "move", "approach"} <= {names[c] for c in set(trace["policy"])}
+    # every move between steps rose to the clearance: above the highest standoff (13 mm) + 10
+    assert max(trace["commanded_z_mm"]) == pytest.approx(23.0, abs=0.01)
+    log = (tmp_path / "run" / "run.log").read_text()
+    assert "step 1/3 'top face': 4 touches" in log and "step 3/3 'bore': exploring" in log
+
+
+def test_a_program_killed_in_a_step_resumes_from_that_step(project, tmp_path, monkeypatch):
+    path = _program(project, [TOP, EXPLORE, OUTSIDE])
+    job = load_job(path)
+    real = interrupt_at(monkeypatch, Explorer, "touch", 2)  # the outer wall, after the bore
+    with pytest.raises(KeyboardInterrupt):
+        run_job(job, out=tmp_path / "run", progress=False)
+    run = tmp_path / "run"
+    assert int(np.load(run / "checkpoint.npz")["updates"]) == 1 + 3
+    monkeypatch.setattr(Explorer, "touch", real)
+    outcome = run_job(job, resume=run, progress=False, db=tmp_path / "db.sqlite")
+    assert outcome.results.status == "complete" and outcome.results.stats["updates"] == 5
+    touched = np.load(run / "checkpoint.npz")["touched"]
+    assert touched.sum() == 10 and touched[-6:].all()  # the wall's touches, once, last
+    log = (run / "run.log").read_text()
+    assert "step 3/3 'outer wall': 6 touches" in log
+
+
+def test_a_touch_that_finds_nothing_fails_the_run_naming_the_step(project, tmp_path, capsys):
+    miss = {**TOP, "name": "miss", "points_mm": [[-45.0, 0.0, 0.0]], "search_mm": 1.0}
+    path = _program(project, [miss, EXPLORE], part={"pose_mm_deg": [0.0, 0.0, -2.5, 0, 0, 0]})
+    code = main(["run", str(path), "--out", str(tmp_path / "run"), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 1, err
+    assert "step 'miss', touch 1 of 1 at [-45.0, 0.0, 0.0] mm" in err
+    assert "no contact within 1 mm past the nominal point" in err
+    results = json.loads((tmp_path / "run" / "results.json").read_text())
+    assert results["status"] == "failed"
+
+
+@pytest.mark.parametrize(
+    "steps, message",
+    [
+        ([TOP], "steps: a program has one explore step here (got 0)"),
+        ([EXPLORE, {**EXPLORE, "name": "again"}], "steps: a program has one explore step here"),
+        ([TOP, {**TOP}, EXPLORE], "steps[1].name: 'top face' names two steps"),
+        (
+            [{**TOP, "direction": None}, EXPLORE],
+            "steps[0].direction: give one approach direction, or directions per point",
+        ),
+        (
+            [{**OUTSIDE, "radius_mm": None}, EXPLORE],
+            "steps[0].radius_mm: required for a circle pattern",
+        ),
+        (
+            [{**EXPLORE, "direction": [0.0, 0.0, 1.0]}],
+            "steps[0].direction: does not apply to an explore step",
+        ),
+        (
+            [{**TOP, "points_mm": [[-45.0, 0.0, -22.0]]}, EXPLORE],
+            "steps[0]: touch 1 of 1 ('top face') would start inside the material",
+        ),
+        (
+            [{**TOP, "points_mm": [[-45.0, 0.0, 20.0]]}, EXPLORE],
+            "steps[0]: touch 1 of 1 ('top face') at [-45.0, 0.0, 20.0] mm lies 20.00 mm from",
+        ),
+        ([TOP, EXPLORE], ""),
+    ],
+)
+def test_program_mistakes_are_refused_naming_the_step(project, capsys, steps, message):
+    steps = [{k: v for k, v in s.items() if v is not None} for s in steps]
+    path = write_job(project, steps=steps)
+    code = main(["validate", str(path)])
+    err = capsys.readouterr().err
+    if not message:
+        assert code == 0, err
+        return
+    assert code == 1 and message in err and "Traceback" not in err, err
