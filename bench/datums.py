@@ -4,7 +4,8 @@ The block of tests/known_parts.py — datum faces A, B, C, a bore D tilted and m
 off its axis, a tilted bottom face and a face at 60° + an error to A — at random poses (translation
 ±150 mm, tilt ±3° about x and y, any turn about z), sampled with noise of σ along the normals. For
 each characteristic: the error of the value against the truth (computed from the true geometry),
-its U, and whether the interval [v − U_lower, v + U] covers the truth; for the A|B|C frame the
+its U, and whether the interval [v − U_lower, v + U] covers the truth (to 1 nm: noise-free the
+value and the truth differ by rounding, and U is 0); for the A|B|C frame the
 error of its origin and axes against the pose. Noise-free the errors are rounding (< 1 µm).
 Usage: OMP_NUM_THREADS=1 python bench/datums.py [--poses 100] [--sigma 0 0.003 0.02]
 """
@@ -54,7 +55,8 @@ def main() -> None:
                 r = feature_result(f, known.points, known.normals, sigma, rng, datums=datums)
                 lower = r.uncertainty_lower if r.uncertainty_lower is not None else r.uncertainty
                 truth = known.truth[name]
-                covered = r.measured - lower <= truth <= r.measured + r.uncertainty
+                slack = 1e-6  # 1 nm: noise-free, value and truth differ by rounding, U by 0
+                covered = r.measured - lower - slack <= truth <= r.measured + r.uncertainty + slack
                 rows[name].append((r.measured - truth, r.uncertainty, lower, covered))
         print(f"\n## σ = {sigma * 1000:g} µm along the normals\n")
         print(

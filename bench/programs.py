@@ -34,6 +34,7 @@ TRUTH = {
     "bore cylindricity": 30.0 * (1 - np.cos(np.pi / 360)),  # its radial range
     "bore position": 0.0,
     "bore perpendicularity to A": 0.0,
+    "bore profile": 0.0,  # the nominal is the part's own mesh
 }
 
 
@@ -72,6 +73,12 @@ def main() -> None:
                 print(f"pose {i} seed {seed}: PCS not built: {pcs['not_measured']}")
                 continue
             d = np.asarray(pcs["origin_mm"]) - origin
+            fit = result["alignments"][1]
+            bf_error = (
+                float(np.linalg.norm(np.asarray(fit["origin_mm"]) - np.asarray(pose[:3])))
+                if "origin_mm" in fit
+                else float("nan")
+            )
             axes = np.array([pcs["x_axis"], pcs["y_axis"], pcs["z_axis"]])
             cosines = np.clip(np.einsum("ij,ji->i", axes, rotation), -1, 1)
             tilt = float(np.degrees(np.arccos(cosines)).max())
@@ -81,6 +88,8 @@ def main() -> None:
                 "origin_error_xy_mm": float(np.hypot(d[0], d[1])),
                 "origin_error_z_mm": float(d[2]),
                 "axes_error_deg": tilt,
+                "best_fit_origin_error_mm": bf_error,
+                "best_fit_u_mm": fit.get("u_pose", [float("nan")] * 3)[:3],
                 "wall_time_s": result["stats"]["wall_time_s"],
             }
             for f in result["features"]:
@@ -119,6 +128,8 @@ def main() -> None:
     xy = [r["origin_error_xy_mm"] for r in records]
     z = [abs(r["origin_error_z_mm"]) for r in records]
     tilt = [r["axes_error_deg"] for r in records]
+    bf = [r["best_fit_origin_error_mm"] for r in records]
+    print(f"\nBF (best fit) origin error: max {max(bf):.4f} mm, mean {np.mean(bf):.4f} mm")
     print(
         f"\nPCS origin error: xy max {max(xy):.4f} mm (mean {np.mean(xy):.4f}), "
         f"z max {max(z):.4f} mm; "

@@ -21,8 +21,9 @@ from metrology.config import FeatureSection
 
 BORE_AT = np.array([30.0, 25.0, 0.0])
 BORE_R, COUNTERBORE_R = 10.0, 15.0
-BORE_H = (-19.0, -9.0)  # along the bore's axis from its top centre
-COUNTERBORE_H = (-7.0, -3.0)
+BORE_H = (-19.0, -10.5)  # along the bore's axis from its top centre
+COUNTERBORE_H = (-6.5, -2.5)  # (gaps of 4 and 2.5 mm: a region's box about one holds none of
+# the other, or of the top face, at a 3° tilt)
 E_CENTRE = np.array([68.0, 48.0, -12.0])
 
 

@@ -4,6 +4,7 @@ from metrology.config.loading import job_to_toml, load_artefact, load_job, load_
 from metrology.config.schema import (
     FEATURE_GEOMETRIES,
     ORIENTATIONS,
+    PROFILES,
     TO_AXIS,
     AlignmentSection,
     ArmSection,
@@ -38,6 +39,7 @@ from metrology.config.schema import (
 __all__ = [
     "FEATURE_GEOMETRIES",
     "ORIENTATIONS",
+    "PROFILES",
     "TO_AXIS",
     "AlignmentSection",
     "ArmSection",

@@ -50,6 +50,7 @@ def load_job(path: str | Path) -> Job:
 _REFERENCES = [
     ("probe.file", "probe", "file", "file"),
     ("part.mesh", "part", "mesh", "file"),
+    ("part.nominal", "part", "nominal", "file"),
     ("calibration.directory", "calibration", "directory", "dir"),
     ("calibrate.artefact", "calibrate", "artefact", "file"),
 ]
@@ -67,10 +68,8 @@ def _resolve_references(data: dict[str, Any], path: Path, problems: list[str]) -
         found = _resolve(base, value, key, path, problems, want)
         if found is None:
             continue
-        if key == "part.mesh" and found.suffix.lower() not in MESH_SUFFIXES:
-            problems.append(
-                f"{path}: part.mesh: expected an STL, PLY or OBJ file (got {found.name!r})"
-            )
+        if key in ("part.mesh", "part.nominal") and found.suffix.lower() not in MESH_SUFFIXES:
+            problems.append(f"{path}: {key}: expected an STL, PLY or OBJ file (got {found.name!r})")
             continue
         resolved[key] = found
     return resolved

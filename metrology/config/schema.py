@@ -70,6 +70,12 @@ class PartSection(Section):
     section_z_mm: Coord | None = Field(
         None, description="Height of the section for the circumscribed-diameter metric (mm)."
     )
+    nominal: str | None = Field(
+        None,
+        description="The part's nominal model (STL/PLY/OBJ, mm, in the part's own frame), "
+        "relative to the job file, for best-fit alignments and profile tolerances; none: the "
+        "part's own mesh or generator, unposed.",
+    )
     pose_mm_deg: tuple[Coord, Coord, Coord, Coord, Coord, Coord] | None = Field(
         None,
         description="Simulator: where the part stands in the cell, [x, y, z, rx, ry, rz] (mm, deg: "
@@ -534,7 +540,10 @@ FEATURE_GEOMETRIES = {
     "concentricity": ("circle",),
     "circular_runout": ("circle",),
     "total_runout": ("cylinder",),
+    "profile_surface": ("surface",),
+    "profile_line": ("line",),
 }
+PROFILES = ("profile_surface", "profile_line")  # judged against the nominal model
 ORIENTATIONS = ("parallelism", "perpendicularity", "angularity")  # ISO 1101: to one datum
 # characteristics toleranced against a datum axis (ISO 1101 location and run-out)
 TO_AXIS = ("coaxiality", "concentricity", "circular_runout", "total_runout")
@@ -543,6 +552,8 @@ DIAMETER_ZONES = ("position", "coaxiality", "concentricity")  # a ⌀t zone: tol
 # vertical through its centre, as its section is a horizontal one) or a point (a sphere's centre)
 DATUM_ELEMENTS = {"plane": "plane", "cylinder": "axis", "circle": "axis", "sphere": "point"}
 DatumLabel = Annotated[str, Field(pattern=r"^[A-Z][A-Z0-9]{0,3}$")]
+# what a feature is fitted to; a profile's "surface" or "line": the nominal's, placed by a best fit
+Geometry = Literal["circle", "cylinder", "sphere", "plane", "cone", "surface", "line"]
 
 
 class FeatureSection(Section):
@@ -565,8 +576,10 @@ class FeatureSection(Section):
         "concentricity",
         "circular_runout",
         "total_runout",
+        "profile_surface",
+        "profile_line",
     ] = Field(description="What is measured (ISO 1101's word for a geometrical tolerance).")
-    geometry: Literal["circle", "cylinder", "sphere", "plane", "cone"] | None = Field(
+    geometry: Geometry | None = Field(
         None, description="Geometry fitted; defaults to the first one the type allows."
     )
     method: Literal["lsq", "min_zone", "min_circumscribed", "max_inscribed"] = Field(
@@ -667,6 +680,8 @@ class FeatureSection(Section):
                     f"radius here before, the zone tol_diameter_mm = {2 * self.tol_plus_mm:g}"
                 )
             wrong = {k for k in given if k not in ("nominal_position_mm", "tol_diameter_mm")}
+        elif self.type in PROFILES:
+            wrong = given - {"tol_plus_mm"}
         elif self.geometrical:
             keys = {"tol_plus_mm", "tol_diameter_mm"} if self.type in ORIENTATIONS else set()
             keys |= {"tol_diameter_mm"} if self.type in DIAMETER_ZONES else set()
@@ -721,7 +736,7 @@ class FeatureSection(Section):
         if self.datums is not None and len(set(self.datums)) != len(self.datums):
             raise ValueError(f"datums: a datum named twice ({', '.join(self.datums)})")
         if self.datum is not None:
-            if self.type == "depth" or self.fit_geometry not in DATUM_ELEMENTS:
+            if self.type in ("depth", *PROFILES) or self.fit_geometry not in DATUM_ELEMENTS:
                 raise ValueError(
                     f"datum: a datum feature is a plane, circle, cylinder or sphere (this one "
                     f"is a {self.type} of a {self.fit_geometry})"
@@ -739,11 +754,13 @@ class FeatureSection(Section):
             )
         if self.type == "depth" and self.region_to is None:
             raise ValueError("region_to: required for type 'depth' (the second plane)")
+        if self.type == "profile_line" and self.section_z_mm is None:
+            raise ValueError("section_z_mm: required for type 'profile_line' (its section plane)")
         if self.section_z_mm is not None:
-            if self.fit_geometry != "circle":
+            if self.fit_geometry not in ("circle", "line"):
                 raise ValueError(
-                    "section_z_mm: applies to circle features only (this one fits a "
-                    f"{self.fit_geometry})"
+                    "section_z_mm: applies to circle features and profile_line only (this one "
+                    f"fits a {self.fit_geometry})"
                 )
             lo, hi = self.region.z_min_mm, self.region.z_max_mm
             if (lo is not None and self.section_z_mm < lo) or (
@@ -985,15 +1002,35 @@ class AlignmentSection(Section):
     name: Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$", max_length=40)] = Field(
         description="The alignment's name, which features' alignment key gives."
     )
-    datums: Annotated[list[DatumLabel], Field(min_length=1, max_length=3)] = Field(
-        description="Its datums, primary first: the primary's plane (or axis) gives z, the next "
-        "that fixes a direction gives x, and each fixes the origin's coordinates it can."
+    method: Literal["datums", "best_fit"] = Field(
+        "datums",
+        description="datums: the 3-2-1 frame of its datums; best_fit: every compensated contact "
+        "fitted to [part]'s nominal model (point-to-plane), its frame the nominal's own.",
+    )
+    datums: Annotated[list[DatumLabel], Field(max_length=3)] = Field(
+        default_factory=list,
+        description="Its datums, primary first (method datums): the primary's plane (or axis) "
+        "gives z, the next that fixes a direction gives x, and each fixes the origin's "
+        "coordinates it can.",
+    )
+    locked: list[Literal["x", "y", "z", "rx", "ry", "rz"]] = Field(
+        default_factory=list,
+        description="Best fit: degrees of freedom held where the nominal stands (about and "
+        "along the nominal's own axes), e.g. rz for a part turned symmetric about z.",
     )
 
     @model_validator(mode="after")
     def _check(self) -> AlignmentSection:
         if len(set(self.datums)) != len(self.datums):
             raise ValueError(f"datums: a datum named twice ({', '.join(self.datums)})")
+        if self.method == "datums" and not self.datums:
+            raise ValueError("datums: required for method 'datums' (primary first)")
+        if self.method == "best_fit" and self.datums:
+            raise ValueError("datums: a best fit uses every contact, not datums (method 'datums')")
+        if self.locked and self.method != "best_fit":
+            raise ValueError("locked: applies to method 'best_fit'")
+        if len(self.locked) >= 6:
+            raise ValueError("locked: every degree of freedom held leaves nothing to fit")
         return self
 
 
@@ -1332,6 +1369,8 @@ class Job(Section):
             return [DATUM_ELEMENTS[self.features[given[label]].fit_geometry] for label in labels]
 
         for i, alignment in enumerate(self.alignments):
+            if alignment.method == "best_fit":
+                continue
             found = kinds(f"alignments[{i}].datums", alignment.datums)
             if found[0] == "point":
                 raise ValueError(
@@ -1345,9 +1384,24 @@ class Job(Section):
                     f"{key}.alignment: no [[alignments]] entry {feature.alignment!r} (expected "
                     f"one of: {', '.join(names) or 'none defined'})"
                 )
+            if feature.type in PROFILES:
+                if feature.alignment is None or (
+                    self.alignment_named(feature.alignment).method != "best_fit"
+                ):
+                    raise ValueError(
+                        f"{key}.alignment: a {feature.type} is judged against the nominal model "
+                        "placed by a best-fit alignment: name one ([[alignments]] with method = "
+                        '"best_fit")'
+                    )
             labels = feature.datums
             if labels is None and feature.type == "position" and feature.alignment is not None:
-                labels = self.alignment_named(feature.alignment).datums
+                labels = self.alignment_named(feature.alignment).datums or None
+                if labels is None:
+                    raise ValueError(
+                        f"{key}.alignment: a position's nominal is in a frame of datums; "
+                        f"{feature.alignment!r} is a best fit (name the datums, or a datums "
+                        "alignment)"
+                    )
             if not labels:
                 continue
             source = "datums" if feature.datums is not None else "alignment"

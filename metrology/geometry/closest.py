@@ -84,6 +84,19 @@ class ClosestPoints:
         query = self._o3d.core.Tensor(np.asarray(points, dtype=np.float32))  # type: ignore[call-overload]
         return self.scene.compute_signed_distance(query).numpy().astype(np.float64)
 
+    def nearest_planes(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """For many points, the plane of the face nearest each (as the mesh winds it): unit
+        normals (n, 3) and offsets (n,), so that n·x − offset is a point's signed distance from
+        that face's plane, in float64 (the point-to-plane distance of a registration); and each
+        point's distance from the surface itself (n,), float32 precision (a point far beyond a
+        face's edge lies on its plane, not on it)."""
+        p = np.asarray(points, dtype=np.float64)
+        query = self._o3d.core.Tensor(p.astype(np.float32))  # type: ignore[call-overload]
+        hit = self.scene.compute_closest_points(query)
+        faces = hit["primitive_ids"].numpy().astype(np.int64)
+        distance = np.linalg.norm(p - hit["points"].numpy().astype(np.float64), axis=1)
+        return self.face_normals[faces], self.face_offsets[faces], distance
+
     def face_normals_at(self, points: np.ndarray) -> np.ndarray:
         """The unit normals (n, 3) of the faces nearest to many points (as the mesh winds them:
         outward for a closed, outward-wound mesh)."""

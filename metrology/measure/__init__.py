@@ -1,6 +1,7 @@
 """Measurement: tip compensation, fits, features with uncertainty and verdicts, reconstruction
 metrics, and the part's nominal."""
 
+from metrology.measure.bestfit import BestFit, Registration
 from metrology.measure.compensation import (
     compensate,
     compensate_mesh,
@@ -47,11 +48,15 @@ from metrology.measure.metrics import (
 from metrology.measure.reference import (
     checked_reference,
     job_warnings,
+    nominal_mesh,
     nominal_section,
     reference_mesh,
 )
 
 __all__ = [
+    "BestFit",
+    "Registration",
+    "nominal_mesh",
     "DatumElement",
     "Frame",
     "datum_element",

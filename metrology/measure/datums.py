@@ -109,6 +109,11 @@ class Frame:
     free: tuple[str, ...] = ()
     datums: tuple[str, ...] = ()
     residuals_mm: dict[str, float] = field(default_factory=dict)
+    # a best fit's: the pose's standard uncertainties (x, y, z mm; rx, ry, rz deg about the
+    # nominal's axes), the points it kept of those it was given, the degrees of freedom it held
+    u_pose: tuple[float, ...] | None = None
+    kept: tuple[int, int] | None = None
+    locked: tuple[str, ...] = ()
 
     def to_frame(self, points) -> np.ndarray:
         """Cell coordinates (…, 3) mm in this frame."""
@@ -134,7 +139,15 @@ class Frame:
             "pose_mm_deg": [round(v, 6) for v in self.pose_mm_deg()],
             "free": list(self.free),
             "residuals_mm": {k: round(v, 6) for k, v in self.residuals_mm.items()},
-        }
+        } | (
+            {
+                "u_pose": [round(v, 6) for v in self.u_pose],
+                "points_kept": list(self.kept or (0, 0)),
+                "locked": list(self.locked),
+            }
+            if self.u_pose is not None
+            else {}
+        )
 
 
 CELL = Frame(np.zeros(3), np.eye(3))

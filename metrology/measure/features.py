@@ -33,9 +33,16 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 from scipy.spatial import cKDTree
 
-from metrology.config import ORIENTATIONS, TO_AXIS, FeatureSection, MeasureSection, RegionSection
+from metrology.config import (
+    ORIENTATIONS,
+    PROFILES,
+    TO_AXIS,
+    FeatureSection,
+    MeasureSection,
+    RegionSection,
+)
 from metrology.errors import NotMeasurable
-from metrology.geometry import carry_to_z, check_points
+from metrology.geometry import ClosestPoints, carry_to_z, check_points
 from metrology.measure.contacts import ContactErrors, ResidualField
 from metrology.measure.datums import (
     Frame,
@@ -145,6 +152,7 @@ def biased(feature: FeatureSection) -> bool:
         feature.type in FORM_TYPES
         or feature.type == "position"
         or feature.geometrical
+        or feature.type in PROFILES
         or (feature.type == "diameter" and feature.method in EXTREME_SIZES)
     )
 
@@ -433,7 +441,7 @@ def along_the_fit(
     reconstruction's normals say on the whole. A circle's wall is a cone about a vertical axis
     (a bore's: of zero slope), its slope fitted to the centres too (`_wall_normals`). A cone angle
     keeps the reconstruction's normals (points: those compensated along them)."""
-    if feature.type == "cone_angle":
+    if feature.type == "cone_angle" or feature.type in PROFILES:
         return points, normals
     geometry = feature.fit_geometry
     if geometry == "plane":
@@ -563,6 +571,7 @@ def measure(
     rules: MeasureSection | None = None,
     datums: Sequence[FeatureSection] = (),
     frame: Frame | None = None,
+    nominal: ClosestPoints | None = None,
 ) -> Measurement:
     """Value and standard uncertainty of a feature; NotMeasurable says why it could not be measured.
 
@@ -574,10 +583,17 @@ def measure(
     which the interval takes on its side. Without rules: the paper's way, the surface as it is.
     datums: the datum features a geometrical tolerance refers to, primary first (their regions
     drawn with the feature's, jointly, and refitted in every draw); frame: the alignment the
-    fitted element is given in."""
+    fitted element is given in (a profile's: the best fit placing the nominal); nominal: the
+    nominal model's surface, in its own frame (a profile's)."""
     p, n = check_points(points), check_points(normals, name="normals")
     if not isinstance(errors, SurfaceErrors):
         errors = IndependentErrors(errors)
+    profile = feature.type in PROFILES
+    if profile and (frame is None or nominal is None):
+        raise NotMeasurable(
+            f"alignment {feature.alignment}: no best fit placed the nominal, so there is nothing "
+            "to judge the profile against"
+        )
     surface = PointSet(p, n, errors)
     source, sections, regions, dropped, fallback = _source(
         feature, datums, surface, contacts, rules
@@ -605,13 +621,21 @@ def measure(
         try:
             every = np.concatenate(regions)
             residuals = np.concatenate(
-                [_residuals(s, sp[idx], sn[idx]) for s, idx in zip(sections, regions, strict=True)]
+                [
+                    _deviations(sp[idx], frame, nominal)
+                    if profile
+                    else _residuals(s, sp[idx], sn[idx])
+                    for s, idx in zip(sections, regions, strict=True)
+                ]
             )
             errors_of_source = source.errors.local(every, residuals)
         except (ValueError, np.linalg.LinAlgError) as exc:
             raise NotMeasurable(f"fit failed: {exc}") from None
 
     def evaluate(sets):
+        if profile:
+            pts, nrm = sets[0]
+            return _profile_value(feature, pts, nrm, frame, nominal)
         if feature.geometrical or datums:
             return referenced_value(feature, datums, sets)
         return value(feature, *[a for pts, nrm in sets for a in (pts, nrm)])
@@ -642,7 +666,10 @@ def measure(
         bias = 0.0
         if biased(feature):  # the same errors on perfect features (every point of the subsets)
             on_ideal = [
-                ideal(section, sp[s], sn[s]) for s, section in zip(subsets, sections, strict=True)
+                sp[s] + _deviations(sp[s], frame, nominal)[:, None] * sn[s]  # onto the nominal
+                if profile
+                else ideal(section, sp[s], sn[s])
+                for s, section in zip(subsets, sections, strict=True)
             ]
             perfect = [
                 evaluate(
@@ -663,7 +690,7 @@ def measure(
             if source is surface:  # the value on the surface moved onto the contacts
                 # a fit averages the misfit's noise over the region; a form's peak-to-valley would
                 # take its extremes, so form moves by the real misfit only
-                zone = feature.type in FORM_TYPES or feature.geometrical
+                zone = feature.type in FORM_TYPES or feature.geometrical or profile
                 use = [f.significant if zone else f.supported for f in found]
                 moved = [
                     (sp[idx] + np.where(u, f.estimate, 0.0)[:, None] * sn[idx], sn[idx])
@@ -673,11 +700,14 @@ def measure(
     except (ValueError, np.linalg.LinAlgError) as exc:
         raise NotMeasurable(f"fit failed: {exc}") from None
     try:
-        fitted = element(feature, sp[regions[0]], sn[regions[0]])
-        profile = form_profile(feature, sp[regions[0]], sn[regions[0]])
+        if profile:
+            fitted = _profile_element(feature, sp[regions[0]], sn[regions[0]], frame, nominal)
+        else:
+            fitted = element(feature, sp[regions[0]], sn[regions[0]])
+        polar = form_profile(feature, sp[regions[0]], sn[regions[0]])
     except (ValueError, np.linalg.LinAlgError) as exc:
         raise NotMeasurable(f"fit failed: {exc}") from None
-    if frame is not None:
+    if frame is not None and not profile:
         fitted = expressed(fitted, frame, feature.alignment or "")
     m = Measurement(
         float(measured),
@@ -689,7 +719,7 @@ def measure(
         dropped,
         misfit_mm,
         element=fitted,
-        profile=profile,
+        profile=polar,
     )
     if fallback is not None:
         m = replace(m, fitted_to=f"surface ({fallback})")
@@ -697,6 +727,44 @@ def measure(
         m = replace(m, in_free_space=sum(len(idx) for idx in _regions(feature, contacts.left_out)))
     _check_determined(feature, m, [sp[idx] for idx in regions])
     return m
+
+
+def _section_points(feature: FeatureSection, points: np.ndarray, normals: np.ndarray):
+    """A profile of a line's points carried to its section plane (those too flat to carry left
+    out); a profile of a surface's as they are."""
+    if feature.type != "profile_line":
+        return points, normals
+    assert feature.section_z_mm is not None, "the job schema requires it"
+    carried, steep = carry_to_z(points, normals, feature.section_z_mm)
+    return carried[steep], normals[steep]
+
+
+def _deviations(points: np.ndarray, frame: Frame | None, nominal: ClosestPoints | None):
+    """Signed distances (n,) mm of cell points from the nominal placed by the best fit (+ in free
+    space: the nominal mesh is wound outward)."""
+    assert frame is not None and nominal is not None
+    return nominal.signed_distances(frame.to_frame(points))
+
+
+def _profile_value(feature, points, normals, frame, nominal) -> float:
+    """A profile tolerance's value (ISO 1101): the width of the zone, centred on the nominal,
+    that holds the points: 2 × their largest distance from it (mm)."""
+    q, _ = _section_points(feature, points, normals)
+    if len(q) < MIN_POINTS:
+        raise NotMeasurable(f"only {len(q)} points carry to the section plane")
+    return 2.0 * float(np.abs(_deviations(q, frame, nominal)).max())
+
+
+def _profile_element(feature, points, normals, frame, nominal) -> dict:
+    """A profile's record: its points' largest deviations from the nominal either way (mm) and
+    the alignment that placed the nominal."""
+    q, _ = _section_points(feature, points, normals)
+    d = _deviations(q, frame, nominal)
+    return {
+        "max_deviation_mm": round(float(d.max()), 6),
+        "min_deviation_mm": round(float(d.min()), 6),
+        "frame": feature.alignment or "",
+    }
 
 
 def referenced_value(
@@ -743,7 +811,7 @@ def _select(
     try:
         cleared = [
             _clear_of_edges(s, points, idx, surface, rules)
-            if len(idx) >= MIN_POINTS and s.method not in EXTREME_SIZES
+            if len(idx) >= MIN_POINTS and s.method not in EXTREME_SIZES and s.type not in PROFILES
             else idx
             for s, idx in zip(sections, regions, strict=True)
         ]
@@ -964,6 +1032,7 @@ def feature_result(
     rules: MeasureSection | None = None,
     datums: Sequence[FeatureSection] = (),
     frame: Frame | None = None,
+    nominal: ClosestPoints | None = None,
 ) -> FeatureResult:
     """Measure one job feature and judge it against its tolerance.
 
@@ -983,10 +1052,11 @@ def feature_result(
     if feature.type == "position" or feature.tol_diameter_mm is not None:
         tol_plus = feature.tol_diameter_mm
     tol_minus = feature.tol_minus_deg if angular else feature.tol_minus_mm
-    nominal: float | None = feature.nominal_deg if angular else feature.nominal_mm
-    if feature.type in FORM_TYPES or feature.type == "position" or feature.geometrical:
-        nominal, tol_minus = 0.0, None
-    assert nominal is not None and tol_plus is not None, "the job schema requires both"
+    nominal_value: float | None = feature.nominal_deg if angular else feature.nominal_mm
+    zone = feature.type in (*FORM_TYPES, *PROFILES, "position") or feature.geometrical
+    if zone:
+        nominal_value, tol_minus = 0.0, None
+    assert nominal_value is not None and tol_plus is not None, "the job schema requires both"
     result = partial(
         FeatureResult,
         feature.name,
@@ -994,7 +1064,7 @@ def feature_result(
         feature.fit_geometry,
         feature.method,
         unit,
-        nominal,
+        nominal_value,
         tol_plus=tol_plus,
         tol_minus=tol_minus,
         datum=feature.datum,
@@ -1014,14 +1084,15 @@ def feature_result(
             rules=rules,
             datums=datums,
             frame=frame,
+            nominal=nominal,
         )
     except NotMeasurable as exc:
         return result(None, None, uncertainty=None, verdict="not_measured", note=str(exc))
     return result(
         m.value,
-        m.value - nominal,
+        m.value - nominal_value,
         uncertainty=m.U_upper,
-        verdict=decide(m.value, m.U_upper, nominal, tol_plus, tol_minus, m.U_lower),
+        verdict=decide(m.value, m.U_upper, nominal_value, tol_plus, tol_minus, m.U_lower),
         note=_note(feature, m, unit, rules, datums),
         uncertainty_lower=m.U_lower if m.one_sided else None,
         fitted_to=m.fitted_to if rules is not None else None,

@@ -39,40 +39,54 @@ def reference_mesh(part: PartSection) -> trimesh.Trimesh:
     return mesh
 
 
+def nominal_mesh(part: PartSection) -> trimesh.Trimesh:
+    """The part's nominal model in its own frame (mm): `[part] nominal` (a file, checked as a
+    part mesh is), or the part's own mesh or generator, unposed."""
+    if part.nominal is not None:
+        return _checked_file(part.nominal)
+    return _unposed_mesh(part)
+
+
 def _unposed_mesh(part: PartSection) -> trimesh.Trimesh:
     if part.generator is not None:
         return PARTS[part.generator].mesh(part.params)
     assert part.mesh is not None
+    return _checked_file(part.mesh)
+
+
+def _checked_file(path: str) -> trimesh.Trimesh:
+    """A part mesh file: readable, triangles, finite, in mm, watertight, wound outward
+    (MetrologyError naming the file)."""
     try:
-        mesh = trimesh.load(part.mesh, force="mesh", process=False)  # NaN vertices kept to see
+        mesh = trimesh.load(path, force="mesh", process=False)  # NaN vertices kept to see
     except Exception as exc:  # noqa: BLE001 - trimesh raises anything on a damaged file
         raise MetrologyError(
-            f"{part.mesh}: not a readable STL, PLY or OBJ mesh ({type(exc).__name__}: {exc})"
+            f"{path}: not a readable STL, PLY or OBJ mesh ({type(exc).__name__}: {exc})"
         ) from None
     vertices = np.asarray(getattr(mesh, "vertices", np.empty((0, 3))), dtype=np.float64)
     faces = np.asarray(getattr(mesh, "faces", np.empty((0, 3))))
     if not isinstance(mesh, trimesh.Trimesh) or len(faces) == 0:
-        raise MetrologyError(f"{part.mesh}: holds no triangles (an empty or unreadable mesh)")
+        raise MetrologyError(f"{path}: holds no triangles (an empty or unreadable mesh)")
     bad = int((~np.isfinite(vertices).all(axis=1)).sum())
     if bad:
         raise MetrologyError(
-            f"{part.mesh}: {bad} of its {len(vertices)} vertices are not finite numbers (NaN or "
+            f"{path}: {bad} of its {len(vertices)} vertices are not finite numbers (NaN or "
             "infinite)"
         )
     mesh.process()  # what trimesh.load does by default: merge duplicate vertices
     size = float(np.ptp(vertices, axis=0).max())
     if size < METRES_SUSPECT_MM:
         raise MetrologyError(
-            f"{part.mesh}: the part is {size:g} mm across: is the mesh in metres? (part meshes "
+            f"{path}: the part is {size:g} mm across: is the mesh in metres? (part meshes "
             "are in millimetres)"
         )
     if not mesh.is_watertight:
         raise MetrologyError(
-            f"{part.mesh}: the part mesh is not watertight (the simulator needs a closed surface)"
+            f"{path}: the part mesh is not watertight (the simulator needs a closed surface)"
         )
     if mesh.volume < 0:
         raise MetrologyError(
-            f"{part.mesh}: its faces are wound inward (the enclosed volume is "
+            f"{path}: its faces are wound inward (the enclosed volume is "
             f"{mesh.volume:.0f} mm³): the material would be outside; flip the normals"
         )
     return mesh
@@ -88,6 +102,11 @@ def checked_reference(job: Job) -> trimesh.Trimesh:
     except MetrologyError as exc:
         key = "part.mesh" if job.part.mesh is not None else "part.params"
         raise JobError(f"{where}{key}: {exc}") from None
+    if job.part.nominal is not None:
+        try:
+            nominal_mesh(job.part)
+        except MetrologyError as exc:
+            raise JobError(f"{where}part.nominal: {exc}") from None
     part = job.part
     lo, hi = np.asarray(part.workspace_min_mm), np.asarray(part.workspace_max_mm)
     low, high = mesh.bounds

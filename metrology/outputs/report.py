@@ -647,6 +647,9 @@ def element_line(feature: dict) -> str:
         parts.append(f"r {fmt_value(float(e['radius_mm']))} mm")
     if "half_angle_deg" in e:
         parts.append(f"half angle {fmt_value(float(e['half_angle_deg']), 3)}°")
+    if "max_deviation_mm" in e:
+        hi, lo = float(e["max_deviation_mm"]), float(e["min_deviation_mm"])
+        parts.append(f"deviation from the nominal {fmt_value(hi)} to {fmt_value(lo)} mm")
     n = feature.get("n_points")
     fit = f"{feature.get('geometry') or ''} {feature.get('method') or ''}".strip()
     tail = f"{n} points, {fit}" if n else fit

@@ -12,8 +12,9 @@ import numpy as np
 import trimesh
 
 from metrology.calibration import calibration_in_use
-from metrology.config import FeatureSection, Job, MeasureSection, load_job
+from metrology.config import PROFILES, FeatureSection, Job, MeasureSection, load_job
 from metrology.errors import NotMeasurable
+from metrology.geometry import ClosestPoints
 from metrology.gpis import ERGPIS, ContactScatter, PosteriorErrors
 from metrology.measure import (
     ContactErrors,
@@ -21,10 +22,12 @@ from metrology.measure import (
     IndependentErrors,
     PointSet,
     ReconstructionMetrics,
+    Registration,
     ResidualField,
     compensate,
     feature_result,
     measure_frame,
+    nominal_mesh,
     nominal_section,
     reconstruction_metrics,
     reference_samples,
@@ -40,6 +43,7 @@ SPREAD_OF_NOISE = 3.29
 MISFIT_SPREAD_SIGMAS = 4.5
 MIN_SPREAD_CONTACTS = 200  # fewer: too few for a 90 % range
 FEATURE_STREAM = 1  # a run's random stream of the features' Monte-Carlo draws ([job.seed, 1])
+BEST_FIT_STREAM = 2  # ... and of a best fit's bootstrap ([job.seed, 2])
 
 
 @dataclass(frozen=True)
@@ -198,9 +202,21 @@ def measure_alignments(
     use = job.measure if rules is None else None if rules == PAPER else rules
     assert use is None or isinstance(use, MeasureSection)
     out: dict[str, Frame | str] = {}
+    registration = None
     for alignment in job.alignments:
-        datums = [job.datum_feature(label) for label in alignment.datums]
         try:
+            if alignment.method == "best_fit":
+                registration = registration or Registration(nominal_mesh(job.part))
+                points = (
+                    rec.contacts.points
+                    if rec.contacts is not None and len(rec.contacts.points)
+                    else rec.surface.points
+                )
+                rng = np.random.default_rng([job.seed, BEST_FIT_STREAM])
+                fit = registration.fit(points, locked=tuple(alignment.locked), rng=rng)
+                out[alignment.name] = fit.frame
+                continue
+            datums = [job.datum_feature(label) for label in alignment.datums]
             out[alignment.name] = measure_frame(
                 datums, rec.surface.points, rec.surface.normals, contacts=rec.contacts, rules=use
             )
@@ -214,7 +230,11 @@ def alignment_records(job: Job, frames: dict[str, Frame | str]) -> list[dict[str
     out = []
     for alignment in job.alignments:
         frame = frames[alignment.name]
-        head = {"name": alignment.name, "datums": list(alignment.datums)}
+        head = {
+            "name": alignment.name,
+            "method": alignment.method,
+            "datums": list(alignment.datums),
+        }
         built = frame.record() if isinstance(frame, Frame) else {"not_measured": frame}
         out.append({**head, **built})
     return out
@@ -237,6 +257,8 @@ def measure_features(
     rng = np.random.default_rng([job.seed, FEATURE_STREAM])
     results = []
     surface = rec.surface
+    profiles = any(f.type in PROFILES for f in job.features)
+    nominal = ClosestPoints(nominal_mesh(job.part)) if profiles else None
     for feature in job.features:
         frame = frames.get(feature.alignment) if feature.alignment is not None else None
         r = feature_result(
@@ -250,6 +272,7 @@ def measure_features(
             rules=use,
             datums=job.datums_of(feature),
             frame=frame if isinstance(frame, Frame) else None,
+            nominal=nominal,
         )
         if isinstance(frame, str):
             r = replace(

@@ -62,15 +62,22 @@ from metrology.run.recorder import Checkpoint, Recorder
 
 def _alignment_line(record: dict[str, Any]) -> str:
     """An alignment's record in a line of the run log."""
-    head = f"{record['name']} ({'|'.join(record['datums'])})"
+    head = f"{record['name']} ({'|'.join(record['datums']) or 'best fit to the nominal'})"
     if "not_measured" in record:
         return f"{head}: not built — {record['not_measured']}"
     x, y, z, rx, ry, rz = record["pose_mm_deg"]
     free = f"; free: {', '.join(record['free'])}" if record["free"] else ""
     rms = ", ".join(f"{k} {v * 1000:.1f} µm" for k, v in record["residuals_mm"].items())
+    if "u_pose" in record:
+        kept, given = record["points_kept"]
+        u = record["u_pose"]
+        rms += (
+            f" ({kept} of {given} points); u(x, y, z) {u[0]:.4f}, {u[1]:.4f}, {u[2]:.4f} mm, "
+            f"u(rx, ry, rz) {u[3]:.4f}, {u[4]:.4f}, {u[5]:.4f}°"
+        )
     return (
         f"{head}: origin ({x:.4f}, {y:.4f}, {z:.4f}) mm, rotation ({rx:.4f}, {ry:.4f}, {rz:.4f})° "
-        f"about the cell's x, y, z; datum residuals rms {rms}{free}"
+        f"about the cell's x, y, z; residuals rms {rms}{free}"
     )
 
 
