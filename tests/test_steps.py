@@ -31,8 +31,8 @@ OUTSIDE = {  # the block's outer wall, r 75, approached inward
 EXPLORE = {"name": "bore", "type": "explore"}
 
 
-def _program(project, steps, **tables):
-    return write_job(project, exploration={**SHORT, "max_updates": 3}, steps=steps, **tables)
+def _program(project, steps, updates=3, **tables):
+    return write_job(project, exploration={**SHORT, "max_updates": updates}, steps=steps, **tables)
 
 
 def test_patterns_give_points_on_the_part_and_directions_into_it():
@@ -57,13 +57,28 @@ def test_patterns_give_points_on_the_part_and_directions_into_it():
         assert np.dot(d, [p[0], p[1], 0.0]) == pytest.approx(-75.0)
 
 
+PROFILE = {
+    "name": "bore profile",
+    "type": "profile_surface",
+    "alignment": "BF",
+    "tol_plus_mm": 0.5,
+    "region": {"z_min_mm": -25.0, "z_max_mm": -4.0},
+}
+
+
 def test_a_program_touches_explores_and_keeps_each_step(project, tmp_path):
-    path = _program(project, [TOP, OUTSIDE, EXPLORE])
+    path = _program(
+        project,
+        [TOP, OUTSIDE, EXPLORE],
+        updates=8,
+        alignments=[{"name": "BF", "method": "best_fit", "locked": ["rz"]}],  # OBJ.1 is round
+        features=[PROFILE],
+    )
     job = load_job(path)
-    assert job.total_updates == 3 + 2
+    assert job.total_updates == 8 + 2
     outcome = run_job(job, out=tmp_path / "run", db=tmp_path / "db.sqlite", progress=False)
     r = outcome.results
-    assert r.status == "complete" and r.stats["updates"] == 5
+    assert r.status == "complete" and r.stats["updates"] == 10
     state = np.load(tmp_path / "run" / "checkpoint.npz")
     touched = state["touched"]
     assert touched.sum() == 10 and not touched[10:].any()  # the touches came first, all kept
@@ -78,6 +93,11 @@ def test_a_program_touches_explores_and_keeps_each_step(project, tmp_path):
     assert max(trace["commanded_z_mm"]) == pytest.approx(23.0, abs=0.01)
     log = (tmp_path / "run" / "run.log").read_text()
     assert "step 1/3 'top face': 4 touches" in log and "step 3/3 'bore': exploring" in log
+    # the best fit puts the nominal where the part stands (the cell's origin: no pose given)
+    fit = r.alignments[0]
+    assert fit["method"] == "best_fit" and np.abs(fit["pose_mm_deg"][:3]).max() < 0.1
+    report = (tmp_path / "run" / "report.html").read_text()
+    assert "Comparison with the nominal (alignment BF)" in report
 
 
 def test_a_program_killed_in_a_step_resumes_from_that_step(project, tmp_path, monkeypatch):

@@ -37,6 +37,7 @@ START_TRIM_MM = 5.0  # the first steps keep points this close (a start a few mm 
 TRIM_FROM, TRIM_UNTIL = 3, 8  # the iterations that set the trim from the residuals' spread
 BOOTSTRAP = 20
 MIN_KEPT = 0.5  # a fit keeping fewer of the points has found something else
+NULL_RATIO = 1e-3  # a degree of freedom whose direction the points hold this weakly is not fixed
 MIN_POINTS = 12
 
 
@@ -54,6 +55,7 @@ class BestFit:
     u_pose: tuple[float, ...]
     iterations: int
     locked: tuple[str, ...] = ()
+    unsettled: int = 0  # bootstrap resamples that did not settle (their u left out)
 
     @property
     def frame(self) -> Frame:
@@ -69,6 +71,7 @@ class BestFit:
             self.u_pose,
             (self.kept, self.points),
             self.locked,
+            self.unsettled,
         )
 
 
@@ -115,16 +118,35 @@ class Registration:
                 "nominal that is not this part"
             )
         u = tuple(0.0 for _ in DOF)
+        failed = 0
         if rng is not None:
             samples = []
             for _ in range(BOOTSTRAP):
                 pick = rng.integers(0, len(p), len(p))
-                t, _, _, _ = self._iterate(p[pick], transform, free)
+                try:
+                    t, _, _, _ = self._iterate(p[pick], transform, free)
+                except NotMeasurable:  # a resample without the few points that fix a freedom
+                    failed += 1
+                    continue
                 samples.append(_params_of(t @ np.linalg.inv(transform)))
+            if len(samples) < 3:
+                raise NotMeasurable(
+                    f"best fit: {failed} of {BOOTSTRAP} bootstrap resamples did not settle: a "
+                    "degree of freedom rests on a handful of points"
+                )
             spread = np.std(np.array(samples), axis=0, ddof=1)
             spread[3:] = np.degrees(spread[3:])
             u = tuple(float(v) if i in free else 0.0 for i, v in enumerate(spread))
-        return BestFit(transform, rms, kept, len(p), u, iterations, tuple(locked))
+        return BestFit(transform, rms, kept, len(p), u, iterations, tuple(locked), failed)
+
+    @staticmethod
+    def _check_determined(jac: np.ndarray, q: np.ndarray, free: list[int]) -> None:
+        dof = _null_dof(jac, q, free)
+        if dof is not None:
+            raise NotMeasurable(
+                f"best fit: the measured points do not fix {dof} (the part is symmetric that way "
+                f'where it was probed): lock it (locked = ["{dof}"]) or probe what fixes it'
+            )
 
     def _iterate(
         self, p: np.ndarray, start: np.ndarray, free: list[int]
@@ -143,6 +165,8 @@ class Registration:
                     "its nominal placement?"
                 )
             jac = np.c_[normals[use], np.cross(q[use], normals[use])][:, free]
+            if iteration == 1:
+                self._check_determined(jac, q[use], free)
             step, *_ = np.linalg.lstsq(jac, -r[use], rcond=None)
             full = np.zeros(6)
             full[free] = step
@@ -154,12 +178,38 @@ class Registration:
             if small < CONVERGED or (iteration > SETTLED_AFTER and small < CYCLE):
                 break
         else:
-            raise NotMeasurable(f"best fit: did not settle in {MAX_ITERATIONS} iterations")
+            weakest = _weakest_dof(jac, q[use], free)
+            raise NotMeasurable(
+                f"best fit: did not settle in {MAX_ITERATIONS} iterations; the points fix "
+                f"{weakest} least (the part is nearly symmetric that way where it was probed): "
+                f'lock it (locked = ["{weakest}"]) or probe what fixes it'
+            )
         q = p @ transform[:3, :3].T + transform[:3, 3]
         normals, offsets, distance = self.surface.nearest_planes(q)
         r = np.einsum("ij,ij->i", normals, q) - offsets
         use = distance <= keep_within
         return transform, int(use.sum()), float(np.sqrt(np.mean(r[use] ** 2))), iteration
+
+
+def _weakness(jac: np.ndarray, q: np.ndarray, free: list[int]) -> tuple[str, float]:
+    """The degree of freedom the points fix least (the one the Jacobian's weakest direction moves
+    most, rotations scaled by the points' spread) and how weakly: its singular value over the
+    strongest's."""
+    scale = np.ones(len(free))
+    spread = float(np.sqrt(np.mean(np.sum((q - q.mean(axis=0)) ** 2, axis=1))))
+    scale[[i for i, k in enumerate(free) if k >= 3]] = max(spread, 1e-9)
+    _, sv, vt = np.linalg.svd(jac / scale, full_matrices=False)
+    return DOF[free[int(np.argmax(np.abs(vt[-1])))]], float(sv[-1] / sv[0])
+
+
+def _weakest_dof(jac: np.ndarray, q: np.ndarray, free: list[int]) -> str:
+    return _weakness(jac, q, free)[0]
+
+
+def _null_dof(jac: np.ndarray, q: np.ndarray, free: list[int]) -> str | None:
+    """The degree of freedom the points leave undetermined, or None."""
+    dof, ratio = _weakness(jac, q, free)
+    return dof if ratio <= NULL_RATIO else None
 
 
 def _params_of(transform: np.ndarray) -> np.ndarray:

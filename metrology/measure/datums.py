@@ -114,6 +114,7 @@ class Frame:
     u_pose: tuple[float, ...] | None = None
     kept: tuple[int, int] | None = None
     locked: tuple[str, ...] = ()
+    unsettled: int = 0  # a best fit's bootstrap resamples that did not settle
 
     def to_frame(self, points) -> np.ndarray:
         """Cell coordinates (…, 3) mm in this frame."""
@@ -144,6 +145,7 @@ class Frame:
                 "u_pose": [round(v, 6) for v in self.u_pose],
                 "points_kept": list(self.kept or (0, 0)),
                 "locked": list(self.locked),
+                "bootstrap_unsettled": self.unsettled,
             }
             if self.u_pose is not None
             else {}

@@ -22,12 +22,18 @@ from markupsafe import Markup
 
 from metrology import __version__
 from metrology.calibration import ProbeRecord
-from metrology.config import FeatureSection, PartSection
+from metrology.config import PROFILES, FeatureSection, PartSection
 from metrology.control import POLICY_CODES, POLICY_COLOURS
 from metrology.errors import MetrologyError
 from metrology.files import atomic_write_bytes, atomic_write_text
 from metrology.geometry import ClosestPoints
-from metrology.measure import fit_circle, fit_sphere, fitted_deviations, reference_mesh
+from metrology.measure import (
+    fit_circle,
+    fit_sphere,
+    fitted_deviations,
+    nominal_mesh,
+    reference_mesh,
+)
 from metrology.outputs.ply import read_points
 from metrology.outputs.rundir import RunDirectory
 from metrology.results import NON_NEGATIVE, digits_of, fmt_interval, fmt_value
@@ -195,6 +201,7 @@ def build_context(
             "points": len(deviations),
         }
         figures["deviation_histogram"] = _histogram(deviations)
+    figures["nominal"] = _nominal_comparison(run, job, results)
     if trace is not None:
         figures["trajectory"] = _trajectory(trace)
         figures["force"] = _force(trace, job.get("exploration", {}).get("f_target_n", 1.0))
@@ -389,7 +396,10 @@ def _deviation_map(
         )
         ax.legend(loc="upper right", fontsize=7)
     cb = fig.colorbar(sc, ax=ax, pad=0.02, extend="both" if beyond.any() else "neither")
-    what = "deviation" if against == "reference" else "deviation from the fitted feature"
+    what = {
+        "reference": "deviation",
+        "nominal": "deviation from the nominal",
+    }.get(against, "deviation from the fitted feature")
     cb.set_label(f"{what} (mm), + = in free space")
     return _uri(fig, "png")
 
@@ -466,14 +476,89 @@ def _nice(x: float) -> float:
     return float(min((m * power for m in (1, 2, 5, 10)), key=lambda v: abs(v - x)))
 
 
-def _histogram(dev: np.ndarray) -> str:
+def _histogram(dev: np.ndarray, zones: list[tuple[str, float]] | None = None) -> str:
+    """The deviations' histogram; with zones (a profile's name and width t), its ±t/2 drawn."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(4.2, 2.6))
     ax.hist(dev, bins=60, color="#4a6fa5")
     ax.axvline(0, color="k", lw=0.8)
+    for i, (name, width) in enumerate(zones or []):
+        style = dict(color="#b00020", lw=1.0, ls="--" if i else "-")
+        ax.axvline(-width / 2, **style)
+        ax.axvline(width / 2, label=f"{name}: ±{width / 2:g} mm", **style)
+    if zones:
+        ax.legend(fontsize=7, loc="upper right")
     ax.set_xlabel("deviation (mm)")
     ax.set_ylabel("points")
     return _uri(fig, "svg")
+
+
+def _deviation_view(points: np.ndarray, dev: np.ndarray, limit: float) -> str:
+    """The deviations on the surface in 3-D (a rendered view from above and aside), ±limit mm."""
+    plt = _plt()
+    fig = plt.figure(figsize=(6.2, 4.4))
+    ax = fig.add_subplot(projection="3d")
+    order = np.argsort(np.abs(dev))
+    sc = ax.scatter(
+        *points[order].T,
+        c=dev[order],
+        cmap="coolwarm",
+        vmin=-limit,
+        vmax=limit,
+        s=3,
+        linewidths=0,
+        depthshade=False,
+    )
+    ax.view_init(elev=35, azim=-60)
+    ax.set_xlabel("x (mm)")
+    ax.set_ylabel("y (mm)")
+    ax.set_zlabel("z (mm)")
+    span = np.ptp(points, axis=0)
+    ax.set_box_aspect(tuple(np.maximum(span, 0.2 * span.max())))
+    ax.locator_params(axis="z", nbins=3)
+    cb = fig.colorbar(sc, ax=ax, pad=0.1, shrink=0.7)
+    cb.set_label("deviation from the nominal (mm), + = in free space")
+    return _uri(fig, "png")
+
+
+def _nominal_comparison(run: RunDirectory, job: dict, results: dict) -> dict | None:
+    """With a best-fit alignment: surface.ply's signed deviations from the nominal it placed, as a
+    3-D view, the unrolled map (a cavity's) and a histogram against the profiles judged in it."""
+    fits = [
+        a
+        for a in results.get("alignments", [])
+        if a.get("method") == "best_fit" and "origin_mm" in a
+    ]
+    if not fits or not run.file("surface.ply").is_file():
+        return None
+    fit = fits[0]
+    points, _ = read_points(run.file("surface.ply"))
+    if not len(points):
+        return None
+    try:
+        nominal = nominal_mesh(PartSection.model_validate(job.get("part", {})))
+    except (ValueError, MetrologyError):
+        return None  # the nominal has gone, or no longer validates
+    axes = np.array([fit["x_axis"], fit["y_axis"], fit["z_axis"]], dtype=float)
+    local = (points - np.asarray(fit["origin_mm"], dtype=float)) @ axes.T
+    dev = ClosestPoints(nominal).signed_distances(local)
+    zones = [
+        (f["name"], float(f["tol_plus_mm"]))
+        for f in job.get("features", [])
+        if f.get("type") in PROFILES and f.get("alignment") == fit["name"] and "tol_plus_mm" in f
+    ]
+    limit = min((t / 2 for _, t in zones), default=_p99(dev))
+    cavity = job.get("part", {}).get("type") == "cavity"
+    return {
+        "alignment": fit["name"],
+        "view": _deviation_view(points, dev, limit),
+        "map": _deviation_map(points, dev, cavity, limit, "nominal") if cavity else None,
+        "histogram": _histogram(dev, zones),
+        "limit_mm": limit,
+        "basis": f"half the {zones[0][0]!r} zone" if zones else "the 99th percentile",
+        "summary": _summary(dev),
+        "zones": zones,
+    }
 
 
 def _trajectory(trace: dict) -> str:
