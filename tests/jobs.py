@@ -34,6 +34,20 @@ def write_job(project: Path, name: str = "demo.toml", **tables: dict) -> Path:
     return path
 
 
+def assert_validate_says(project: Path, capsys, message: str, **tables) -> None:
+    """`metrology validate` on demo.toml with tables overridden refuses it with `message` among
+    its lines (exit 1, no traceback), or, for an empty message, accepts it."""
+    from metrology.cli import main
+
+    path = write_job(project, **tables)
+    code = main(["validate", str(path)])
+    err = capsys.readouterr().err
+    if not message:
+        assert code == 0, err
+        return
+    assert code == 1 and message in err and "Traceback" not in err, err
+
+
 def short_job(
     project: Path, name: str = "demo.toml", tables: dict | None = None, **exploration
 ) -> Job:

@@ -12,6 +12,7 @@ from metrology.geometry import ClosestPoints
 from metrology.measure import Registration, feature_result
 from metrology.measure.reference import part_pose
 from metrology.parts import PARTS
+from tests.jobs import assert_validate_says
 
 
 @pytest.fixture(scope="module")
@@ -140,12 +141,10 @@ def test_a_profile_of_a_surface_reads_the_deviation_built_in(nominal):
 
 
 def test_a_profile_without_a_best_fit_is_refused_naming_the_key(project, capsys):
-    from metrology.cli import main
-    from tests.jobs import write_job
-
     feature = {"name": "p", "type": "profile_surface", "tol_plus_mm": 0.1}
-    path = write_job(project, features=[feature])
-    assert main(["validate", str(path)]) == 1
-    assert "features[0].alignment: a profile_surface is judged against the nominal model" in (
-        capsys.readouterr().err
+    assert_validate_says(
+        project,
+        capsys,
+        "features[0].alignment: a profile_surface is judged against the nominal model",
+        features=[feature],
     )

@@ -116,8 +116,8 @@ def _broken(project, old, new):
         (
             'method = "lsq"\nnominal_mm',
             'method = "lsq"\nsection_z_mm = -10.0\nnominal_mm',
-            "features[0].section_z_mm: applies to circle features and profile_line only (this one "
-            "fits a cylinder)",
+            "features[0].section_z_mm: applies to circle, ellipse and slot features and "
+            "profile_line only (this one fits a cylinder)",
         ),
     ],
 )

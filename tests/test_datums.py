@@ -9,6 +9,7 @@ from scipy.spatial.transform import Rotation
 from metrology.config import FeatureSection, frame_fixes
 from metrology.errors import NotMeasurable
 from metrology.measure import datum_element, datum_frame, feature_result, measure_frame
+from tests.jobs import assert_validate_says
 from tests.known_parts import block, sections
 
 CHARACTERISTICS = (
@@ -252,14 +253,5 @@ BORE |= {"tol_plus_mm": 0.2, "tol_minus_mm": 0.2, "region": {"z_min_mm": -25.0, 
     ],
 )
 def test_datum_mistakes_are_refused_naming_the_key(project, capsys, features, alignments, message):
-    from metrology.cli import main
-    from tests.jobs import write_job
-
     features = [{k: v for k, v in f.items() if v is not None} for f in features]
-    path = write_job(project, features=features, alignments=alignments)
-    code = main(["validate", str(path)])
-    err = capsys.readouterr().err
-    if not message:
-        assert code == 0, err
-        return
-    assert code == 1 and message in err and "Traceback" not in err, err
+    assert_validate_says(project, capsys, message, features=features, alignments=alignments)

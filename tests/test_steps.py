@@ -11,7 +11,7 @@ from metrology.cli import main
 from metrology.config import StepSection, load_job
 from metrology.control import POLICY_CODES, Explorer
 from metrology.run import run_job
-from tests.jobs import SHORT, interrupt_at, write_job
+from tests.jobs import SHORT, assert_validate_says, interrupt_at, write_job
 
 TOP = {  # OBJ.1's top face, round the bore (Ø60) in its Ø150 block
     "name": "top face",
@@ -160,10 +160,4 @@ def test_a_touch_that_finds_nothing_fails_the_run_naming_the_step(project, tmp_p
 )
 def test_program_mistakes_are_refused_naming_the_step(project, capsys, steps, message):
     steps = [{k: v for k, v in s.items() if v is not None} for s in steps]
-    path = write_job(project, steps=steps)
-    code = main(["validate", str(path)])
-    err = capsys.readouterr().err
-    if not message:
-        assert code == 0, err
-        return
-    assert code == 1 and message in err and "Traceback" not in err, err
+    assert_validate_says(project, capsys, message, steps=steps)

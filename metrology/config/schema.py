@@ -542,7 +542,10 @@ FEATURE_GEOMETRIES = {
     "total_runout": ("cylinder",),
     "profile_surface": ("surface",),
     "profile_line": ("line",),
+    "length": ("ellipse", "slot"),
+    "width": ("ellipse", "slot"),
 }
+SECTIONS = ("circle", "ellipse", "slot")  # geometries fitted in a z section (x-y)
 PROFILES = ("profile_surface", "profile_line")  # judged against the nominal model
 ORIENTATIONS = ("parallelism", "perpendicularity", "angularity")  # ISO 1101: to one datum
 # characteristics toleranced against a datum axis (ISO 1101 location and run-out)
@@ -553,7 +556,9 @@ DIAMETER_ZONES = ("position", "coaxiality", "concentricity")  # a ⌀t zone: tol
 DATUM_ELEMENTS = {"plane": "plane", "cylinder": "axis", "circle": "axis", "sphere": "point"}
 DatumLabel = Annotated[str, Field(pattern=r"^[A-Z][A-Z0-9]{0,3}$")]
 # what a feature is fitted to; a profile's "surface" or "line": the nominal's, placed by a best fit
-Geometry = Literal["circle", "cylinder", "sphere", "plane", "cone", "surface", "line"]
+Geometry = Literal[
+    "circle", "cylinder", "sphere", "plane", "cone", "surface", "line", "ellipse", "slot"
+]
 
 
 class FeatureSection(Section):
@@ -578,6 +583,8 @@ class FeatureSection(Section):
         "total_runout",
         "profile_surface",
         "profile_line",
+        "length",
+        "width",
     ] = Field(description="What is measured (ISO 1101's word for a geometrical tolerance).")
     geometry: Geometry | None = Field(
         None, description="Geometry fitted; defaults to the first one the type allows."
@@ -621,6 +628,17 @@ class FeatureSection(Section):
     )
     tol_minus_mm: Annotated[float, Strict(), Field(ge=0, le=100)] | None = Field(
         None, description="Lower tolerance, as a magnitude (mm)."
+    )
+    material_condition: Literal["none", "mmc", "lmc"] = Field(
+        "none",
+        description="Position: the material condition its tolerance applies at (ISO 2692: Ⓜ, "
+        "Ⓛ): the zone grows by how far the size fitted to its points departs from the maximum "
+        "(least) material size of its size_feature.",
+    )
+    size_feature: str | None = Field(
+        None,
+        description="Position at MMC or LMC: the name of the diameter feature whose nominal and "
+        "tolerances give the sizes (a bore's maximum material size is its smallest).",
     )
     tol_plus_deg: Tolerance | None = Field(None, description="Upper tolerance of cone_angle (deg).")
     tol_minus_deg: Annotated[float, Strict(), Field(ge=0, le=100)] | None = Field(
@@ -716,6 +734,8 @@ class FeatureSection(Section):
             "cone_angle": "nominal_deg",
             "position": "nominal_position_mm",
             "angularity": "nominal_deg",
+            "length": "nominal_mm",
+            "width": "nominal_mm",
         }
         key = needs_nominal.get(self.type)
         if key is not None and key not in given:
@@ -733,6 +753,13 @@ class FeatureSection(Section):
                 )
         elif self.datums is not None and self.type != "position":
             raise ValueError(f"datums: does not apply to type {self.type!r}")
+        if self.material_condition != "none" and self.type != "position":
+            raise ValueError(f"material_condition: applies to position (not {self.type!r})")
+        if (self.material_condition != "none") != (self.size_feature is not None):
+            raise ValueError(
+                "size_feature: a position at MMC or LMC names the diameter feature that gives its "
+                "sizes (and material_condition without one is RFS)"
+            )
         if self.datums is not None and len(set(self.datums)) != len(self.datums):
             raise ValueError(f"datums: a datum named twice ({', '.join(self.datums)})")
         if self.datum is not None:
@@ -754,13 +781,18 @@ class FeatureSection(Section):
             )
         if self.type == "depth" and self.region_to is None:
             raise ValueError("region_to: required for type 'depth' (the second plane)")
+        if self.fit_geometry in ("ellipse", "slot") and self.method != "lsq":
+            raise ValueError(
+                f"method: an {self.fit_geometry} is fitted by least squares here (got "
+                f"{self.method!r})"
+            )
         if self.type == "profile_line" and self.section_z_mm is None:
             raise ValueError("section_z_mm: required for type 'profile_line' (its section plane)")
         if self.section_z_mm is not None:
-            if self.fit_geometry not in ("circle", "line"):
+            if self.fit_geometry not in (*SECTIONS, "line"):
                 raise ValueError(
-                    "section_z_mm: applies to circle features and profile_line only (this one "
-                    f"fits a {self.fit_geometry})"
+                    "section_z_mm: applies to circle, ellipse and slot features and profile_line "
+                    f"only (this one fits a {self.fit_geometry})"
                 )
             lo, hi = self.region.z_min_mm, self.region.z_max_mm
             if (lo is not None and self.section_z_mm < lo) or (
@@ -1333,6 +1365,15 @@ class Job(Section):
                 return alignment
         raise KeyError(name)
 
+    def size_limits(self, feature: FeatureSection) -> tuple[float, float] | None:
+        """A position's smallest and largest size from its size_feature (mm), or None (RFS)."""
+        if feature.size_feature is None:
+            return None
+        size = next(f for f in self.features if f.name == feature.size_feature)
+        assert size.nominal_mm is not None and size.tol_plus_mm is not None
+        assert size.tol_minus_mm is not None
+        return size.nominal_mm - size.tol_minus_mm, size.nominal_mm + size.tol_plus_mm
+
     def datums_of(self, feature: FeatureSection) -> list[FeatureSection]:
         """The datum features a feature refers to, primary first: its datums; for a position
         without them, its alignment's (its nominal is in that frame)."""
@@ -1377,8 +1418,17 @@ class Job(Section):
                     f"alignments[{i}].datums: the primary datum {alignment.datums[0]} is a "
                     "sphere's centre; a primary datum is a plane or an axis"
                 )
+        by_name = {f.name: f for f in self.features}
         for i, feature in enumerate(self.features):
             key = f"features[{i}]"
+            if feature.size_feature is not None:
+                size = by_name.get(feature.size_feature)
+                if size is None or size.type != "diameter" or size.tol_minus_mm is None:
+                    raise ValueError(
+                        f"{key}.size_feature: {feature.size_feature!r} is not a diameter feature "
+                        "with both tolerances (expected the name of one: its limits give the "
+                        "maximum and least material sizes)"
+                    )
             if feature.alignment is not None and feature.alignment not in names:
                 raise ValueError(
                     f"{key}.alignment: no [[alignments]] entry {feature.alignment!r} (expected "

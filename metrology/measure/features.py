@@ -36,6 +36,7 @@ from scipy.spatial import cKDTree
 from metrology.config import (
     ORIENTATIONS,
     PROFILES,
+    SECTIONS,
     TO_AXIS,
     FeatureSection,
     MeasureSection,
@@ -59,7 +60,9 @@ from metrology.measure.fit import (
     fit_circle,
     fit_cone,
     fit_cylinder,
+    fit_ellipse,
     fit_plane,
+    fit_slot,
     fit_sphere,
     fit_wall,
 )
@@ -77,6 +80,7 @@ TRIM_MAD = 4.0  # and points farther off the fitted feature than this many (norm
 MAX_GAP_DEG = 30.0  # a circumscribed/inscribed circle's section may leave no wider gap
 MIN_AGREEING = 0.25  # fewer of a region's points agreeing with its feature: not that shape
 LEVEL_NORMAL = 0.5  # a circle's point whose normal is within 60° of vertical is off the wall
+ELLIPSE_PASSES = 3  # an ellipse's compensation refitted this often (70 × 50, r 10: exact)
 WALL_SLOPE_SPAN_MM = 1.0  # a circle's probe centres spanning this much height give its wall's slope
 # a region's points that carry the Monte-Carlo draws, at most (a joint posterior over n costs n²)
 JOINT_POINTS = 2000
@@ -205,6 +209,10 @@ def value(
         smooth = filtered_cylinder(points, lsq.point, lsq.axis, feature.upr, feature.cutoff_mm)
         return fit_cylinder(smooth, method, normals=normals).form
     fit = _fit(geometry, method, points, normals)
+    if kind == "length":
+        return fit.length
+    if kind == "width":
+        return fit.width
     if kind == "diameter":
         return fit.diameter
     if kind in FORM_TYPES:
@@ -213,6 +221,8 @@ def value(
         off = _centre(geometry, fit, points) - np.asarray(feature.nominal_position_mm)
         if geometry == "circle":  # in its section's plane: the nominal's z says which section
             off = off[:2]
+        elif geometry == "cylinder":  # the axis's distance from the nominal, square to it
+            off = off - (off @ fit.axis) * fit.axis
         return 2.0 * float(np.linalg.norm(off))  # ISO 1101: the ⌀ of the zone it lies on
     raise ValueError(f"unknown feature type {kind!r}")
 
@@ -220,6 +230,10 @@ def value(
 def _fit(geometry, method, points, normals):
     if geometry == "circle":
         return fit_circle(points[:, :2], method)
+    if geometry == "ellipse":
+        return fit_ellipse(points[:, :2])
+    if geometry == "slot":
+        return fit_slot(points[:, :2])
     if geometry == "sphere":
         return fit_sphere(points, method)
     if geometry == "cylinder":
@@ -256,9 +270,18 @@ def element(feature: FeatureSection, points: np.ndarray, normals: np.ndarray) ->
         }
     geometry = feature.fit_geometry
     q, use = points, np.ones(len(points), dtype=bool)
-    if geometry == "circle" and feature.section_z_mm is not None:
+    if geometry in SECTIONS and feature.section_z_mm is not None:
         q, use = carry_to_z(points, normals, feature.section_z_mm)
     fit = _fit(geometry, feature.method, q[use], normals[use])
+    if geometry in ("ellipse", "slot"):  # in its section's plane; its axis the major one
+        axis = np.r_[fit.axis, 0.0]
+        out_ = {
+            "centre_mm": vec(np.r_[fit.centre, q[use][:, 2].mean()]),
+            "axis": vec(axis if axis[int(np.argmax(np.abs(axis)))] >= 0 else -axis),
+            "length_mm": round(float(fit.length), 6),
+            "width_mm": round(float(fit.width), 6),
+        }
+        return out_
     out: dict[str, list[float] | float] = {"centre_mm": vec(_centre(geometry, fit, q[use]))}
     if geometry == "circle":
         out["axis"] = [0.0, 0.0, 1.0]
@@ -398,10 +421,12 @@ def _deviation_from_ideal(
     geometry = feature.fit_geometry
     r = np.full(len(points), np.nan)
     q, use = points, np.ones(len(points), dtype=bool)
-    if geometry == "circle" and feature.section_z_mm is not None:
+    if geometry in SECTIONS and feature.section_z_mm is not None:
         q, use = carry_to_z(points, normals, feature.section_z_mm)
     fit = _fit(geometry, "lsq", q[use], normals[use])
     r[use] = fit.residuals
+    if geometry in ("ellipse", "slot"):
+        return r, np.c_[fit.normals_at(points[:, :2]), np.zeros(len(points))]
     if geometry == "circle":
         radial = np.c_[points[:, :2] - fit.centre, np.zeros(len(points))]
     elif geometry == "sphere":
@@ -450,6 +475,16 @@ def along_the_fit(
         n = _wall_normals(centres, normals)
     elif geometry == "sphere":
         n = centres - fit_sphere(centres).centre
+    elif geometry == "slot":  # the centres lie on a slot of radius r + the tip's
+        shape = _fit(geometry, "lsq", centres, normals)
+        n = np.c_[shape.normals_at(centres[:, :2]), np.zeros(len(centres))]
+    elif geometry == "ellipse":  # the centres' curve is no ellipse: refit to the compensated
+        n = normals
+        for _ in range(ELLIPSE_PASSES):
+            side = 1.0 if np.sum(n[:, :2] * normals[:, :2]) >= 0 else -1.0
+            shape = _fit(geometry, "lsq", centres + r * side * n, normals)
+            # a centre lies on the tip's offset of the surface: along the normal at its foot
+            n = np.c_[shape.normals_at(centres[:, :2]), np.zeros(len(centres))]
     else:
         cyl = fit_cylinder(centres, "lsq", normals=normals)
         d = centres - cyl.point
@@ -572,6 +607,7 @@ def measure(
     datums: Sequence[FeatureSection] = (),
     frame: Frame | None = None,
     nominal: ClosestPoints | None = None,
+    sizes: tuple[float, float] | None = None,
 ) -> Measurement:
     """Value and standard uncertainty of a feature; NotMeasurable says why it could not be measured.
 
@@ -584,7 +620,9 @@ def measure(
     datums: the datum features a geometrical tolerance refers to, primary first (their regions
     drawn with the feature's, jointly, and refitted in every draw); frame: the alignment the
     fitted element is given in (a profile's: the best fit placing the nominal); nominal: the
-    nominal model's surface, in its own frame (a profile's)."""
+    nominal model's surface, in its own frame (a profile's); sizes: a position at MMC or LMC,
+    its size feature's smallest and largest size (mm): the value is then the position less the
+    bonus its own fitted size earns, in every draw, judged against the zone without it."""
     p, n = check_points(points), check_points(normals, name="normals")
     if not isinstance(errors, SurfaceErrors):
         errors = IndependentErrors(errors)
@@ -633,6 +671,11 @@ def measure(
             raise NotMeasurable(f"fit failed: {exc}") from None
 
     def evaluate(sets):
+        if sizes is not None:
+            return _located(sets) - bonus(feature, sizes, *sets[0])
+        return _located(sets)
+
+    def _located(sets):
         if profile:
             pts, nrm = sets[0]
             return _profile_value(feature, pts, nrm, frame, nominal)
@@ -709,6 +752,9 @@ def measure(
         raise NotMeasurable(f"fit failed: {exc}") from None
     if frame is not None and not profile:
         fitted = expressed(fitted, frame, feature.alignment or "")
+    if sizes is not None:
+        earned = bonus(feature, sizes, sp[regions[0]], sn[regions[0]])
+        fitted = {**fitted, "bonus_mm": round(earned, 6), "material": feature.material_condition}
     m = Measurement(
         float(measured),
         float(np.std(samples, ddof=1)),
@@ -727,6 +773,32 @@ def measure(
         m = replace(m, in_free_space=sum(len(idx) for idx in _regions(feature, contacts.left_out)))
     _check_determined(feature, m, [sp[idx] for idx in regions])
     return m
+
+
+def bonus(
+    feature: FeatureSection, sizes: tuple[float, float], points: np.ndarray, normals: np.ndarray
+) -> float:
+    """The zone's growth a position at MMC (LMC) earns (ISO 2692): how far the size fitted to its
+    points departs from the maximum (least) material size — a hole's smallest (largest), a
+    shaft's largest (smallest) — at most the size tolerance (mm)."""
+    geometry = feature.fit_geometry
+    q, n = points, normals
+    if geometry == "circle" and feature.section_z_mm is not None:
+        q, use = carry_to_z(points, normals, feature.section_z_mm)
+        q, n = q[use], normals[use]
+    fit = _fit(geometry, "lsq", q, n)
+    centre = np.r_[fit.centre, 0.0] if geometry == "circle" else _centre(geometry, fit, q)
+    radial = q - centre
+    if geometry == "cylinder":
+        radial = radial - np.outer(radial @ fit.axis, fit.axis)
+    if geometry == "circle":
+        radial[:, 2] = 0.0
+    hole = float(np.sum(np.einsum("ij,ij->i", radial, n))) > 0  # the material outside it
+    smallest, largest = sizes
+    mmc = feature.material_condition == "mmc"
+    limit = smallest if hole == mmc else largest  # the size it departs from
+    away = fit.diameter - limit if hole == mmc else limit - fit.diameter
+    return float(np.clip(away, 0.0, largest - smallest))
 
 
 def _section_points(feature: FeatureSection, points: np.ndarray, normals: np.ndarray):
@@ -849,7 +921,7 @@ def _residuals(feature: FeatureSection, points: np.ndarray, normals: np.ndarray)
     if feature.type == "cone_angle":
         return fit_cone(points, normals).residuals
     q, use = points, np.ones(len(points), dtype=bool)
-    if feature.fit_geometry == "circle" and feature.section_z_mm is not None:
+    if feature.fit_geometry in SECTIONS and feature.section_z_mm is not None:
         q, use = carry_to_z(points, normals, feature.section_z_mm)
     out = np.zeros(len(points))
     out[use] = _fit(feature.fit_geometry, "lsq", q[use], normals[use]).residuals
@@ -941,6 +1013,18 @@ def _agreement(
 
         return on_cone
     geometry = feature.fit_geometry
+    if geometry in ("ellipse", "slot"):
+        q0, use = points, np.ones(len(points), dtype=bool)
+        if feature.section_z_mm is not None:
+            q0, use = carry_to_z(points, normals, feature.section_z_mm)
+        shape = _fit(geometry, "lsq", q0[use], normals[use])
+
+        def on_section(q, nq):
+            level = np.linalg.norm(nq[:, :2], axis=1)
+            cos = np.abs(np.einsum("ij,ij->i", nq[:, :2], shape.normals_at(q[:, :2])))
+            return np.where(level > LEVEL_NORMAL, cos, 0.0)
+
+        return on_section
     if geometry == "circle":
         q0, use = points, np.ones(len(points), dtype=bool)
         if feature.section_z_mm is not None:
@@ -1033,6 +1117,7 @@ def feature_result(
     datums: Sequence[FeatureSection] = (),
     frame: Frame | None = None,
     nominal: ClosestPoints | None = None,
+    sizes: tuple[float, float] | None = None,
 ) -> FeatureResult:
     """Measure one job feature and judge it against its tolerance.
 
@@ -1085,14 +1170,34 @@ def feature_result(
             datums=datums,
             frame=frame,
             nominal=nominal,
+            sizes=sizes,
         )
     except NotMeasurable as exc:
         return result(None, None, uncertainty=None, verdict="not_measured", note=str(exc))
+    verdict = decide(m.value, m.U_upper, nominal_value, tol_plus, tol_minus, m.U_lower)
+    if sizes is not None:  # shown as the drawing has it: the position, the zone with its bonus
+        earned = float(m.element["bonus_mm"]) if m.element else 0.0
+        position = m.value + earned
+        return result(
+            position,
+            position,
+            tol_plus=tol_plus + earned,
+            uncertainty=m.U_upper,
+            verdict=verdict,
+            note=_note(feature, m, unit, rules, datums),
+            uncertainty_lower=m.U_lower if m.one_sided else None,
+            fitted_to=m.fitted_to if rules is not None else None,
+            model_bias_mm=m.misfit_mm,
+            edge_points_dropped=m.edge_dropped if rules is not None else None,
+            n_points=m.n_points,
+            element=m.element,
+            profile=m.profile,
+        )
     return result(
         m.value,
         m.value - nominal_value,
         uncertainty=m.U_upper,
-        verdict=decide(m.value, m.U_upper, nominal_value, tol_plus, tol_minus, m.U_lower),
+        verdict=verdict,
         note=_note(feature, m, unit, rules, datums),
         uncertainty_lower=m.U_lower if m.one_sided else None,
         fitted_to=m.fitted_to if rules is not None else None,
@@ -1177,6 +1282,14 @@ def _note(
             f"value 2 × the centre's distance from its nominal {where} (ISO 1101's ⌀ zone); bias "
             f"{m.bias:+.4f} {unit} (how the noise moves that of a centre where this one was fitted)"
         )
+        if feature.material_condition != "none" and m.element and "bonus_mm" in m.element:
+            which = "maximum" if feature.material_condition == "mmc" else "least"
+            clauses.append(
+                f"at {feature.material_condition.upper()} (ISO 2692): the size fitted to its "
+                f"points departs {m.element['bonus_mm']:.4f} mm from the {which} material size of "
+                f"{feature.size_feature!r}, which the zone gains; the verdict judges the position "
+                "less that bonus, both from the same draws"
+            )
     elif feature.geometrical:
         clauses.append(
             f"to datum {datums[0].datum} ({datums[0].name!r}, its least-squares "

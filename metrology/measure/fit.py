@@ -456,6 +456,160 @@ def _algebraic_centre(p: np.ndarray) -> np.ndarray:
     return sol[:-1]
 
 
+@dataclass(frozen=True)
+class EllipseFit:
+    """An ellipse in 2-D: centre (mm), semi-axes a >= b (mm), the major axis's angle from +x (rad)
+    and signed orthogonal residuals (n,) mm (+ outside)."""
+
+    centre: np.ndarray
+    semi_major: float
+    semi_minor: float
+    angle_rad: float
+    residuals: np.ndarray
+
+    @property
+    def length(self) -> float:
+        """The major axis (mm)."""
+        return 2 * self.semi_major
+
+    @property
+    def width(self) -> float:
+        """The minor axis (mm)."""
+        return 2 * self.semi_minor
+
+    @property
+    def axis(self) -> np.ndarray:
+        return np.array([np.cos(self.angle_rad), np.sin(self.angle_rad)])
+
+    def normals_at(self, points) -> np.ndarray:
+        """Outward unit normals (n, 2) of the ellipse at the points nearest these (n, 2)."""
+        u, v = _in_frame(np.asarray(points, dtype=np.float64), self.centre, self.angle_rad)
+        t = _ellipse_closest(u, v, self.semi_major, self.semi_minor)
+        n = np.c_[self.semi_minor * np.cos(t), self.semi_major * np.sin(t)]
+        n /= np.linalg.norm(n, axis=1, keepdims=True)
+        c, s_ = np.cos(self.angle_rad), np.sin(self.angle_rad)
+        return np.c_[c * n[:, 0] - s_ * n[:, 1], s_ * n[:, 0] + c * n[:, 1]]
+
+
+@dataclass(frozen=True)
+class SlotFit:
+    """A slot (a stadium) in 2-D: centre (mm), half the length of its straight sides (mm), the
+    radius of its ends (mm), its axis's angle from +x (rad) and signed residuals (n,) mm."""
+
+    centre: np.ndarray
+    half_straight: float
+    radius: float
+    angle_rad: float
+    residuals: np.ndarray
+
+    @property
+    def length(self) -> float:
+        """End to end (mm)."""
+        return 2 * (self.half_straight + self.radius)
+
+    @property
+    def width(self) -> float:
+        """Across the straight sides (mm)."""
+        return 2 * self.radius
+
+    @property
+    def axis(self) -> np.ndarray:
+        return np.array([np.cos(self.angle_rad), np.sin(self.angle_rad)])
+
+    def normals_at(self, points) -> np.ndarray:
+        """Outward unit normals (n, 2) of the slot at the points nearest these (n, 2)."""
+        d = _from_segment(
+            np.asarray(points, dtype=np.float64), self.centre, self.angle_rad, self.half_straight
+        )
+        return d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
+
+
+def _in_frame(p: np.ndarray, centre, angle: float) -> tuple[np.ndarray, np.ndarray]:
+    c, s = np.cos(angle), np.sin(angle)
+    d = p - centre
+    return d[:, 0] * c + d[:, 1] * s, -d[:, 0] * s + d[:, 1] * c
+
+
+def _ellipse_closest(u: np.ndarray, v: np.ndarray, a: float, b: float) -> np.ndarray:
+    """The parameter t of the point (a cos t, b sin t) nearest each (u, v): Newton's method on
+    the distance's derivative from the point's own angle, in the quadrant where it lies."""
+    t = np.arctan2(a * v, b * u)
+    for _ in range(30):
+        c, s = np.cos(t), np.sin(t)
+        f = (b * b - a * a) * s * c + u * a * s - v * b * c
+        df = (b * b - a * a) * (c * c - s * s) + u * a * c + v * b * s
+        step = f / np.where(np.abs(df) > 1e-12, df, 1e-12)
+        t = t - np.clip(step, -0.5, 0.5)
+        if np.abs(step).max() < 1e-13:
+            break
+    return t
+
+
+def _ellipse_residuals(p: np.ndarray, x: np.ndarray) -> np.ndarray:
+    cx, cy, a, b, angle = x
+    a, b = abs(a), abs(b)
+    u, v = _in_frame(p, (cx, cy), angle)
+    t = _ellipse_closest(u, v, a, b)
+    d = np.hypot(u - a * np.cos(t), v - b * np.sin(t))
+    outside = (u / a) ** 2 + (v / b) ** 2 >= 1.0
+    return np.where(outside, d, -d)
+
+
+def fit_ellipse(points) -> EllipseFit:
+    """The least-squares ellipse (orthogonal distances) in 2-D, e.g. through the x-y coordinates
+    of a z section of a pocket that is not round.
+
+    Parameters: points (n, 2) mm, n >= 6, spread round it. Returns: EllipseFit.
+    """
+    p = _enough(check_points(points, 2), 6, "ellipse")
+    centre = p.mean(axis=0)
+    cov = np.cov((p - centre).T)
+    w, vec = np.linalg.eigh(cov)
+    angle = float(np.arctan2(vec[1, 1], vec[0, 1]))  # the largest spread: the major axis
+    u, v = _in_frame(p, centre, angle)
+    x0 = np.r_[centre, np.ptp(u) / 2, np.ptp(v) / 2, angle]
+    res = least_squares(lambda x: _ellipse_residuals(p, x), x0, method="lm", xtol=1e-15, ftol=1e-15)
+    cx, cy, a, b, angle = res.x
+    a, b = abs(a), abs(b)
+    if b > a:
+        a, b, angle = b, a, angle + np.pi / 2
+    angle = float((angle + np.pi / 2) % np.pi - np.pi / 2)  # an axis: either way, within ±90°
+    x = np.r_[cx, cy, a, b, angle]
+    return EllipseFit(np.r_[cx, cy], float(a), float(b), angle, _ellipse_residuals(p, x))
+
+
+def _from_segment(p: np.ndarray, centre, angle: float, half: float) -> np.ndarray:
+    """The vectors (n, 2) from a slot's axis segment (±half about centre, at angle) to points."""
+    axis = np.array([np.cos(angle), np.sin(angle)])
+    d = p - centre
+    along = np.clip(d @ axis, -abs(half), abs(half))
+    return d - np.outer(along, axis)
+
+
+def fit_slot(points) -> SlotFit:
+    """The least-squares slot (a stadium: two half-circles joined by straight sides) in 2-D,
+    orthogonal distances.
+
+    Parameters: points (n, 2) mm, n >= 6, round both ends. Returns: SlotFit.
+    """
+    p = _enough(check_points(points, 2), 6, "slot")
+    centre = p.mean(axis=0)
+    w, vec = np.linalg.eigh(np.cov((p - centre).T))
+    angle = float(np.arctan2(vec[1, 1], vec[0, 1]))
+    u, v = _in_frame(p, centre, angle)
+    r0 = np.ptp(v) / 2
+    x0 = np.r_[centre, angle, max(np.ptp(u) / 2 - r0, 0.0), r0]
+
+    def residuals(x):
+        return np.linalg.norm(_from_segment(p, x[:2], x[2], x[3]), axis=1) - x[4]
+
+    res = least_squares(residuals, x0, method="lm", xtol=1e-15, ftol=1e-15)
+    cx, cy, angle, half, r = res.x
+    angle = float((angle + np.pi / 2) % np.pi - np.pi / 2)
+    x = np.r_[cx, cy, angle, abs(half), r]
+    return SlotFit(np.r_[cx, cy], float(abs(half)), float(r), angle, residuals(x))
+
+
 def _axis_from_normals(normals: np.ndarray) -> np.ndarray:
     """The direction most perpendicular to all normals (a cylinder's axis)."""
     return np.linalg.svd(normals, full_matrices=False)[2][-1]

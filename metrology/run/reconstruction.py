@@ -273,6 +273,7 @@ def measure_features(
             datums=job.datums_of(feature),
             frame=frame if isinstance(frame, Frame) else None,
             nominal=nominal,
+            sizes=job.size_limits(feature),
         )
         if isinstance(frame, str):
             r = replace(
