@@ -250,8 +250,111 @@ BORE |= {"tol_plus_mm": 0.2, "tol_minus_mm": 0.2, "region": {"z_min_mm": -25.0, 
             "alignments[0].datums: no feature is datum C (datum features: A, B)",
         ),
         ([A_FLOOR, {**BORE, "datum": "B"}], [{"name": "PCS", "datums": ["A", "B"]}], ""),
+        (
+            [
+                A_FLOOR,
+                {**BORE, "datum": "B"},
+                {
+                    "name": "s",
+                    "type": "symmetry",
+                    "tol_plus_mm": 0.1,
+                    "datums": ["B"],
+                    "region": A_FLOOR["region"],
+                    "region_to": BORE["region"],
+                },
+            ],
+            [],
+            "features[2].datums: datum B is an axis; a symmetry refers to a plane",
+        ),
     ],
 )
 def test_datum_mistakes_are_refused_naming_the_key(project, capsys, features, alignments, message):
     features = [{k: v for k, v in f.items() if v is not None} for f in features]
     assert_validate_says(project, capsys, message, features=features, alignments=alignments)
+
+
+def _faces(rng, pose, offset, n=300):
+    """A block's outer faces x = 0 and x = 50 (the material between) and a slot's faces at
+    25 ± 8 + offset (the material outside it), at a pose: points, normals toward the material,
+    and each face's indices."""
+    rows = []
+    for x, toward in ((0.0, 1.0), (50.0, -1.0), (17.0 + offset, -1.0), (33.0 + offset, 1.0)):
+        p = np.c_[np.full(n, x), rng.uniform(5, 35, n), rng.uniform(-20, -2, n)]
+        rows.append((p, np.tile([toward, 0.0, 0.0], (n, 1))))
+    rotation = Rotation.from_euler("xyz", pose[3:], degrees=True).as_matrix()
+    points = np.concatenate([p for p, _ in rows]) @ rotation.T + pose[:3]
+    normals = np.concatenate([n for _, n in rows]) @ rotation.T
+    regions = []
+    for i in range(4):
+        q = points[i * n : (i + 1) * n]
+        regions.append(
+            {
+                "box_min_mm": tuple(q.min(axis=0) - 0.5),
+                "box_max_mm": tuple(q.max(axis=0) + 0.5),
+                "normal": tuple(normals[i * n]),
+                "max_angle_deg": 5.0,
+            }
+        )
+    return points, normals, regions
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_a_slot_s_symmetry_to_the_centre_plane_of_two_faces(seed):
+    """ISO 1101 symmetry: the slot's median plane 0.02 mm off the block's centre plane (a depth
+    datum's two faces) reads 0.04 mm, noise-free to 1 µm; the centre plane is where it should be."""
+    rng = np.random.default_rng(seed)
+    pose = (*rng.uniform(-50, 50, 3), *rng.uniform(-3, 3, 2), rng.uniform(-180, 180))
+    points, normals, regions = _faces(rng, pose, 0.02)
+    block = FeatureSection(
+        name="width",
+        type="depth",
+        nominal_mm=50.0,
+        tol_plus_mm=0.1,
+        tol_minus_mm=0.1,
+        datum="B",
+        region=regions[0],
+        region_to=regions[1],
+    )
+    slot = FeatureSection(
+        name="slot symmetry",
+        type="symmetry",
+        tol_plus_mm=0.05,
+        datums=["B"],
+        region=regions[2],
+        region_to=regions[3],
+    )
+    r = feature_result(slot, points, normals, 0.0, rng, datums=[block])
+    assert r.verdict == "pass" and r.measured == pytest.approx(0.04, abs=1e-6), r.note
+    rotation = Rotation.from_euler("xyz", pose[3:], degrees=True).as_matrix()
+    centre = datum_element(
+        block,
+        points[:300],
+        normals[:300],
+        second=(points[300:600], normals[300:600]),
+    )
+    assert abs((centre.point - (rotation @ [25.0, 20.0, -11.0] + pose[:3])) @ rotation[:, 0]) < 1e-9
+    assert abs(abs(centre.direction @ rotation[:, 0]) - 1.0) < 1e-12
+
+
+def test_a_frame_s_uncertainty_covers_its_error():
+    """The A|B|C frame's u from draws of its datums' errors: with σ 3 µm the origin's error lies
+    within 3 u on each axis at every pose of ten, its axes' within 3 u."""
+    rng = np.random.default_rng(11)
+    for _ in range(10):
+        pose = _pose(rng)
+        known = block(rng, pose, sigma_mm=0.003)
+        found = sections(known)
+        frame = measure_frame(
+            [found["A"], found["B"], found["C"]],
+            known.points,
+            known.normals,
+            errors=0.003,
+            rng=rng,
+        )
+        u = np.asarray(frame.u_pose)
+        assert np.all(u > 0)
+        error = np.abs(frame.origin - known.translation)
+        assert np.all(error <= 3 * u[:3] + 1e-6), (error, u[:3])
+        # the turn from the true axes to the found ones, about the cell's axes (deg)
+        tilt = np.abs(Rotation.from_matrix(frame.axes.T @ known.rotation.T).as_rotvec(degrees=True))
+        assert np.all(tilt <= 3 * u[3:] + 1e-6), (tilt, u[3:])

@@ -4,6 +4,7 @@ from metrology.config.loading import job_to_toml, load_artefact, load_job, load_
 from metrology.config.schema import (
     FEATURE_GEOMETRIES,
     ORIENTATIONS,
+    PAIRS,
     PROFILES,
     SECTIONS,
     TO_AXIS,
@@ -40,6 +41,7 @@ from metrology.config.schema import (
 __all__ = [
     "FEATURE_GEOMETRIES",
     "ORIENTATIONS",
+    "PAIRS",
     "PROFILES",
     "SECTIONS",
     "TO_AXIS",

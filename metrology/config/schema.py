@@ -544,7 +544,9 @@ FEATURE_GEOMETRIES = {
     "profile_line": ("line",),
     "length": ("ellipse", "slot"),
     "width": ("ellipse", "slot"),
+    "symmetry": ("plane",),
 }
+PAIRS = ("depth", "symmetry")  # features of two opposed faces: region and region_to
 SECTIONS = ("circle", "ellipse", "slot")  # geometries fitted in a z section (x-y)
 PROFILES = ("profile_surface", "profile_line")  # judged against the nominal model
 ORIENTATIONS = ("parallelism", "perpendicularity", "angularity")  # ISO 1101: to one datum
@@ -585,6 +587,7 @@ class FeatureSection(Section):
         "profile_line",
         "length",
         "width",
+        "symmetry",
     ] = Field(description="What is measured (ISO 1101's word for a geometrical tolerance).")
     geometry: Geometry | None = Field(
         None, description="Geometry fitted; defaults to the first one the type allows."
@@ -646,7 +649,8 @@ class FeatureSection(Section):
     )
     region: RegionSection = Field(default_factory=RegionSection)
     region_to: RegionSection | None = Field(
-        None, description="Second region, for depth (plane to plane)."
+        None,
+        description="Second region: a depth's second plane, a symmetry's opposed face.",
     )
     filter_upr: Annotated[int, Strict(), Field(ge=0, le=1500)] | None = Field(
         None,
@@ -703,7 +707,7 @@ class FeatureSection(Section):
         elif self.geometrical:
             keys = {"tol_plus_mm", "tol_diameter_mm"} if self.type in ORIENTATIONS else set()
             keys |= {"tol_diameter_mm"} if self.type in DIAMETER_ZONES else set()
-            runout = self.type in ("circular_runout", "total_runout")
+            runout = self.type in ("circular_runout", "total_runout", "symmetry")
             keys |= {"tol_plus_mm"} if runout else set()
             keys |= {"nominal_deg"} if self.type == "angularity" else set()
             wrong = given - keys
@@ -740,7 +744,7 @@ class FeatureSection(Section):
         key = needs_nominal.get(self.type)
         if key is not None and key not in given:
             raise ValueError(f"{key}: required for type {self.type!r}")
-        if self.type in ORIENTATIONS + TO_AXIS:
+        if self.geometrical:
             if not self.datums:
                 raise ValueError(
                     f"datums: required for type {self.type!r} (the label of the datum it refers "
@@ -763,10 +767,11 @@ class FeatureSection(Section):
         if self.datums is not None and len(set(self.datums)) != len(self.datums):
             raise ValueError(f"datums: a datum named twice ({', '.join(self.datums)})")
         if self.datum is not None:
-            if self.type in ("depth", *PROFILES) or self.fit_geometry not in DATUM_ELEMENTS:
+            if self.type in PROFILES or self.fit_geometry not in DATUM_ELEMENTS:
                 raise ValueError(
-                    f"datum: a datum feature is a plane, circle, cylinder or sphere (this one "
-                    f"is a {self.type} of a {self.fit_geometry})"
+                    f"datum: a datum feature is a plane (a depth's two faces: their centre "
+                    f"plane), circle, cylinder or sphere (this one is a {self.type} of a "
+                    f"{self.fit_geometry})"
                 )
             if self.datums is not None and self.datum in self.datums:
                 raise ValueError(f"datums: a feature cannot refer to its own datum {self.datum}")
@@ -779,8 +784,10 @@ class FeatureSection(Section):
             raise ValueError(
                 f"filter_cutoff_mm: applies to cylindricity only (this feature is {self.type!r})"
             )
-        if self.type == "depth" and self.region_to is None:
-            raise ValueError("region_to: required for type 'depth' (the second plane)")
+        if self.type in PAIRS and self.region_to is None:
+            raise ValueError(f"region_to: required for type {self.type!r} (the opposed face)")
+        if self.region_to is not None and self.type not in PAIRS:
+            raise ValueError(f"region_to: applies to depth and symmetry (not {self.type!r})")
         if self.fit_geometry in ("ellipse", "slot") and self.method != "lsq":
             raise ValueError(
                 f"method: an {self.fit_geometry} is fitted by least squares here (got "
@@ -811,8 +818,8 @@ class FeatureSection(Section):
     @property
     def geometrical(self) -> bool:
         """Whether this is a geometrical tolerance to datums (orientation, coaxiality,
-        concentricity, run-out) whose value is a zone's width from 0."""
-        return self.type in ORIENTATIONS + TO_AXIS
+        concentricity, run-out, symmetry) whose value is a zone's width from 0."""
+        return self.type in (*ORIENTATIONS, *TO_AXIS, "symmetry")
 
     @property
     def upr(self) -> int:
@@ -1460,6 +1467,12 @@ class Job(Section):
                 raise ValueError(
                     f"{key}.datums: datum {labels[0]} is a sphere's centre; an orientation "
                     "refers to a plane or an axis"
+                )
+            if feature.type == "symmetry" and found[0] != "plane":
+                raise ValueError(
+                    f"{key}.datums: datum {labels[0]} is {'an' if found[0] == 'axis' else 'a'} "
+                    f"{found[0]}; a symmetry refers to a "
+                    "plane (a depth feature's two faces give their centre plane)"
                 )
             if feature.type in TO_AXIS and found[0] != "axis":
                 raise ValueError(

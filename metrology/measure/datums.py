@@ -70,11 +70,27 @@ def _upward(axis: np.ndarray) -> np.ndarray:
     return axis if axis[int(np.argmax(np.abs(axis)))] >= 0 else -axis
 
 
-def datum_element(feature: FeatureSection, points: np.ndarray, normals: np.ndarray) -> DatumElement:
+def datum_element(
+    feature: FeatureSection,
+    points: np.ndarray,
+    normals: np.ndarray,
+    second: tuple[np.ndarray, np.ndarray] | None = None,
+) -> DatumElement:
     """The least-squares element of a datum feature (or of a toleranced one: its plane, axis or
-    centre) on its region's points (n, 3) mm with normals (n, 3) toward the material."""
+    centre) on its region's points (n, 3) mm with normals (n, 3) toward the material; a depth's
+    (second: its region_to's points and normals): the centre plane of its two faces, its
+    direction from the first face toward the second."""
     geometry = feature.fit_geometry
     label = feature.datum or ""
+    if second is not None:
+        a, b = fit_plane(points), fit_plane(second[0])
+        toward = b.point - a.point
+        n = a.normal if float(toward @ a.normal) >= 0 else -a.normal
+        m = b.normal if float(n @ b.normal) >= 0 else -b.normal
+        direction = _unit(n + m)
+        middle = (a.point + b.point) / 2
+        rms = float(np.sqrt(np.mean(np.r_[a.residuals, b.residuals] ** 2)))
+        return DatumElement("plane", middle, direction, middle[None, :], rms, label)
     if geometry == "plane":
         plane = fit_plane(points)
         outward = -plane.normal if float(np.sum(normals @ plane.normal)) > 0 else plane.normal
@@ -109,8 +125,9 @@ class Frame:
     free: tuple[str, ...] = ()
     datums: tuple[str, ...] = ()
     residuals_mm: dict[str, float] = field(default_factory=dict)
-    # a best fit's: the pose's standard uncertainties (x, y, z mm; rx, ry, rz deg about the
-    # nominal's axes), the points it kept of those it was given, the degrees of freedom it held
+    # the pose's standard uncertainties (x, y, z mm; rx, ry, rz deg: about the cell's axes for a
+    # datum frame, the nominal's for a best fit); a best fit's points kept of those given, the
+    # degrees of freedom it held
     u_pose: tuple[float, ...] | None = None
     kept: tuple[int, int] | None = None
     locked: tuple[str, ...] = ()
@@ -131,24 +148,27 @@ class Frame:
 
     def record(self) -> dict:
         """The frame as results.json keeps it."""
-        return {
-            "datums": list(self.datums),
-            "origin_mm": [round(float(v), 6) for v in self.origin],
-            "x_axis": [round(float(v), 9) for v in self.axes[0]],
-            "y_axis": [round(float(v), 9) for v in self.axes[1]],
-            "z_axis": [round(float(v), 9) for v in self.axes[2]],
-            "pose_mm_deg": [round(v, 6) for v in self.pose_mm_deg()],
-            "free": list(self.free),
-            "residuals_mm": {k: round(v, 6) for k, v in self.residuals_mm.items()},
-        } | (
+        return (
             {
-                "u_pose": [round(v, 6) for v in self.u_pose],
-                "points_kept": list(self.kept or (0, 0)),
-                "locked": list(self.locked),
-                "bootstrap_unsettled": self.unsettled,
+                "datums": list(self.datums),
+                "origin_mm": [round(float(v), 6) for v in self.origin],
+                "x_axis": [round(float(v), 9) for v in self.axes[0]],
+                "y_axis": [round(float(v), 9) for v in self.axes[1]],
+                "z_axis": [round(float(v), 9) for v in self.axes[2]],
+                "pose_mm_deg": [round(v, 6) for v in self.pose_mm_deg()],
+                "free": list(self.free),
+                "residuals_mm": {k: round(v, 6) for k, v in self.residuals_mm.items()},
             }
-            if self.u_pose is not None
-            else {}
+            | ({"u_pose": [round(v, 6) for v in self.u_pose]} if self.u_pose is not None else {})
+            | (
+                {
+                    "points_kept": list(self.kept),
+                    "locked": list(self.locked),
+                    "bootstrap_unsettled": self.unsettled,
+                }
+                if self.kept is not None
+                else {}
+            )
         )
 
 
@@ -335,6 +355,25 @@ def _from_axis(points: np.ndarray, datum: DatumElement) -> np.ndarray:
     assert datum.direction is not None
     d = points - datum.point
     return np.linalg.norm(d - np.outer(d @ datum.direction, datum.direction), axis=1)
+
+
+def median_points(sets: list) -> np.ndarray:
+    """The median points of two opposed faces ((points, normals) each): every point moved halfway
+    to the least-squares plane of the other face (the derived median surface a CMM takes)."""
+    (p1, _), (p2, _) = sets
+    a, b = fit_plane(p1), fit_plane(p2)
+    half_to_b = p1 - 0.5 * np.outer((p1 - b.point) @ b.normal, b.normal)
+    half_to_a = p2 - 0.5 * np.outer((p2 - a.point) @ a.normal, a.normal)
+    return np.vstack([half_to_b, half_to_a])
+
+
+def symmetry(feature: FeatureSection, sets: list, datum: DatumElement) -> float:
+    """Symmetry (mm): the width of the zone symmetric about the datum plane that holds the median
+    points of the two faces: 2 × their largest distance from it."""
+    if datum.kind != "plane" or datum.direction is None:
+        raise NotMeasurable(f"datum {datum.label}: a symmetry refers to a (centre) plane")
+    m = median_points(sets)
+    return 2.0 * float(np.abs((m - datum.point) @ datum.direction).max())
 
 
 def to_axis(feature: FeatureSection, element: Toleranced, datum: DatumElement) -> float:

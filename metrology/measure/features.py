@@ -32,9 +32,11 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
 
 from metrology.config import (
     ORIENTATIONS,
+    PAIRS,
     PROFILES,
     SECTIONS,
     TO_AXIS,
@@ -52,6 +54,7 @@ from metrology.measure.datums import (
     expressed,
     orientation,
     position_in,
+    symmetry,
     to_axis,
     toleranced,
 )
@@ -383,7 +386,7 @@ def fitted_deviations(
     dev, owner = np.full(len(p), np.nan), np.full(len(p), -1)
     for i, feature in enumerate(features):
         regions = [feature.region]
-        if feature.type == "depth" and feature.region_to is not None:
+        if feature.type in PAIRS and feature.region_to is not None:
             regions.append(feature.region_to)
         for region in regions:
             idx = np.flatnonzero(select(p, n, region) & (owner < 0))
@@ -571,11 +574,19 @@ def measure_frame(
     *,
     contacts: PointSet | None = None,
     rules: MeasureSection | None = None,
+    errors=None,
+    rng: np.random.Generator | None = None,
+    draws: int = DRAWS,
 ) -> Frame:
     """The datum reference frame (an alignment's) of these datum features, primary first, on the
     measured surface (or the compensated contacts, by the rules, as their features are fitted);
-    NotMeasurable says why it cannot be built."""
-    surface = PointSet(check_points(points), check_points(normals, name="normals"), _NO_ERRORS)
+    NotMeasurable says why it cannot be built. With errors (a SurfaceErrors over the surface, or
+    σ mm) and an rng: its pose's standard uncertainties (`Frame.u_pose`), from draws of the datum
+    regions' errors and a resampling of their points, the frame rebuilt in each."""
+    p, n = check_points(points), check_points(normals, name="normals")
+    if errors is not None and not isinstance(errors, SurfaceErrors):
+        errors = IndependentErrors(errors)
+    surface = PointSet(p, n, errors if errors is not None else _NO_ERRORS)
     source, sections, regions, _, _ = _source(datums[0], datums[1:], surface, contacts, rules)
     need = MIN_POINTS if rules is None else MIN_CONTACTS
     for section, idx in zip(sections, regions, strict=True):
@@ -585,12 +596,38 @@ def measure_frame(
                 f"(need {need})"
             )
     sp, sn, _ = _compensated(source, sections, regions)
+
+    def frame_of(sets) -> Frame:
+        groups = _grouped(datums, sets)
+        return datum_frame([_element_of(d, g) for d, g in zip(datums, groups, strict=True)])
+
     try:
-        return datum_frame(
-            [datum_element(d, sp[idx], sn[idx]) for d, idx in zip(sections, regions, strict=True)]
-        )
+        frame = frame_of([(sp[idx], sn[idx]) for idx in regions])
+        if rng is None or errors is None:
+            return frame
+        joint = max(JOINT_POINTS // len(regions), MIN_CONTACTS)
+        subsets = [
+            idx if len(idx) <= joint else np.sort(rng.choice(idx, joint, replace=False))
+            for idx in regions
+        ]
+        union, where = np.unique(np.concatenate(subsets), return_inverse=True)
+        shifts = source.errors.draws(union, draws, rng)
+        columns = np.split(where, np.cumsum([len(x) for x in subsets])[:-1])
+        poses = []
+        for d in range(draws):
+            drawn = []
+            for x, col in zip(subsets, columns, strict=True):
+                boot = rng.integers(0, len(x), len(x))
+                drawn.append(
+                    (sp[x[boot]] + shifts[d, col[boot]][:, None] * sn[x[boot]], sn[x[boot]])
+                )
+            f = frame_of(drawn)
+            turn = Rotation.from_matrix(f.axes.T @ frame.axes).as_rotvec(degrees=True)
+            poses.append(np.r_[f.origin, turn])
     except (ValueError, np.linalg.LinAlgError) as exc:
         raise NotMeasurable(f"fit failed: {exc}") from None
+    u = tuple(float(v) for v in np.std(np.array(poses), axis=0, ddof=1))
+    return replace(frame, u_pose=u)
 
 
 def measure(
@@ -839,13 +876,33 @@ def _profile_element(feature, points, normals, frame, nominal) -> dict:
     }
 
 
+def _element_of(datum: FeatureSection, group: list):
+    """A datum's element from its group of (points, normals) sets (a depth's: both faces)."""
+    points, normals = group[0]
+    return datum_element(datum, points, normals, second=group[1] if len(group) > 1 else None)
+
+
+def _grouped(sections: Sequence[FeatureSection], sets: list) -> list[list]:
+    """The (points, normals) sets of each section in turn: two for a depth or a symmetry (its
+    region and region_to), one for any other."""
+    out, at = [], 0
+    for section in sections:
+        n = 2 if section.type in PAIRS else 1
+        out.append(sets[at : at + n])
+        at += n
+    return out
+
+
 def referenced_value(
     feature: FeatureSection, datums: Sequence[FeatureSection], sets: list
 ) -> float:
     """One evaluation of a geometrical tolerance to datums (or a position in a datum reference
     frame): sets, the (points, normals) of the feature's region and of each datum's, in order."""
-    own = toleranced(feature, *sets[0])
-    elements = [datum_element(d, *s) for d, s in zip(datums, sets[1:], strict=True)]
+    groups = _grouped([feature, *datums], sets)
+    elements = [_element_of(d, g) for d, g in zip(datums, groups[1:], strict=True)]
+    if feature.type == "symmetry":
+        return symmetry(feature, groups[0], elements[0])
+    own = toleranced(feature, *groups[0][0])
     if feature.type in ORIENTATIONS:
         return orientation(feature, own, elements[0])
     if feature.type in TO_AXIS:
@@ -876,8 +933,10 @@ def _select(
     """The region's (and region_to's, and each datum feature's) points, clear of edges by the
     rules: each region's own feature, their indices, and how many the edge rule left out."""
     own = _regions(feature, points)
-    sections = [feature] * len(own) + list(datums)
-    regions = own + [_regions(d, points)[0] for d in datums]
+    sections, regions = [feature] * len(own), own
+    for d in datums:  # a depth datum: both its faces (their centre plane)
+        found = _regions(d, points)
+        sections, regions = sections + [d] * len(found), regions + found
     if rules is None or rules.edge_margin_mm <= 0:
         return sections, regions, 0
     try:
@@ -929,10 +988,11 @@ def _residuals(feature: FeatureSection, points: np.ndarray, normals: np.ndarray)
 
 
 def _regions(feature: FeatureSection, points: PointSet) -> list[np.ndarray]:
-    """Indices of the points in the feature's region (and in region_to, for depth)."""
+    """Indices of the points in the feature's region (and in region_to, for depth and
+    symmetry)."""
     out = [np.flatnonzero(select(points.points, points.normals, feature.region))]
-    if feature.type == "depth":
-        assert feature.region_to is not None, "the job schema requires region_to for depth"
+    if feature.type in PAIRS:
+        assert feature.region_to is not None, "the job schema requires region_to for it"
         out.append(np.flatnonzero(select(points.points, points.normals, feature.region_to)))
     return out
 
@@ -1225,10 +1285,14 @@ ZONE_WORDS = {
     "concentric": "value 2 × the distance of the circle's centre from the datum axis",
     "runout": "value the spread of the points' distances from the datum axis (full indicator "
     "movement)",
+    "symmetry": "zone: two parallel planes symmetric about the datum plane that hold the median "
+    "points of the two faces (each point moved halfway to the opposed face's plane)",
 }
 
 
 def _zone(feature: FeatureSection) -> str:
+    if feature.type == "symmetry":
+        return "symmetry"
     if feature.type in ("circular_runout", "total_runout"):
         return "runout"
     if feature.type == "coaxiality":

@@ -43,7 +43,8 @@ SPREAD_OF_NOISE = 3.29
 MISFIT_SPREAD_SIGMAS = 4.5
 MIN_SPREAD_CONTACTS = 200  # fewer: too few for a 90 % range
 FEATURE_STREAM = 1  # a run's random stream of the features' Monte-Carlo draws ([job.seed, 1])
-BEST_FIT_STREAM = 2  # ... and of a best fit's bootstrap ([job.seed, 2])
+BEST_FIT_STREAM = 2  # ... of a best fit's bootstrap ([job.seed, 2])
+ALIGNMENT_STREAM = 3  # ... and of a datum frame's draws ([job.seed, 3])
 
 
 @dataclass(frozen=True)
@@ -218,7 +219,13 @@ def measure_alignments(
                 continue
             datums = [job.datum_feature(label) for label in alignment.datums]
             out[alignment.name] = measure_frame(
-                datums, rec.surface.points, rec.surface.normals, contacts=rec.contacts, rules=use
+                datums,
+                rec.surface.points,
+                rec.surface.normals,
+                contacts=rec.contacts,
+                rules=use,
+                errors=rec.errors,
+                rng=np.random.default_rng([job.seed, ALIGNMENT_STREAM]),
             )
         except NotMeasurable as exc:
             out[alignment.name] = str(exc)
