@@ -98,6 +98,10 @@ def test_a_program_touches_explores_and_keeps_each_step(project, tmp_path):
     assert fit["method"] == "best_fit" and np.abs(fit["pose_mm_deg"][:3]).max() < 0.1
     report = (tmp_path / "run" / "report.html").read_text()
     assert "Comparison with the nominal (alignment BF)" in report
+    from tests.test_recording import _entities
+
+    entities = _entities(tmp_path / "run" / "recording.rrd")
+    assert "/nominal" in entities and "/nominal/deviation" in entities
 
 
 def test_a_program_killed_in_a_step_resumes_from_that_step(project, tmp_path, monkeypatch):

@@ -29,9 +29,12 @@ def write_recording(
     surface_points,
     probe_variance: list[float],
     surface_mesh=None,
+    nominal=None,
 ) -> None:
     """Build recording.rrd from the run directory's trace and the final model (viewer optional);
-    surface_mesh: (vertices, faces) of the measured surface's mesh, where one was made."""
+    surface_mesh: (vertices, faces) of the measured surface's mesh, where one was made; nominal:
+    (vertices, faces, deviations, limit_mm) — the nominal model where a best fit placed it, and
+    each surface point's signed deviation from it, coloured over ±limit_mm."""
     import pyarrow.parquet as pq
     import rerun as rr
 
@@ -92,9 +95,34 @@ def write_recording(
             ),
             static=True,
         )
+    if nominal is not None and surface_points is not None and len(surface_points):
+        vertices, faces, deviations, limit = nominal
+        rec.log(
+            "nominal",
+            rr.Mesh3D(
+                vertex_positions=vertices,
+                triangle_indices=faces,
+                albedo_factor=[0.55, 0.6, 0.75, 0.3],
+            ),
+            static=True,
+        )
+        rec.log(
+            "nominal/deviation",
+            rr.Points3D(surface_points, radii=0.35, colors=deviation_colours(deviations, limit)),
+            static=True,
+        )
     rec.flush()
     del rec
     tmp.replace(path)
+
+
+def deviation_colours(deviations: np.ndarray, limit_mm: float) -> np.ndarray:
+    """RGB (n, 3) uint8 of signed deviations on the report's diverging scale (blue into the
+    material, red into free space), saturating at ±limit_mm."""
+    from matplotlib import colormaps
+
+    x = np.clip(np.asarray(deviations, dtype=float) / max(limit_mm, 1e-12), -1.0, 1.0)
+    return (colormaps["coolwarm"]((x + 1) / 2)[:, :3] * 255).astype(np.uint8)
 
 
 def viewer_executable() -> str | None:

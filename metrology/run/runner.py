@@ -29,13 +29,19 @@ import trimesh
 from metrology import __version__
 from metrology.calibration import CalibrationInUse, calibration_in_use
 from metrology.cell import Cell, open_cell
-from metrology.config import Job, StepSection, job_to_toml
+from metrology.config import PROFILES, Job, StepSection, job_to_toml
 from metrology.control import TARE_CYCLES, Explorer, IterationRecord, MotionController, open_motion
 from metrology.errors import CalibrationError, MetrologyError, SafetyStop, StartInContact
 from metrology.files import utc_now
-from metrology.geometry import mesh_area_mm2
+from metrology.geometry import ClosestPoints, mesh_area_mm2
 from metrology.gpis import ERGPIS
-from metrology.measure import Frame, checked_reference, compensate_mesh, job_warnings
+from metrology.measure import (
+    Frame,
+    checked_reference,
+    compensate_mesh,
+    job_warnings,
+    nominal_mesh,
+)
 from metrology.outputs import (
     LiveView,
     ResultsDatabase,
@@ -801,7 +807,7 @@ class Run:
             f"features: part {results.verdict}"
         )
         self.recorder.merge_trace()
-        self.write_recording()
+        self.write_recording(results)
         # "complete" (or the failure) is written last: killed while the report or the database
         # row is written, results.json says the run is unfinished and how to finish it.
         unfinished = dataclasses.replace(
@@ -835,8 +841,9 @@ class Run:
                 f"{self.run_dir.path})"
             )
 
-    def write_recording(self) -> None:
-        """recording.rrd; a recording problem is logged, never fatal."""
+    def write_recording(self, results: RunResults) -> None:
+        """recording.rrd (with a best fit: the nominal where it placed it, and the surface's
+        deviations from it); a recording problem is logged, never fatal."""
         if self.mesh is None:
             self.log.warning(
                 "no recording.rrd: the run stopped before its reference mesh was built"
@@ -851,6 +858,28 @@ class Run:
                 rec.surface.points if rec else None,
                 self.variance_trace,
                 rec.mesh if rec else None,
+                self._nominal_placed(results),
             )
         except Exception:  # noqa: BLE001 - a recording problem must not lose the measurement
             self.log.exception("could not write recording.rrd")
+
+    def _nominal_placed(self, results: RunResults) -> tuple | None:
+        """The nominal's vertices and faces where the run's (first) best fit placed it, the
+        surface's signed deviations from it, and their colour scale (half the tightest profile
+        zone judged in it, else the 99th percentile); None without a best fit."""
+        rec = self.reconstruction
+        fits = [a for a in results.alignments if a.get("method") == "best_fit" and "origin_mm" in a]
+        if not fits or rec is None or not len(rec.surface.points):
+            return None
+        fit = fits[0]
+        nominal = nominal_mesh(self.job.part)
+        axes = np.array([fit["x_axis"], fit["y_axis"], fit["z_axis"]], dtype=float)
+        origin = np.asarray(fit["origin_mm"], dtype=float)
+        deviations = ClosestPoints(nominal).signed_distances((rec.surface.points - origin) @ axes.T)
+        zones = [
+            f.tol_plus_mm
+            for f in self.job.features
+            if f.type in PROFILES and f.alignment == fit["name"] and f.tol_plus_mm is not None
+        ]
+        limit = min(zones) / 2 if zones else float(np.percentile(np.abs(deviations), 99))
+        return np.asarray(nominal.vertices) @ axes + origin, nominal.faces, deviations, limit
