@@ -148,3 +148,34 @@ def test_a_profile_without_a_best_fit_is_refused_naming_the_key(project, capsys)
         "features[0].alignment: a profile_surface is judged against the nominal model",
         features=[feature],
     )
+
+
+def test_a_profile_of_a_line_is_judged_in_its_section_s_plane():
+    """On a 45° countersink flank, points 0.02 mm off the nominal along its normal lie
+    0.02 × √2 from the nominal's outline in a horizontal section: the line's profile reads
+    2 × 0.0283, the surface's 2 × 0.02."""
+    from metrology.measure.datums import CELL
+
+    nominal = PARTS["countersink"].mesh()
+    rng = np.random.default_rng(8)
+    t, z = rng.uniform(0, 2 * np.pi, 1500), rng.uniform(-13.0, -11.0, 1500)
+    top, bottom, depth = 45.0, 20.0, 25.0
+    r = top + (bottom - top) * (-z / depth)  # the flank's radius at z
+    slope = np.arctan((top - bottom) / depth)
+    # into the material: out from the axis and down (the flank widens upward)
+    outward = np.c_[
+        np.cos(slope) * np.cos(t), np.cos(slope) * np.sin(t), np.full(1500, -np.sin(slope))
+    ]
+    points = np.c_[r * np.cos(t), r * np.sin(t), z] + 0.02 * outward  # into the material
+    normals = outward  # toward the material
+    region = {"z_min_mm": -13.5, "z_max_mm": -10.5}
+    surface = ClosestPoints(nominal)
+    common = dict(alignment="BF", tol_plus_mm=0.1, region=region)
+    line = FeatureSection(name="line", type="profile_line", section_z_mm=-12.0, **common)
+    face = FeatureSection(name="surface", type="profile_surface", **common)
+    r_line = feature_result(line, points, normals, 0.0, rng, frame=CELL, nominal=surface)
+    r_face = feature_result(face, points, normals, 0.0, rng, frame=CELL, nominal=surface)
+    # (the nominal is a 360-gon: its chords lie up to 1.3 µm inside the true cone)
+    assert r_face.measured == pytest.approx(0.04, abs=0.004), r_face.note
+    assert r_line.measured == pytest.approx(0.04 / np.cos(slope), abs=0.005), r_line.note
+    assert r_line.measured > 1.3 * r_face.measured

@@ -855,20 +855,64 @@ def _deviations(points: np.ndarray, frame: Frame | None, nominal: ClosestPoints 
     return nominal.signed_distances(frame.to_frame(points))
 
 
-def _profile_value(feature, points, normals, frame, nominal) -> float:
-    """A profile tolerance's value (ISO 1101): the width of the zone, centred on the nominal,
-    that holds the points: 2 × their largest distance from it (mm)."""
+_SECTIONS: dict[tuple, np.ndarray] = {}  # the placed nominal's section segments, by placement
+
+
+def _section_segments(nominal: ClosestPoints, frame: Frame, z: float) -> np.ndarray:
+    """The nominal's outline in the cell's plane at height z, where the frame places it: its
+    segments (m, 2, 2) in x-y (mm)."""
+    import trimesh
+
+    key = (id(nominal), frame.origin.tobytes(), frame.axes.tobytes(), z)
+    if key not in _SECTIONS:
+        placed = trimesh.Trimesh(nominal.vertices @ frame.axes + frame.origin, nominal.faces)
+        path = placed.section(plane_origin=[0.0, 0.0, z], plane_normal=[0.0, 0.0, 1.0])
+        if path is None:
+            raise NotMeasurable(f"the nominal placed by the best fit does not reach z = {z:g} mm")
+        lines = [np.asarray(d)[:, :2] for d in path.discrete]
+        if len(_SECTIONS) > 8:
+            _SECTIONS.clear()
+        _SECTIONS[key] = np.concatenate([np.stack([d[:-1], d[1:]], axis=1) for d in lines])
+    return _SECTIONS[key]
+
+
+def _line_deviations(feature, q, frame, nominal) -> np.ndarray:
+    """A profile of a line's deviations (n,) mm: each carried point's distance in its section's
+    plane from the nominal's outline there, signed as its distance from the nominal surface."""
+    assert feature.section_z_mm is not None and frame is not None and nominal is not None
+    seg = _section_segments(nominal, frame, feature.section_z_mm)
+    a, b = seg[:, 0], seg[:, 1]
+    ab = b - a
+    xy = q[:, :2]
+    out = np.empty(len(xy))
+    for start in range(0, len(xy), 512):  # points × segments, a block at a time
+        p = xy[start : start + 512, None, :]
+        t = np.clip(np.einsum("pmk,mk->pm", p - a, ab) / np.einsum("mk,mk->m", ab, ab), 0, 1)
+        d = np.linalg.norm(p - (a + t[..., None] * ab), axis=2)
+        out[start : start + 512] = d.min(axis=1)
+    return np.where(_deviations(q, frame, nominal) >= 0, out, -out)
+
+
+def _profile_deviations(feature, points, normals, frame, nominal) -> np.ndarray:
     q, _ = _section_points(feature, points, normals)
     if len(q) < MIN_POINTS:
         raise NotMeasurable(f"only {len(q)} points carry to the section plane")
-    return 2.0 * float(np.abs(_deviations(q, frame, nominal)).max())
+    if feature.type == "profile_line":
+        return _line_deviations(feature, q, frame, nominal)
+    return _deviations(q, frame, nominal)
+
+
+def _profile_value(feature, points, normals, frame, nominal) -> float:
+    """A profile tolerance's value (ISO 1101): the width of the zone, centred on the nominal,
+    that holds the points: 2 × their largest distance from it (mm) — a surface's from the
+    nominal surface, a line's in its section's plane from the nominal's outline there."""
+    return 2.0 * float(np.abs(_profile_deviations(feature, points, normals, frame, nominal)).max())
 
 
 def _profile_element(feature, points, normals, frame, nominal) -> dict:
     """A profile's record: its points' largest deviations from the nominal either way (mm) and
     the alignment that placed the nominal."""
-    q, _ = _section_points(feature, points, normals)
-    d = _deviations(q, frame, nominal)
+    d = _profile_deviations(feature, points, normals, frame, nominal)
     return {
         "max_deviation_mm": round(float(d.max()), 6),
         "min_deviation_mm": round(float(d.min()), 6),
@@ -1354,6 +1398,18 @@ def _note(
                 f"{feature.size_feature!r}, which the zone gains; the verdict judges the position "
                 "less that bonus, both from the same draws"
             )
+    elif feature.type in PROFILES:
+        where = (
+            "in the section's plane from the nominal's outline"
+            if feature.type == "profile_line"
+            else "from the nominal surface"
+        )
+        clauses.append(
+            f"value 2 × the largest deviation {where}, the nominal placed by the best fit "
+            f"{feature.alignment} (ISO 1101: a zone of width t centred on it); bias "
+            f"{m.bias:+.4f} {unit} (how this reconstruction's noise widens a perfect surface's "
+            "zone: the interval reaches down toward it)"
+        )
     elif feature.geometrical:
         clauses.append(
             f"to datum {datums[0].datum} ({datums[0].name!r}, its least-squares "
