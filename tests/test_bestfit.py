@@ -179,3 +179,50 @@ def test_a_profile_of_a_line_is_judged_in_its_section_s_plane():
     assert r_face.measured == pytest.approx(0.04, abs=0.004), r_face.note
     assert r_line.measured == pytest.approx(0.04 / np.cos(slope), abs=0.005), r_line.note
     assert r_line.measured > 1.3 * r_face.measured
+
+
+def test_a_best_fit_far_off_starts_from_a_datum_frame(nominal):
+    """A part set down 30 mm and 25° from its nominal placement: from where the nominal stands the
+    fit finds nothing; from its A|B|C frame (the corner where the nominal has it) it finds the
+    pose to a micrometre."""
+    from metrology.measure import measure_frame, start_from
+
+    rng = np.random.default_rng(9)
+    points, normals = _sample(nominal, 4000, rng)
+    pose = [30.0, -12.0, 1.0, 0.5, -0.4, 25.0]
+    cell, cell_n = _posed(points, normals, pose)
+    faces = {
+        "A": points[:, 2] > -0.01,
+        "B": points[:, 0] < -69.9,
+        "C": points[:, 1] < -54.9,
+    }
+    datums = []
+    for label, on in faces.items():
+        q = cell[on]
+        region = {
+            "box_min_mm": tuple(q.min(axis=0) - 0.5),
+            "box_max_mm": tuple(q.max(axis=0) + 0.5),
+            "normal": tuple(cell_n[on][0]),
+            "max_angle_deg": 5.0,
+        }
+        datums.append(
+            FeatureSection(name=label, type="flatness", tol_plus_mm=0.1, datum=label, region=region)
+        )
+    registration = Registration(nominal)
+    with pytest.raises(NotMeasurable):
+        registration.fit(cell)
+    frame = measure_frame(datums, cell, cell_n)
+    start = start_from(frame, [-70.0, -55.0, 0.0, 0.0, 0.0, 0.0])  # the corner, in the nominal
+    fit = registration.fit(cell, start=start)
+    expected = part_pose(pose)
+    assert np.allclose(fit.frame.origin, expected[:3, 3], atol=1e-3)
+    assert np.allclose(fit.frame.axes, expected[:3, :3].T, atol=1e-6)
+
+
+def test_a_best_fit_s_start_must_be_an_earlier_datums_alignment(project, capsys):
+    assert_validate_says(
+        project,
+        capsys,
+        "alignments[0].start: 'PCS' is not a datums alignment listed before this one",
+        alignments=[{"name": "BF", "method": "best_fit", "start": "PCS"}],
+    )

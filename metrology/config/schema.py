@@ -1052,6 +1052,16 @@ class AlignmentSection(Section):
         "gives z, the next that fixes a direction gives x, and each fixes the origin's "
         "coordinates it can.",
     )
+    start: str | None = Field(
+        None,
+        description="Best fit: start from this earlier datums alignment, placed in the nominal "
+        "at start_pose_mm_deg, instead of where the nominal stands (a part set down anywhere).",
+    )
+    start_pose_mm_deg: tuple[Coord, Coord, Coord, Coord, Coord, Coord] = Field(
+        (0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+        description="Best fit from start: where that alignment's frame lies in the nominal's "
+        "coordinates, [x, y, z, rx, ry, rz] (mm, deg, as pose_mm_deg): its origin and turn.",
+    )
     locked: list[Literal["x", "y", "z", "rx", "ry", "rz"]] = Field(
         default_factory=list,
         description="Best fit: degrees of freedom held where the nominal stands (about and "
@@ -1068,6 +1078,8 @@ class AlignmentSection(Section):
             raise ValueError("datums: a best fit uses every contact, not datums (method 'datums')")
         if self.locked and self.method != "best_fit":
             raise ValueError("locked: applies to method 'best_fit'")
+        if self.start is not None and self.method != "best_fit":
+            raise ValueError("start: applies to method 'best_fit'")
         if len(self.locked) >= 6:
             raise ValueError("locked: every degree of freedom held leaves nothing to fit")
         return self
@@ -1418,6 +1430,15 @@ class Job(Section):
 
         for i, alignment in enumerate(self.alignments):
             if alignment.method == "best_fit":
+                earlier = {a.name: a for a in self.alignments[:i]}
+                if alignment.start is not None and (
+                    alignment.start not in earlier or earlier[alignment.start].method != "datums"
+                ):
+                    before = [n for n, a in earlier.items() if a.method == "datums"]
+                    raise ValueError(
+                        f"alignments[{i}].start: {alignment.start!r} is not a datums alignment "
+                        f"listed before this one (expected one of: {', '.join(before) or 'none'})"
+                    )
                 continue
             found = kinds(f"alignments[{i}].datums", alignment.datums)
             if found[0] == "point":

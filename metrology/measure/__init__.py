@@ -1,7 +1,7 @@
 """Measurement: tip compensation, fits, features with uncertainty and verdicts, reconstruction
 metrics, and the part's nominal."""
 
-from metrology.measure.bestfit import BestFit, Registration
+from metrology.measure.bestfit import BestFit, Registration, start_from
 from metrology.measure.compensation import (
     compensate,
     compensate_mesh,
@@ -56,6 +56,7 @@ from metrology.measure.reference import (
 __all__ = [
     "BestFit",
     "Registration",
+    "start_from",
     "nominal_mesh",
     "DatumElement",
     "Frame",

@@ -212,6 +212,19 @@ def _null_dof(jac: np.ndarray, q: np.ndarray, free: list[int]) -> str | None:
     return dof if ratio <= NULL_RATIO else None
 
 
+def start_from(frame: Frame, pose_in_nominal) -> np.ndarray:
+    """The cell → nominal transform (4 × 4) that puts a measured frame (an alignment's) where the
+    nominal has it: pose_in_nominal, [x, y, z, rx, ry, rz] (mm, deg; turned about the nominal's
+    fixed x, y, z in that order), the frame's origin and axes in the nominal's coordinates."""
+    placed = np.eye(4)
+    placed[:3, :3] = Rotation.from_euler("xyz", pose_in_nominal[3:], degrees=True).as_matrix()
+    placed[:3, 3] = pose_in_nominal[:3]
+    to_frame = np.eye(4)
+    to_frame[:3, :3] = frame.axes
+    to_frame[:3, 3] = -frame.axes @ frame.origin
+    return placed @ to_frame
+
+
 def _params_of(transform: np.ndarray) -> np.ndarray:
     """[x, y, z, rotation vector] of a 4 × 4 transform."""
     return np.r_[transform[:3, 3], Rotation.from_matrix(transform[:3, :3]).as_rotvec()]

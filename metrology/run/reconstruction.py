@@ -32,6 +32,7 @@ from metrology.measure import (
     reconstruction_metrics,
     reference_samples,
     remove_outliers,
+    start_from,
     tip_intrusion,
 )
 from metrology.results import FeatureResult, fmt_uncertainty, fmt_value
@@ -214,7 +215,15 @@ def measure_alignments(
                     else rec.surface.points
                 )
                 rng = np.random.default_rng([job.seed, BEST_FIT_STREAM])
-                fit = registration.fit(points, locked=tuple(alignment.locked), rng=rng)
+                start = None
+                if alignment.start is not None:
+                    first = out[alignment.start]
+                    if not isinstance(first, Frame):
+                        raise NotMeasurable(
+                            f"its start, alignment {alignment.start}, was not built ({first})"
+                        )
+                    start = start_from(first, alignment.start_pose_mm_deg)
+                fit = registration.fit(points, start=start, locked=tuple(alignment.locked), rng=rng)
                 out[alignment.name] = fit.frame
                 continue
             datums = [job.datum_feature(label) for label in alignment.datums]
