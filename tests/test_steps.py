@@ -121,6 +121,40 @@ def test_a_program_killed_in_a_step_resumes_from_that_step(project, tmp_path, mo
     assert "step 3/3 'outer wall': 6 touches" in log
 
 
+def test_a_program_explores_in_each_step_s_own_box(project, tmp_path):
+    """Two explore steps, the bore's lower and upper bands, each its own box, start and budget:
+    every update of each stays in its box, and the surface is extracted over both."""
+    lower = {
+        "name": "lower",
+        "type": "explore",
+        "workspace_min_mm": [-35.0, -35.0, -18.0],
+        "workspace_max_mm": [35.0, 35.0, -11.0],
+        "start_mm": [0.0, 0.0, -15.0],
+        "max_updates": 3,
+    }
+    upper = {
+        **lower,
+        "name": "upper",
+        "workspace_min_mm": [-35.0, -35.0, -9.0],
+        "workspace_max_mm": [35.0, 35.0, -2.0],
+        "start_mm": [0.0, 0.0, -5.0],
+        "max_updates": 4,
+    }
+    job = load_job(_program(project, [lower, upper]))
+    assert job.total_updates == 7
+    outcome = run_job(job, out=tmp_path / "run", db=tmp_path / "db.sqlite", progress=False)
+    assert outcome.results.status == "complete" and outcome.results.stats["updates"] == 7
+    trace = pq.read_table(tmp_path / "run" / "trace.parquet").to_pydict()
+    z = np.asarray(trace["commanded_z_mm"])
+    update = np.asarray(trace["update"])
+    policy = np.asarray(trace["policy"])
+    exploring = policy != POLICY_CODES["move"]
+    assert z[exploring & (update < 3)].max() <= -11.0 + 1e-6  # the lower box's top
+    assert z[exploring & (update >= 3)].min() >= -9.0 - 1e-6  # the upper box's floor
+    log = (tmp_path / "run" / "run.log").read_text()
+    assert "step 2/2 'upper': exploring: budget 4 updates in the box" in log
+
+
 def test_a_touch_that_finds_nothing_fails_the_run_naming_the_step(project, tmp_path, capsys):
     miss = {**TOP, "name": "miss", "points_mm": [[-45.0, 0.0, 0.0]], "search_mm": 1.0}
     path = _program(project, [miss, EXPLORE], part={"pose_mm_deg": [0.0, 0.0, -2.5, 0, 0, 0]})
@@ -136,8 +170,20 @@ def test_a_touch_that_finds_nothing_fails_the_run_naming_the_step(project, tmp_p
 @pytest.mark.parametrize(
     "steps, message",
     [
-        ([TOP], "steps: a program has one explore step here (got 0)"),
-        ([EXPLORE, {**EXPLORE, "name": "again"}], "steps: a program has one explore step here"),
+        ([TOP], "steps: a program explores at least once here"),
+        ([EXPLORE, {**EXPLORE, "name": "again"}], ""),  # twice is fine
+        (
+            [{**TOP, "max_updates": 3}, EXPLORE],
+            "steps[0].max_updates: applies to an explore step only",
+        ),
+        (
+            [{**EXPLORE, "workspace_min_mm": [-20.0, -20.0, -18.0]}],
+            "steps[0].workspace_max_mm: give both corners of the step's box",
+        ),
+        (
+            [{**EXPLORE, "start_mm": [0.0, 0.0, -30.0]}],
+            "steps[0].start_mm: lies outside the step's box on z (-30.0 not in [-18.0, -2.0])",
+        ),
         ([TOP, {**TOP}, EXPLORE], "steps[1].name: 'top face' names two steps"),
         (
             [{**TOP, "direction": None}, EXPLORE],

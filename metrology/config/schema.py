@@ -925,6 +925,18 @@ class StepSection(Section):
         description="Points the probe passes through, in order, on its way to this step (mm), "
         "after rising to the clearance height.",
     )
+    workspace_min_mm: Point | None = Field(
+        None, description="Explore: the lower corner of its own box (mm); none: [part]'s."
+    )
+    workspace_max_mm: Point | None = Field(
+        None, description="Explore: the upper corner of its own box (mm); none: [part]'s."
+    )
+    start_mm: Point | None = Field(
+        None, description="Explore: its probe-centre start, in free space (mm); none: [part]'s."
+    )
+    max_updates: Annotated[int, Strict(), Field(ge=1, le=MAX_UPDATES)] | None = Field(
+        None, description="Explore: its ER-GPIS updates; none: [exploration]'s budget."
+    )
 
     @model_validator(mode="after")
     def _check(self) -> StepSection:
@@ -940,13 +952,27 @@ class StepSection(Section):
             "count",
         )
         given = [k for k in touch_keys if getattr(self, k) is not None]
+        own = ("workspace_min_mm", "workspace_max_mm", "start_mm", "max_updates")
         if self.type == "explore":
             if given:
+                raise ValueError(f"{given[0]}: does not apply to an explore step")
+            if (self.workspace_min_mm is None) != (self.workspace_max_mm is None):
                 raise ValueError(
-                    f"{given[0]}: does not apply to an explore step (its box and start are "
-                    "[part]'s, its budget [exploration]'s)"
+                    "workspace_max_mm: give both corners of the step's box, or neither ([part]'s)"
                 )
+            if self.workspace_min_mm is not None and self.workspace_max_mm is not None:
+                for axis, lo, hi in zip(
+                    "xyz", self.workspace_min_mm, self.workspace_max_mm, strict=True
+                ):
+                    if not lo < hi:
+                        raise ValueError(
+                            f"workspace_max_mm: must be above workspace_min_mm on {axis} "
+                            f"({hi} <= {lo})"
+                        )
             return self
+        for key in own:
+            if getattr(self, key) is not None:
+                raise ValueError(f"{key}: applies to an explore step only")
         if (self.points_mm is None) == (self.pattern is None):
             raise ValueError("points_mm: give the touch points, or a pattern (grid or circle)")
         if self.points_mm is not None:
@@ -1316,11 +1342,20 @@ class Job(Section):
         self._check_datums()
         if self.steps:
             explores = [i for i, step in enumerate(self.steps) if step.type == "explore"]
-            if len(explores) != 1:
+            if not explores:
                 raise ValueError(
-                    f"steps: a program has one explore step here (got {len(explores)}): the "
-                    "exploration of [part]'s workspace box, its touches before or after it"
+                    "steps: a program explores at least once here (no explore step): the "
+                    "measured surface is the explorations'"
                 )
+            for i in explores:
+                box_lo, box_hi = self.explore_box(self.steps[i])
+                begin = self.explore_start(self.steps[i])
+                for axis, a, p, b in zip("xyz", box_lo, begin, box_hi, strict=True):
+                    if not a <= p <= b:
+                        raise ValueError(
+                            f"steps[{i}].start_mm: lies outside the step's box on {axis} ({p} not "
+                            f"in [{a}, {b}])"
+                        )
             names = [step.name for step in self.steps]
             for i, name in enumerate(names):
                 if name in names[:i]:
@@ -1349,6 +1384,28 @@ class Job(Section):
         hi = [max(p[i] for p in points) for i in range(3)]
         return lo, hi
 
+    def explore_box(self, step: StepSection) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """An explore step's box (mm): its own, or [part]'s."""
+        if step.workspace_min_mm is not None and step.workspace_max_mm is not None:
+            return tuple(step.workspace_min_mm), tuple(step.workspace_max_mm)
+        return tuple(self.part.workspace_min_mm), tuple(self.part.workspace_max_mm)
+
+    def explore_start(self, step: StepSection) -> tuple[float, ...]:
+        """An explore step's start (mm): its own, or [part]'s."""
+        return tuple(step.start_mm if step.start_mm is not None else self.part.start_mm)
+
+    def explore_budget(self, step: StepSection) -> int:
+        """An explore step's ER-GPIS updates: its own, or [exploration]'s budget."""
+        return step.max_updates if step.max_updates is not None else self.update_budget
+
+    def explore_boxes(self) -> list[tuple[tuple[float, ...], tuple[float, ...]]]:
+        """Every explore step's box, each once, in the program's order."""
+        out: list[tuple[tuple[float, ...], tuple[float, ...]]] = []
+        for step in self.program:
+            if step.type == "explore" and self.explore_box(step) not in out:
+                out.append(self.explore_box(step))
+        return out
+
     def _program_points(self) -> list[tuple[float, ...]]:
         r = self.probe_spec.tip_radius_mm
         points: list[tuple[float, ...]] = [
@@ -1358,7 +1415,8 @@ class Job(Section):
         ]
         for step in self.program:
             points += [tuple(v) for v in step.via_mm]
-            if step.type != "touch":
+            if step.type == "explore":
+                points += [*self.explore_box(step), self.explore_start(step)]
                 continue
             for p, u in step.touches():
                 for reach in (-(r + step.standoff_mm), -(r - step.search_mm)):
@@ -1367,9 +1425,11 @@ class Job(Section):
 
     @property
     def total_updates(self) -> int:
-        """The ER-GPIS updates a complete run makes: the exploration's budget and one per touch
-        step (its touches join the model together)."""
-        return self.update_budget + sum(step.type == "touch" for step in self.program)
+        """The ER-GPIS updates a complete run makes: each explore step's budget and one per
+        touch step (its touches join the model together)."""
+        return sum(
+            self.explore_budget(step) if step.type == "explore" else 1 for step in self.program
+        )
 
     def datum_feature(self, label: str) -> FeatureSection:
         """The feature that is datum `label`."""

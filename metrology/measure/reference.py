@@ -136,8 +136,24 @@ def _check_touches(job: Job, mesh: trimesh.Trimesh, where: str) -> None:
     the step and the touch otherwise."""
     radius = job.probe_spec.tip_radius_mm
     surface = ClosestPoints(mesh)
+    low, high = mesh.bounds
     for i, step in enumerate(job.steps):
-        if step.type != "touch":
+        if step.type == "explore":  # its own box meets the part, its start is free
+            lo, hi = (np.asarray(c, dtype=np.float64) for c in job.explore_box(step))
+            if np.any(hi < low) or np.any(lo > high):
+                raise JobError(
+                    f"{where}steps[{i}]: the box {lo.tolist()} – {hi.tolist()} mm of explore "
+                    f"step {step.name!r} does not meet the part"
+                )
+            start = np.asarray(job.explore_start(step), dtype=np.float64)
+            gap = float(surface.signed_distances(start[None])[0])
+            if gap < radius:
+                how = "inside" if gap < 0 else "in contact with"
+                raise JobError(
+                    f"{where}steps[{i}].start_mm: the probe tip (radius {radius:g} mm) at "
+                    f"{start.tolist()} mm would start {how} the part (its centre {gap:.2f} mm "
+                    "from the surface)"
+                )
             continue
         touches = step.touches()
         points = np.array([p for p, _ in touches])
@@ -212,18 +228,24 @@ def job_warnings(job: Job, mesh: trimesh.Trimesh) -> list[str]:
     out = job.warnings()
     if not job.features:
         return out
-    part = job.part
-    try:
-        points = reference_samples(
-            mesh,
-            part.workspace_min_mm,
-            part.workspace_max_mm,
-            job.probe_spec.tip_radius_mm,
-            n=REACH_SAMPLES,
-            rng=np.random.default_rng(job.seed),
-        )
-    except ValueError:  # hardly any touchable surface: the regions cannot be judged from it
+    found = []
+    for lo, hi in job.explore_boxes():
+        try:
+            found.append(
+                reference_samples(
+                    mesh,
+                    lo,
+                    hi,
+                    job.probe_spec.tip_radius_mm,
+                    n=REACH_SAMPLES,
+                    rng=np.random.default_rng(job.seed),
+                )
+            )
+        except ValueError:  # hardly any touchable surface from this box
+            continue
+    if not found:  # the regions cannot be judged from it
         return out + ["part: the tip can touch almost none of the part from the workspace box"]
+    points = np.concatenate(found)
     inward = -ClosestPoints(mesh).face_normals_at(points)  # features' normals face the material
     touched = [t for step in job.program if step.type == "touch" for t in step.touches()]
     if touched:  # a touch lands near its nominal point, its normal along the approach

@@ -77,10 +77,17 @@ class Reconstruction:
 
 def measured_surface(model: ERGPIS, job: Job, radius_mm: float) -> MeasuredSurface:
     """The run's measured surface from its model: S_recon extracted for an offset of the tip
-    radius, compensated; points deeper than `[surface] free_space_margin_mm` inside the tip's ball
-    at a contact dropped (`tip_intrusion`); statistical outliers removed."""
-    part = job.part
-    s = model.surface(part.workspace_min_mm, part.workspace_max_mm, offset_mm=radius_mm)
+    radius over every explore step's box, compensated; points deeper than `[surface]
+    free_space_margin_mm` inside the tip's ball at a contact dropped (`tip_intrusion`);
+    statistical outliers removed."""
+    found = [model.surface(lo, hi, offset_mm=radius_mm) for lo, hi in job.explore_boxes()]
+    centres = np.concatenate([f.points for f in found])
+    normals = np.concatenate([f.normals for f in found])
+    if len(found) > 1:  # boxes that overlap extract their common part twice: once is enough
+        _, first = np.unique(np.round(centres, 6), axis=0, return_index=True)
+        first = np.sort(first)
+        centres, normals = centres[first], normals[first]
+    s = replace(found[0], points=centres, normals=normals)
     points = compensate(s.points, s.normals, radius_mm)
     depth = tip_intrusion(points, model.contacts, radius_mm)
     free = depth > job.surface.free_space_margin_mm

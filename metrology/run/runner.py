@@ -526,7 +526,7 @@ class Run:
         program, clearance = job.program, job.clearance_z()
         begins = 0  # the updates made before a step begins
         for index, step in enumerate(program):
-            ends = begins + (job.update_budget if step.type == "explore" else 1)
+            ends = begins + (job.explore_budget(step) if step.type == "explore" else 1)
             if done >= ends:  # done before the checkpoint
                 begins = ends
                 continue
@@ -548,22 +548,27 @@ class Run:
         """The exploration to its budget: moved to the start through the clearance when other
         steps came first, the first contact, then update after update, each checkpointed."""
         job = self.job
-        assert self.explorer is not None and self.model is not None
+        assert self.explorer is not None and self.model is not None and self.motion is not None
+        lo, hi = (np.asarray(c, dtype=np.float64) for c in job.explore_box(step))
+        start = np.asarray(job.explore_start(step), dtype=np.float64)
+        if not resumed and (index > 0 or not np.allclose(start, job.part.start_mm)):
+            self._keep(self.explorer.transfer(start, step.via_mm, job.clearance_z()))
+        # this step's box: the planner's and the motion's clamp, until the next step sets its own
+        self.explorer.lo, self.explorer.hi = lo, hi
+        self.motion.lo, self.motion.hi = lo, hi
         if not resumed:
-            if index > 0:
-                start = np.asarray(job.part.start_mm, float)
-                self._keep(self.explorer.transfer(start, step.via_mm, job.clearance_z()))
             self._keep(self.explorer.approach())
+        budget = job.explore_budget(step)
         self.log.info(
-            "%sexploring: budget %d updates, GP device %s",
+            "%sexploring: budget %d updates in the box %s – %s mm, GP device %s",
             f"{where}: " if where else "",
-            job.update_budget,
+            budget,
+            lo.tolist(),
+            hi.tolist(),
             self.model.device,
         )
         label = f"{where}: exploring" if where else "exploring"
-        with ExplorationProgress(
-            self.show_progress, job.update_budget, self.updates - begins, label
-        ) as bar:
+        with ExplorationProgress(self.show_progress, budget, self.updates - begins, label) as bar:
             while self.updates < ends:
                 self._keep(self.explorer.iteration())
                 self._checkpoint()
