@@ -1279,27 +1279,14 @@ def feature_result(
     except NotMeasurable as exc:
         return result(None, None, uncertainty=None, verdict="not_measured", note=str(exc))
     verdict = decide(m.value, m.U_upper, nominal_value, tol_plus, tol_minus, m.U_lower)
+    shown, limit = m.value, tol_plus
     if sizes is not None:  # shown as the drawing has it: the position, the zone with its bonus
         earned = float(m.element["bonus_mm"]) if m.element else 0.0
-        position = m.value + earned
-        return result(
-            position,
-            position,
-            tol_plus=tol_plus + earned,
-            uncertainty=m.U_upper,
-            verdict=verdict,
-            note=_note(feature, m, unit, rules, datums),
-            uncertainty_lower=m.U_lower if m.one_sided else None,
-            fitted_to=m.fitted_to if rules is not None else None,
-            model_bias_mm=m.misfit_mm,
-            edge_points_dropped=m.edge_dropped if rules is not None else None,
-            n_points=m.n_points,
-            element=m.element,
-            profile=m.profile,
-        )
+        shown, limit = m.value + earned, tol_plus + earned
     return result(
-        m.value,
-        m.value - nominal_value,
+        shown,
+        shown - nominal_value,
+        tol_plus=limit,
         uncertainty=m.U_upper,
         verdict=verdict,
         note=_note(feature, m, unit, rules, datums),
