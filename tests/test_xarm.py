@@ -251,6 +251,11 @@ def test_orient_turns_the_tool_where_it_stands(emulated):
     cell = _open(job)
     try:
         before = emulator.setpoint.copy()
+        for _ in range(40):  # the opening move's last setpoints may still be on their way
+            time.sleep(0.05)
+            if np.array_equal(emulator.setpoint, before):
+                break
+            before = emulator.setpoint.copy()
         turned = Rotation.from_euler("x", 15, degrees=True).as_matrix() @ np.diag([1.0, -1, -1])
         cell.orient(turned)
         time.sleep(0.05)

@@ -786,8 +786,6 @@ class FeatureSection(Section):
             )
         if self.type in PAIRS and self.region_to is None:
             raise ValueError(f"region_to: required for type {self.type!r} (the opposed face)")
-        if self.region_to is not None and self.type not in PAIRS:
-            raise ValueError(f"region_to: applies to depth and symmetry (not {self.type!r})")
         if self.fit_geometry in ("ellipse", "slot") and self.method != "lsq":
             raise ValueError(
                 f"method: an {self.fit_geometry} is fitted by least squares here (got "
