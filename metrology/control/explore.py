@@ -128,16 +128,17 @@ class Explorer:
         """The tip centre: the arm's reported position plus the probe's deflection f/k."""
         return self.mc.reported_mm + self.force / self.stiffness
 
-    def _take(self, chunk: MotionChunk, policy: str) -> int:
+    def _take(self, chunk: MotionChunk, policy: str, contacts: bool = True) -> int:
         """Fold a motion's cycles into the iteration (contacts, void points, trace, policy count);
-        returns the planning steps it took."""
+        returns the planning steps it took. contacts=False: none taken from its cycles (a touch
+        step's motions: a touch is one contact, its dwell's mean)."""
         rec = self._record
         assert rec is not None, "_take runs inside an iteration's record"
         fmag = np.linalg.norm(chunk.force_n, axis=1)
         touching = np.flatnonzero((fmag > self.cfg.contact_threshold_n) & chunk.fresh)[
             ::CONTACT_EVERY
         ]
-        if len(touching):
+        if contacts and len(touching):
             f = chunk.force_n[touching]
             normals = f / fmag[touching, None]
             centres = chunk.reported_mm[touching] + f / self.stiffness
@@ -168,19 +169,6 @@ class Explorer:
             if self.in_contact(self.force):
                 self.last_normal = unit(self.force)
         return steps
-
-    def _take_path(self, chunk: MotionChunk, policy: str) -> None:
-        """A touch step's motion: its cycles in the trace and its free path as void points, but
-        no contacts (a touch is one contact, its dwell's mean)."""
-        rec = self._record
-        assert rec is not None
-        n_contacts, n_normals = len(rec.contacts), len(rec.normals)
-        void_before = len(rec.void)
-        self._take(chunk, policy)
-        rec.void = np.r_[
-            rec.void[:void_before], rec.void[void_before + (len(rec.contacts) - n_contacts) :]
-        ]
-        rec.contacts, rec.normals = rec.contacts[:n_contacts], rec.normals[:n_normals]
 
     @contextlib.contextmanager
     def _box(self, points) -> Iterator[None]:
@@ -214,7 +202,7 @@ class Explorer:
         fast = self.job.motion.max_velocity_mm_s
         with self._box(path):
             for point in path:
-                self._take_path(self.mc.move_to(point, speed_mm_s=fast), MOVE)
+                self._take(self.mc.move_to(point, speed_mm_s=fast), MOVE, contacts=False)
 
     def touch(self, step: StepSection, clearance_z: float) -> IterationRecord:
         """A touch step: each of its points approached along its direction from the standoff
@@ -236,9 +224,9 @@ class Explorer:
                     self._go(standoff, step.via_mm if i == 0 else [], clearance_z)
                 with self._box(path):
                     self._moving = TOUCH
-                    self._take_path(self.mc.move_to(standoff), TOUCH)
+                    self._take(self.mc.move_to(standoff), TOUCH, contacts=False)
                     chunk = self.mc.move_to(end, until=self.in_contact)
-                    self._take_path(chunk, TOUCH)
+                    self._take(chunk, TOUCH, contacts=False)
                     where = (
                         f"step {step.name!r}, touch {i + 1} of {len(touches)} at "
                         f"{np.round(p, 3).tolist()} mm along {np.round(u, 3).tolist()}"
@@ -249,9 +237,9 @@ class Explorer:
                             "point (check the point, the direction and the part's placement)"
                         )
                     press = (target - float(np.linalg.norm(self.force))) / self.stiffness
-                    self._take_path(self.mc.move_to(self.mc.setpoint + press * u), TOUCH)
+                    self._take(self.mc.move_to(self.mc.setpoint + press * u), TOUCH, contacts=False)
                     hold = self.mc.run_cycles(step.dwell_s)
-                    self._take_path(hold, TOUCH)
+                    self._take(hold, TOUCH, contacts=False)
                     above = np.linalg.norm(hold.force_n, axis=1) > threshold
                     held = hold.fresh & above
                     if (hold.fresh & ~above).any() or not held.any():
@@ -262,7 +250,7 @@ class Explorer:
                     rec.contacts = np.r_[rec.contacts, centre[None, :]]
                     rec.normals = np.r_[rec.normals, normal[None, :]]
                     rec.void = np.r_[rec.void, (centre + VOID_OFFSET_MM * normal)[None, :]]
-                    self._take_path(self.mc.move_to(standoff), TOUCH)
+                    self._take(self.mc.move_to(standoff), TOUCH, contacts=False)
             rec.kept = self.model.update(rec.contacts, rec.void, rec.normals, touched=True)
         return rec
 

@@ -178,7 +178,7 @@ class Registration:
             if small < CONVERGED or (iteration > SETTLED_AFTER and small < CYCLE):
                 break
         else:
-            weakest = _weakest_dof(jac, q[use], free)
+            weakest = _weakness(jac, q[use], free)[0]
             raise NotMeasurable(
                 f"best fit: did not settle in {MAX_ITERATIONS} iterations; the points fix "
                 f"{weakest} least (the part is nearly symmetric that way where it was probed): "
@@ -200,10 +200,6 @@ def _weakness(jac: np.ndarray, q: np.ndarray, free: list[int]) -> tuple[str, flo
     scale[[i for i, k in enumerate(free) if k >= 3]] = max(spread, 1e-9)
     _, sv, vt = np.linalg.svd(jac / scale, full_matrices=False)
     return DOF[free[int(np.argmax(np.abs(vt[-1])))]], float(sv[-1] / sv[0])
-
-
-def _weakest_dof(jac: np.ndarray, q: np.ndarray, free: list[int]) -> str:
-    return _weakness(jac, q, free)[0]
 
 
 def _null_dof(jac: np.ndarray, q: np.ndarray, free: list[int]) -> str | None:
