@@ -62,7 +62,8 @@ class PartSpec:
 
     def problems(self, overrides: Params | None = None) -> list[str]:
         """What is wrong with these parameters, one line each (`params.<name>: …`): lengths and
-        angles out of range, a part wider than its block or plate, the part's own conditions."""
+        angles out of range, a cavity wider than its block, the part's own conditions (an exterior
+        part's plate is made wide enough: `plate_radius_mm`)."""
         p = self.params(overrides)
         out = []
         for key, value in sorted(p.items()):
@@ -72,7 +73,7 @@ class PartSpec:
                 out.append(f"params.{key}: must be in [{lo:g}, {hi:g}] {unit} (got {value:g})")
         if out:
             return out
-        room = BLOCK_RADIUS_MM if self.type == "cavity" else PLATE_RADIUS_MM
+        room = BLOCK_RADIUS_MM if self.type == "cavity" else plate_radius_mm(self, p)
         if self.block_half_mm is not None:
             room = min(self.block_half_mm(p))
         if self.extent(p) > room - 5.0:
@@ -573,13 +574,19 @@ def build_mesh(spec: PartSpec, p: Params):
         floor = spec.outline(p, levels[-1], theta).mean(axis=0)
         last_cap = np.array([floor[0], floor[1], levels[-1]])
     else:
-        plate = _polar(np.full_like(theta, PLATE_RADIUS_MM), theta)
+        plate = _polar(np.full_like(theta, plate_radius_mm(spec, p)), theta)
         rings = [ring(plate, -PLATE_THICKNESS_MM), ring(plate, 0.0)]
         rings += [ring(spec.outline(p, z, theta), z) for z in levels]
         first_cap = np.array([0.0, 0.0, -PLATE_THICKNESS_MM])
         top = levels[-1]
         last_cap = np.array([0.0, 0.0, spec.apex(p) if spec.apex is not None else top])
     return _mesh_from_rings(rings, first_cap, last_cap)
+
+
+def plate_radius_mm(spec: PartSpec, p: Params) -> float:
+    """The plate an exterior part stands on: Ø180, or 10 mm wider all round than a part that
+    would not fit on that."""
+    return max(PLATE_RADIUS_MM, float(np.ceil(spec.extent(p))) + 10.0)
 
 
 def _mesh_from_rings(rings: list[np.ndarray], first_cap: np.ndarray, last_cap: np.ndarray):

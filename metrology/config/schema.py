@@ -415,6 +415,29 @@ class GpisSection(Section):
     device: Literal["auto", "cpu", "cuda"] = Field(
         "auto", description="auto: CUDA when present, else CPU."
     )
+    solver: Literal["auto", "exact", "inducing"] = Field(
+        "auto",
+        description="exact: the full GP posterior (O(N²) a query and an update); inducing: the "
+        "projected process on inducing points a spacing apart on the data (O(M²), M the inducing "
+        'points; BENCHMARKS.md "Scale"); auto: exact until a GP holds exact_max_points, '
+        "then inducing.",
+    )
+    exact_max_points: Annotated[int, Strict(), Field(ge=100, le=1_000_000)] = Field(
+        4000,
+        description="With solver = auto: the training set size past which a GP is rebuilt on "
+        "inducing points.",
+    )
+    inducing_spacing_mm: Annotated[float, Strict(), Field(ge=0.5, le=100)] = Field(
+        2.5,
+        description="Least distance between the surface GP's inducing points (mm; about a "
+        "quarter of the length scale keeps the surface within a micrometre or two of the exact "
+        "GP's).",
+    )
+    exploration_spacing_mm: Annotated[float, Strict(), Field(ge=0.5, le=100)] = Field(
+        4.0,
+        description="Least distance between E-GPIS's inducing points in the er model (mm): its "
+        "variance guides the exploration and its mean is not the surface, so it can be coarser.",
+    )
     void_spacing_mm: Annotated[float, Strict(), Field(ge=0.1, le=100)] = Field(
         2.0, description="Spacing of void points along the probe path (mm)."
     )

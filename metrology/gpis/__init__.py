@@ -1,8 +1,9 @@
-"""Gaussian process implicit surfaces: exact incremental GPs, ER-GPIS, S_recon extraction and the
-surface's uncertainty."""
+"""Gaussian process implicit surfaces: exact incremental GPs, the scalable inducing-point GP,
+ER-GPIS, S_recon extraction and the surface's uncertainty."""
 
 from metrology.gpis.extraction import SurfaceMesh, SurfacePoints
-from metrology.gpis.gp import ExactGP, GPError, resolve_device
+from metrology.gpis.gp import ExactGP, GaussianProcess, GPError, resolve_device
+from metrology.gpis.inducing import InducingGP
 from metrology.gpis.kernels import KERNELS, Kernel, make_kernel
 from metrology.gpis.model import ERGPIS, GrowingIndex, ProbeQuery
 from metrology.gpis.uncertainty import ContactScatter, PosteriorErrors
@@ -13,7 +14,9 @@ __all__ = [
     "ContactScatter",
     "ExactGP",
     "GPError",
+    "GaussianProcess",
     "GrowingIndex",
+    "InducingGP",
     "Kernel",
     "PosteriorErrors",
     "ProbeQuery",

@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy.spatial import cKDTree
 
-from metrology.gpis.gp import ExactGP
+from metrology.gpis.gp import GaussianProcess
 
 if TYPE_CHECKING:
     from metrology.gpis.model import ERGPIS
@@ -59,13 +59,13 @@ class Crossings:
     seeds: np.ndarray  # (s, 3) coarse grid nodes near the median contact level, within reach
     level: float  # the median contact level: the points are put on it
     band: tuple[float, float]  # (μ_min, μ_max) of eq. 6: a point's mean must stay inside it
-    gp: ExactGP  # the surface GP
+    gp: GaussianProcess  # the surface GP
     sign: float  # makes its gradient point toward the material
     tree: cKDTree  # the contacts
     reach_mm: float  # a point farther than this from every contact is extrapolation
 
 
-def to_level(gp: ExactGP, x: np.ndarray, level: float, keep_flat: bool) -> np.ndarray:
+def to_level(gp: GaussianProcess, x: np.ndarray, level: float, keep_flat: bool) -> np.ndarray:
     """NEWTON_STEPS Newton steps of the points x (n, 3) onto the level of the GP's mean.
 
     Where the gradient all but vanishes no step can be taken: keep_flat leaves such a point where

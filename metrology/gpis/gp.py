@@ -28,6 +28,8 @@ rides on the append's (`add(..., next_query=x)`): one pass over the factor serve
 
 from __future__ import annotations
 
+from typing import Protocol
+
 import numpy as np
 import torch
 
@@ -52,6 +54,35 @@ FUSED_QUERY_MAX = (
 
 class GPError(MetrologyError):
     """The GP cannot be factorised or queried (not positive definite, no such device)."""
+
+
+class GaussianProcess(Protocol):
+    """What the models and extraction ask of a GP: `ExactGP` and the scalable
+    `gpis.inducing.InducingGP` both provide it."""
+
+    kernel: Kernel
+    prior_mean: float
+    noise_var: float
+    device: torch.device
+
+    @property
+    def n(self) -> int: ...
+
+    @property
+    def X(self) -> np.ndarray: ...
+
+    @property
+    def y(self) -> np.ndarray: ...
+
+    def add(self, points, values, next_query=None) -> None: ...
+
+    def remove(self, indices) -> None: ...
+
+    def predict(
+        self, points, variance: bool = True, gradients: bool = False
+    ) -> dict[str, np.ndarray]: ...
+
+    def covariance(self, points) -> np.ndarray: ...
 
 
 def resolve_device(name: str = "auto") -> torch.device:

@@ -30,8 +30,32 @@ class Kernel:
         """(f(r), f'(r)/r) elementwise, from squared distances d2 = r²."""
         raise NotImplementedError
 
+    def value(self, d2: torch.Tensor) -> torch.Tensor:
+        """f(r) alone, from squared distances d2 = r²."""
+        return self.profile(d2)[0]
+
+    def reach_mm(self, below: float = 1e-14) -> float:
+        """The distance beyond which f(r) < below × variance (the kernel is not worth evaluating
+        there: its terms are below float64's rounding of the sums they would enter)."""
+        lo, hi = 0.0, self.length_scale_mm
+        while float(self.value(torch.tensor([hi * hi], dtype=torch.float64))[0]) >= (
+            below * self.variance
+        ):
+            lo, hi = hi, 2 * hi
+            if hi > 1e6:
+                return math.inf
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            if float(self.value(torch.tensor([mid * mid], dtype=torch.float64))[0]) >= (
+                below * self.variance
+            ):
+                lo = mid
+            else:
+                hi = mid
+        return hi
+
     def __call__(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-        return self.profile(squared_distances(a, b))[0]
+        return self.value(squared_distances(a, b))
 
     def with_gradient_factor(
         self, a: torch.Tensor, b: torch.Tensor
@@ -51,11 +75,15 @@ class SquaredExponentialKernel(Kernel):
 
     def profile(self, d2):
         """k and k'(r)/r as functions of the squared distance d2."""
-        inv = 1.0 / self.length_scale_mm**2
-        k = torch.exp(d2.mul(-0.5 * inv))
+        k = self.value(d2)
+        return k, k * -(1.0 / self.length_scale_mm**2)
+
+    def value(self, d2):
+        """k alone (the kernel matrix, with no gradient factor to compute and drop)."""
+        k = d2.mul(-0.5 * (1.0 / self.length_scale_mm**2)).exp_()
         if self.variance != 1.0:
             k.mul_(self.variance)
-        return k, k * -inv
+        return k
 
 
 class Matern52Kernel(Kernel):

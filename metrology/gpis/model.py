@@ -11,6 +11,7 @@ S_recon = {x : μ_min <= μ_R(x) <= μ_max} with the 5th/95th percentiles of μ_
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -19,7 +20,8 @@ from metrology.config import GpisSection
 from metrology.geometry import check_points
 from metrology.gpis import extraction
 from metrology.gpis.extraction import SurfaceMesh, SurfacePoints
-from metrology.gpis.gp import ExactGP
+from metrology.gpis.gp import ExactGP, GaussianProcess
+from metrology.gpis.inducing import InducingGP
 from metrology.gpis.kernels import make_kernel
 from metrology.gpis.uncertainty import RHO_CAP, ContactScatter, PosteriorErrors
 
@@ -88,19 +90,26 @@ class GrowingIndex:
         return counts
 
 
+def make_gp(cfg: GpisSection, prior_mean: float, spacing_mm: float) -> GaussianProcess:
+    """The GP a [gpis] section asks for, with its kernel and noise: `solver` exact, inducing (its
+    points spacing_mm apart), or auto (exact to begin with; see `ERGPIS.scale_up`)."""
+    kernel = make_kernel(cfg.kernel, cfg.length_scale_mm, cfg.signal_variance)
+    if cfg.solver == "inducing":
+        return InducingGP(kernel, cfg.noise_std, prior_mean, cfg.device, spacing_mm)
+    return ExactGP(kernel, cfg.noise_std, prior_mean=prior_mean, device=cfg.device)
+
+
 class ERGPIS:
     """The two GPs over one set of contacts and void points; model = 'er' or 'single'."""
 
     def __init__(self, cfg: GpisSection, rng: np.random.Generator):
         self.cfg = cfg
         self.rng = rng
-        kernel = make_kernel(cfg.kernel, cfg.length_scale_mm, cfg.signal_variance)
-        self.egpis = ExactGP(kernel, cfg.noise_std, prior_mean=1.0, device=cfg.device)
-        self.rgpis = (
-            ExactGP(kernel, cfg.noise_std, prior_mean=0.0, device=cfg.device)
-            if cfg.model == "er"
-            else None
+        er = cfg.model == "er"  # then E-GPIS only explores; else it is the surface GP as well
+        self.egpis = make_gp(
+            cfg, 1.0, cfg.exploration_spacing_mm if er else cfg.inducing_spacing_mm
         )
+        self.rgpis = make_gp(cfg, 0.0, cfg.inducing_spacing_mm) if er else None
         self.contacts = np.empty((0, 3))
         self.normals = np.empty(
             (0, 3)
@@ -114,6 +123,7 @@ class ERGPIS:
             GrowingIndex(),
         )  # for the auxiliary draw
         self.updates = 0
+        self.scaled_up: list[str] = []  # what scale_up did, for the run log
 
     @property
     def device(self):
@@ -169,8 +179,34 @@ class ERGPIS:
             self._bound(self.egpis)
             if self.rgpis is not None:
                 self._bound(self.rgpis)
+        self.scale_up()
         self.updates += 1
         return len(contacts), len(void)
+
+    def scale_up(self) -> None:
+        """With solver = 'auto': an exact GP whose training set has grown past
+        `exact_max_points` is rebuilt on inducing points (once; the exact one is dropped). Below
+        that the exact GP's query and update cost milliseconds and the run is the exact run."""
+        if self.cfg.solver != "auto":
+            return
+        er = self.rgpis is not None
+        for name, spacing in (
+            ("egpis", self.cfg.exploration_spacing_mm if er else self.cfg.inducing_spacing_mm),
+            ("rgpis", self.cfg.inducing_spacing_mm),
+        ):
+            gp = getattr(self, name)
+            if isinstance(gp, ExactGP) and gp.n > self.cfg.exact_max_points:
+                started = time.perf_counter()
+                scaled = InducingGP(
+                    gp.kernel, gp.noise_var**0.5, gp.prior_mean, str(gp.device), spacing
+                )
+                scaled.add(gp.X, gp.y)
+                setattr(self, name, scaled)
+                self.scaled_up.append(
+                    f"{'E' if name == 'egpis' else 'R'}-GPIS past {self.cfg.exact_max_points:,} "
+                    f"points ({gp.n:,}): on {scaled.m:,} inducing points from here "
+                    f"({time.perf_counter() - started:.1f} s)"
+                )
 
     def _auxiliary(self, n: int) -> np.ndarray:
         """n R-GPIS auxiliary points drawn uniformly from the explored void volume.
@@ -218,7 +254,7 @@ class ERGPIS:
             keep[check] = cos < np.cos(np.radians(FILTER_NORMAL_DEG))
         return keep
 
-    def _bound(self, gp: ExactGP) -> None:
+    def _bound(self, gp: GaussianProcess) -> None:
         """Over max_points: drop the points whose leave-one-out variance is smallest (most
         redundant)."""
         assert self.cfg.max_points is not None
@@ -266,12 +302,13 @@ class ERGPIS:
         model.egpis.add(state["e_X"], state["e_y"])
         if model.rgpis is not None and "r_X" in state:
             model.rgpis.add(state["r_X"], state["r_y"])
+        model.scale_up()
         model.updates = int(state["updates"])
         return model
 
     # --- queries ----------------------------------------------------------------------
 
-    def _surface_gp(self) -> tuple[ExactGP, float]:
+    def _surface_gp(self) -> tuple[GaussianProcess, float]:
         """The GP whose mean defines the surface, and the sign making its gradient point to the
         material."""
         return (self.rgpis, 1.0) if self.rgpis is not None else (self.egpis, -1.0)

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from metrology.gpis.gp import ExactGP
+from metrology.gpis.gp import GaussianProcess
 
 RHO_CAP = 0.9  # the AR(1) correlation is capped here: near 1 the inflation would diverge on noise
 
@@ -26,7 +26,7 @@ class PosteriorErrors:
     and where the contacts' errors are correlated along the probe's path (a robot arm's position
     noise is) the posterior is too sure by that factor (see ERGPIS.contact_scatter)."""
 
-    def __init__(self, gp: ExactGP, points: np.ndarray, inflation: float = 1.0):
+    def __init__(self, gp: GaussianProcess, points: np.ndarray, inflation: float = 1.0):
         self.gp, self.points, self.inflation = gp, points, float(inflation)
 
     def draws(self, indices: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:

@@ -593,6 +593,8 @@ class Run:
             while self.updates < ends:
                 self._keep(self.explorer.iteration())
                 self._checkpoint()
+                while self.model.scaled_up:
+                    self.log.info("%s", self.model.scaled_up.pop(0))
                 var = self.variance_trace[-1] if self.variance_trace else float("nan")
                 bar.update(
                     self.updates - begins,
@@ -804,6 +806,10 @@ class Run:
             "gp_points": {
                 "e_gpis": model.egpis.n if model else 0,
                 "r_gpis": model.rgpis.n if model and model.rgpis is not None else 0,
+            },
+            "gp_inducing": {  # 0: that GP was exact to the end
+                "e_gpis": getattr(model.egpis, "m", 0) if model else 0,
+                "r_gpis": getattr(model.rgpis, "m", 0) if model and model.rgpis else 0,
             },
             "probe_variance": [round(v, 6) for v in self.variance_trace],
             "servo": self.servo_stats(),

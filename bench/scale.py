@@ -1,0 +1,147 @@
+"""Cost curves of the GP solvers against the number of training points N: one planner query (the
+probe's variance, mean and both gradients) and one update (the next 40 points), exact vs inducing.
+
+The data are what an exterior exploration gives, on a long generated part (z = 10 + 8 sin(x/30)
+cos(y/25) mm, 100 mm wide, as long as N needs at OBJ.6's density): boustrophedon strokes of
+probe-centre contacts 1 mm apart (label 0) and void points 2 mm apart above them (label 1), in
+acquisition order, the E-GPIS's training set. Each GP is built on the first N points, then timed
+on the next ones. Usage:
+
+    python bench/scale.py [--sizes 1000 2000 ...] [--solvers exact inducing] [--device cpu]
+        [--exact-max 20000] [--plot FILE]
+
+One torch thread unless --threads says otherwise. Prints a markdown table; --plot writes the
+curves (log-log) as a PNG.
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import resource
+import time
+from datetime import UTC, datetime
+
+import numpy as np
+import torch
+
+from metrology.gpis import ExactGP, InducingGP, make_kernel
+
+BATCH = 40  # points an update adds (OBJ.6: 35 on average)
+
+
+def long_part(n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """n training points in acquisition order (see the module's docstring)."""
+    pts, labels = [], []
+    have, x, direction = 0, 0.0, 1
+    ys = np.arange(-50.0, 50.0, 1.0)
+    while have < n:
+        y = ys if direction > 0 else ys[::-1]
+        surface = 10 + 8 * np.sin(x / 30) * np.cos(y / 25)
+        contacts = np.c_[np.full(len(y), x), y, surface + rng.normal(0, 0.02, len(y))]
+        lift = rng.uniform(2, 12, len(y) // 2)
+        void = np.c_[np.full(len(lift), x), y[::2], surface[::2] + lift]
+        for c, v in zip(np.array_split(contacts, 10), np.array_split(void, 10), strict=True):
+            pts += [c, v]
+            labels += [np.zeros(len(c)), np.ones(len(v))]
+        have += len(contacts) + len(void)
+        x += 1.5
+        direction = -direction
+    return np.concatenate(pts)[:n], np.concatenate(labels)[:n]
+
+
+def make(solver: str, device: str):
+    kernel = make_kernel("se", 10.0)
+    if solver == "exact":
+        return ExactGP(kernel, 0.05, 1.0, device)
+    return InducingGP(kernel, 0.05, 1.0, device, 2.5)
+
+
+def sync(device: str) -> None:
+    if device == "cuda":
+        torch.cuda.synchronize()
+
+
+def measure(solver: str, n: int, device: str, X: np.ndarray, y: np.ndarray) -> dict:
+    gp = make(solver, device)
+    t0 = time.perf_counter()
+    gp.add(X[:n], y[:n])
+    sync(device)
+    build = time.perf_counter() - t0
+    updates, queries = [], []
+    for k in range(5):
+        lo = n + k * BATCH
+        t0 = time.perf_counter()
+        gp.add(X[lo : lo + BATCH], y[lo : lo + BATCH])
+        sync(device)
+        updates.append(time.perf_counter() - t0)
+        for j in range(6):
+            x = X[lo + j : lo + j + 1] + np.array([[0.0, 0.0, 3.0]])
+            t0 = time.perf_counter()
+            gp.predict(x, gradients=True)
+            sync(device)
+            queries.append(time.perf_counter() - t0)
+    return {
+        "build_s": build,
+        "update_ms": 1e3 * float(np.median(updates)),
+        "query_ms": 1e3 * float(np.median(queries)),
+        "inducing": getattr(gp, "m", None),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument(
+        "--sizes", type=int, nargs="*", default=[1000, 2000, 5000, 10000, 20000, 35000, 50000]
+    )
+    ap.add_argument("--solvers", nargs="*", default=["exact", "inducing"])
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--exact-max", type=int, default=20000, help="largest N the exact GP runs at")
+    ap.add_argument("--plot", default=None)
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    X, y = long_part(max(args.sizes) + 6 * BATCH, np.random.default_rng(0))
+    print(
+        f"# GP cost against N — {datetime.now(UTC):%Y-%m-%d %H:%M} UTC, {platform.machine()}, "
+        f"{args.device}, {args.threads} thread(s), part {X[:, 0].max():.0f} x 100 mm"
+    )
+    print("| solver | N | inducing M | build s | update ms | query ms | peak RSS MB |")
+    print("|---|---|---|---|---|---|---|")
+    curves: dict[str, list[tuple[int, float, float]]] = {}
+    for solver in args.solvers:
+        for n in args.sizes:
+            if solver == "exact" and n > args.exact_max:
+                continue
+            r = measure(solver, n, args.device, X, y)
+            rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+            m = "–" if r["inducing"] is None else f"{r['inducing']:,}"
+            print(
+                f"| {solver} | {n:,} | {m} | {r['build_s']:.1f} | {r['update_ms']:.1f} | "
+                f"{r['query_ms']:.2f} | {rss:,.0f} |",
+                flush=True,
+            )
+            curves.setdefault(solver, []).append((n, r["update_ms"], r["query_ms"]))
+    if args.plot:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(figsize=(6.4, 4.2))
+        for solver, rows in curves.items():
+            n, upd, qry = (np.array(c) for c in zip(*rows, strict=True))
+            ax.loglog(n, upd, "o-", label=f"{solver}: update (40 points)")
+            ax.loglog(n, qry, "s--", label=f"{solver}: planner query")
+        ax.axhline(300, color="grey", lw=0.8, ls=":")
+        ax.axhline(5, color="grey", lw=0.8, ls=":")
+        ax.set_xlabel("training points N")
+        ax.set_ylabel("time (ms)")
+        ax.set_title(f"GP cost against N ({args.device}, {args.threads} thread)")
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        fig.savefig(args.plot, dpi=110)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,411 @@
+"""A GP whose cost grows with the explored surface, not with the contacts: the projected process.
+
+The exact posterior (`ExactGP`) costs O(N²) a query and an update and N² of memory. The squared
+exponential kernel at a 10 mm length scale is far smoother than the contacts are dense (about one
+a square millimetre on OBJ.6), so the posterior is a function of far fewer degrees of freedom than
+N. The projected process (deterministic training conditional, Seeger et al. 2003; Quiñonero-
+Candela & Rasmussen 2005) keeps M inducing points Z and replaces k(x, x') between data by its
+Nyström projection Q = k(x, Z) K_ZZ⁻¹ k(Z, x'):
+
+    μ(x)  = m + k(x, Z) Σ⁻¹ K_ZX (y - m) / σ²,        Σ = K_ZZ + K_ZX K_XZ / σ²
+    σ²(x) = k(x, x) - Q(x, x) + k(x, Z) Σ⁻¹ k(Z, x)
+
+Held in the stable form Σ = L_Z B L_Zᵀ, B = I + A Aᵀ, A = L_Z⁻¹ K_ZX / σ (L_Z the Cholesky factor
+of K_ZZ + jitter, grown as an `ExactGP` over Z): B ≥ I, so it factorises however close the
+inducing points lie. A query solves L_Z and L_B (O(M²)). An update borders L_Z, B and L_B with the
+new inducing points' rows and adds the new points' A Aᵀ to B, updating L_B by rotations (O(M² m));
+neither reads the N points, except that new inducing points need their kernel against the data
+within the kernel's reach (O(M N) kernel values, the one cost that still sees N).
+
+The inducing points are a Poisson-disc subsample of the data: a point becomes one when it lies
+farther than `spacing_mm` from every inducing point before it, in the order the data came, so Z
+covers wherever data are and grows with the explored surface, and a model rebuilt from a
+checkpoint's training set has the same Z. At a quarter of the length scale the surface lies within
+a micrometre or two of the exact GP's and the variance within a few per cent near the data
+(tests/test_inducing.py; BENCHMARKS.md "Scale").
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+from metrology.gpis.gp import DTYPE, FUSED_QUERY_MAX, ExactGP, GPError, resolve_device
+from metrology.gpis.kernels import Kernel
+
+JITTER = (
+    1e-8  # added to K_ZZ's diagonal, times the kernel's variance: below the noise a GP resolves
+)
+DATA_CHUNK_ELEMENTS = 4_000_000  # M x chunk of data points per kernel block (32 MB of float64)
+QUERY_CHUNK_ELEMENTS = 2_000_000
+UPDATE_RANK_MAX = 256  # up to this many new points update L_B in place (O(M² m)); more refactorise
+REFACTOR_EVERY = 64  # ... and every this many updates L_B is refactorised from B, to bound drift
+UPDATE_BLOCK = 64  # the columns of L_B a step of the rank-m update rotates at once
+
+
+class SquareBuffer:
+    """An m x m row-major matrix at the start of a flat buffer with room to grow into: growing moves
+    its rows apart in place, and a new buffer (a quarter larger) comes only when the room is spent.
+    Allocated afresh at every size, the matrices freed on the way stayed in glibc's heap (past its
+    mmap threshold) and the run's memory grew with them (BENCHMARKS.md "Scale")."""
+
+    def __init__(self, device: torch.device):
+        self.flat = torch.empty(0, dtype=DTYPE, device=device)
+        self.m = 0
+
+    @property
+    def matrix(self) -> torch.Tensor:
+        return self.flat[: self.m * self.m].view(self.m, self.m)
+
+    def grow(self, m: int) -> torch.Tensor:
+        """The matrix at size m >= the present one, its old entries in the top-left block (the
+        rest uninitialised)."""
+        old, k = self.matrix, self.m
+        if self.flat.numel() < m * m:
+            cap = int(1.25 * m) + 64
+            flat = torch.empty(cap * cap, dtype=DTYPE, device=self.flat.device)
+            flat[: m * m].view(m, m)[:k, :k] = old
+            self.flat = flat
+        else:
+            apart = k // max(m - k, 1)  # rows from here down move clear of their old place
+            for i in range(k - 1, 0, -1):  # last row first: each moves to a later offset
+                row = self.flat[i * k : (i + 1) * k]
+                self.flat[i * m : i * m + k].copy_(row if i > apart else row.clone())
+        self.m = m
+        return self.matrix
+
+
+def cholesky_update(L: torch.Tensor, V: torch.Tensor, block: int = UPDATE_BLOCK) -> None:
+    """Overwrite the lower Cholesky factor L (M, M) of A with that of A + V Vᵀ (V: M x m), in
+    O(M² m): a block of b columns at a time, the orthogonal Q of an LQ factorisation of
+    [L_jj V_j] (b x (b + m)) rotates the rows below, [L_ij V_i] Q, and what it leaves in V's
+    columns carries on to the next block (the blocked form of the rank-1 update by rotations)."""
+    V = V.clone()
+    M = len(L)
+    for j in range(0, M, block):
+        e = min(j + block, M)
+        b = e - j
+        Q, R = torch.linalg.qr(torch.cat([L[j:e, j:e], V[j:e]], 1).T, mode="complete")
+        sign = torch.where(R.diagonal() < 0, -1.0, 1.0).to(L.dtype)
+        L[j:e, j:e] = R[:b].T * sign
+        if e < M:
+            rotated = torch.cat([L[e:, j:e], V[e:]], 1) @ Q
+            L[e:, j:e] = rotated[:, :b] * sign
+            V[e:] = rotated[:, b:]
+
+
+class InducingGP:
+    """The projected-process posterior over a growing training set, with the interface of
+    `ExactGP` (numpy in and out, torch inside): `add`, `remove`, `refactor`, `predict`,
+    `covariance`, `n`, `X`, `y`.
+
+    spacing_mm: the inducing voxels' side (see the module's docstring)."""
+
+    def __init__(
+        self,
+        kernel: Kernel,
+        noise_std: float,
+        prior_mean: float = 0.0,
+        device: str = "auto",
+        spacing_mm: float = 4.0,
+    ):
+        if spacing_mm <= 0:
+            raise ValueError(f"inducing spacing must be > 0 mm (got {spacing_mm})")
+        self.kernel = kernel
+        self.noise_var = float(noise_std) ** 2
+        self.prior_mean = float(prior_mean)
+        self.device = resolve_device(device)
+        self.spacing_mm = float(spacing_mm)
+        self._reach = kernel.reach_mm()
+        # K_ZZ + jitter I, factorised incrementally as Z grows: an exact GP over Z whose noise is
+        # the jitter (its targets are never used)
+        self._zgp = ExactGP(kernel, math.sqrt(JITTER * kernel.variance), device=str(self.device))
+        self._cells: dict[tuple[int, int, int], list[np.ndarray]] = {}  # inducing points by voxel
+        self._X = torch.empty((0, 3), dtype=DTYPE, device=self.device)
+        self._y = torch.empty(0, dtype=DTYPE, device=self.device)
+        self._Bbuf, self._LBbuf = SquareBuffer(self.device), SquareBuffer(self.device)
+        self._B = self._Bbuf.matrix  # I + A Aᵀ
+        self._c = torch.empty(0, dtype=DTYPE, device=self.device)  # A (y - m) / σ
+        self._LB = self._LBbuf.matrix
+        self._updated = 0  # updates since L_B was last factorised from B
+        self._beta = self._c  # L_B⁻¹ c
+        self._w: torch.Tensor | None = None  # Σ⁻¹ K_ZX (y - m) / σ² = L_Z⁻ᵀ L_B⁻ᵀ β
+
+    # --- training set ---------------------------------------------------------------
+
+    @property
+    def n(self) -> int:
+        return len(self._X)
+
+    @property
+    def m(self) -> int:
+        """How many inducing points."""
+        return self._zgp.n
+
+    @property
+    def X(self) -> np.ndarray:
+        return self._X.cpu().numpy()
+
+    @property
+    def y(self) -> np.ndarray:
+        return self._y.cpu().numpy()
+
+    @property
+    def Z(self) -> np.ndarray:
+        return self._zgp.X
+
+    def _t(self, a) -> torch.Tensor:
+        return torch.as_tensor(np.asarray(a, dtype=np.float64), device=self.device)
+
+    def add(self, points, values, next_query=None) -> None:
+        """Append points (m, 3) with targets (m,): new inducing points where they reach new voxels,
+        then their share of B. next_query is accepted for `ExactGP`'s interface; a query here costs
+        O(M²) whatever came before it."""
+        Xn, yn = self._t(points).reshape(-1, 3), self._t(values).reshape(-1)
+        if len(Xn) != len(yn):
+            raise ValueError(f"points and values differ in length ({len(Xn)} != {len(yn)})")
+        if len(Xn) == 0:
+            return
+        fresh = self._new_inducing(Xn.cpu().numpy())
+        if len(fresh):
+            self._grow(self._t(fresh))
+        An = self._absorb(Xn, yn - self.prior_mean)
+        self._X, self._y = torch.cat([self._X, Xn]), torch.cat([self._y, yn])
+        self._updated += 1
+        if An is None or len(self._LB) != self.m or self._updated >= REFACTOR_EVERY:
+            L = self._LBbuf.grow(self.m)
+            self._LB = self._cholesky(self._B, "factorising the inducing points' B", out=L)
+            self._updated = 0
+        else:
+            cholesky_update(self._LB, An)
+        self._beta = torch.linalg.solve_triangular(
+            self._LB, self._c.unsqueeze(1), upper=False
+        ).squeeze(1)
+        self._w = None
+
+    def remove(self, indices) -> None:
+        """Drop training points by index; rebuilds from the rest (for the point filter)."""
+        keep = np.ones(self.n, dtype=bool)
+        keep[np.asarray(indices, dtype=np.int64)] = False
+        X, y = self.X[keep], self.y[keep]
+        self.__init__(  # type: ignore[misc]
+            self.kernel, self.noise_var**0.5, self.prior_mean, str(self.device), self.spacing_mm
+        )
+        self.add(X, y)
+
+    def refactor(self) -> None:
+        """Rebuild everything from the training set (bounds the drift of the running sums)."""
+        X, y = self.X, self.y
+        self.__init__(  # type: ignore[misc]
+            self.kernel, self.noise_var**0.5, self.prior_mean, str(self.device), self.spacing_mm
+        )
+        self.add(X, y)
+
+    def _new_inducing(self, points: np.ndarray) -> np.ndarray:
+        """The points that become inducing points (k, 3): each farther than the spacing from every
+        inducing point before it, taken in the order the points came (a Poisson-disc subsample of
+        the data). Inducing points are hashed by voxels of the spacing, so a point is checked
+        against the 27 voxels round its own."""
+        r, r2 = self.spacing_mm, self.spacing_mm**2
+        keys = np.floor(points / r).astype(np.int64)
+        kept: list[int] = []
+        for j, key in enumerate(map(tuple, keys)):
+            x = points[j]
+            near = False
+            for dx in (-1, 0, 1):
+                for dy in (-1, 0, 1):
+                    for dz in (-1, 0, 1):
+                        cell = self._cells.get((key[0] + dx, key[1] + dy, key[2] + dz))
+                        if cell and any(float(((x - z) ** 2).sum()) <= r2 for z in cell):
+                            near = True
+                            break
+                    if near:
+                        break
+                if near:
+                    break
+            if not near:
+                self._cells.setdefault(key, []).append(x)
+                kept.append(j)
+        return points[kept]
+
+    def _grow(self, Z2: torch.Tensor) -> None:
+        """Append inducing points Z2 (M', 3): their rows of L_Z, B and c from the data so far.
+
+        With L_Z = [[L11, 0], [L21, L22]] and A1 = L11⁻¹ K_1X / σ the rows B already has:
+        A2 = L22⁻¹ (K_2X / σ - L21 A1), so with P = K_2X, T = K_1X Pᵀ, H = L11⁻¹ T / σ, E = A1 A1ᵀ:
+            B21 = L22⁻¹ (Hᵀ / σ - L21 E),   c2 = L22⁻¹ (P e / σ² - L21 c1),
+            B22 = I + L22⁻¹ (P Pᵀ / σ² - (Hᵀ L21ᵀ + L21 H) / σ + L21 E L21ᵀ) L22⁻ᵀ."""
+        m1, m2, sigma = self.m, len(Z2), math.sqrt(self.noise_var)
+        eye2 = torch.eye(m2, dtype=DTYPE, device=self.device)
+        if m1 == 0:
+            self._zgp.add(Z2.cpu().numpy(), np.zeros(m2))
+            assert self.n == 0, "data without inducing points"
+            self._B = self._Bbuf.grow(m2)
+            self._B.copy_(eye2)
+            self._c = torch.zeros(m2, dtype=DTYPE, device=self.device)
+            return
+        Z1 = self._zgp._X
+        L21t = self._zgp._solve_L(self.kernel(Z1, Z2))  # (M1, M')
+        S22 = self.kernel(Z2, Z2) - L21t.T @ L21t
+        S22.diagonal().add_(JITTER * self.kernel.variance)
+        L22 = self._cholesky(S22, "adding inducing points")
+        # The sums over the data: only the points within the kernel's reach of a new inducing point
+        # (farther, k(z2, x) < 1e-14: below the sums' rounding), against the inducing points
+        # within twice the reach (farther, every product is).
+        e = self._y - self.prior_mean
+        near = torch.cdist(self._X, Z2).min(1).values <= self._reach
+        rows = torch.cdist(Z1, Z2).min(1).values <= 2 * self._reach
+        Xn, en, Zr = self._X[near], e[near], Z1[rows]
+        Tr = torch.zeros((len(Zr), m2), dtype=DTYPE, device=self.device)
+        PPt = torch.zeros((m2, m2), dtype=DTYPE, device=self.device)
+        Pe = torch.zeros(m2, dtype=DTYPE, device=self.device)
+        step = max(1, DATA_CHUNK_ELEMENTS // (len(Zr) + m2))
+        for i in range(0, len(Xn), step):
+            Xc = Xn[i : i + step]
+            P = self.kernel(Z2, Xc)
+            Tr.addmm_(self.kernel(Zr, Xc), P.T)
+            PPt.addmm_(P, P.T)
+            Pe.addmv_(P, en[i : i + step])
+        T = torch.zeros((m1, m2), dtype=DTYPE, device=self.device)
+        T[rows] = Tr
+        H = self._zgp._solve_L(T) / sigma  # (M1, M')
+        EL = self._B @ L21t - L21t  # E L21ᵀ, E = B11 - I = A1 A1ᵀ: (M1, M')
+        B21 = torch.linalg.solve_triangular(L22, H.T / sigma - EL.T, upper=False)
+        inner = PPt / self.noise_var - (H.T @ L21t + L21t.T @ H) / sigma + L21t.T @ EL
+        B22 = torch.linalg.solve_triangular(
+            L22, torch.linalg.solve_triangular(L22, inner, upper=False).T, upper=False
+        )
+        B22 = 0.5 * (B22 + B22.T) + eye2
+        c2 = torch.linalg.solve_triangular(
+            L22, (Pe / self.noise_var - L21t.T @ self._c).unsqueeze(1), upper=False
+        ).squeeze(1)
+        if len(self._LB) == m1:  # border L_B: [[L11, 0], [B21 L11⁻ᵀ, chol(B22 - L21 L21ᵀ)]]
+            LB21 = torch.linalg.solve_triangular(self._LB, B21.T, upper=False).T
+            LB22 = self._cholesky(B22 - LB21 @ LB21.T, "adding inducing points")
+            LB = self._LBbuf.grow(m1 + m2)
+            LB[:m1, m1:], LB[m1:, :m1], LB[m1:, m1:] = 0.0, LB21, LB22
+            self._LB = LB
+        B = self._Bbuf.grow(m1 + m2)
+        B[m1:, :m1], B[:m1, m1:], B[m1:, m1:] = B21, B21.T, B22
+        self._B, self._c = B, torch.cat([self._c, c2])
+        self._zgp.add(Z2.cpu().numpy(), np.zeros(m2))
+
+    def _absorb(self, Xn: torch.Tensor, en: torch.Tensor) -> torch.Tensor | None:
+        """B += A_n A_nᵀ and c += A_n e_n / σ for new data (A_n = L_Z⁻¹ K_Zn / σ). Returns A_n
+        (M, m) where it is small enough for a rank-m update of L_B, else None."""
+        sigma = math.sqrt(self.noise_var)
+        step = max(1, DATA_CHUNK_ELEMENTS // max(self.m, 1))
+        last = None
+        for i in range(0, len(Xn), step):
+            An = self._zgp._solve_L(self.kernel(self._zgp._X, Xn[i : i + step])) / sigma
+            self._B.addmm_(An, An.T)
+            self._c.addmv_(An, en[i : i + step] / sigma)
+            last = An
+        return last if len(Xn) <= UPDATE_RANK_MAX else None
+
+    def _cholesky(
+        self, A: torch.Tensor, doing: str, out: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """The lower Cholesky factor of A (into out, a contiguous buffer, where given)."""
+        if out is None:
+            L, info = torch.linalg.cholesky_ex(A)
+        else:
+            L, info = torch.linalg.cholesky_ex(
+                A, out=(out, torch.empty((), dtype=torch.int32, device=A.device))
+            )
+        if int(info) != 0:
+            raise GPError(
+                f"{self.kernel!r}: a matrix of the inducing-point GP is not positive definite "
+                f"while {doing} (M = {self.m}, spacing {self.spacing_mm:g} mm); raise "
+                "gpis.inducing_spacing_mm or use gpis.solver = 'exact'"
+            )
+        return L
+
+    @property
+    def weights(self) -> torch.Tensor:
+        """w = Σ⁻¹ K_ZX (y - m) / σ²: the mean is m + k(x, Z) w."""
+        if self._w is None:
+            v = torch.linalg.solve_triangular(self._LB.T, self._beta.unsqueeze(1), upper=True)
+            self._w = self._zgp._solve_Lt(v).squeeze(1)
+        return self._w
+
+    # --- queries --------------------------------------------------------------------
+
+    def predict(
+        self, points, variance: bool = True, gradients: bool = False
+    ) -> dict[str, np.ndarray]:
+        """Posterior at query points (q, 3): 'mean' (q,), and as asked 'var' (q,), 'mean_grad'
+        (q, 3), 'var_grad' (q, 3), as `ExactGP.predict`. Chunked so any q fits in memory."""
+        Xq = self._t(points).reshape(-1, 3)
+        chunk = max(1, QUERY_CHUNK_ELEMENTS // max(self.m, 1))
+        out: dict[str, torch.Tensor] = {}
+        for i in range(0, max(len(Xq), 1), chunk):
+            for key, value in self._predict(Xq[i : i + chunk], variance, gradients).items():
+                if key not in out:
+                    out[key] = value.new_empty((len(Xq), *value.shape[1:]))
+                out[key][i : i + chunk] = value
+        return {key: value.cpu().numpy() for key, value in out.items()}
+
+    def _predict(
+        self, Xq: torch.Tensor, variance: bool, gradients: bool
+    ) -> dict[str, torch.Tensor]:
+        q = len(Xq)
+        if self.n == 0:
+            zero = torch.zeros((q, 3), dtype=DTYPE, device=self.device)
+            out = {"mean": torch.full((q,), self.prior_mean, dtype=DTYPE, device=self.device)}
+            if variance:
+                out["var"] = torch.full((q,), self.kernel.variance, dtype=DTYPE, device=self.device)
+            if gradients:
+                out["mean_grad"] = zero
+                if variance:
+                    out["var_grad"] = zero.clone()
+            return out
+        Z = self._zgp._X
+        K, G = self.kernel.with_gradient_factor(Xq, Z)  # (q, M)
+        if variance and gradients and q <= FUSED_QUERY_MAX:
+            # [k, ∂k/∂x, ∂k/∂y, ∂k/∂z] through L_Z then L_B: σ² = s - |a|² + |b|² and its gradient
+            # -2 ∂aᵀa + 2 ∂bᵀb from the same two solves; the mean from bᵀβ
+            dK = G.unsqueeze(0) * (Xq.T.unsqueeze(2) - Z.T.unsqueeze(1))  # (3, q, M)
+            a = self._zgp._solve_L(torch.cat([K, dK.reshape(-1, len(Z))]).T)  # (M, 4q)
+            b = torch.linalg.solve_triangular(self._LB, a, upper=False)
+            mb = b.T @ self._beta
+            aa = (a[:, q:].reshape(-1, 3, q) * a[:, :q].unsqueeze(1)).sum(0)  # (3, q)
+            bb = (b[:, q:].reshape(-1, 3, q) * b[:, :q].unsqueeze(1)).sum(0)
+            return {
+                "mean": self.prior_mean + mb[:q],
+                "mean_grad": mb[q:].reshape(3, q).T,
+                "var": (
+                    self.kernel.variance - (a[:, :q] ** 2).sum(0) + (b[:, :q] ** 2).sum(0)
+                ).clamp_min_(0.0),
+                "var_grad": (-2.0 * aa + 2.0 * bb).T,
+            }
+        w = self.weights
+        out = {"mean": self.prior_mean + K @ w}
+        if gradients:
+            Gw = G * w  # d mean / dx = Σ_j g_j w_j (x - z_j)
+            out["mean_grad"] = Xq * Gw.sum(1, keepdim=True) - Gw @ Z
+        if variance:
+            a = self._zgp._solve_L(K.T)  # (M, q)
+            b = torch.linalg.solve_triangular(self._LB, a, upper=False)
+            out["var"] = (self.kernel.variance - (a * a).sum(0) + (b * b).sum(0)).clamp_min_(0.0)
+            if gradients:
+                # ∇σ² = -2 ∇kᵀ v, v = K_ZZ⁻¹ k - Σ⁻¹ k = L_Z⁻ᵀ (a - L_B⁻ᵀ b)
+                v = self._zgp._solve_Lt(
+                    a - torch.linalg.solve_triangular(self._LB.T, b, upper=True)
+                )
+                Gv = G * v.T
+                out["var_grad"] = -2.0 * (Xq * Gv.sum(1, keepdim=True) - Gv @ Z)
+        return out
+
+    def covariance(self, points) -> np.ndarray:
+        """The joint posterior covariance of the latent function at points (q, 3): k(X*, X*) -
+        aᵀa + bᵀb with a = L_Z⁻¹ k(Z, X*), b = L_B⁻¹ a; (q, q), numpy. O(M² q + M q²)."""
+        Xq = self._t(points).reshape(-1, 3)
+        prior = self.kernel(Xq, Xq)
+        if self.n == 0:
+            return prior.cpu().numpy()
+        a = self._zgp._solve_L(self.kernel(self._zgp._X, Xq))
+        b = torch.linalg.solve_triangular(self._LB, a, upper=False)
+        return (prior - a.T @ a + b.T @ b).cpu().numpy()
