@@ -12,17 +12,39 @@ on the next ones. Usage:
 
 One torch thread unless --threads says otherwise. Prints a markdown table; --plot writes the
 curves (log-log) as a PNG.
+
+    python bench/scale.py --replay RUNDIR [RUNDIR ...]
+
+instead measures finished runs again from their checkpoints (`metrology reevaluate`, each in its
+own process) with the GP exact and on inducing points: the same trajectory, so what differs is
+the model alone — the metrics, each feature's value and U.
+
+    python bench/scale.py --candidates CHECKPOINT.npz
+
+compares the candidates on a run's final training sets (its R-GPIS and E-GPIS) against the exact
+GP: local exact GPs conditioned on the points within a radius of each query (the screening a
+partition into local GPs would rely on), and the inducing-point GP at several spacings. Queries:
+200 of the run's contacts and 200 points 2 mm (sd) off them; errors as surface position (the
+mean's error over the exact gradient's norm), relative variance, time per point.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import platform
 import resource
+import shutil
+import subprocess
+import sys
+import tempfile
 import time
+import tomllib
 from datetime import UTC, datetime
+from pathlib import Path
 
 import numpy as np
+import tomli_w
 import torch
 
 from metrology.gpis import ExactGP, InducingGP, make_kernel
@@ -89,6 +111,105 @@ def measure(solver: str, n: int, device: str, X: np.ndarray, y: np.ndarray) -> d
     }
 
 
+def replay(run_dir: str) -> None:
+    """A finished run re-evaluated with each solver from its own checkpoint (see the docstring)."""
+    src = Path(run_dir)
+    print(f"\n{src} ({json.loads((src / 'results.json').read_text())['job_name']})")
+    print("| solver | CD mm² | RMSD mm | dia. err. mm | σ median mm | feature: value (U+ / U−) |")
+    print("|---|---|---|---|---|---|")
+    with tempfile.TemporaryDirectory() as tmp:
+        for solver in ("exact", "inducing"):
+            copy = Path(tmp) / solver / "source"
+            shutil.copytree(src, copy)
+            job = tomllib.loads((copy / "job.toml").read_text())
+            job.setdefault("gpis", {})["solver"] = solver
+            (copy / "job.toml").write_text(tomli_w.dumps(job))
+            cmd = [
+                sys.executable,
+                "-m",
+                "metrology",
+                "reevaluate",
+                str(copy),
+                "--job",
+                str(src / "job.toml"),
+                "--out",
+                str(Path(tmp) / solver / "out"),
+                "--quiet",
+            ]
+            proc = subprocess.run(cmd, capture_output=True, text=True)
+            if proc.returncode != 0:
+                print(f"| {solver} | failed: {proc.stderr.strip().splitlines()[-1]} |")
+                continue
+            r = json.loads((Path(tmp) / solver / "out" / "results.json").read_text())
+            m = r["metrics"]
+            feats = "; ".join(
+                f"{f['name']} {f['measured']:.4f} (+{f['uncertainty']:.4f} / "
+                f"−{f['uncertainty_lower'] or f['uncertainty']:.4f})"
+                for f in r["features"]
+                if f["measured"] is not None
+            )
+            print(
+                f"| {solver} | {m['chamfer_mm2']:.4f} | {m['rmsd_mm']:.4f} | "
+                f"{m['diameter_error_mm'] or float('nan'):.4f} | "
+                f"{m['surface_sigma_mm_median']:.4f} | {feats} |",
+                flush=True,
+            )
+
+
+def candidates(path: str) -> None:
+    """The candidates against the exact GP on a checkpoint's training sets (see the docstring)."""
+    from scipy.spatial import cKDTree
+
+    d = np.load(path)
+    kernel = make_kernel("se", 10.0)
+    rng = np.random.default_rng(0)
+    c = d["contacts"][rng.choice(len(d["contacts"]), 200, replace=False)]
+    q = np.r_[c, c + rng.normal(scale=2.0, size=c.shape)]
+    print(f"\n{path}: {int(d['updates'])} updates")
+    print(
+        "| GP | N | candidate | points per query / M | surface position p99 / max µm "
+        "(on / off the surface) | variance rel. err. p99 | ms per point |"
+    )
+    print("|---|---|---|---|---|---|---|")
+    for name, X, y, prior in (("R", d["r_X"], d["r_y"], 0.0), ("E", d["e_X"], d["e_y"], 1.0)):
+        exact = ExactGP(kernel, 0.05, prior, "cpu")
+        exact.add(X, y)
+        ref = exact.predict(q, gradients=True)
+        g = np.linalg.norm(ref["mean_grad"], axis=1)
+        n = len(X)
+
+        def row(label, size, mean, var, ms, ref=ref, g=g, name=name, n=n):
+            pos = np.abs(mean - ref["mean"]) / g * 1e3
+            rel = np.percentile(np.abs(var - ref["var"]) / ref["var"], 99)
+            print(
+                f"| {name}-GPIS | {n:,} | {label} | {size} | "
+                f"{np.percentile(pos[:200], 99):.2f} / {pos[:200].max():.2f} "
+                f"({np.percentile(pos[200:], 99):.1f} off) | {rel:.2g} | {ms:.2f} |",
+                flush=True,
+            )
+
+        tree = cKDTree(X)
+        for radius in (20.0, 30.0, 40.0):
+            mean, var, sizes = np.empty(len(q)), np.empty(len(q)), []
+            t0 = time.perf_counter()
+            for i, x in enumerate(q):
+                idx = tree.query_ball_point(x, radius)
+                local = ExactGP(kernel, 0.05, prior, "cpu")
+                local.add(X[idx], y[idx])
+                p = local.predict(x[None])
+                mean[i], var[i] = p["mean"][0], p["var"][0]
+                sizes.append(len(idx))
+            ms = 1e3 * (time.perf_counter() - t0) / len(q)
+            row(f"local exact GP, r = {radius:g} mm", f"{np.mean(sizes):,.0f}", mean, var, ms)
+        for spacing in (2.5, 3.0, 4.0):
+            ind = InducingGP(kernel, 0.05, prior, "cpu", spacing)
+            ind.add(X, y)
+            t0 = time.perf_counter()
+            p = ind.predict(q, gradients=True)
+            ms = 1e3 * (time.perf_counter() - t0) / len(q)
+            row(f"inducing, spacing {spacing:g} mm", f"{ind.m:,}", p["mean"], p["var"], ms)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument(
@@ -99,8 +220,17 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--exact-max", type=int, default=20000, help="largest N the exact GP runs at")
     ap.add_argument("--plot", default=None)
+    ap.add_argument("--replay", nargs="*", default=None, help="finished run directories")
+    ap.add_argument("--candidates", default=None, help="a run's checkpoint.npz")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
+    if args.candidates:
+        candidates(args.candidates)
+        return
+    if args.replay:
+        for run_dir in args.replay:
+            replay(run_dir)
+        return
     X, y = long_part(max(args.sizes) + 6 * BATCH, np.random.default_rng(0))
     print(
         f"# GP cost against N — {datetime.now(UTC):%Y-%m-%d %H:%M} UTC, {platform.machine()}, "

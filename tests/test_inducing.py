@@ -184,3 +184,4 @@ def test_auto_stays_exact_while_small_then_scales_up_and_a_checkpoint_does_the_s
     np.testing.assert_allclose(
         again.rgpis.predict(x)["mean"], er.rgpis.predict(x)["mean"], atol=1e-6
     )
+

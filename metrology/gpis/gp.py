@@ -118,6 +118,7 @@ class ExactGP:
         device: str = "auto",
         refactor_every: int = 16000,
         tail_limit: int = 512,
+        spare_limit_bytes: int = SPARE_LIMIT_BYTES,
     ):
         self.kernel = kernel
         self.noise_var = float(noise_std) ** 2
@@ -125,6 +126,7 @@ class ExactGP:
         self.device = resolve_device(device)
         self.refactor_every = refactor_every
         self.tail_limit = tail_limit
+        self.spare_limit_bytes = spare_limit_bytes
         empty = torch.empty(0, dtype=DTYPE, device=self.device)
         self._X = torch.empty((0, 3), dtype=DTYPE, device=self.device)
         self._y = empty
@@ -264,7 +266,7 @@ class ExactGP:
             L[r0:r1, :r1] = self._L0[r0:r1, :r1]
         L[n0:, :n0], L[n0:, n0:] = self._Bt, self._C
         self._L0, self._base, self._spare = L, self._spare, self._base
-        if self._spare.numel() * self._spare.element_size() > SPARE_LIMIT_BYTES:
+        if self._spare.numel() * self._spare.element_size() > self.spare_limit_bytes:
             self._spare = self._spare.new_empty(
                 0
             )  # large factors: a fold is rare next to an update's cost

@@ -12,8 +12,9 @@ Nyström projection Q = k(x, Z) K_ZZ⁻¹ k(Z, x'):
 
 Held in the stable form Σ = L_Z B L_Zᵀ, B = I + A Aᵀ, A = L_Z⁻¹ K_ZX / σ (L_Z the Cholesky factor
 of K_ZZ + jitter, grown as an `ExactGP` over Z): B ≥ I, so it factorises however close the
-inducing points lie. A query solves L_Z and L_B (O(M²)). An update borders L_Z, B and L_B with the
-new inducing points' rows and adds the new points' A Aᵀ to B, updating L_B by rotations (O(M² m));
+inducing points lie. A query solves L_Z and L_B (O(M²)). An update borders L_Z and L_B with the
+new inducing points' rows and adds the new points' A Aᵀ to B by rotating L_B (O(M² m); B itself
+is never held);
 neither reads the N points, except that new inducing points need their kernel against the data
 within the kernel's reach (O(M N) kernel values, the one cost that still sees N).
 
@@ -41,13 +42,12 @@ JITTER = (
 DATA_CHUNK_ELEMENTS = 4_000_000  # M x chunk of data points per kernel block (32 MB of float64)
 QUERY_CHUNK_ELEMENTS = 2_000_000
 UPDATE_RANK_MAX = 256  # up to this many new points update L_B in place (O(M² m)); more refactorise
-REFACTOR_EVERY = 64  # ... and every this many updates L_B is refactorised from B, to bound drift
 UPDATE_BLOCK = 64  # the columns of L_B a step of the rank-m update rotates at once
 
 
 class SquareBuffer:
     """An m x m row-major matrix at the start of a flat buffer with room to grow into: growing moves
-    its rows apart in place, and a new buffer (a quarter larger) comes only when the room is spent.
+    its rows apart in place, and a new buffer (a tenth larger) comes only when the room is spent.
     Allocated afresh at every size, the matrices freed on the way stayed in glibc's heap (past its
     mmap threshold) and the run's memory grew with them (BENCHMARKS.md "Scale")."""
 
@@ -64,7 +64,7 @@ class SquareBuffer:
         rest uninitialised)."""
         old, k = self.matrix, self.m
         if self.flat.numel() < m * m:
-            cap = int(1.25 * m) + 64
+            cap = int(1.1 * m) + 64
             flat = torch.empty(cap * cap, dtype=DTYPE, device=self.flat.device)
             flat[: m * m].view(m, m)[:k, :k] = old
             self.flat = flat
@@ -121,15 +121,18 @@ class InducingGP:
         self._reach = kernel.reach_mm()
         # K_ZZ + jitter I, factorised incrementally as Z grows: an exact GP over Z whose noise is
         # the jitter (its targets are never used)
-        self._zgp = ExactGP(kernel, math.sqrt(JITTER * kernel.variance), device=str(self.device))
+        self._zgp = ExactGP(  # no spare fold buffer: Z grows a few points an update
+            kernel,
+            math.sqrt(JITTER * kernel.variance),
+            device=str(self.device),
+            spare_limit_bytes=0,
+        )
         self._cells: dict[tuple[int, int, int], list[np.ndarray]] = {}  # inducing points by voxel
         self._X = torch.empty((0, 3), dtype=DTYPE, device=self.device)
         self._y = torch.empty(0, dtype=DTYPE, device=self.device)
-        self._Bbuf, self._LBbuf = SquareBuffer(self.device), SquareBuffer(self.device)
-        self._B = self._Bbuf.matrix  # I + A Aᵀ
+        self._LBbuf = SquareBuffer(self.device)
+        self._LB = self._LBbuf.matrix  # the Cholesky factor of B = I + A Aᵀ
         self._c = torch.empty(0, dtype=DTYPE, device=self.device)  # A (y - m) / σ
-        self._LB = self._LBbuf.matrix
-        self._updated = 0  # updates since L_B was last factorised from B
         self._beta = self._c  # L_B⁻¹ c
         self._w: torch.Tensor | None = None  # Σ⁻¹ K_ZX (y - m) / σ² = L_Z⁻ᵀ L_B⁻ᵀ β
 
@@ -171,15 +174,8 @@ class InducingGP:
         fresh = self._new_inducing(Xn.cpu().numpy())
         if len(fresh):
             self._grow(self._t(fresh))
-        An = self._absorb(Xn, yn - self.prior_mean)
+        self._absorb(Xn, yn - self.prior_mean)
         self._X, self._y = torch.cat([self._X, Xn]), torch.cat([self._y, yn])
-        self._updated += 1
-        if An is None or len(self._LB) != self.m or self._updated >= REFACTOR_EVERY:
-            L = self._LBbuf.grow(self.m)
-            self._LB = self._cholesky(self._B, "factorising the inducing points' B", out=L)
-            self._updated = 0
-        else:
-            cholesky_update(self._LB, An)
         self._beta = torch.linalg.solve_triangular(
             self._LB, self._c.unsqueeze(1), upper=False
         ).squeeze(1)
@@ -242,8 +238,8 @@ class InducingGP:
         if m1 == 0:
             self._zgp.add(Z2.cpu().numpy(), np.zeros(m2))
             assert self.n == 0, "data without inducing points"
-            self._B = self._Bbuf.grow(m2)
-            self._B.copy_(eye2)
+            self._LB = self._LBbuf.grow(m2)
+            self._LB.copy_(eye2)  # B = I: no data yet
             self._c = torch.zeros(m2, dtype=DTYPE, device=self.device)
             return
         Z1 = self._zgp._X
@@ -271,7 +267,7 @@ class InducingGP:
         T = torch.zeros((m1, m2), dtype=DTYPE, device=self.device)
         T[rows] = Tr
         H = self._zgp._solve_L(T) / sigma  # (M1, M')
-        EL = self._B @ L21t - L21t  # E L21ᵀ, E = B11 - I = A1 A1ᵀ: (M1, M')
+        EL = self._LB @ (self._LB.T @ L21t) - L21t  # E L21ᵀ, E = B11 - I = A1 A1ᵀ: (M1, M')
         B21 = torch.linalg.solve_triangular(L22, H.T / sigma - EL.T, upper=False)
         inner = PPt / self.noise_var - (H.T @ L21t + L21t.T @ H) / sigma + L21t.T @ EL
         B22 = torch.linalg.solve_triangular(
@@ -281,29 +277,31 @@ class InducingGP:
         c2 = torch.linalg.solve_triangular(
             L22, (Pe / self.noise_var - L21t.T @ self._c).unsqueeze(1), upper=False
         ).squeeze(1)
-        if len(self._LB) == m1:  # border L_B: [[L11, 0], [B21 L11⁻ᵀ, chol(B22 - L21 L21ᵀ)]]
-            LB21 = torch.linalg.solve_triangular(self._LB, B21.T, upper=False).T
-            LB22 = self._cholesky(B22 - LB21 @ LB21.T, "adding inducing points")
-            LB = self._LBbuf.grow(m1 + m2)
-            LB[:m1, m1:], LB[m1:, :m1], LB[m1:, m1:] = 0.0, LB21, LB22
-            self._LB = LB
-        B = self._Bbuf.grow(m1 + m2)
-        B[m1:, :m1], B[:m1, m1:], B[m1:, m1:] = B21, B21.T, B22
-        self._B, self._c = B, torch.cat([self._c, c2])
+        # border L_B: [[L11, 0], [B21 L11⁻ᵀ, chol(B22 - L21 L21ᵀ)]]
+        LB21 = torch.linalg.solve_triangular(self._LB, B21.T, upper=False).T
+        LB22 = self._cholesky(B22 - LB21 @ LB21.T, "adding inducing points")
+        LB = self._LBbuf.grow(m1 + m2)
+        LB[:m1, m1:], LB[m1:, :m1], LB[m1:, m1:] = 0.0, LB21, LB22
+        self._LB, self._c = LB, torch.cat([self._c, c2])
         self._zgp.add(Z2.cpu().numpy(), np.zeros(m2))
 
-    def _absorb(self, Xn: torch.Tensor, en: torch.Tensor) -> torch.Tensor | None:
-        """B += A_n A_nᵀ and c += A_n e_n / σ for new data (A_n = L_Z⁻¹ K_Zn / σ). Returns A_n
-        (M, m) where it is small enough for a rank-m update of L_B, else None."""
+    def _absorb(self, Xn: torch.Tensor, en: torch.Tensor) -> None:
+        """B += A_n A_nᵀ and c += A_n e_n / σ for new data (A_n = L_Z⁻¹ K_Zn / σ): a few points
+        rotate L_B (O(M² m)); many (a checkpoint's training set) refactorise B = L_B L_Bᵀ + A_n
+        A_nᵀ, built for the purpose and dropped."""
         sigma = math.sqrt(self.noise_var)
+        if len(Xn) <= UPDATE_RANK_MAX:
+            An = self._zgp._solve_L(self.kernel(self._zgp._X, Xn)) / sigma
+            self._c.addmv_(An, en / sigma)
+            cholesky_update(self._LB, An)
+            return
+        B = self._LB @ self._LB.T
         step = max(1, DATA_CHUNK_ELEMENTS // max(self.m, 1))
-        last = None
         for i in range(0, len(Xn), step):
             An = self._zgp._solve_L(self.kernel(self._zgp._X, Xn[i : i + step])) / sigma
-            self._B.addmm_(An, An.T)
+            B.addmm_(An, An.T)
             self._c.addmv_(An, en[i : i + step] / sigma)
-            last = An
-        return last if len(Xn) <= UPDATE_RANK_MAX else None
+        self._LB = self._cholesky(B, "factorising the inducing points' B", out=self._LB)
 
     def _cholesky(
         self, A: torch.Tensor, doing: str, out: torch.Tensor | None = None
