@@ -23,9 +23,10 @@ the model alone — the metrics, each feature's value and U.
 
 compares the candidates on a run's final training sets (its R-GPIS and E-GPIS) against the exact
 GP: local exact GPs conditioned on the points within a radius of each query (the screening a
-partition into local GPs would rely on), and the inducing-point GP at several spacings. Queries:
-200 of the run's contacts and 200 points 2 mm (sd) off them; errors as surface position (the
-mean's error over the exact gradient's norm), relative variance, time per point.
+partition into local GPs would rely on), and the inducing-point GP at several spacings.
+Queries: --queries of the run's contacts (200) and as many points 2 mm (sd) off them; errors as
+surface position (the mean's error over the exact gradient's norm), relative variance, time per
+point.
 """
 
 from __future__ import annotations
@@ -76,7 +77,7 @@ def make(solver: str, device: str):
     kernel = make_kernel("se", 10.0)
     if solver == "exact":
         return ExactGP(kernel, 0.05, 1.0, device)
-    return InducingGP(kernel, 0.05, 1.0, device, 2.5)
+    return InducingGP(kernel, 0.05, 1.0, device, 4.0)  # the E-GPIS's default exploration_spacing
 
 
 def sync(device: str) -> None:
@@ -156,14 +157,14 @@ def replay(run_dir: str) -> None:
             )
 
 
-def candidates(path: str) -> None:
+def candidates(path: str, n_queries: int) -> None:
     """The candidates against the exact GP on a checkpoint's training sets (see the docstring)."""
     from scipy.spatial import cKDTree
 
     d = np.load(path)
     kernel = make_kernel("se", 10.0)
     rng = np.random.default_rng(0)
-    c = d["contacts"][rng.choice(len(d["contacts"]), 200, replace=False)]
+    c = d["contacts"][rng.choice(len(d["contacts"]), n_queries, replace=False)]
     q = np.r_[c, c + rng.normal(scale=2.0, size=c.shape)]
     print(f"\n{path}: {int(d['updates'])} updates")
     print(
@@ -183,8 +184,8 @@ def candidates(path: str) -> None:
             rel = np.percentile(np.abs(var - ref["var"]) / ref["var"], 99)
             print(
                 f"| {name}-GPIS | {n:,} | {label} | {size} | "
-                f"{np.percentile(pos[:200], 99):.2f} / {pos[:200].max():.2f} "
-                f"({np.percentile(pos[200:], 99):.1f} off) | {rel:.2g} | {ms:.2f} |",
+                f"{np.percentile(pos[:n_queries], 99):.2f} / {pos[:n_queries].max():.2f} "
+                f"({np.percentile(pos[n_queries:], 99):.1f} off) | {rel:.2g} | {ms:.2f} |",
                 flush=True,
             )
 
@@ -222,10 +223,11 @@ def main() -> None:
     ap.add_argument("--plot", default=None)
     ap.add_argument("--replay", nargs="*", default=None, help="finished run directories")
     ap.add_argument("--candidates", default=None, help="a run's checkpoint.npz")
+    ap.add_argument("--queries", type=int, default=200, help="contacts queried by --candidates")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     if args.candidates:
-        candidates(args.candidates)
+        candidates(args.candidates, args.queries)
         return
     if args.replay:
         for run_dir in args.replay:

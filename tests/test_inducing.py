@@ -165,16 +165,16 @@ def test_er_gpis_on_inducing_points_finds_the_same_bore_surface_and_uncertainty(
 
 def test_auto_stays_exact_while_small_then_scales_up_and_a_checkpoint_does_the_same():
     contacts, void = bore_data(900, np.random.default_rng(8), noise=0.02)
-    small = explore(contacts[:200], void[:400])  # the default, auto: under 4,000 points, exact
+    small = explore(contacts[:200], void[:400], cfg=GpisSection(device="cpu", solver="auto"))
     assert isinstance(small.egpis, ExactGP) and isinstance(small.rgpis, ExactGP)
     assert small.scaled_up == []
-    cfg = GpisSection(device="cpu", exact_max_points=700)
+    cfg = GpisSection(device="cpu", solver="auto", exact_max_points=700)
     er = explore(contacts, void, cfg=cfg)
     assert isinstance(er.egpis, InducingGP) and isinstance(er.rgpis, InducingGP)
     assert er.egpis.spacing_mm == cfg.exploration_spacing_mm
     assert er.rgpis.spacing_mm == cfg.inducing_spacing_mm
     assert any(line.startswith("E-GPIS past 700 points") for line in er.scaled_up)
-    exact = explore(contacts, void, cfg=GpisSection(device="cpu", solver="exact"))
+    exact = explore(contacts, void)  # the default: exact
     x = er.surface([-25, -25, -16], [25, 25, -4]).points[:200]
     p = exact.rgpis.predict(x, gradients=True)
     off = np.abs(er.rgpis.predict(x)["mean"] - p["mean"]) / np.linalg.norm(p["mean_grad"], axis=1)
@@ -184,4 +184,3 @@ def test_auto_stays_exact_while_small_then_scales_up_and_a_checkpoint_does_the_s
     np.testing.assert_allclose(
         again.rgpis.predict(x)["mean"], er.rgpis.predict(x)["mean"], atol=1e-6
     )
-
