@@ -96,6 +96,34 @@ def resolve_device(name: str = "auto") -> torch.device:
     return torch.device(name)
 
 
+def in_chunks(predict, Xq: torch.Tensor, chunk: int, variance: bool, gradients: bool):
+    """predict(Xq, variance, gradients) a chunk of points at a time, as numpy. Each chunk's answers
+    are copied into outputs allocated once, after the first chunk: kept one by one, the small
+    answers lodged in the freed working matrices and split them, so glibc grew the heap for every
+    next chunk (docs/decisions.md)."""
+    if len(Xq) <= chunk:
+        return {key: value.cpu().numpy() for key, value in predict(Xq, variance, gradients).items()}
+    out: dict[str, torch.Tensor] = {}
+    for i in range(0, len(Xq), chunk):
+        for key, value in predict(Xq[i : i + chunk], variance, gradients).items():
+            if key not in out:
+                out[key] = value.new_empty((len(Xq), *value.shape[1:]))
+            out[key][i : i + chunk] = value
+    return {key: value.cpu().numpy() for key, value in out.items()}
+
+
+def prior_answer(gp, q: int, variance: bool, gradients: bool) -> dict[str, torch.Tensor]:
+    """What a GP with no data answers at q points: its prior mean and variance, zero gradients."""
+    out = {"mean": torch.full((q,), gp.prior_mean, dtype=DTYPE, device=gp.device)}
+    if variance:
+        out["var"] = torch.full((q,), gp.kernel.variance, dtype=DTYPE, device=gp.device)
+    if gradients:
+        out["mean_grad"] = torch.zeros((q, 3), dtype=DTYPE, device=gp.device)
+        if variance:
+            out["var_grad"] = torch.zeros((q, 3), dtype=DTYPE, device=gp.device)
+    return out
+
+
 def _trsm(L: torch.Tensor, b: torch.Tensor, upper: bool = False) -> torch.Tensor:
     return torch.linalg.solve_triangular(L, b, upper=upper)
 
@@ -326,35 +354,14 @@ class ExactGP:
         chunk = max(
             1, (QUERY_CHUNK_ELEMENTS if variance else MEAN_CHUNK_ELEMENTS) // max(self.n, 1)
         )
-        if len(Xq) <= chunk:
-            return {
-                key: value.cpu().numpy()
-                for key, value in self._predict(Xq, variance, gradients).items()
-            }
-        # Each chunk's answers are copied into outputs allocated once, after the first chunk: kept
-        # one by one, the small answers lodged in the freed working matrices and split them, so
-        # glibc grew the heap for every next chunk (docs/decisions.md).
-        out: dict[str, torch.Tensor] = {}
-        for i in range(0, len(Xq), chunk):
-            for key, value in self._predict(Xq[i : i + chunk], variance, gradients).items():
-                if key not in out:
-                    out[key] = value.new_empty((len(Xq), *value.shape[1:]))
-                out[key][i : i + chunk] = value
-        return {key: value.cpu().numpy() for key, value in out.items()}
+        return in_chunks(self._predict, Xq, chunk, variance, gradients)
 
     def _predict(
         self, Xq: torch.Tensor, variance: bool, gradients: bool
     ) -> dict[str, torch.Tensor]:
         q = len(Xq)
         if self.n == 0:
-            out = {"mean": torch.full((q,), self.prior_mean, dtype=DTYPE, device=self.device)}
-            if variance:
-                out["var"] = torch.full((q,), self.kernel.variance, dtype=DTYPE, device=self.device)
-            if gradients:
-                out["mean_grad"] = torch.zeros((q, 3), dtype=DTYPE, device=self.device)
-                if variance:
-                    out["var_grad"] = torch.zeros((q, 3), dtype=DTYPE, device=self.device)
-            return out
+            return prior_answer(self, q, variance, gradients)
         if gradients and self._ahead is not None and torch.equal(self._ahead[0], Xq):
             return self._from_solved(self._ahead[1], q, variance)
         if variance and gradients and q <= FUSED_QUERY_MAX:

@@ -33,7 +33,15 @@ import math
 import numpy as np
 import torch
 
-from metrology.gpis.gp import DTYPE, FUSED_QUERY_MAX, ExactGP, GPError, resolve_device
+from metrology.gpis.gp import (
+    DTYPE,
+    FUSED_QUERY_MAX,
+    ExactGP,
+    GPError,
+    in_chunks,
+    prior_answer,
+    resolve_device,
+)
 from metrology.gpis.kernels import Kernel
 
 JITTER = (
@@ -337,29 +345,16 @@ class InducingGP:
         """Posterior at query points (q, 3): 'mean' (q,), and as asked 'var' (q,), 'mean_grad'
         (q, 3), 'var_grad' (q, 3), as `ExactGP.predict`. Chunked so any q fits in memory."""
         Xq = self._t(points).reshape(-1, 3)
-        chunk = max(1, QUERY_CHUNK_ELEMENTS // max(self.m, 1))
-        out: dict[str, torch.Tensor] = {}
-        for i in range(0, max(len(Xq), 1), chunk):
-            for key, value in self._predict(Xq[i : i + chunk], variance, gradients).items():
-                if key not in out:
-                    out[key] = value.new_empty((len(Xq), *value.shape[1:]))
-                out[key][i : i + chunk] = value
-        return {key: value.cpu().numpy() for key, value in out.items()}
+        return in_chunks(
+            self._predict, Xq, max(1, QUERY_CHUNK_ELEMENTS // max(self.m, 1)), variance, gradients
+        )
 
     def _predict(
         self, Xq: torch.Tensor, variance: bool, gradients: bool
     ) -> dict[str, torch.Tensor]:
         q = len(Xq)
         if self.n == 0:
-            zero = torch.zeros((q, 3), dtype=DTYPE, device=self.device)
-            out = {"mean": torch.full((q,), self.prior_mean, dtype=DTYPE, device=self.device)}
-            if variance:
-                out["var"] = torch.full((q,), self.kernel.variance, dtype=DTYPE, device=self.device)
-            if gradients:
-                out["mean_grad"] = zero
-                if variance:
-                    out["var_grad"] = zero.clone()
-            return out
+            return prior_answer(self, q, variance, gradients)
         Z = self._zgp._X
         K, G = self.kernel.with_gradient_factor(Xq, Z)  # (q, M)
         if variance and gradients and q <= FUSED_QUERY_MAX:
