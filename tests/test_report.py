@@ -274,3 +274,22 @@ def test_the_deviation_scale_is_the_job_s_setting_else_its_tightest_tolerance():
     job = {"features": features, "report": {"deviation_scale_mm": 0.5}}
     assert _deviation_scale(job) == (0.5, "[report] deviation_scale_mm")
     assert _deviation_scale({"features": [{"type": "cone_angle", "tol_plus_deg": 1.0}]})[0] is None
+
+
+def test_the_report_says_which_gp_solver_reconstructed_the_part(run_dir, tmp_path):
+    """The run information names the GP: exact, or on inducing points with how many (issue 20);
+    a results.json from before the stat existed reads as exact."""
+    import json
+
+    assert "mm · exact</td>" in (run_dir / "report.html").read_text()
+    copy = tmp_path / "run"
+    shutil.copytree(run_dir, copy)
+    results = json.loads((copy / "results.json").read_text())
+    results["stats"]["gp_inducing"] = {"e_gpis": 812, "r_gpis": 1450}
+    (copy / "results.json").write_text(json.dumps(results))
+    write_reports(copy, ("html",))
+    assert "on inducing points (E 812 / R 1450)" in (copy / "report.html").read_text()
+    del results["stats"]["gp_inducing"]
+    (copy / "results.json").write_text(json.dumps(results))
+    write_reports(copy, ("html",))
+    assert "mm · exact</td>" in (copy / "report.html").read_text()

@@ -128,7 +128,35 @@ def _trsm(L: torch.Tensor, b: torch.Tensor, upper: bool = False) -> torch.Tensor
     return torch.linalg.solve_triangular(L, b, upper=upper)
 
 
-class ExactGP:
+class TrainingSet:
+    """What both GPs hold alike: the kernel, noise and prior mean, the device, and the training
+    points X (n, 3) with their targets y as torch tensors there, numpy out."""
+
+    def __init__(self, kernel: Kernel, noise_std: float, prior_mean: float, device: str):
+        self.kernel = kernel
+        self.noise_var = float(noise_std) ** 2
+        self.prior_mean = float(prior_mean)
+        self.device = resolve_device(device)
+        self._X = torch.empty((0, 3), dtype=DTYPE, device=self.device)
+        self._y = torch.empty(0, dtype=DTYPE, device=self.device)
+
+    @property
+    def n(self) -> int:
+        return len(self._X)
+
+    @property
+    def X(self) -> np.ndarray:
+        return self._X.cpu().numpy()
+
+    @property
+    def y(self) -> np.ndarray:
+        return self._y.cpu().numpy()
+
+    def _t(self, a) -> torch.Tensor:
+        return torch.as_tensor(np.asarray(a, dtype=np.float64), device=self.device)
+
+
+class ExactGP(TrainingSet):
     """GP posterior over a growing training set; numpy in and out, torch inside.
 
     prior_mean is a constant m; targets y; noise σ_n; the kernel's variance is the prior variance.
@@ -148,16 +176,11 @@ class ExactGP:
         tail_limit: int = 512,
         spare_limit_bytes: int = SPARE_LIMIT_BYTES,
     ):
-        self.kernel = kernel
-        self.noise_var = float(noise_std) ** 2
-        self.prior_mean = float(prior_mean)
-        self.device = resolve_device(device)
+        super().__init__(kernel, noise_std, prior_mean, device)
         self.refactor_every = refactor_every
         self.tail_limit = tail_limit
         self.spare_limit_bytes = spare_limit_bytes
         empty = torch.empty(0, dtype=DTYPE, device=self.device)
-        self._X = torch.empty((0, 3), dtype=DTYPE, device=self.device)
-        self._y = empty
         self._L0 = torch.empty((0, 0), dtype=DTYPE, device=self.device)
         self._Bt = torch.empty((0, 0), dtype=DTYPE, device=self.device)
         self._tail = self._Bt  # the buffer Bᵀ is the first rows of
@@ -173,21 +196,6 @@ class ExactGP:
         self._factorised = 0  # points in the last factorisation from scratch
 
     # --- training set ---------------------------------------------------------------
-
-    @property
-    def n(self) -> int:
-        return len(self._X)
-
-    @property
-    def X(self) -> np.ndarray:
-        return self._X.cpu().numpy()
-
-    @property
-    def y(self) -> np.ndarray:
-        return self._y.cpu().numpy()
-
-    def _t(self, a) -> torch.Tensor:
-        return torch.as_tensor(np.asarray(a, dtype=np.float64), device=self.device)
 
     def add(self, points, values, next_query=None) -> None:
         """Append points (m, 3) with targets (m,); O(N² m).

@@ -38,9 +38,9 @@ from metrology.gpis.gp import (
     FUSED_QUERY_MAX,
     ExactGP,
     GPError,
+    TrainingSet,
     in_chunks,
     prior_answer,
-    resolve_device,
 )
 from metrology.gpis.kernels import Kernel
 
@@ -104,12 +104,12 @@ def cholesky_update(L: torch.Tensor, V: torch.Tensor, block: int = UPDATE_BLOCK)
             V[e:] = rotated[:, b:]
 
 
-class InducingGP:
+class InducingGP(TrainingSet):
     """The projected-process posterior over a growing training set, with the interface of
     `ExactGP` (numpy in and out, torch inside): `add`, `remove`, `refactor`, `predict`,
     `covariance`, `n`, `X`, `y`.
 
-    spacing_mm: the inducing voxels' side (see the module's docstring)."""
+    spacing_mm: the least distance between inducing points (see the module's docstring)."""
 
     def __init__(
         self,
@@ -121,17 +121,18 @@ class InducingGP:
     ):
         if spacing_mm <= 0:
             raise ValueError(f"inducing spacing must be > 0 mm (got {spacing_mm})")
-        self.kernel = kernel
-        self.noise_var = float(noise_std) ** 2
-        self.prior_mean = float(prior_mean)
-        self.device = resolve_device(device)
+        super().__init__(kernel, noise_std, prior_mean, device)
         self.spacing_mm = float(spacing_mm)
         self._reach = kernel.reach_mm()
+        self._reset()
+
+    def _reset(self) -> None:
+        """No data and no inducing points."""
         # K_ZZ + jitter I, factorised incrementally as Z grows: an exact GP over Z whose noise is
         # the jitter (its targets are never used)
         self._zgp = ExactGP(  # no spare fold buffer: Z grows a few points an update
-            kernel,
-            math.sqrt(JITTER * kernel.variance),
+            self.kernel,
+            math.sqrt(JITTER * self.kernel.variance),
             device=str(self.device),
             spare_limit_bytes=0,
         )
@@ -147,33 +148,18 @@ class InducingGP:
     # --- training set ---------------------------------------------------------------
 
     @property
-    def n(self) -> int:
-        return len(self._X)
-
-    @property
     def m(self) -> int:
         """How many inducing points."""
         return self._zgp.n
 
     @property
-    def X(self) -> np.ndarray:
-        return self._X.cpu().numpy()
-
-    @property
-    def y(self) -> np.ndarray:
-        return self._y.cpu().numpy()
-
-    @property
     def Z(self) -> np.ndarray:
         return self._zgp.X
 
-    def _t(self, a) -> torch.Tensor:
-        return torch.as_tensor(np.asarray(a, dtype=np.float64), device=self.device)
-
     def add(self, points, values, next_query=None) -> None:
-        """Append points (m, 3) with targets (m,): new inducing points where they reach new voxels,
-        then their share of B. next_query is accepted for `ExactGP`'s interface; a query here costs
-        O(M²) whatever came before it."""
+        """Append points (m, 3) with targets (m,): those farther than the spacing from every
+        inducing point become inducing points, then all of them add their share to B. next_query
+        is accepted for `ExactGP`'s interface; a query here costs O(M²) whatever came before it."""
         Xn, yn = self._t(points).reshape(-1, 3), self._t(values).reshape(-1)
         if len(Xn) != len(yn):
             raise ValueError(f"points and values differ in length ({len(Xn)} != {len(yn)})")
@@ -194,17 +180,13 @@ class InducingGP:
         keep = np.ones(self.n, dtype=bool)
         keep[np.asarray(indices, dtype=np.int64)] = False
         X, y = self.X[keep], self.y[keep]
-        self.__init__(  # type: ignore[misc]
-            self.kernel, self.noise_var**0.5, self.prior_mean, str(self.device), self.spacing_mm
-        )
+        self._reset()
         self.add(X, y)
 
     def refactor(self) -> None:
         """Rebuild everything from the training set (bounds the drift of the running sums)."""
         X, y = self.X, self.y
-        self.__init__(  # type: ignore[misc]
-            self.kernel, self.noise_var**0.5, self.prior_mean, str(self.device), self.spacing_mm
-        )
+        self._reset()
         self.add(X, y)
 
     def _new_inducing(self, points: np.ndarray) -> np.ndarray:
