@@ -19,6 +19,12 @@ instead measures finished runs again from their checkpoints (`metrology reevalua
 own process) with the GP exact and on inducing points: the same trajectory, so what differs is
 the model alone — the metrics, each feature's value and U.
 
+    python bench/scale.py --end CHECKPOINT.npz [--solvers exact inducing] [--tail 600]
+
+measures what the planner pays at the end of a run: the last updates of each GP again (the
+checkpoint's final training sets, default spacings) and the query `ERGPIS.query` makes at the
+probe (the E-GPIS's variance and gradients, the R-GPIS's mean and gradient).
+
     python bench/scale.py --candidates CHECKPOINT.npz
 
 compares the candidates on a run's final training sets (its R-GPIS and E-GPIS) against the exact
@@ -211,6 +217,59 @@ def candidates(path: str, n_queries: int) -> None:
             row(f"inducing, spacing {spacing:g} mm", f"{ind.m:,}", p["mean"], p["var"], ms)
 
 
+def end_of_run(path: str, solvers: list[str], tail: int) -> None:
+    """The planner's costs at the end of a run, from its checkpoint: each GP (E-GPIS on the
+    exploration spacing, R-GPIS on the surface spacing, the defaults) built on its final training
+    set less the last `tail` points, which then come in update-sized batches (the run's own
+    points per update); then what `ERGPIS.query` asks at the probe, 60 times near the last
+    contact: the E-GPIS's variance and both gradients, the R-GPIS's mean and gradient."""
+    d = np.load(path)
+    kernel = make_kernel("se", 10.0)
+    updates = int(d["updates"])
+    print(f"\n{path}: {updates} updates; the last {tail} points of each GP replayed")
+    print(
+        "| solver | GP | N | M | update ms median / max (CPU ms) | planner query (both GPs) ms median / p90 |"
+    )
+    print("|---|---|---|---|---|---|")
+    probe = d["contacts"][-1] + 0.5 * d["normals"][-1]
+    for solver in solvers:
+        gps, rows = {}, []
+        for name, spacing, prior in (("E", 4.0, 1.0), ("R", 2.5, 0.0)):
+            X, y = d[f"{name.lower()}_X"], d[f"{name.lower()}_y"]
+            batch = max(1, round(len(X) / max(updates, 1)))
+            gp = (
+                ExactGP(kernel, 0.05, prior, "cpu")
+                if solver == "exact"
+                else InducingGP(kernel, 0.05, prior, "cpu", spacing)
+            )
+            gp.add(X[:-tail], y[:-tail])
+            wall, cpu = [], []
+            for i in range(len(X) - tail, len(X), batch):
+                t0, c0 = time.perf_counter(), time.process_time()
+                gp.add(X[i : i + batch], y[i : i + batch])
+                wall.append(time.perf_counter() - t0)
+                cpu.append(time.process_time() - c0)
+            gps[name] = gp
+            rows.append((name, gp.n, getattr(gp, "m", None), wall, cpu))
+        queries = []
+        for j in range(65):
+            x = (probe + 0.05 * j * np.array([1.0, 0.5, 0.0]))[None]
+            t0 = time.perf_counter()
+            gps["E"].predict(x, gradients=True)
+            gps["R"].predict(x, variance=False, gradients=True)
+            queries.append(time.perf_counter() - t0)
+        q = 1e3 * np.array(queries[5:])
+        for name, n, m, wall, cpu in rows:
+            print(
+                f"| {solver} | {name}-GPIS | {n:,} | {'–' if m is None else f'{m:,}'} | "
+                f"{1e3 * np.median(wall):.0f} / {1e3 * max(wall):.0f} "
+                f"({1e3 * np.median(cpu):.0f}) | "
+                f"{np.median(q):.2f} / {np.percentile(q, 90):.2f} |",
+                flush=True,
+            )
+        del gps
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument(
@@ -224,8 +283,13 @@ def main() -> None:
     ap.add_argument("--replay", nargs="*", default=None, help="finished run directories")
     ap.add_argument("--candidates", default=None, help="a run's checkpoint.npz")
     ap.add_argument("--queries", type=int, default=200, help="contacts queried by --candidates")
+    ap.add_argument("--end", default=None, help="a run's checkpoint.npz: the planner's costs there")
+    ap.add_argument("--tail", type=int, default=600, help="points --end replays in updates")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
+    if args.end:
+        end_of_run(args.end, args.solvers, args.tail)
+        return
     if args.candidates:
         candidates(args.candidates, args.queries)
         return

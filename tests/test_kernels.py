@@ -36,3 +36,15 @@ def test_gradients_match_finite_differences(name, length):
             1,
         )
         np.testing.assert_allclose(p[grad], fd, atol=1e-7)
+
+
+@pytest.mark.parametrize("name, length", [("se", 10.0), ("matern52", 10.0), ("thin_plate", 400.0)])
+def test_against_is_the_kernel_to_rounding(name, length):
+    """`Kernel.against(a)` (the inducing-point GP's sums over the data) is k(a, b) to rounding,
+    down to the kernel's 1e-14 tail and at coordinates far from the origin."""
+    kernel = make_kernel(name, length, 1.7)
+    a = torch.as_tensor(RNG.uniform(-150, 150, (60, 3)))
+    rows = kernel.against(a)
+    for b in (torch.as_tensor(RNG.uniform(-150, 150, (50, 3))), a[:7] + 1e-3):
+        ref = kernel(a, b)
+        torch.testing.assert_close(rows(b), ref, atol=1e-15 * 1.7, rtol=1e-12)

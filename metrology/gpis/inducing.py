@@ -11,7 +11,7 @@ Nyström projection Q = k(x, Z) K_ZZ⁻¹ k(Z, x'):
     σ²(x) = k(x, x) - Q(x, x) + k(x, Z) Σ⁻¹ k(Z, x)
 
 Held in the stable form Σ = L_Z B L_Zᵀ, B = I + A Aᵀ, A = L_Z⁻¹ K_ZX / σ (L_Z the Cholesky factor
-of K_ZZ + jitter, grown as an `ExactGP` over Z): B ≥ I, so it factorises however close the
+of K_ZZ + jitter): B ≥ I, so it factorises however close the
 inducing points lie. A query solves L_Z and L_B (O(M²)). An update borders L_Z and L_B with the
 new inducing points' rows and adds the new points' A Aᵀ to B by rotating L_B (O(M² m); B itself
 is never held);
@@ -36,7 +36,6 @@ import torch
 from metrology.gpis.gp import (
     DTYPE,
     FUSED_QUERY_MAX,
-    ExactGP,
     GPError,
     TrainingSet,
     in_chunks,
@@ -48,6 +47,10 @@ JITTER = (
     1e-8  # added to K_ZZ's diagonal, times the kernel's variance: below the noise a GP resolves
 )
 DATA_CHUNK_ELEMENTS = 4_000_000  # M x chunk of data points per kernel block (32 MB of float64)
+# ... where new inducing points sum over the data: 2 MB blocks stay in cache between the kernel's
+# passes and the product (1.6 times faster than 32 MB ones at the end of OBJ.6)
+GROWTH_CHUNK_ELEMENTS = 250_000
+MOVE_ROWS = 256  # a growing SquareBuffer moves its rows apart this many at a time
 QUERY_CHUNK_ELEMENTS = 2_000_000
 UPDATE_RANK_MAX = 256  # up to this many new points update L_B in place (O(M² m)); more refactorise
 UPDATE_BLOCK = 64  # the columns of L_B a step of the rank-m update rotates at once
@@ -76,11 +79,16 @@ class SquareBuffer:
             flat = torch.empty(cap * cap, dtype=DTYPE, device=self.flat.device)
             flat[: m * m].view(m, m)[:k, :k] = old
             self.flat = flat
-        else:
-            apart = k // max(m - k, 1)  # rows from here down move clear of their old place
-            for i in range(k - 1, 0, -1):  # last row first: each moves to a later offset
-                row = self.flat[i * k : (i + 1) * k]
-                self.flat[i * m : i * m + k].copy_(row if i > apart else row.clone())
+        elif m > k and k > 1:
+            # The last rows first, a block at a time through a copy: a block's new place begins
+            # past the old place of every row above it, so nothing not yet moved is overwritten
+            # (row by row, a copy call each, this cost a tenth of an update at M ≈ 1,900).
+            stage = torch.empty(min(MOVE_ROWS, k) * k, dtype=DTYPE, device=self.flat.device)
+            for i1 in range(k, 0, -MOVE_ROWS):
+                i0 = max(i1 - MOVE_ROWS, 0)
+                rows = stage[: (i1 - i0) * k].view(i1 - i0, k)
+                rows.copy_(self.flat[i0 * k : i1 * k].view(i1 - i0, k))
+                self.flat[i0 * m : i1 * m].view(i1 - i0, m)[:, :k] = rows
         self.m = m
         return self.matrix
 
@@ -128,14 +136,9 @@ class InducingGP(TrainingSet):
 
     def _reset(self) -> None:
         """No data and no inducing points."""
-        # K_ZZ + jitter I, factorised incrementally as Z grows: an exact GP over Z whose noise is
-        # the jitter (its targets are never used)
-        self._zgp = ExactGP(  # no spare fold buffer: Z grows a few points an update
-            self.kernel,
-            math.sqrt(JITTER * self.kernel.variance),
-            device=str(self.device),
-            spare_limit_bytes=0,
-        )
+        self._Z = torch.empty((0, 3), dtype=DTYPE, device=self.device)
+        self._LZbuf = SquareBuffer(self.device)
+        self._LZ = self._LZbuf.matrix  # the Cholesky factor of K_ZZ + jitter I, bordered as Z grows
         self._cells: dict[tuple[int, int, int], list[np.ndarray]] = {}  # inducing points by voxel
         self._X = torch.empty((0, 3), dtype=DTYPE, device=self.device)
         self._y = torch.empty(0, dtype=DTYPE, device=self.device)
@@ -150,11 +153,19 @@ class InducingGP(TrainingSet):
     @property
     def m(self) -> int:
         """How many inducing points."""
-        return self._zgp.n
+        return len(self._Z)
 
     @property
     def Z(self) -> np.ndarray:
-        return self._zgp.X
+        return self._Z.cpu().numpy()
+
+    def _solve_L(self, b: torch.Tensor) -> torch.Tensor:
+        """L_Z⁻¹ b for b (M, k)."""
+        return torch.linalg.solve_triangular(self._LZ, b, upper=False)
+
+    def _solve_Lt(self, b: torch.Tensor) -> torch.Tensor:
+        """L_Z⁻ᵀ b for b (M, k)."""
+        return torch.linalg.solve_triangular(self._LZ.T, b, upper=True)
 
     def add(self, points, values, next_query=None) -> None:
         """Append points (m, 3) with targets (m,): those farther than the spacing from every
@@ -225,18 +236,18 @@ class InducingGP(TrainingSet):
             B22 = I + L22⁻¹ (P Pᵀ / σ² - (Hᵀ L21ᵀ + L21 H) / σ + L21 E L21ᵀ) L22⁻ᵀ."""
         m1, m2, sigma = self.m, len(Z2), math.sqrt(self.noise_var)
         eye2 = torch.eye(m2, dtype=DTYPE, device=self.device)
+        Z1 = self._Z
+        L21t = self._solve_L(self.kernel(Z1, Z2))  # (M1, M')
+        S22 = self.kernel(Z2, Z2) - L21t.T @ L21t
+        S22.diagonal().add_(JITTER * self.kernel.variance)
+        L22 = self._cholesky(S22, "adding inducing points")
         if m1 == 0:
-            self._zgp.add(Z2.cpu().numpy(), np.zeros(m2))
             assert self.n == 0, "data without inducing points"
+            self._border_LZ(Z2, L21t, L22)
             self._LB = self._LBbuf.grow(m2)
             self._LB.copy_(eye2)  # B = I: no data yet
             self._c = torch.zeros(m2, dtype=DTYPE, device=self.device)
             return
-        Z1 = self._zgp._X
-        L21t = self._zgp._solve_L(self.kernel(Z1, Z2))  # (M1, M')
-        S22 = self.kernel(Z2, Z2) - L21t.T @ L21t
-        S22.diagonal().add_(JITTER * self.kernel.variance)
-        L22 = self._cholesky(S22, "adding inducing points")
         # The sums over the data: only the points within the kernel's reach of a new inducing point
         # (farther, k(z2, x) < 1e-14: below the sums' rounding), against the inducing points
         # within twice the reach (farther, every product is).
@@ -247,17 +258,20 @@ class InducingGP(TrainingSet):
         Tr = torch.zeros((len(Zr), m2), dtype=DTYPE, device=self.device)
         PPt = torch.zeros((m2, m2), dtype=DTYPE, device=self.device)
         Pe = torch.zeros(m2, dtype=DTYPE, device=self.device)
-        step = max(1, DATA_CHUNK_ELEMENTS // (len(Zr) + m2))
+        step = max(1, GROWTH_CHUNK_ELEMENTS // (len(Zr) + m2))
+        k_rows = self.kernel.against(Zr)
         for i in range(0, len(Xn), step):
             Xc = Xn[i : i + step]
             P = self.kernel(Z2, Xc)
-            Tr.addmm_(self.kernel(Zr, Xc), P.T)
+            Tr.addmm_(k_rows(Xc), P.T)
             PPt.addmm_(P, P.T)
             Pe.addmv_(P, en[i : i + step])
         T = torch.zeros((m1, m2), dtype=DTYPE, device=self.device)
         T[rows] = Tr
-        H = self._zgp._solve_L(T) / sigma  # (M1, M')
-        EL = self._LB @ (self._LB.T @ L21t) - L21t  # E L21ᵀ, E = B11 - I = A1 A1ᵀ: (M1, M')
+        H = self._solve_L(T) / sigma  # (M1, M')
+        # E L21ᵀ, E = B11 - I = A1 A1ᵀ: (M1, M'). As rows (L21 L_B) L_Bᵀ: MKL multiplies a
+        # transposed M x M matrix into a few columns ten times slower than this on AMD (BENCHMARKS)
+        EL = ((L21t.T @ self._LB) @ self._LB.T - L21t.T).T
         B21 = torch.linalg.solve_triangular(L22, H.T / sigma - EL.T, upper=False)
         inner = PPt / self.noise_var - (H.T @ L21t + L21t.T @ H) / sigma + L21t.T @ EL
         B22 = torch.linalg.solve_triangular(
@@ -273,7 +287,14 @@ class InducingGP(TrainingSet):
         LB = self._LBbuf.grow(m1 + m2)
         LB[:m1, m1:], LB[m1:, :m1], LB[m1:, m1:] = 0.0, LB21, LB22
         self._LB, self._c = LB, torch.cat([self._c, c2])
-        self._zgp.add(Z2.cpu().numpy(), np.zeros(m2))
+        self._border_LZ(Z2, L21t, L22)
+
+    def _border_LZ(self, Z2: torch.Tensor, L21t: torch.Tensor, L22: torch.Tensor) -> None:
+        """Z += Z2 and L_Z = [[L11, 0], [L21, L22]]."""
+        m1 = self.m
+        LZ = self._LZbuf.grow(m1 + len(Z2))
+        LZ[:m1, m1:], LZ[m1:, :m1], LZ[m1:, m1:] = 0.0, L21t.T, L22
+        self._Z, self._LZ = torch.cat([self._Z, Z2]), LZ
 
     def _absorb(self, Xn: torch.Tensor, en: torch.Tensor) -> None:
         """B += A_n A_nᵀ and c += A_n e_n / σ for new data (A_n = L_Z⁻¹ K_Zn / σ): a few points
@@ -281,14 +302,14 @@ class InducingGP(TrainingSet):
         A_nᵀ, built for the purpose and dropped."""
         sigma = math.sqrt(self.noise_var)
         if len(Xn) <= UPDATE_RANK_MAX:
-            An = self._zgp._solve_L(self.kernel(self._zgp._X, Xn)) / sigma
+            An = self._solve_L(self.kernel(self._Z, Xn)) / sigma
             self._c.addmv_(An, en / sigma)
             cholesky_update(self._LB, An)
             return
         B = self._LB @ self._LB.T
         step = max(1, DATA_CHUNK_ELEMENTS // max(self.m, 1))
         for i in range(0, len(Xn), step):
-            An = self._zgp._solve_L(self.kernel(self._zgp._X, Xn[i : i + step])) / sigma
+            An = self._solve_L(self.kernel(self._Z, Xn[i : i + step])) / sigma
             B.addmm_(An, An.T)
             self._c.addmv_(An, en[i : i + step] / sigma)
         self._LB = self._cholesky(B, "factorising the inducing points' B", out=self._LB)
@@ -316,7 +337,7 @@ class InducingGP(TrainingSet):
         """w = Σ⁻¹ K_ZX (y - m) / σ²: the mean is m + k(x, Z) w."""
         if self._w is None:
             v = torch.linalg.solve_triangular(self._LB.T, self._beta.unsqueeze(1), upper=True)
-            self._w = self._zgp._solve_Lt(v).squeeze(1)
+            self._w = self._solve_Lt(v).squeeze(1)
         return self._w
 
     # --- queries --------------------------------------------------------------------
@@ -337,13 +358,13 @@ class InducingGP(TrainingSet):
         q = len(Xq)
         if self.n == 0:
             return prior_answer(self, q, variance, gradients)
-        Z = self._zgp._X
+        Z = self._Z
         K, G = self.kernel.with_gradient_factor(Xq, Z)  # (q, M)
         if variance and gradients and q <= FUSED_QUERY_MAX:
             # [k, ∂k/∂x, ∂k/∂y, ∂k/∂z] through L_Z then L_B: σ² = s - |a|² + |b|² and its gradient
             # -2 ∂aᵀa + 2 ∂bᵀb from the same two solves; the mean from bᵀβ
             dK = G.unsqueeze(0) * (Xq.T.unsqueeze(2) - Z.T.unsqueeze(1))  # (3, q, M)
-            a = self._zgp._solve_L(torch.cat([K, dK.reshape(-1, len(Z))]).T)  # (M, 4q)
+            a = self._solve_L(torch.cat([K, dK.reshape(-1, len(Z))]).T)  # (M, 4q)
             b = torch.linalg.solve_triangular(self._LB, a, upper=False)
             mb = b.T @ self._beta
             aa = (a[:, q:].reshape(-1, 3, q) * a[:, :q].unsqueeze(1)).sum(0)  # (3, q)
@@ -362,14 +383,12 @@ class InducingGP(TrainingSet):
             Gw = G * w  # d mean / dx = Σ_j g_j w_j (x - z_j)
             out["mean_grad"] = Xq * Gw.sum(1, keepdim=True) - Gw @ Z
         if variance:
-            a = self._zgp._solve_L(K.T)  # (M, q)
+            a = self._solve_L(K.T)  # (M, q)
             b = torch.linalg.solve_triangular(self._LB, a, upper=False)
             out["var"] = (self.kernel.variance - (a * a).sum(0) + (b * b).sum(0)).clamp_min_(0.0)
             if gradients:
                 # ∇σ² = -2 ∇kᵀ v, v = K_ZZ⁻¹ k - Σ⁻¹ k = L_Z⁻ᵀ (a - L_B⁻ᵀ b)
-                v = self._zgp._solve_Lt(
-                    a - torch.linalg.solve_triangular(self._LB.T, b, upper=True)
-                )
+                v = self._solve_Lt(a - torch.linalg.solve_triangular(self._LB.T, b, upper=True))
                 Gv = G * v.T
                 out["var_grad"] = -2.0 * (Xq * Gv.sum(1, keepdim=True) - Gv @ Z)
         return out
@@ -381,6 +400,6 @@ class InducingGP(TrainingSet):
         prior = self.kernel(Xq, Xq)
         if self.n == 0:
             return prior.cpu().numpy()
-        a = self._zgp._solve_L(self.kernel(self._zgp._X, Xq))
+        a = self._solve_L(self.kernel(self._Z, Xq))
         b = torch.linalg.solve_triangular(self._LB, a, upper=False)
         return (prior - a.T @ a + b.T @ b).cpu().numpy()

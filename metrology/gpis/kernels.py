@@ -8,6 +8,7 @@ variance then reduce to matrix products and never build a (q, n, 3) tensor.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import torch
 
@@ -57,6 +58,11 @@ class Kernel:
     def __call__(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
         return self.value(squared_distances(a, b))
 
+    def against(self, a: torch.Tensor) -> Callable[[torch.Tensor], torch.Tensor]:
+        """b ↦ k(a, b), for many blocks b against the same rows a: what depends on a alone is done
+        once (equal to `self(a, b)` to rounding, not to the bit)."""
+        return lambda b: self(a, b)
+
     def with_gradient_factor(
         self, a: torch.Tensor, b: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -84,6 +90,21 @@ class SquaredExponentialKernel(Kernel):
         if self.variance != 1.0:
             k.mul_(self.variance)
         return k
+
+    def against(self, a):
+        """b ↦ k(a, b) as exp(a·b/l² - |a|²/(2l²) - |b|²/(2l²)): one product and three passes over
+        the block (two fewer than squared distances then the kernel), a's half computed once."""
+        scale = 1.0 / self.length_scale_mm
+        a_s = a * scale
+        a_half = (a_s * a_s).sum(1, keepdim=True).mul_(-0.5)
+        log_s2 = math.log(self.variance)
+
+        def rows(b):
+            b_s = b * scale
+            e = torch.addmm((b_s * b_s).sum(1).mul_(-0.5).add_(log_s2).unsqueeze(0), a_s, b_s.T)
+            return e.add_(a_half).clamp_max_(log_s2).exp_()
+
+        return rows
 
 
 class Matern52Kernel(Kernel):
