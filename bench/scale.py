@@ -228,7 +228,8 @@ def end_of_run(path: str, solvers: list[str], tail: int) -> None:
     updates = int(d["updates"])
     print(f"\n{path}: {updates} updates; the last {tail} points of each GP replayed")
     print(
-        "| solver | GP | N | M | update ms median / max (CPU ms) | planner query (both GPs) ms median / p90 |"
+        "| solver | GP | N | M | update ms median / max (CPU ms) "
+        "| planner query (both GPs) ms median / p90 |"
     )
     print("|---|---|---|---|---|---|")
     probe = d["contacts"][-1] + 0.5 * d["normals"][-1]
