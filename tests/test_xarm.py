@@ -7,6 +7,7 @@ servers. Timings belong to bench/realtime.py."""
 
 import random
 import socket
+import struct
 import threading
 import time
 
@@ -203,6 +204,25 @@ def test_a_net_ft_sample_out_of_order_is_dropped_and_counted(emulated):
         assert 0.5 < np.linalg.norm(w.force_n) < 3.0
     finally:
         cell.close()
+
+
+def test_a_client_quiet_past_the_sdks_default_timeout_keeps_its_connection(project):
+    """The SDK sets the process's default socket timeout to 1 s, which the emulator's accepted
+    sockets inherited: a client quiet for a second (a loaded CI machine) lost its link (CI
+    failure of 2026-12-17, `set_ft_sensor_enable` code 3 after "socket read failed")."""
+    socket.setdefaulttimeout(0.2)
+    try:
+        host = loopback_address()
+        with XArmEmulator(short_job(project), 0, "xarm", 0, 0, host) as emulator:
+            with socket.create_connection((host, emulator.control_port), timeout=2.0) as client:
+                client.sendall(struct.pack(">HHHB", 6, 2, 1, 13))  # GET_STATE: served
+                assert client.recv(64)[:2] == struct.pack(">H", 6)
+                time.sleep(0.5)  # then quiet for longer than the default timeout
+                client.sendall(struct.pack(">HHHB", 7, 2, 1, 13))
+                reply = client.recv(64)
+    finally:
+        socket.setdefaulttimeout(None)
+    assert reply[:4] == struct.pack(">HH", 7, 2) and reply[6] == 13 and reply[8] == 4
 
 
 def test_no_controller_at_the_address_is_a_clear_error(project):

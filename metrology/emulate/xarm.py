@@ -228,6 +228,10 @@ class XArmEmulator:
                 continue
             except OSError:
                 return
+            # blocking, whatever the process's default: the SDK sets it to 1 s
+            # (socket.setdefaulttimeout in SocketPort), which an accepted socket inherits, and a
+            # client quiet for a second (a loaded machine, no heartbeat yet) would lose its link
+            conn.settimeout(None)
             conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             with self._lock:
                 self._clients.append(conn)
