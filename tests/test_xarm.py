@@ -101,6 +101,7 @@ def test_the_cell_opens_at_the_start_in_servo_mode_and_reads_the_sensor(emulated
         w = cell.read_wrench()  # the tool's weight and the bias, in N and N·mm
         assert 0.5 < np.linalg.norm(w.force_n) < 3.0 and np.isfinite(w.torque_nmm).all()
         assert cell.read_joints().shape == (6,)
+        assert socket.getdefaulttimeout() is None  # the SDK's 1 s, process-wide, undone
     finally:
         cell.close()
     assert emulator.state == 4
