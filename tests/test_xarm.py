@@ -101,7 +101,6 @@ def test_the_cell_opens_at_the_start_in_servo_mode_and_reads_the_sensor(emulated
         w = cell.read_wrench()  # the tool's weight and the bias, in N and N·mm
         assert 0.5 < np.linalg.norm(w.force_n) < 3.0 and np.isfinite(w.torque_nmm).all()
         assert cell.read_joints().shape == (6,)
-        assert socket.getdefaulttimeout() is None  # the SDK's 1 s, process-wide, undone
     finally:
         cell.close()
     assert emulator.state == 4
@@ -211,6 +210,7 @@ def test_a_client_quiet_past_the_sdks_default_timeout_keeps_its_connection(proje
     """The SDK sets the process's default socket timeout to 1 s, which the emulator's accepted
     sockets inherited: a client quiet for a second (a loaded CI machine) lost its link (CI
     failure of 2026-12-17, `set_ft_sensor_enable` code 3 after "socket read failed")."""
+    previous = socket.getdefaulttimeout()
     socket.setdefaulttimeout(0.2)
     try:
         host = loopback_address()
@@ -222,7 +222,7 @@ def test_a_client_quiet_past_the_sdks_default_timeout_keeps_its_connection(proje
                 client.sendall(struct.pack(">HHHB", 7, 2, 1, 13))
                 reply = client.recv(64)
     finally:
-        socket.setdefaulttimeout(None)
+        socket.setdefaulttimeout(previous)
     assert reply[:4] == struct.pack(">HH", 7, 2) and reply[6] == 13 and reply[8] == 4
 
 

@@ -27,7 +27,6 @@ import contextlib
 import io
 import logging
 import math
-import socket
 import threading
 import time
 from typing import TYPE_CHECKING, Any
@@ -155,7 +154,8 @@ class XArmCell(Cell):
         XCONF.SocketConf.TCP_CONTROL_PORT = self.cfg.xarm.control_port  # the SDK's own setting
         logging.getLogger("origin.print").setLevel(logging.WARNING)  # its "ready to move" lines
         banner = io.StringIO()
-        default_timeout = socket.getdefaulttimeout()  # the SDK sets it to 1 s process-wide
+        # The SDK sets the process's default socket timeout to 1 s (socket.setdefaulttimeout in
+        # its SocketPort, again at each reconnect): every other socket of the process sets its own.
         try:
             with contextlib.redirect_stdout(banner):  # the SDK prints its version banner
                 self.api = XArmAPI(self.host, is_radian=True, report_type="real", forbid_uds=True)
@@ -165,8 +165,6 @@ class XArmCell(Cell):
                 "address, the network (does the controller answer ping?) and that no other "
                 "program holds it"
             ) from exc
-        finally:
-            socket.setdefaulttimeout(default_timeout)  # its own sockets set theirs
         log.info("xArm %s: %s", self.address, banner.getvalue().strip())
         self.api.register_report_location_callback(
             self._on_report, report_cartesian=True, report_joints=True
