@@ -39,6 +39,10 @@ def test_bore_exploration_uses_every_policy(project, tmp_path):
     assert any(trace["contact"])
     r = outcome.results
     assert r.status == "complete" and r.stats["updates"] == 8 and r.metrics["chamfer_mm2"] > 0
+    sensing = r.stats["contact_sensing"]  # the demo cell's friction is 0.3
+    assert sensing["located"] > 0.9 * sensing["contacts"] > 0
+    assert sensing["friction"]["median"] == pytest.approx(0.3, abs=0.03)
+    assert not any("F/T sensor's force and torque" in w for w in r.warnings)
     for name in (
         "job.toml",
         "run.log",

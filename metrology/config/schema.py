@@ -381,6 +381,12 @@ class ExplorationSection(Section):
         "target needs no finer grid than the probe's footprint, and each global move pays for the "
         "extraction.",
     )
+    contact_normal: Literal["force", "located"] = Field(
+        "force",
+        description="The normal a contact gives the model: the force's direction (the paper's; "
+        "friction tilts it by up to atan(μ)), or the contact located on the tip from the F/T "
+        "sensor's force and torque (seed 004's intrinsic contact sensing).",
+    )
     global_policy: Flag = Field(True, description="Enable the global exploration policy.")
     recontact_policy: Flag = Field(True, description="Enable the contact recovery policy.")
 

@@ -1,6 +1,12 @@
 """Control: hybrid force-position motion with the safety layer, the planner, the explorer."""
 
-from metrology.control.explore import Explorer, ExplorerState, IterationRecord
+from metrology.control.explore import (
+    Explorer,
+    ExplorerState,
+    IterationRecord,
+    TipSensing,
+    sense_contacts,
+)
 from metrology.control.motion import (
     TARE_CYCLES,
     MotionChunk,
@@ -36,8 +42,10 @@ __all__ = [
     "MotionController",
     "Planner",
     "Smoother",
+    "TipSensing",
     "WallClock",
     "WrenchCompensator",
     "hybrid_step_mm",
     "open_motion",
+    "sense_contacts",
 ]

@@ -16,6 +16,7 @@ class MotionChunk:
     commanded_mm: np.ndarray  # (n, 3) setpoints sent to the cell
     reported_mm: np.ndarray  # (n, 3) positions the arm reported
     force_n: np.ndarray  # (n, 3) compensated contact force, world frame
+    torque_nmm: np.ndarray  # (n, 3) compensated contact torque about the tip centre, world frame
     fresh: np.ndarray  # (n,) bool, a new F/T sample arrived
     waited_s: float = 0.0  # real time: the arm held, waiting for the planner, before it
     held: int = 0  # ... in these first rows: cycles of the arm's, not of this motion's
@@ -33,23 +34,27 @@ class FixedRows:
         self.cmd = np.empty((n, 3))
         self.rep = np.empty((n, 3))
         self.force = np.empty((n, 3))
+        self.torque = np.empty((n, 3))
         self.fresh = np.empty(n, dtype=bool)
         self.k = 0
 
-    def add(self, t, cmd, rep, force, fresh) -> None:
+    def add(self, t, cmd, rep, force, torque, fresh) -> None:
         k = self.k
-        self.t[k], self.cmd[k], self.rep[k], self.force[k], self.fresh[k] = (
+        self.t[k], self.cmd[k], self.rep[k], self.force[k], self.torque[k], self.fresh[k] = (
             t,
             cmd,
             rep,
             force,
+            torque,
             fresh,
         )
         self.k += 1
 
     def chunk(self) -> MotionChunk:
         k = self.k
-        return MotionChunk(self.t[:k], self.cmd[:k], self.rep[:k], self.force[:k], self.fresh[:k])
+        return MotionChunk(
+            self.t[:k], self.cmd[:k], self.rep[:k], self.force[:k], self.torque[:k], self.fresh[:k]
+        )
 
 
 @dataclass
@@ -60,13 +65,15 @@ class GrowingRows:
     cmd: list = field(default_factory=list)
     rep: list = field(default_factory=list)
     force: list = field(default_factory=list)
+    torque: list = field(default_factory=list)
     fresh: list = field(default_factory=list)
 
-    def add(self, t, cmd, rep, force, fresh) -> None:
+    def add(self, t, cmd, rep, force, torque, fresh) -> None:
         self.t.append(t)
         self.cmd.append(cmd)
         self.rep.append(rep)
         self.force.append(force)
+        self.torque.append(torque)
         self.fresh.append(fresh)
 
     def take(self, other: GrowingRows) -> None:
@@ -76,6 +83,7 @@ class GrowingRows:
             (self.cmd, other.cmd),
             (self.rep, other.rep),
             (self.force, other.force),
+            (self.torque, other.torque),
             (self.fresh, other.fresh),
         ):
             mine.extend(theirs)
@@ -90,6 +98,7 @@ class GrowingRows:
             stack(self.cmd, 3),
             stack(self.rep, 3),
             stack(self.force, 3),
+            stack(self.torque, 3),
             np.array(self.fresh, dtype=bool),
             waited_s,
             held,

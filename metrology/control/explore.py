@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -30,9 +31,24 @@ from metrology.control.planner import (
     utility_gradient,
 )
 from metrology.errors import MetrologyError
+from metrology.geometry import locate_on_sphere
 from metrology.gpis import ERGPIS
 
 CONTACT_EVERY = 25  # control cycles between contact samples (4 per planning step at 1 kHz / 10 Hz)
+# A contact's place on the tip is located from the wrench averaged over the in-contact cycles
+# within this many of its sample, either side (one F/T sample locates it to ±14° through a
+# 120 mm stylus at 0.02 N noise; 100 of them to ±1.3°, median; BENCHMARKS.md "Contact location")
+SENSING_HALF_WINDOW = 50
+SENSING_MIN_SAMPLES = 20  # fewer in the window: not located (the force's direction stands)
+SLIDING_MIN_MM_S = 0.5  # the tip's tangential speed below which a contact is not sliding
+SENSING_VELOCITY_HALF = 10  # cycles either side the tip's sliding velocity is taken over, at least
+# The F/T check: a torque the calibration left in moves the located contact by torque / force,
+# so friction appears across the motion (about 0.1 × the normal force for 1 N·mm at 1 N on a
+# 10 mm tip), with a sign that turns with the stroke; the located contacts' own noise (0.02 N
+# through a 120 mm stylus, ±50 cycles) leaves a median |across| of about 0.035.
+SENSING_CHECK_MIN = 100  # contacts (sliding ones, for the friction across) a check needs
+SENSING_SIDEWAYS_MAX = 0.15  # median |friction across the motion| / normal force
+SENSING_OFF_TIP_RATE = 0.05  # force lines that miss the tip
 VOID_EVERY = 20  # control cycles between void samples on free paths
 VOID_OFFSET_MM = 4.0  # void points placed this far from each contact along its force direction
 TRACE_EVERY = 10  # the trace keeps one control cycle in ten (100 Hz at 1 kHz)
@@ -53,6 +69,71 @@ class ExplorerState:
 
 
 @dataclass
+class TipSensing:
+    """Where on the tip each contact sample was (`geometry.locate_on_sphere`, the wrench
+    averaged round the sample) and the friction it showed; one row per contact of the record."""
+
+    normal: np.ndarray  # (m, 3) the located contact's surface normal, away from the part
+    located: np.ndarray  # (m,) bool: enough samples in the window, the force's line met the tip
+    miss_mm: np.ndarray  # (m,) how far the force's line passed outside the tip
+    friction: np.ndarray  # (m,) tangential force against the sliding direction / normal force
+    sideways: np.ndarray  # (m,) ... across it (0 for Coulomb friction: an F/T calibration check)
+
+    @classmethod
+    def empty(cls) -> TipSensing:
+        return cls(np.empty((0, 3)), np.empty(0, bool), np.empty(0), np.empty(0), np.empty(0))
+
+    def __add__(self, other: TipSensing) -> TipSensing:
+        return TipSensing(
+            *(np.concatenate([a, b]) for a, b in zip(self.columns(), other.columns(), strict=True))
+        )
+
+    def columns(self) -> tuple[np.ndarray, ...]:
+        return self.normal, self.located, self.miss_mm, self.friction, self.sideways
+
+    def summary(self) -> dict[str, Any]:
+        """results.json's stats.contact_sensing: how many contacts were located on the tip, and
+        the friction the sliding ones showed (median and 5-95 %), along and across the motion."""
+        sliding = np.isfinite(self.friction)
+        out: dict[str, Any] = {
+            "contacts": int(len(self.located)),
+            "located": int(self.located.sum()),
+            "off_the_tip": int((self.miss_mm > 0).sum()),
+            "sliding": int(sliding.sum()),
+        }
+        if sliding.any():
+            for key, values in (("friction", self.friction), ("sideways", self.sideways)):
+                v = values[sliding]
+                out[key] = {
+                    "median": round(float(np.median(v)), 4),
+                    "p05": round(float(np.percentile(v, 5)), 4),
+                    "p95": round(float(np.percentile(v, 95)), 4),
+                }
+        return out
+
+    def warning(self) -> str | None:
+        """What the located contacts say against the F/T calibration: a force whose line misses
+        the tip, or friction across the motion instead of against it, is a torque the calibration
+        did not take out (bias, the tool's mass or centre of mass)."""
+        n = len(self.located)
+        if n < SENSING_CHECK_MIN:
+            return None
+        off = int((self.miss_mm > 0).sum())
+        sliding = np.isfinite(self.sideways)
+        enough = sliding.sum() >= SENSING_CHECK_MIN
+        across = float(np.median(np.abs(self.sideways[sliding]))) if enough else 0.0
+        if off <= SENSING_OFF_TIP_RATE * n and across <= SENSING_SIDEWAYS_MAX:
+            return None
+        return (
+            f"the F/T sensor's force and torque do not agree with a contact on the tip: "
+            f"{off} of {n} contacts' force lines miss it, and the sliding contacts' friction runs "
+            f"at a median {across:.3f} × the normal force across the motion (Coulomb friction: 0, "
+            f"noise alone: below {SENSING_SIDEWAYS_MAX:g}): check the F/T calibration (bias, the "
+            "tool's mass and centre of mass) and the probe file's stylus_length_mm"
+        )
+
+
+@dataclass
 class IterationRecord:
     """What one ER-GPIS iteration produced."""
 
@@ -65,6 +146,46 @@ class IterationRecord:
     policy_steps: dict[str, int] = field(default_factory=dict)
     kept: tuple[int, int] = (0, 0)  # contacts, void points kept by the model after de-duplication
     planner_wait_s: dict[str, float] = field(default_factory=dict)  # real time: the arm held
+    sensing: TipSensing = field(default_factory=TipSensing.empty)  # a row per contact
+
+
+def sense_contacts(
+    chunk: MotionChunk,
+    samples: np.ndarray,
+    threshold_n: float,
+    radius_mm: float,
+    half_window: int = SENSING_HALF_WINDOW,
+) -> TipSensing:
+    """Each contact sample (row indices of the chunk) located on a tip of radius_mm from the mean
+    wrench of the chunk's fresh cycles above threshold_n within half_window of it, and its
+    friction against and across the tip's motion there."""
+    n, h = len(chunk.t_s), half_window
+    fmag = np.linalg.norm(chunk.force_n, axis=1)
+    use = ((fmag > threshold_n) & chunk.fresh).astype(np.float64)
+    cum = np.zeros((n + 1, 7))
+    cum[1:, :3] = np.cumsum(chunk.force_n * use[:, None], axis=0)
+    cum[1:, 3:6] = np.cumsum(chunk.torque_nmm * use[:, None], axis=0)
+    cum[1:, 6] = np.cumsum(use)
+    lo, hi = np.maximum(samples - h, 0), np.minimum(samples + h + 1, n)
+    sums = cum[hi] - cum[lo]
+    count = sums[:, 6]
+    mean = sums[:, :6] / np.maximum(count, 1.0)[:, None]
+    tip = locate_on_sphere(mean[:, :3], mean[:, 3:], radius_mm)
+    located = (count >= min(SENSING_MIN_SAMPLES, 2 * h + 1)) & (tip.miss_mm == 0.0)
+    # the tip's velocity round the sample, in its tangent plane there
+    hv = max(h, SENSING_VELOCITY_HALF)
+    a, b = np.maximum(samples - hv, 0), np.minimum(samples + hv, n - 1)
+    seconds = np.maximum(chunk.t_s[b] - chunk.t_s[a], 1e-12)
+    v = (chunk.reported_mm[b] - chunk.reported_mm[a]) / seconds[:, None]
+    v -= np.einsum("ij,ij->i", v, tip.normal)[:, None] * tip.normal
+    speed = np.linalg.norm(v, axis=1)
+    sliding = located & (speed > SLIDING_MIN_MM_S)
+    along = v / np.maximum(speed, 1e-12)[:, None]
+    across = np.cross(tip.normal, along)
+    fn = np.maximum(tip.normal_force_n, 1e-12)
+    friction = np.where(sliding, -np.einsum("ij,ij->i", tip.tangential_n, along) / fn, np.nan)
+    sideways = np.where(sliding, np.einsum("ij,ij->i", tip.tangential_n, across) / fn, np.nan)
+    return TipSensing(tip.normal, located, tip.miss_mm, friction, sideways)
 
 
 class Explorer:
@@ -141,6 +262,12 @@ class Explorer:
         if contacts and len(touching):
             f = chunk.force_n[touching]
             normals = f / fmag[touching, None]
+            sensing = sense_contacts(
+                chunk, touching, self.cfg.contact_threshold_n, self.job.probe_spec.tip_radius_mm
+            )
+            rec.sensing = rec.sensing + sensing
+            if self.cfg.contact_normal == "located":
+                normals[sensing.located] = sensing.normal[sensing.located]
             centres = chunk.reported_mm[touching] + f / self.stiffness
             rec.contacts = np.r_[rec.contacts, centres]
             rec.normals = np.r_[rec.normals, normals]
@@ -247,6 +374,13 @@ class Explorer:
                     f = hold.force_n[held]
                     centre = (hold.reported_mm[held] + f / self.stiffness).mean(axis=0)
                     normal = unit(f.mean(axis=0))
+                    tip = locate_on_sphere(f.mean(axis=0), hold.torque_nmm[held].mean(axis=0), r)
+                    located = bool(held.sum() >= SENSING_MIN_SAMPLES and tip.miss_mm[0] == 0.0)
+                    rec.sensing = rec.sensing + TipSensing(
+                        tip.normal, np.array([located]), tip.miss_mm, *np.full((2, 1), np.nan)
+                    )
+                    if located and self.cfg.contact_normal == "located":
+                        normal = tip.normal[0]
                     rec.contacts = np.r_[rec.contacts, centre[None, :]]
                     rec.normals = np.r_[rec.normals, normal[None, :]]
                     rec.void = np.r_[rec.void, (centre + VOID_OFFSET_MM * normal)[None, :]]

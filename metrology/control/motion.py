@@ -74,13 +74,35 @@ class WrenchCompensator:
             force, torque = force - weight, torque - np.cross(com, weight)
         return cls(force, torque, mass_kg, np.asarray(com_mm, dtype=np.float64))
 
-    def contact_force(self, wrench: Wrench, tool_rotation: np.ndarray) -> np.ndarray:
-        """The contact force on the tip (3,) N in the world frame, from a sensor-frame wrench
-        and the tool's rotation (3, 3)."""
-        force = wrench.force_n - self.force_bias_n
+    def contact_wrench(
+        self, wrench: Wrench, tool_rotation: np.ndarray, stylus_mm
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The contact force on the tip (3,) N and its torque (3,) N·mm about the tip centre
+        (`stylus_mm` from the sensor origin, sensor frame), world frame: the sample's less the
+        bias and the tool's weight (at its centre of mass). On Python floats: it runs every
+        control cycle, where numpy's cost per operation on 3-vectors is most of it."""
+        fx, fy, fz = (wrench.force_n - self.force_bias_n).tolist()
+        tx, ty, tz = (wrench.torque_nmm - self.torque_bias_nmm).tolist()
         if self.mass_kg:
-            force = force - tool_rotation.T @ (self.mass_kg * GRAVITY_M_S2 * DOWN)
-        return tool_rotation @ force
+            wx, wy, wz = (tool_rotation.T @ (self.mass_kg * GRAVITY_M_S2 * DOWN)).tolist()
+            cx, cy, cz = self.com_mm.tolist()
+            fx, fy, fz = fx - wx, fy - wy, fz - wz
+            tx, ty, tz = (
+                tx - (cy * wz - cz * wy),
+                ty - (cz * wx - cx * wz),
+                tz - (cx * wy - cy * wx),
+            )
+        sx, sy, sz = stylus_mm
+        tx, ty, tz = tx - (sy * fz - sz * fy), ty - (sz * fx - sx * fz), tz - (sx * fy - sy * fx)
+        (a, b, c), (d, e, f), (g, h, i) = tool_rotation.tolist()
+        return (
+            np.array(
+                [a * fx + b * fy + c * fz, d * fx + e * fy + f * fz, g * fx + h * fy + i * fz]
+            ),
+            np.array(
+                [a * tx + b * ty + c * tz, d * tx + e * ty + f * tz, g * tx + h * ty + i * tz]
+            ),
+        )
 
 
 class SpikeFilter:
@@ -267,9 +289,11 @@ class MotionController:
         compensator: WrenchCompensator,
         start_mm=None,
         spike_filter: SpikeFilter | None = None,
+        stylus_mm=(0.0, 0.0, 0.0),
     ):
         self.cell = cell
         self.spikes = spike_filter
+        self.stylus_mm = tuple(map(float, stylus_mm))  # sensor origin -> tip centre, sensor frame
         self.cfg = motion
         self.lo = np.asarray(workspace_min_mm, dtype=np.float64)
         self.hi = np.asarray(workspace_max_mm, dtype=np.float64)
@@ -414,9 +438,10 @@ class MotionController:
         wrench = self._sample()
         pose = self.cell.read_pose()
         self.reported_mm = pose[:3, 3]
-        raw = self.compensator.contact_force(wrench, pose[:3, :3])
+        # the torque about the tip centre locates the contact on the tip (geometry.intrinsic)
+        raw, torque = self.compensator.contact_wrench(wrench, pose[:3, :3], self.stylus_mm)
         force, plausible = (raw, True) if self.spikes is None else self.spikes(raw)
-        rows.add(self.cell.time_s, setpoint, pose[:3, 3], force, wrench.fresh and plausible)
+        rows.add(self.cell.time_s, setpoint, pose[:3, 3], force, torque, wrench.fresh and plausible)
         self._check_tracking(setpoint, pose[:3, 3])
         magnitude = norm3(raw)
         if magnitude > self.cfg.force_limit_n:  # safety trusts no filter
@@ -529,4 +554,5 @@ def open_motion(
         compensator,
         start_mm=start_mm,
         spike_filter=spikes,
+        stylus_mm=(0.0, 0.0, probe.stylus_length_mm),
     )

@@ -30,7 +30,14 @@ from metrology import __version__
 from metrology.calibration import CalibrationInUse, calibration_in_use
 from metrology.cell import Cell, open_cell
 from metrology.config import PROFILES, Job, StepSection, job_to_toml
-from metrology.control import TARE_CYCLES, Explorer, IterationRecord, MotionController, open_motion
+from metrology.control import (
+    TARE_CYCLES,
+    Explorer,
+    IterationRecord,
+    MotionController,
+    TipSensing,
+    open_motion,
+)
 from metrology.errors import CalibrationError, MetrologyError, SafetyStop, StartInContact
 from metrology.files import utc_now
 from metrology.geometry import ClosestPoints, mesh_area_mm2
@@ -404,6 +411,7 @@ class Run:
         self.policy_steps: dict[str, int] = {}
         self.planner_wait_s: dict[str, float] = {}  # real time: the arm held for the planner
         self.variance_trace: list[float] = []
+        self.sensing = TipSensing.empty()  # this session's contacts located on the tip
         self.reconstruction: Reconstruction | None = None  # once `reconstruct` has run
         self.missing: list[str] = []  # optional stages that produced nothing, and why
         self.job_warnings: list[str] = job.warnings()  # with the mesh's, once `prepare` has run
@@ -438,6 +446,9 @@ class Run:
                 "spikes (a jump no contact can make); none became a contact, but a sensor that "
                 "spikes this often needs checking (cable, grounding, overload)"
             )
+        sensing = self.sensing.warning()
+        if sensing is not None:
+            out.append(sensing)
         rec = self.reconstruction
         if rec is not None:
             out += reconstruction_warnings(
@@ -614,6 +625,7 @@ class Run:
         for policy, waited in rec.planner_wait_s.items():
             self.planner_wait_s[policy] = self.planner_wait_s.get(policy, 0.0) + waited
         self.variance_trace.extend(rec.probe_variance)
+        self.sensing = self.sensing + rec.sensing
         self.recorder.trace_part(rec, self.arm_time_before_s)
         if self.live is not None:
             self.live.iteration(rec, self.arm_time_before_s)
@@ -813,6 +825,7 @@ class Run:
             },
             "probe_variance": [round(v, 6) for v in self.variance_trace],
             "servo": self.servo_stats(),
+            "contact_sensing": self.sensing.summary(),  # of this session
         }
 
     def servo_stats(self) -> dict[str, Any]:

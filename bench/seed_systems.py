@@ -1,0 +1,220 @@
+"""What the other papers' systems measure on the simulated cell, against its truth (issue 21).
+
+`contact`: the contact located on the tip from the F/T sensor's force and torque (seed 004's
+intrinsic contact sensing, `geometry.locate_on_sphere` through `control.sense_contacts`) against
+the simulator's true contact normal, and the force's direction (what the paper's planner uses)
+against the same truth, while the probe slides under the paper's force control: round the OBJ.1
+bore wall, round OBJ.6's hemisphere, across a flat plate. The job's cell (demo.toml: friction
+0.3, F/T noise 0.02 N and 0.5 N·mm, its bias tared out), the ruby-r10 probe (Ø20 tip, 120 mm
+stylus); friction as given. Angles in degrees, friction as |tangential| / normal force.
+
+`normals`: Table I's jobs (default the four cavities, seeds 1-3) run with the model given the
+force's direction and the located normal (`[exploration] contact_normal`): CD, RMSD, diameter
+error and the friction the run measured.
+
+Usage: python bench/seed_systems.py normals [--only obj1 ...] [--seeds 1 2 3] [--out DIR]
+       python bench/seed_systems.py contact [--steps N] [--friction MU ...] [--half-windows H ...]
+       [--joined H ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import tempfile
+from pathlib import Path
+
+import numpy as np
+from _runs import fmt, run
+
+from metrology.cell import SimCell
+from metrology.config import load_job
+from metrology.control import MotionChunk, open_motion, sense_contacts
+from metrology.parts import PARTS
+
+ROOT = Path(__file__).resolve().parents[1]
+CONTACT_EVERY = 25  # as the explorer samples contacts
+THRESHOLD_N = 0.3
+
+
+class TruthCell:
+    """A SimCell that keeps, each control cycle, its true contact normal (NaN out of contact)."""
+
+    def __init__(self, cell: SimCell):
+        self.cell = cell
+        self.truth: list[np.ndarray] = []
+
+    def __getattr__(self, name):
+        return getattr(self.cell, name)
+
+    def command(self, position_mm) -> None:
+        self.cell.command(position_mm)
+        contacts = self.cell.contacts
+        self.truth.append(max(contacts, key=lambda c: c[2])[1] if contacts else np.full(3, np.nan))
+
+
+# (name, part, start (mm), first move (mm), the axis the stroke turns about)
+SCENES = (
+    ("OBJ.1 bore wall", "obj1", [0.0, 0.0, -10.0], [25.0, 0.0, -10.0], [0.0, 0.0, 1.0]),
+    ("OBJ.6 hemisphere", "obj6", [0.0, -20.0, 60.0], [0.0, -20.0, 0.0], [0.0, 0.0, 1.0]),
+    ("OBJ.6 flat plate", "obj6", [45.0, -20.0, 25.0], [45.0, -20.0, 0.0], [1.0, 0.0, 0.0]),
+)
+
+
+def angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", a, b), -1.0, 1.0)))
+
+
+def slide(job, part: str, start, first, axis, steps: int, friction: float):
+    """The probe's contact samples while sliding: (chunks, sample indices, truth normals)."""
+    cfg = job.cell.model_copy(update={"friction": friction})
+    box = {"workspace_min_mm": (-500.0,) * 3, "workspace_max_mm": (500.0,) * 3}
+    job = job.model_copy(update={"part": job.part.model_copy(update=box)})  # no clamp here
+    cell = TruthCell(
+        SimCell(
+            PARTS[part].mesh(),
+            job.probe_spec,
+            cfg,
+            job.motion.control_period_s,
+            np.asarray(start, dtype=np.float64),
+            np.random.default_rng(0),
+        )
+    )
+    mc = open_motion(job, cell, np.asarray(start, dtype=np.float64))  # type: ignore[arg-type]
+    cell.truth.clear()
+    chunk = mc.move_to(first, until=lambda f: np.linalg.norm(f) > 0.5)
+    out = []
+    for _ in range(steps):
+        cell.truth.clear()
+        f = chunk.last_force_n
+        n = f / max(np.linalg.norm(f), 1e-9)
+        t = np.cross(n, axis)
+        t = t / max(np.linalg.norm(t), 1e-9)
+        d = 0.4 * t + 1.0 * (np.linalg.norm(f) - 1.0) * n
+        chunk = mc.hybrid_step(d, 0.001)
+        truth = np.array(cell.truth)
+        touching = np.flatnonzero(
+            (np.linalg.norm(chunk.force_n, axis=1) > THRESHOLD_N) & chunk.fresh
+        )[::CONTACT_EVERY]
+        touching = touching[np.isfinite(truth[touching, 0])]
+        out.append((chunk, touching, truth[touching]))
+    return out
+
+
+def join(chunks: list[MotionChunk]) -> MotionChunk:
+    """A scene's planning steps as one motion (windows that reach across steps)."""
+    return MotionChunk(
+        *(
+            np.concatenate([getattr(c, key) for c in chunks])
+            for key in ("t_s", "commanded_mm", "reported_mm", "force_n", "torque_nmm", "fresh")
+        )
+    )
+
+
+def contact(args) -> None:
+    job = load_job(ROOT / "jobs" / "demo.toml")
+    radius = job.probe_spec.tip_radius_mm
+    print(f"machine: {platform.processor() or platform.machine()}, {platform.python_version()}")
+    print(
+        f"probe {job.probe_spec.name}: tip r {radius:g} mm, stylus "
+        f"{job.probe_spec.stylus_length_mm:g} mm; F/T noise {job.cell.force_noise_n:g} N, "
+        f"{job.cell.torque_noise_nmm:g} N·mm; {args.steps} planning steps a scene"
+    )
+    header = "| scene | μ | samples | force direction: median / p95 ° |"
+    header += "".join(f" located ±{h}: median / p95 ° |" for h in args.half_windows)
+    header += "".join(f" across planning steps ±{h}: median / p95 ° |" for h in args.joined)
+    header += " friction median (5-95 %) |"
+    print(header)
+    print("|" + "---|" * (4 + len(args.half_windows) + len(args.joined) + 1))
+    for mu in args.friction:
+        for name, part, start, first, axis in SCENES:
+            runs = slide(job, part, start, first, np.asarray(axis), args.steps, mu)
+            truth = np.concatenate([t for _, _, t in runs])
+            forces = np.concatenate([c.force_n[i] for c, i, _ in runs])
+            force_err = angle_deg(forces / np.linalg.norm(forces, axis=1, keepdims=True), truth)
+            row = f"| {name} | {mu:g} | {len(truth)} | {np.median(force_err):.1f} / "
+            row += f"{np.percentile(force_err, 95):.1f} |"
+            friction = None
+            for h in args.half_windows:
+                sensed = [sense_contacts(c, i, THRESHOLD_N, radius, h) for c, i, _ in runs]
+                normal = np.concatenate([s.normal for s in sensed])
+                err = angle_deg(normal, truth)
+                row += f" {np.median(err):.2f} / {np.percentile(err, 95):.2f} |"
+                if h == max(args.half_windows):
+                    friction = np.concatenate([s.friction for s in sensed])
+            joined, samples, offset = join([c for c, _, _ in runs]), [], 0
+            for c, i, _ in runs:
+                samples.append(i + offset)
+                offset += len(c.t_s)
+            for h in args.joined:
+                sensed = sense_contacts(joined, np.concatenate(samples), THRESHOLD_N, radius, h)
+                err = angle_deg(sensed.normal, truth)
+                row += f" {np.median(err):.2f} / {np.percentile(err, 95):.2f} |"
+            assert friction is not None
+            fr = friction[np.isfinite(friction)]
+            row += (
+                f" {np.median(fr):.3f} ({np.percentile(fr, 5):.3f}-{np.percentile(fr, 95):.3f}) |"
+                if len(fr)
+                else " – |"
+            )
+            print(row, flush=True)
+
+
+def normals(args) -> None:
+    """Table I's jobs with the model given the force's direction against the located normal,
+    each job seed in its own process (one torch thread): the effect of located normals."""
+    jobs = sorted((ROOT / "jobs").glob("obj*.toml"))
+    chosen = [j for j in jobs if j.stem.split("-")[0] in args.only]
+    out_root = Path(args.out or tempfile.mkdtemp(prefix="seed-normals-"))
+    print(f"runs in {out_root}; {platform.processor() or platform.machine()}")
+    print("| part | seed | normal | CD mm² | RMSD mm | dia. err. mm | friction median | wall s |")
+    print("|---|---|---|---|---|---|---|---|")
+    table: dict[tuple[str, str], list[tuple[float, float, float]]] = {}
+    for job in chosen:
+        for seed in args.seeds:
+            for normal in ("force", "located"):
+                overrides = f'seed = {seed}\nexploration.contact_normal = "{normal}"'
+                r = run(job, out_root / f"{normal}-s{seed}", overrides)
+                if "error" in r:
+                    print(f"| {job.stem} | {seed} | {normal} | {r['error']} |", flush=True)
+                    continue
+                m, st = r["metrics"], r["stats"]
+                friction = st.get("contact_sensing", {}).get("friction", {}).get("median")
+                row = (m["chamfer_mm2"], m["rmsd_mm"], m.get("diameter_error_mm"))
+                table.setdefault((job.stem, normal), []).append(row)
+                print(
+                    f"| {job.stem} | {seed} | {normal} | {fmt(row[0])} | {fmt(row[1])} | "
+                    f"{fmt(row[2])} | {fmt(friction)} | {st['wall_time_s']:.0f} |",
+                    flush=True,
+                )
+    print("\nmeans over the seeds: | part | normal | CD | RMSD | dia. err. |")
+    for (stem, normal), rows in table.items():
+        a = np.array([[np.nan if v is None else v for v in row] for row in rows])
+        print(f"| {stem} | {normal} | " + " | ".join(fmt(v) for v in np.nanmean(a, axis=0)) + " |")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    sub = ap.add_subparsers(dest="what", required=True)
+    c = sub.add_parser("contact", help="the contact located on the tip against the truth")
+    c.add_argument("--steps", type=int, default=150, help="planning steps (100 cycles) a scene")
+    c.add_argument("--friction", type=float, nargs="+", default=[0.3, 0.5])
+    c.add_argument(
+        "--half-windows", type=int, nargs="+", default=[0, 12, 50], help="as the explorer does"
+    )
+    c.add_argument(
+        "--joined", type=int, nargs="*", default=[100, 200], help="windows across planning steps"
+    )
+    t = sub.add_parser("normals", help="Table I's jobs with force against located normals")
+    t.add_argument("--only", nargs="+", default=["obj1", "obj2", "obj3", "obj4"])
+    t.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
+    t.add_argument("--out", help="where the runs go (default: a new temporary directory)")
+    args = ap.parse_args()
+    if args.what == "contact":
+        contact(args)
+    else:
+        normals(args)
+
+
+if __name__ == "__main__":
+    main()
