@@ -113,7 +113,7 @@ def join(chunks: list[MotionChunk]) -> MotionChunk:
 
 def contact(args) -> None:
     job = load_job(ROOT / "jobs" / "demo.toml")
-    radius = job.probe_spec.tip_radius_mm
+    radius, stiffness = job.probe_spec.tip_radius_mm, job.probe_spec.stiffness_n_mm
     print(f"machine: {platform.processor() or platform.machine()}, {platform.python_version()}")
     print(
         f"probe {job.probe_spec.name}: tip r {radius:g} mm, stylus "
@@ -136,7 +136,9 @@ def contact(args) -> None:
             row += f"{np.percentile(force_err, 95):.1f} |"
             friction = None
             for h in args.half_windows:
-                sensed = [sense_contacts(c, i, THRESHOLD_N, radius, h) for c, i, _ in runs]
+                sensed = [
+                    sense_contacts(c, i, THRESHOLD_N, radius, stiffness, h) for c, i, _ in runs
+                ]
                 normal = np.concatenate([s.normal for s in sensed])
                 err = angle_deg(normal, truth)
                 row += f" {np.median(err):.2f} / {np.percentile(err, 95):.2f} |"
@@ -147,7 +149,9 @@ def contact(args) -> None:
                 samples.append(i + offset)
                 offset += len(c.t_s)
             for h in args.joined:
-                sensed = sense_contacts(joined, np.concatenate(samples), THRESHOLD_N, radius, h)
+                sensed = sense_contacts(
+                    joined, np.concatenate(samples), THRESHOLD_N, radius, stiffness, h
+                )
                 err = angle_deg(sensed.normal, truth)
                 row += f" {np.median(err):.2f} / {np.percentile(err, 95):.2f} |"
             assert friction is not None

@@ -62,8 +62,8 @@ def _broken(project, old, new):
             "friction = 0.3",
             "friction = 0.3\ncolour = 3",
             "cell.colour: unknown key (expected one of: backend, realtime, ft, xarm, netft, "
-            "friction, force_noise_n, torque_noise_nmm, force_bias_n, torque_bias_nmm, gravity, "
-            "repeatability_mm, tcp_offset_mm, arm, faults)",
+            "friction, friction_regions, force_noise_n, torque_noise_nmm, force_bias_n, "
+            "torque_bias_nmm, gravity, repeatability_mm, tcp_offset_mm, arm, faults)",
         ),
         (
             "force_limit_n = 10.0",

@@ -28,6 +28,7 @@ MODELS = [
     jobmod.ArmSection,
     jobmod.XArmSection,
     jobmod.NetFTSection,
+    jobmod.FrictionRegion,
     jobmod.AlignmentSection,
     jobmod.StepSection,
 ]
@@ -74,6 +75,7 @@ def test_the_range_column_is_the_schema_s():
         "**`[cell.xarm]`**": jobmod.XArmSection,
         "**`[cell.netft]`**": jobmod.NetFTSection,
         "**`[cell.faults]`**": jobmod.FaultSection,
+        "**`[[cell.friction_regions]]`**": jobmod.FrictionRegion,
         "**`[motion]`**": jobmod.MotionSection,
         "**`[exploration]`**": jobmod.ExplorationSection,
         "**`[gpis]`**": jobmod.GpisSection,

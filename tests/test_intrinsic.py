@@ -105,11 +105,11 @@ def test_sliding_on_the_simulator_locates_the_true_normal_and_friction(project):
     runs = _slide(job)
     sensing = TipSensing.empty()
     for chunk, samples, truth in runs:
-        s = sense_contacts(chunk, samples, 0.3, job.probe_spec.tip_radius_mm, half_window=0)
+        s = sense_contacts(chunk, samples, 0.3, job.probe_spec.tip_radius_mm, 1.0, half_window=0)
         sensing = sensing + s
         assert truth is not None and s.located.all()
         # the chunk's last sample against the cell's contact at its last cycle
-        last = sense_contacts(chunk, np.array([len(chunk.t_s) - 1]), 0.3, 10.0, half_window=0)
+        last = sense_contacts(chunk, np.array([len(chunk.t_s) - 1]), 0.3, 10.0, 1.0, half_window=0)
         assert angle_deg(last.normal, truth)[0] < 1e-6
         force = chunk.force_n[-1] / np.linalg.norm(chunk.force_n[-1])
         assert angle_deg(force[None], truth)[0] > 10.0  # friction tilts the force by ~17°
@@ -126,13 +126,13 @@ def test_a_torque_the_calibration_left_in_is_caught(project):
     job = load_job(project / "jobs" / "demo.toml")
     sensing = TipSensing.empty()
     for chunk, samples, _ in _slide(job, steps=30, torque_bias_error=(3.0, 3.0, 0.0)):
-        sensing = sensing + sense_contacts(chunk, samples, 0.3, 10.0)
+        sensing = sensing + sense_contacts(chunk, samples, 0.3, 10.0, 1.0)
     assert len(sensing.located) >= 100
     warning = sensing.warning()
     assert warning is not None and "F/T calibration" in warning
     clean = TipSensing.empty()
     for chunk, samples, _ in _slide(job, steps=30):
-        clean = clean + sense_contacts(chunk, samples, 0.3, 10.0)
+        clean = clean + sense_contacts(chunk, samples, 0.3, 10.0, 1.0)
     assert clean.warning() is None
 
 

@@ -4,7 +4,8 @@ mesh.
 Contact: the commanded tip centre is projected onto the free space {x : dist(x, part) >= r}
 (alternating projections, so a sphere in a corner is pushed off each face); the deflection from the
 commanded centre to the projection, times the probe stiffness, is the normal force. Coulomb friction
-mu*F_n opposes the tip's tangential velocity. Tangential compliance (stick) is not modelled. The
+mu*F_n opposes the tip's tangential velocity (mu of the job's friction region that holds the contact
+point, else its `friction`). Tangential compliance (stick) is not modelled. The
 sensor adds tool gravity, bias and Gaussian noise; the arm reports its setpoint plus AR(1)
 repeatability noise, while the true tip sits at the setpoint plus an unknown TCP offset. With
 [cell.arm] model = "xarm6" the arm is a 6-DoF chain commanded through its nominal (or a calibrated)
@@ -70,6 +71,9 @@ class SimCell(Cell):
             TOOL_DOWN.copy() if rotation is None else np.asarray(rotation, dtype=np.float64)
         )
         self._tcp_offset = np.asarray(cell_cfg.tcp_offset_mm, dtype=np.float64)
+        self._regions = [
+            (tuple(g.min_mm), tuple(g.max_mm), g.friction) for g in cell_cfg.friction_regions
+        ]
         self.arm = kinematic_arm(cell_cfg.arm, probe, arm_model)
         self._force_bias = np.asarray(cell_cfg.force_bias_n, dtype=np.float64)
         self._torque_bias = np.asarray(cell_cfg.torque_bias_nmm, dtype=np.float64)
@@ -223,11 +227,13 @@ class SimCell(Cell):
             (np.array([p[0] - r * m[0], p[1] - r * m[1], p[2] - r * m[2]]), np.array(m), dep)
             for p, m, dep in contacts
         ]
-        self._deepest_normal = max(contacts, key=lambda item: item[2])[1]
+        deepest = max(contacts, key=lambda item: item[2])
+        self._deepest_normal = deepest[1]
         k = self.probe.stiffness_n_mm
         f = [k * (x[0] - c[0]), k * (x[1] - c[1]), k * (x[2] - c[2])]
         fn = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
-        if fn > 0 and self.cfg.friction:
+        mu = self._friction_at(deepest[0], deepest[1], r) if self._regions else self.cfg.friction
+        if fn > 0 and mu:
             nx, ny, nz = f[0] / fn, f[1] / fn, f[2] / fn
             v = [
                 (x[0] - previous[0]) / self._dt,
@@ -238,10 +244,19 @@ class SimCell(Cell):
             vt = [v[0] - vn * nx, v[1] - vn * ny, v[2] - vn * nz]
             speed = math.sqrt(vt[0] * vt[0] + vt[1] * vt[1] + vt[2] * vt[2])
             if speed > 1e-6:
-                drag = self.cfg.friction * fn / speed
+                drag = mu * fn / speed
                 f = [f[0] - drag * vt[0], f[1] - drag * vt[1], f[2] - drag * vt[2]]
         self.contact_force_world_n = np.array(f)
         return self.contact_force_world_n
+
+    def _friction_at(self, tip: list[float], normal, r: float) -> float:
+        """The friction coefficient where the tip (centre `tip`) touches along `normal`: the
+        first of the job's friction regions that holds the contact point, else `friction`."""
+        p = (tip[0] - r * normal[0], tip[1] - r * normal[1], tip[2] - r * normal[2])
+        for lo, hi, mu in self._regions:
+            if lo[0] <= p[0] <= hi[0] and lo[1] <= p[1] <= hi[1] and lo[2] <= p[2] <= hi[2]:
+                return mu
+        return self.cfg.friction
 
     def _free(self, centre: np.ndarray, c: list[float], keep_clear: bool = False) -> np.ndarray:
         """No contact: the tip sits at the centre."""

@@ -6,6 +6,7 @@ import math
 from pathlib import Path
 from typing import Annotated, Literal
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, Strict, model_validator
 
 from metrology.errors import JobError
@@ -220,6 +221,30 @@ class NetFTSection(Section):
     )
 
 
+class FrictionRegion(Section):
+    """A box of the cell frame where the part's surface has its own friction (the simulator's)."""
+
+    min_mm: Vec3 = Field(description="The box's lower corner, cell frame (mm).")
+    max_mm: Vec3 = Field(description="Its upper corner (mm).")
+    friction: Annotated[float, Strict(), Field(ge=0, le=2)] = Field(
+        description="Coulomb friction coefficient of the surface inside it."
+    )
+
+    @model_validator(mode="after")
+    def _check(self) -> FrictionRegion:
+        if any(lo >= hi for lo, hi in zip(self.min_mm, self.max_mm, strict=True)):
+            raise ValueError(
+                f"max_mm: must exceed min_mm on every axis ({list(self.min_mm)} to "
+                f"{list(self.max_mm)})"
+            )
+        return self
+
+    def holds(self, points) -> np.ndarray:
+        """Which of the points (n, 3) lie in the box."""
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        return np.all((p >= self.min_mm) & (p <= self.max_mm), axis=1)
+
+
 class CellSection(Section):
     """Which cell runs the job, and the physics of the simulated one."""
 
@@ -244,6 +269,12 @@ class CellSection(Section):
     friction: Annotated[float, Strict(), Field(ge=0, le=2)] = Field(
         0.3, description="Coulomb friction coefficient, probe on part."
     )
+    friction_regions: list[FrictionRegion] = Field(
+        default_factory=list,
+        description="Where the surface's friction differs ([[cell.friction_regions]]: boxes "
+        "of the cell frame, the first that holds the contact point gives its friction; "
+        "elsewhere `friction`).",
+    )
     force_noise_n: Annotated[float, Strict(), Field(ge=0, le=5)] = Field(
         0.02, description="F/T force noise, standard deviation (N)."
     )
@@ -265,6 +296,16 @@ class CellSection(Section):
     )
     arm: ArmSection = Field(default_factory=ArmSection)
     faults: FaultSection = Field(default_factory=FaultSection)
+
+    def friction_at(self, points) -> np.ndarray:
+        """The simulated surface's friction coefficient at points (n, 3) of the cell frame."""
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        mu = np.full(len(p), self.friction)
+        free = np.ones(len(p), dtype=bool)
+        for region in self.friction_regions:
+            inside = free & region.holds(p)
+            mu[inside], free = region.friction, free & ~inside
+        return mu
 
     @model_validator(mode="after")
     def _check(self) -> CellSection:

@@ -40,8 +40,10 @@ CONTACT_EVERY = 25  # control cycles between contact samples (4 per planning ste
 # 120 mm stylus at 0.02 N noise; 100 of them to ±1.3°, median; BENCHMARKS.md "Contact location")
 SENSING_HALF_WINDOW = 50
 SENSING_MIN_SAMPLES = 20  # fewer in the window: not located (the force's direction stands)
-SLIDING_MIN_MM_S = 0.5  # the tip's tangential speed below which a contact is not sliding
-SENSING_VELOCITY_HALF = 10  # cycles either side the tip's sliding velocity is taken over, at least
+SLIDING_MIN_MM_S = 2.0  # the setpoints' tangential speed below which a contact is not sliding
+# cycles either side of a sample the tip's sliding velocity is taken over
+SENSING_VELOCITY_HALF = 10
+STRAIGHT_MIN = 0.98  # |Σ Δx| / Σ |Δx| over a sample's window: sliding straight (within ~11°)
 # The F/T check: a torque the calibration left in moves the located contact by torque / force,
 # so friction appears across the motion (about 0.1 × the normal force for 1 N·mm at 1 N on a
 # 10 mm tip), with a sign that turns with the stroke; the located contacts' own noise (0.02 N
@@ -73,15 +75,17 @@ class TipSensing:
     """Where on the tip each contact sample was (`geometry.locate_on_sphere`, the wrench
     averaged round the sample) and the friction it showed; one row per contact of the record."""
 
+    point_mm: np.ndarray  # (m, 3) the contact on the part: the tip centre less r × the normal
     normal: np.ndarray  # (m, 3) the located contact's surface normal, away from the part
     located: np.ndarray  # (m,) bool: enough samples in the window, the force's line met the tip
     miss_mm: np.ndarray  # (m,) how far the force's line passed outside the tip
-    friction: np.ndarray  # (m,) tangential force against the sliding direction / normal force
-    sideways: np.ndarray  # (m,) ... across it (0 for Coulomb friction: an F/T calibration check)
+    friction: np.ndarray  # (m,) |tangential force| / normal force where sliding (NaN: not)
+    sideways: np.ndarray  # (m,) tangential force across the motion / normal force (0 for Coulomb
+    # friction: an F/T calibration check)
 
     @classmethod
     def empty(cls) -> TipSensing:
-        return cls(np.empty((0, 3)), np.empty(0, bool), np.empty(0), np.empty(0), np.empty(0))
+        return cls(np.empty((0, 3)), np.empty((0, 3)), np.empty(0, bool), *np.empty((3, 0)))
 
     def __add__(self, other: TipSensing) -> TipSensing:
         return TipSensing(
@@ -89,7 +93,7 @@ class TipSensing:
         )
 
     def columns(self) -> tuple[np.ndarray, ...]:
-        return self.normal, self.located, self.miss_mm, self.friction, self.sideways
+        return self.point_mm, self.normal, self.located, self.miss_mm, self.friction, self.sideways
 
     def summary(self) -> dict[str, Any]:
         """results.json's stats.contact_sensing: how many contacts were located on the tip, and
@@ -154,11 +158,14 @@ def sense_contacts(
     samples: np.ndarray,
     threshold_n: float,
     radius_mm: float,
+    stiffness_n_mm: float,
     half_window: int = SENSING_HALF_WINDOW,
 ) -> TipSensing:
     """Each contact sample (row indices of the chunk) located on a tip of radius_mm from the mean
-    wrench of the chunk's fresh cycles above threshold_n within half_window of it, and its
-    friction against and across the tip's motion there."""
+    wrench of the chunk's fresh cycles above threshold_n within half_window of it, its friction
+    (|tangential| / normal force) where it slides straight and the tangential force across the
+    motion; the contact point from the sample's tip centre (the reported position plus the
+    deflection f / stiffness, as the explorer's)."""
     n, h = len(chunk.t_s), half_window
     fmag = np.linalg.norm(chunk.force_n, axis=1)
     use = ((fmag > threshold_n) & chunk.fresh).astype(np.float64)
@@ -172,20 +179,35 @@ def sense_contacts(
     mean = sums[:, :6] / np.maximum(count, 1.0)[:, None]
     tip = locate_on_sphere(mean[:, :3], mean[:, 3:], radius_mm)
     located = (count >= min(SENSING_MIN_SAMPLES, 2 * h + 1)) & (tip.miss_mm == 0.0)
-    # the tip's velocity round the sample, in its tangent plane there
-    hv = max(h, SENSING_VELOCITY_HALF)
+    # the tip's velocity round the sample (the setpoints': the reported positions carry the arm's
+    # repeatability noise, 15° of direction over 20 ms at 4 mm/s), in its tangent plane there
+    hv = SENSING_VELOCITY_HALF
     a, b = np.maximum(samples - hv, 0), np.minimum(samples + hv, n - 1)
     seconds = np.maximum(chunk.t_s[b] - chunk.t_s[a], 1e-12)
-    v = (chunk.reported_mm[b] - chunk.reported_mm[a]) / seconds[:, None]
+    v = (chunk.commanded_mm[b] - chunk.commanded_mm[a]) / seconds[:, None]  # not the noisy report
     v -= np.einsum("ij,ij->i", v, tip.normal)[:, None] * tip.normal
     speed = np.linalg.norm(v, axis=1)
-    sliding = located & (speed > SLIDING_MIN_MM_S)
+    # The window's wrench is a mean: where the sliding direction turned within it, its friction
+    # vectors partly cancel and |mean f_t| reads low. A sample slides straight when its window's
+    # setpoint steps keep their direction: |Σ Δx| / Σ |Δx| above STRAIGHT_MIN.
+    step = np.zeros((n, 3))
+    step[1:] = np.diff(chunk.commanded_mm, axis=0)
+    run = np.zeros((n + 1, 4))
+    run[1:, :3] = np.cumsum(step, axis=0)
+    run[1:, 3] = np.cumsum(np.linalg.norm(step, axis=1))
+    path = run[np.maximum(hi, b + 1)] - run[np.minimum(lo, a)]  # the wrench's and velocity's span
+    straight = np.linalg.norm(path[:, :3], axis=1) > STRAIGHT_MIN * np.maximum(path[:, 3], 1e-12)
+    sliding = located & (speed > SLIDING_MIN_MM_S) & straight
     along = v / np.maximum(speed, 1e-12)[:, None]
     across = np.cross(tip.normal, along)
     fn = np.maximum(tip.normal_force_n, 1e-12)
-    friction = np.where(sliding, -np.einsum("ij,ij->i", tip.tangential_n, along) / fn, np.nan)
+    # sliding, |f_t| = μ f_n whatever the motion's direction does (its component against the
+    # motion read low wherever the direction turned: a tail to 0 at the strokes' ends)
+    friction = np.where(sliding, np.linalg.norm(tip.tangential_n, axis=1) / fn, np.nan)
     sideways = np.where(sliding, np.einsum("ij,ij->i", tip.tangential_n, across) / fn, np.nan)
-    return TipSensing(tip.normal, located, tip.miss_mm, friction, sideways)
+    centre = chunk.reported_mm[samples] + chunk.force_n[samples] / stiffness_n_mm
+    point = centre - radius_mm * tip.normal
+    return TipSensing(point, tip.normal, located, tip.miss_mm, friction, sideways)
 
 
 class Explorer:
@@ -263,7 +285,11 @@ class Explorer:
             f = chunk.force_n[touching]
             normals = f / fmag[touching, None]
             sensing = sense_contacts(
-                chunk, touching, self.cfg.contact_threshold_n, self.job.probe_spec.tip_radius_mm
+                chunk,
+                touching,
+                self.cfg.contact_threshold_n,
+                self.job.probe_spec.tip_radius_mm,
+                self.stiffness,
             )
             rec.sensing = rec.sensing + sensing
             if self.cfg.contact_normal == "located":
@@ -377,7 +403,11 @@ class Explorer:
                     tip = locate_on_sphere(f.mean(axis=0), hold.torque_nmm[held].mean(axis=0), r)
                     located = bool(held.sum() >= SENSING_MIN_SAMPLES and tip.miss_mm[0] == 0.0)
                     rec.sensing = rec.sensing + TipSensing(
-                        tip.normal, np.array([located]), tip.miss_mm, *np.full((2, 1), np.nan)
+                        centre[None, :] - r * tip.normal,
+                        tip.normal,
+                        np.array([located]),
+                        tip.miss_mm,
+                        *np.full((2, 1), np.nan),
                     )
                     if located and self.cfg.contact_normal == "located":
                         normal = tip.normal[0]

@@ -174,6 +174,7 @@ def build_context(
         for v in ("pass", "fail", "indeterminate", "not_measured")
     }
     stats, metrics = results.get("stats", {}), results.get("metrics", {})
+    part_type = job.get("part", {}).get("type")
     figures: dict[str, Any] = {}
     deviations = None
     trace = _read(run.file("trace.parquet"), None) if run.file("trace.parquet").is_file() else None
@@ -207,6 +208,13 @@ def build_context(
         figures["force"] = _force(trace, job.get("exploration", {}).get("f_target_n", 1.0))
     if stats.get("probe_variance"):
         figures["variance"] = _variance(stats["probe_variance"])
+    if run.file("friction.csv").is_file() and metrics.get("friction"):
+        table = np.genfromtxt(run.file("friction.csv"), delimiter=",", names=True, ndmin=1)
+        if len(table):
+            points = np.c_[table["x_mm"], table["y_mm"], table["z_mm"]]
+            figures["friction_map"] = _friction_map(
+                points, table["friction"], table["friction_sd"], part_type == "cavity"
+            )
     figures["polar"] = [
         (f["name"], _polar(f))
         for f in features
@@ -401,6 +409,36 @@ def _deviation_map(
         "nominal": "deviation from the nominal",
     }.get(against, "deviation from the fitted feature")
     cb.set_label(f"{what} (mm), + = in free space")
+    return _uri(fig, "png")
+
+
+FRICTION_MAP_SD = 0.05  # points the friction map knows to better than this are coloured
+
+
+def _friction_map(points: np.ndarray, mu: np.ndarray, sd: np.ndarray, cavity: bool) -> str:
+    """The friction map at the measured surface's points, unrolled for cavities and seen from above
+    for exterior parts (as the deviation map); where its own sd is FRICTION_MAP_SD or more (no
+    contact slid near) the points are grey."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6.4, 3.2 if cavity else 4.6))
+    if cavity:
+        x, y = np.degrees(np.arctan2(points[:, 1], points[:, 0])), points[:, 2]
+        ax.set_xlabel("angle about the z axis (deg)")
+        ax.set_ylabel("z (mm)")
+        ax.set_xlim(-180, 180)
+    else:
+        x, y = points[:, 0], points[:, 1]
+        ax.set_xlabel("x (mm)")
+        ax.set_ylabel("y (mm)")
+        ax.set_aspect("equal")
+    known = sd < FRICTION_MAP_SD
+    ax.scatter(x[~known], y[~known], c="0.85", s=3, linewidths=0)
+    lo, hi = np.percentile(mu[known], [1, 99]) if known.any() else (0.0, 1.0)
+    sc = ax.scatter(
+        x[known], y[known], c=mu[known], cmap="viridis", vmin=lo, vmax=hi, s=4, linewidths=0
+    )
+    cb = fig.colorbar(sc, ax=ax, pad=0.02)
+    cb.set_label("friction μ = |F_t| / F_n")
     return _uri(fig, "png")
 
 

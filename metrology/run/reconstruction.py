@@ -13,9 +13,10 @@ import trimesh
 
 from metrology.calibration import calibration_in_use
 from metrology.config import GLOBAL_START, PROFILES, FeatureSection, Job, MeasureSection, load_job
+from metrology.control import TipSensing
 from metrology.errors import NotMeasurable
 from metrology.geometry import ClosestPoints
-from metrology.gpis import ERGPIS, ContactScatter, PosteriorErrors
+from metrology.gpis import ERGPIS, ContactScatter, FrictionMap, PosteriorErrors, strokes
 from metrology.measure import (
     ContactErrors,
     Frame,
@@ -73,6 +74,82 @@ class Reconstruction:
     mesh: tuple[np.ndarray, np.ndarray] | None  # vertices (v, 3) mm, faces (f, 3); None: not made
     contacts: PointSet | None = None  # the compensated contacts and their errors
     misfit: ResidualField | None = None  # the contacts' misfit to the surface
+
+
+FRICTION_MIN_SAMPLES = 50  # sliding contacts a friction map needs
+STROKE_MIN_SAMPLES = 10  # located sliding contacts a stroke needs to be summarised
+FRICTION_COVERED_SD = 0.05  # the map covers a point where its own sd is below this
+
+
+@dataclass
+class FrictionSurvey:
+    """The run's friction: the map at the measured surface's points, its strokes, its metrics."""
+
+    mean: np.ndarray  # (n,) μ at the measured surface's points
+    sd: np.ndarray  # (n,) the map's standard deviation there
+    strokes: list[dict[str, Any]]  # per stroke: samples, start (mm), mean and sd of μ
+    metrics: dict[str, Any]  # results.json metrics.friction
+
+
+def friction_survey(sensing: TipSensing, points: np.ndarray, job: Job) -> FrictionSurvey | None:
+    """The friction map (gpis.FrictionMap) of the run's located sliding contacts at the measured
+    surface's points, and their strokes (seed 002's per-stroke mean friction and its variance, the
+    roughness proxy); against the simulator's own friction where the cell is simulated. None with
+    too few sliding contacts."""
+    sliding = sensing.located & np.isfinite(sensing.friction)
+    if sliding.sum() < FRICTION_MIN_SAMPLES or not len(points):
+        return None
+    mu = np.where(sliding, sensing.friction, np.nan)
+    survey = FrictionMap(sensing.point_mm[sliding], mu[sliding])
+    mean, sd = survey.predict(points)
+    groups = [g for g in strokes(sensing.point_mm, mu) if len(g) >= STROKE_MIN_SAMPLES]
+    rows = [
+        {
+            "samples": len(g),
+            "start_mm": sensing.point_mm[g[0]].round(3).tolist(),
+            "mean": float(np.mean(mu[g])),
+            "sd": float(np.std(mu[g], ddof=1)),
+        }
+        for g in groups
+    ]
+    covered = sd < FRICTION_COVERED_SD
+    metrics: dict[str, Any] = {
+        "samples": int(sliding.sum()),
+        "median": round(survey.median, 4),
+        "map_sd_median": round(float(np.median(sd)), 4),
+        "covered": round(float(covered.mean()), 4),
+        "strokes": len(rows),
+    }
+    if rows:
+        means = np.array([r["mean"] for r in rows])
+        metrics["stroke_mean"] = {
+            "min": round(float(means.min()), 4),
+            "median": round(float(np.median(means)), 4),
+            "max": round(float(means.max()), 4),
+        }
+        metrics["stroke_sd_median"] = round(float(np.median([r["sd"] for r in rows])), 4)
+    if job.cell.backend == "sim":  # the simulator knows its own friction
+        truth = job.cell.friction_at(points)
+        if covered.any():
+            error = mean[covered] - truth[covered]
+            metrics["truth_rms_error"] = round(float(np.sqrt(np.mean(error**2))), 4)
+        if rows:
+            # each stroke on one friction of the simulator's given the nearest of its frictions
+            levels = np.unique(
+                [job.cell.friction, *(g.friction for g in job.cell.friction_regions)]
+            )
+            off, wrong, mixed = [], 0, 0
+            for r, g in zip(rows, groups, strict=True):
+                t = job.cell.friction_at(sensing.point_mm[g])
+                off.append(abs(r["mean"] - float(np.median(t))))
+                if t.min() != t.max():
+                    mixed += 1
+                elif levels[np.argmin(np.abs(levels - r["mean"]))] != t[0]:
+                    wrong += 1
+            metrics["truth_stroke_error_max"] = round(max(off), 4)
+            metrics["truth_strokes_misclassified"] = wrong
+            metrics["truth_strokes_across_regions"] = mixed
+    return FrictionSurvey(mean, sd, rows, metrics)
 
 
 def measured_surface(model: ERGPIS, job: Job, radius_mm: float) -> MeasuredSurface:

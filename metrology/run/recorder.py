@@ -14,7 +14,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from metrology.control import ExplorerState, IterationRecord
+from metrology.control import ExplorerState, IterationRecord, TipSensing
 from metrology.errors import MetrologyError
 from metrology.files import atomic_write_bytes
 from metrology.outputs import RunDirectory
@@ -33,6 +33,7 @@ TRACE_COLUMNS = (
 
 # The model arrays every checkpoint holds (ERGPIS.state()); an ER-GPIS one adds R_GPIS_KEYS.
 CHECKPOINT_MODEL_KEYS = ("contacts", "void", "e_X", "e_y", "updates")
+SENSING_KEYS = ("point_mm", "normal", "located", "miss_mm", "friction", "sideways")  # TipSensing
 R_GPIS_KEYS = ("r_X", "r_y")
 
 
@@ -48,10 +49,19 @@ class Checkpoint:
     arm_time_s: float = 0.0
     ft_samples: int = 0  # F/T samples read, and rejected by the spike filter, before it
     ft_rejected: int = 0
+    sensing: TipSensing = field(default_factory=TipSensing.empty)  # the contacts on the tip
 
     @property
     def updates(self) -> int:
         return int(self.model["updates"])
+
+
+def sensing_of(state: dict[str, np.ndarray]) -> TipSensing:
+    """The contacts located on the tip a checkpoint's arrays hold (none in one written before
+    they were located)."""
+    if not all(f"sensing_{name}" in state for name in SENSING_KEYS):
+        return TipSensing.empty()
+    return TipSensing(*(np.asarray(state[f"sensing_{name}"]) for name in SENSING_KEYS))
 
 
 class Recorder:
@@ -99,6 +109,10 @@ class Recorder:
             "arm_time_s": np.array(checkpoint.arm_time_s),
             "ft_counts": np.array([checkpoint.ft_samples, checkpoint.ft_rejected]),
         }
+        state |= {
+            f"sensing_{name}": column
+            for name, column in zip(SENSING_KEYS, checkpoint.sensing.columns(), strict=True)
+        }
         buf = io.BytesIO()
         np.savez(buf, **state)
         atomic_write_bytes(self.checkpoint_path, buf.getvalue())
@@ -113,6 +127,9 @@ class Recorder:
             names, counts = state.pop("policy_names"), state.pop("policy_counts")
             ft = state.pop("ft_counts", np.zeros(2, dtype=int))  # none before the spike filter
             explorer = ExplorerState(state.pop("setpoint"), state.pop("last_normal"))
+            sensing = sensing_of(state)
+            for name in SENSING_KEYS:
+                state.pop(f"sensing_{name}", None)
             checkpoint = Checkpoint(
                 model=state,
                 explorer=explorer,
@@ -121,6 +138,7 @@ class Recorder:
                 arm_time_s=float(state.pop("arm_time_s")),
                 ft_samples=int(ft[0]),
                 ft_rejected=int(ft[1]),
+                sensing=sensing,
             )
             required = CHECKPOINT_MODEL_KEYS + (R_GPIS_KEYS if with_rgpis else ())
             missing = [key for key in required if key not in state]

@@ -23,6 +23,7 @@ from metrology.measure import checked_reference, job_warnings
 from metrology.outputs import ResultsDatabase, RunDirectory
 from metrology.results import RunResults
 from metrology.run.progress import stage
+from metrology.run.recorder import sensing_of
 from metrology.run.runner import Run, RunOutcome, _flat, provenance
 
 # what a re-evaluation takes from the new job; everything else (the part, the probe, the cell, the
@@ -101,6 +102,7 @@ def reevaluate(
     run.cell_description = saved_results.get("cell", "")
     state = dict(np.load(source_dir.file("checkpoint.npz"), allow_pickle=True))
     run.model = ERGPIS.from_state(effective.gpis, np.random.default_rng(effective.seed), state)
+    run.sensing = sensing_of(state)
     stage(progress, "reconstructing the surface from the run's checkpoint")
     rec = run.reconstruct()
     stage(progress, f"measuring {len(effective.features)} feature(s)")

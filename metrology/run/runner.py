@@ -39,7 +39,7 @@ from metrology.control import (
     open_motion,
 )
 from metrology.errors import CalibrationError, MetrologyError, SafetyStop, StartInContact
-from metrology.files import utc_now
+from metrology.files import atomic_write_text, utc_now
 from metrology.geometry import ClosestPoints, mesh_area_mm2
 from metrology.gpis import ERGPIS
 from metrology.measure import (
@@ -65,6 +65,7 @@ from metrology.run.reconstruction import (
     Reconstruction,
     alignment_records,
     contact_evidence,
+    friction_survey,
     measure_alignments,
     measure_features,
     measured_surface,
@@ -533,6 +534,7 @@ class Run:
             self.model = ERGPIS.from_state(job.gpis, rng, saved.model)
             self.policy_steps = dict(saved.policy_steps)
             self.variance_trace = list(saved.variance_trace)
+            self.sensing = saved.sensing
             self.arm_time_before_s = saved.arm_time_s
             self.ft_before = (saved.ft_samples, saved.ft_rejected)
             if saved.updates >= job.total_updates:  # killed while finishing: the cell stays shut
@@ -640,6 +642,7 @@ class Run:
                 self.variance_trace,
                 self.arm_time_s,
                 *self.ft_counts,
+                self.sensing,
             )
         )
 
@@ -709,7 +712,7 @@ class Run:
             self.log.exception("reconstruction metrics not computed")
             self.missing.append(f"reconstruction metrics ({type(exc).__name__}: {exc})")
             reference = {}
-        metrics = reference | {
+        metrics: dict[str, Any] = reference | {
             "band": list(surface.band),
             "surface_sigma_mm_median": sigma_median,
             "contact_error_correlated_mm": scatter.correlated_sd_mm,
@@ -735,6 +738,12 @@ class Run:
                 m.rmsd_mm,
                 dia,
             )
+        try:
+            friction = self.survey_friction(surface.points)
+            if friction is not None:
+                metrics["friction"] = friction
+        except Exception:  # noqa: BLE001 - a friction map's problem must not lose the measurement
+            self.log.exception("could not map the friction")
         contacts, misfit, free = contact_evidence(
             model, radius, scatter, job.surface.free_space_margin_mm
         )
@@ -748,6 +757,41 @@ class Run:
         if self.live is not None:
             self.live.surface(surface.points, mesh)
         return self.reconstruction
+
+    def survey_friction(self, points: np.ndarray) -> dict[str, Any] | None:
+        """friction.csv (the friction map at the measured surface's points) and
+        friction_strokes.csv (the strokes' mean friction and its sd) from the contacts located on
+        the tip; the metrics for results.json, None with too few sliding contacts."""
+        t0 = time.perf_counter()
+        survey = friction_survey(self.sensing, points, self.job)
+        if survey is None:
+            self.log.info("friction: too few sliding contacts located on the tip to map it")
+            return None
+        lines = ["x_mm,y_mm,z_mm,friction,friction_sd"] + [
+            f"{x:.4f},{y:.4f},{z:.4f},{m:.4f},{d:.4f}"
+            for (x, y, z), m, d in zip(points.tolist(), survey.mean, survey.sd, strict=True)
+        ]
+        atomic_write_text(self.run_dir.file("friction.csv"), "\n".join(lines) + "\n")
+        lines = ["stroke,samples,start_x_mm,start_y_mm,start_z_mm,friction_mean,friction_sd"] + [
+            f"{i + 1},{r['samples']},{r['start_mm'][0]},{r['start_mm'][1]},{r['start_mm'][2]},"
+            f"{r['mean']:.4f},{r['sd']:.4f}"
+            for i, r in enumerate(survey.strokes)
+        ]
+        atomic_write_text(self.run_dir.file("friction_strokes.csv"), "\n".join(lines) + "\n")
+        m = survey.metrics
+        self.log.info(
+            "friction: %d sliding contacts, median %.3f; %d strokes; the map covers %.0f %% of the "
+            "surface (sd < 0.05)%s (%.1f s)",
+            m["samples"],
+            m["median"],
+            m["strokes"],
+            100 * m["covered"],
+            f", against the simulator's: RMS {m['truth_rms_error']:.3f}"
+            if "truth_rms_error" in m
+            else "",
+            time.perf_counter() - t0,
+        )
+        return m
 
     def write_mesh(self, radius: float) -> tuple[np.ndarray, np.ndarray]:
         """surface_mesh.ply: the triangle mesh of the probe-centre level, tip-compensated; its
@@ -825,7 +869,7 @@ class Run:
             },
             "probe_variance": [round(v, 6) for v in self.variance_trace],
             "servo": self.servo_stats(),
-            "contact_sensing": self.sensing.summary(),  # of this session
+            "contact_sensing": self.sensing.summary(),
         }
 
     def servo_stats(self) -> dict[str, Any]:
