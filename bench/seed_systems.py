@@ -12,7 +12,12 @@ stylus); friction as given. Angles in degrees, friction as |tangential| / normal
 force's direction and the located normal (`[exploration] contact_normal`): CD, RMSD, diameter
 error and the friction the run measured.
 
-Usage: python bench/seed_systems.py normals [--only obj1 ...] [--seeds 1 2 3] [--out DIR]
+`friction`: Table I's jobs (default the cavities and OBJ.6) on a part whose half at x > 0 has μ 0.5
+and the rest 0.2 (`[[cell.friction_regions]]`): the friction map against the simulator's
+(`metrics.friction`: RMS error where the map knows μ to sd 0.05, strokes nearer the other friction).
+
+Usage: python bench/seed_systems.py friction [--only obj1 ...] [--seeds 1] [--updates N] [--out DIR]
+       python bench/seed_systems.py normals [--only obj1 ...] [--seeds 1 2 3] [--out DIR]
        python bench/seed_systems.py contact [--steps N] [--friction MU ...] [--half-windows H ...]
        [--joined H ...]
 """
@@ -197,6 +202,46 @@ def normals(args) -> None:
         print(f"| {stem} | {normal} | " + " | ".join(fmt(v) for v in np.nanmean(a, axis=0)) + " |")
 
 
+TWO_FRICTIONS = (
+    "cell.friction = 0.2\n"
+    "cell.friction_regions = [{ min_mm = [0.0, -500.0, -500.0], max_mm = [500.0, 500.0, 500.0], "
+    "friction = 0.5 }]"
+)
+
+
+def friction(args) -> None:
+    """Table I's jobs on a part whose half at x > 0 has μ 0.5 and the rest 0.2: the friction map
+    against the simulator's (metrics.friction), each job seed in its own process."""
+    jobs = sorted((ROOT / "jobs").glob("obj*.toml"))
+    chosen = [j for j in jobs if j.stem.split("-")[0] in args.only]
+    out_root = Path(args.out or tempfile.mkdtemp(prefix="seed-friction-"))
+    print(f"runs in {out_root}; {platform.processor() or platform.machine()}")
+    print(
+        "| part | seed | updates | sliding contacts | median μ | covered | map RMS error | strokes "
+        "| misclassified | across regions | stroke error max | stroke sd median |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for job in chosen:
+        for seed in args.seeds:
+            overrides = f"seed = {seed}\n{TWO_FRICTIONS}"
+            if args.updates:
+                overrides += f"\nexploration.max_updates = {args.updates}"
+            r = run(job, out_root / f"s{seed}", overrides)
+            if "error" in r:
+                print(f"| {job.stem} | {seed} | {r['error']} |", flush=True)
+                continue
+            f = r["metrics"].get("friction") or {}
+            print(
+                f"| {job.stem} | {seed} | {r['stats']['updates']} | {f.get('samples', 0)} | "
+                f"{fmt(f.get('median'))} | {fmt(f.get('covered'), 2)} | "
+                f"{fmt(f.get('truth_rms_error'))} | {f.get('strokes', 0)} | "
+                f"{f.get('truth_strokes_misclassified', '–')} | "
+                f"{f.get('truth_strokes_across_regions', '–')} | "
+                f"{fmt(f.get('truth_stroke_error_max'))} | {fmt(f.get('stroke_sd_median'))} |",
+                flush=True,
+            )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     sub = ap.add_subparsers(dest="what", required=True)
@@ -213,11 +258,13 @@ def main() -> None:
     t.add_argument("--only", nargs="+", default=["obj1", "obj2", "obj3", "obj4"])
     t.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     t.add_argument("--out", help="where the runs go (default: a new temporary directory)")
+    f = sub.add_parser("friction", help="the friction map against the simulator's, two regions")
+    f.add_argument("--only", nargs="+", default=["obj1", "obj2", "obj3", "obj4", "obj6"])
+    f.add_argument("--seeds", type=int, nargs="+", default=[1])
+    f.add_argument("--updates", type=int, help="each job's update budget (default: the job's)")
+    f.add_argument("--out", help="where the runs go (default: a new temporary directory)")
     args = ap.parse_args()
-    if args.what == "contact":
-        contact(args)
-    else:
-        normals(args)
+    {"contact": contact, "normals": normals, "friction": friction}[args.what](args)
 
 
 if __name__ == "__main__":
