@@ -354,6 +354,20 @@ def _deviation_scale(job: dict) -> tuple[float | None, str]:
     return None, "the deviations' own 99th percentile (no tolerance in the job)"
 
 
+def _surface_view(ax, points: np.ndarray, cavity: bool) -> tuple[np.ndarray, np.ndarray]:
+    """The plot coordinates of surface points on ax: a cavity unrolled (angle about z against
+    height), an exterior part seen from above; the axes labelled."""
+    if cavity:
+        ax.set_xlabel("angle about the z axis (deg)")
+        ax.set_ylabel("z (mm)")
+        ax.set_xlim(-180, 180)
+        return np.degrees(np.arctan2(points[:, 1], points[:, 0])), points[:, 2]
+    ax.set_xlabel("x (mm)")
+    ax.set_ylabel("y (mm)")
+    ax.set_aspect("equal")
+    return points[:, 0], points[:, 1]
+
+
 def _deviation_map(
     points: np.ndarray,
     dev: np.ndarray,
@@ -366,16 +380,7 @@ def _deviation_map(
     plt = _plt()
     limit = scale if scale is not None else _p99(dev)
     fig, ax = plt.subplots(figsize=(6.4, 3.2 if cavity else 4.6))
-    if cavity:
-        x, y = np.degrees(np.arctan2(points[:, 1], points[:, 0])), points[:, 2]
-        ax.set_xlabel("angle about the z axis (deg)")
-        ax.set_ylabel("z (mm)")
-        ax.set_xlim(-180, 180)
-    else:
-        x, y = points[:, 0], points[:, 1]
-        ax.set_xlabel("x (mm)")
-        ax.set_ylabel("y (mm)")
-        ax.set_aspect("equal")
+    x, y = _surface_view(ax, points, cavity)
     order = np.argsort(np.abs(dev))  # the largest deviations on top
     sc = ax.scatter(
         x[order],
@@ -421,16 +426,7 @@ def _friction_map(points: np.ndarray, mu: np.ndarray, sd: np.ndarray, cavity: bo
     contact slid near) the points are grey."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6.4, 3.2 if cavity else 4.6))
-    if cavity:
-        x, y = np.degrees(np.arctan2(points[:, 1], points[:, 0])), points[:, 2]
-        ax.set_xlabel("angle about the z axis (deg)")
-        ax.set_ylabel("z (mm)")
-        ax.set_xlim(-180, 180)
-    else:
-        x, y = points[:, 0], points[:, 1]
-        ax.set_xlabel("x (mm)")
-        ax.set_ylabel("y (mm)")
-        ax.set_aspect("equal")
+    x, y = _surface_view(ax, points, cavity)
     known = sd < FRICTION_MAP_SD
     ax.scatter(x[~known], y[~known], c="0.85", s=3, linewidths=0)
     lo, hi = np.percentile(mu[known], [1, 99]) if known.any() else (0.0, 1.0)
