@@ -418,6 +418,7 @@ def _deviation_map(
 
 
 FRICTION_MAP_SD = 0.05  # points the friction map knows to better than this are coloured
+FRICTION_MAP_SPAN = 0.2  # the colour scale spans at least this much μ
 
 
 def _friction_map(points: np.ndarray, mu: np.ndarray, sd: np.ndarray, cavity: bool) -> str:
@@ -430,6 +431,8 @@ def _friction_map(points: np.ndarray, mu: np.ndarray, sd: np.ndarray, cavity: bo
     known = sd < FRICTION_MAP_SD
     ax.scatter(x[~known], y[~known], c="0.85", s=3, linewidths=0)
     lo, hi = np.percentile(mu[known], [1, 99]) if known.any() else (0.0, 1.0)
+    middle, half = (lo + hi) / 2, max((hi - lo) / 2, FRICTION_MAP_SPAN / 2)  # noise is not a map
+    lo, hi = max(middle - half, 0.0), middle + half
     sc = ax.scatter(
         x[known], y[known], c=mu[known], cmap="viridis", vmin=lo, vmax=hi, s=4, linewidths=0
     )
