@@ -36,8 +36,9 @@ from metrology.gpis import ERGPIS
 
 CONTACT_EVERY = 25  # control cycles between contact samples (4 per planning step at 1 kHz / 10 Hz)
 # A contact's place on the tip is located from the wrench averaged over the in-contact cycles
-# within this many of its sample, either side (one F/T sample locates it to ±14° through a
-# 120 mm stylus at 0.02 N noise; 100 of them to ±1.3°, median; BENCHMARKS.md "Contact location")
+# within this many of its sample, either side (one F/T sample locates it to 12-23°, median,
+# through a 120 mm stylus at 0.02 N noise; ±50 to 1.8-3.0°; BENCHMARKS.md "The other papers'
+# systems")
 SENSING_HALF_WINDOW = 50
 SENSING_MIN_SAMPLES = 20  # fewer in the window: not located (the force's direction stands)
 SLIDING_MIN_MM_S = 2.0  # the setpoints' tangential speed below which a contact is not sliding
@@ -96,8 +97,9 @@ class TipSensing:
         return self.point_mm, self.normal, self.located, self.miss_mm, self.friction, self.sideways
 
     def summary(self) -> dict[str, Any]:
-        """results.json's stats.contact_sensing: how many contacts were located on the tip, and
-        the friction the sliding ones showed (median and 5-95 %), along and across the motion."""
+        """results.json's stats.contact_sensing: how many contacts were located on the tip, the
+        friction the sliding ones showed and their tangential force across the motion (median and
+        5-95 %)."""
         sliding = np.isfinite(self.friction)
         out: dict[str, Any] = {
             "contacts": int(len(self.located)),
