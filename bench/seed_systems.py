@@ -16,7 +16,13 @@ error and the friction the run measured.
 and the rest 0.2 (`[[cell.friction_regions]]`): the friction map against the simulator's
 (`metrics.friction`: RMS error where the map knows μ to sd 0.05, strokes nearer the other friction).
 
-Usage: python bench/seed_systems.py friction [--only obj1 ...] [--seeds 1] [--updates N] [--out DIR]
+`geodesic`: Table II's row for seed 000's geodesic-flow strokes (`[exploration] local_policy`):
+OBJ.1, OBJ.3 and OBJ.7, seeds 1-3, each with the paper's local policy and with the geodesic one:
+CD, RMSD, diameter error, coverage, arm and wall time, and the strokes' fate.
+
+Usage: python bench/seed_systems.py geodesic [--only obj1 ...] [--seeds 1 2 3] [--solver auto]
+       [--out DIR]
+       python bench/seed_systems.py friction [--only obj1 ...] [--seeds 1] [--updates N] [--out DIR]
        python bench/seed_systems.py normals [--only obj1 ...] [--seeds 1 2 3] [--out DIR]
        python bench/seed_systems.py contact [--steps N] [--friction MU ...] [--half-windows H ...]
        [--joined H ...]
@@ -202,6 +208,57 @@ def normals(args) -> None:
         print(f"| {stem} | {normal} | " + " | ".join(fmt(v) for v in np.nanmean(a, axis=0)) + " |")
 
 
+def geodesic(args) -> None:
+    """Table II's new row: the paper's local policy (gradient) against geodesic-flow strokes on
+    OBJ.1, OBJ.3 and OBJ.7 (default), each job seed in its own process (one torch thread)."""
+    jobs = sorted((ROOT / "jobs").glob("obj*.toml"))
+    chosen = [j for j in jobs if j.stem.split("-")[0] in args.only]
+    out_root = Path(args.out or tempfile.mkdtemp(prefix="seed-geodesic-"))
+    print(f"runs in {out_root}; {platform.processor() or platform.machine()}")
+    print(
+        "| part | seed | local policy | CD mm² | RMSD mm | dia. err. mm | coverage | arm s | "
+        "wall s | strokes planned / completed / left / broken |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    table: dict[tuple[str, str], list[tuple]] = {}
+    for job in chosen:
+        for seed in args.seeds:
+            for policy in ("gradient", "geodesic"):
+                overrides = f'seed = {seed}\nexploration.local_policy = "{policy}"'
+                if args.solver:
+                    overrides += f'\ngpis.solver = "{args.solver}"'
+                r = run(job, out_root / f"{policy}-s{seed}", overrides)
+                if "error" in r:
+                    print(f"| {job.stem} | {seed} | {policy} | {r['error']} |", flush=True)
+                    continue
+                m, st = r["metrics"], r["stats"]
+                row = (
+                    m["chamfer_mm2"],
+                    m["rmsd_mm"],
+                    m.get("diameter_error_mm"),
+                    m.get("coverage"),
+                    st["arm_time_s"],
+                    st["wall_time_s"],
+                )
+                table.setdefault((job.stem, policy), []).append(row)
+                s = st.get("geodesic_strokes", {})
+                print(
+                    f"| {job.stem} | {seed} | {policy} | {fmt(row[0])} | {fmt(row[1])} | "
+                    f"{fmt(row[2])} | {fmt(row[3], 3)} | {row[4]:.0f} | {row[5]:.0f} | "
+                    + " / ".join(
+                        str(s.get(k, 0)) for k in ("planned", "completed", "left", "broken")
+                    )
+                    + " |",
+                    flush=True,
+                )
+    print(
+        "\nmeans over the seeds: | part | local policy | CD | RMSD | dia. err. | coverage | arm s |"
+    )
+    for (stem, policy), rows in table.items():
+        a = np.array([[np.nan if v is None else v for v in row[:5]] for row in rows])
+        print(f"| {stem} | {policy} | " + " | ".join(fmt(v) for v in np.nanmean(a, axis=0)) + " |")
+
+
 TWO_FRICTIONS = (
     "cell.friction = 0.2\n"
     "cell.friction_regions = [{ min_mm = [0.0, -500.0, -500.0], max_mm = [500.0, 500.0, 500.0], "
@@ -258,13 +315,20 @@ def main() -> None:
     t.add_argument("--only", nargs="+", default=["obj1", "obj2", "obj3", "obj4"])
     t.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     t.add_argument("--out", help="where the runs go (default: a new temporary directory)")
+    g = sub.add_parser("geodesic", help="Table II's row: gradient against geodesic strokes")
+    g.add_argument("--only", nargs="+", default=["obj1", "obj3", "obj7"])
+    g.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
+    g.add_argument("--solver", default=None, help="gpis.solver for every run (default the job's)")
+    g.add_argument("--out", default=None)
     f = sub.add_parser("friction", help="the friction map against the simulator's, two regions")
     f.add_argument("--only", nargs="+", default=["obj1", "obj2", "obj3", "obj4", "obj6"])
     f.add_argument("--seeds", type=int, nargs="+", default=[1])
     f.add_argument("--updates", type=int, help="each job's update budget (default: the job's)")
     f.add_argument("--out", help="where the runs go (default: a new temporary directory)")
     args = ap.parse_args()
-    {"contact": contact, "normals": normals, "friction": friction}[args.what](args)
+    {"contact": contact, "normals": normals, "friction": friction, "geodesic": geodesic}[args.what](
+        args
+    )
 
 
 if __name__ == "__main__":

@@ -428,6 +428,21 @@ class ExplorationSection(Section):
         "friction tilts it by up to atan(μ)), or the contact located on the tip from the F/T "
         "sensor's force and torque (seed 004's intrinsic contact sensing).",
     )
+    local_policy: Literal["gradient", "geodesic"] = Field(
+        "gradient",
+        description="gradient: slide along the projected gradient of σ²_E every planning step "
+        "(the paper's eq. 7-10); geodesic: follow geodesic flows of the R-GPIS surface, each "
+        "stroke the one of `geodesic_directions` from the contact that gains most σ²_E (seed "
+        "000), under the same force control.",
+    )
+    geodesic_stroke_mm: Annotated[float, Strict(), Field(ge=1, le=500)] = Field(
+        10.0, description="Length of a geodesic stroke (mm); the geodesic policy only."
+    )
+    geodesic_directions: Annotated[int, Strict(), Field(ge=2, le=72)] = Field(
+        8,
+        description="Starting tangents a geodesic stroke is chosen from, evenly round the "
+        "contact's tangent plane; the geodesic policy only.",
+    )
     global_policy: Flag = Field(True, description="Enable the global exploration policy.")
     recontact_policy: Flag = Field(True, description="Enable the contact recovery policy.")
 

@@ -18,13 +18,16 @@ from metrology.control.chunks import MotionChunk
 from metrology.control.motion import MotionController
 from metrology.control.planner import (
     APPROACH,
+    GEODESIC,
     GLOBAL,
     MOVE,
     POLICY_CODES,
     RECONTACT,
     SLIDE,
+    STROKE_STEP_MM,
     TOUCH,
     Planner,
+    geodesic_stroke,
     global_target,
     local_direction,
     unit,
@@ -61,6 +64,11 @@ APPROACH_ZONE_MM = 4.0  # the last stretch before an expected contact runs at ap
 GLOBAL_MIN_CONTACTS = 20  # a global move needs an S_recon: at least this many contacts
 APPROACH_TIMEOUT_S = 120.0  # the first contact must come within this much arm time
 BOX_MARGIN_MM = 1.0  # a step's moves are clamped to the box round its path, this much wider
+# The geodesic policy aims each planning step at the point of its stroke this far ahead of the
+# probe's nearest; a probe this far from every point of its stroke (where the model's surface is
+# not yet the part's) leaves it for a new one from where it is
+STROKE_LOOKAHEAD_MM = 1.0
+STROKE_OFF_MM = 3.0
 
 
 @dataclass(frozen=True)
@@ -153,6 +161,9 @@ class IterationRecord:
     kept: tuple[int, int] = (0, 0)  # contacts, void points kept by the model after de-duplication
     planner_wait_s: dict[str, float] = field(default_factory=dict)  # real time: the arm held
     sensing: TipSensing = field(default_factory=TipSensing.empty)  # a row per contact
+    # the geodesic policy's strokes: planned, followed to their end ("completed"), left where the
+    # probe was STROKE_OFF_MM off them ("left"), broken off by a recontact or a global move
+    strokes: dict[str, int] = field(default_factory=dict)
 
 
 def sense_contacts(
@@ -237,6 +248,8 @@ class Explorer:
         self._moving = APPROACH  # the policy whose motion is under way (every move of a policy
         # method belongs to it), for the cycles of a motion a fault stops
         self._partial: IterationRecord | None = None
+        self._stroke: np.ndarray | None = None  # the geodesic stroke being followed, (m, 3) mm
+        self._stroke_at = 0  # the index of its point nearest the probe at the last step
 
     @property
     def updates(self) -> int:
@@ -503,16 +516,66 @@ class Explorer:
             q.exploration_var_grad, x[2], self.lo[2], self.hi[2], self.cfg.workspace_penalty
         )
         force = self.force if self.in_contact(self.force) else 1e-9 * self.last_normal
+        policy, toward = SLIDE, grad_a
+        if self.cfg.local_policy == "geodesic":
+            ahead = self._along_stroke(x)
+            if ahead is not None:  # None: no surface to plan on yet, the gradient's step
+                policy, toward = GEODESIC, ahead
         d = local_direction(
             force,
-            grad_a,
+            toward,
             self.cfg.alpha,
             self.cfg.gamma,
             self.cfg.f_target_n,
             fallback_tangent=self._fallback_tangent(),
         )
-        self._moving = SLIDE
-        return self._take(self.mc.hybrid_step(d, self.cfg.step_dt), SLIDE)
+        self._moving = policy
+        return self._take(self.mc.hybrid_step(d, self.cfg.step_dt), policy)
+
+    def _along_stroke(self, x: np.ndarray) -> np.ndarray | None:
+        """The geodesic policy's heading at the probe centre x: toward the point of its stroke
+        STROKE_LOOKAHEAD_MM further along it than the point nearest the probe; a new stroke
+        (`geodesic_stroke`) when there is none, the nearest is its end, or the probe is
+        STROKE_OFF_MM off it. The force term of eq. 10 keeps the contact, the projection onto the
+        force's tangent plane the heading on the part's surface. None where the model has no
+        surface at x yet."""
+        rec = self._record
+        assert rec is not None
+        path = self._stroke
+        if path is not None:
+            d = np.linalg.norm(path[self._stroke_at :] - x, axis=1)
+            self._stroke_at += int(np.argmin(d))
+            if float(d.min()) > STROKE_OFF_MM:
+                rec.strokes["left"] = rec.strokes.get("left", 0) + 1
+                path = None
+            elif self._stroke_at >= len(path) - 1:
+                rec.strokes["completed"] = rec.strokes.get("completed", 0) + 1
+                path = None
+        if path is None:
+            path = geodesic_stroke(
+                self.model.surface_field,
+                self.model.exploration_variance,
+                x,
+                self.cfg.geodesic_stroke_mm,
+                self.cfg.geodesic_directions,
+                self.lo,
+                self.hi,
+                self.cfg.workspace_penalty,
+            )
+            self._stroke, self._stroke_at = path, 0
+            if path is None:
+                return None
+            rec.strokes["planned"] = rec.strokes.get("planned", 0) + 1
+        ahead = min(
+            self._stroke_at + int(round(STROKE_LOOKAHEAD_MM / STROKE_STEP_MM)), len(path) - 1
+        )
+        return path[ahead] - x
+
+    def _break_stroke(self) -> None:
+        """A recontact or a global move leaves the geodesic stroke under way (counted)."""
+        if self._stroke is not None and self._record is not None:
+            self._record.strokes["broken"] = self._record.strokes.get("broken", 0) + 1
+        self._stroke = None
 
     def _fallback_tangent(self) -> np.ndarray:
         """Before the model knows anything: slide round the part (about the vertical)."""
@@ -529,6 +592,7 @@ class Explorer:
         S_recon: left to itself the probe would spend the rest of the budget recontacting in the
         air."""
         self._moving = RECONTACT
+        self._break_stroke()  # a geodesic stroke is planned again from the new contact
         q = self.model.query(self.centre())
         d = q.toward_surface if np.any(q.toward_surface) else -self.last_normal
         steps = self._take(
@@ -554,6 +618,7 @@ class Explorer:
     def _global(self) -> int:
         """Redirect to the most uncertain point of S_recon (eq. 11-12)."""
         self._moving = GLOBAL
+        self._break_stroke()
         surface = self.model.surface(self.lo, self.hi, self.cfg.global_resolution_mm)
         if not len(surface.points):
             return 0

@@ -7,13 +7,21 @@ Points are probe-centre positions (mm); forces are contact forces on the probe, 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
+from metrology.geometry import geodesics, tangent_fan
+from metrology.geometry.geodesic import Field
+
+STROKE_STEP_MM = 0.5  # arc length of a geodesic stroke's integration step (and between its points)
+STROKE_GAIN_EVERY_MM = 2.0  # a stroke's gain is its utility's mean at points this far apart
+
 SLIDE, GLOBAL, RECONTACT, APPROACH = "slide", "global", "recontact", "approach"
 TOUCH, MOVE = "touch", "move"  # a touch step's cycles; moves between steps
-POLICY_CODES = {APPROACH: 0, SLIDE: 1, GLOBAL: 2, RECONTACT: 3, TOUCH: 4, MOVE: 5}
+GEODESIC = "geodesic"  # the local policy's sliding along geodesic flows (seed 000)
+POLICY_CODES = {APPROACH: 0, SLIDE: 1, GLOBAL: 2, RECONTACT: 3, TOUCH: 4, MOVE: 5, GEODESIC: 6}
 POLICY_COLOURS = {
     SLIDE: (0, 0, 0),
     GLOBAL: (220, 30, 30),
@@ -21,6 +29,7 @@ POLICY_COLOURS = {
     APPROACH: (120, 120, 120),
     TOUCH: (0, 150, 60),
     MOVE: (190, 150, 0),
+    GEODESIC: (140, 40, 170),
 }
 
 
@@ -81,6 +90,44 @@ def global_target(
 ) -> np.ndarray:
     """x_global = argmax over S_recon of a(x) (eq. 11)."""
     return points[int(np.argmax(utility(var, points[:, 2], z_min, z_max, weight)))]
+
+
+def geodesic_stroke(
+    field: Field,
+    variance: Callable[[np.ndarray], np.ndarray],
+    x: np.ndarray,
+    length_mm: float,
+    directions: int,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    weight: float,
+) -> np.ndarray | None:
+    """The next stroke of the geodesic local policy (seed 000): of the geodesic flows of
+    `length_mm` from x (3,) mm on the surface's level set through it, along `directions` tangents
+    evenly round it, the one whose utility a = σ²_E − ψ_z (eq. 8) is highest on average at points
+    STROKE_GAIN_EVERY_MM apart along it (what exploring it would gain; points past the workspace
+    box's sides gain no variance, and a flow that stops short of the length, where the surface
+    has no normal, gains in proportion to the length it has). Its points (m, 3) mm,
+    STROKE_STEP_MM apart; None where the surface has no normal at x (an untrained model)."""
+    x = np.asarray(x, dtype=np.float64)
+    _, g, _ = field(x[None], False)
+    if float(np.linalg.norm(g[0])) < 1e-9:
+        return None
+    flows = geodesics(field, x, tangent_fan(g[0], directions), length_mm, STROKE_STEP_MM)
+    every = max(1, int(round(STROKE_GAIN_EVERY_MM / STROKE_STEP_MM)))
+    samples = flows.points[:, every::every]  # (k, s, 3)
+    if samples.shape[1] == 0:
+        samples = flows.points[:, -1:]
+    k, s = samples.shape[:2]
+    var = np.asarray(variance(samples.reshape(-1, 3))).reshape(k, s)
+    inside = np.all((samples[..., :2] >= lo[:2]) & (samples[..., :2] <= hi[:2]), axis=2)
+    a = np.where(inside, var, 0.0) - workspace_penalty(samples[..., 2], lo[2], hi[2], weight)[0]
+    gain = a.mean(axis=1) * flows.lengths / max(length_mm, 1e-12)
+    best = int(np.argmax(gain))
+    if flows.lengths[best] <= 0:
+        return None
+    went = int(round(flows.lengths[best] / (length_mm / (flows.points.shape[1] - 1))))
+    return flows.points[best, : went + 1]
 
 
 def unit(v: np.ndarray) -> np.ndarray:

@@ -25,6 +25,7 @@ from metrology.gpis.inducing import InducingGP
 from metrology.gpis.kernels import make_kernel
 from metrology.gpis.uncertainty import RHO_CAP, ContactScatter, PosteriorErrors
 
+HESSIAN_STEP_MM = 0.01  # central differences of the exact gradient give the surface's Hessian
 DEDUP_FRACTION = (
     0.25  # contacts closer than this times the void spacing to a kept one are duplicates
 )
@@ -328,6 +329,27 @@ class ERGPIS:
             grad,
             sign * grad / norm if norm > 0 else np.zeros(3),
         )
+
+    def surface_field(
+        self, points, hessian: bool = False
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """The surface GP's mean (n,) at points (n, 3) mm, its gradient (n, 3) and, asked, its
+        Hessian (n, 3, 3): central differences of the exact gradient, HESSIAN_STEP_MM either side
+        (an error of (h/ℓ)² of the curvature: 1e-6 at ℓ = 10 mm). The geodesic flows' field
+        (`geometry.geodesics`)."""
+        gp, _ = self._surface_gp()
+        x = check_points(points)
+        if not hessian:
+            p = gp.predict(x, variance=False, gradients=True)
+            return p["mean"], p["mean_grad"], None
+        h = HESSIAN_STEP_MM
+        offsets = np.concatenate([np.zeros((1, 3)), h * np.eye(3), -h * np.eye(3)])  # (7, 3)
+        p = gp.predict(
+            (x[:, None, :] + offsets[None]).reshape(-1, 3), variance=False, gradients=True
+        )
+        g = p["mean_grad"].reshape(len(x), 7, 3)
+        hess = (g[:, 1:4] - g[:, 4:7]) / (2 * h)  # row a: ∂∇f/∂x_a
+        return p["mean"].reshape(len(x), 7)[:, 0], g[:, 0], 0.5 * (hess + hess.transpose(0, 2, 1))
 
     def surface_sigma_mm(self, points) -> np.ndarray:
         """Posterior standard deviation of the surface position along its normal: σ_μ / |∇μ| (mm).

@@ -50,6 +50,7 @@ class Checkpoint:
     ft_samples: int = 0  # F/T samples read, and rejected by the spike filter, before it
     ft_rejected: int = 0
     sensing: TipSensing = field(default_factory=TipSensing.empty)  # the contacts on the tip
+    strokes: dict[str, int] = field(default_factory=dict)  # the geodesic policy's stroke counts
 
     @property
     def updates(self) -> int:
@@ -108,6 +109,8 @@ class Recorder:
             "variance_trace": np.array(checkpoint.variance_trace),
             "arm_time_s": np.array(checkpoint.arm_time_s),
             "ft_counts": np.array([checkpoint.ft_samples, checkpoint.ft_rejected]),
+            "stroke_names": np.array(list(checkpoint.strokes), dtype=str),
+            "stroke_counts": np.array(list(checkpoint.strokes.values()), dtype=np.int64),
         }
         state |= {
             f"sensing_{name}": column
@@ -126,6 +129,8 @@ class Recorder:
                 state = {key: npz[key] for key in npz.files}
             names, counts = state.pop("policy_names"), state.pop("policy_counts")
             ft = state.pop("ft_counts", np.zeros(2, dtype=int))  # none before the spike filter
+            stroke_names = state.pop("stroke_names", np.empty(0, dtype=str))  # none before them
+            stroke_counts = state.pop("stroke_counts", np.empty(0, dtype=np.int64))
             explorer = ExplorerState(state.pop("setpoint"), state.pop("last_normal"))
             sensing = sensing_of(state)
             for name in SENSING_KEYS:
@@ -139,6 +144,7 @@ class Recorder:
                 ft_samples=int(ft[0]),
                 ft_rejected=int(ft[1]),
                 sensing=sensing,
+                strokes={str(k): int(v) for k, v in zip(stroke_names, stroke_counts, strict=True)},
             )
             required = CHECKPOINT_MODEL_KEYS + (R_GPIS_KEYS if with_rgpis else ())
             missing = [key for key in required if key not in state]

@@ -98,6 +98,7 @@ def reevaluate(
     run.arm_time_before_s = float(stats.get("arm_time_s", 0.0))
     run.ft_before = (int(stats.get("ft_samples", 0)), int(stats.get("ft_rejected", 0)))
     run.policy_steps = dict(stats.get("policy_steps", {}))
+    run.strokes = dict(stats.get("geodesic_strokes", {}))
     run.variance_trace = list(stats.get("probe_variance", []))
     run.cell_description = saved_results.get("cell", "")
     state = dict(np.load(source_dir.file("checkpoint.npz"), allow_pickle=True))

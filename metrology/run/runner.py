@@ -410,6 +410,7 @@ class Run:
         self.ft_before = (0, 0)  # F/T samples read and rejected in the runs before a resume
         self.arm_time_before_s = 0.0  # arm time of the runs before a resume
         self.policy_steps: dict[str, int] = {}
+        self.strokes: dict[str, int] = {}  # the geodesic policy's (IterationRecord.strokes)
         self.planner_wait_s: dict[str, float] = {}  # real time: the arm held for the planner
         self.variance_trace: list[float] = []
         self.sensing = TipSensing.empty()  # this session's contacts located on the tip
@@ -533,6 +534,7 @@ class Run:
                 self.log.info("dropped %d trace part(s) the checkpoint does not cover", dropped)
             self.model = ERGPIS.from_state(job.gpis, rng, saved.model)
             self.policy_steps = dict(saved.policy_steps)
+            self.strokes = dict(saved.strokes)
             self.variance_trace = list(saved.variance_trace)
             self.sensing = saved.sensing
             self.arm_time_before_s = saved.arm_time_s
@@ -624,6 +626,8 @@ class Run:
         """An iteration's trace part and its statistics."""
         for policy, steps in rec.policy_steps.items():
             self.policy_steps[policy] = self.policy_steps.get(policy, 0) + steps
+        for key, count in rec.strokes.items():
+            self.strokes[key] = self.strokes.get(key, 0) + count
         for policy, waited in rec.planner_wait_s.items():
             self.planner_wait_s[policy] = self.planner_wait_s.get(policy, 0.0) + waited
         self.variance_trace.extend(rec.probe_variance)
@@ -643,6 +647,7 @@ class Run:
                 self.arm_time_s,
                 *self.ft_counts,
                 self.sensing,
+                self.strokes,
             )
         )
 
@@ -848,6 +853,10 @@ class Run:
             "contacts": int(len(model.contacts)) if model else 0,
             "void_points": int(len(model.void)) if model else 0,
             "policy_steps": dict(self.policy_steps),
+            "geodesic_strokes": {
+                key: int(self.strokes.get(key, 0))
+                for key in ("planned", "completed", "left", "broken")
+            },
             "ft_samples": self.ft_counts[0],
             "ft_rejected": self.ft_counts[1],
             "ft_out_of_order": (
