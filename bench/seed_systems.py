@@ -16,11 +16,17 @@ error and the friction the run measured.
 and the rest 0.2 (`[[cell.friction_regions]]`): the friction map against the simulator's
 (`metrics.friction`: RMS error where the map knows μ to sd 0.05, strokes nearer the other friction).
 
+`identify`: which part is this (seeds 001, 002): a library of the eight benchmark parts at scales
+0.9, 1 and 1.1 and frictions 0.2 and 0.5 (48 candidates); each explored at a random pose per seed
+with `[identify] stop_at_posterior` 0.95: the share identified right and the updates it took.
+
 `geodesic`: Table II's row for seed 000's geodesic-flow strokes (`[exploration] local_policy`):
 OBJ.1, OBJ.3 and OBJ.7, seeds 1-3, each with the paper's local policy and with the geodesic one:
 CD, RMSD, diameter error, coverage, arm and wall time, and the strokes' fate.
 
-Usage: python bench/seed_systems.py geodesic [--only obj1 ...] [--seeds 1 2 3] [--solver auto]
+Usage: python bench/seed_systems.py identify [--only obj1 ...] [--scales 1] [--frictions 0.2]
+       [--seeds 1 2 3] [--updates 60] [--every 5] [--out DIR]
+       python bench/seed_systems.py geodesic [--only obj1 ...] [--seeds 1 2 3] [--solver auto]
        [--out DIR]
        python bench/seed_systems.py friction [--only obj1 ...] [--seeds 1] [--updates N] [--out DIR]
        python bench/seed_systems.py normals [--only obj1 ...] [--seeds 1 2 3] [--out DIR]
@@ -259,6 +265,116 @@ def geodesic(args) -> None:
         print(f"| {stem} | {policy} | " + " | ".join(fmt(v) for v in np.nanmean(a, axis=0)) + " |")
 
 
+def _scaled(part: str, scale: float) -> dict[str, float]:
+    """A benchmark part's parameters with every length (a `_mm` one) scaled."""
+    return {
+        k: round(v * scale, 6) if k.endswith("_mm") else v for k, v in PARTS[part].defaults.items()
+    }
+
+
+def _inline(table: dict) -> str:
+    return "{ " + ", ".join(f"{k} = {v!r}" for k, v in table.items()) + " }"
+
+
+def identify(args) -> None:
+    """Which part is this: the eight benchmark parts at the scales and frictions given, each a
+    candidate of one library (a generator entry of library.toml per part × scale × friction),
+    each explored at a random pose (a turn about z, ±3 mm in x and y) per job seed, with
+    `[identify] stop_at_posterior` 0.95 over at most --updates updates."""
+    out_root = Path(args.out or tempfile.mkdtemp(prefix="seed-identify-"))
+    library = out_root / "library"
+    library.mkdir(parents=True, exist_ok=True)
+    classes = [
+        (part, scale, mu)
+        for part in [f"obj{i}" for i in range(1, 9)]
+        for scale in args.library_scales
+        for mu in args.library_frictions
+    ]
+
+    def name(part, scale, mu) -> str:
+        return f"{part} x{scale:g} mu{mu:g}"
+
+    lines = []
+    for part, scale, mu in classes:
+        lines.append(
+            f'[[parts]]\nname = "{name(part, scale, mu)}"\ngenerator = "{part}"\n'
+            f"params = {_inline(_scaled(part, scale))}\nfriction = {mu}\n"
+        )
+    (library / "library.toml").write_text("\n".join(lines))
+    print(
+        f"runs in {out_root}; {len(classes)} candidates; "
+        f"{platform.processor() or platform.machine()}"
+    )
+    print(
+        "| part | scale | μ | seed | pose (x, y mm, rz °) | identified | posterior | right | "
+        "updates run | updates to 0.95 | strokes | wall s |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    right, total, reached = 0, 0, []
+    jobs = {j.stem.split("-")[0]: j for j in sorted((ROOT / "jobs").glob("obj*.toml"))}
+    for part in args.only:
+        for scale in args.scales:
+            for mu in args.frictions:
+                for seed in args.seeds:
+                    rng = np.random.default_rng(
+                        [seed, int(part[3:]), int(scale * 100), int(mu * 100)]
+                    )
+                    pose = [
+                        *(round(float(v), 3) for v in rng.uniform(-3, 3, 2)),
+                        0.0,
+                        0.0,
+                        0.0,
+                        round(float(rng.uniform(0, 360)), 2),
+                    ]
+                    identify_table = {
+                        "library": str(library),
+                        "benchmark_parts": False,
+                        "every_updates": args.every,
+                        "stop_at_posterior": 0.95,
+                    }
+                    overrides = "\n".join(
+                        [
+                            f"seed = {seed}",
+                            f"part.params = {_inline(_scaled(part, scale))}",
+                            f"part.pose_mm_deg = {pose}",
+                            f"cell.friction = {mu}",
+                            f"exploration.max_updates = {args.updates}",
+                            "features = []",
+                            f"identify = {_inline(identify_table)}".replace("'", '"').replace(
+                                "False", "false"
+                            ),
+                        ]
+                    )
+                    r = run(jobs[part], out_root / f"{part}-x{scale:g}-mu{mu:g}-s{seed}", overrides)
+                    where = (
+                        f"| {part} | {scale:g} | {mu:g} | {seed} | "
+                        f"{pose[0]:.1f}, {pose[1]:.1f}, {pose[5]:.0f} |"
+                    )
+                    if "error" in r:
+                        print(f"{where} {r['error']} |", flush=True)
+                        continue
+                    found = r["identification"]
+                    truth = name(part, scale, mu)
+                    ok = found.get("identified") == truth
+                    right += ok
+                    total += 1
+                    at = found.get("confident_at", {}).get("updates")
+                    if at is not None and found["confident_at"]["best"] == truth:
+                        reached.append(at)
+                    print(
+                        f"{where} {found.get('identified') or 'none'} | "
+                        f"{fmt(found.get('posterior'), 4)} | {'yes' if ok else 'NO'} | "
+                        f"{r['stats']['updates']} | {at if at is not None else '–'} | "
+                        f"{found.get('strokes', 0)} | {r['stats']['wall_time_s']:.0f} |",
+                        flush=True,
+                    )
+    print(
+        f"\n{right} of {total} identified right ({100 * right / max(total, 1):.0f} %); updates to "
+        f"posterior 0.95 on the right part: median {np.median(reached) if reached else '–'}, max "
+        f"{max(reached) if reached else '–'} ({len(reached)} runs)"
+    )
+
+
 TWO_FRICTIONS = (
     "cell.friction = 0.2\n"
     "cell.friction_regions = [{ min_mm = [0.0, -500.0, -500.0], max_mm = [500.0, 500.0, 500.0], "
@@ -320,15 +436,30 @@ def main() -> None:
     g.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     g.add_argument("--solver", default=None, help="gpis.solver for every run (default the job's)")
     g.add_argument("--out", default=None)
+    i = sub.add_parser("identify", help="which part is this: the library's parts at random poses")
+    i.add_argument("--only", nargs="+", default=[f"obj{k}" for k in range(1, 9)])
+    i.add_argument("--scales", type=float, nargs="+", default=[0.9, 1.0, 1.1])
+    i.add_argument("--frictions", type=float, nargs="+", default=[0.2, 0.5])
+    i.add_argument("--library-scales", type=float, nargs="+", default=[0.9, 1.0, 1.1])
+    i.add_argument("--library-frictions", type=float, nargs="+", default=[0.2, 0.5])
+    i.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
+    i.add_argument("--updates", type=int, default=60, help="each run's update budget at most")
+    i.add_argument("--every", type=int, default=5, help="[identify] every_updates")
+    i.add_argument("--out", default=None)
     f = sub.add_parser("friction", help="the friction map against the simulator's, two regions")
     f.add_argument("--only", nargs="+", default=["obj1", "obj2", "obj3", "obj4", "obj6"])
     f.add_argument("--seeds", type=int, nargs="+", default=[1])
     f.add_argument("--updates", type=int, help="each job's update budget (default: the job's)")
     f.add_argument("--out", help="where the runs go (default: a new temporary directory)")
     args = ap.parse_args()
-    {"contact": contact, "normals": normals, "friction": friction, "geodesic": geodesic}[args.what](
-        args
-    )
+    chosen = {
+        "contact": contact,
+        "normals": normals,
+        "friction": friction,
+        "geodesic": geodesic,
+        "identify": identify,
+    }
+    chosen[args.what](args)
 
 
 if __name__ == "__main__":

@@ -94,9 +94,11 @@ def validate(job: JobPath) -> None:
 def _warn(path: Path, job: Job) -> None:
     """The part checked against the job (JobError when it cannot run), and what a valid job will
     not get, as warnings before any arm time is spent."""
-    from metrology.measure import checked_reference, job_warnings
+    from metrology.measure import checked_candidates, checked_reference, job_warnings
 
-    for line in job_warnings(job, checked_reference(job)):
+    mesh = checked_reference(job)
+    checked_candidates(job)  # a library that cannot be read is refused before the run too
+    for line in job_warnings(job, mesh):
         typer.echo(f"warning: {_printable(path)}: {line}", err=True)
 
 

@@ -5,11 +5,11 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-SCHEMA_VERSION = 9  # v3: features' uncertainty_lower; v4: run_uuid; v5: warnings;
+SCHEMA_VERSION = 10  # v3: features' uncertainty_lower; v4: run_uuid; v5: warnings;
 # v6: features' fitted_to, model_bias_mm, edge_points_dropped; v7: traceability (software_commit,
 # job_file, job_sha256, drawing, temperature_c, cell, local times), features' n_points, element
 # and profile; v8: alignments, features' datum and datums; v9: source_run_uuid, source_run_dir (a
-# re-evaluation's source run)
+# re-evaluation's source run); v10: identification
 STATUSES = ("complete", "incomplete", "safety_stop", "failed")
 VERDICTS = ("pass", "fail", "indeterminate", "not_measured")
 
@@ -153,6 +153,9 @@ class RunResults:
     # residuals_mm; or name, datums and not_measured (why it could not be built)
     alignments: list[dict[str, Any]] = field(default_factory=list)
     metrics: dict[str, float] = field(default_factory=dict)
+    # [identify]: the part identified among the library's candidates, its posterior, the runner-up,
+    # the pose, every candidate and the posterior's history (empty: not asked)
+    identification: dict[str, Any] = field(default_factory=dict)
     stats: dict[str, Any] = field(default_factory=dict)
     missing: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)  # what the result should be read with

@@ -31,6 +31,8 @@ MODELS = [
     jobmod.FrictionRegion,
     jobmod.AlignmentSection,
     jobmod.StepSection,
+    jobmod.IdentifySection,
+    jobmod.LibraryPart,
 ]
 
 
@@ -87,6 +89,8 @@ def test_the_range_column_is_the_schema_s():
         "**`[features.region]": jobmod.RegionSection,
         "**`[calibration]`**": jobmod.CalibrationSection,
         "**`[calibrate]`**": jobmod.CalibrateSection,
+        "**`[identify]`**": jobmod.IdentifySection,
+        "**identification library index": jobmod.LibraryPart,
         "**reference-sphere artefact file": jobmod.Artefact,
         "**probe file": jobmod.Probe,
     }

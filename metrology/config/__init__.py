@@ -1,6 +1,12 @@
 """Job, probe and artefact files: the schema, loading, and the messages users read."""
 
-from metrology.config.loading import job_to_toml, load_artefact, load_job, load_probe
+from metrology.config.loading import (
+    job_to_toml,
+    load_artefact,
+    load_job,
+    load_library,
+    load_probe,
+)
 from metrology.config.schema import (
     FEATURE_GEOMETRIES,
     GLOBAL_START,
@@ -21,7 +27,10 @@ from metrology.config.schema import (
     FeatureSection,
     FrictionRegion,
     GpisSection,
+    IdentifySection,
     Job,
+    Library,
+    LibraryPart,
     MeasureSection,
     MotionSection,
     NetFTSection,
@@ -59,6 +68,9 @@ __all__ = [
     "FaultSection",
     "FeatureSection",
     "GpisSection",
+    "IdentifySection",
+    "Library",
+    "LibraryPart",
     "MeasureSection",
     "Job",
     "FrictionRegion",
@@ -80,5 +92,6 @@ __all__ = [
     "job_to_toml",
     "load_artefact",
     "load_job",
+    "load_library",
     "load_probe",
 ]

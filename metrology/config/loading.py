@@ -10,7 +10,7 @@ import tomli_w
 from pydantic import ValidationError
 
 from metrology.config.messages import format_errors
-from metrology.config.schema import MESH_SUFFIXES, Artefact, Job, Probe, Section
+from metrology.config.schema import MESH_SUFFIXES, Artefact, Job, Library, Probe, Section
 from metrology.errors import JobError
 
 
@@ -53,6 +53,7 @@ _REFERENCES = [
     ("part.nominal", "part", "nominal", "file"),
     ("calibration.directory", "calibration", "directory", "dir"),
     ("calibrate.artefact", "calibrate", "artefact", "file"),
+    ("identify.library", "identify", "library", "dir"),
 ]
 
 
@@ -90,6 +91,13 @@ def _load_referenced(
     except JobError as exc:
         problems.extend(exc.problems)
         return None
+
+
+def load_library(path: str | Path) -> Library:
+    """Read and validate an identification library's index (library.toml); JobError with one
+    line per problem."""
+    path = Path(path)
+    return _validate(Library, _read_toml(path), path)
 
 
 def load_probe(path: str | Path) -> Probe:

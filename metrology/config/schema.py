@@ -1354,6 +1354,100 @@ class Probe(Section):
     )
 
 
+class IdentifySection(Section):
+    """Which part is this (seeds 001, 002): the explored part against a library of nominal
+    meshes, by a sequential Bayesian classifier over per-stroke features."""
+
+    library: str | None = Field(
+        None,
+        description="A directory of candidate parts, relative to the job file: every STL, PLY or "
+        "OBJ file in it (mm, in its own frame; its name the file's stem), and the parts its "
+        "library.toml lists ([[parts]]: a mesh or a benchmark generator, a scale, and the "
+        "friction the part is known to have).",
+    )
+    benchmark_parts: Flag = Field(
+        True,
+        description="The eight benchmark parts (OBJ.1-OBJ.8 at their defaults) are candidates.",
+    )
+    every_updates: Annotated[int, Strict(), Field(ge=1, le=1000)] = Field(
+        10,
+        description="The posterior is updated every this many ER-GPIS updates (and once at the "
+        "end).",
+    )
+    stop_at_posterior: Annotated[float, Strict(), Field(ge=0.5, le=0.999999)] | None = Field(
+        None,
+        description="Stop exploring once one candidate's posterior reaches this; none: explore "
+        "the whole budget.",
+    )
+    min_strokes: Annotated[int, Strict(), Field(ge=1, le=100000)] = Field(
+        10,
+        description="stop_at_posterior stops the exploration only once this many strokes are "
+        "in (a few strokes fit several parts).",
+    )
+    upright: Flag = Field(
+        True,
+        description="The part stands upright on the cell's table: candidates are posed by "
+        "moves and turns about the vertical only; false: any turn.",
+    )
+    fit_sd_mm: Annotated[float, Strict(), Field(gt=0, le=10)] = Field(
+        0.05,
+        description="A stroke's fitting error on the right part: the half-normal scale its RMS "
+        "distance from the posed candidate is judged by (mm).",
+    )
+    friction_sd: Annotated[float, Strict(), Field(gt=0, le=1)] = Field(
+        0.05, description="A stroke's mean friction's spread about its part's friction."
+    )
+
+
+class LibraryPart(Section):
+    """One candidate of an identification library (library.toml's [[parts]])."""
+
+    name: Annotated[str, Field(min_length=1, max_length=80)] = Field(
+        description="The candidate's name, as the report gives it."
+    )
+    mesh: str | None = Field(
+        None, description="Its nominal mesh (STL/PLY/OBJ, mm), relative to library.toml."
+    )
+    generator: str | None = Field(None, description="A benchmark part's name instead of a mesh.")
+    params: dict[str, Number] = Field(
+        default_factory=dict, description="The generator's parameters overriding its defaults."
+    )
+    scale: Annotated[float, Strict(), Field(gt=0.01, le=100)] = Field(
+        1.0, description="The mesh scaled by this about its own origin."
+    )
+    friction: Annotated[float, Strict(), Field(ge=0, le=2)] | None = Field(
+        None, description="The part's Coulomb friction against the probe, where known."
+    )
+    friction_sd: Annotated[float, Strict(), Field(ge=0, le=1)] | None = Field(
+        None,
+        description="The spread of the friction along a stroke on it (seed 002's roughness "
+        "proxy), where known; used only when every candidate gives it.",
+    )
+
+    @model_validator(mode="after")
+    def _check(self) -> LibraryPart:
+        if (self.mesh is None) == (self.generator is None):
+            raise ValueError(
+                "give exactly one of 'mesh' (a file) or 'generator' (a benchmark part)"
+            )
+        if self.generator is not None and self.generator not in PARTS:
+            names = ", ".join(sorted(PARTS))
+            raise ValueError(
+                f"generator: unknown part {self.generator!r} (expected one of {names})"
+            )
+        if self.params and self.generator is None:
+            raise ValueError("params: only applies with 'generator'")
+        return self
+
+
+class Library(Section):
+    """An identification library's index (library.toml)."""
+
+    parts: Annotated[list[LibraryPart], Field(max_length=500)] = Field(
+        default_factory=list, description="The candidates it lists ([[parts]])."
+    )
+
+
 class Job(Section):
     """A whole job file."""
 
@@ -1395,6 +1489,9 @@ class Job(Section):
     report: ReportSection = Field(default_factory=ReportSection)
     calibration: CalibrationSection = Field(default_factory=CalibrationSection)
     calibrate: CalibrateSection = Field(default_factory=CalibrateSection)
+    identify: IdentifySection | None = Field(
+        None, description="Identify the part against a library ([identify]); none: not asked."
+    )
 
     _source: Path | None = PrivateAttr(None)
     _probe: Probe | None = PrivateAttr(None)

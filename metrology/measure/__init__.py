@@ -37,6 +37,15 @@ from metrology.measure.fit import (
     fit_sphere,
     fit_wall,
 )
+from metrology.measure.identify import (
+    Candidate,
+    Identification,
+    Identifier,
+    Strokes,
+    checked_candidates,
+    contact_strokes,
+    load_candidates,
+)
 from metrology.measure.metrics import (
     ReconstructionMetrics,
     chamfer_mm2,
@@ -54,6 +63,13 @@ from metrology.measure.reference import (
 )
 
 __all__ = [
+    "Candidate",
+    "Identification",
+    "Identifier",
+    "Strokes",
+    "checked_candidates",
+    "contact_strokes",
+    "load_candidates",
     "BestFit",
     "Registration",
     "start_from",

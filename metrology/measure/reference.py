@@ -43,7 +43,7 @@ def nominal_mesh(part: PartSection) -> trimesh.Trimesh:
     """The part's nominal model in its own frame (mm): `[part] nominal` (a file, checked as a
     part mesh is), or the part's own mesh or generator, unposed."""
     if part.nominal is not None:
-        return _checked_file(part.nominal)
+        return checked_mesh_file(part.nominal)
     return _unposed_mesh(part)
 
 
@@ -51,10 +51,10 @@ def _unposed_mesh(part: PartSection) -> trimesh.Trimesh:
     if part.generator is not None:
         return PARTS[part.generator].mesh(part.params)
     assert part.mesh is not None
-    return _checked_file(part.mesh)
+    return checked_mesh_file(part.mesh)
 
 
-def _checked_file(path: str) -> trimesh.Trimesh:
+def checked_mesh_file(path: str) -> trimesh.Trimesh:
     """A part mesh file: readable, triangles, finite, in mm, watertight, wound outward
     (MetrologyError naming the file)."""
     try:

@@ -43,9 +43,14 @@ from metrology.files import atomic_write_text, utc_now
 from metrology.geometry import ClosestPoints, mesh_area_mm2
 from metrology.gpis import ERGPIS
 from metrology.measure import (
+    Candidate,
     Frame,
+    Identification,
+    Identifier,
+    checked_candidates,
     checked_reference,
     compensate_mesh,
+    contact_strokes,
     job_warnings,
     nominal_mesh,
 )
@@ -107,6 +112,7 @@ RESUME_BACKOFF_MM = 4.0  # a resume reopens the cell this far off the surface, a
 SIGMA_SAMPLE = (
     4000  # surface points the reported median σ is taken over (exterior runs have 31,000)
 )
+CONFIDENT = 0.95  # results' identification.confident_at: the first update one candidate reached it
 SPIKE_WARN_RATE = 1e-4  # rejected F/T samples above this fraction of all are a warning
 DB_ATTEMPTS, DB_RETRY_S = 3, 1.0  # a run's database row: tries, and the wait before the next (×n)
 # Random streams of a run besides the exploration's (seeded [job.seed, stream]).
@@ -146,6 +152,7 @@ def run_job(
 ) -> RunOutcome:
     """Run an inspection job end to end (or resume one) into its run directory."""
     mesh = checked_reference(job)  # a part the probe cannot start on is refused before the run
+    candidates = checked_candidates(job)  # so is a library that cannot be read
     if db is not None:  # a run that cannot record its row is refused before it starts
         with ResultsDatabase(db) as database:
             database.check_writable()
@@ -166,7 +173,7 @@ def run_job(
         warnings.showwarning = _to_log(log)
         live = LiveView.open(mesh, log, run_id=run_dir.run_id) if viewer else None
         try:
-            return _run(job, run_dir, log, saved, mesh, db, progress, live)
+            return _run(job, run_dir, log, saved, mesh, db, progress, live, candidates)
         finally:
             if live is not None:
                 live.close()
@@ -188,9 +195,10 @@ def _run(
     db: str | Path | None,
     progress: bool,
     live: LiveView | None,
+    candidates: list[Candidate] | None = None,
 ) -> RunOutcome:
     """run_job's run, once its inputs and outputs are checked (`saved`: the checkpoint a resume
-    goes on from)."""
+    goes on from; `candidates`: the parts [identify] tells it from)."""
     started = time.perf_counter()
     log.info(
         "metrology %s: job %s from %s%s",
@@ -219,7 +227,7 @@ def _run(
     )
     run = Run(job, run_dir, log, progress, started, live)
     try:
-        run.prepare(mesh)
+        run.prepare(mesh, candidates)
         run.explore(saved)
         stage(
             progress, "reconstructing the surface (ER-GPIS extraction, tip compensation, metrics)"
@@ -417,6 +425,10 @@ class Run:
         self.reconstruction: Reconstruction | None = None  # once `reconstruct` has run
         self.missing: list[str] = []  # optional stages that produced nothing, and why
         self.job_warnings: list[str] = job.warnings()  # with the mesh's, once `prepare` has run
+        self.identifier: Identifier | None = None  # with [identify], once `prepare` has run
+        self.identification: Identification | None = None  # its latest posterior
+        self.identification_history: list[dict[str, Any]] = []  # one row per posterior update
+        self.identification_stopped: int | None = None  # the update stop_at_posterior stopped at
 
     @property
     def updates(self) -> int:
@@ -462,11 +474,84 @@ class Run:
     def arm_time_s(self) -> float:
         return self.arm_time_before_s + (self.cell.time_s if self.cell is not None else 0.0)
 
-    def prepare(self, mesh: trimesh.Trimesh) -> None:
-        """The part's (checked) reference mesh and the calibration records in use."""
+    def prepare(self, mesh: trimesh.Trimesh, candidates: list[Candidate] | None = None) -> None:
+        """The part's (checked) reference mesh, the calibration records in use, and with
+        [identify] the classifier over its (checked) candidates."""
         self.mesh = mesh
         self.job_warnings = job_warnings(self.job, mesh)
         self.calibration = calibration_in_use(self.job, self.log)
+        if candidates is not None and self.job.identify is not None:
+            self.identifier = Identifier(candidates, self.job.identify)
+            self.log.info("identifying the part among %d candidates", len(candidates))
+
+    # --- identification (seeds 001, 002) ----------------------------------------------
+
+    def identify(self) -> bool:
+        """The posterior over the candidates from the run's strokes so far, logged and kept in the
+        history; whether [identify] stop_at_posterior says the exploration can stop."""
+        cfg = self.job.identify
+        if self.identifier is None or cfg is None:
+            return False
+        s = self.sensing
+        found = self.identifier.update(
+            contact_strokes(s.point_mm, s.located, s.friction), self.updates
+        )
+        if found is None:
+            return False
+        self.identification = found
+        best = found.best
+        self.identification_history.append(
+            {
+                "updates": self.updates,
+                "strokes": found.strokes,
+                "best": best.name,
+                "posterior": round(best.posterior, 6),
+                "none_of_them": round(found.none_posterior, 6),
+                "fit_rms_mm": round(best.fit_rms_mm, 4),
+            }
+        )
+        self.log.info(
+            "identification at update %d (%d strokes): %s %.4f (fit %.3f mm), none of them %.4f",
+            self.updates,
+            found.strokes,
+            best.name,
+            best.posterior,
+            best.fit_rms_mm,
+            found.none_posterior,
+        )
+        stop = cfg.stop_at_posterior
+        return (
+            stop is not None
+            and found.identified is not None
+            and best.posterior >= stop
+            and found.strokes >= cfg.min_strokes
+        )
+
+    def identification_record(self) -> dict[str, Any]:
+        """results.json's `identification` (empty without [identify]): the latest posterior, its
+        history, and the first update at which one candidate reached CONFIDENT."""
+        if self.job.identify is None:
+            return {}
+        if self.identification is None or self.identification.updates != self.updates:
+            self.identify()  # the last updates' strokes too
+        if self.identification is None:
+            return {"identified": None, "message": "no strokes to identify the part from"}
+        out = self.identification.to_dict(self.identification_history)
+        first = next(
+            (
+                h
+                for h in self.identification_history
+                if h["posterior"] >= CONFIDENT and h["posterior"] > h["none_of_them"]
+            ),
+            None,
+        )
+        out["confident_at"] = {
+            "posterior": CONFIDENT,
+            "updates": first["updates"] if first else None,
+            "best": first["best"] if first else None,
+        }
+        out["stopped_exploring"] = self.identification_stopped
+        return out
 
     # --- exploration ----------------------------------------------------------------
 
@@ -608,6 +693,19 @@ class Run:
             while self.updates < ends:
                 self._keep(self.explorer.iteration())
                 self._checkpoint()
+                every = job.identify.every_updates if job.identify is not None else 0
+                if every and self.updates % every == 0 and self.identify() and self.updates < ends:
+                    assert self.identification is not None
+                    best = self.identification.best
+                    self.identification_stopped = self.updates
+                    self.log.info(
+                        "%s identified at posterior %.4f after %d updates: exploration stopped "
+                        "([identify] stop_at_posterior)",
+                        best.name,
+                        best.posterior,
+                        self.updates,
+                    )
+                    break
                 while self.model.scaled_up:
                     self.log.info("%s", self.model.scaled_up.pop(0))
                 var = self.variance_trace[-1] if self.variance_trace else float("nan")
@@ -903,6 +1001,7 @@ class Run:
         results.finished_utc = utc_now().isoformat()
         results.finished_local = datetime.now().astimezone().isoformat(timespec="seconds")
         results.metrics = self.reconstruction.metrics if self.reconstruction else {}
+        results.identification = self.identification_record()
         results.stats = self.stats()
         results.calibration = self.calibration.summary
         results.missing = list(self.missing)
