@@ -9,6 +9,7 @@ import open3d as o3d
 import pytest
 
 from metrology.config import IdentifySection, load_job
+from metrology.control import Explorer
 from metrology.errors import JobError
 from metrology.geometry import ClosestPoints
 from metrology.measure import (
@@ -22,7 +23,7 @@ from metrology.measure import (
 from metrology.measure.reference import part_pose
 from metrology.parts import PARTS
 from metrology.run import run_job
-from tests.jobs import short_job, write_job
+from tests.jobs import interrupt_at, short_job, write_job
 
 POSE = [3.0, -2.0, 0.0, 0.0, 0.0, 37.0]
 
@@ -202,3 +203,20 @@ def test_a_run_identifies_its_part_and_stops_exploring(project):
     assert {c["name"] for c in found["candidates"]} == {"bore", "bore 1.1", "pocket"}
     report = outcome.run_dir.file("report.html").read_text()
     assert "Part identification" in report and "<b>bore</b>" in report
+
+
+def test_a_resumed_run_keeps_the_posteriors_history(project, tmp_path, monkeypatch):
+    identify = {"every_updates": 2, "benchmark_parts": True}
+    job = short_job(
+        project, "obj1-cylindrical-hole.toml", max_updates=6, tables={"identify": identify}
+    )
+    real = interrupt_at(monkeypatch, Explorer, "iteration", 5)
+    run = tmp_path / "run"
+    with pytest.raises(KeyboardInterrupt):
+        run_job(job, out=run, progress=False)
+    monkeypatch.setattr(Explorer, "iteration", real)
+    outcome = run_job(job, resume=run, progress=False)
+    history = json.loads(outcome.run_dir.file("results.json").read_text())["identification"][
+        "history"
+    ]
+    assert [h["updates"] for h in history] == [2, 4, 6]

@@ -4,6 +4,7 @@ the checkpoint it resumes from. The trace's columns are defined here and nowhere
 from __future__ import annotations
 
 import io
+import json
 import shutil
 import zipfile
 from dataclasses import dataclass, field
@@ -51,6 +52,8 @@ class Checkpoint:
     ft_rejected: int = 0
     sensing: TipSensing = field(default_factory=TipSensing.empty)  # the contacts on the tip
     strokes: dict[str, int] = field(default_factory=dict)  # the geodesic policy's stroke counts
+    # [identify]: the posterior's history so far (results.json identification.history)
+    identification_history: list[dict[str, Any]] = field(default_factory=list)
 
     @property
     def updates(self) -> int:
@@ -111,6 +114,7 @@ class Recorder:
             "ft_counts": np.array([checkpoint.ft_samples, checkpoint.ft_rejected]),
             "stroke_names": np.array(list(checkpoint.strokes), dtype=str),
             "stroke_counts": np.array(list(checkpoint.strokes.values()), dtype=np.int64),
+            "identification_history": np.array(json.dumps(checkpoint.identification_history)),
         }
         state |= {
             f"sensing_{name}": column
@@ -131,6 +135,7 @@ class Recorder:
             ft = state.pop("ft_counts", np.zeros(2, dtype=int))  # none before the spike filter
             stroke_names = state.pop("stroke_names", np.empty(0, dtype=str))  # none before them
             stroke_counts = state.pop("stroke_counts", np.empty(0, dtype=np.int64))
+            history = json.loads(str(state.pop("identification_history", "[]")))
             explorer = ExplorerState(state.pop("setpoint"), state.pop("last_normal"))
             sensing = sensing_of(state)
             for name in SENSING_KEYS:
@@ -145,6 +150,7 @@ class Recorder:
                 ft_rejected=int(ft[1]),
                 sensing=sensing,
                 strokes={str(k): int(v) for k, v in zip(stroke_names, stroke_counts, strict=True)},
+                identification_history=history,
             )
             required = CHECKPOINT_MODEL_KEYS + (R_GPIS_KEYS if with_rgpis else ())
             missing = [key for key in required if key not in state]

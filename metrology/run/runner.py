@@ -620,6 +620,7 @@ class Run:
             self.model = ERGPIS.from_state(job.gpis, rng, saved.model)
             self.policy_steps = dict(saved.policy_steps)
             self.strokes = dict(saved.strokes)
+            self.identification_history = list(saved.identification_history)
             self.variance_trace = list(saved.variance_trace)
             self.sensing = saved.sensing
             self.arm_time_before_s = saved.arm_time_s
@@ -692,9 +693,11 @@ class Run:
         with ExplorationProgress(self.show_progress, budget, self.updates - begins, label) as bar:
             while self.updates < ends:
                 self._keep(self.explorer.iteration())
-                self._checkpoint()
                 every = job.identify.every_updates if job.identify is not None else 0
-                if every and self.updates % every == 0 and self.identify() and self.updates < ends:
+                # the posterior before the checkpoint, so that a resume keeps its history
+                stop = every and self.updates % every == 0 and self.identify()
+                self._checkpoint()
+                if stop and self.updates < ends:
                     assert self.identification is not None
                     best = self.identification.best
                     self.identification_stopped = self.updates
@@ -746,6 +749,7 @@ class Run:
                 *self.ft_counts,
                 self.sensing,
                 self.strokes,
+                self.identification_history,
             )
         )
 
