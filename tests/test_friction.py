@@ -83,6 +83,7 @@ def test_a_checkpoint_keeps_the_located_contacts(tmp_path):
         np.zeros(5),
         np.array([0.3, np.nan, np.nan, 0.31, 0.29]),
         np.array([0.01, np.nan, np.nan, 0.0, -0.02]),
+        np.array([1.0, 1.1, 0.9, 1.02, 0.98]),
     )
     model = {"contacts": np.zeros((0, 3)), "void": np.zeros((0, 3)), "e_X": np.zeros((0, 3))}
     model |= {"e_y": np.zeros(0), "updates": np.array(2)}
@@ -113,3 +114,19 @@ def test_a_run_maps_the_friction_and_writes_it(project, tmp_path):
     assert saved["stats"]["contact_sensing"]["located"] > 0
     html = (tmp_path / "run" / "report.html").read_text()
     assert "Surface friction" in html and 'alt="friction map"' in html
+
+
+def test_a_lay_the_ball_can_feel_shows_in_the_strokes_waviness(project, tmp_path):
+    """[cell.texture] on the demo's bore: 0.3 mm across y every 8 mm, the strokes' waviness
+    (tip centres about the reconstructed surface) against the smooth part's, and the lay's own."""
+    lay = {"amplitude_mm": 0.3, "wavelength_mm": 8.0, "direction": [0.0, 1.0, 0.0]}
+    found = {}
+    for name, cell in (("smooth", {}), ("lay", {"texture": lay})):
+        job = short_job(project, max_updates=10, tables={"cell": cell} if cell else None)
+        found[name] = run_job(job, out=tmp_path / name, progress=False).results.metrics["texture"]
+    smooth, rough = found["smooth"], found["lay"]
+    assert "truth_waviness_um_median" not in smooth and rough["truth_waviness_um_median"] > 50
+    assert rough["waviness_um_median"] > smooth["waviness_um_median"] + 20
+    with open(tmp_path / "lay" / "texture_strokes.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == rough["strokes"] > 5 and "truth_waviness_um" in rows[0]

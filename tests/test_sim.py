@@ -5,7 +5,7 @@ import pytest
 import trimesh
 
 from metrology.cell import TOOL_DOWN, SimCell
-from metrology.config import CellSection, FaultSection, MotionSection, Probe
+from metrology.config import CellSection, FaultSection, MotionSection, Probe, TextureSection
 from metrology.control import MotionController, WrenchCompensator
 from metrology.errors import (
     ArmStalled,
@@ -67,6 +67,26 @@ def test_plane_force_is_k_delta_along_the_normal(depth):
     cell = make(PLANE)
     force = cell.update_contact(np.array([3.0, -4.0, 10.0 - depth]))
     np.testing.assert_allclose(force, [0, 0, PROBE.stiffness_n_mm * depth], atol=1e-9)
+
+
+@pytest.mark.parametrize("x", [0.0, 1.0, 2.5, 4.0])
+def test_a_lay_raises_the_surface_by_its_height(x):
+    """[cell.texture]: a lay of 0.1 mm across x with a 4 mm spacing moves the plane's surface
+    along its normal by 0.1 sin(2π x / 4): the same centre presses by that much more or less."""
+    lay = {"amplitude_mm": 0.1, "wavelength_mm": 4.0, "direction": (1.0, 0.0, 0.0)}
+    cell = make(PLANE, QUIET.model_copy(update={"texture": TextureSection(**lay)}))
+    force = cell.update_contact(np.array([x, 0.0, 10.0 - 0.3]))
+    height = 0.1 * np.sin(2 * np.pi * x / 4.0)
+    np.testing.assert_allclose(force, [0, 0, PROBE.stiffness_n_mm * (0.3 + height)], atol=1e-9)
+
+
+def test_between_the_crests_of_a_lay_the_tip_is_free():
+    lay = TextureSection(amplitude_mm=0.2, wavelength_mm=4.0, direction=(1.0, 0.0, 0.0))
+    cell = make(PLANE, QUIET.model_copy(update={"texture": lay}))
+    trough = np.array([3.0, 0.0, 10.0 - 0.1])  # x = 3: the lay is 0.2 below the plane there
+    assert not np.any(cell.update_contact(trough)) and not cell.contacts
+    crest = np.array([1.0, 0.0, 10.0 + 0.1])  # x = 1: 0.2 above, reaching past the plane's r
+    assert cell.update_contact(crest)[2] == pytest.approx(PROBE.stiffness_n_mm * 0.1)
 
 
 @pytest.mark.parametrize("direction", [(0, 0, 1), (1, 1, 1), (-0.3, 0.8, 0.5)])

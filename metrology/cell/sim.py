@@ -74,6 +74,12 @@ class SimCell(Cell):
         self._regions = [
             (tuple(g.min_mm), tuple(g.max_mm), g.friction) for g in cell_cfg.friction_regions
         ]
+        lay = cell_cfg.texture
+        u = np.asarray(lay.direction, dtype=np.float64)
+        self._lay = (
+            lay.amplitude_mm,
+            (u / np.linalg.norm(u) * 2 * math.pi / lay.wavelength_mm).tolist(),
+        )
         self.arm = kinematic_arm(cell_cfg.arm, probe, arm_model)
         self._force_bias = np.asarray(cell_cfg.force_bias_n, dtype=np.float64)
         self._torque_bias = np.asarray(cell_cfg.torque_bias_nmm, dtype=np.float64)
@@ -204,21 +210,26 @@ class SimCell(Cell):
         else:
             predicted = c
         (d, n), (d_pred, _) = self.surface.closest_scalar(c, predicted)
-        if d >= r - 1e-12:
-            self._clear_at = (c, d - r - 1e-9)
+        amplitude = self._lay[0]
+        reach = r + amplitude  # no contact beyond the lay's highest crest
+        if d >= reach - 1e-12:
+            self._clear_at = (c, d - reach - 1e-9)
             return self._free(centre, c)
-        depth = r - d
+        depth = r + self._lay_height(c, d, n) - d
+        if depth <= 1e-12:  # between crests of the lay, clear of the surface
+            self._clear_at = None
+            return self._free(centre, c)
         x = [c[0] + depth * n[0], c[1] + depth * n[1], c[2] + depth * n[2]]
         contacts = [(x, n, depth)]
         gap = math.sqrt(
             (x[0] - predicted[0]) ** 2 + (x[1] - predicted[1]) ** 2 + (x[2] - predicted[2]) ** 2
         )
-        if d_pred - gap < r - SECOND_CONTACT_TOL_MM:
+        if d_pred - gap < reach - SECOND_CONTACT_TOL_MM:
             for _ in range(MAX_PROJECTIONS - 1):  # alternating projections: corners, edges
                 ((d, n),) = self.surface.closest_scalar(x)
-                if d >= r - 1e-12:
+                depth = r + self._lay_height(x, d, n) - d
+                if depth <= 1e-12:
                     break
-                depth = r - d
                 x = [x[0] + depth * n[0], x[1] + depth * n[1], x[2] + depth * n[2]]
                 _add_contact(contacts, x, n, depth)
         self._clear_at = None
@@ -248,6 +259,14 @@ class SimCell(Cell):
                 f = [f[0] - drag * vt[0], f[1] - drag * vt[1], f[2] - drag * vt[2]]
         self.contact_force_world_n = np.array(f)
         return self.contact_force_world_n
+
+    def _lay_height(self, c: list[float], d: float, n) -> float:
+        """The lay's height (`[cell.texture]`) at the mesh point nearest c (d from it along n)."""
+        amplitude, (ux, uy, uz) = self._lay
+        if not amplitude:
+            return 0.0
+        q = (c[0] - d * n[0]) * ux + (c[1] - d * n[1]) * uy + (c[2] - d * n[2]) * uz
+        return amplitude * math.sin(q)
 
     def _friction_at(self, tip: list[float], normal, r: float) -> float:
         """The friction coefficient where the tip (centre `tip`) touches along `normal`: the

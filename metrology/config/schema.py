@@ -245,6 +245,37 @@ class FrictionRegion(Section):
         return np.all((p >= self.min_mm) & (p <= self.max_mm), axis=1)
 
 
+class TextureSection(Section):
+    """A lay on the simulated part's surface: its height along its normal varies as a sinusoid
+    across a direction (a turned bore's feed marks across its axis, a milled face's passes)."""
+
+    amplitude_mm: Annotated[float, Strict(), Field(ge=0, le=2)] = Field(
+        0.0, description="Half the peak-to-valley height of the lay (mm); 0: a smooth surface."
+    )
+    wavelength_mm: Annotated[float, Strict(), Field(ge=0.05, le=500)] = Field(
+        5.0, description="The lay's spacing (mm)."
+    )
+    direction: Vec3 = Field(
+        (0.0, 0.0, 1.0),
+        description="The direction the height varies along, cell frame (normalised): [0, 0, 1] "
+        "rings round a vertical bore, [1, 0, 0] passes along y.",
+    )
+
+    @model_validator(mode="after")
+    def _check(self) -> TextureSection:
+        if not any(self.direction):
+            raise ValueError("direction: must not be the zero vector")
+        return self
+
+    def height_at(self, points) -> np.ndarray:
+        """The lay's height (n,) mm at surface points (n, 3) of the cell frame (+ out of the
+        material)."""
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        u = np.asarray(self.direction, dtype=np.float64)
+        u = u / np.linalg.norm(u)
+        return self.amplitude_mm * np.sin(2 * np.pi * (p @ u) / self.wavelength_mm)
+
+
 class CellSection(Section):
     """Which cell runs the job, and the physics of the simulated one."""
 
@@ -274,6 +305,11 @@ class CellSection(Section):
         description="Where the surface's friction differs ([[cell.friction_regions]]: boxes "
         "of the cell frame, the first that holds the contact point gives its friction; "
         "elsewhere `friction`).",
+    )
+    texture: TextureSection = Field(
+        default_factory=TextureSection,
+        description="The simulated surface's lay ([cell.texture]): a small height field "
+        "measurable against truth.",
     )
     force_noise_n: Annotated[float, Strict(), Field(ge=0, le=5)] = Field(
         0.02, description="F/T force noise, standard deviation (N)."

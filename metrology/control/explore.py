@@ -91,10 +91,12 @@ class TipSensing:
     friction: np.ndarray  # (m,) |tangential force| / normal force where sliding (NaN: not)
     sideways: np.ndarray  # (m,) tangential force across the motion / normal force (0 for Coulomb
     # friction: an F/T calibration check)
+    normal_force_n: np.ndarray  # (m,) the sample's own force along the located normal (N), not
+    # the window's mean: the force's ripple along a stroke
 
     @classmethod
     def empty(cls) -> TipSensing:
-        return cls(np.empty((0, 3)), np.empty((0, 3)), np.empty(0, bool), *np.empty((3, 0)))
+        return cls(np.empty((0, 3)), np.empty((0, 3)), np.empty(0, bool), *np.empty((4, 0)))
 
     def __add__(self, other: TipSensing) -> TipSensing:
         return TipSensing(
@@ -102,7 +104,15 @@ class TipSensing:
         )
 
     def columns(self) -> tuple[np.ndarray, ...]:
-        return self.point_mm, self.normal, self.located, self.miss_mm, self.friction, self.sideways
+        return (
+            self.point_mm,
+            self.normal,
+            self.located,
+            self.miss_mm,
+            self.friction,
+            self.sideways,
+            self.normal_force_n,
+        )
 
     def summary(self) -> dict[str, Any]:
         """results.json's stats.contact_sensing: how many contacts were located on the tip, the
@@ -220,7 +230,8 @@ def sense_contacts(
     sideways = np.where(sliding, np.einsum("ij,ij->i", tip.tangential_n, across) / fn, np.nan)
     centre = chunk.reported_mm[samples] + chunk.force_n[samples] / stiffness_n_mm
     point = centre - radius_mm * tip.normal
-    return TipSensing(point, tip.normal, located, tip.miss_mm, friction, sideways)
+    pressing = np.einsum("ij,ij->i", chunk.force_n[samples], tip.normal)
+    return TipSensing(point, tip.normal, located, tip.miss_mm, friction, sideways, pressing)
 
 
 class Explorer:
@@ -422,7 +433,9 @@ class Explorer:
                         tip.normal,
                         np.array([located]),
                         tip.miss_mm,
-                        *np.full((2, 1), np.nan),
+                        np.full(1, np.nan),  # a touch does not slide: no friction
+                        np.full(1, np.nan),
+                        tip.normal_force_n,
                     )
                     if located and self.cfg.contact_normal == "located":
                         normal = tip.normal[0]

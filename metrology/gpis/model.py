@@ -430,6 +430,17 @@ class ERGPIS:
         ]
         return normals, residuals, new_stroke
 
+    def distance_from_surface(self, points) -> np.ndarray:
+        """The signed distance (n,) mm of probe-centre points (n, 3) from S_recon's median level
+        along its normal, to first order ((μ - level) / |∇μ|; + deeper in the material): the
+        contacts' `contact_residuals` at any points."""
+        gp, sign = self._surface_gp()
+        p = gp.predict(check_points(points), variance=False, gradients=True)
+        level = float(np.median(self._contact_levels()))
+        return (
+            sign * (p["mean"] - level) / np.maximum(np.linalg.norm(p["mean_grad"], axis=1), 1e-12)
+        )
+
     def exploration_variance(self, points) -> np.ndarray:
         """σ²_E (n,) at points (n, 3) mm: the global policy's utility before the penalty."""
         return self.egpis.predict(check_points(points))["var"]

@@ -45,6 +45,7 @@ from metrology.measure.identify import (
     checked_candidates,
     contact_strokes,
     load_candidates,
+    stroke_rows,
 )
 from metrology.measure.metrics import (
     ReconstructionMetrics,
@@ -70,6 +71,7 @@ __all__ = [
     "checked_candidates",
     "contact_strokes",
     "load_candidates",
+    "stroke_rows",
     "BestFit",
     "Registration",
     "start_from",

@@ -100,28 +100,35 @@ class Strokes:
         return len(self.points)
 
 
+def stroke_rows(
+    points, located, gap_mm: float = STROKE_GAP_MM, length_mm: float = STROKE_MAX_MM
+) -> list[np.ndarray]:
+    """The located contacts (points (n, 3) mm, located (n,)) as strokes, each its row indices:
+    runs of contacts each within gap_mm of the one before, cut every length_mm of path (the
+    explorer slides on without lifting: a stroke is a stretch of its path), of at least
+    STROKE_MIN_POINTS contacts."""
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    rows = np.flatnonzero(np.asarray(located, dtype=bool) & np.isfinite(p).all(axis=1))
+    if not len(rows):
+        return []
+    step = np.linalg.norm(np.diff(p[rows], axis=0), axis=1)
+    out = []
+    for run in np.split(np.arange(len(rows)), np.flatnonzero(step > gap_mm) + 1):
+        along = np.r_[0.0, np.cumsum(step[run[:-1]])]
+        piece = np.floor(along / length_mm).astype(int)
+        out += [rows[run[piece == k]] for k in np.unique(piece)]
+    return [r for r in out if len(r) >= STROKE_MIN_POINTS]
+
+
 def contact_strokes(
     points, located, friction, gap_mm: float = STROKE_GAP_MM, length_mm: float = STROKE_MAX_MM
 ) -> Strokes:
-    """The located contacts (points (n, 3) mm on the part, located (n,), friction (n,) NaN where
-    not sliding) as strokes: runs of contacts each within gap_mm of the one before, cut every
-    length_mm of path (the explorer slides on without lifting: a stroke is a stretch of its
-    path), of at least STROKE_MIN_POINTS contacts."""
+    """The located contacts' strokes (`stroke_rows`), each its points and its sliding contacts'
+    friction (friction (n,) NaN where not sliding)."""
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    ok = np.asarray(located, dtype=bool) & np.isfinite(p).all(axis=1)
-    mu = np.asarray(friction, dtype=np.float64)[ok]
-    p = p[ok]
-    if not len(p):
-        return Strokes([], [])
-    step = np.linalg.norm(np.diff(p, axis=0), axis=1)
-    breaks = np.flatnonzero(step > gap_mm) + 1
-    runs = []
-    for run in np.split(np.arange(len(p)), breaks):
-        along = np.r_[0.0, np.cumsum(step[run[:-1]])] if len(run) else np.empty(0)
-        piece = np.floor(along / length_mm).astype(int)
-        runs += [run[piece == k] for k in np.unique(piece)]
-    runs = [r for r in runs if len(r) >= STROKE_MIN_POINTS]
-    return Strokes([p[r] for r in runs], [mu[r][np.isfinite(mu[r])] for r in runs])
+    mu = np.asarray(friction, dtype=np.float64)
+    groups = stroke_rows(p, located, gap_mm, length_mm)
+    return Strokes([p[g] for g in groups], [mu[g][np.isfinite(mu[g])] for g in groups])
 
 
 @dataclass(frozen=True)

@@ -34,6 +34,7 @@ from metrology.measure import (
     reference_samples,
     remove_outliers,
     start_from,
+    stroke_rows,
     tip_intrusion,
 )
 from metrology.results import FeatureResult, fmt_uncertainty, fmt_value
@@ -147,9 +148,60 @@ def friction_survey(sensing: TipSensing, points: np.ndarray, job: Job) -> Fricti
                 elif levels[np.argmin(np.abs(levels - r["mean"]))] != t[0]:
                     wrong += 1
             metrics["truth_stroke_error_max"] = round(max(off), 4)
+
             metrics["truth_strokes_misclassified"] = wrong
             metrics["truth_strokes_across_regions"] = mixed
     return FrictionSurvey(mean, sd, rows, metrics)
+
+
+def texture_survey(
+    sensing: TipSensing, job: Job, model: ERGPIS, radius_mm: float
+) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """The texture the ball felt, stroke by stroke (`measure.stroke_rows`: the located contacts'
+    path cut at lifts and every 10 mm): the RMS about the stroke's mean of its tip centres'
+    distances from the reconstructed surface (µm: the surface GP, ℓ = the kernel's length scale,
+    does not follow what is much shorter than ℓ, so this is the surface's content below it, with
+    the arm's repeatability in it: the smooth simulated cell reads about 40 µm), and the RMS of the
+    normal force about its mean (N). Not an Ra: a ball of the tip's radius bridges what is finer
+    than it. With the simulator's lay, the RMS of its own heights at the contacts, the same way.
+    The rows, and results.json metrics.texture (empty with no stroke)."""
+    p, n = sensing.point_mm, sensing.normal
+    groups = stroke_rows(p, sensing.located)
+    if not groups or not len(model.contacts):
+        return [], {}
+    rows = np.concatenate(groups)
+    distance = np.full(len(p), np.nan)
+    distance[rows] = model.distance_from_surface(p[rows] + radius_mm * n[rows])
+    lay = job.cell.texture if job.cell.backend == "sim" and job.cell.texture.amplitude_mm else None
+    out = []
+    for g in groups:
+        row = {
+            "samples": len(g),
+            "start_mm": p[g[0]].round(3).tolist(),
+            "length_mm": float(np.linalg.norm(np.diff(p[g], axis=0), axis=1).sum()),
+            "waviness_um": 1000 * float(np.std(distance[g])),
+            "force_ripple_n": float(np.nanstd(sensing.normal_force_n[g]))
+            if np.isfinite(sensing.normal_force_n[g]).any()
+            else float("nan"),
+        }
+        if lay is not None:
+            row["truth_waviness_um"] = 1000 * float(np.std(lay.height_at(p[g])))
+        out.append(row)
+    column = {k: np.array([r[k] for r in out], dtype=np.float64) for k in out[0] if k != "start_mm"}
+    metrics: dict[str, Any] = {
+        "strokes": len(out),
+        "waviness_um_median": round(float(np.median(column["waviness_um"])), 2),
+        "waviness_um_p95": round(float(np.percentile(column["waviness_um"], 95)), 2),
+    }
+    if np.isfinite(column["force_ripple_n"]).any():
+        metrics["force_ripple_n_median"] = round(float(np.nanmedian(column["force_ripple_n"])), 4)
+    if lay is not None:
+        error = column["waviness_um"] - column["truth_waviness_um"]
+        metrics["truth_waviness_um_median"] = round(
+            float(np.median(column["truth_waviness_um"])), 2
+        )
+        metrics["truth_waviness_error_um_median"] = round(float(np.median(error)), 2)
+    return out, metrics
 
 
 def measured_surface(model: ERGPIS, job: Job, radius_mm: float) -> MeasuredSurface:

@@ -34,7 +34,16 @@ TRACE_COLUMNS = (
 
 # The model arrays every checkpoint holds (ERGPIS.state()); an ER-GPIS one adds R_GPIS_KEYS.
 CHECKPOINT_MODEL_KEYS = ("contacts", "void", "e_X", "e_y", "updates")
-SENSING_KEYS = ("point_mm", "normal", "located", "miss_mm", "friction", "sideways")  # TipSensing
+SENSING_KEYS = (  # TipSensing's columns
+    "point_mm",
+    "normal",
+    "located",
+    "miss_mm",
+    "friction",
+    "sideways",
+    "normal_force_n",
+)
+SENSING_SINCE = {"normal_force_n"}  # columns a checkpoint written before them lacks (NaN then)
 R_GPIS_KEYS = ("r_X", "r_y")
 
 
@@ -63,9 +72,17 @@ class Checkpoint:
 def sensing_of(state: dict[str, np.ndarray]) -> TipSensing:
     """The contacts located on the tip a checkpoint's arrays hold (none in one written before
     they were located)."""
-    if not all(f"sensing_{name}" in state for name in SENSING_KEYS):
+    if not all(f"sensing_{name}" in state for name in SENSING_KEYS if name not in SENSING_SINCE):
         return TipSensing.empty()
-    return TipSensing(*(np.asarray(state[f"sensing_{name}"]) for name in SENSING_KEYS))
+    rows = len(state["sensing_located"])
+    return TipSensing(
+        *(
+            np.asarray(state[f"sensing_{name}"])
+            if f"sensing_{name}" in state
+            else np.full(rows, np.nan)
+            for name in SENSING_KEYS
+        )
+    )
 
 
 class Recorder:

@@ -76,6 +76,7 @@ from metrology.run.reconstruction import (
     measured_surface,
     reconstruction_warnings,
     surface_metrics,
+    texture_survey,
 )
 from metrology.run.recorder import Checkpoint, Recorder
 
@@ -851,6 +852,9 @@ class Run:
                 metrics["friction"] = friction
         except Exception:  # noqa: BLE001 - a friction map's problem must not lose the measurement
             self.log.exception("could not map the friction")
+        texture = self.survey_texture(radius)
+        if texture:
+            metrics["texture"] = texture
         contacts, misfit, free = contact_evidence(
             model, radius, scatter, job.surface.free_space_margin_mm
         )
@@ -899,6 +903,33 @@ class Run:
             time.perf_counter() - t0,
         )
         return m
+
+    def survey_texture(self, radius_mm: float) -> dict[str, Any]:
+        """texture_strokes.csv (each stroke's waviness and force ripple: `texture_survey`) and the
+        metrics for results.json (empty with no stroke)."""
+        assert self.model is not None
+        rows, metrics = texture_survey(self.sensing, self.job, self.model, radius_mm)
+        if not rows:
+            return metrics
+        truth = "truth_waviness_um" in rows[0]
+        lines = [
+            "stroke,samples,start_x_mm,start_y_mm,start_z_mm,length_mm,waviness_um,force_ripple_n"
+            + (",truth_waviness_um" if truth else "")
+        ] + [
+            f"{i + 1},{r['samples']},{r['start_mm'][0]},{r['start_mm'][1]},{r['start_mm'][2]},"
+            f"{r['length_mm']:.3f},{r['waviness_um']:.2f},{r['force_ripple_n']:.4f}"
+            + (f",{r['truth_waviness_um']:.2f}" if truth else "")
+            for i, r in enumerate(rows)
+        ]
+        atomic_write_text(self.run_dir.file("texture_strokes.csv"), "\n".join(lines) + "\n")
+        self.log.info(
+            "texture: %d strokes, waviness %.1f µm median (force ripple %s N)%s",
+            metrics["strokes"],
+            metrics["waviness_um_median"],
+            metrics.get("force_ripple_n_median", "–"),
+            f", the simulator's lay {metrics['truth_waviness_um_median']:.1f} µm" if truth else "",
+        )
+        return metrics
 
     def write_mesh(self, radius: float) -> tuple[np.ndarray, np.ndarray]:
         """surface_mesh.ply: the triangle mesh of the probe-centre level, tip-compensated; its
