@@ -62,7 +62,7 @@ def _broken(project, old, new):
             "friction = 0.3",
             "friction = 0.3\ncolour = 3",
             "cell.colour: unknown key (expected one of: backend, realtime, ft, xarm, netft, "
-            "friction, friction_regions, force_noise_n, torque_noise_nmm, force_bias_n, "
+            "friction, friction_regions, texture, force_noise_n, torque_noise_nmm, force_bias_n, "
             "torque_bias_nmm, gravity, repeatability_mm, tcp_offset_mm, arm, faults)",
         ),
         (

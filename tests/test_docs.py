@@ -32,6 +32,7 @@ MODELS = [
     jobmod.AlignmentSection,
     jobmod.StepSection,
     jobmod.IdentifySection,
+    jobmod.TextureSection,
     jobmod.LibraryPart,
 ]
 
@@ -78,6 +79,7 @@ def test_the_range_column_is_the_schema_s():
         "**`[cell.netft]`**": jobmod.NetFTSection,
         "**`[cell.faults]`**": jobmod.FaultSection,
         "**`[[cell.friction_regions]]`**": jobmod.FrictionRegion,
+        "**`[cell.texture]`**": jobmod.TextureSection,
         "**`[motion]`**": jobmod.MotionSection,
         "**`[exploration]`**": jobmod.ExplorationSection,
         "**`[gpis]`**": jobmod.GpisSection,
