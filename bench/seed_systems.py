@@ -24,7 +24,12 @@ with `[identify] stop_at_posterior` 0.95: the share identified right and the upd
 OBJ.1, OBJ.3 and OBJ.7, seeds 1-3, each with the paper's local policy and with the geodesic one:
 CD, RMSD, diameter error, coverage, arm and wall time, and the strokes' fate.
 
-Usage: python bench/seed_systems.py identify [--only obj1 ...] [--scales 1] [--frictions 0.2]
+`texture`: OBJ.1 (default) with a lay across y (`[cell.texture]`, 8 mm spacing) of amplitude 0
+(smooth), 0.1 and 0.3 mm: the strokes' waviness (metrics.texture) against the lay's own.
+
+Usage: python bench/seed_systems.py texture [--job obj1-cylindrical-hole] [--amplitudes 0 0.1 0.3]
+       [--wavelength 8] [--seeds 1] [--updates 60] [--out DIR]
+       python bench/seed_systems.py identify [--only obj1 ...] [--scales 1] [--frictions 0.2]
        [--seeds 1 2 3] [--updates 60] [--every 5] [--out DIR]
        python bench/seed_systems.py geodesic [--only obj1 ...] [--seeds 1 2 3] [--solver auto]
        [--out DIR]
@@ -375,6 +380,42 @@ def identify(args) -> None:
     )
 
 
+def texture(args) -> None:
+    """The strokes' waviness (metrics.texture) on a part with a lay across y ([cell.texture]) of
+    each amplitude given (0: smooth, the floor the arm's repeatability sets), against the lay's
+    own heights at the same contacts."""
+    job = ROOT / "jobs" / f"{args.job}.toml"
+    out_root = Path(args.out or tempfile.mkdtemp(prefix="seed-texture-"))
+    print(f"runs in {out_root}; {job.name}; {platform.processor() or platform.machine()}")
+    print(
+        "| amplitude mm | wavelength mm | seed | strokes | waviness µm median (p95) | lay µm "
+        "median | measured − lay µm median | force ripple N median |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
+    for amplitude in args.amplitudes:
+        for seed in args.seeds:
+            lay = {"amplitude_mm": amplitude, "wavelength_mm": args.wavelength}
+            overrides = (
+                f"seed = {seed}\nexploration.max_updates = {args.updates}\n"
+                f"cell.texture = {_inline(lay)[:-2]}, direction = [0.0, 1.0, 0.0] }}"
+            )
+            r = run(job, out_root / f"a{amplitude:g}-s{seed}", overrides)
+            if "error" in r:
+                print(
+                    f"| {amplitude:g} | {args.wavelength:g} | {seed} | {r['error']} |", flush=True
+                )
+                continue
+            t = r["metrics"].get("texture", {})
+            print(
+                f"| {amplitude:g} | {args.wavelength:g} | {seed} | {t.get('strokes', 0)} | "
+                f"{fmt(t.get('waviness_um_median'), 1)} ({fmt(t.get('waviness_um_p95'), 1)}) | "
+                f"{fmt(t.get('truth_waviness_um_median'), 1)} | "
+                f"{fmt(t.get('truth_waviness_error_um_median'), 1)} | "
+                f"{fmt(t.get('force_ripple_n_median'), 3)} |",
+                flush=True,
+            )
+
+
 TWO_FRICTIONS = (
     "cell.friction = 0.2\n"
     "cell.friction_regions = [{ min_mm = [0.0, -500.0, -500.0], max_mm = [500.0, 500.0, 500.0], "
@@ -446,6 +487,13 @@ def main() -> None:
     i.add_argument("--updates", type=int, default=60, help="each run's update budget at most")
     i.add_argument("--every", type=int, default=5, help="[identify] every_updates")
     i.add_argument("--out", default=None)
+    x = sub.add_parser("texture", help="the strokes' waviness against a simulated lay")
+    x.add_argument("--job", default="obj1-cylindrical-hole")
+    x.add_argument("--amplitudes", type=float, nargs="+", default=[0.0, 0.1, 0.3])
+    x.add_argument("--wavelength", type=float, default=8.0)
+    x.add_argument("--seeds", type=int, nargs="+", default=[1])
+    x.add_argument("--updates", type=int, default=60)
+    x.add_argument("--out", default=None)
     f = sub.add_parser("friction", help="the friction map against the simulator's, two regions")
     f.add_argument("--only", nargs="+", default=["obj1", "obj2", "obj3", "obj4", "obj6"])
     f.add_argument("--seeds", type=int, nargs="+", default=[1])
@@ -458,6 +506,7 @@ def main() -> None:
         "friction": friction,
         "geodesic": geodesic,
         "identify": identify,
+        "texture": texture,
     }
     chosen[args.what](args)
 
