@@ -220,3 +220,15 @@ def test_a_resumed_run_keeps_the_posteriors_history(project, tmp_path, monkeypat
         "history"
     ]
     assert [h["updates"] for h in history] == [2, 4, 6]
+
+
+def test_an_identification_that_fails_does_not_lose_the_run(project, monkeypatch):
+    def broken(self, strokes, updates):
+        raise FloatingPointError("a degenerate pose")
+
+    monkeypatch.setattr(Identifier, "update", broken)
+    job = short_job(project, max_updates=4, tables={"identify": {"every_updates": 2}})
+    outcome = run_job(job, out=project / "runs", progress=False)
+    assert outcome.results.status == "complete" and outcome.results.features
+    assert any("identification (FloatingPointError" in m for m in outcome.results.missing)
+    assert "failed" in outcome.results.identification["message"]

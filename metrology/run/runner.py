@@ -494,9 +494,15 @@ class Run:
         if self.identifier is None or cfg is None:
             return False
         s = self.sensing
-        found = self.identifier.update(
-            contact_strokes(s.point_mm, s.located, s.friction), self.updates
-        )
+        try:
+            found = self.identifier.update(
+                contact_strokes(s.point_mm, s.located, s.friction), self.updates
+            )
+        except Exception as exc:  # noqa: BLE001 - identifying must not lose the measurement
+            self.log.exception("identification failed at update %d", self.updates)
+            self.missing.append(f"identification ({type(exc).__name__}: {exc})")
+            self.identifier = None  # not tried again: the run measures on
+            return False
         if found is None:
             return False
         self.identification = found
@@ -536,7 +542,12 @@ class Run:
         if self.identification is None or self.identification.updates != self.updates:
             self.identify()  # the last updates' strokes too
         if self.identification is None:
-            return {"identified": None, "message": "no strokes to identify the part from"}
+            why = (
+                "no strokes to identify the part from"
+                if self.identifier is not None
+                else "the identification failed (run.log has why)"
+            )
+            return {"identified": None, "message": why}
         out = self.identification.to_dict(self.identification_history)
         first = next(
             (
