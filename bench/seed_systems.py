@@ -373,6 +373,53 @@ def identify(args) -> None:
                         f"{found.get('strokes', 0)} | {r['stats']['wall_time_s']:.0f} |",
                         flush=True,
                     )
+    for outsider in args.outsiders:
+        base = "obj1" if PARTS[outsider].type == "cavity" else "obj6"
+        for seed in args.seeds:
+            rng = np.random.default_rng([seed, len(outsider)])
+            pose = [*(round(float(v), 3) for v in rng.uniform(-3, 3, 2)), 0.0, 0.0, 0.0, 0.0]
+            pose[5] = round(float(rng.uniform(0, 360)), 2)
+            identify_table = {
+                "library": str(library),
+                "benchmark_parts": False,
+                "every_updates": args.every,
+                "stop_at_posterior": 0.95,
+            }
+            overrides = "\n".join(
+                [
+                    f"seed = {seed}",
+                    f'part.generator = "{outsider}"',
+                    "part.params = {}",
+                    # a shallower cavity's floor would touch the benchmark job's start
+                    *(["part.start_mm = [0.0, 0.0, -8.0]"] if base == "obj1" else []),
+                    f"part.pose_mm_deg = {pose}",
+                    f"exploration.max_updates = {args.outsider_updates}",
+                    "features = []",
+                    f"identify = {_inline(identify_table)}".replace("'", '"').replace(
+                        "False", "false"
+                    ),
+                ]
+            )
+            r = run(jobs[base], out_root / f"{outsider}-s{seed}", overrides)
+            where = (
+                f"| {outsider} (not in the library) | 1 | – | {seed} | "
+                f"{pose[0]:.1f}, {pose[1]:.1f}, {pose[5]:.0f} |"
+            )
+            if "error" in r:
+                print(f"{where} {r['error']} |", flush=True)
+                continue
+            found = r["identification"]
+            ok = found.get("identified") is None
+            right += ok
+            total += 1
+            print(
+                f"{where} {found.get('identified') or 'none'} (best {found.get('best')}, "
+                f"{fmt(found.get('fit_rms_mm'), 3)} mm) | "
+                f"{fmt(found.get('none_of_them_posterior'), 4)} (none) | "
+                f"{'yes' if ok else 'NO'} | {r['stats']['updates']} | – | "
+                f"{found.get('strokes', 0)} | {r['stats']['wall_time_s']:.0f} |",
+                flush=True,
+            )
     print(
         f"\n{right} of {total} identified right ({100 * right / max(total, 1):.0f} %); updates to "
         f"posterior 0.95 on the right part: median {np.median(reached) if reached else '–'}, max "
@@ -478,7 +525,7 @@ def main() -> None:
     g.add_argument("--solver", default=None, help="gpis.solver for every run (default the job's)")
     g.add_argument("--out", default=None)
     i = sub.add_parser("identify", help="which part is this: the library's parts at random poses")
-    i.add_argument("--only", nargs="+", default=[f"obj{k}" for k in range(1, 9)])
+    i.add_argument("--only", nargs="*", default=[f"obj{k}" for k in range(1, 9)])
     i.add_argument("--scales", type=float, nargs="+", default=[0.9, 1.0, 1.1])
     i.add_argument("--frictions", type=float, nargs="+", default=[0.2, 0.5])
     i.add_argument("--library-scales", type=float, nargs="+", default=[0.9, 1.0, 1.1])
@@ -486,6 +533,13 @@ def main() -> None:
     i.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     i.add_argument("--updates", type=int, default=60, help="each run's update budget at most")
     i.add_argument("--every", type=int, default=5, help="[identify] every_updates")
+    i.add_argument(
+        "--outsiders",
+        nargs="*",
+        default=[],
+        help="parts not in the library (of `metrology parts list`), each should be 'none'",
+    )
+    i.add_argument("--outsider-updates", type=int, default=30)
     i.add_argument("--out", default=None)
     x = sub.add_parser("texture", help="the strokes' waviness against a simulated lay")
     x.add_argument("--job", default="obj1-cylindrical-hole")
