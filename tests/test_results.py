@@ -11,7 +11,7 @@ def test_results_round_trip(tmp_path):
     run = RunDirectory.create("demo", out=tmp_path / "run")
     run.write_results(results())
     assert RunResults.from_dict(json.loads(run.file("results.json").read_text())) == results()
-    assert json.loads(run.file("results.json").read_text())["schema_version"] == 9
+    assert json.loads(run.file("results.json").read_text())["schema_version"] == 10
 
 
 def test_part_verdict_rules():
