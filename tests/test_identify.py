@@ -197,6 +197,8 @@ def test_a_run_identifies_its_part_and_stops_exploring(project):
     assert found["identified"] == "bore" and found["posterior"] >= 0.99
     assert found["stopped_exploring"] == results["stats"]["updates"] < 12
     assert found["history"][-1]["updates"] == found["stopped_exploring"]
+    last, before = found["history"][-1], found["history"][-2]  # two in a row agree
+    assert last["best"] == before["best"] == "bore" and before["posterior"] >= 0.99
     assert found["confident_at"]["updates"] <= found["stopped_exploring"]
     x, y = found["pose_mm_deg"][:2]
     assert abs(x - 2.0) < 0.2 and abs(y - 1.0) < 0.2

@@ -1412,8 +1412,8 @@ class IdentifySection(Section):
     )
     stop_at_posterior: Annotated[float, Strict(), Field(ge=0.5, le=0.999999)] | None = Field(
         None,
-        description="Stop exploring once one candidate's posterior reaches this; none: explore "
-        "the whole budget.",
+        description="Stop exploring once one candidate's posterior reaches this at two updates "
+        "of the posterior in a row; none: explore the whole budget.",
     )
     min_strokes: Annotated[int, Strict(), Field(ge=1, le=100000)] = Field(
         10,

@@ -430,6 +430,7 @@ class Run:
         self.identification: Identification | None = None  # its latest posterior
         self.identification_history: list[dict[str, Any]] = []  # one row per posterior update
         self.identification_stopped: int | None = None  # the update stop_at_posterior stopped at
+        self._held_by: str | None = None  # the candidate the last posterior held above the stop
 
     @property
     def updates(self) -> int:
@@ -527,12 +528,18 @@ class Run:
             found.none_posterior,
         )
         stop = cfg.stop_at_posterior
-        return (
+        held = (
             stop is not None
             and found.identified is not None
             and best.posterior >= stop
             and found.strokes >= cfg.min_strokes
         )
+        # two updates of the posterior in a row must agree: a few strokes more can overturn a
+        # confident one (OBJ.5 read as the 1.1-scaled hexagonal frustum at 0.97 from 13 strokes,
+        # and as itself one update later; BENCHMARKS.md)
+        confirmed = held and self._held_by == best.name
+        self._held_by = best.name if held else None
+        return confirmed
 
     def identification_record(self) -> dict[str, Any]:
         """results.json's `identification` (empty without [identify]): the latest posterior, its
