@@ -15,6 +15,7 @@ from metrology.run import run_job
 from metrology.run.recorder import Checkpoint, Recorder
 from tests.jobs import assert_validate_says, short_job
 from tests.test_intrinsic import _slide
+from tests.test_recording import _entities
 
 HALF = {"min_mm": [0.0, -100.0, -100.0], "max_mm": [100.0, 100.0, 100.0], "friction": 0.5}
 
@@ -114,6 +115,8 @@ def test_a_run_maps_the_friction_and_writes_it(project, tmp_path):
     assert saved["stats"]["contact_sensing"]["located"] > 0
     html = (tmp_path / "run" / "report.html").read_text()
     assert "Surface friction" in html and 'alt="friction map"' in html
+    layers = _entities(tmp_path / "run" / "recording.rrd")  # the map in the recording too
+    assert "static=True" in layers["/friction"][1]
 
 
 def test_a_lay_the_ball_can_feel_shows_in_the_strokes_waviness(project, tmp_path):

@@ -16,6 +16,7 @@ import numpy as np
 import trimesh
 
 from metrology.control import POLICY_CODES, POLICY_COLOURS, IterationRecord
+from metrology.outputs.report import FRICTION_MAP_SD, FRICTION_MAP_SPAN
 from metrology.outputs.rundir import RunDirectory
 
 FORCE_ARROW_EVERY = 50  # trace rows between force arrows
@@ -30,11 +31,14 @@ def write_recording(
     probe_variance: list[float],
     surface_mesh=None,
     nominal=None,
+    friction=None,
 ) -> None:
     """Build recording.rrd from the run directory's trace and the final model (viewer optional);
     surface_mesh: (vertices, faces) of the measured surface's mesh, where one was made; nominal:
     (vertices, faces, deviations, limit_mm) — the nominal model where a best fit placed it, and
-    each surface point's signed deviation from it, coloured over ±limit_mm."""
+    each surface point's signed deviation from it, coloured over ±limit_mm; friction: (points,
+    μ, sd) — the friction map at the measured surface's points, coloured as the report's map
+    where its sd is below FRICTION_MAP_SD, grey elsewhere."""
     import pyarrow.parquet as pq
     import rerun as rr
 
@@ -111,9 +115,31 @@ def write_recording(
             rr.Points3D(surface_points, radii=0.35, colors=deviation_colours(deviations, limit)),
             static=True,
         )
+    if friction is not None and len(friction[0]):
+        points, mu, sd = (np.asarray(a, dtype=float) for a in friction)
+        rec.log(
+            "friction",
+            rr.Points3D(points, radii=0.35, colors=friction_colours(mu, sd)),
+            static=True,
+        )
     rec.flush()
     del rec
     tmp.replace(path)
+
+
+def friction_colours(mu: np.ndarray, sd: np.ndarray) -> np.ndarray:
+    """RGB (n, 3) uint8 of the friction map as the report draws it: viridis over the known points'
+    range (at least FRICTION_MAP_SPAN wide), grey where the map's sd is FRICTION_MAP_SD or
+    more."""
+    from matplotlib import colormaps
+
+    known = sd < FRICTION_MAP_SD
+    lo, hi = (float(mu[known].min()), float(mu[known].max())) if known.any() else (0.0, 1.0)
+    middle, half = (lo + hi) / 2, max(hi - lo, FRICTION_MAP_SPAN) / 2
+    x = np.clip((mu - middle + half) / (2 * half), 0.0, 1.0)
+    out = (colormaps["viridis"](x)[:, :3] * 255).astype(np.uint8)
+    out[~known] = 160
+    return out
 
 
 def deviation_colours(deviations: np.ndarray, limit_mm: float) -> np.ndarray:

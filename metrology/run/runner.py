@@ -431,6 +431,8 @@ class Run:
         self.identification_history: list[dict[str, Any]] = []  # one row per posterior update
         self.identification_stopped: int | None = None  # the update stop_at_posterior stopped at
         self._held_by: str | None = None  # the candidate the last posterior held above the stop
+        # the friction map at the measured surface's points (points, μ, sd), for the recording
+        self.friction_layer: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     @property
     def updates(self) -> int:
@@ -893,6 +895,8 @@ class Run:
         the tip; the metrics for results.json, None with too few sliding contacts."""
         t0 = time.perf_counter()
         survey = friction_survey(self.sensing, points, self.job)
+        if survey is not None:
+            self.friction_layer = (points, survey.mean, survey.sd)
         if survey is None:
             self.log.info("friction: too few sliding contacts located on the tip to map it")
             return None
@@ -1162,6 +1166,7 @@ class Run:
                 self.variance_trace,
                 rec.mesh if rec else None,
                 self._nominal_placed(results),
+                self.friction_layer,
             )
         except Exception:  # noqa: BLE001 - a recording problem must not lose the measurement
             self.log.exception("could not write recording.rrd")
