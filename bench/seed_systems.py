@@ -299,6 +299,25 @@ def identify(args) -> None:
     def name(part, scale, mu) -> str:
         return f"{part} x{scale:g} mu{mu:g}"
 
+    def identify_overrides(seed: int, pose: list[float], updates: int, *lines: str) -> str:
+        """A case's job overrides: its seed, the part's pose, no features, the library."""
+        table = {
+            "library": str(library),
+            "benchmark_parts": False,
+            "every_updates": args.every,
+            "stop_at_posterior": 0.95,
+        }
+        return "\n".join(
+            [
+                f"seed = {seed}",
+                *lines,
+                f"part.pose_mm_deg = {pose}",
+                f"exploration.max_updates = {updates}",
+                "features = []",
+                f"identify = {_inline(table)}".replace("'", '"').replace("False", "false"),
+            ]
+        )
+
     lines = []
     for part, scale, mu in classes:
         lines.append(
@@ -331,24 +350,12 @@ def identify(args) -> None:
                         0.0,
                         round(float(rng.uniform(0, 360)), 2),
                     ]
-                    identify_table = {
-                        "library": str(library),
-                        "benchmark_parts": False,
-                        "every_updates": args.every,
-                        "stop_at_posterior": 0.95,
-                    }
-                    overrides = "\n".join(
-                        [
-                            f"seed = {seed}",
-                            f"part.params = {_inline(_scaled(part, scale))}",
-                            f"part.pose_mm_deg = {pose}",
-                            f"cell.friction = {mu}",
-                            f"exploration.max_updates = {args.updates}",
-                            "features = []",
-                            f"identify = {_inline(identify_table)}".replace("'", '"').replace(
-                                "False", "false"
-                            ),
-                        ]
+                    overrides = identify_overrides(
+                        seed,
+                        pose,
+                        args.updates,
+                        f"part.params = {_inline(_scaled(part, scale))}",
+                        f"cell.friction = {mu}",
                     )
                     r = run(jobs[part], out_root / f"{part}-x{scale:g}-mu{mu:g}-s{seed}", overrides)
                     where = (
@@ -379,26 +386,14 @@ def identify(args) -> None:
             rng = np.random.default_rng([seed, len(outsider)])
             pose = [*(round(float(v), 3) for v in rng.uniform(-3, 3, 2)), 0.0, 0.0, 0.0, 0.0]
             pose[5] = round(float(rng.uniform(0, 360)), 2)
-            identify_table = {
-                "library": str(library),
-                "benchmark_parts": False,
-                "every_updates": args.every,
-                "stop_at_posterior": 0.95,
-            }
-            overrides = "\n".join(
-                [
-                    f"seed = {seed}",
-                    f'part.generator = "{outsider}"',
-                    "part.params = {}",
-                    # a shallower cavity's floor would touch the benchmark job's start
-                    *(["part.start_mm = [0.0, 0.0, -8.0]"] if base == "obj1" else []),
-                    f"part.pose_mm_deg = {pose}",
-                    f"exploration.max_updates = {args.outsider_updates}",
-                    "features = []",
-                    f"identify = {_inline(identify_table)}".replace("'", '"').replace(
-                        "False", "false"
-                    ),
-                ]
+            overrides = identify_overrides(
+                seed,
+                pose,
+                args.outsider_updates,
+                f'part.generator = "{outsider}"',
+                "part.params = {}",
+                # a shallower cavity's floor would touch the benchmark job's start
+                *(["part.start_mm = [0.0, 0.0, -8.0]"] if base == "obj1" else []),
             )
             r = run(jobs[base], out_root / f"{outsider}-s{seed}", overrides)
             where = (
