@@ -20,7 +20,9 @@ the posed candidate, each clipped at CLIP_MM), its mean friction m and the frict
 along it s (the roughness proxy). The classifier is sequential Bayesian: uniform prior, and per
 stroke a likelihood that multiplies in as the stroke arrives,
 
-    p(e | c) ∝ exp(−e² / 2σ_e²)            (half-normal: the right part fits to the noise)
+    p(e | c) = (1 − ε) HN(e; σ_e) + ε / CLIP_MM   (the right part fits to the noise, a half-normal,
+                                             but for a share ε = OUTLIER_STROKES of strokes —
+                                             a rim, a corner — that fit it no better than chance)
     p(m | c) = N(m; μ_c, σ_m²)             (a candidate whose friction is known)
     p(s | c) = N(s; s_c, σ_s²)             (when every candidate gives its spread)
 
@@ -71,6 +73,8 @@ ROBUST_MM = 1.0  # the Geman–McClure scale of the ICP's weights
 DAMPING = 1e-3  # of the Gauss–Newton matrix's mean diagonal
 WEAK = 1e-3  # a degree of freedom whose diagonal is below this times the mean is held
 CLIP_MM = 3.0  # a point's distance counts at most this much in its stroke's fitting error
+OUTLIER_STROKES = 0.1  # the share of strokes on the right part that may not fit it
+DECIDED = 0.5  # a candidate is identified only with more of the posterior than this
 UNKNOWN_FRICTION, UNKNOWN_FRICTION_SD = 0.35, 0.25  # the prior on a candidate's unknown friction
 SPREAD_SD = 0.02  # a stroke's friction spread about its candidate's
 LIBRARY_INDEX = "library.toml"
@@ -169,8 +173,10 @@ class Identification:
 
     @property
     def identified(self) -> CandidateFit | None:
-        """The most probable candidate, unless "none of them" is more probable."""
-        return self.best if self.best.posterior > self.none_posterior else None
+        """The most probable candidate where it holds more than half the posterior (and more than
+        "none of them"); None otherwise: none of them, or undecided."""
+        best = self.best
+        return best if best.posterior > max(self.none_posterior, DECIDED) else None
 
     @property
     def runner_up(self) -> CandidateFit | None:
@@ -391,7 +397,12 @@ class Identifier:
             d = np.minimum(self._surfaces[id(c.mesh)].distances(q), CLIP_MM)
             e2 = np.bincount(owner, d**2, minlength=len(picks)) / counts  # per stroke, mm²
             sd = self.cfg.fit_sd_mm
-            log_fit = float(np.sum(np.log(np.sqrt(2 / np.pi) / sd) - e2 / (2 * sd**2)))
+            # a stroke on the right part fits to the noise, or, OUTLIER_STROKES of them, not at
+            # all (a corner, a rim, where the tip touched two faces): a robust mixture
+            fits = np.sqrt(2 / np.pi) / sd * np.exp(-e2 / (2 * sd**2))
+            log_fit = float(
+                np.sum(np.log((1 - OUTLIER_STROKES) * fits + OUTLIER_STROKES / CLIP_MM))
+            )
             fitted[id(c.mesh)] = (transform, log_fit, float(np.sqrt(np.mean(d**2))), unfixed)
         logs = []
         for c in self.candidates:
