@@ -2,11 +2,13 @@
 sequential Bayesian classifier, against parts whose truth is known; and a run that identifies
 its part and stops exploring."""
 
+import dataclasses
 import json
 
 import numpy as np
 import open3d as o3d
 import pytest
+import trimesh
 
 from metrology.config import IdentifySection, load_job
 from metrology.control import Explorer
@@ -17,9 +19,11 @@ from metrology.measure import (
     Identifier,
     Strokes,
     checked_candidates,
+    compare_with_nominal,
     contact_strokes,
     load_candidates,
 )
+from metrology.measure.identify import CandidateFit
 from metrology.measure.reference import part_pose
 from metrology.parts import PARTS
 from metrology.run import run_job
@@ -99,6 +103,50 @@ def test_friction_tells_two_parts_of_one_shape_apart():
     order = [c.name for c in result.candidates]
     assert order == ["rough", "unknown", "smooth"]  # unknown friction: between the two
     assert result.best.posterior > 0.9 and "mean friction" in result.features
+
+
+def posed_surface(part: str, pose, count: int, rng, noise=0.0) -> np.ndarray:
+    """Points evenly on a posed benchmark part's surface (its cavity's or boss's faces), with
+    noise (mm)."""
+    mesh = PARTS[part].mesh()
+    mesh.apply_transform(part_pose(pose))
+    points, _ = trimesh.sample.sample_surface_even(mesh, count, seed=int(rng.integers(1 << 30)))
+    return np.asarray(points) + rng.normal(0, noise, (len(points), 3)) if noise else points
+
+
+def test_the_identified_part_becomes_the_nominal_the_surface_is_compared_with():
+    rng = np.random.default_rng(4)
+    contacts = posed_surface("obj3", POSE, 600, rng, noise=0.01)
+    surface = posed_surface("obj3", POSE, 3000, rng)
+    result = Identifier(candidates("obj3", "obj4"), IdentifySection()).update(
+        wall_strokes("obj3", POSE, 8, rng), updates=8
+    )
+    assert result is not None and result.identified is not None
+    [pocket] = candidates("obj3")
+    comparison = compare_with_nominal(pocket, result.identified, contacts, surface)
+    x, y, z, rx, ry, rz = comparison.fit.frame.pose_mm_deg()
+    assert abs(x - 3.0) < 0.01 and abs(y + 2.0) < 0.01 and abs(rz - 37.0) < 0.05
+    assert abs(z) < 0.01 and rx == ry == 0.0  # the floor fixes z; upright holds the tilt
+    assert {"rx", "ry"} <= set(comparison.fit.locked)
+    assert len(comparison.deviations) == len(surface)
+    assert np.sqrt(np.mean(comparison.deviations**2)) < 0.01
+
+
+def test_a_bore_compared_with_its_nominal_holds_the_turn_its_facets_barely_fix():
+    rng = np.random.default_rng(5)
+    surface = posed_surface("obj1", POSE, 2000, rng, noise=0.03)
+    [bore] = candidates("obj1")
+    start = CandidateFit("obj1", 1.0, 0.0, 0.05, np.linalg.inv(part_pose(POSE)), None, ())
+    start = dataclasses.replace(start, to_nominal=_moved(start.to_nominal, 0.2, -0.1))
+    comparison = compare_with_nominal(bore, start, surface, surface)
+    assert "rz" in comparison.fit.locked  # held after the free fit did not settle
+    assert np.sqrt(np.mean(comparison.deviations**2)) < 0.04
+
+
+def _moved(to_nominal: np.ndarray, dx: float, dy: float) -> np.ndarray:
+    out = to_nominal.copy()
+    out[:2, 3] += [dx, dy]
+    return out
 
 
 def test_strokes_split_where_the_contacts_jump_and_leave_out_what_was_not_located():
@@ -203,8 +251,14 @@ def test_a_run_identifies_its_part_and_stops_exploring(project):
     x, y = found["pose_mm_deg"][:2]
     assert abs(x - 2.0) < 0.2 and abs(y - 1.0) < 0.2
     assert {c["name"] for c in found["candidates"]} == {"bore", "bore 1.1", "pocket"}
+    compared = found["nominal_comparison"]  # the identified part as the run's nominal
+    assert compared["candidate"] == "bore" and outcome.run_dir.file(compared["file"]).is_file()
+    assert abs(compared["origin_mm"][0] - 2.0) < 0.5 and abs(compared["origin_mm"][1] - 1.0) < 0.5
+    assert {"rx", "ry"} <= set(compared["locked"])
+    assert compared["deviation_mm"]["points"] > 0 and compared["residuals_mm"]["best fit"] < 0.3
     report = outcome.run_dir.file("report.html").read_text()
     assert "Part identification" in report and "<b>bore</b>" in report
+    assert "Comparison with the identified part's nominal (bore)" in report
 
 
 def test_a_resumed_run_keeps_the_posteriors_history(project, tmp_path, monkeypatch):

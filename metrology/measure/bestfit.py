@@ -353,6 +353,20 @@ class Registration:
                 out.append(t)
         return out
 
+    def weakest(
+        self, points: np.ndarray, to_nominal: np.ndarray, locked: tuple[str, ...] = ()
+    ) -> tuple[str, float]:
+        """The degree of freedom the points (n, 3) fix least at the transform (of those not
+        locked; rotations scaled by the points' spread), and how weakly: its singular value over
+        the strongest's (below NULL_RATIO `fit` calls it not fixed at all)."""
+        q = np.asarray(points, dtype=np.float64) @ to_nominal[:3, :3].T + to_nominal[:3, 3]
+        normals, _, distance = self.surface.nearest_planes(q)
+        use = distance <= START_TRIM_MM
+        free = [i for i, name in enumerate(DOF) if name not in locked]
+        if use.sum() < MIN_POINTS or not free:
+            raise NotMeasurable(f"best fit: only {int(use.sum())} points near the nominal")
+        return _weakness(np.c_[normals[use], np.cross(q[use], normals[use])][:, free], q[use], free)
+
     @staticmethod
     def _check_determined(jac: np.ndarray, q: np.ndarray, free: list[int]) -> None:
         dof = _null_dof(jac, q, free)

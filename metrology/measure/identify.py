@@ -49,8 +49,9 @@ from scipy.spatial.transform import Rotation
 
 from metrology.config import IdentifySection, Job, LibraryPart, load_library
 from metrology.config.schema import MESH_SUFFIXES
-from metrology.errors import JobError, MetrologyError
+from metrology.errors import JobError, MetrologyError, NotMeasurable
 from metrology.geometry import ClosestPoints
+from metrology.measure.bestfit import BestFit, Registration
 from metrology.measure.reference import checked_mesh_file
 from metrology.parts import PARTS
 
@@ -77,6 +78,9 @@ OUTLIER_STROKES = 0.1  # the share of strokes on the right part that may not fit
 DECIDED = 0.5  # a candidate is identified only with more of the posterior than this
 UNKNOWN_FRICTION, UNKNOWN_FRICTION_SD = 0.35, 0.25  # the prior on a candidate's unknown friction
 SPREAD_SD = 0.02  # a stroke's friction spread about its candidate's
+COMPARISON_POINTS = 4000  # the identified nominal's best fit uses at most this many, evenly
+COMPARISON_WEAK = 0.05  # a freedom the surface fixes this weakly (`Registration.weakest`) is held
+COMPARISON_LOCKS = 3  # at most this many held so, one per failed fit
 LIBRARY_INDEX = "library.toml"
 BENCHMARK_PARTS = tuple(f"obj{i}" for i in range(1, 9))  # the paper's eight (Table I)
 
@@ -450,6 +454,51 @@ class Identifier:
         quad = (float(r @ r) - tau2 * float(r.sum()) ** 2 / (s2 + n * tau2)) / s2
         logdet = (n - 1) * np.log(s2) + np.log(s2 + n * tau2)
         return float(-0.5 * (quad + logdet + n * np.log(2 * np.pi)))
+
+
+@dataclass(frozen=True)
+class NominalComparison:
+    """The identified candidate as the run's nominal: the best fit of the measured surface to it
+    and every surface point's signed deviation from it (mm, + in free space)."""
+
+    candidate: Candidate
+    fit: BestFit
+    deviations: np.ndarray
+
+
+def compare_with_nominal(
+    candidate: Candidate,
+    found: CandidateFit,
+    fitted,
+    points,
+    upright: bool = True,
+    rng: np.random.Generator | None = None,
+) -> NominalComparison:
+    """The measured surface (points (n, 3) mm, tip-compensated) against the identified candidate,
+    placed by a best fit (`Registration.fit`: its trim and, given an rng, its bootstrap
+    uncertainty) of the `fitted` points (the compensated contacts, as a best-fit alignment's; at
+    most COMPARISON_POINTS of them, evenly) started at the identification's pose, the freedoms
+    the strokes left unfixed held there, and upright (as the identification assumed) its tilt
+    too; every surface point's deviation from the nominal so placed. A fit that does not settle
+    because the points barely fix a freedom (a faceted bore's turn about its axis:
+    `Registration.weakest` below COMPARISON_WEAK) is fitted again with that freedom held, as a
+    user would lock it; NotMeasurable (`Registration.fit`'s) where it still does not settle on
+    the candidate."""
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    on = np.asarray(fitted, dtype=np.float64).reshape(-1, 3)
+    sample = on[_even(len(on), COMPARISON_POINTS)]
+    registration = Registration(candidate.mesh)
+    locked = tuple(found.unfixed) + (("rx", "ry") if upright else ())
+    for tries in range(COMPARISON_LOCKS + 1):
+        try:
+            fit = registration.fit(sample, start=found.to_nominal, locked=locked, rng=rng)
+            break
+        except NotMeasurable:
+            dof, ratio = registration.weakest(sample, found.to_nominal, locked)
+            if tries == COMPARISON_LOCKS or ratio >= COMPARISON_WEAK:
+                raise
+            locked += (dof,)
+    return NominalComparison(candidate, fit, registration.signed(p, fit.to_nominal))
 
 
 def _normal_log(x: np.ndarray, mean: float, sd: float) -> np.ndarray:

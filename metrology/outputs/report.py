@@ -203,6 +203,7 @@ def build_context(
         }
         figures["deviation_histogram"] = _histogram(deviations)
     figures["nominal"] = _nominal_comparison(run, job, results)
+    figures["identified_nominal"] = _identified_comparison(run, job, results)
     if trace is not None:
         figures["trajectory"] = _trajectory(trace)
         figures["force"] = _force(trace, job.get("exploration", {}).get("f_target_n", 1.0))
@@ -566,28 +567,54 @@ def _nominal_comparison(run: RunDirectory, job: dict, results: dict) -> dict | N
         for a in results.get("alignments", [])
         if a.get("method") == "best_fit" and "origin_mm" in a
     ]
-    if not fits or not run.file("surface.ply").is_file():
+    if not fits:
         return None
     fit = fits[0]
-    points, _ = read_points(run.file("surface.ply"))
-    if not len(points):
-        return None
     try:
         nominal = nominal_mesh(PartSection.model_validate(job.get("part", {})))
     except (ValueError, MetrologyError):
         return None  # the nominal has gone, or no longer validates
-    axes = np.array([fit["x_axis"], fit["y_axis"], fit["z_axis"]], dtype=float)
-    local = (points - np.asarray(fit["origin_mm"], dtype=float)) @ axes.T
-    dev = ClosestPoints(nominal).signed_distances(local)
     zones = [
         (f["name"], float(f["tol_plus_mm"]))
         for f in job.get("features", [])
         if f.get("type") in PROFILES and f.get("alignment") == fit["name"] and "tol_plus_mm" in f
     ]
+    out = _compared(run, job, nominal, fit, zones)
+    return out | {"alignment": fit["name"]} if out else None
+
+
+def _identified_comparison(run: RunDirectory, job: dict, results: dict) -> dict | None:
+    """With a part identified: surface.ply's signed deviations from the identified candidate's
+    nominal (identified_nominal.stl) where the run's best fit placed it, drawn as
+    `_nominal_comparison` draws a best fit's."""
+    record = (results.get("identification") or {}).get("nominal_comparison") or {}
+    if "origin_mm" not in record or not run.file(record.get("file", "")).is_file():
+        return None
+    try:
+        nominal = trimesh.load(run.file(record["file"]), force="mesh")
+    except Exception:  # noqa: BLE001 - trimesh raises anything on a damaged file
+        return None
+    out = _compared(run, job, nominal, record, [])
+    return out | {"candidate": record["candidate"]} if out else None
+
+
+def _compared(
+    run: RunDirectory, job: dict, nominal: trimesh.Trimesh, fit: dict, zones: list
+) -> dict | None:
+    """surface.ply against a nominal placed by a best fit (its results record: origin, axes):
+    the deviations' 3-D view, unrolled map (a cavity's), histogram (zones: (name, width t)
+    drawn at ±t/2) and summary, coloured ±half the tightest zone (else the 99th percentile)."""
+    if not run.file("surface.ply").is_file():
+        return None
+    points, _ = read_points(run.file("surface.ply"))
+    if not len(points):
+        return None
+    axes = np.array([fit["x_axis"], fit["y_axis"], fit["z_axis"]], dtype=float)
+    local = (points - np.asarray(fit["origin_mm"], dtype=float)) @ axes.T
+    dev = ClosestPoints(nominal).signed_distances(local)
     limit = min((t / 2 for _, t in zones), default=_p99(dev))
     cavity = job.get("part", {}).get("type") == "cavity"
     return {
-        "alignment": fit["name"],
         "view": _deviation_view(points, dev, limit),
         "map": _deviation_map(points, dev, cavity, limit, "nominal") if cavity else None,
         "histogram": _histogram(dev, zones),

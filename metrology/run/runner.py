@@ -38,8 +38,14 @@ from metrology.control import (
     TipSensing,
     open_motion,
 )
-from metrology.errors import CalibrationError, MetrologyError, SafetyStop, StartInContact
-from metrology.files import atomic_write_text, utc_now
+from metrology.errors import (
+    CalibrationError,
+    MetrologyError,
+    NotMeasurable,
+    SafetyStop,
+    StartInContact,
+)
+from metrology.files import atomic_write_bytes, atomic_write_text, utc_now
 from metrology.geometry import ClosestPoints, mesh_area_mm2
 from metrology.gpis import ERGPIS
 from metrology.measure import (
@@ -47,8 +53,10 @@ from metrology.measure import (
     Frame,
     Identification,
     Identifier,
+    NominalComparison,
     checked_candidates,
     checked_reference,
+    compare_with_nominal,
     compensate_mesh,
     contact_strokes,
     job_warnings,
@@ -118,6 +126,8 @@ SPIKE_WARN_RATE = 1e-4  # rejected F/T samples above this fraction of all are a 
 DB_ATTEMPTS, DB_RETRY_S = 3, 1.0  # a run's database row: tries, and the wait before the next (×n)
 # Random streams of a run besides the exploration's (seeded [job.seed, stream]).
 SIGMA_STREAM = 2  # the sample of surface points the median σ is taken over
+COMPARISON_STREAM = 4  # the identified nominal's bootstrap (reconstruction's are 1-3)
+IDENTIFIED_NOMINAL = "identified_nominal.stl"  # the identified candidate's mesh, its own frame
 
 
 @dataclass(frozen=True)
@@ -431,6 +441,7 @@ class Run:
         self.identification_history: list[dict[str, Any]] = []  # one row per posterior update
         self.identification_stopped: int | None = None  # the update stop_at_posterior stopped at
         self._held_by: str | None = None  # the candidate the last posterior held above the stop
+        self.nominal_comparison: NominalComparison | None = None  # the identified part's, if any
         # the friction map at the measured surface's points (points, μ, sd), for the recording
         self.friction_layer: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
@@ -572,7 +583,77 @@ class Run:
             "best": first["best"] if first else None,
         }
         out["stopped_exploring"] = self.identification_stopped
+        comparison = self.compare_identified()
+        if comparison is not None:
+            out["nominal_comparison"] = comparison
         return out
+
+    def compare_identified(self) -> dict[str, Any] | None:
+        """With a part identified and a surface measured, the identified candidate as the run's
+        nominal (`compare_with_nominal`): its mesh written to identified_nominal.stl (in its own
+        frame) for the report, and results.json's identification.nominal_comparison — the best
+        fit's frame and the surface's deviations. One that does not settle says why there; one that
+        fails is logged and listed in `missing`, the run's results kept."""
+        found = self.identification.identified if self.identification is not None else None
+        rec = self.reconstruction
+        if found is None or self.identifier is None or rec is None or not len(rec.surface.points):
+            return None
+        candidate = next(c for c in self.identifier.candidates if c.name == found.name)
+        head = {"candidate": candidate.name, "source": candidate.source}
+        try:
+            stage(self.show_progress, f"comparing the surface with {candidate.name}'s nominal")
+            fitted = (
+                rec.contacts
+                if rec.contacts is not None and len(rec.contacts.points)
+                else rec.surface
+            )
+            comparison = compare_with_nominal(
+                candidate,
+                found,
+                fitted.points,
+                rec.surface.points,
+                self.job.identify.upright if self.job.identify is not None else True,
+                np.random.default_rng([self.job.seed, COMPARISON_STREAM]),
+            )
+            atomic_write_bytes(
+                self.run_dir.file(IDENTIFIED_NOMINAL), candidate.mesh.export(file_type="stl")
+            )
+        except NotMeasurable as exc:
+            self.log.warning("no comparison with the identified nominal: %s", exc)
+            return head | {"not_measured": str(exc)}
+        except Exception as exc:  # noqa: BLE001 - the comparison must not lose the measurement
+            self.log.exception("the comparison with the identified nominal failed")
+            self.missing.append(f"comparison with the identified nominal ({exc})")
+            return None
+        self.nominal_comparison = comparison
+        fit, dev = comparison.fit, comparison.deviations
+        self.log.info(
+            "the surface against %s's nominal: %d points, rms %.4f mm, %.4f to %.4f mm "
+            "(best fit rms %.4f mm, %d of %d points kept)",
+            candidate.name,
+            len(dev),
+            float(np.sqrt(np.mean(dev**2))),
+            float(dev.min()),
+            float(dev.max()),
+            fit.rms_mm,
+            fit.kept,
+            fit.points,
+        )
+        return (
+            head
+            | {"file": IDENTIFIED_NOMINAL, "method": "best_fit"}
+            | fit.frame.record()
+            | {
+                "deviation_mm": {
+                    "points": len(dev),
+                    "mean": round(float(dev.mean()), 6),
+                    "rms": round(float(np.sqrt(np.mean(dev**2))), 6),
+                    "min": round(float(dev.min()), 6),
+                    "max": round(float(dev.max()), 6),
+                    "p95_abs": round(float(np.percentile(np.abs(dev), 95)), 6),
+                }
+            }
+        )
 
     # --- exploration ----------------------------------------------------------------
 
@@ -1174,11 +1255,20 @@ class Run:
     def _nominal_placed(self, results: RunResults) -> tuple | None:
         """The nominal's vertices and faces where the run's (first) best fit placed it, the
         surface's signed deviations from it, and their colour scale (half the tightest profile
-        zone judged in it, else the 99th percentile); None without a best fit."""
+        zone judged in it, else the 99th percentile); without one, the identified part's nominal
+        where the run compared the surface with it; None otherwise."""
         rec = self.reconstruction
         fits = [a for a in results.alignments if a.get("method") == "best_fit" and "origin_mm" in a]
-        if not fits or rec is None or not len(rec.surface.points):
+        if rec is None or not len(rec.surface.points):
             return None
+        if not fits:
+            found = self.nominal_comparison
+            if found is None:
+                return None
+            frame, dev = found.fit.frame, found.deviations
+            vertices = np.asarray(found.candidate.mesh.vertices) @ frame.axes + frame.origin
+            limit = max(float(np.percentile(np.abs(dev), 99)), 1e-3)
+            return vertices, found.candidate.mesh.faces, dev, limit
         fit = fits[0]
         nominal = nominal_mesh(self.job.part)
         axes = np.array([fit["x_axis"], fit["y_axis"], fit["z_axis"]], dtype=float)
