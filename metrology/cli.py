@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import signal
 import sys
 import tempfile
@@ -59,6 +60,10 @@ emulate_app = typer.Typer(
     no_args_is_help=True,
 )
 app.add_typer(emulate_app, name="emulate")
+serve_app = typer.Typer(
+    help="Serve the cell to other software: CMM programs over I++ DME.", no_args_is_help=True
+)
+app.add_typer(serve_app, name="serve")
 
 
 def _version(value: bool) -> None:
@@ -725,6 +730,50 @@ def emulate_xarm(
                 time.sleep(1.0)
         except KeyboardInterrupt:
             typer.echo(f"stopped after {emulator.servo_commands} servo setpoints")
+
+
+@serve_app.command("ippdme")
+def serve_ippdme(
+    job: JobPath,
+    host: Annotated[
+        str,
+        typer.Option(
+            "--host", help="Address to listen on (the loopback interface unless told otherwise)."
+        ),
+    ] = "127.0.0.1",
+    port: Annotated[
+        int, typer.Option("--port", "-p", help="TCP port (the standard's is 1294).")
+    ] = 1294,
+    out: Annotated[
+        Path | None,
+        typer.Option("--out", help="Where each session's record goes (default: runs/)."),
+    ] = None,
+    sessions: Annotated[
+        int | None, typer.Option("--sessions", help="Stop after this many client sessions.")
+    ] = None,
+) -> None:
+    """An I++ DME server (VDMA 8722, I++ DME 1.4's session layer) driving the job's cell: CMM
+    software (PC-DMIS, CALYPSO, Metrolog …) connects as to a CMM, one client at a time. Each
+    session's record (session.log, points.csv) goes to its own directory. Serves until Ctrl-C."""
+    from metrology.serve import DME_VERSION, DmeServer
+
+    loaded = load_job(job)
+    root = out if out is not None else Path("runs")
+    try:
+        server = DmeServer(loaded, root, host, port)
+    except OSError as exc:
+        raise MetrologyError(f"serve ippdme: cannot listen on {host}:{port}: {exc}") from exc
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
+    typer.echo(
+        f"I++ DME {DME_VERSION} server on {server.address[0]}:{server.address[1]}, tool "
+        f"{loaded.probe_spec.name!r}, part {loaded.part.name or loaded.part.generator}; session "
+        f"records under {root}; Ctrl-C stops"
+    )
+    try:
+        server.serve(sessions)
+    except KeyboardInterrupt:
+        server.shutdown()
+    typer.echo(f"stopped after {server.sessions} session(s)")
 
 
 @parts_app.command("list")

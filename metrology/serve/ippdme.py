@@ -1,0 +1,744 @@
+"""An I++ DME server (VDMA 8722, the commands of I++ DME 1.4 listed in `HANDLERS`): CMM software
+drives the cell over TCP as it would a CMM.
+
+`Session` is the protocol's state machine for one client, apart from the socket: every line is
+acknowledged (`&`) as it arrives; ordinary commands run in order on the session's worker thread,
+each ending with `%` or an error; event commands (E tags: AbortE, GetErrStatusE, GetPropE) run at
+once on the reader's thread, ahead of the queue. An error of severity 2 or more puts the session
+in the error state: every command after it is answered 0514 until ClearAllErrors(). AbortE()
+stops the running motion where it is, answers it and everything queued with 0006, and leaves the
+session in the error state. A method the standard has and this server does not is refused with
+0501 (unsupported command) — never a silent success.
+
+`DmeServer` listens on a TCP port (1294 is the standard's; the loopback interface unless told
+otherwise), serves one client's session at a time (a second client is told 0508 and closed),
+and stops the arm when the client goes. Everything the session says and hears is written to its
+directory: session.log (every line in and out, timed) and points.csv (every measured point).
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+import queue
+import socket
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from metrology.config import Job
+from metrology.errors import MetrologyError
+from metrology.files import utc_now
+from metrology.serve.machine import Aborted, Machine, Touch
+from metrology.serve.protocol import (
+    MAX_LINE,
+    SERVER_TAG,
+    Call,
+    Command,
+    DmeError,
+    Name,
+    Text,
+    group,
+    line_tag,
+    parse_line,
+    text,
+)
+
+DME_VERSION = "1.4"
+DEFAULT_PORT = 1294
+EVENT_METHODS = ("AbortE", "GetErrStatusE", "GetPropE")
+ABORT_WAIT_S = 10.0  # AbortE waits this long for the running motion to stop before it answers
+REPORTABLE = ("X", "Y", "Z", "IJK", "ER")  # what OnPtMeasReport may ask PtMeas to report
+# The properties a client reads and sets (mm, mm/s) and their ranges.
+PROPERTY_RANGES = {
+    "Tool.PtMeasPar.Approach": (0.2, 50.0),
+    "Tool.PtMeasPar.Search": (0.2, 50.0),
+    "Tool.PtMeasPar.Retract": (0.0, 50.0),
+    "Tool.PtMeasPar.Speed": (0.01, 100.0),
+    "Tool.GoToPar.Speed": (0.1, 1000.0),
+}
+READ_ONLY = ("Tool.Name", "Tool.AvrRadius")
+# The methods of I++ DME this server does not carry out: refused with 0501, saying so.
+REFUSED = (
+    "EnumAllProp",
+    "EnableUser",
+    "OnMoveReportE",
+    "OnScanReport",
+    "AlignTool",
+    "AlignPart",
+    "LockAxis",
+    "SetCsyTransformation",
+    "GetCsyTransformation",
+    "SaveActiveCoordSystem",
+    "LoadCoordSystem",
+    "DeleteCoordSystem",
+    "EnumCoordSystems",
+    "ReadAllTemperatures",
+    "GetChangeToolAction",
+    "ScanOnCircle",
+    "ScanOnCircleHint",
+    "ScanOnLine",
+    "ScanOnLineHint",
+    "ScanOnCurve",
+    "ScanOnCurveHint",
+    "ScanOnCurveDensity",
+    "ScanOnHelix",
+    "ScanUnknownHint",
+    "ScanUnknownDensity",
+    "ScanInPlaneEndIsSphere",
+    "ScanInPlaneEndIsPlane",
+    "ScanInPlaneEndIsCyl",
+    "ScanInCylEndIsSphere",
+    "ScanInCylEndIsPlane",
+    "Step",
+    "GoToOnCircle",
+    "PtMeasSelfCenter",
+    "PtMeasSelfCenterLocked",
+    "ReQualify",
+    "SetProbePar",
+    "Qualify",
+)
+
+
+@dataclass
+class SessionLog:
+    """A session's record in its directory: session.log, every line in (<) and out (>) with the
+    time since the session began; points.csv, every measured point."""
+
+    directory: Path
+    started: float = field(default_factory=time.perf_counter)
+
+    def __post_init__(self) -> None:
+        self.directory.mkdir(parents=True, exist_ok=True)
+        self._lock = threading.Lock()
+        self._log = (self.directory / "session.log").open("a", encoding="ascii", errors="replace")
+        self._log.write(f"# I++ DME {DME_VERSION} session, {utc_now().isoformat()}\n")
+        path = self.directory / "points.csv"
+        fresh = not path.is_file()
+        self._points = path.open("a", newline="", encoding="ascii")
+        self._csv = csv.writer(self._points)
+        if fresh:
+            self._csv.writerow(
+                ["tag", "x_mm", "y_mm", "z_mm", "i", "j", "k", "centre_x_mm", "centre_y_mm"]
+                + ["centre_z_mm", "radius_mm"]
+            )
+
+    def line(self, way: str, line: str) -> None:
+        with self._lock:
+            self._log.write(f"{time.perf_counter() - self.started:10.4f} {way} {line}\n")
+            self._log.flush()
+
+    def point(self, tag: str, touch: Touch) -> None:
+        with self._lock:
+            self._csv.writerow(
+                [tag, *np.round(touch.point, 6), *np.round(touch.normal, 8)]
+                + [*np.round(touch.centre, 6), round(touch.radius_mm, 6)]
+            )
+            self._points.flush()
+
+    def close(self) -> None:
+        with self._lock:
+            self._log.close()
+            self._points.close()
+
+
+class Session:
+    """One client's I++ DME session on the job's cell. `receive` each line as it arrives;
+    `send` is called, from either thread, with each response line (without its CR LF)."""
+
+    def __init__(
+        self,
+        job: Job,
+        send: Callable[[str], None],
+        record: SessionLog,
+        log: logging.Logger | None = None,
+    ):
+        self.job = job
+        self._send = send
+        self.record = record
+        self.log = log or logging.getLogger("metrology.serve")
+        self.machine: Machine | None = None
+        self.started = False
+        self.failed: DmeError | None = None  # the error that put the session in the error state
+        self.tool: str | None = None  # the active tool's name
+        self.report: tuple[str, ...] = ("X", "Y", "Z")
+        self.properties = {
+            "Tool.PtMeasPar.Approach": 2.0,
+            "Tool.PtMeasPar.Search": 4.0,
+            "Tool.PtMeasPar.Retract": 2.0,
+            "Tool.PtMeasPar.Speed": job.motion.approach_speed_mm_s,
+            "Tool.GoToPar.Speed": job.motion.max_velocity_mm_s,
+        }
+        self._queue: queue.Queue[Command | None] = queue.Queue()
+        self._idle = threading.Event()
+        self._idle.set()
+        self._worker = threading.Thread(target=self._work, name="ippdme-worker", daemon=True)
+        self._worker.start()
+
+    # --- the wire ------------------------------------------------------------------------
+
+    def send(self, line: str) -> None:
+        self.record.line(">", line)
+        self._send(line)
+
+    def receive(self, line: str) -> None:
+        """A client's line (without CR LF): answered at once where it is malformed or an event,
+        acknowledged and queued otherwise."""
+        self.record.line("<", line)
+        try:
+            command = parse_line(line)
+        except DmeError as exc:
+            self.send(exc.line(line_tag(line) or SERVER_TAG))
+            return
+        name = command.method.name
+        if command.event != (name in EVENT_METHODS):
+            why = (
+                f"{name} is an event method: it needs an event tag (E0001-E9999)"
+                if name in EVENT_METHODS
+                else f"{name} is not an event method: its tag is 00001-99999"
+            )
+            self.send(DmeError("0508", name, why).line(command.tag))
+            return
+        self.send(f"{command.tag} &")
+        if command.event:
+            self._run(command)
+        else:
+            self._idle.clear()
+            self._queue.put(command)
+
+    def close(self) -> None:
+        """The client has gone: stop the arm, end the worker, close the cell."""
+        if self.machine is not None:
+            self.machine.abort.set()
+        self._queue.put(None)
+        self._worker.join(timeout=ABORT_WAIT_S + 5)
+        self._end()
+
+    # --- running commands ----------------------------------------------------------------
+
+    def _work(self) -> None:
+        while True:
+            command = self._queue.get()
+            if command is None:
+                return
+            try:
+                self._run(command)
+            finally:
+                if self._queue.empty():
+                    self._idle.set()
+
+    def _run(self, command: Command) -> None:
+        name, tag = command.method.name, command.tag
+        try:
+            if self.failed is not None and name not in ("ClearAllErrors", "EndSession"):
+                if not command.event:
+                    raise DmeError(
+                        "0514", name, f"the session is in the error state ({self.failed})"
+                    )
+            if not self.started and name != "StartSession" and not command.event:
+                raise DmeError("0508", name, "no session: send StartSession() first")
+            handler = HANDLERS.get(name)
+            if handler is None:
+                why = (
+                    "this server does not carry it out (README: the commands it serves)"
+                    if name in REFUSED
+                    else f"{name} is not a method of I++ DME {DME_VERSION}"
+                )
+                raise DmeError("0501", name, why)
+            for data in handler(self, command) or []:
+                self.send(f"{tag} # {data}")
+            self.send(f"{tag} %")
+        except Aborted:
+            self.send(DmeError("0006", command.line).line(tag))
+        except DmeError as exc:
+            if not exc.cause:
+                exc.cause = name
+            self.send(exc.line(tag))
+            if exc.severity >= 2 and exc.number != "0514":
+                self.failed = self.failed or exc
+            if exc.severity < 2:
+                self.send(f"{tag} %")
+        except MetrologyError as exc:
+            self.log.exception("%s failed", command.line)
+            self.failed = self.failed or DmeError("0511", name, str(exc))
+            self.send(self.failed.line(tag))
+
+    def _end(self) -> None:
+        machine, self.machine = self.machine, None
+        self.started = False
+        if machine is not None:
+            try:
+                machine.close()
+            except MetrologyError:
+                self.log.exception("closing the cell")
+
+    def _machine(self, cause: str) -> Machine:
+        assert self.machine is not None, cause
+        return self.machine
+
+    def _need_tool(self, cause: str) -> None:
+        if self.tool is None:
+            raise DmeError("1503", cause, "no tool is active: ChangeTool() or SetTool() first")
+
+    def abort(self, tag: str) -> None:
+        """AbortE(): the running motion stopped, everything queued answered 0006."""
+        if self.machine is not None:
+            self.machine.abort.set()
+        while True:
+            try:
+                waiting = self._queue.get_nowait()
+            except queue.Empty:
+                break
+            if waiting is None:
+                self._queue.put(None)
+                break
+            self.send(DmeError("0006", waiting.line).line(waiting.tag))
+        self._idle.wait(ABORT_WAIT_S)
+        self.failed = self.failed or DmeError("0006", "AbortE", "aborted by the client")
+
+
+# --- the methods ------------------------------------------------------------------------------
+
+
+def _no_args(command: Command) -> None:
+    if command.method.args:
+        raise DmeError("0502", command.method.name, "takes no arguments")
+
+
+def _tool_name(command: Command) -> str:
+    args = command.method.args
+    if len(args) != 1 or not isinstance(args[0], Text):
+        raise DmeError("0502", command.method.name, 'takes one tool name: ("name")')
+    return args[0].value
+
+
+def _start_session(s: Session, command: Command) -> list[str]:
+    _no_args(command)
+    if s.started:
+        raise DmeError("0508", "StartSession", "a session is already started")
+    try:
+        s.machine = Machine(s.job, s.log)
+    except MetrologyError as exc:
+        raise DmeError("0503", "StartSession", f"the cell did not open: {exc}") from exc
+    s.started = True
+    s.log.info("session started on %s", s.machine.description)
+    return []
+
+
+def _end_session(s: Session, command: Command) -> list[str]:
+    _no_args(command)
+    s._end()
+    s.failed = None
+    return []
+
+
+def _clear_all_errors(s: Session, command: Command) -> list[str]:
+    _no_args(command)
+    s.failed = None
+    if s.machine is not None:
+        s.machine.abort.clear()
+    return []
+
+
+def _get_dme_version(s: Session, command: Command) -> list[str]:
+    _no_args(command)
+    return [f"DMEVersion({text(DME_VERSION)})"]
+
+
+def _get_err_status(s: Session, command: Command) -> list[str]:
+    _no_args(command)
+    return [f"ErrStatus({1 if s.failed is not None else 0})"]
+
+
+def _get_xtd_err_status(s: Session, command: Command) -> list[str]:
+    _no_args(command)
+    homed = s.machine is not None and s.machine.homed
+    out = [f"IsHomed({int(homed)})", "IsUserEnabled(0)"]
+    if s.failed is not None:
+        f = s.failed
+        out.append(f"Error({f.severity}, {f.number}, {text(f.cause)}, {text(f.title)})")
+    return out
+
+
+def _abort(s: Session, command: Command) -> list[str]:
+    _no_args(command)
+    s.abort(command.tag)
+    return []
+
+
+def _home(s: Session, command: Command) -> list[str]:
+    _no_args(command)
+    s._machine("Home").home()
+    return []
+
+
+def _is_homed(s: Session, command: Command) -> list[str]:
+    _no_args(command)
+    return [f"IsHomed({int(s._machine('IsHomed').homed)})"]
+
+
+def _disable_user(s: Session, command: Command) -> list[str]:
+    _no_args(command)  # the cell has no manual jog to disable
+    return []
+
+
+def _is_user_enabled(s: Session, command: Command) -> list[str]:
+    _no_args(command)
+    return ["IsUserEnabled(0)"]
+
+
+def _get_machine_class(s: Session, command: Command) -> list[str]:
+    _no_args(command)
+    return ["GetMachineClass(CartCMM)"]
+
+
+def _enum_tools(s: Session, command: Command) -> list[str]:
+    _no_args(command)
+    return [text(s.job.probe_spec.name)]
+
+
+def _change_tool(s: Session, command: Command) -> list[str]:
+    name = _tool_name(command)
+    if name != s.job.probe_spec.name:
+        raise DmeError(
+            "1502",
+            command.method.name,
+            f"{name!r}: the cell's one tool is {s.job.probe_spec.name!r}",
+        )
+    s.tool = name
+    return []
+
+
+def _find_tool(s: Session, command: Command) -> list[str]:
+    name = _tool_name(command)
+    if name != s.job.probe_spec.name:
+        raise DmeError(
+            "1502", "FindTool", f"{name!r}: the cell's one tool is {s.job.probe_spec.name!r}"
+        )
+    return []
+
+
+def _property(s: Session, call: Call, cause: str) -> str:
+    """One GetProp argument's data: Tool.Name("probe"), Tool.PtMeasPar.Approach(2.0)."""
+    if call.args:
+        raise DmeError("0509", cause, f"{call.name}() is read with empty parentheses")
+    if call.name.startswith("Tool."):
+        s._need_tool(cause)
+    if call.name == "Tool.Name":
+        return group(call.name, text(s.tool or ""))
+    if call.name == "Tool.AvrRadius":
+        return group(call.name, s._machine(cause).radius_mm)
+    if call.name in s.properties:
+        return group(call.name, s.properties[call.name])
+    raise DmeError("0510", cause, f"{call.name} is not a property of this server")
+
+
+def _get_prop(s: Session, command: Command) -> list[str]:
+    args = command.method.args
+    if not args or not all(isinstance(a, Call) for a in args):
+        raise DmeError("0502", command.method.name, "takes properties: Tool.Name(), …")
+    return [", ".join(_property(s, a, command.method.name) for a in args)]  # type: ignore[arg-type]
+
+
+def _set_prop(s: Session, command: Command) -> list[str]:
+    args = command.method.args
+    if not args or not all(isinstance(a, Call) for a in args):
+        raise DmeError("0502", "SetProp", "takes properties with values: Tool.PtMeasPar.Search(5)")
+    new = {}
+    for a in args:
+        assert isinstance(a, Call)
+        if a.name in READ_ONLY:
+            raise DmeError("0510", "SetProp", f"{a.name} is read-only")
+        if a.name not in PROPERTY_RANGES:
+            raise DmeError("0510", "SetProp", f"{a.name} is not a property of this server")
+        s._need_tool("SetProp")
+        value = a.number("SetProp")
+        lo, hi = PROPERTY_RANGES[a.name]
+        if a.name.endswith("Speed"):
+            hi = min(hi, s.job.motion.max_velocity_mm_s)
+        if not lo <= value <= hi:
+            raise DmeError("0509", "SetProp", f"{a.name} {value:g} is outside {lo:g} to {hi:g}")
+        new[a.name] = value
+    s.properties.update(new)  # all or none
+    return []
+
+
+def _enum_prop(s: Session, command: Command) -> list[str]:
+    args = command.method.args
+    if len(args) != 1 or not isinstance(args[0], Call) or args[0].args:
+        raise DmeError("0502", "EnumProp", "takes one property: EnumProp(Tool.PtMeasPar())")
+    prefix = args[0].name + "."
+    names = [*READ_ONLY, *PROPERTY_RANGES]
+    if prefix == "Tool.":
+        children = ["Name", "AvrRadius", "PtMeasPar", "GoToPar"]
+    else:
+        children = [n[len(prefix) :] for n in names if n.startswith(prefix)]
+    if not children:
+        raise DmeError("0510", "EnumProp", f"{args[0].name} has no properties here")
+    kinds = {"Name": "String", "PtMeasPar": "Property", "GoToPar": "Property"}
+    return [f"{text(c)}, {text(kinds.get(c, 'Number'))}" for c in children]
+
+
+def _on_pt_meas_report(s: Session, command: Command) -> list[str]:
+    args = command.method.args
+    if not args or not all(isinstance(a, Call) and not a.args for a in args):
+        raise DmeError("0502", "OnPtMeasReport", "takes empty groups: X(), Y(), Z(), IJK(), ER()")
+    names = [a.name for a in args]  # type: ignore[union-attr]
+    wrong = [n for n in names if n not in REPORTABLE]
+    if wrong:
+        raise DmeError(
+            "0506",
+            "OnPtMeasReport",
+            f"{', '.join(wrong)}: this server reports {', '.join(REPORTABLE)}",
+        )
+    if len(set(names)) != len(names):
+        raise DmeError("0509", "OnPtMeasReport", "an argument given twice")
+    s.report = tuple(names)
+    return []
+
+
+def _axes(command: Command, allowed: tuple[str, ...]) -> dict[str, Call]:
+    """A move's or a touch's named groups by name, each allowed and given once."""
+    out: dict[str, Call] = {}
+    for a in command.method.args:
+        if not isinstance(a, Call):
+            raise DmeError("0502", command.method.name, f"takes {', '.join(allowed)}()")
+        if a.name not in allowed:
+            raise DmeError(
+                "0506", command.method.name, f"{a.name}: this cell takes {', '.join(allowed)}"
+            )
+        if a.name in out:
+            raise DmeError("0509", command.method.name, f"{a.name} given twice")
+        out[a.name] = a
+    return out
+
+
+def _point(s: Session, given: dict[str, Call], cause: str) -> np.ndarray:
+    here = s._machine(cause).position
+    return np.array(
+        [given[k].number(cause) if k in given else here[i] for i, k in enumerate("XYZ")]
+    )
+
+
+def _goto(s: Session, command: Command) -> list[str]:
+    given = _axes(command, ("X", "Y", "Z"))
+    if not given:
+        raise DmeError("0502", "GoTo", "takes X(), Y() and/or Z()")
+    s._need_tool("GoTo")
+    s._machine("GoTo").goto(_point(s, given, "GoTo"), speed_mm_s=s.properties["Tool.GoToPar.Speed"])
+    return []
+
+
+def _get(s: Session, command: Command) -> list[str]:
+    given = _axes(command, ("X", "Y", "Z"))
+    if not given or any(c.args for c in given.values()):
+        raise DmeError("0502", "Get", "takes empty groups: X(), Y(), Z()")
+    here = s._machine("Get").position
+    return [", ".join(group(k, here["XYZ".index(k)]) for k in given)]
+
+
+def _pt_meas(s: Session, command: Command) -> list[str]:
+    given = _axes(command, ("X", "Y", "Z", "IJK"))
+    machine = s._machine("PtMeas")
+    s._need_tool("PtMeas")
+    nominal = _point(s, {k: v for k, v in given.items() if k != "IJK"}, "PtMeas")
+    if "IJK" in given:
+        direction = np.array(given["IJK"].numbers(3, "PtMeas"))
+    else:  # the standard's fallback: back toward where the probe stands
+        direction = machine.position - nominal
+    p = s.properties
+    touch = machine.touch(
+        nominal,
+        direction,
+        p["Tool.PtMeasPar.Approach"],
+        p["Tool.PtMeasPar.Search"],
+        p["Tool.PtMeasPar.Retract"],
+    )
+    s.record.point(command.tag, touch)
+    values = {
+        "X": group("X", float(touch.point[0])),
+        "Y": group("Y", float(touch.point[1])),
+        "Z": group("Z", float(touch.point[2])),
+        "IJK": group("IJK", *(float(v) for v in touch.normal)),
+        "ER": group("ER", touch.radius_mm),
+    }
+    return [", ".join(values[k] for k in s.report)]
+
+
+def _set_coord_system(s: Session, command: Command) -> list[str]:
+    args = command.method.args
+    if len(args) != 1 or not isinstance(args[0], Name):
+        raise DmeError("0502", "SetCoordSystem", "takes one name: MachineCsy, PartCsy, …")
+    if args[0].value != "MachineCsy":
+        raise DmeError(
+            "0506", "SetCoordSystem", f"{args[0].value}: this server works in MachineCsy only"
+        )
+    return []
+
+
+def _get_coord_system(s: Session, command: Command) -> list[str]:
+    _no_args(command)
+    return ["CoordSystem(MachineCsy)"]
+
+
+def _stop_daemons(s: Session, command: Command) -> list[str]:
+    raise DmeError("0512", command.method.name, "this server runs no daemons")
+
+
+HANDLERS: dict[str, Callable[[Session, Command], list[str] | None]] = {
+    "StartSession": _start_session,
+    "EndSession": _end_session,
+    "ClearAllErrors": _clear_all_errors,
+    "GetDMEVersion": _get_dme_version,
+    "GetErrStatusE": _get_err_status,
+    "GetXtdErrStatus": _get_xtd_err_status,
+    "AbortE": _abort,
+    "Home": _home,
+    "IsHomed": _is_homed,
+    "DisableUser": _disable_user,
+    "IsUserEnabled": _is_user_enabled,
+    "GetMachineClass": _get_machine_class,
+    "EnumTools": _enum_tools,
+    "ChangeTool": _change_tool,
+    "SetTool": _change_tool,
+    "FindTool": _find_tool,
+    "GetProp": _get_prop,
+    "GetPropE": _get_prop,
+    "SetProp": _set_prop,
+    "EnumProp": _enum_prop,
+    "OnPtMeasReport": _on_pt_meas_report,
+    "GoTo": _goto,
+    "Get": _get,
+    "PtMeas": _pt_meas,
+    "SetCoordSystem": _set_coord_system,
+    "GetCoordSystem": _get_coord_system,
+    "StopDaemon": _stop_daemons,
+    "StopAllDaemons": _stop_daemons,
+}
+
+
+# --- the TCP server ---------------------------------------------------------------------------
+
+
+class DmeServer:
+    """The I++ DME server on (host, port) for the job's cell: `serve` accepts clients until
+    `shutdown`; each session's record goes to a fresh directory under `out`."""
+
+    def __init__(
+        self,
+        job: Job,
+        out: Path,
+        host: str = "127.0.0.1",
+        port: int = DEFAULT_PORT,
+        log: logging.Logger | None = None,
+    ):
+        self.job = job
+        self.out = Path(out)
+        self.log = log or logging.getLogger("metrology.serve")
+        self._listen = socket.create_server((host, port))
+        self._listen.settimeout(0.2)
+        self.address: tuple[str, int] = self._listen.getsockname()[:2]
+        self._stop = threading.Event()
+        self._busy = threading.Lock()  # held while a client's session runs
+        self.sessions = 0
+
+    def serve(self, sessions: int | None = None) -> None:
+        """Accept clients until shutdown (or until `sessions` sessions have ended)."""
+        threads: list[threading.Thread] = []
+        try:
+            while not self._stop.is_set():
+                if sessions is not None and self.sessions >= sessions and not self._busy.locked():
+                    break
+                try:
+                    conn, peer = self._listen.accept()
+                except TimeoutError:
+                    continue
+                conn.settimeout(None)
+                # each answer is a few small writes (&, #, %): sent as they are, not held back
+                conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+                if not self._busy.acquire(blocking=False):
+                    refusal = DmeError("0508", "", "another client's session is active")
+                    self._say(conn, refusal.line(SERVER_TAG))
+                    conn.close()
+                    continue
+                t = threading.Thread(target=self._client, args=(conn, peer), daemon=True)
+                threads.append(t)
+                t.start()
+        finally:
+            for t in threads:
+                t.join(timeout=ABORT_WAIT_S + 10)
+            self._listen.close()
+
+    def shutdown(self) -> None:
+        self._stop.set()
+
+    @staticmethod
+    def _say(conn: socket.socket, line: str) -> None:
+        try:
+            conn.sendall((line + "\r\n").encode("ascii", errors="replace"))
+        except OSError:
+            pass
+
+    def _client(self, conn: socket.socket, peer) -> None:
+        lock = threading.Lock()
+
+        def send(line: str) -> None:
+            with lock:
+                self._say(conn, line)
+
+        stamp = utc_now().strftime("%Y%m%dT%H%M%S")
+        record = SessionLog(self.out / f"ippdme-{stamp}-{self.sessions + 1}")
+        self.log.info("client %s:%s: session record in %s", *peer[:2], record.directory)
+        session = Session(self.job, send, record, self.log)
+        try:
+            for line in _lines(conn, send):
+                session.receive(line)
+                if self._stop.is_set():
+                    break
+        finally:
+            session.close()
+            record.close()
+            conn.close()
+            self.sessions += 1
+            self._busy.release()
+            self.log.info("client %s:%s gone; the arm is stopped", *peer[:2])
+
+
+def _lines(conn: socket.socket, send: Callable[[str], None]):
+    """The client's lines (CR LF, or a bare LF, ended), until it disconnects. A line longer
+    than MAX_LINE is answered 0008 and skipped to its end."""
+    buffer = b""
+    skipping: str | None = None  # the tag of a line too long, while its rest is read past
+    while True:
+        try:
+            chunk = conn.recv(65536)
+        except OSError:
+            return
+        if not chunk:
+            return
+        buffer += chunk
+        while True:
+            end = buffer.find(b"\n")
+            if end < 0:
+                if len(buffer) > MAX_LINE and skipping is None:
+                    skipping = line_tag(buffer[:5].decode("ascii", "replace")) or SERVER_TAG
+                    buffer = b""
+                elif skipping is not None:
+                    buffer = b""
+                break
+            raw, buffer = buffer[:end], buffer[end + 1 :]
+            if skipping is not None:
+                error = DmeError("0008", "", f"a line longer than {MAX_LINE} characters")
+                send(error.line(skipping))
+                skipping = None
+                continue
+            line = raw[:-1] if raw.endswith(b"\r") else raw
+            if len(line) > MAX_LINE:
+                tag = line_tag(line[:5].decode("ascii", "replace")) or SERVER_TAG
+                send(DmeError("0008", "", f"a line longer than {MAX_LINE} characters").line(tag))
+                continue
+            yield line.decode("latin-1")

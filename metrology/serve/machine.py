@@ -1,0 +1,200 @@
+"""The cell as the I++ DME server drives it: the job's cell (the simulator, or a real arm) through
+the same motion and safety layers as `metrology run`, the probe at its qualified radius, and the
+moves and touches a CMM program asks for.
+
+Coordinates are the cell's (the I++ DME machine coordinate system), in mm; a position is the
+probe tip's centre. A touch (`touch`) is a touch step's: from the standoff along −IJK until the
+trigger force, pressed to the probing force and held, the dwell's mean tip centre the contact
+and the force's direction (or, with `[exploration] contact_normal = "located"`, the contact
+located on the tip) the measured normal; the surface point is the centre less the radius along
+that normal.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import threading
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+
+from metrology.calibration import calibration_in_use
+from metrology.cell import Cell, open_cell
+from metrology.config import Job
+from metrology.control import MotionController, open_motion
+from metrology.errors import CellError, MetrologyError, SafetyStop
+from metrology.geometry import locate_on_sphere
+from metrology.measure import reference_mesh
+from metrology.serve.protocol import DmeError
+
+SENSING_MIN_SAMPLES = 5  # a located contact needs this many fresh samples in contact
+DWELL_S = 0.3  # a touch's hold at the probing force, as a touch step's default (s)
+
+
+class Aborted(Exception):
+    """AbortE() arrived while a motion ran: it stopped where it was."""
+
+
+@dataclass(frozen=True)
+class Touch:
+    """One measured point: the surface point and its normal (unit, out of the material), the
+    tip centre at contact (mm) and the radius it was compensated by."""
+
+    point: np.ndarray
+    normal: np.ndarray
+    centre: np.ndarray
+    radius_mm: float
+
+
+class Machine:
+    """The job's cell opened for a session: `goto`, `touch`, `home`, `position`, `close`."""
+
+    def __init__(self, job: Job, log: logging.Logger):
+        self.job = job
+        self.log = log
+        self.calibration = calibration_in_use(job, log)
+        self.radius_mm = self.calibration.tip_radius_mm
+        self.home_mm = np.asarray(job.part.start_mm, dtype=np.float64)
+        self.lo = np.asarray(job.part.workspace_min_mm, dtype=np.float64)
+        self.hi = np.asarray(job.part.workspace_max_mm, dtype=np.float64)
+        self.abort = threading.Event()  # set by AbortE(): the running motion stops
+        self.homed = False
+        self.touches = 0
+        rng = np.random.default_rng(job.seed)
+        self.cell: Cell = open_cell(
+            job, self.home_mm, rng, reference_mesh(job.part), arm_model=self.calibration.arm_model
+        )
+        self.description = self.cell.describe()
+        try:
+            self.mc: MotionController = open_motion(
+                job, self.cell, self.home_mm, compensator=self.calibration.compensator
+            )
+        except BaseException:
+            self.cell.close()
+            raise
+
+    def close(self) -> None:
+        """Stop the arm where it is and close the cell (every session's end, however it ends)."""
+        try:
+            self.mc.brake()
+            self.mc.close()
+        finally:
+            self.cell.close()
+
+    @property
+    def position(self) -> np.ndarray:
+        """Where the arm says the tip centre is (mm)."""
+        return np.asarray(self.mc.reported_mm, dtype=np.float64).copy()
+
+    def _in_contact(self, force) -> bool:
+        return float(np.linalg.norm(force)) > self.job.exploration.contact_threshold_n
+
+    def _stopping(self, force) -> bool:
+        return self.abort.is_set() or self._in_contact(force)
+
+    def _checked(self, point, cause: str) -> np.ndarray:
+        p = np.asarray(point, dtype=np.float64)
+        if not np.isfinite(p).all():
+            raise DmeError("0509", cause, "coordinates must be finite numbers")
+        if (p < self.lo).any() or (p > self.hi).any():
+            raise DmeError(
+                "1008",
+                cause,
+                f"{np.round(p, 3).tolist()} mm is outside the workspace box "
+                f"{self.lo.tolist()} - {self.hi.tolist()} mm",
+            )
+        return p
+
+    def goto(self, point, cause: str = "GoTo", speed_mm_s: float | None = None) -> None:
+        """A move of the tip centre to a point, in a straight line; 1008 outside the workspace,
+        1001 where the probe touches something on the way (it stops there)."""
+        p = self._checked(point, cause)
+        with self._faults(cause):
+            chunk = self.mc.move_to(p, until=self._stopping, speed_mm_s=speed_mm_s)
+        if self.abort.is_set():
+            raise Aborted()
+        if self._in_contact(chunk.last_force_n):
+            at = np.round(self.position, 3).tolist()
+            raise DmeError("1001", cause, f"the probe touched something at {at} mm on the way")
+
+    def home(self) -> None:
+        """Up to the workspace's top, then to the job's start (the cell's home)."""
+        up = self.position.copy()
+        up[2] = min(max(up[2], self.home_mm[2]), self.hi[2])
+        self.goto(up, "Home")
+        self.goto(self.home_mm, "Home")
+        self.homed = True
+
+    def touch(
+        self,
+        nominal,
+        direction,
+        approach_mm: float,
+        search_mm: float,
+        retract_mm: float,
+        dwell_s: float = DWELL_S,
+        cause: str = "PtMeas",
+    ) -> Touch:
+        """A touch at a nominal surface point along −direction (the nominal surface normal, out of
+        the material): from approach_mm off it, searching up to search_mm past it; back off
+        retract_mm along the measured normal after. 1006 where nothing is touched, 1010 for a
+        direction without a norm, 2001 past the force limit."""
+        n = np.asarray(direction, dtype=np.float64)
+        if not np.isfinite(n).all() or np.linalg.norm(n) < 1e-9:
+            raise DmeError("1010", cause, "IJK has no direction")
+        n = n / np.linalg.norm(n)
+        p = np.asarray(nominal, dtype=np.float64)
+        r = self.radius_mm
+        standoff = self._checked(p + (r + approach_mm) * n, cause)
+        end = self.mc.clamp(p + (r - search_mm) * n)
+        threshold = self.job.exploration.contact_threshold_n
+        target = self.job.exploration.f_target_n
+        stiffness = self.job.probe_spec.stiffness_n_mm
+        with self._faults(cause):
+            self.goto(standoff, cause)
+            chunk = self.mc.move_to(end, until=self._stopping)
+            if self.abort.is_set():
+                raise Aborted()
+            if not self._in_contact(chunk.last_force_n):
+                self.mc.move_to(standoff)
+                raise DmeError(
+                    "1006",
+                    cause,
+                    f"no contact within {search_mm:g} mm past {np.round(p, 3).tolist()} mm "
+                    f"along {np.round(-n, 4).tolist()}",
+                )
+            press = (target - float(np.linalg.norm(chunk.last_force_n))) / stiffness
+            self.mc.move_to(self.mc.setpoint - press * n)
+            hold = self.mc.run_cycles(dwell_s)
+            held = hold.fresh & (np.linalg.norm(hold.force_n, axis=1) > threshold)
+            if not held.any() or (hold.fresh & ~held).any():
+                self.mc.move_to(standoff)
+                raise DmeError("1006", cause, "the contact was lost while dwelling")
+            f = hold.force_n[held]
+            centre = (hold.reported_mm[held] + f / stiffness).mean(axis=0)
+            normal = f.mean(axis=0) / np.linalg.norm(f.mean(axis=0))
+            if self.job.exploration.contact_normal == "located":
+                tip = locate_on_sphere(f.mean(axis=0), hold.torque_nmm[held].mean(axis=0), r)
+                if held.sum() >= SENSING_MIN_SAMPLES and tip.miss_mm[0] == 0.0:
+                    normal = tip.normal[0]
+            self.mc.move_to(centre + retract_mm * normal)
+        self.touches += 1
+        return Touch(centre - r * normal, normal, centre, r)
+
+    @contextlib.contextmanager
+    def _faults(self, cause: str) -> Iterator[None]:
+        """The cell's faults as the standard's errors: a safety stop (the force limit) 2001, a
+        cell fault (a lost link, a controller error) 0503, anything else the package raises
+        0511; the arm is stopped where it is."""
+        try:
+            yield
+        except (DmeError, Aborted):
+            raise
+        except SafetyStop as exc:
+            raise DmeError("2001", cause, str(exc)) from exc
+        except CellError as exc:
+            raise DmeError("0503", cause, str(exc)) from exc
+        except MetrologyError as exc:
+            raise DmeError("0511", cause, str(exc)) from exc

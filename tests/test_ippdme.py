@@ -1,0 +1,262 @@
+"""The I++ DME server, against a client written here from the standard (VDMA 8722): a tag, a
+space, a method; the server's `&`, `#` data, `%` or `! Error(severity, number, ...)` per tag, and
+E0000 for what has no tag. The simulated OBJ.1 bore behind it."""
+
+import re
+import socket
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from metrology.config import load_job
+from metrology.measure import fit_circle
+from metrology.serve import DmeError, DmeServer, parse_line
+from metrology.serve.protocol import Call, Name, Text
+from tests.jobs import copy_project
+
+ERROR = re.compile(r'! Error\((\d), (\d{4}), "(.*)", "(.*)"\)$')
+
+
+class Client:
+    """A CMM program's side of the line protocol over a socket."""
+
+    def __init__(self, address, timeout=30.0):
+        self.sock = socket.create_connection(address, timeout=timeout)
+        self.buffer = b""
+        self.lines: list[str] = []  # every line received, in order
+
+    def send(self, line: str) -> None:
+        self.sock.sendall(line.encode("latin-1") + b"\r\n")
+
+    def line(self) -> str:
+        while b"\r\n" not in self.buffer:
+            chunk = self.sock.recv(65536)
+            if not chunk:
+                raise ConnectionError("the server closed the connection")
+            self.buffer += chunk
+        line, self.buffer = self.buffer.split(b"\r\n", 1)
+        self.lines.append(line.decode("ascii"))
+        return self.lines[-1]
+
+    def until_done(self, tag: str) -> list[str]:
+        """The responses to one tag up to its `%` or its error (others' lines kept aside)."""
+        mine = []
+        while True:
+            line = self.line()
+            if line.startswith(tag):
+                mine.append(line[6:])
+                if line[6:] == "%" or line[6:].startswith("!"):
+                    return mine
+
+    def call(self, tag: str, method: str) -> list[str]:
+        self.send(f"{tag} {method}")
+        return self.until_done(tag)
+
+    def data(self, tag: str, method: str) -> list[str]:
+        out = self.call(tag, method)
+        assert out[0] == "&" and out[-1] == "%", out
+        return [d[2:] for d in out if d.startswith("# ")]
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+def error_of(response: str) -> tuple[int, str]:
+    m = ERROR.search(response)
+    assert m, response
+    return int(m.group(1)), m.group(2)
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    project = copy_project(tmp_path_factory.mktemp("ippdme"))
+    job = load_job(project / "jobs" / "obj1-cylindrical-hole.toml")
+    dme = DmeServer(job, project / "runs", "127.0.0.1", 0)
+    thread = threading.Thread(target=dme.serve, daemon=True)
+    thread.start()
+    yield dme
+    dme.shutdown()
+    thread.join(timeout=30)
+
+
+@pytest.fixture
+def client(server):
+    c = Client(server.address)
+    yield c
+    c.close()
+    _wait_free(server)
+
+
+def _wait_free(server, timeout=30.0):
+    end = time.monotonic() + timeout
+    while server._busy.locked() and time.monotonic() < end:
+        time.sleep(0.05)
+
+
+def _session(c: Client) -> None:
+    assert c.data("00001", "StartSession()") == []
+    assert c.data("00002", 'ChangeTool("ruby-r10")') == []
+
+
+# --- the wire format --------------------------------------------------------------------------
+
+
+def test_the_standards_lines_parse():
+    cmd = parse_line("00080 PtMeas(X(1.33), Y(-2.6E01), Z(30.998), IJK(2,2,2))")
+    assert cmd.tag == "00080" and cmd.method.name == "PtMeas" and not cmd.event
+    assert cmd.method.args[1] == Call("Y", (-26.0,))
+    assert cmd.method.args[3] == Call("IJK", (2.0, 2.0, 2.0))
+    prop = parse_line("00040 GetProp(Tool.PtMeasPar.Approach(), Tool.Name())").method
+    assert prop.args == (Call("Tool.PtMeasPar.Approach"), Call("Tool.Name"))
+    assert parse_line('00200 ChangeTool("Ref Tool")').method.args == (Text("Ref Tool"),)
+    assert parse_line("00010 SetCoordSystem(MachineCsy)").method.args == (Name("MachineCsy"),)
+    event = parse_line("E0001 AbortE()")
+    assert event.event and event.method == Call("AbortE")
+    spaced = parse_line("00120 GoTo( X(+1.245E01) , Y(-0.129),Z(.5) )").method
+    assert [a.args[0] for a in spaced.args] == [12.45, -0.129, 0.5]
+
+
+@pytest.mark.parametrize(
+    ("line", "number"),
+    [
+        ("0001 StartSession()", "0001"),  # a short tag
+        ("00000 StartSession()", "0001"),  # reserved
+        ("E0000 AbortE()", "0001"),  # the server's own
+        ("00001StartSession()", "0002"),
+        ("00001 Start\x01Session()", "0007"),
+        ("00001 StartSession(", "0008"),
+        ("00001 GoTo(X(1), Y(2)", "0008"),
+        ('00001 ChangeTool("probe)', "0008"),
+        ("00001 12Bad()", "0008"),
+        ("00001 GoTo(X(1)) junk", "0008"),
+    ],
+)
+def test_malformed_lines_get_the_standards_error(line, number):
+    with pytest.raises(DmeError) as caught:
+        parse_line(line)
+    assert caught.value.number == number
+
+
+# --- a session on the simulated bore ----------------------------------------------------------
+
+
+def test_pt_meas_round_the_bore_gives_its_diameter(client, server):
+    c = client
+    greeting = c.call("00001", "StartSession()")
+    assert greeting == ["&", "%"]
+    assert c.data("00002", "GetDMEVersion()") == ['DMEVersion("1.4")']
+    assert c.data("00003", "EnumTools()") == ['"ruby-r10"']
+    assert c.data("00004", 'ChangeTool("ruby-r10")') == []
+    radius = c.data("00005", "GetProp(Tool.AvrRadius())")[0]
+    assert radius.startswith("Tool.AvrRadius(")
+    assert c.data("00006", "OnPtMeasReport(X(), Y(), Z(), IJK(), ER())") == []
+    assert c.data("00007", "Home()") == [] and c.data("00008", "IsHomed()") == ["IsHomed(1)"]
+    points = []
+    for k, a in enumerate(np.radians(np.arange(8) * 45.0 + 10.0)):
+        x, y = 30 * np.cos(a), 30 * np.sin(a)
+        [row] = c.data(
+            f"{10 + k:05d}",
+            f"PtMeas(X({x:.4f}), Y({y:.4f}), Z(-15), IJK({-np.cos(a):.6f}, {-np.sin(a):.6f}, 0))",
+        )
+        values = {
+            m[0]: [float(v) for v in m[1].split(",")] for m in re.findall(r"(\w+)\(([^)]*)\)", row)
+        }
+        assert set(values) == {"X", "Y", "Z", "IJK", "ER"}
+        points.append([values["X"][0], values["Y"][0], values["Z"][0]])
+        normal = np.array(values["IJK"])
+        assert np.degrees(np.arccos(normal @ [-np.cos(a), -np.sin(a), 0])) < 3.0
+    circle = fit_circle(np.array(points)[:, :2])
+    assert abs(2 * circle.radius - 60.0) < 0.02
+    [where] = c.data("00030", "Get(X(), Y(), Z())")
+    assert where.startswith("X(") and "Z(" in where
+    assert c.data("00031", "EndSession()") == []
+    c.close()
+    _wait_free(server)
+    record = max((server.out).glob("ippdme-*"), key=lambda p: p.stat().st_mtime)
+    assert len((record / "points.csv").read_text().splitlines()) == 9  # a header and 8 points
+    log = (record / "session.log").read_text()
+    assert "< 00010 PtMeas(" in log and "> 00031 %" in log
+
+
+def test_an_error_holds_the_session_until_clear_all_errors(client):
+    c = client
+    _session(c)
+    refused = c.call("00003", "ScanUnknownHint(1)")
+    assert refused[0] == "&" and error_of(refused[1]) == (3, "0501")
+    unknown = c.call("00004", "FlyToTheMoon()")
+    assert error_of(unknown[1])[1] == "0514"  # the session is in the error state
+    status = c.call("E0001", "GetErrStatusE()")
+    assert status == ["&", "# ErrStatus(1)", "%"]
+    assert c.data("00005", "ClearAllErrors()") == []
+    assert error_of(c.call("00006", "FlyToTheMoon()")[1])[1] == "0501"
+    assert c.data("00007", "ClearAllErrors()") == []
+    out = c.call("00008", "GoTo(X(500))")  # outside the workspace box
+    assert error_of(out[1]) == (3, "1008")
+    assert c.data("00009", "ClearAllErrors()") == []
+    assert c.data("00010", "GetDMEVersion()") == ['DMEVersion("1.4")']
+
+
+def test_a_command_before_start_session_is_bad_context(client):
+    assert error_of(client.call("00001", "Home()")[1])[1] == "0508"
+
+
+def test_malformed_lines_are_answered_and_the_server_serves_on(client):
+    c = client
+    _session(c)
+    c.send("12 Home()")
+    assert error_of(c.line())[1] == "0001" and c.lines[-1].startswith("E0000")
+    c.send("00003 GoTo(X(1), Y(2)")
+    assert c.line().startswith("00003 ! Error(3, 0008")
+    c.send("00004 " + "A" * 70_000)
+    assert c.line().startswith("00004 ! Error(3, 0008")
+    c.sock.sendall(b"\x00\xff\xfe junk\r\n")
+    assert error_of(c.line())[1] in ("0001", "0007")
+    assert error_of(c.call("E0002", "Home()")[0])[1] == "0508"  # not an event method
+    assert c.data("00005", "ClearAllErrors()") == []
+    assert c.data("00006", "GetDMEVersion()") == ['DMEVersion("1.4")']
+
+
+def test_abort_stops_the_move_and_answers_what_was_queued(client):
+    c = client
+    _session(c)
+    assert c.data("00003", "SetProp(Tool.GoToPar.Speed(0.5))") == []
+    c.send("00004 GoTo(X(20), Y(0), Z(-15))")  # 40 s at 0.5 mm/s
+    c.send("00005 GoTo(X(0), Y(0), Z(-15))")
+    time.sleep(0.3)
+    c.send("E0001 AbortE()")
+    seen = [c.line() for _ in range(6)]
+    assert "00004 &" in seen and "00005 &" in seen and "E0001 &" in seen
+    errors = {line[:5]: error_of(line) for line in seen if "! Error" in line}
+    assert errors == {"00004": (2, "0006"), "00005": (2, "0006")}
+    assert seen[-1] == "E0001 %"
+    assert error_of(c.call("00006", "GetDMEVersion()")[1])[1] == "0514"
+    assert c.data("00007", "ClearAllErrors()") == []
+    [x] = c.data("00008", "Get(X())")
+    assert 0.0 < float(x[2:-1]) < 5.0  # stopped where it was, early on its way
+
+
+def test_a_second_client_is_refused_while_a_session_runs(client, server):
+    _session(client)
+    other = Client(server.address)
+    line = other.line()
+    assert line.startswith("E0000") and error_of(line)[1] == "0508"
+    with pytest.raises(ConnectionError):
+        other.line()
+    other.close()
+
+
+def test_a_client_gone_mid_command_stops_the_arm_and_frees_the_server(server):
+    first = Client(server.address)
+    _session(first)
+    first.data("00003", "SetProp(Tool.GoToPar.Speed(0.5))")
+    first.send("00004 GoTo(X(20), Y(0), Z(-15))")
+    time.sleep(0.2)
+    first.close()
+    _wait_free(server)
+    second = Client(server.address)  # a new session on a cell opened afresh
+    assert second.data("00001", "StartSession()") == []
+    assert second.data("00002", "GetDMEVersion()") == ['DMEVersion("1.4")']
+    second.close()
+    _wait_free(server)
