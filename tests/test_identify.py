@@ -105,6 +105,17 @@ def test_friction_tells_two_parts_of_one_shape_apart():
     assert result.best.posterior > 0.9 and "mean friction" in result.features
 
 
+def test_one_stroke_over_an_edge_does_not_decide_the_friction():
+    strokes = wall_strokes("obj1", POSE, 3, np.random.default_rng(7), friction=0.25)
+    odd = wall_strokes("obj1", POSE, 1, np.random.default_rng(8), friction=0.93)
+    both = Strokes(strokes.points + odd.points, strokes.friction + odd.friction)
+    mesh = PARTS["obj1"].mesh()
+    library = [Candidate("smooth", mesh, 0.2), Candidate("rough", mesh, 0.5)]
+    result = Identifier(library, IdentifySection()).update(both, updates=4)
+    assert result is not None and result.identified is not None
+    assert result.identified.name == "smooth"
+
+
 def posed_surface(part: str, pose, count: int, rng, noise=0.0) -> np.ndarray:
     """Points evenly on a posed benchmark part's surface (its cavity's or boss's faces), with
     noise (mm)."""

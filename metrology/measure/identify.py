@@ -26,7 +26,9 @@ stroke a likelihood that multiplies in as the stroke arrives,
     p(m | c) = N(m; μ_c, σ_m²)             (a candidate whose friction is known)
     p(s | c) = N(s; s_c, σ_s²)             (when every candidate gives its spread)
 
-and for a candidate whose friction is not known the strokes' means jointly under a broad prior
+(a stroke whose mean friction lies more than FRICTION_OUTLIER from the strokes' median is left
+out of the friction features, for every hypothesis alike), and for a candidate whose friction is
+not known the strokes' means jointly under a broad prior
 on it, μ_c ~ N(UNKNOWN_FRICTION, UNKNOWN_FRICTION_SD²): N(m; μ0 1, σ_m² I + τ² 1 1ᵀ). One more
 hypothesis is that the part is none of them: a stroke's fitting error uniform on [0, CLIP_MM],
 its friction unknown; it wins where no candidate fits (a part not in the library, or a pose not
@@ -75,6 +77,8 @@ DAMPING = 1e-3  # of the Gauss–Newton matrix's mean diagonal
 WEAK = 1e-3  # a degree of freedom whose diagonal is below this times the mean is held
 CLIP_MM = 3.0  # a point's distance counts at most this much in its stroke's fitting error
 OUTLIER_STROKES = 0.1  # the share of strokes on the right part that may not fit it
+FRICTION_OUTLIER = 0.25  # a stroke's mean friction this far from the strokes' median is left out
+FRICTION_OUTLIER_SDS = 5.0  # or this many of [identify] friction_sd, where that is more
 DECIDED = 0.5  # a candidate is identified only with more of the posterior than this
 UNKNOWN_FRICTION, UNKNOWN_FRICTION_SD = 0.35, 0.25  # the prior on a candidate's unknown friction
 SPREAD_SD = 0.02  # a stroke's friction spread about its candidate's
@@ -389,6 +393,13 @@ class Identifier:
             [f.std(ddof=1) if len(f) >= STROKE_MIN_SLIDING else np.nan for f in strokes.friction]
         )
         slid = np.isfinite(means)
+        # a stroke whose mean friction lies far from the run's own (a stroke over an edge or a
+        # corner, where the tip meets two faces) says nothing of the part's friction: left out of
+        # the friction features for every hypothesis alike (measured: one stroke at 0.93 on a μ 0.2
+        # part outweighed eleven at 0.16-0.35 and read it as its μ 0.5 twin)
+        if slid.any():
+            wide = max(FRICTION_OUTLIER, FRICTION_OUTLIER_SDS * self.cfg.friction_sd)
+            slid &= np.abs(means - np.nanmedian(means)) <= wide
         use_spread = all(c.friction_sd is not None for c in self.candidates) and slid.any()
         features = ["fitting error"] + (["mean friction"] if slid.any() else [])
         features += ["friction spread"] if use_spread else []
