@@ -260,3 +260,20 @@ def test_a_client_gone_mid_command_stops_the_arm_and_frees_the_server(server):
     assert second.data("00002", "GetDMEVersion()") == ['DMEVersion("1.4")']
     second.close()
     _wait_free(server)
+
+
+def test_scans_slide_round_and_along_the_bore(client):
+    c = client
+    _session(c)
+    assert c.data("00003", "OnScanReport(X(), Y(), Z(), IJK())") == []
+    rows = c.data("00004", "ScanOnCircle(0, 0, -15, 30, 0, -15, 0, 0, 1, 360, 0, 10)")
+    ring = np.array([float(v) for row in rows for v in row.split(",")]).reshape(-1, 6)
+    assert len(ring) >= 30
+    circle = fit_circle(ring[:, :2])
+    assert abs(2 * circle.radius - 60.0) < 0.1 and np.ptp(circle.residuals) < 0.5
+    inward = -ring[:, :2] / np.linalg.norm(ring[:, :2], axis=1, keepdims=True)
+    assert np.degrees(np.arccos(np.einsum("ij,ij->i", ring[:, 3:5], inward).clip(-1, 1))).max() < 10
+    rows = c.data("00005", "ScanOnLine(0, 30, -6, 0, 30, -16, 0, -1, 0, 1)")
+    line = np.array([float(v) for row in rows for v in row.split(",")]).reshape(-1, 6)
+    assert 9 <= len(line) <= 16 and np.abs(line[:, 1] - 30.0).max() < 0.15
+    assert line[:, 2].max() - line[:, 2].min() > 8.0  # along the wall, down its 10 mm

@@ -24,6 +24,7 @@ from metrology.control.planner import (
     RECONTACT,
     SLIDE,
     Planner,
+    local_direction,
 )
 from metrology.control.servo import WallClock
 
@@ -46,6 +47,7 @@ __all__ = [
     "WallClock",
     "WrenchCompensator",
     "hybrid_step_mm",
+    "local_direction",
     "open_motion",
     "sense_contacts",
 ]

@@ -33,7 +33,7 @@ import numpy as np
 from metrology.config import Job
 from metrology.errors import MetrologyError
 from metrology.files import utc_now
-from metrology.serve.machine import Aborted, Machine, Touch
+from metrology.serve.machine import SCAN_PLANE_GAIN, Aborted, Machine, Touch
 from metrology.serve.protocol import (
     MAX_LINE,
     SERVER_TAG,
@@ -44,6 +44,7 @@ from metrology.serve.protocol import (
     Text,
     group,
     line_tag,
+    number,
     parse_line,
     text,
 )
@@ -52,7 +53,8 @@ DME_VERSION = "1.4"
 DEFAULT_PORT = 1294
 EVENT_METHODS = ("AbortE", "GetErrStatusE", "GetPropE")
 ABORT_WAIT_S = 10.0  # AbortE waits this long for the running motion to stop before it answers
-REPORTABLE = ("X", "Y", "Z", "IJK", "ER")  # what OnPtMeasReport may ask PtMeas to report
+REPORTABLE = ("X", "Y", "Z", "IJK", "ER")  # what OnPtMeasReport / OnScanReport may ask for
+SCAN_POINTS_PER_LINE = 16  # a scan's points are sent this many to a data line
 # The properties a client reads and sets (mm, mm/s) and their ranges.
 PROPERTY_RANGES = {
     "Tool.PtMeasPar.Approach": (0.2, 50.0),
@@ -67,7 +69,6 @@ REFUSED = (
     "EnumAllProp",
     "EnableUser",
     "OnMoveReportE",
-    "OnScanReport",
     "AlignTool",
     "AlignPart",
     "LockAxis",
@@ -79,9 +80,7 @@ REFUSED = (
     "EnumCoordSystems",
     "ReadAllTemperatures",
     "GetChangeToolAction",
-    "ScanOnCircle",
     "ScanOnCircleHint",
-    "ScanOnLine",
     "ScanOnLineHint",
     "ScanOnCurve",
     "ScanOnCurveHint",
@@ -166,6 +165,7 @@ class Session:
         self.failed: DmeError | None = None  # the error that put the session in the error state
         self.tool: str | None = None  # the active tool's name
         self.report: tuple[str, ...] = ("X", "Y", "Z")
+        self.scan_report: tuple[str, ...] = ("X", "Y", "Z")
         self.properties = {
             "Tool.PtMeasPar.Approach": 2.0,
             "Tool.PtMeasPar.Search": 4.0,
@@ -257,6 +257,8 @@ class Session:
         except DmeError as exc:
             if not exc.cause:
                 exc.cause = name
+            for data in exc.data:
+                self.send(f"{tag} # {data}")
             self.send(exc.line(tag))
             if exc.severity >= 2 and exc.number != "0514":
                 self.failed = self.failed or exc
@@ -483,22 +485,160 @@ def _enum_prop(s: Session, command: Command) -> list[str]:
     return [f"{text(c)}, {text(kinds.get(c, 'Number'))}" for c in children]
 
 
-def _on_pt_meas_report(s: Session, command: Command) -> list[str]:
-    args = command.method.args
+def _report_format(command: Command) -> tuple[str, ...]:
+    cause, args = command.method.name, command.method.args
     if not args or not all(isinstance(a, Call) and not a.args for a in args):
-        raise DmeError("0502", "OnPtMeasReport", "takes empty groups: X(), Y(), Z(), IJK(), ER()")
+        raise DmeError("0502", cause, "takes empty groups: X(), Y(), Z(), IJK(), ER()")
     names = [a.name for a in args]  # type: ignore[union-attr]
     wrong = [n for n in names if n not in REPORTABLE]
     if wrong:
         raise DmeError(
-            "0506",
-            "OnPtMeasReport",
-            f"{', '.join(wrong)}: this server reports {', '.join(REPORTABLE)}",
+            "0506", cause, f"{', '.join(wrong)}: this server reports {', '.join(REPORTABLE)}"
         )
     if len(set(names)) != len(names):
-        raise DmeError("0509", "OnPtMeasReport", "an argument given twice")
-    s.report = tuple(names)
+        raise DmeError("0509", cause, "an argument given twice")
+    return tuple(names)
+
+
+def _on_pt_meas_report(s: Session, command: Command) -> list[str]:
+    s.report = _report_format(command)
     return []
+
+
+def _on_scan_report(s: Session, command: Command) -> list[str]:
+    s.scan_report = _report_format(command)
+    return []
+
+
+def _positional(command: Command, names: str) -> dict[str, float]:
+    """A scan's bare numbers by the standard's names (space-separated in `names`)."""
+    keys = names.split()
+    args = command.method.args
+    if len(args) != len(keys) or not all(isinstance(a, float) for a in args):
+        raise DmeError("0502", command.method.name, f"takes {len(keys)} numbers: {', '.join(keys)}")
+    return dict(zip(keys, (float(a) for a in args), strict=True))  # type: ignore[arg-type]
+
+
+def _scan_lines(s: Session, points: list[Touch]) -> list[str]:
+    """A scan's points as data lines: each point's values in OnScanReport's order, unnamed."""
+    rows = []
+    for t in points:
+        values = {"X": [t.point[0]], "Y": [t.point[1]], "Z": [t.point[2]], "IJK": list(t.normal)}
+        values["ER"] = [t.radius_mm]
+        rows.append(", ".join(number(float(v)) for k in s.scan_report for v in values[k]))
+    return [
+        ", ".join(rows[i : i + SCAN_POINTS_PER_LINE])
+        for i in range(0, len(rows), SCAN_POINTS_PER_LINE)
+    ]
+
+
+def _scanned(s: Session, command: Command, points: list[Touch], why: str | None) -> list[str]:
+    """A scan's answer: its points recorded and as data lines; stopped early, the points so far
+    and then 1006 saying why."""
+    for t in points:
+        s.record.point(command.tag, t)
+    lines = _scan_lines(s, points)
+    if why is not None:
+        error = DmeError("1006", command.method.name, why)
+        error.data = lines
+        raise error
+    return lines
+
+
+def _scan_on_line(s: Session, command: Command) -> list[str]:
+    """ScanOnLine(Sx, Sy, Sz, Ex, Ey, Ez, i, j, k, StepW): from the start to the end point of a
+    line on the surface, its normal ijk at the start, a point every StepW mm."""
+    a = _positional(command, "Sx Sy Sz Ex Ey Ez i j k StepW")
+    machine = s._machine("ScanOnLine")
+    s._need_tool("ScanOnLine")
+    start = np.array([a["Sx"], a["Sy"], a["Sz"]])
+    end = np.array([a["Ex"], a["Ey"], a["Ez"]])
+    n = np.array([a["i"], a["j"], a["k"]])
+    length = float(np.linalg.norm(end - start))
+    if length < 1e-6 or not a["StepW"] > 0 or np.linalg.norm(n) < 1e-9:
+        raise DmeError("0509", "ScanOnLine", "the line needs a length, ijk a norm, StepW > 0")
+    u = (end - start) / length
+    n_unit = n / float(np.linalg.norm(n))
+    side = np.cross(u, n_unit)
+    if np.linalg.norm(side) < 1e-6:
+        raise DmeError("0509", "ScanOnLine", "ijk runs along the line: it is the surface's normal")
+    side /= np.linalg.norm(side)
+    r = machine.radius_mm
+
+    def heading(centre: np.ndarray) -> np.ndarray | None:
+        if (centre - start - r * n_unit) @ u >= length:
+            return None
+        return u - SCAN_PLANE_GAIN * float((centre - start) @ side) * side
+
+    p = s.properties
+    points, why = machine.scan(
+        start,
+        n,
+        heading,
+        a["StepW"],
+        p["Tool.PtMeasPar.Approach"],
+        p["Tool.PtMeasPar.Search"],
+        p["Tool.PtMeasPar.Retract"],
+        length,
+        "ScanOnLine",
+    )
+    return _scanned(s, command, points, why)
+
+
+def _scan_on_circle(s: Session, command: Command) -> list[str]:
+    """ScanOnCircle(Cx, Cy, Cz, Sx, Sy, Sz, i, j, k, delta, sfa, StepW): round a circle about the
+    centre C in the plane of normal ijk, from the start point S through delta degrees (its sign
+    the sense about ijk), a point every StepW degrees. sfa 0 only (a cylindrical surface): a bore
+    when the probe stands nearer the axis than S, a boss otherwise."""
+    a = _positional(command, "Cx Cy Cz Sx Sy Sz i j k delta sfa StepW")
+    machine = s._machine("ScanOnCircle")
+    s._need_tool("ScanOnCircle")
+    if a["sfa"] != 0.0:
+        raise DmeError("0506", "ScanOnCircle", "sfa: this cell scans cylindrical surfaces (sfa 0)")
+    c = np.array([a["Cx"], a["Cy"], a["Cz"]])
+    start = np.array([a["Sx"], a["Sy"], a["Sz"]])
+    axis = np.array([a["i"], a["j"], a["k"]])
+    if np.linalg.norm(axis) < 1e-9 or not a["StepW"] > 0 or a["delta"] == 0.0:
+        raise DmeError(
+            "0509", "ScanOnCircle", "needs an axis ijk, StepW > 0 and delta other than 0"
+        )
+    axis = axis / np.linalg.norm(axis)
+    rho0 = (start - c) - float((start - c) @ axis) * axis
+    radius = float(np.linalg.norm(rho0))
+    if radius < 1e-3:
+        raise DmeError("0509", "ScanOnCircle", "the start point lies on the axis")
+    here = machine.position - c
+    inside = np.linalg.norm(here - float(here @ axis) * axis) < radius
+    normal = -rho0 / radius if inside else rho0 / radius
+    sense = float(np.sign(a["delta"]))
+    target = float(np.radians(abs(a["delta"])))
+    swept = {"angle": 0.0}
+    last = [rho0 / radius]
+
+    def heading(centre: np.ndarray) -> np.ndarray | None:
+        rho = (centre - c) - float((centre - c) @ axis) * axis
+        rho /= max(float(np.linalg.norm(rho)), 1e-12)
+        turn = np.arctan2(float(np.cross(last[0], rho) @ axis), float(last[0] @ rho))
+        swept["angle"] += sense * float(turn)
+        last[0] = rho
+        if swept["angle"] >= target:
+            return None
+        along = sense * np.cross(axis, rho)
+        return along - SCAN_PLANE_GAIN * float((centre - start) @ axis) * axis
+
+    p = s.properties
+    points, why = machine.scan(
+        start,
+        normal,
+        heading,
+        float(np.radians(a["StepW"])) * radius,
+        p["Tool.PtMeasPar.Approach"],
+        p["Tool.PtMeasPar.Search"],
+        p["Tool.PtMeasPar.Retract"],
+        target * radius,
+        "ScanOnCircle",
+    )
+    return _scanned(s, command, points, why)
 
 
 def _axes(command: Command, allowed: tuple[str, ...]) -> dict[str, Call]:
@@ -611,6 +751,9 @@ HANDLERS: dict[str, Callable[[Session, Command], list[str] | None]] = {
     "SetProp": _set_prop,
     "EnumProp": _enum_prop,
     "OnPtMeasReport": _on_pt_meas_report,
+    "OnScanReport": _on_scan_report,
+    "ScanOnLine": _scan_on_line,
+    "ScanOnCircle": _scan_on_circle,
     "GoTo": _goto,
     "Get": _get,
     "PtMeas": _pt_meas,

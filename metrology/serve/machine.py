@@ -23,7 +23,7 @@ import numpy as np
 from metrology.calibration import calibration_in_use
 from metrology.cell import Cell, open_cell
 from metrology.config import Job
-from metrology.control import MotionController, open_motion
+from metrology.control import MotionController, local_direction, open_motion, sense_contacts
 from metrology.errors import CellError, MetrologyError, SafetyStop
 from metrology.geometry import locate_on_sphere
 from metrology.measure import reference_mesh
@@ -31,6 +31,10 @@ from metrology.serve.protocol import DmeError
 
 SENSING_MIN_SAMPLES = 5  # a located contact needs this many fresh samples in contact
 DWELL_S = 0.3  # a touch's hold at the probing force, as a touch step's default (s)
+SCAN_LOST_STEPS = 20  # planning steps in a row out of contact end a scan: the contact is lost
+SCAN_PLANE_GAIN = 0.5  # per mm off the scan's plane, the heading's pull back onto it
+SCAN_PATH_FACTOR = 3.0  # a scan stops after this many times its nominal path
+SCAN_SETTLED = 0.5  # a scan's point is taken only with the force within this share of the target
 
 
 class Aborted(Exception):
@@ -182,6 +186,99 @@ class Machine:
             self.mc.move_to(centre + retract_mm * normal)
         self.touches += 1
         return Touch(centre - r * normal, normal, centre, r)
+
+    def scan(
+        self,
+        start,
+        direction,
+        heading,
+        step_mm: float,
+        approach_mm: float,
+        search_mm: float,
+        retract_mm: float,
+        length_mm: float,
+        cause: str,
+    ) -> tuple[list[Touch], str | None]:
+        """A scan by sliding contact: a touch at the start point along −direction (no dwell), then
+        eq. 10's hybrid force-position steps (the force term holding `[exploration] f_target_n`,
+        the tangential one along `heading(centre)`, the direction to slide the tip centre in, None
+        at the scan's end), a point every step_mm of path (the tip centre less the radius along
+        the force's direction), then back off retract_mm. The points, and why the scan stopped
+        early (contact lost, longer than SCAN_PATH_FACTOR × length_mm) or None."""
+        n = np.asarray(direction, dtype=np.float64)
+        if not np.isfinite(n).all() or np.linalg.norm(n) < 1e-9:
+            raise DmeError("1010", cause, "the surface normal has no direction")
+        n = n / np.linalg.norm(n)
+        p, r = np.asarray(start, dtype=np.float64), self.radius_mm
+        cfg, stiffness = self.job.exploration, self.job.probe_spec.stiffness_n_mm
+        standoff = self._checked(p + (r + approach_mm) * n, cause)
+        points: list[Touch] = []
+        why = None
+        with self._faults(cause):
+            self.goto(standoff, cause)
+            chunk = self.mc.move_to(self.mc.clamp(p + (r - search_mm) * n), until=self._stopping)
+            if self.abort.is_set():
+                raise Aborted()
+            if not self._in_contact(chunk.last_force_n):
+                self.mc.move_to(standoff)
+                raise DmeError(
+                    "1006", cause, f"no contact at the scan's start {p.round(3).tolist()}"
+                )
+            force, normal, out, steps = chunk.last_force_n, n, 0, 0
+            stride = 1000.0 * cfg.step_dt * max(cfg.alpha, 1e-9)  # mm along a planning step
+            most = int(SCAN_PATH_FACTOR * length_mm / stride) + SCAN_LOST_STEPS
+            while True:
+                centre = self.mc.reported_mm + force / stiffness
+                toward = heading(centre)
+                if toward is None:
+                    break
+                if steps >= most:
+                    why = f"the scan took {steps} steps, {SCAN_PATH_FACTOR:g} times its path's"
+                    break
+                # out of contact, eq. 10's force term presses back along the last normal (the
+                # force on the tip points out of the material)
+                f = force if self._in_contact(force) else 1e-9 * normal
+                d = local_direction(f, toward, cfg.alpha, cfg.gamma, cfg.f_target_n, toward)
+                n_f = f / np.linalg.norm(f)
+                slide = toward - float(toward @ n_f) * n_f  # the way the tip slides on the part
+                slide /= max(float(np.linalg.norm(slide)), 1e-12)
+                chunk = self.mc.hybrid_step(d, cfg.step_dt)
+                steps += 1
+                if self.abort.is_set():
+                    raise Aborted()
+                touching = chunk.fresh & (
+                    np.linalg.norm(chunk.force_n, axis=1) > cfg.contact_threshold_n
+                )
+                out = 0 if touching.any() else out + 1
+                if out >= SCAN_LOST_STEPS:
+                    why = f"the contact was lost after {len(points)} points"
+                    break
+                rows = np.flatnonzero(touching)
+                # the surface's normal: the contact located on the tip from the wrench averaged
+                # round the sample (seed 004: the friction in it solved for); where it is not
+                # located, the force less its component along the slide (Coulomb friction
+                # opposes the tip's velocity)
+                sensed = sense_contacts(chunk, rows, cfg.contact_threshold_n, r, stiffness)
+                for j, k in enumerate(rows):
+                    fk = chunk.force_n[k]
+                    if (
+                        abs(float(np.linalg.norm(fk)) - cfg.f_target_n)
+                        > SCAN_SETTLED * cfg.f_target_n
+                    ):
+                        continue  # the force not yet at the target: the contact still settling
+                    c = chunk.reported_mm[k] + fk / stiffness
+                    if sensed.located[j]:
+                        normal = sensed.normal[j]
+                    else:
+                        pushed = fk - float(fk @ slide) * slide
+                        normal = pushed / np.linalg.norm(pushed)
+                    on = c - r * normal  # a point every step_mm on the surface
+                    if not points or np.linalg.norm(on - points[-1].point) >= step_mm:
+                        points.append(Touch(on, normal, c, r))
+                force = chunk.last_force_n
+            self.mc.move_to(self.mc.clamp(self.position + retract_mm * normal))
+        self.touches += len(points)
+        return points, why
 
     @contextlib.contextmanager
     def _faults(self, cause: str) -> Iterator[None]:

@@ -64,6 +64,7 @@ class DmeError(Exception):
         self.severity, self.title = ERRORS[number]
         self.cause = cause
         self.detail = detail
+        self.data: list[str] = []  # data lines sent before the error (a scan's points so far)
         super().__init__(f"{number} {self.title}: {detail}" if detail else f"{number} {self.title}")
 
     def line(self, tag: str) -> str:
