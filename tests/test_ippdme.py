@@ -14,7 +14,7 @@ from metrology.config import load_job
 from metrology.measure import fit_circle
 from metrology.serve import DmeError, DmeServer, parse_line
 from metrology.serve.protocol import Call, Name, Text
-from tests.jobs import copy_project
+from tests.jobs import copy_project, short_job
 
 ERROR = re.compile(r'! Error\((\d), (\d{4}), "(.*)", "(.*)"\)$')
 
@@ -277,3 +277,23 @@ def test_scans_slide_round_and_along_the_bore(client):
     line = np.array([float(v) for row in rows for v in row.split(",")]).reshape(-1, 6)
     assert 9 <= len(line) <= 16 and np.abs(line[:, 1] - 30.0).max() < 0.15
     assert line[:, 2].max() - line[:, 2].min() > 8.0  # along the wall, down its 10 mm
+
+
+def test_scan_unknown_hint_explores_the_bore_and_returns_its_surface(tmp_path):
+    project = copy_project(tmp_path)
+    job = short_job(project, "obj1-cylindrical-hole.toml", max_updates=6)
+    dme = DmeServer(job, project / "runs", "127.0.0.1", 0)
+    thread = threading.Thread(target=dme.serve, kwargs={"sessions": 1}, daemon=True)
+    thread.start()
+    c = Client(dme.address, timeout=120)
+    _session(c)
+    assert c.data("00003", "OnScanReport(X(), Y(), Z(), IJK())") == []
+    rows = c.data("00004", "ScanUnknownHint(2.0)")
+    surface = np.array([float(v) for row in rows for v in row.split(",")]).reshape(-1, 6)
+    assert len(surface) > 200
+    radial = np.hypot(surface[:, 0], surface[:, 1])
+    near_wall = np.abs(surface[:, 2] + 10) < 5
+    assert np.median(np.abs(radial[near_wall] - 30.0)) < 0.5  # the bore's wall, Ø60
+    assert error_of(c.call("00005", "ScanUnknownHint(0)")[1])[1] == "0509"
+    c.close()
+    thread.join(timeout=60)

@@ -86,7 +86,6 @@ REFUSED = (
     "ScanOnCurveHint",
     "ScanOnCurveDensity",
     "ScanOnHelix",
-    "ScanUnknownHint",
     "ScanUnknownDensity",
     "ScanInPlaneEndIsSphere",
     "ScanInPlaneEndIsPlane",
@@ -729,6 +728,22 @@ def _stop_daemons(s: Session, command: Command) -> list[str]:
     raise DmeError("0512", command.method.name, "this server runs no daemons")
 
 
+def _scan_unknown_hint(s: Session, command: Command) -> list[str]:
+    """ScanUnknownHint(MinRadiusOfCurvature): in the standard, a hint for the scans of unknown
+    contours; on this cell, the scan of the unknown itself: the ER-GPIS exploration of the job's
+    workspace box to its budget ([exploration] max_updates, or the part's default) from where the
+    probe stands, and the measured surface's points in OnScanReport's format, as `metrology run`
+    measures them. The hint's radius must be positive; the exploration's own length scale governs
+    what it resolves."""
+    a = _positional(command, "MinRadiusOfCurvature")
+    if not a["MinRadiusOfCurvature"] > 0:
+        raise DmeError("0509", "ScanUnknownHint", "MinRadiusOfCurvature must be positive (mm)")
+    machine = s._machine("ScanUnknownHint")
+    s._need_tool("ScanUnknownHint")
+    points = machine.explore(s.job.update_budget, "ScanUnknownHint")
+    return _scanned(s, command, points, None)
+
+
 HANDLERS: dict[str, Callable[[Session, Command], list[str] | None]] = {
     "StartSession": _start_session,
     "EndSession": _end_session,
@@ -754,6 +769,7 @@ HANDLERS: dict[str, Callable[[Session, Command], list[str] | None]] = {
     "OnScanReport": _on_scan_report,
     "ScanOnLine": _scan_on_line,
     "ScanOnCircle": _scan_on_circle,
+    "ScanUnknownHint": _scan_unknown_hint,
     "GoTo": _goto,
     "Get": _get,
     "PtMeas": _pt_meas,

@@ -23,10 +23,18 @@ import numpy as np
 from metrology.calibration import calibration_in_use
 from metrology.cell import Cell, open_cell
 from metrology.config import Job
-from metrology.control import MotionController, local_direction, open_motion, sense_contacts
+from metrology.control import (
+    Explorer,
+    MotionController,
+    local_direction,
+    open_motion,
+    sense_contacts,
+)
 from metrology.errors import CellError, MetrologyError, SafetyStop
 from metrology.geometry import locate_on_sphere
+from metrology.gpis import ERGPIS
 from metrology.measure import reference_mesh
+from metrology.run.reconstruction import measured_surface
 from metrology.serve.protocol import DmeError
 
 SENSING_MIN_SAMPLES = 5  # a located contact needs this many fresh samples in contact
@@ -279,6 +287,36 @@ class Machine:
             self.mc.move_to(self.mc.clamp(self.position + retract_mm * normal))
         self.touches += len(points)
         return points, why
+
+    def explore(self, updates: int, cause: str) -> list[Touch]:
+        """The cell's own scan of the unknown: `metrology run`'s ER-GPIS exploration of the job's
+        workspace box from where the probe stands (the first contact as a run's: sideways in a
+        cavity, down onto an exterior part), `updates` updates, then the measured surface as a
+        run extracts it (S_recon compensated by the tip radius, points inside the tip's ball at a
+        contact and outliers dropped). AbortE is seen between updates."""
+        rng = np.random.default_rng([self.job.seed, self.touches])
+        model = ERGPIS(self.job.gpis, rng)
+        explorer = Explorer(self.job, self.mc, model, rng)
+        with self._faults(cause):
+            explorer.approach()
+            for _ in range(updates):
+                if self.abort.is_set():
+                    raise Aborted()
+                explorer.iteration()
+            surface = measured_surface(model, self.job, self.radius_mm)
+        self.touches += len(model.contacts)
+        self.log.info(
+            "%s: %d updates, %d contacts, %d surface points",
+            cause,
+            updates,
+            len(model.contacts),
+            len(surface.points),
+        )
+        outward = -surface.normals  # the package's normals point toward the material
+        return [
+            Touch(p, n, c, self.radius_mm)
+            for p, n, c in zip(surface.points, outward, surface.centres, strict=True)
+        ]
 
     @contextlib.contextmanager
     def _faults(self, cause: str) -> Iterator[None]:
