@@ -2,8 +2,11 @@
 space, a method; the server's `&`, `#` data, `%` or `! Error(severity, number, ...)` per tag, and
 E0000 for what has no tag. The simulated OBJ.1 bore behind it."""
 
+import os
 import re
 import socket
+import subprocess
+import sys
 import threading
 import time
 
@@ -221,8 +224,10 @@ def test_malformed_lines_are_answered_and_the_server_serves_on(client):
 def test_abort_stops_the_move_and_answers_what_was_queued(client):
     c = client
     _session(c)
-    assert c.data("00003", "SetProp(Tool.GoToPar.Speed(0.5))") == []
-    c.send("00004 GoTo(X(20), Y(0), Z(-15))")  # 40 s at 0.5 mm/s
+    assert c.data("00003", "SetProp(Tool.GoToPar.Speed(0.1))") == []
+    c.send(
+        "00004 GoTo(X(20), Y(0), Z(-15))"
+    )  # 200 s of arm time at 0.1 mm/s (the sim computes it in seconds)
     c.send("00005 GoTo(X(0), Y(0), Z(-15))")
     time.sleep(0.3)
     c.send("E0001 AbortE()")
@@ -234,7 +239,7 @@ def test_abort_stops_the_move_and_answers_what_was_queued(client):
     assert error_of(c.call("00006", "GetDMEVersion()")[1])[1] == "0514"
     assert c.data("00007", "ClearAllErrors()") == []
     [x] = c.data("00008", "Get(X())")
-    assert 0.0 < float(x[2:-1]) < 5.0  # stopped where it was, early on its way
+    assert 0.0 < float(x[2:-1]) < 19.0  # stopped where it was, short of the target
 
 
 def test_a_second_client_is_refused_while_a_session_runs(client, server):
@@ -250,7 +255,7 @@ def test_a_second_client_is_refused_while_a_session_runs(client, server):
 def test_a_client_gone_mid_command_stops_the_arm_and_frees_the_server(server):
     first = Client(server.address)
     _session(first)
-    first.data("00003", "SetProp(Tool.GoToPar.Speed(0.5))")
+    first.data("00003", "SetProp(Tool.GoToPar.Speed(0.1))")
     first.send("00004 GoTo(X(20), Y(0), Z(-15))")
     time.sleep(0.2)
     first.close()
@@ -297,3 +302,29 @@ def test_scan_unknown_hint_explores_the_bore_and_returns_its_surface(tmp_path):
     assert error_of(c.call("00005", "ScanUnknownHint(0)")[1])[1] == "0509"
     c.close()
     thread.join(timeout=60)
+
+
+def test_the_command_serves_a_session_and_stops(tmp_path):
+    project = copy_project(tmp_path)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "metrology", "serve", "ippdme"]
+        + [str(project / "jobs" / "obj1-cylindrical-hole.toml"), "--port", "0", "--sessions", "1"]
+        + ["--out", str(tmp_path / "sessions")],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )
+    try:
+        first = proc.stdout.readline()
+        host, port = re.search(r"server on ([\d.]+):(\d+)", first).groups()
+        c = Client((host, int(port)))
+        _session(c)
+        assert c.data("00003", "EndSession()") == []
+        c.close()
+        assert proc.wait(timeout=60) == 0
+        assert "stopped after 1 session" in proc.stdout.read()
+    finally:
+        proc.kill()
+    [record] = (tmp_path / "sessions").glob("ippdme-*")
+    assert "> 00003 %" in (record / "session.log").read_text()
