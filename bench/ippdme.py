@@ -3,6 +3,10 @@ PtMeas cycle, N pipelined commands without a lost or reordered answer, and PtMea
 round the simulated OBJ.1 bore (its least-squares diameter against Ø60.000).
 
     cd bench && OMP_NUM_THREADS=1 ../.venv/bin/python ippdme.py [--pipelined 10000] [--seeds 1 2 3]
+    cd bench && OMP_NUM_THREADS=1 ../.venv/bin/python ippdme.py --explore [--seeds 1 2 3]
+
+--explore: ScanUnknownHint on OBJ.1 against `metrology run` of the same job and seed: the
+Chamfer distance and RMSD of each point set to the reference (Table I's metrics).
 
 The simulator runs on its arm clock: a PtMeas's wall time is the computing of its motion and
 contact (a real arm adds its travel: the approach, the search at the approach speed, the dwell).
@@ -25,7 +29,14 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from metrology.config import load_job  # noqa: E402
-from metrology.measure import fit_circle  # noqa: E402
+from metrology.measure import (  # noqa: E402
+    chamfer_mm2,
+    fit_circle,
+    reference_mesh,
+    reference_samples,
+    rmsd_mm,
+)
+from metrology.run import run_job  # noqa: E402
 from metrology.serve import DmeServer  # noqa: E402
 
 
@@ -65,10 +76,15 @@ def main() -> None:
     ap.add_argument("--pipelined", type=int, default=10_000)
     ap.add_argument("--repeats", type=int, default=200, help="Get() calls timed one by one")
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
+    ap.add_argument("--explore", action="store_true", help="ScanUnknownHint against metrology run")
     args = ap.parse_args()
+    if args.explore:
+        explore(args.seeds)
+        return
     print(f"{platform.processor() or platform.machine()}, Python {platform.python_version()}")
     print("| seed | Get() p50 / p99 ms | PtMeas p50 / max ms | 8-point LSQ Ø (mm) | error (µm) |")
     print("|---|---|---|---|---|")
+    scans = []
     for seed in args.seeds:
         out = Path(tempfile.mkdtemp(prefix="ippdme-bench-"))
         job = load_job(ROOT / "jobs" / "obj1-cylindrical-hole.toml")
@@ -102,6 +118,19 @@ def main() -> None:
             values = dict(part.strip().rstrip(")").split("(") for part in row[2:].split("),"))
             points.append([float(values["X"]), float(values["Y"])])
         d = 2 * fit_circle(np.array(points)).radius
+        t = time.perf_counter()
+        rows = [
+            x[2:]
+            for x in c.call("01100", "ScanOnCircle(0, 0, -15, 30, 0, -15, 0, 0, 1, 360, 0, 5)")
+            if x.startswith("#")
+        ]
+        scan_s = time.perf_counter() - t
+        ring = np.array([float(v) for row in rows for v in row.split(",")]).reshape(-1, 3)
+        scan = fit_circle(ring[:, :2])
+        scans.append(
+            f"| {seed} | {len(ring)} | {2 * scan.radius:.4f} | {1e3 * (2 * scan.radius - 60):+.1f} "
+            f"| {1e3 * np.ptp(scan.residuals):.0f} | {scan_s:.1f} |"
+        )
         print(
             f"| {seed} | {1e3 * np.median(gets):.3f} / {1e3 * np.percentile(gets, 99):.3f} | "
             f"{1e3 * np.median(meas):.0f} / {1e3 * max(meas):.0f} | {d:.4f} | "
@@ -133,7 +162,60 @@ def main() -> None:
         server.shutdown()
         thread.join(timeout=30)
     print()
+    print("ScanOnCircle round the bore at z −15 (360°, StepW 5°):")
+    print("| seed | points | LSQ Ø (mm) | error (µm) | form, max−min (µm) | wall s |")
+    print("|---|---|---|---|---|---|")
+    print("\n".join(scans))
+    print()
     print(pipelined)
+
+
+def explore(seeds: list[int]) -> None:
+    """ScanUnknownHint's points against a `metrology run` of the same job and seed (CD, RMSD)."""
+    print("| seed | source | points | CD (mm²) | RMSD (mm) | wall s |")
+    print("|---|---|---|---|---|---|")
+    for seed in seeds:
+        job = load_job(ROOT / "jobs" / "obj1-cylindrical-hole.toml")
+        job = job.model_copy(update={"seed": seed})
+        mesh = reference_mesh(job.part)
+        r = job.probe_spec.tip_radius_mm
+        reference = reference_samples(
+            mesh,
+            job.part.workspace_min_mm,
+            job.part.workspace_max_mm,
+            r,
+            rng=np.random.default_rng(seed),
+            start_mm=job.part.start_mm,
+        )
+        out = Path(tempfile.mkdtemp(prefix="ippdme-explore-"))
+        server = DmeServer(job, out, "127.0.0.1", 0)
+        thread = threading.Thread(target=server.serve, daemon=True)
+        thread.start()
+        c = Client(server.address)
+        c.sock.settimeout(3600)
+        c.call("00001", "StartSession()")
+        c.call("00002", f'ChangeTool("{job.probe_spec.name}")')
+        t = time.perf_counter()
+        rows = [d[2:] for d in c.call("00003", "ScanUnknownHint(2)") if d.startswith("#")]
+        wall = time.perf_counter() - t
+        points = np.array([float(v) for row in rows for v in row.split(",")]).reshape(-1, 3)
+        print(
+            f"| {seed} | ScanUnknownHint | {len(points)} | {chamfer_mm2(points, reference):.3f} | "
+            f"{rmsd_mm(points, mesh):.4f} | {wall:.0f} |",
+            flush=True,
+        )
+        c.call("00004", "EndSession()")
+        c.sock.close()
+        server.shutdown()
+        thread.join(timeout=30)
+        t = time.perf_counter()
+        run = run_job(job, out=out / "run", progress=False)
+        m = run.results.metrics
+        print(
+            f"| {seed} | metrology run | {m.get('n_points')} | {m.get('chamfer_mm2'):.3f} | "
+            f"{m.get('rmsd_mm'):.4f} | {time.perf_counter() - t:.0f} |",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":
