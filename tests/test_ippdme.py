@@ -2,6 +2,8 @@
 space, a method; the server's `&`, `#` data, `%` or `! Error(severity, number, ...)` per tag, and
 E0000 for what has no tag. The simulated OBJ.1 bore behind it."""
 
+import csv
+import json
 import os
 import re
 import socket
@@ -178,7 +180,12 @@ def test_pt_meas_round_the_bore_gives_its_diameter(client, server):
     c.close()
     _wait_free(server)
     record = max((server.out).glob("ippdme-*"), key=lambda p: p.stat().st_mtime)
-    assert len((record / "points.csv").read_text().splitlines()) == 9  # a header and 8 points
+    rows = list(csv.DictReader((record / "points.csv").open()))
+    assert len(rows) == 8 and {r["method"] for r in rows} == {"PtMeas"}
+    assert max(abs(float(r["deviation_mm"])) for r in rows) < 0.1  # from the nominal, along IJK
+    summary = json.loads((record / "session.json").read_text())
+    assert summary["points"] == 8 and summary["commands"] == 18 and summary["errors"] == []
+    assert summary["cell"] and summary["probe"] == "ruby-r10" and summary["source_commit"]
     log = (record / "session.log").read_text()
     assert "< 00010 PtMeas(" in log and "> 00031 %" in log
 
@@ -186,7 +193,7 @@ def test_pt_meas_round_the_bore_gives_its_diameter(client, server):
 def test_an_error_holds_the_session_until_clear_all_errors(client):
     c = client
     _session(c)
-    refused = c.call("00003", "ScanUnknownHint(1)")
+    refused = c.call("00003", "ScanOnHelix(1)")
     assert refused[0] == "&" and error_of(refused[1]) == (3, "0501")
     unknown = c.call("00004", "FlyToTheMoon()")
     assert error_of(unknown[1])[1] == "0514"  # the session is in the error state

@@ -19,20 +19,25 @@ directory: session.log (every line in and out, timed) and points.csv (every meas
 from __future__ import annotations
 
 import csv
+import json
 import logging
 import queue
+import re
 import socket
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from metrology import __version__
 from metrology.config import Job
 from metrology.errors import MetrologyError
-from metrology.files import utc_now
+from metrology.files import atomic_write_text, utc_now
+from metrology.run import source_commit
 from metrology.serve.machine import SCAN_PLANE_GAIN, Aborted, Machine, Touch
 from metrology.serve.protocol import (
     MAX_LINE,
@@ -55,6 +60,12 @@ EVENT_METHODS = ("AbortE", "GetErrStatusE", "GetPropE")
 ABORT_WAIT_S = 10.0  # AbortE waits this long for the running motion to stop before it answers
 REPORTABLE = ("X", "Y", "Z", "IJK", "ER")  # what OnPtMeasReport / OnScanReport may ask for
 SCAN_POINTS_PER_LINE = 16  # a scan's points are sent this many to a data line
+POINT_COLUMNS = (
+    *("tag", "method", "x_mm", "y_mm", "z_mm", "i", "j", "k"),
+    *("centre_x_mm", "centre_y_mm", "centre_z_mm", "radius_mm"),
+    *("nominal_x_mm", "nominal_y_mm", "nominal_z_mm", "deviation_mm"),
+)
+_ERROR_LINE = re.compile(r'! Error\((\d), (\d{4}), "([^"]*)"')
 # The properties a client reads and sets (mm, mm/s) and their ranges.
 PROPERTY_RANGES = {
     "Tool.PtMeasPar.Approach": (0.2, 50.0),
@@ -105,7 +116,9 @@ REFUSED = (
 @dataclass
 class SessionLog:
     """A session's record in its directory: session.log, every line in (<) and out (>) with the
-    time since the session began; points.csv, every measured point."""
+    time since the session began; points.csv, every measured point (with a PtMeas's nominal and
+    its deviation along the nominal normal); session.json at the end, what served it (software,
+    commit, job, cell, the calibration used), when, and what it did (commands, errors, points)."""
 
     directory: Path
     started: float = field(default_factory=time.perf_counter)
@@ -113,35 +126,64 @@ class SessionLog:
     def __post_init__(self) -> None:
         self.directory.mkdir(parents=True, exist_ok=True)
         self._lock = threading.Lock()
+        self.began_utc = utc_now().isoformat()
+        self.summary: dict[str, Any] = {}  # what session.json says of the job, cell, calibration
+        self.commands = 0
+        self.errors: list[dict[str, str]] = []
+        self.points = 0
         self._log = (self.directory / "session.log").open("a", encoding="ascii", errors="replace")
-        self._log.write(f"# I++ DME {DME_VERSION} session, {utc_now().isoformat()}\n")
+        self._log.write(f"# I++ DME {DME_VERSION} session, {self.began_utc}\n")
         path = self.directory / "points.csv"
         fresh = not path.is_file()
         self._points = path.open("a", newline="", encoding="ascii")
         self._csv = csv.writer(self._points)
         if fresh:
-            self._csv.writerow(
-                ["tag", "x_mm", "y_mm", "z_mm", "i", "j", "k", "centre_x_mm", "centre_y_mm"]
-                + ["centre_z_mm", "radius_mm"]
-            )
+            self._csv.writerow(POINT_COLUMNS)
 
     def line(self, way: str, line: str) -> None:
         with self._lock:
             self._log.write(f"{time.perf_counter() - self.started:10.4f} {way} {line}\n")
             self._log.flush()
+            if way == "<":
+                self.commands += 1
+            elif " ! Error(" in line:
+                m = _ERROR_LINE.search(line)
+                if m is not None:
+                    self.errors.append({"tag": line[:5], "number": m.group(2), "cause": m.group(3)})
 
-    def point(self, tag: str, touch: Touch) -> None:
+    def point(self, tag: str, method: str, touch: Touch, nominal=None, direction=None) -> None:
+        """One measured point; a PtMeas's with its nominal point and direction (IJK), whose
+        deviation is the measured point's distance from the nominal along it (mm, + outward)."""
+        row = [tag, method, *np.round(touch.point, 6), *np.round(touch.normal, 8)]
+        row += [*np.round(touch.centre, 6), round(touch.radius_mm, 6)]
+        if nominal is not None and direction is not None:
+            n = np.asarray(direction, dtype=float) / np.linalg.norm(direction)
+            row += [*np.round(nominal, 6), round(float((touch.point - nominal) @ n), 6)]
+        else:
+            row += ["", "", "", ""]
         with self._lock:
-            self._csv.writerow(
-                [tag, *np.round(touch.point, 6), *np.round(touch.normal, 8)]
-                + [*np.round(touch.centre, 6), round(touch.radius_mm, 6)]
-            )
+            self._csv.writerow(row)
             self._points.flush()
+            self.points += 1
 
     def close(self) -> None:
         with self._lock:
             self._log.close()
             self._points.close()
+            record = {
+                "protocol": f"I++ DME {DME_VERSION}",
+                "software_version": __version__,
+                "source_commit": source_commit(),
+                "started_utc": self.began_utc,
+                "ended_utc": utc_now().isoformat(),
+                **self.summary,
+                "commands": self.commands,
+                "points": self.points,
+                "errors": self.errors,
+            }
+            atomic_write_text(
+                self.directory / "session.json", json.dumps(record, indent=2, default=str) + "\n"
+            )
 
 
 class Session:
@@ -326,6 +368,14 @@ def _start_session(s: Session, command: Command) -> list[str]:
     except MetrologyError as exc:
         raise DmeError("0503", "StartSession", f"the cell did not open: {exc}") from exc
     s.started = True
+    s.record.summary = {
+        "job": s.job.name,
+        "job_file": str(s.job.source),
+        "cell": s.machine.description,
+        "probe": s.job.probe_spec.name,
+        "tip_radius_mm": s.machine.radius_mm,
+        "calibration": s.machine.calibration.summary,
+    }
     s.log.info("session started on %s", s.machine.description)
     return []
 
@@ -535,7 +585,7 @@ def _scanned(s: Session, command: Command, points: list[Touch], why: str | None)
     """A scan's answer: its points recorded and as data lines; stopped early, the points so far
     and then 1006 saying why."""
     for t in points:
-        s.record.point(command.tag, t)
+        s.record.point(command.tag, command.method.name, t)
     lines = _scan_lines(s, points)
     if why is not None:
         error = DmeError("1006", command.method.name, why)
@@ -697,7 +747,7 @@ def _pt_meas(s: Session, command: Command) -> list[str]:
         p["Tool.PtMeasPar.Search"],
         p["Tool.PtMeasPar.Retract"],
     )
-    s.record.point(command.tag, touch)
+    s.record.point(command.tag, "PtMeas", touch, nominal, direction)
     values = {
         "X": group("X", float(touch.point[0])),
         "Y": group("Y", float(touch.point[1])),
@@ -859,11 +909,15 @@ class DmeServer:
                 if self._stop.is_set():
                     break
         finally:
-            session.close()
-            record.close()
-            conn.close()
-            self.sessions += 1
-            self._busy.release()
+            try:
+                session.close()
+                record.close()
+            except Exception:  # noqa: BLE001 - the record must not keep the server busy
+                self.log.exception("closing the session's record in %s", record.directory)
+            finally:
+                conn.close()
+                self.sessions += 1
+                self._busy.release()
             self.log.info("client %s:%s gone; the arm is stopped", *peer[:2])
 
 
