@@ -17,7 +17,8 @@ import pytest
 
 from metrology.config import load_job
 from metrology.measure import fit_circle
-from metrology.serve import DmeError, DmeServer, parse_line
+from metrology.serve import DmeError, DmeServer, Session, SessionLog, parse_line
+from metrology.serve.ippdme import HANDLERS
 from metrology.serve.protocol import Call, Name, Text
 from tests.jobs import copy_project, short_job
 
@@ -335,3 +336,22 @@ def test_the_command_serves_a_session_and_stops(tmp_path):
         proc.kill()
     [record] = (tmp_path / "sessions").glob("ippdme-*")
     assert "> 00003 %" in (record / "session.log").read_text()
+
+
+def test_a_fault_in_a_method_is_an_error_and_the_session_serves_on(tmp_path, monkeypatch):
+    project = copy_project(tmp_path)
+    job = load_job(project / "jobs" / "obj1-cylindrical-hole.toml")
+    monkeypatch.setitem(HANDLERS, "GetDMEVersion", lambda s, c: 1 / 0)
+    sent: list[str] = []
+    session = Session(job, sent.append, SessionLog(tmp_path / "session"))
+    session.started = True  # no cell needed for these
+    session.receive("00001 GetDMEVersion()")
+    session.receive("00002 ClearAllErrors()")
+    session.receive("00003 GetMachineClass()")
+    end = time.monotonic() + 10
+    while "00003 %" not in sent and time.monotonic() < end:
+        time.sleep(0.01)
+    [fault] = [line for line in sent if line.startswith("00001 !")]
+    assert error_of(fault) == (3, "0511") and "ZeroDivisionError" in fault
+    assert "00002 %" in sent and "00003 # GetMachineClass(CartCMM)" in sent
+    session.close()

@@ -305,10 +305,11 @@ class Session:
                 self.failed = self.failed or exc
             if exc.severity < 2:
                 self.send(f"{tag} %")
-        except MetrologyError as exc:
+        except Exception as exc:  # noqa: BLE001 - a fault in a method must not end the server
             self.log.exception("%s failed", command.line)
-            self.failed = self.failed or DmeError("0511", name, str(exc))
-            self.send(self.failed.line(tag))
+            error = DmeError("0511", name, f"{type(exc).__name__}: {exc}")
+            self.failed = self.failed or error
+            self.send(error.line(tag))
 
     def _end(self) -> None:
         machine, self.machine = self.machine, None
