@@ -83,6 +83,8 @@ class Machine:
             self.mc: MotionController = open_motion(
                 job, self.cell, self.home_mm, compensator=self.calibration.compensator
             )
+            if job.cell.realtime:  # the cycles on a control thread at the servo period, as a run's
+                self.mc.start_realtime(job.motion.max_late_cycles)
         except BaseException:
             self.cell.close()
             raise
