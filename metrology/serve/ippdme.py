@@ -328,7 +328,7 @@ class Session:
         if self.tool is None:
             raise DmeError("1503", cause, "no tool is active: ChangeTool() or SetTool() first")
 
-    def abort(self, tag: str) -> None:
+    def abort(self) -> None:
         """AbortE(): the running motion stopped, everything queued answered 0006."""
         if self.machine is not None:
             self.machine.abort.set()
@@ -418,7 +418,7 @@ def _get_xtd_err_status(s: Session, command: Command) -> list[str]:
 
 def _abort(s: Session, command: Command) -> list[str]:
     _no_args(command)
-    s.abort(command.tag)
+    s.abort()
     return []
 
 
