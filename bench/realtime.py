@@ -38,7 +38,7 @@ import numpy as np
 from _runs import ROOT, fmt, run
 
 
-def gp_load(n: int, period_s: float, updates: int) -> None:
+def gp_load(n: int, period_s: float, updates: int, priority: int) -> None:
     """The servo's jitter idle and under ER-GPIS updates at N contacts (see the docstring)."""
     import time
 
@@ -79,10 +79,11 @@ def gp_load(n: int, period_s: float, updates: int) -> None:
         *box,
         WrenchCompensator(np.zeros(3), np.zeros(3)),
     )
-    mc.start_realtime(max_late_cycles=10**9)
+    mc.start_realtime(max_late_cycles=10**9, priority=priority)
     servo = mc.servo
     assert servo is not None
     time.sleep(1.0)
+    print(f"# servo thread: {servo.scheduling}")
     rows = servo_idle_then_loaded(servo, er, rng, updates, idle_s=5.0)
     mc.close()
     print_servo_rows(rows)
@@ -123,7 +124,7 @@ def print_servo_rows(rows: list) -> None:
     print("| servo while | cycles | jitter p50 / p99 / max ms | late cycles | update time |")
     print("|---|---|---|---|---|")
     for what, sv, upd in rows:
-        rate = sv["late_cycles"] / sv["cycles"]
+        rate = sv["late_cycles"] / sv["slots"]
         print(
             f"| {what} | {sv['cycles']} | {sv['jitter_p50_ms']:.3f} / {sv['jitter_p99_ms']:.3f} / "
             f"{sv['jitter_max_ms']:.2f} | {sv['late_cycles']} ({rate:.3%}) | {upd} |"
@@ -164,7 +165,7 @@ class emulator:
         self.copy.unlink(missing_ok=True)
 
 
-def xarm_load(n: int, port: int, updates: int, switch_s: float | None) -> None:
+def xarm_load(n: int, port: int, updates: int, switch_s: float | None, priority: int) -> None:
     """The xArm backend's control thread over the emulator (its own process), holding the probe
     in free space: idle, then while the planner thread makes ER-GPIS updates at N contacts."""
     from gpis_speed import bore
@@ -187,13 +188,14 @@ def xarm_load(n: int, port: int, updates: int, switch_s: float | None) -> None:
         mc = open_motion(job, cell, np.asarray(job.part.start_mm, float))
         if switch_s is not None:  # the servo loop takes the smaller of this and its own
             sys.setswitchinterval(switch_s)
-        mc.start_realtime(max_late_cycles=10**9)
+        mc.start_realtime(max_late_cycles=10**9, priority=priority)
         servo = mc.servo
         assert servo is not None
+        time.sleep(0.5)
         print(
             f"# xArm backend over the emulator — {datetime.now(UTC):%Y-%m-%d %H:%M} UTC: period "
             f"{servo.period_s * 1000:g} ms, switch interval {sys.getswitchinterval() * 1000:g} "
-            f"ms; E-GPIS {er.egpis.n} points"
+            f"ms; E-GPIS {er.egpis.n} points; servo thread: {servo.scheduling}"
         )
         rows = servo_idle_then_loaded(servo, er, rng, updates, idle_s=10.0)
         mc.close()
@@ -218,12 +220,16 @@ def main() -> None:
     )
     ap.add_argument("--switch", type=float, default=None, help="thread switch interval (s)")
     ap.add_argument("--port", type=int, default=5020, help="the emulated controller's port")
+    ap.add_argument(
+        "--priority", type=int, default=None, help="[motion] servo_priority (default: the job's)"
+    )
     args = ap.parse_args()
+    priority = 50 if args.priority is None else args.priority
     if args.gp_load:
-        gp_load(args.gp_load, args.period, args.updates)
+        gp_load(args.gp_load, args.period, args.updates, priority)
         return
     if args.xarm_load:
-        xarm_load(args.xarm_load, args.port + 1, args.updates, args.switch)
+        xarm_load(args.xarm_load, args.port + 1, args.updates, args.switch, priority)
         return
     out = args.out or Path(tempfile.mkdtemp(prefix="realtime-"))
     print(f"# Real time — {datetime.now(UTC):%Y-%m-%d %H:%M} UTC, {platform.machine()}, in {out}")
@@ -250,6 +256,8 @@ def main() -> None:
                     lines.append(f"seed = {seed}")
                 if args.run_period is not None:
                     lines.append(f"motion.control_period_s = {args.run_period}")
+                if args.priority is not None:
+                    lines.append(f"motion.servo_priority = {args.priority}")
                 tag = f"{key}-{mode}" + (f"-s{seed}" if seed is not None else "")
                 if mode == "xarm":
                     with emulator(job, "\n".join(lines), args.port):
@@ -268,8 +276,8 @@ def main() -> None:
                         f"{sv['jitter_p50_ms']:.3f} / {sv['jitter_p99_ms']:.3f} / "
                         f"{sv['jitter_max_ms']:.2f}"
                     )
-                    rate = sv["late_cycles"] / sv["cycles"]
-                    late = f"{sv['late_cycles']} of {sv['cycles']} ({rate:.3%})"
+                    rate = sv["late_cycles"] / sv["slots"]
+                    late = f"{sv['late_cycles']} of {sv['slots']} ({rate:.3%})"
                 else:
                     waited, jitter, late = "– (arm clock)", "–", "–"
                 print(

@@ -497,9 +497,11 @@ def _print_summary(outcome, db: str) -> None:
     servo = st.get("servo", {})
     if servo.get("realtime") and servo.get("cycles"):
         typer.echo(
-            f"servo: real time, {servo['period_ms']:g} ms period, jitter p99 "
+            f"servo: real time, {servo['period_ms']:g} ms period "
+            f"({servo.get('scheduling', 'scheduling not recorded')}), jitter p99 "
             f"{servo['jitter_p99_ms']:.3f} ms (max {servo['jitter_max_ms']:.3f}), "
-            f"{servo['late_cycles']} of {servo['cycles']} cycles late, the arm waited "
+            f"{servo['late_cycles']} of {servo.get('slots', servo['cycles'])} cycles late, the "
+            "arm waited "
             f"{servo['planner_wait_s']:.1f} s for the planner"
         )
     if "chamfer_mm2" in m:

@@ -39,7 +39,7 @@ def realtime():
         *BOX,
         WrenchCompensator(np.zeros(3), np.zeros(3)),
     )
-    mc.start_realtime(max_late_cycles=200)
+    mc.start_realtime(max_late_cycles=200, priority=50)
     yield mc
     mc.close()
     assert not any(t.name == "metrology-servo" for t in threading.enumerate())
@@ -91,9 +91,44 @@ def test_missed_deadlines_stop_the_arm(realtime):
         slow(position)
 
     mc.cell.command = late
-    with pytest.raises(DeadlineMissed, match="missed its 2 ms period 200 cycles in a row"):
+    with pytest.raises(DeadlineMissed, match=r"missed its 2 ms period for 20\d slots in a row"):
         mc.move_to([0.0, 0.0, 30.0], timeout_s=5.0)
     assert mc.cell._stopped
+
+
+def test_the_control_thread_asks_for_the_real_time_scheduler(realtime):
+    """SCHED_FIFO at [motion] servo_priority, asked from the control thread itself; where the OS
+    grants it the thread runs under it."""
+    import os
+
+    mc = realtime
+    _press(mc)  # the loop has run
+    thread = next(t for t in threading.enumerate() if t.name == "metrology-servo")
+    if mc.servo.scheduling == "SCHED_FIFO 50":
+        assert os.sched_getscheduler(thread.native_id) == os.SCHED_FIFO
+        assert os.sched_getparam(thread.native_id).sched_priority == 50
+    else:  # refused (no root, no CAP_SYS_NICE): said, and the loop runs on
+        assert mc.servo.scheduling.startswith("normal (SCHED_FIFO 50 refused")
+    assert mc.servo.summary()["scheduling"] == mc.servo.scheduling
+
+
+def test_a_refused_real_time_priority_is_said_and_the_loop_runs_on(monkeypatch, caplog):
+    import errno
+    import os
+
+    from metrology.control import servo
+
+    def refuse(pid, policy, param):
+        raise PermissionError(errno.EPERM, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    with caplog.at_level("WARNING", logger="metrology.control.servo"):
+        said = servo.realtime_priority(50)
+    assert said == "normal (SCHED_FIFO 50 refused: Operation not permitted)"
+    assert "CAP_SYS_NICE" in caplog.text and "late cycles" in caplog.text
+    assert servo.realtime_priority(0) == "normal ([motion] servo_priority = 0)"
+    monkeypatch.delattr(os, "sched_setscheduler")
+    assert servo.realtime_priority(50).startswith("normal (no real-time scheduler on")
 
 
 def test_the_deadline_monitor_counts_late_cycles_and_percentiles():
@@ -103,8 +138,20 @@ def test_the_deadline_monitor_counts_late_cycles_and_percentiles():
     with pytest.raises(DeadlineMissed):
         monitor.cycle(0.002)
     summary = monitor.summary()
-    assert summary["cycles"] == 7 and summary["late_cycles"] == 4
-    assert summary["late_in_a_row_max"] == 3 and summary["jitter_max_ms"] == 2.0
+    # 0.0006, 0.0007, 0.0008 late; 0.002 late and two slots skipped
+    assert summary["cycles"] == 7 and summary["late_cycles"] == 6 and summary["slots"] == 9
+    assert summary["late_in_a_row_max"] == 5 and summary["jitter_max_ms"] == 2.0
+    assert summary["longest_stalls"][0]["late_ms"] == 2.0 and len(summary["longest_stalls"]) == 4
+
+
+def test_one_long_stall_is_as_many_late_cycles_as_the_slots_it_skipped():
+    """A 200 ms stall at 4 ms is 50 missed setpoints: the safety stop's count, not one cycle."""
+    monitor = DeadlineMonitor(0.004, max_late_cycles=50)
+    monitor.cycle(0.150)  # 37 slots skipped: 38 late in a row, the arm rides it out
+    monitor.cycle(0.0)
+    assert monitor.summary()["late_cycles"] == 38 and monitor.in_a_row == 0
+    with pytest.raises(DeadlineMissed, match="for 51 slots in a row"):
+        monitor.cycle(0.201)
 
 
 def test_a_realtime_run_completes_and_reports_its_servo(project):
@@ -115,6 +162,7 @@ def test_a_realtime_run_completes_and_reports_its_servo(project):
     assert outcome.results.status == "complete"
     servo = outcome.results.stats["servo"]
     assert servo["realtime"] and servo["period_ms"] == 1.0 and servo["cycles"] > 1000
+    assert servo["scheduling"].startswith(("SCHED_FIFO 50", "normal (SCHED_FIFO 50 refused"))
     for key in ("jitter_p50_ms", "jitter_p99_ms", "jitter_max_ms", "late_cycles", "planner_wait_s"):
         assert key in servo
     assert set(servo["planner_wait_by_policy_s"]) <= {"approach", "slide", "global", "recontact"}

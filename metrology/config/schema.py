@@ -366,7 +366,13 @@ class MotionSection(Section):
     max_late_cycles: Annotated[int, Strict(), Field(ge=1, le=100000)] = Field(
         50,
         description="Real time: servo cycles in a row that may start more than half a period "
-        "late before the arm is stopped (a safety stop).",
+        "late (each slot a stall skips counts as one) before the arm is stopped (a safety stop).",
+    )
+    servo_priority: Annotated[int, Strict(), Field(ge=0, le=99)] = Field(
+        50,
+        description="Real time, on Linux: the servo thread's SCHED_FIFO priority (needs root or "
+        "CAP_SYS_NICE; where refused the run goes on at normal priority and says so). 0: the "
+        "normal scheduler.",
     )
     planning_rate_hz: Annotated[float, Strict(), Field(ge=0.1, le=1000)] = Field(
         10.0, description="Planning steps per second of arm time (Hz)."

@@ -320,12 +320,13 @@ class MotionController:
         self.pace: Callable[[], None] | None = None  # sleeps to the next period, in real time
         self.wall_clock = WallClock.of(cell)  # a real cell's cycles outside the servo loop
 
-    def start_realtime(self, max_late_cycles: int) -> None:
+    def start_realtime(self, max_late_cycles: int, priority: int) -> None:
         """From now on a control thread runs the cycles at the cell's period in wall time (the
-        planner's calls hand it motions and wait for them)."""
+        planner's calls hand it motions and wait for them), under SCHED_FIFO at `priority` where
+        the OS allows it (0: the normal scheduler)."""
         if self.servo is None:
             self.wall_clock = None  # the loop keeps the period from now on
-            self.servo = ServoLoop(self, max_late_cycles)
+            self.servo = ServoLoop(self, max_late_cycles, priority)
 
     def close(self) -> None:
         """Stop the control thread, if one runs (the arm holds where it is)."""

@@ -13,15 +13,30 @@ the planner) and lead the next motion's chunk, so the trace has every cycle the 
 Each cycle's lateness against its slot on the period's grid is recorded; a cycle that starts
 more than LATE_FRACTION of a period after its slot is late, and `max_late_cycles` late cycles in
 a row stop the arm (DeadlineMissed, a safety stop). A cycle more than a period behind skips the
-slots it missed (a real controller gets no burst of catch-up setpoints).
+slots it missed (a real controller gets no burst of catch-up setpoints), and each slot skipped
+counts as a late cycle: a stall of 200 ms at 4 ms is 50 late cycles in a row, not one. The
+longest stalls are kept with the time they came, for the run's figures.
 
 torch and numpy release the GIL in their kernels; the planner's Python between them is cut into
-slices of at most a quarter period while the loop runs (`sys.setswitchinterval`).
+slices of at most a quarter period while the loop runs (`sys.setswitchinterval`). On Linux the
+control thread runs under the real-time scheduler (SCHED_FIFO at `[motion] servo_priority`), so
+it wakes at its slot and takes the GIL at the next switch instead of queueing behind the planner's
+threads and the OS's; where that is not allowed (no root, no CAP_SYS_NICE) it runs at the normal
+priority and says so.
+
+Python's cyclic garbage collector stops every thread while it runs: a full collection over the
+half a million objects a run holds took 150 ms (measured on OBJ.1 — a 37-slot stall at 4 ms).
+The loop collects once and freezes what exists when it starts (`gc.freeze`: those objects are
+left out of every later collection, which then walks only what the run made since), and
+unfreezes them when it stops.
 """
 
 from __future__ import annotations
 
 import array
+import gc
+import logging
+import os
 import sys
 import threading
 import time
@@ -41,6 +56,30 @@ LATE_FRACTION = 0.5  # a cycle starting this much of a period after its slot is 
 WAIT_POLL_S = 0.1  # the planner's wait wakes this often (Ctrl-C is seen within it)
 SWITCH_FRACTION = 0.25  # the planner holds the GIL at most this much of a period at a time
 JOIN_TIMEOUT_S = 5.0
+STALLS = 5  # the longest stalls kept for the run's figures
+
+log = logging.getLogger(__name__)
+
+
+def realtime_priority(priority: int) -> str:
+    """Put the calling thread under the real-time scheduler (SCHED_FIFO at `priority`, 1-99; 0
+    leaves it alone) and say, in words, what it runs under — for the run's figures."""
+    if priority == 0:
+        return "normal ([motion] servo_priority = 0)"
+    if not hasattr(os, "sched_setscheduler"):  # not Linux
+        return f"normal (no real-time scheduler on {sys.platform})"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except OSError as exc:  # EPERM: neither root nor CAP_SYS_NICE nor an rtprio limit
+        log.warning(
+            "the servo thread runs at normal priority: SCHED_FIFO %d was refused (%s). Run as "
+            "root, grant the Python binary CAP_SYS_NICE (setcap cap_sys_nice+ep), or raise "
+            "rtprio in /etc/security/limits.conf; expect more late cycles",
+            priority,
+            exc.strerror or exc,
+        )
+        return f"normal (SCHED_FIFO {priority} refused: {exc.strerror or exc})"
+    return f"SCHED_FIFO {priority}"
 
 
 class WallClock:
@@ -70,28 +109,39 @@ class WallClock:
 
 
 class DeadlineMonitor:
-    """Every servo cycle's lateness (s) against its slot: p50/p99/max, late cycles, and a safety
-    stop after `max_late_cycles` late cycles in a row."""
+    """Every servo cycle's lateness (s) against its slot: p50/p99/max, late cycles (a cycle that
+    starts late, and each slot a stall skipped), the longest stalls, and a safety stop after
+    `max_late_cycles` late cycles in a row."""
 
     def __init__(self, period_s: float, max_late_cycles: int):
         self.period_s = period_s
         self.max_late_cycles = max_late_cycles
         self.lateness = array.array("d")  # 8 bytes a cycle: 2.4 M cycles on OBJ.6
         self.late = 0
+        self.skipped = 0  # slots no cycle ran in (a stall longer than a period)
         self.in_a_row = 0
         self.longest_run = 0
+        self.stalls: list[tuple[float, float]] = []  # the longest: (lateness s, at s), ≤ STALLS
+        self._started = time.perf_counter()
 
     def cycle(self, lateness_s: float) -> None:
-        """One cycle's lateness; raises DeadlineMissed when too many in a row were late."""
+        """One cycle's lateness; raises DeadlineMissed when too many in a row were late (each
+        slot a stall skipped counts as one)."""
         self.lateness.append(lateness_s)
         if lateness_s > LATE_FRACTION * self.period_s:
-            self.late += 1
-            self.in_a_row += 1
+            skipped = int(lateness_s // self.period_s)
+            self.skipped += skipped
+            self.late += 1 + skipped
+            self.in_a_row += 1 + skipped
             self.longest_run = max(self.longest_run, self.in_a_row)
+            if len(self.stalls) < STALLS or lateness_s > self.stalls[-1][0]:
+                at = time.perf_counter() - self._started
+                self.stalls = sorted([*self.stalls, (lateness_s, at)], reverse=True)[:STALLS]
             if self.in_a_row >= self.max_late_cycles:
                 raise DeadlineMissed(
-                    f"the servo loop missed its {self.period_s * 1000:g} ms period "
-                    f"{self.in_a_row} cycles in a row (the last {lateness_s * 1000:.1f} ms late; "
+                    f"the servo loop missed its {self.period_s * 1000:g} ms period for "
+                    f"{self.in_a_row} slots in a row (cycles late or skipped; the last "
+                    f"{lateness_s * 1000:.1f} ms late; "
                     f"[motion] max_late_cycles = {self.max_late_cycles}): the arm was stopped. "
                     "A machine this busy cannot hold the period: close other work, or lengthen "
                     "[motion] control_period_s"
@@ -106,11 +156,17 @@ class DeadlineMonitor:
             return {"cycles": 0}
         return {
             "cycles": len(late),
+            "slots": len(late) + self.skipped,  # the period's grid: cycles run and slots skipped
             "jitter_p50_ms": round(float(np.percentile(late, 50)), 4),
             "jitter_p99_ms": round(float(np.percentile(late, 99)), 4),
             "jitter_max_ms": round(float(late.max()), 4),
             "late_cycles": self.late,
+            "skipped_slots": self.skipped,
             "late_in_a_row_max": self.longest_run,
+            "longest_stalls": [
+                {"late_ms": round(lateness * 1000, 2), "at_s": round(at, 2)}
+                for lateness, at in self.stalls
+            ],
         }
 
 
@@ -134,9 +190,11 @@ class ServoLoop:
     """The control thread: one cycle of `MotionController` per period of the cell, paced at wall
     time; the planner thread hands it motions through `run`."""
 
-    def __init__(self, motion: MotionController, max_late_cycles: int):
+    def __init__(self, motion: MotionController, max_late_cycles: int, priority: int = 0):
         self.mc = motion
         self.period_s = motion.cell.control_period_s
+        self.priority = priority
+        self.scheduling = "not started"  # what the control thread runs under, once it runs
         self.monitor = DeadlineMonitor(self.period_s, max_late_cycles)
         self.waited_s = 0.0  # the whole run's time holding for the planner
         self._cv = threading.Condition()
@@ -149,6 +207,8 @@ class ServoLoop:
         self._slot = 0.0
         self._switch = sys.getswitchinterval()
         sys.setswitchinterval(min(self._switch, self.period_s * SWITCH_FRACTION))
+        gc.collect()  # before the loop runs: what is garbage now costs no stall later
+        gc.freeze()
         motion.pace = self._next_slot  # the safety layer's retraction keeps the period too
         self._thread = threading.Thread(target=self._loop, name="metrology-servo", daemon=True)
         self._thread.start()
@@ -195,6 +255,7 @@ class ServoLoop:
         if threading.current_thread() is not self._thread:
             self._thread.join(JOIN_TIMEOUT_S)
         sys.setswitchinterval(self._switch)
+        gc.unfreeze()
         self.mc.pace = None
 
     def summary(self) -> dict:
@@ -202,6 +263,7 @@ class ServoLoop:
         return {
             "realtime": True,
             "period_ms": round(self.period_s * 1000, 6),
+            "scheduling": self.scheduling,
             **self.monitor.summary(),
             "planner_wait_s": round(self.waited_s, 3),
         }
@@ -209,6 +271,7 @@ class ServoLoop:
     # --- the control thread --------------------------------------------------------------
 
     def _loop(self) -> None:
+        self.scheduling = realtime_priority(self.priority)
         self._slot = time.perf_counter()
         try:
             while self._running:

@@ -664,7 +664,7 @@ class Run:
         self.cell_description = self.cell.describe()
         mc = open_motion(self.job, self.cell, start, compensator=cal.compensator)
         if self.job.cell.realtime:  # the cycles on a control thread at the servo period
-            mc.start_realtime(self.job.motion.max_late_cycles)
+            mc.start_realtime(self.job.motion.max_late_cycles, self.job.motion.servo_priority)
         self.motion = mc
         how = (
             "F/T calibration record"

@@ -84,7 +84,7 @@ class Machine:
                 job, self.cell, self.home_mm, compensator=self.calibration.compensator
             )
             if job.cell.realtime:  # the cycles on a control thread at the servo period, as a run's
-                self.mc.start_realtime(job.motion.max_late_cycles)
+                self.mc.start_realtime(job.motion.max_late_cycles, job.motion.servo_priority)
         except BaseException:
             self.cell.close()
             raise
