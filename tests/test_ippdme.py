@@ -355,3 +355,97 @@ def test_a_fault_in_a_method_is_an_error_and_the_session_serves_on(tmp_path, mon
     assert error_of(fault) == (3, "0511") and "ZeroDivisionError" in fault
     assert "00002 %" in sent and "00003 # GetMachineClass(CartCMM)" in sent
     session.close()
+
+
+# --- the part's coordinate system -------------------------------------------------------------
+
+
+def test_the_part_csy_is_the_standards_transformation():
+    """p' = R (p − t), R = Rz'(Phi) Rx'(Theta) Rz'(Psi) — rotations of the axes, as written in
+    the standard — against CsyTransformation's Euler angles."""
+    from metrology.serve.csy import CsyTransformation
+
+    def axes_z(a):
+        c, s = np.cos(np.radians(a)), np.sin(np.radians(a))
+        return np.array([[c, s, 0], [-s, c, 0], [0, 0, 1]])
+
+    def axes_x(a):
+        c, s = np.cos(np.radians(a)), np.sin(np.radians(a))
+        return np.array([[1, 0, 0], [0, c, s], [0, -s, c]])
+
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        t = rng.uniform(-100, 100, 3)
+        theta, psi, phi = rng.uniform(0, 180), rng.uniform(-400, 400), rng.uniform(-400, 400)
+        csy = CsyTransformation(*t, theta, psi, phi)
+        r = axes_z(phi) @ axes_x(theta) @ axes_z(psi)
+        p = rng.uniform(-100, 100, 3)
+        assert np.allclose(csy.to_part(p), r @ (p - t), atol=1e-9)
+        assert np.allclose(csy.to_machine(csy.to_part(p)), p, atol=1e-9)
+        assert 0 <= csy.psi < 360 and 0 <= csy.phi < 360
+    turned = CsyTransformation(10, 0, 0, 0, 90, 0)  # the part's x along the machine's y
+    assert np.allclose(turned.to_machine([1, 0, 0]), [10, 1, 0])
+    assert np.allclose(turned.direction_to_part([0, 1, 0]), [1, 0, 0])
+
+
+def test_a_client_measures_the_bore_in_its_part_csy(client, server):
+    """The part's system turned 30° about z and set off (5, −3, −15): touches sent and answered
+    in it find the bore's axis where the machine has it, seen from the part."""
+    from metrology.serve.csy import CsyTransformation
+
+    c = client
+    _session(c)
+    part = CsyTransformation(5.0, -3.0, -15.0, 0.0, 30.0, 0.0)
+    assert c.data("00003", "SetCsyTransformation(PartCsy, 5, -3, -15, 0, 30, 0)") == []
+    assert c.data("00004", "SetCoordSystem(PartCsy)") == []
+    assert c.data("00005", "GetCoordSystem()") == ["CoordSystem(PartCsy)"]
+    assert c.data("00006", "GetCsyTransformation(PartCsy)") == [
+        "X0(5.0), Y0(-3.0), Z0(-15.0), Theta(0.0), Psi(30.0), Phi(0.0)"
+    ]
+    assert c.data("00007", "OnPtMeasReport(X(), Y(), Z(), IJK())") == []
+    axis = part.to_part([0.0, 0.0, -15.0])  # the bore's axis at mid-depth, in part coordinates
+    points = []
+    for k, a in enumerate(np.radians(np.arange(8) * 45.0 + 10.0)):
+        radial = np.array([np.cos(a), np.sin(a), 0.0])
+        x, y, z = axis + 30 * radial
+        [row] = c.data(
+            f"{10 + k:05d}",
+            f"PtMeas(X({x:.4f}), Y({y:.4f}), Z({z:.4f}), IJK({-radial[0]:.6f}, "
+            f"{-radial[1]:.6f}, 0))",
+        )
+        values = [float(v) for v in re.findall(r"-?\d+\.?\d*(?:[eE][-+]?\d+)?", row)]
+        points.append(values[:3])
+        assert np.degrees(np.arccos(np.clip(np.dot(values[3:6], -radial), -1, 1))) < 3.0
+    circle = fit_circle(np.array(points)[:, :2])  # 8 touches of 0.05 mm arm repeatability
+    assert abs(2 * circle.radius - 60.0) < 0.06
+    assert np.linalg.norm(circle.centre - axis[:2]) < 0.05  # a frame turned wrong: millimetres
+    [in_part] = c.data("00030", "Get(X(), Y(), Z())")
+    assert c.data("00031", "SetCoordSystem(MachineCsy)") == []
+    [in_machine] = c.data("00032", "Get(X(), Y(), Z())")
+
+    def xyz(row):
+        return np.array([float(v) for v in re.findall(r"\(([^)]*)\)", row)])
+
+    assert np.allclose(part.to_machine(xyz(in_part)), xyz(in_machine), atol=1e-5)
+    theta = c.call("00033", "SetCsyTransformation(PartCsy, 0, 0, 0, 200, 0, 0)")
+    assert error_of(theta[1]) == (3, "1007")
+    assert c.data("00034", "ClearAllErrors()") == []
+    assert error_of(c.call("00035", "SetCoordSystem(RotaryTableVarCsy)")[1])[1] == "0506"
+    assert c.data("00036", "ClearAllErrors()") == []
+    assert error_of(c.call("00037", "SetCoordSystem(Elsewhere)")[1])[1] == "0505"
+    assert c.data("00038", "ClearAllErrors()") == []
+    assert c.data("00039", "EndSession()") == []
+    c.close()
+    _wait_free(server)
+    record = max((server.out).glob("ippdme-*"), key=lambda p: p.stat().st_mtime)
+    summary = json.loads((record / "session.json").read_text())
+    assert summary["points_csy"] == "MachineCsy"
+    assert [s["active"] for s in summary["coordinate_systems"]] == [
+        "MachineCsy",
+        "PartCsy",
+        "MachineCsy",
+    ]
+    assert summary["coordinate_systems"][0]["part_csy"]["psi"] == 30.0
+    rows = list(csv.DictReader((record / "points.csv").open()))
+    radii = [np.hypot(float(r["x_mm"]), float(r["y_mm"])) for r in rows]
+    assert np.allclose(radii, 30.0, atol=0.05)  # in machine coordinates: about the bore's axis

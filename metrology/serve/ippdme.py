@@ -38,6 +38,7 @@ from metrology.config import Job
 from metrology.errors import MetrologyError
 from metrology.files import atomic_write_text, utc_now
 from metrology.run import source_commit
+from metrology.serve.csy import MACHINE, PART, ClientFrame, CsyTransformation
 from metrology.serve.machine import SCAN_PLANE_GAIN, Aborted, Machine, Touch
 from metrology.serve.protocol import (
     MAX_LINE,
@@ -83,8 +84,6 @@ REFUSED = (
     "AlignTool",
     "AlignPart",
     "LockAxis",
-    "SetCsyTransformation",
-    "GetCsyTransformation",
     "SaveActiveCoordSystem",
     "LoadCoordSystem",
     "DeleteCoordSystem",
@@ -131,6 +130,7 @@ class SessionLog:
         self.commands = 0
         self.errors: list[dict[str, str]] = []
         self.points = 0
+        self.coordinate_systems: list[dict[str, Any]] = []  # each change, in the order made
         self._log = (self.directory / "session.log").open("a", encoding="ascii", errors="replace")
         self._log.write(f"# I++ DME {DME_VERSION} session, {self.began_utc}\n")
         path = self.directory / "points.csv"
@@ -150,6 +150,25 @@ class SessionLog:
                 m = _ERROR_LINE.search(line)
                 if m is not None:
                     self.errors.append({"tag": line[:5], "number": m.group(2), "cause": m.group(3)})
+
+    def coordinate_system(self, tag: str, frame: ClientFrame) -> None:
+        """The client's coordinate system as a command left it (points.csv stays in MachineCsy:
+        this is how to read the session's points in the client's)."""
+        with self._lock:
+            self.coordinate_systems.append(
+                {
+                    "tag": tag,
+                    "at_s": round(time.perf_counter() - self.started, 4),
+                    "active": frame.active,
+                    "part_csy": dict(
+                        zip(
+                            ("x0", "y0", "z0", "theta", "psi", "phi"),
+                            frame.part.values(),
+                            strict=True,
+                        )
+                    ),
+                }
+            )
 
     def point(self, tag: str, method: str, touch: Touch, nominal=None, direction=None) -> None:
         """One measured point; a PtMeas's with its nominal point and direction (IJK), whose
@@ -179,6 +198,8 @@ class SessionLog:
                 **self.summary,
                 "commands": self.commands,
                 "points": self.points,
+                "points_csy": MACHINE,
+                "coordinate_systems": self.coordinate_systems,
                 "errors": self.errors,
             }
             atomic_write_text(
@@ -207,6 +228,7 @@ class Session:
         self.tool: str | None = None  # the active tool's name
         self.report: tuple[str, ...] = ("X", "Y", "Z")
         self.scan_report: tuple[str, ...] = ("X", "Y", "Z")
+        self.frame = ClientFrame()  # the client's coordinates: MachineCsy until it says
         self.properties = {
             "Tool.PtMeasPar.Approach": 2.0,
             "Tool.PtMeasPar.Search": 4.0,
@@ -369,6 +391,7 @@ def _start_session(s: Session, command: Command) -> list[str]:
     except MetrologyError as exc:
         raise DmeError("0503", "StartSession", f"the cell did not open: {exc}") from exc
     s.started = True
+    s.frame = ClientFrame()
     s.record.summary = {
         "job": s.job.name,
         "job_file": str(s.job.source),
@@ -573,8 +596,8 @@ def _scan_lines(s: Session, points: list[Touch]) -> list[str]:
     """A scan's points as data lines: each point's values in OnScanReport's order, unnamed."""
     rows = []
     for t in points:
-        values = {"X": [t.point[0]], "Y": [t.point[1]], "Z": [t.point[2]], "IJK": list(t.normal)}
-        values["ER"] = [t.radius_mm]
+        p, n = s.frame.point_out(t.point), s.frame.direction_out(t.normal)
+        values = {"X": [p[0]], "Y": [p[1]], "Z": [p[2]], "IJK": list(n), "ER": [t.radius_mm]}
         rows.append(", ".join(number(float(v)) for k in s.scan_report for v in values[k]))
     return [
         ", ".join(rows[i : i + SCAN_POINTS_PER_LINE])
@@ -601,9 +624,9 @@ def _scan_on_line(s: Session, command: Command) -> list[str]:
     a = _positional(command, "Sx Sy Sz Ex Ey Ez i j k StepW")
     machine = s._machine("ScanOnLine")
     s._need_tool("ScanOnLine")
-    start = np.array([a["Sx"], a["Sy"], a["Sz"]])
-    end = np.array([a["Ex"], a["Ey"], a["Ez"]])
-    n = np.array([a["i"], a["j"], a["k"]])
+    start = s.frame.point_in([a["Sx"], a["Sy"], a["Sz"]])
+    end = s.frame.point_in([a["Ex"], a["Ey"], a["Ez"]])
+    n = s.frame.direction_in([a["i"], a["j"], a["k"]])
     length = float(np.linalg.norm(end - start))
     if length < 1e-6 or not a["StepW"] > 0 or np.linalg.norm(n) < 1e-9:
         raise DmeError("0509", "ScanOnLine", "the line needs a length, ijk a norm, StepW > 0")
@@ -645,9 +668,9 @@ def _scan_on_circle(s: Session, command: Command) -> list[str]:
     s._need_tool("ScanOnCircle")
     if a["sfa"] != 0.0:
         raise DmeError("0506", "ScanOnCircle", "sfa: this cell scans cylindrical surfaces (sfa 0)")
-    c = np.array([a["Cx"], a["Cy"], a["Cz"]])
-    start = np.array([a["Sx"], a["Sy"], a["Sz"]])
-    axis = np.array([a["i"], a["j"], a["k"]])
+    c = s.frame.point_in([a["Cx"], a["Cy"], a["Cz"]])
+    start = s.frame.point_in([a["Sx"], a["Sy"], a["Sz"]])
+    axis = s.frame.direction_in([a["i"], a["j"], a["k"]])
     if np.linalg.norm(axis) < 1e-9 or not a["StepW"] > 0 or a["delta"] == 0.0:
         raise DmeError(
             "0509", "ScanOnCircle", "needs an axis ijk, StepW > 0 and delta other than 0"
@@ -708,8 +731,10 @@ def _axes(command: Command, allowed: tuple[str, ...]) -> dict[str, Call]:
 
 
 def _point(s: Session, given: dict[str, Call], cause: str) -> np.ndarray:
-    here = s._machine(cause).position
-    return np.array(
+    """A move's or a touch's target in machine coordinates: the axes given, in the client's
+    coordinates, the others where the probe stands (in them too)."""
+    here = s.frame.point_out(s._machine(cause).position)
+    return s.frame.point_in(
         [given[k].number(cause) if k in given else here[i] for i, k in enumerate("XYZ")]
     )
 
@@ -727,8 +752,8 @@ def _get(s: Session, command: Command) -> list[str]:
     given = _axes(command, ("X", "Y", "Z"))
     if not given or any(c.args for c in given.values()):
         raise DmeError("0502", "Get", "takes empty groups: X(), Y(), Z()")
-    here = s._machine("Get").position
-    return [", ".join(group(k, here["XYZ".index(k)]) for k in given)]
+    here = s.frame.point_out(s._machine("Get").position)
+    return [", ".join(group(k, float(here["XYZ".index(k)])) for k in given)]
 
 
 def _pt_meas(s: Session, command: Command) -> list[str]:
@@ -737,7 +762,7 @@ def _pt_meas(s: Session, command: Command) -> list[str]:
     s._need_tool("PtMeas")
     nominal = _point(s, {k: v for k, v in given.items() if k != "IJK"}, "PtMeas")
     if "IJK" in given:
-        direction = np.array(given["IJK"].numbers(3, "PtMeas"))
+        direction = s.frame.direction_in(given["IJK"].numbers(3, "PtMeas"))
     else:  # the standard's fallback: back toward where the probe stands
         direction = machine.position - nominal
     p = s.properties
@@ -749,30 +774,84 @@ def _pt_meas(s: Session, command: Command) -> list[str]:
         p["Tool.PtMeasPar.Retract"],
     )
     s.record.point(command.tag, "PtMeas", touch, nominal, direction)
+    point, normal = s.frame.point_out(touch.point), s.frame.direction_out(touch.normal)
     values = {
-        "X": group("X", float(touch.point[0])),
-        "Y": group("Y", float(touch.point[1])),
-        "Z": group("Z", float(touch.point[2])),
-        "IJK": group("IJK", *(float(v) for v in touch.normal)),
+        "X": group("X", float(point[0])),
+        "Y": group("Y", float(point[1])),
+        "Z": group("Z", float(point[2])),
+        "IJK": group("IJK", *(float(v) for v in normal)),
         "ER": group("ER", touch.radius_mm),
     }
     return [", ".join(values[k] for k in s.report)]
 
 
-def _set_coord_system(s: Session, command: Command) -> list[str]:
+# The coordinate systems of a CartCMM this cell has none of (no moveable machine, no multiple
+# arms, no rotary table, no jog panel, no sensor of its own to place).
+NO_SUCH_CSY = (
+    "MoveableMachineCsy",
+    "MultipleArmCsy",
+    "RotaryTableVarCsy",
+    "RotaryTableFixCsy",
+    "JogDisplayCsy",
+    "JogMoveCsy",
+    "SensorCsy",
+)
+
+
+def _csy_name(command: Command, allowed: tuple[str, ...]) -> str:
     args = command.method.args
-    if len(args) != 1 or not isinstance(args[0], Name):
-        raise DmeError("0502", "SetCoordSystem", "takes one name: MachineCsy, PartCsy, …")
-    if args[0].value != "MachineCsy":
+    name = command.method.name
+    if not args or not isinstance(args[0], Name):
         raise DmeError(
-            "0506", "SetCoordSystem", f"{args[0].value}: this server works in MachineCsy only"
+            "0502", name, f"takes a coordinate system's name first: {', '.join(allowed)}"
         )
+    csy = args[0].value
+    if csy in NO_SUCH_CSY:
+        raise DmeError("0506", name, f"{csy}: this cell has none (it has {', '.join(allowed)})")
+    if csy not in allowed:
+        raise DmeError("0505", name, f"{csy} is not a coordinate system of {', '.join(allowed)}")
+    return csy
+
+
+def _set_coord_system(s: Session, command: Command) -> list[str]:
+    """SetCoordSystem(MachineCsy | PartCsy): the coordinates of every later command and answer
+    (the probe does not move; Get() reads where it stands in the new system)."""
+    csy = _csy_name(command, (MACHINE, PART))
+    if len(command.method.args) != 1:
+        raise DmeError("0502", "SetCoordSystem", "takes one name: MachineCsy or PartCsy")
+    s.frame.active = csy
+    s.record.coordinate_system(command.tag, s.frame)
     return []
 
 
 def _get_coord_system(s: Session, command: Command) -> list[str]:
     _no_args(command)
-    return ["CoordSystem(MachineCsy)"]
+    return [f"CoordSystem({s.frame.active})"]
+
+
+def _set_csy_transformation(s: Session, command: Command) -> list[str]:
+    """SetCsyTransformation(PartCsy, X0, Y0, Z0, Theta, Psi, Phi): where the part's coordinate
+    system lies in the machine's (mm; Euler angles in degrees, Theta in [0, 180])."""
+    _csy_name(command, (PART,))
+    values = command.method.args[1:]
+    if len(values) != 6 or not all(isinstance(v, float) for v in values):
+        raise DmeError(
+            "0502", "SetCsyTransformation", "takes PartCsy, X0, Y0, Z0, Theta, Psi, Phi (numbers)"
+        )
+    x0, y0, z0, theta, psi, phi = (float(v) for v in values)  # type: ignore[arg-type]
+    if not 0.0 <= theta <= 180.0:
+        raise DmeError("1007", "SetCsyTransformation", f"Theta {number(theta)}: not in [0, 180]")
+    s.frame.part = CsyTransformation(x0, y0, z0, theta, psi, phi)
+    s.record.coordinate_system(command.tag, s.frame)
+    return []
+
+
+def _get_csy_transformation(s: Session, command: Command) -> list[str]:
+    _csy_name(command, (PART,))
+    if len(command.method.args) != 1:
+        raise DmeError("0502", "GetCsyTransformation", "takes one name: PartCsy")
+    names = ("X0", "Y0", "Z0", "Theta", "Psi", "Phi")
+    return [", ".join(group(k, v) for k, v in zip(names, s.frame.part.values(), strict=True))]
 
 
 def _stop_daemons(s: Session, command: Command) -> list[str]:
@@ -826,6 +905,8 @@ HANDLERS: dict[str, Callable[[Session, Command], list[str] | None]] = {
     "PtMeas": _pt_meas,
     "SetCoordSystem": _set_coord_system,
     "GetCoordSystem": _get_coord_system,
+    "SetCsyTransformation": _set_csy_transformation,
+    "GetCsyTransformation": _get_csy_transformation,
     "StopDaemon": _stop_daemons,
     "StopAllDaemons": _stop_daemons,
 }

@@ -46,6 +46,7 @@ ERRORS: dict[str, tuple[int, str]] = {
     "1000": (3, "Machine in error state"),
     "1001": (2, "Illegal touch"),
     "1006": (2, "Surface not found"),
+    "1007": (3, "Theta out of range"),
     "1008": (3, "Target position out of machine volume"),
     "1010": (2, "Vector has no norm"),
     "1013": (3, "Coordinate system not found"),

@@ -1,0 +1,99 @@
+"""The part coordinate system of an I++ DME session (SetCsyTransformation, SetCoordSystem).
+
+A client aligns the part in its own software and tells the server where the part's coordinate
+system lies in the machine's: `SetCsyTransformation(PartCsy, X0, Y0, Z0, Theta, Psi, Phi)`, then
+`SetCoordSystem(PartCsy)`; from then on every coordinate it sends (GoTo, PtMeas, the scans) and
+every one it gets back (Get, the measured points, their IJK) is in the part's system.
+
+The standard's transformation from the machine's coordinates p to the part's p' is
+p' = R (p − t), t = (X0, Y0, Z0) the part's origin in machine coordinates and R the product of
+three rotations of the axes, Phi about z, Theta about x, Psi about z: R = Rz'(Phi) Rx'(Theta)
+Rz'(Psi). A rotation of the axes by an angle is the rotation of the vectors by minus it, so the
+part-to-machine rotation Rᵀ is, in the vectors' usual sense, Rz(Psi) Rx(Theta) Rz(Phi): the
+intrinsic z-x-z Euler angles (Psi, Theta, Phi). Theta lies in [0, 180]° (outside: 1007); Psi and
+Phi are taken modulo 360.
+
+The cell itself (its box, the session's points.csv) stays in machine coordinates: the session's
+record keeps the part system set, with the time, so every point can be read in either.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+MACHINE, PART = "MachineCsy", "PartCsy"
+
+
+@dataclass(frozen=True)
+class CsyTransformation:
+    """Where the part's coordinate system lies in the machine's (mm, degrees)."""
+
+    x0: float = 0.0
+    y0: float = 0.0
+    z0: float = 0.0
+    theta: float = 0.0
+    psi: float = 0.0
+    phi: float = 0.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "psi", self.psi % 360.0)
+        object.__setattr__(self, "phi", self.phi % 360.0)
+
+    @property
+    def rotation(self) -> np.ndarray:
+        """(3, 3): part directions to machine directions."""
+        return Rotation.from_euler(
+            "ZXZ", [self.psi, self.theta, self.phi], degrees=True
+        ).as_matrix()
+
+    @property
+    def origin(self) -> np.ndarray:
+        return np.array([self.x0, self.y0, self.z0])
+
+    def to_machine(self, point) -> np.ndarray:
+        return self.rotation @ np.asarray(point, dtype=np.float64) + self.origin
+
+    def to_part(self, point) -> np.ndarray:
+        return self.rotation.T @ (np.asarray(point, dtype=np.float64) - self.origin)
+
+    def direction_to_machine(self, vector) -> np.ndarray:
+        return self.rotation @ np.asarray(vector, dtype=np.float64)
+
+    def direction_to_part(self, vector) -> np.ndarray:
+        return self.rotation.T @ np.asarray(vector, dtype=np.float64)
+
+    def values(self) -> tuple[float, ...]:
+        """X0, Y0, Z0, Theta, Psi, Phi: as GetCsyTransformation answers them."""
+        return (self.x0, self.y0, self.z0, self.theta, self.psi, self.phi)
+
+
+IDENTITY = CsyTransformation()
+
+
+@dataclass
+class ClientFrame:
+    """The coordinate system the client works in: the machine's, or the part's as placed."""
+
+    active: str = MACHINE
+    part: CsyTransformation = IDENTITY
+
+    @property
+    def _placed(self) -> CsyTransformation:
+        return self.part if self.active == PART else IDENTITY
+
+    def point_in(self, point) -> np.ndarray:
+        """A client's point in machine coordinates."""
+        return self._placed.to_machine(point)
+
+    def direction_in(self, vector) -> np.ndarray:
+        return self._placed.direction_to_machine(vector)
+
+    def point_out(self, point) -> np.ndarray:
+        """A machine point in the client's coordinates."""
+        return self._placed.to_part(point)
+
+    def direction_out(self, vector) -> np.ndarray:
+        return self._placed.direction_to_part(vector)
