@@ -79,7 +79,8 @@ def error_of(response: str) -> tuple[int, str]:
 def server(tmp_path_factory):
     project = copy_project(tmp_path_factory.mktemp("ippdme"))
     job = load_job(project / "jobs" / "obj1-cylindrical-hole.toml")
-    dme = DmeServer(job, project / "runs", "127.0.0.1", 0)
+    html_only = job.report.model_copy(update={"formats": ["html"]})  # the PDF: tested below
+    dme = DmeServer(job.model_copy(update={"report": html_only}), project / "runs", "127.0.0.1", 0)
     thread = threading.Thread(target=dme.serve, daemon=True)
     thread.start()
     yield dme
@@ -189,6 +190,10 @@ def test_pt_meas_round_the_bore_gives_its_diameter(client, server):
     assert summary["cell"] and summary["probe"] == "ruby-r10" and summary["source_commit"]
     log = (record / "session.log").read_text()
     assert "< 00010 PtMeas(" in log and "> 00031 %" in log
+    report = (record / "report.html").read_text()  # the session's report, from its record
+    assert "I++ DME session — obj1-cylindrical-hole" in report and "SIMULATED" in report
+    assert report.count("<tr><td>000") == 8 and "8 (PtMeas 8)" in report
+    assert not (record / "report.pdf").exists()  # the job's [report] formats: html here
 
 
 def test_an_error_holds_the_session_until_clear_all_errors(client):
@@ -449,3 +454,20 @@ def test_a_client_measures_the_bore_in_its_part_csy(client, server):
     rows = list(csv.DictReader((record / "points.csv").open()))
     radii = [np.hypot(float(r["x_mm"]), float(r["y_mm"])) for r in rows]
     assert np.allclose(radii, 30.0, atol=0.05)  # in machine coordinates: about the bore's axis
+
+
+def test_a_session_s_report_says_its_errors_and_scans_and_comes_as_pdf(tmp_path):
+    from metrology.serve.machine import Touch
+
+    record = SessionLog(tmp_path / "session")
+    record.summary = {"job": "j", "cell": "sim", "probe": "p", "tip_radius_mm": 1.0}
+    record.line("<", "00003 ScanOnLine(0, 30, -6, 0, 30, -16, 0, -1, 0, 1)")
+    for z in np.linspace(-6, -16, 11):
+        p = np.array([0.0, 30.0, z])
+        record.point("00003", "ScanOnLine", Touch(p, np.array([0.0, -1, 0]), p - [0, 1, 0], 1.0))
+    record.line(">", '00004 ! Error(2, 1006, "ScanOnLine", "Surface not found: lost contact")')
+    record.close()
+    report = (tmp_path / "session" / "report.html").read_text()
+    assert "Surface not found: lost contact" in report and "1006" in report
+    assert '<td>00003</td><td>ScanOnLine</td><td class="n">11</td>' in report
+    assert (tmp_path / "session" / "report.pdf").read_bytes().startswith(b"%PDF")

@@ -11,6 +11,7 @@ from metrology.outputs.report import (
     render_html,
     write_qualification_report,
     write_reports,
+    write_session_report,
 )
 from metrology.outputs.rundir import DEFAULT_RUNS_ROOT, RunDirectory
 
@@ -32,6 +33,7 @@ __all__ = [
     "write_mesh",
     "write_points",
     "write_qualification_report",
+    "write_session_report",
     "write_recording",
     "write_reports",
 ]

@@ -133,6 +133,107 @@ def write_qualification_report(
     return _write(html, record_path.with_suffix(".html"), formats)
 
 
+SESSION_TOUCHES_SHOWN = 200  # a session report's touch table; the rest are in points.csv
+
+
+def write_session_report(directory: str | Path, formats=("html", "pdf")) -> list[Path]:
+    """An I++ DME session's report (report.html, .pdf) from its record (session.json,
+    points.csv): what served it, what the client asked, the coordinate systems it set, its
+    errors, every point (a 3-D view), each touch against its nominal, each scan."""
+    import csv
+
+    directory = Path(directory)
+    session = json.loads((directory / "session.json").read_text(encoding="utf-8"))
+    path = directory / "points.csv"
+    rows = list(csv.DictReader(path.open(encoding="ascii"))) if path.is_file() else []
+    touches = [r for r in rows if r["method"] == "PtMeas"]
+    scans: dict[str, dict] = {}
+    for r in rows:
+        if r["method"] != "PtMeas":
+            scan = scans.setdefault(r["tag"], {"tag": r["tag"], "method": r["method"], "n": 0})
+            at = [fmt_value(float(r[k])) for k in ("x_mm", "y_mm", "z_mm")]
+            scan.setdefault("first", at)
+            scan["last"], scan["n"] = at, scan["n"] + 1
+    by_method: dict[str, int] = {}
+    for r in rows:
+        by_method[r["method"]] = by_method.get(r["method"], 0) + 1
+    cell = session.get("cell") or ""
+    html = (
+        _environment()
+        .get_template("session.html.j2")
+        .render(
+            title=f"I++ DME session — {session.get('job') or directory.name}",
+            css=(TEMPLATES / "report.css").read_text(encoding="utf-8"),
+            running_header=f"{session.get('job', '')} · I++ DME session · "
+            f"{session['started_utc'][:10]}",
+            simulated=_simulated(cell) if cell else False,
+            s=session,
+            calibration=[f"{k}: {_plain(v)}" for k, v in session.get("calibration", {}).items()],
+            by_method=sorted(by_method.items()),
+            touches=[
+                {k: v if k in ("tag", "method") or v == "" else float(v) for k, v in r.items()}
+                for r in touches[:SESSION_TOUCHES_SHOWN]
+            ],
+            touches_left=max(0, len(touches) - SESSION_TOUCHES_SHOWN),
+            deviations=_touch_deviations(touches),
+            scans=list(scans.values()),
+            view=_session_view(rows),
+        )
+    )
+    return _write(html, directory / "report.html", formats)
+
+
+def _plain(value) -> str:
+    """A calibration summary's value in words: a record's fields as key value, comma-separated."""
+    if isinstance(value, dict):
+        return ", ".join(f"{k} {_plain(v)}" for k, v in value.items())
+    if isinstance(value, list):
+        return "(" + ", ".join(_plain(v) for v in value) + ")"
+    return fmt_value(value) if isinstance(value, float) else str(value)
+
+
+def _touch_deviations(touches: list[dict]) -> str | None:
+    dev = [float(r["deviation_mm"]) * 1000 for r in touches if r.get("deviation_mm")]
+    if not dev:
+        return None
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6.0, 2.2))
+    ax.bar(np.arange(1, len(dev) + 1), dev, color="#1f5fa8")
+    ax.axhline(0, color="k", lw=0.6)
+    ax.set_xlabel("touch")
+    ax.set_ylabel("deviation along IJK (µm)")
+    return _uri(fig, "svg")
+
+
+def _session_view(rows: list[dict]) -> str | None:
+    if not rows:
+        return None
+    plt = _plt()
+    fig = plt.figure(figsize=(6.0, 4.2))
+    ax = fig.add_subplot(projection="3d")
+    xyz = ("x_mm", "y_mm", "z_mm")
+    touches = np.array([[float(r[c]) for c in xyz] for r in rows if r["method"] == "PtMeas"])
+    if len(touches):
+        ax.scatter(*touches.T, s=18, color="#b00000", depthshade=False, label="PtMeas")
+    colours = plt.get_cmap("tab10")
+    scans = sorted({r["tag"] for r in rows if r["method"] != "PtMeas"})
+    for k, tag in enumerate(scans):
+        mine = [r for r in rows if r["tag"] == tag]
+        p = np.array([[float(r[c]) for c in xyz] for r in mine])
+        label = f"{tag} {mine[0]['method']}" if k < 8 else None
+        ax.scatter(*p.T, s=3, color=colours(k % 10), depthshade=False, label=label)
+    every = np.array([[float(r[c]) for c in xyz] for r in rows])
+    centre, half = (every.max(0) + every.min(0)) / 2, max(float(np.ptp(every, 0).max()) / 2, 1.0)
+    ax.set_xlim(centre[0] - half, centre[0] + half)  # one scale on the three axes
+    ax.set_ylim(centre[1] - half, centre[1] + half)
+    ax.set_zlim(centre[2] - half, centre[2] + half)
+    ax.legend(loc="upper left", fontsize=7)
+    ax.set_xlabel("x (mm)")
+    ax.set_ylabel("y (mm)")
+    ax.set_zlabel("z (mm)")
+    return _uri(fig, "png")
+
+
 def _simulated(cell: str) -> bool:
     """A run on the simulator, or on the xArm backend against its emulator (the simulator behind
     the controller's protocol): either is marked SIMULATED."""

@@ -37,6 +37,7 @@ from metrology import __version__
 from metrology.config import Job
 from metrology.errors import MetrologyError
 from metrology.files import atomic_write_text, utc_now
+from metrology.outputs import write_session_report
 from metrology.run import source_commit
 from metrology.serve.csy import MACHINE, PART, ClientFrame, CsyTransformation
 from metrology.serve.machine import SCAN_PLANE_GAIN, Aborted, Machine, Touch
@@ -66,7 +67,7 @@ POINT_COLUMNS = (
     *("centre_x_mm", "centre_y_mm", "centre_z_mm", "radius_mm"),
     *("nominal_x_mm", "nominal_y_mm", "nominal_z_mm", "deviation_mm"),
 )
-_ERROR_LINE = re.compile(r'! Error\((\d), (\d{4}), "([^"]*)"')
+_ERROR_LINE = re.compile(r'! Error\((\d), (\d{4}), "([^"]*)", "([^"]*)"')
 # The properties a client reads and sets (mm, mm/s) and their ranges.
 PROPERTY_RANGES = {
     "Tool.PtMeasPar.Approach": (0.2, 50.0),
@@ -117,10 +118,13 @@ class SessionLog:
     """A session's record in its directory: session.log, every line in (<) and out (>) with the
     time since the session began; points.csv, every measured point (with a PtMeas's nominal and
     its deviation along the nominal normal); session.json at the end, what served it (software,
-    commit, job, cell, the calibration used), when, and what it did (commands, errors, points)."""
+    commit, job, cell, the calibration used), when, and what it did (commands, errors, points);
+    then report.html (and .pdf, as `formats` ask) from those."""
 
     directory: Path
+    formats: tuple[str, ...] = ("html", "pdf")  # the session's report, as the job's [report] asks
     started: float = field(default_factory=time.perf_counter)
+    log: logging.Logger = field(default_factory=lambda: logging.getLogger("metrology.serve"))
 
     def __post_init__(self) -> None:
         self.directory.mkdir(parents=True, exist_ok=True)
@@ -149,7 +153,10 @@ class SessionLog:
             elif " ! Error(" in line:
                 m = _ERROR_LINE.search(line)
                 if m is not None:
-                    self.errors.append({"tag": line[:5], "number": m.group(2), "cause": m.group(3)})
+                    number, cause, words = m.group(2, 3, 4)
+                    self.errors.append(
+                        {"tag": line[:5], "number": number, "cause": cause, "text": words}
+                    )
 
     def coordinate_system(self, tag: str, frame: ClientFrame) -> None:
         """The client's coordinate system as a command left it (points.csv stays in MachineCsy:
@@ -205,6 +212,11 @@ class SessionLog:
             atomic_write_text(
                 self.directory / "session.json", json.dumps(record, indent=2, default=str) + "\n"
             )
+        if self.formats:
+            try:  # the record is written; a report that fails says so and loses nothing
+                write_session_report(self.directory, self.formats)
+            except Exception:  # noqa: BLE001
+                self.log.exception("the session's report in %s", self.directory)
 
 
 class Session:
@@ -982,7 +994,11 @@ class DmeServer:
                 self._say(conn, line)
 
         stamp = utc_now().strftime("%Y%m%dT%H%M%S")
-        record = SessionLog(self.out / f"ippdme-{stamp}-{self.sessions + 1}")
+        record = SessionLog(
+            self.out / f"ippdme-{stamp}-{self.sessions + 1}",
+            tuple(self.job.report.formats),
+            log=self.log,
+        )
         self.log.info("client %s:%s: session record in %s", *peer[:2], record.directory)
         session = Session(self.job, send, record, self.log)
         try:
