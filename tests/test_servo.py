@@ -3,6 +3,7 @@ while the planner works, holds (never extrapolates) while the planner is late, s
 missed deadlines and hands every fault to the planner's thread. These tests are about what
 happens, not how fast: timings belong to bench/realtime.py."""
 
+import gc
 import threading
 import time
 
@@ -27,6 +28,8 @@ BOX = (np.array([-50.0, -50.0, 0.0]), np.array([50.0, 50.0, 40.0]))
 pytestmark = pytest.mark.xdist_group("servo")
 
 PERIOD = 0.002
+# a whole run in real time, its watchdog widened to 1 s: a loaded CI machine's stall is not a test
+REALTIME = {"cell": {"realtime": True}, "motion": {"max_late_cycles": 1000}}
 
 
 @pytest.fixture
@@ -43,6 +46,7 @@ def realtime():
     yield mc
     mc.close()
     assert not any(t.name == "metrology-servo" for t in threading.enumerate())
+    assert gc.get_freeze_count() == 0  # what the loop froze is collectable again
 
 
 def _press(mc):
@@ -110,6 +114,7 @@ def test_the_control_thread_asks_for_the_real_time_scheduler(realtime):
     else:  # refused (no root, no CAP_SYS_NICE): said, and the loop runs on
         assert mc.servo.scheduling.startswith("normal (SCHED_FIFO 50 refused")
     assert mc.servo.summary()["scheduling"] == mc.servo.scheduling
+    assert gc.get_freeze_count() > 0  # a full collection does not walk what the run holds
 
 
 def test_a_refused_real_time_priority_is_said_and_the_loop_runs_on(monkeypatch, caplog):
@@ -157,7 +162,7 @@ def test_one_long_stall_is_as_many_late_cycles_as_the_slots_it_skipped():
 def test_a_realtime_run_completes_and_reports_its_servo(project):
     from tests.jobs import short_job
 
-    job = short_job(project, max_updates=3, tables={"cell": {"realtime": True}})
+    job = short_job(project, max_updates=3, tables=REALTIME)
     outcome = run_job(job, out=project / "run", progress=False)
     assert outcome.results.status == "complete"
     servo = outcome.results.stats["servo"]
@@ -182,7 +187,7 @@ def test_ctrl_c_in_real_time_stops_the_control_thread_and_the_run_resumes(projec
     from metrology.run.runner import Run
     from tests.jobs import ctrl_c_after_checkpoint, short_job
 
-    job = short_job(project, max_updates=6, tables={"cell": {"realtime": True}})
+    job = short_job(project, max_updates=6, tables=REALTIME)
     run = project / "run"
     with ctrl_c_after_checkpoint(monkeypatch, 2) as real, pytest.raises(KeyboardInterrupt):
         run_job(job, out=run, progress=False)
