@@ -471,3 +471,52 @@ def test_a_session_s_report_says_its_errors_and_scans_and_comes_as_pdf(tmp_path)
     assert "Surface not found: lost contact" in report and "1006" in report
     assert '<td>00003</td><td>ScanOnLine</td><td class="n">11</td>' in report
     assert (tmp_path / "session" / "report.pdf").read_bytes().startswith(b"%PDF")
+
+
+def test_named_coordinate_systems_outlive_the_session(tmp_path):
+    """SaveActiveCoordSystem / SaveNamedCsyTransformation, then in a later session (a new
+    server on the same directory) EnumCoordSystems, LoadCoordSystem, GetNamed…, Delete…."""
+    from metrology.serve.csy import CsyStore
+
+    project = copy_project(tmp_path)
+    job = load_job(project / "jobs" / "obj1-cylindrical-hole.toml")
+    job = job.model_copy(update={"report": job.report.model_copy(update={"formats": []})})
+    sent: list[str] = []
+
+    def session() -> Session:
+        sent.clear()
+        s = Session(job, sent.append, SessionLog(tmp_path / "s", ()), store=CsyStore(path))
+        s.started = True  # no cell needed for these
+        return s
+
+    def answers(s: Session, tag: str) -> list[str]:
+        end = time.monotonic() + 10
+        while not any(x.startswith(f"{tag} %") or x.startswith(f"{tag} !") for x in sent):
+            assert time.monotonic() < end, sent
+            time.sleep(0.01)
+        return [x[6:] for x in sent if x.startswith(tag)]
+
+    path = tmp_path / "coordinate_systems.json"
+    s = session()
+    s.receive("00001 SetCsyTransformation(PartCsy, 1, 2, 3, 10, 20, 30)")
+    s.receive('00002 SaveActiveCoordSystem("fixture A")')
+    s.receive('00003 SaveNamedCsyTransformation("fixture B", 4, 5, 6, 0, 90, 0)')
+    assert answers(s, "00003")[-1] == "%"
+    s.close()
+    assert set(json.loads(path.read_text())) == {"fixture A", "fixture B"}
+    s = session()  # later: a new session, the store read back from its file
+    s.receive("00001 EnumCoordSystems()")
+    assert answers(s, "00001") == ["&", '# "fixture A"', '# "fixture B"', "%"]
+    s.receive('00002 LoadCoordSystem("fixture A")')
+    s.receive("00003 GetCsyTransformation(PartCsy)")
+    assert "# X0(1.0), Y0(2.0), Z0(3.0), Theta(10.0), Psi(20.0), Phi(30.0)" in answers(s, "00003")
+    s.receive('00004 GetNamedCsyTransformation("fixture B")')
+    assert "# X0(4.0), Y0(5.0), Z0(6.0), Theta(0.0), Psi(90.0), Phi(0.0)" in answers(s, "00004")
+    s.receive('00005 DeleteCoordSystem("fixture B")')
+    s.receive('00006 LoadCoordSystem("fixture B")')
+    assert error_of(answers(s, "00006")[1]) == (3, "1013")
+    s.receive("00007 ClearAllErrors()")
+    s.receive('00008 SaveNamedCsyTransformation("bad", 0, 0, 0, 181, 0, 0)')
+    assert error_of(answers(s, "00008")[1]) == (3, "1007")
+    s.close()
+    assert set(json.loads(path.read_text())) == {"fixture A"}

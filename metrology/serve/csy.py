@@ -15,14 +15,23 @@ Phi are taken modulo 360.
 
 The cell itself (its box, the session's points.csv) stays in machine coordinates: the session's
 record keeps the part system set, with the time, so every point can be read in either.
+
+Named systems (SaveActiveCoordSystem, LoadCoordSystem, Save/GetNamedCsyTransformation, …) are
+kept by the server in one JSON file beside its sessions, so they outlive a session and a restart,
+as the standard asks.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import json
+import threading
+from dataclasses import asdict, dataclass
+from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation
+
+from metrology.files import atomic_write_text, utc_now
 
 MACHINE, PART = "MachineCsy", "PartCsy"
 
@@ -97,3 +106,42 @@ class ClientFrame:
 
     def direction_out(self, vector) -> np.ndarray:
         return self._placed.direction_to_part(vector)
+
+
+class CsyStore:
+    """The server's named part coordinate systems, in a JSON file (None: for this process only):
+    {name: {x0, y0, z0, theta, psi, phi, saved_utc}}."""
+
+    def __init__(self, path: Path | None):
+        self.path = path
+        self._lock = threading.Lock()
+        self._named: dict[str, dict] = {}
+        if path is not None and path.is_file():
+            self._named = json.loads(path.read_text(encoding="utf-8"))
+
+    def names(self) -> list[str]:
+        with self._lock:
+            return sorted(self._named)
+
+    def get(self, name: str) -> CsyTransformation | None:
+        with self._lock:
+            entry = self._named.get(name)
+        if entry is None:
+            return None
+        return CsyTransformation(*(entry[k] for k in ("x0", "y0", "z0", "theta", "psi", "phi")))
+
+    def save(self, name: str, csy: CsyTransformation) -> None:
+        with self._lock:
+            self._named[name] = asdict(csy) | {"saved_utc": utc_now().isoformat()}
+            self._write()
+
+    def delete(self, name: str) -> bool:
+        with self._lock:
+            if self._named.pop(name, None) is None:
+                return False
+            self._write()
+            return True
+
+    def _write(self) -> None:
+        if self.path is not None:
+            atomic_write_text(self.path, json.dumps(self._named, indent=2) + "\n")

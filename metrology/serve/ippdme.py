@@ -39,7 +39,7 @@ from metrology.errors import MetrologyError
 from metrology.files import atomic_write_text, utc_now
 from metrology.outputs import write_session_report
 from metrology.run import source_commit
-from metrology.serve.csy import MACHINE, PART, ClientFrame, CsyTransformation
+from metrology.serve.csy import MACHINE, PART, ClientFrame, CsyStore, CsyTransformation
 from metrology.serve.machine import SCAN_PLANE_GAIN, Aborted, Machine, Touch
 from metrology.serve.protocol import (
     MAX_LINE,
@@ -61,6 +61,7 @@ DEFAULT_PORT = 1294
 EVENT_METHODS = ("AbortE", "GetErrStatusE", "GetPropE")
 ABORT_WAIT_S = 10.0  # AbortE waits this long for the running motion to stop before it answers
 REPORTABLE = ("X", "Y", "Z", "IJK", "ER")  # what OnPtMeasReport / OnScanReport may ask for
+CSY_STORE = "coordinate_systems.json"  # the server's named part coordinate systems, in --out
 SCAN_POINTS_PER_LINE = 16  # a scan's points are sent this many to a data line
 POINT_COLUMNS = (
     *("tag", "method", "x_mm", "y_mm", "z_mm", "i", "j", "k"),
@@ -85,10 +86,6 @@ REFUSED = (
     "AlignTool",
     "AlignPart",
     "LockAxis",
-    "SaveActiveCoordSystem",
-    "LoadCoordSystem",
-    "DeleteCoordSystem",
-    "EnumCoordSystems",
     "ReadAllTemperatures",
     "GetChangeToolAction",
     "ScanOnCircleHint",
@@ -229,8 +226,10 @@ class Session:
         send: Callable[[str], None],
         record: SessionLog,
         log: logging.Logger | None = None,
+        store: CsyStore | None = None,
     ):
         self.job = job
+        self.store = store or CsyStore(None)  # the named coordinate systems
         self._send = send
         self.record = record
         self.log = log or logging.getLogger("metrology.serve")
@@ -845,15 +844,7 @@ def _set_csy_transformation(s: Session, command: Command) -> list[str]:
     """SetCsyTransformation(PartCsy, X0, Y0, Z0, Theta, Psi, Phi): where the part's coordinate
     system lies in the machine's (mm; Euler angles in degrees, Theta in [0, 180])."""
     _csy_name(command, (PART,))
-    values = command.method.args[1:]
-    if len(values) != 6 or not all(isinstance(v, float) for v in values):
-        raise DmeError(
-            "0502", "SetCsyTransformation", "takes PartCsy, X0, Y0, Z0, Theta, Psi, Phi (numbers)"
-        )
-    x0, y0, z0, theta, psi, phi = (float(v) for v in values)  # type: ignore[arg-type]
-    if not 0.0 <= theta <= 180.0:
-        raise DmeError("1007", "SetCsyTransformation", f"Theta {number(theta)}: not in [0, 180]")
-    s.frame.part = CsyTransformation(x0, y0, z0, theta, psi, phi)
+    s.frame.part = _csy_values(command, "PartCsy")
     s.record.coordinate_system(command.tag, s.frame)
     return []
 
@@ -862,8 +853,77 @@ def _get_csy_transformation(s: Session, command: Command) -> list[str]:
     _csy_name(command, (PART,))
     if len(command.method.args) != 1:
         raise DmeError("0502", "GetCsyTransformation", "takes one name: PartCsy")
+    return _csy_group(s.frame.part)
+
+
+def _csy_values(command: Command, first: str) -> CsyTransformation:
+    """The six numbers after a command's first argument: X0, Y0, Z0, Theta, Psi, Phi."""
+    values = command.method.args[1:]
+    name = command.method.name
+    if len(values) != 6 or not all(isinstance(v, float) for v in values):
+        raise DmeError("0502", name, f"takes {first}, X0, Y0, Z0, Theta, Psi, Phi (numbers)")
+    x0, y0, z0, theta, psi, phi = (float(v) for v in values)  # type: ignore[arg-type]
+    if not 0.0 <= theta <= 180.0:
+        raise DmeError("1007", name, f"Theta {number(theta)}: not in [0, 180]")
+    return CsyTransformation(x0, y0, z0, theta, psi, phi)
+
+
+def _csy_group(csy: CsyTransformation) -> list[str]:
     names = ("X0", "Y0", "Z0", "Theta", "Psi", "Phi")
-    return [", ".join(group(k, v) for k, v in zip(names, s.frame.part.values(), strict=True))]
+    return [", ".join(group(k, v) for k, v in zip(names, csy.values(), strict=True))]
+
+
+def _stored_name(command: Command, more: bool = False) -> str:
+    args = command.method.args
+    if not args or not isinstance(args[0], Text) or (len(args) > 1 and not more):
+        raise DmeError("0502", command.method.name, 'takes a coordinate system\'s name: ("name")')
+    if not args[0].value.strip():
+        raise DmeError("0509", command.method.name, "the name is empty")
+    return args[0].value
+
+
+def _stored(s: Session, command: Command) -> CsyTransformation:
+    name = _stored_name(command)
+    csy = s.store.get(name)
+    if csy is None:
+        known = ", ".join(s.store.names()) or "none"
+        raise DmeError("1013", command.method.name, f'"{name}" is not stored (stored: {known})')
+    return csy
+
+
+def _save_active_coord_system(s: Session, command: Command) -> list[str]:
+    """SaveActiveCoordSystem("name"): the part's coordinate system kept under a name, on the
+    server (it outlives the session)."""
+    s.store.save(_stored_name(command), s.frame.part)
+    return []
+
+
+def _save_named_csy_transformation(s: Session, command: Command) -> list[str]:
+    s.store.save(_stored_name(command, more=True), _csy_values(command, '"name"'))
+    return []
+
+
+def _load_coord_system(s: Session, command: Command) -> list[str]:
+    """LoadCoordSystem("name"): the stored system becomes the part's (the active one stays)."""
+    s.frame.part = _stored(s, command)
+    s.record.coordinate_system(command.tag, s.frame)
+    return []
+
+
+def _get_named_csy_transformation(s: Session, command: Command) -> list[str]:
+    return _csy_group(_stored(s, command))
+
+
+def _delete_coord_system(s: Session, command: Command) -> list[str]:
+    name = _stored_name(command)
+    if not s.store.delete(name):
+        raise DmeError("1013", "DeleteCoordSystem", f'"{name}" is not stored')
+    return []
+
+
+def _enum_coord_systems(s: Session, command: Command) -> list[str]:
+    _no_args(command)
+    return [text(name) for name in s.store.names()]
 
 
 def _stop_daemons(s: Session, command: Command) -> list[str]:
@@ -919,6 +979,12 @@ HANDLERS: dict[str, Callable[[Session, Command], list[str] | None]] = {
     "GetCoordSystem": _get_coord_system,
     "SetCsyTransformation": _set_csy_transformation,
     "GetCsyTransformation": _get_csy_transformation,
+    "SaveActiveCoordSystem": _save_active_coord_system,
+    "SaveNamedCsyTransformation": _save_named_csy_transformation,
+    "LoadCoordSystem": _load_coord_system,
+    "GetNamedCsyTransformation": _get_named_csy_transformation,
+    "DeleteCoordSystem": _delete_coord_system,
+    "EnumCoordSystems": _enum_coord_systems,
     "StopDaemon": _stop_daemons,
     "StopAllDaemons": _stop_daemons,
 }
@@ -942,6 +1008,8 @@ class DmeServer:
         self.job = job
         self.out = Path(out)
         self.log = log or logging.getLogger("metrology.serve")
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.store = CsyStore(self.out / CSY_STORE)  # named coordinate systems, across sessions
         self._listen = socket.create_server((host, port))
         self._listen.settimeout(0.2)
         self.address: tuple[str, int] = self._listen.getsockname()[:2]
@@ -1000,7 +1068,7 @@ class DmeServer:
             log=self.log,
         )
         self.log.info("client %s:%s: session record in %s", *peer[:2], record.directory)
-        session = Session(self.job, send, record, self.log)
+        session = Session(self.job, send, record, self.log, self.store)
         try:
             for line in _lines(conn, send):
                 session.receive(line)
