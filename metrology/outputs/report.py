@@ -75,6 +75,12 @@ def _write(html: str, html_path: Path, formats) -> list[Path]:
     return written
 
 
+def _render(template: str, **context) -> str:
+    """A report template rendered with the reports' stylesheet."""
+    css = (TEMPLATES / "report.css").read_text(encoding="utf-8")
+    return _environment().get_template(template).render(css=css, **context)
+
+
 def _environment():
     """The templates' Jinja2 environment with the filters every report uses."""
     from jinja2 import Environment, FileSystemLoader, select_autoescape
@@ -108,27 +114,21 @@ def write_qualification_report(
     ax.set_ylabel("radial residual (µm)")
     verdict = {True: "pass", False: "fail", None: "not_measured"}[record.accepted]
     u_um = 2 * record.sigma_mm / max(len(tips), 1) ** 0.5 * 1000
-    html = (
-        _environment()
-        .get_template("qualification.html.j2")
-        .render(
-            title=f"Probe qualification — {record.probe}",
-            css=(TEMPLATES / "report.css").read_text(encoding="utf-8"),
-            running_header=f"{record.probe} · qualification · {record.date_utc[:10]}",
-            simulated=simulated,
-            r=record,
-            record_file=record_path.name,
-            job_file=job_file,
-            commit=commit,
-            verdict=verdict,
-            verdict_text={"pass": "✓ PASS", "fail": "✗ FAIL", "not_measured": "NOT JUDGED"}[
-                verdict
-            ],
-            acceptance=record.acceptance(),
-            u_radius_um=fmt_value(u_um, 1),
-            offset=", ".join(fmt_value(float(x)) for x in record.tip_centre_offset_mm),
-            residual_plot=_uri(fig, "svg"),
-        )
+    html = _render(
+        "qualification.html.j2",
+        title=f"Probe qualification — {record.probe}",
+        running_header=f"{record.probe} · qualification · {record.date_utc[:10]}",
+        simulated=simulated,
+        r=record,
+        record_file=record_path.name,
+        job_file=job_file,
+        commit=commit,
+        verdict=verdict,
+        verdict_text={"pass": "✓ PASS", "fail": "✗ FAIL", "not_measured": "NOT JUDGED"}[verdict],
+        acceptance=record.acceptance(),
+        u_radius_um=fmt_value(u_um, 1),
+        offset=", ".join(fmt_value(float(x)) for x in record.tip_centre_offset_mm),
+        residual_plot=_uri(fig, "svg"),
     )
     return _write(html, record_path.with_suffix(".html"), formats)
 
@@ -158,27 +158,23 @@ def write_session_report(directory: str | Path, formats=("html", "pdf")) -> list
     for r in rows:
         by_method[r["method"]] = by_method.get(r["method"], 0) + 1
     cell = session.get("cell") or ""
-    html = (
-        _environment()
-        .get_template("session.html.j2")
-        .render(
-            title=f"I++ DME session — {session.get('job') or directory.name}",
-            css=(TEMPLATES / "report.css").read_text(encoding="utf-8"),
-            running_header=f"{session.get('job', '')} · I++ DME session · "
-            f"{session['started_utc'][:10]}",
-            simulated=_simulated(cell) if cell else False,
-            s=session,
-            calibration=[f"{k}: {_plain(v)}" for k, v in session.get("calibration", {}).items()],
-            by_method=sorted(by_method.items()),
-            touches=[
-                {k: v if k in ("tag", "method") or v == "" else float(v) for k, v in r.items()}
-                for r in touches[:SESSION_TOUCHES_SHOWN]
-            ],
-            touches_left=max(0, len(touches) - SESSION_TOUCHES_SHOWN),
-            deviations=_touch_deviations(touches),
-            scans=list(scans.values()),
-            view=_session_view(rows),
-        )
+    html = _render(
+        "session.html.j2",
+        title=f"I++ DME session — {session.get('job') or directory.name}",
+        running_header=f"{session.get('job', '')} · I++ DME session · "
+        f"{session['started_utc'][:10]}",
+        simulated=_simulated(cell) if cell else False,
+        s=session,
+        calibration=[f"{k}: {_plain(v)}" for k, v in session.get("calibration", {}).items()],
+        by_method=sorted(by_method.items()),
+        touches=[
+            {k: v if k in ("tag", "method") or v == "" else float(v) for k, v in r.items()}
+            for r in touches[:SESSION_TOUCHES_SHOWN]
+        ],
+        touches_left=max(0, len(touches) - SESSION_TOUCHES_SHOWN),
+        deviations=_touch_deviations(touches),
+        scans=list(scans.values()),
+        view=_session_view(rows),
     )
     return _write(html, directory / "report.html", formats)
 
