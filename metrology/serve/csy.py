@@ -50,13 +50,14 @@ class CsyTransformation:
     def __post_init__(self) -> None:
         object.__setattr__(self, "psi", self.psi % 360.0)
         object.__setattr__(self, "phi", self.phi % 360.0)
+        angles = [self.psi, self.theta, self.phi]  # once: every point of a scan goes through it
+        rotation = Rotation.from_euler("ZXZ", angles, degrees=True).as_matrix()
+        object.__setattr__(self, "_rotation", rotation)
 
     @property
     def rotation(self) -> np.ndarray:
         """(3, 3): part directions to machine directions."""
-        return Rotation.from_euler(
-            "ZXZ", [self.psi, self.theta, self.phi], degrees=True
-        ).as_matrix()
+        return self._rotation  # type: ignore[attr-defined]
 
     @property
     def origin(self) -> np.ndarray:

@@ -27,7 +27,7 @@ import socket
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -164,13 +164,7 @@ class SessionLog:
                     "tag": tag,
                     "at_s": round(time.perf_counter() - self.started, 4),
                     "active": frame.active,
-                    "part_csy": dict(
-                        zip(
-                            ("x0", "y0", "z0", "theta", "psi", "phi"),
-                            frame.part.values(),
-                            strict=True,
-                        )
-                    ),
+                    "part_csy": asdict(frame.part),
                 }
             )
 
