@@ -86,6 +86,41 @@ def test_a_fault_in_the_control_thread_is_raised_in_the_planner_s(realtime):
         mc.move_to([0.0, 0.0, 20.0])
 
 
+def test_a_pause_before_the_loop_starts_is_not_a_silent_sensor():
+    """The planner opens the loop (and collects the garbage before it) between two cycles: a
+    real cell's clock runs on meanwhile, and its driver (the xArm SDK's report thread, starved
+    through the collection) may have no new sample for the first cycle. That pause is not the
+    sensor's: the stale-sensor watchdog counts from the loop's first cycle (bench failure of
+    2026-12-18: "no fresh F/T sample for 141 ms" on the first cycle, one start in three)."""
+    from metrology.errors import StaleSensor
+
+    cell = SimCell(PLATE, PROBE, QUIET, PERIOD, np.array([0, 0, 12.0]), np.random.default_rng(0))
+    mc = MotionController(
+        cell,
+        MotionSection(control_period_s=PERIOD, ft_stale_s=0.05),
+        *BOX,
+        WrenchCompensator(np.zeros(3), np.zeros(3)),
+    )
+    cell._t += 0.2  # 200 ms between the controller's last cycle and the loop's first
+    real, calls = cell.read_wrench, {"n": 0}
+
+    def late_driver():  # its first reads find no new sample
+        calls["n"] += 1
+        w = real()
+        return w._replace(fresh=False) if calls["n"] <= 5 else w
+
+    cell.read_wrench = late_driver
+    mc.start_realtime(max_late_cycles=1000, priority=0)
+    try:
+        chunk = mc.move_to([0.0, 0.0, 20.0], timeout_s=2.0)  # no safety stop
+        assert len(chunk.t_s) > 0
+        cell.read_wrench = lambda: real()._replace(fresh=False)  # now the sensor is silent
+        with pytest.raises(StaleSensor, match="no fresh F/T sample"):
+            mc.move_to([0.0, 0.0, 30.0], timeout_s=2.0)
+    finally:
+        mc.close()
+
+
 def test_missed_deadlines_stop_the_arm(realtime):
     mc = realtime
     slow = mc.cell.command

@@ -328,6 +328,11 @@ class MotionController:
             self.wall_clock = None  # the loop keeps the period from now on
             self.servo = ServoLoop(self, max_late_cycles, priority)
 
+    def rearm_stale_watchdog(self) -> None:
+        """Count the F/T sensor's silence from now: the control thread's first cycle (the pause
+        before it, the planner opening the loop and its collection, is not the sensor's)."""
+        self._fresh_at_s = self.cell.time_s
+
     def close(self) -> None:
         """Stop the control thread, if one runs (the arm holds where it is)."""
         if self.servo is not None:

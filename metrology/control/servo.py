@@ -286,6 +286,7 @@ class ServoLoop:
 
     def _loop(self) -> None:
         self.scheduling = realtime_priority(self.priority, self.mc.cell.io_threads())
+        self.mc.rearm_stale_watchdog()
         self._slot = time.perf_counter()
         try:
             while self._running:
