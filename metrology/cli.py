@@ -691,31 +691,17 @@ def emulate_xarm(
     host: Annotated[
         str, typer.Option("--host", help="Loopback address to serve on (127.x.x.x).")
     ] = "127.0.0.1",
-    priority: Annotated[
-        int | None,
-        typer.Option(
-            "--priority",
-            min=0,
-            max=99,
-            help="SCHED_FIFO priority of the serving threads (a controller has its own "
-            "real-time processor; the emulator shares this machine's). Default: the job's "
-            "[motion] servo_priority; 0: normal.",
-        ),
-    ] = None,
 ) -> None:
     """An xArm controller (UFACTORY's protocol, real-time report on port 30003) with the job's
     simulated part, probe, noise, faults and xArm 6 kinematics behind it; with --ft netft an ATI
     Net F/T beside it. Serves until Ctrl-C."""
     import time
 
-    from metrology.control.servo import realtime_priority
     from metrology.emulate import XArmEmulator
 
     if ft not in ("xarm", "netft"):
         raise MetrologyError(f'--ft: expected "xarm" or "netft", got {ft!r}')
     loaded = load_job(job)
-    # every serving thread is started from this one, and inherits its scheduling
-    scheduling = realtime_priority(loaded.motion.servo_priority if priority is None else priority)
     try:
         emulator = XArmEmulator(loaded, port, ft, rdt_port, http_port, host)
     except (OSError, ValueError) as exc:
@@ -723,8 +709,7 @@ def emulate_xarm(
     with emulator:
         typer.echo(
             f"xArm controller on {host}:{emulator.control_port} (real-time report "
-            f"{host}:30003), part {loaded.part.name or loaded.part.generator}; serving "
-            f"threads {scheduling}"
+            f"{host}:30003), part {loaded.part.name or loaded.part.generator}"
         )
         if emulator.netft is not None:
             typer.echo(
@@ -741,8 +726,8 @@ def emulate_xarm(
                 else ""
             )
         )
-        typer.echo("serving; Ctrl-C stops")
-        try:
+        try:  # from the line that says so, Ctrl-C stops it cleanly
+            typer.echo("serving; Ctrl-C stops")
             while True:
                 time.sleep(1.0)
         except KeyboardInterrupt:

@@ -13,6 +13,7 @@ import threading
 import time
 
 import numpy as np
+import pyarrow.parquet as pq
 import pytest
 
 from metrology.config import load_job
@@ -194,6 +195,17 @@ def test_pt_meas_round_the_bore_gives_its_diameter(client, server):
     assert "I++ DME session — obj1-cylindrical-hole" in report and "SIMULATED" in report
     assert report.count("<tr><td>000") == 8 and "8 (PtMeas 8)" in report
     assert not (record / "report.pdf").exists()  # the job's [report] formats: html here
+    # the servo trace, as a run's: every motion's cycles with the tag it ran for
+    trace = pq.read_table(record / "trace.parquet").to_pydict()
+    assert len(trace["t_s"]) == summary["trace_rows"] > 0 and not (record / "trace").exists()
+    assert np.all(np.diff(trace["t_s"]) > 0)
+    tags = np.asarray(trace["tag"])
+    touched = {t for t, c in zip(tags, trace["contact"], strict=True) if c}
+    assert touched == {f"{10 + k:05d}" for k in range(8)}  # in contact only in the PtMeas
+    assert "00007" in set(tags)  # Home() moved too
+    [servo] = summary["servo"]  # one cell, on the simulator's arm clock here
+    assert servo["realtime"] is False and servo["period_ms"] > 0
+    assert 'id="servo"' in report and "contact force against time" in report
 
 
 def test_an_error_holds_the_session_until_clear_all_errors(client):
@@ -471,6 +483,37 @@ def test_a_session_s_report_says_its_errors_and_scans_and_comes_as_pdf(tmp_path)
     assert "Surface not found: lost contact" in report and "1006" in report
     assert '<td>00003</td><td>ScanOnLine</td><td class="n">11</td>' in report
     assert (tmp_path / "session" / "report.pdf").read_bytes().startswith(b"%PDF")
+
+
+def test_a_session_s_trace_goes_to_parts_as_it_grows_and_continues_across_cells(
+    tmp_path, monkeypatch
+):
+    """A long session's trace is not held in memory: parts as it grows (a server that dies
+    keeps them), merged at the end; a second StartSession's cell clock continues the first's."""
+    from metrology.control import MotionChunk
+    from metrology.serve import trace as module
+
+    monkeypatch.setattr(module, "PART_ROWS", 50)
+    trace = module.SessionTrace(tmp_path, contact_threshold_n=0.2)
+
+    def motion(n, force, t0=0.0):  # n cycles of 1 ms from the cell's time t0
+        t = t0 + np.arange(n) * 0.001
+        f = np.tile([0.0, 0.0, force], (n, 1))
+        return MotionChunk(t, np.zeros((n, 3)), np.zeros((n, 3)), f, f, np.ones(n, bool))
+
+    trace.cell_opened()
+    trace.chunk(motion(600, 0.0), "00001")  # 60 rows kept: a part
+    assert len(list((tmp_path / "trace").glob("part-*.parquet"))) == 1
+    trace.chunk(motion(300, 1.0, t0=0.6), "00002")
+    trace.cell_opened()  # a new session's cell: its clock starts at 0 again
+    trace.chunk(motion(300, 0.0), "00003")
+    trace.close()
+    t = pq.read_table(tmp_path / "trace.parquet").to_pydict()
+    assert len(t["t_s"]) == trace.rows == 60 + 30 + 30
+    assert np.all(np.diff(t["t_s"]) >= 0)  # in order across both cells
+    assert t["tag"][:60] == ["00001"] * 60 and t["tag"][-30:] == ["00003"] * 30
+    assert t["contact"][60:90] == [True] * 30 and not any(t["contact"][:60])
+    assert tuple(t) == module.SESSION_TRACE_COLUMNS and not (tmp_path / "trace").exists()
 
 
 def test_named_coordinate_systems_outlive_the_session(tmp_path):

@@ -123,8 +123,6 @@ def test_a_run_on_the_emulator_completes_and_the_arm_holds_for_a_late_planner(
     assert outcome.results.status == "complete" and outcome.results.stats["updates"] == 3
     servo = outcome.results.stats["servo"]
     assert servo["realtime"] and servo["period_ms"] == 4.0
-    # the SDK's socket readers beside the control thread (where the OS grants it)
-    assert servo["scheduling"].startswith(("SCHED_FIFO 50 (and the driver's", "normal (SCHED"))
     assert servo["planner_wait_s"] >= 0.6  # the arm held through the slow updates
     assert outcome.results.stats["contacts"] > 0
     assert emulator.servo_commands > 1000 and emulator.state == 4  # stopped when it ended
@@ -228,40 +226,9 @@ def test_a_client_quiet_past_the_sdks_default_timeout_keeps_its_connection(proje
     assert reply[:4] == struct.pack(">HH", 7, 2) and reply[6] == 13 and reply[8] == 4
 
 
-def test_the_sdk_s_socket_readers_run_under_the_servo_loop_s_scheduling(emulated):
-    """A servo setpoint waits for its reply, which the SDK's receive thread reads: the servo
-    loop puts the threads the cell opened (the SDK's, and pynetft's) under its own SCHED_FIFO
-    priority, or a cycle queues behind the planner at normal priority on every round trip."""
-    import os
-
-    from metrology.control.servo import realtime_priority
-
-    job, _ = emulated(ft="netft")
-    cell = _open(job)
-    try:
-        threads = cell.io_threads()
-        assert len(threads) >= 3 and all(t.is_alive() for t in threads)  # control, report, RDT
-        assert threading.current_thread() not in threads
-        said = []
-        helper = threading.Thread(target=lambda: said.append(realtime_priority(30, threads)))
-        helper.start()
-        helper.join()
-        if said[0].startswith("SCHED_FIFO 30"):
-            assert said[0] == f"SCHED_FIFO 30 (and the driver's {len(threads)} I/O threads)"
-            for t in threads:
-                assert os.sched_getscheduler(t.native_id) == os.SCHED_FIFO
-                assert os.sched_getparam(t.native_id).sched_priority == 30
-        else:  # refused (no root, no CAP_SYS_NICE)
-            assert said[0].startswith("normal (SCHED_FIFO 30 refused")
-        assert os.sched_getscheduler(0) == os.SCHED_OTHER  # this thread was left alone
-    finally:
-        cell.close()
-
-
-def test_emulate_xarm_serves_until_ctrl_c_under_the_priority_asked(project):
-    """`metrology emulate xarm` (the bench's controller, its own process): its serving threads
-    under --priority (a controller has a real-time processor of its own), said on its first
-    line; Ctrl-C stops it."""
+def test_emulate_xarm_serves_until_ctrl_c(project):
+    """`metrology emulate xarm` (the bench's controller, in its own process) says where it
+    serves and the job settings that reach it; Ctrl-C stops it."""
     import signal
     import subprocess
     import sys
@@ -270,17 +237,17 @@ def test_emulate_xarm_serves_until_ctrl_c_under_the_priority_asked(project):
     job = project / "jobs" / "demo.toml"
     proc = subprocess.Popen(
         [sys.executable, "-m", "metrology", "emulate", "xarm", "--host", host, "--port", "0"]
-        + ["--priority", "20", str(job)],
+        + [str(job)],
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
     )
     try:
-        first = proc.stdout.readline()
-        assert f"xArm controller on {host}:" in first
-        assert "serving threads SCHED_FIFO 20" in first or "SCHED_FIFO 20 refused" in first
-        while "serving; Ctrl-C stops" not in proc.stdout.readline():
-            pass
+        said = [proc.stdout.readline()]
+        assert f"xArm controller on {host}:" in said[0]
+        while "serving; Ctrl-C stops" not in said[-1]:
+            said.append(proc.stdout.readline())
+        assert any(f'[cell.xarm] host = "{host}"' in line for line in said)
         proc.send_signal(signal.SIGINT)
         rest = proc.communicate(timeout=30)[0]
     finally:

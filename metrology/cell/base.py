@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import threading
 from abc import ABC, abstractmethod
 from typing import NamedTuple
 
@@ -80,11 +79,6 @@ class Cell(ABC):
     def describe(self) -> str:
         """The backend as results.json's `cell` names it ("sim": the simulated cell)."""
         return "sim"
-
-    def io_threads(self) -> list[threading.Thread]:
-        """The threads a control cycle waits on besides its own (a driver's socket readers):
-        the servo loop puts them under its scheduling. The simulator has none."""
-        return []
 
     def ft_out_of_order(self) -> int:
         """F/T samples the sensor's driver dropped for arriving after a newer one."""

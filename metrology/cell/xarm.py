@@ -126,10 +126,8 @@ class XArmCell(Cell):
         self._rpy = rpy_of(self._rotation)
         self._last_command = np.asarray(start_mm, dtype=np.float64).copy()
         self.api: Any = None
-        self._io_threads: list[threading.Thread] = []
         self.ft: FTSource | None = None
         atexit.register(self.close)  # an exception that ends the process stops the arm too
-        before = set(threading.enumerate())
         try:
             self._connect()
             self.ft = (
@@ -137,16 +135,11 @@ class XArmCell(Cell):
                 if cfg.ft == "netft"
                 else XArmFT(self.api, self._frame_time_s, self.address)
             )
-            # the SDK's socket readers (a servo setpoint's reply, the report) and pynetft's
-            self._io_threads = [t for t in threading.enumerate() if t not in before]
             self._enter_servo_mode()
             self._move(np.asarray(start_mm, dtype=np.float64), TOOL_DOWN, watch_force=True)
         except BaseException:
             self.close()
             raise
-
-    def io_threads(self) -> list[threading.Thread]:
-        return [t for t in self._io_threads if t.is_alive()]
 
     @property
     def address(self) -> str:

@@ -319,6 +319,8 @@ class MotionController:
         self.servo: ServoLoop | None = None  # the control thread of a real-time run
         self.pace: Callable[[], None] | None = None  # sleeps to the next period, in real time
         self.wall_clock = WallClock.of(cell)  # a real cell's cycles outside the servo loop
+        # told every motion's cycles (a fault's too), in the planner's thread: a session's trace
+        self.on_chunk: Callable[[MotionChunk], None] | None = None
 
     def start_realtime(self, max_late_cycles: int, priority: int) -> None:
         """From now on a control thread runs the cycles at the cell's period in wall time (the
@@ -397,14 +399,32 @@ class MotionController:
         stop_when_reached: bool = False,
     ) -> MotionChunk:
         """Aim the smoother and track for duration_s: here, cycle by cycle on the arm clock, or
-        by the control thread in real time (which aims in its own cycle)."""
+        by the control thread in real time (which aims in its own cycle); `on_chunk` is told the
+        cycles, those a fault stopped too."""
+        try:
+            chunk = self._cycles(aim, duration_s, until, stop_when_reached)
+        except MetrologyError:
+            if self.on_chunk is not None and self.interrupted is not None:
+                self.on_chunk(self.interrupted)
+            raise
+        if self.on_chunk is not None:
+            self.on_chunk(chunk)
+        return chunk
+
+    def _cycles(
+        self,
+        aim: Callable[[], None] | None,
+        duration_s: float,
+        until: Callable[[np.ndarray], bool] | None,
+        stop_when_reached: bool,
+    ) -> MotionChunk:
         n = max(1, int(round(duration_s / self.cell.control_period_s)))
         if self.servo is not None:
             return self.servo.run(aim, n, until, stop_when_reached)
+        self.interrupted = None
         if aim is not None:
             aim()
         rows = FixedRows(n)
-        self.interrupted = None
         try:
             for _ in range(n):
                 force = self.cycle(rows)

@@ -40,7 +40,7 @@ import os
 import sys
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -61,10 +61,9 @@ STALLS = 5  # the longest stalls kept for the run's figures
 log = logging.getLogger(__name__)
 
 
-def realtime_priority(priority: int, threads: Sequence[threading.Thread] = ()) -> str:
-    """Put the calling thread, and `threads` (those it waits on: a driver's socket readers),
-    under the real-time scheduler (SCHED_FIFO at `priority`, 1-99; 0 leaves them alone) and say,
-    in words, what the calling thread runs under — for the run's figures."""
+def realtime_priority(priority: int) -> str:
+    """Put the calling thread under the real-time scheduler (SCHED_FIFO at `priority`, 1-99; 0
+    leaves it alone) and say, in words, what it runs under — for the run's figures."""
     if priority == 0:
         return "normal ([motion] servo_priority = 0)"
     if not hasattr(os, "sched_setscheduler"):  # not Linux
@@ -73,27 +72,14 @@ def realtime_priority(priority: int, threads: Sequence[threading.Thread] = ()) -
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
     except OSError as exc:  # EPERM: neither root nor CAP_SYS_NICE nor an rtprio limit
         log.warning(
-            "thread %s runs at normal priority: SCHED_FIFO %d was refused (%s). Run as root, "
-            "grant the Python binary CAP_SYS_NICE (setcap cap_sys_nice+ep), or raise rtprio in "
-            "/etc/security/limits.conf; expect more late cycles",
-            threading.current_thread().name,
+            "the servo thread runs at normal priority: SCHED_FIFO %d was refused (%s). Run as "
+            "root, grant the Python binary CAP_SYS_NICE (setcap cap_sys_nice+ep), or raise "
+            "rtprio in /etc/security/limits.conf; expect more late cycles",
             priority,
             exc.strerror or exc,
         )
         return f"normal (SCHED_FIFO {priority} refused: {exc.strerror or exc})"
-    raised = 0
-    for thread in threads:  # Linux schedules threads: a thread's id is a pid to the call
-        if thread.native_id is None or not thread.is_alive():
-            continue
-        try:
-            os.sched_setscheduler(thread.native_id, os.SCHED_FIFO, os.sched_param(priority))
-        except OSError as exc:  # ESRCH: it ended in between
-            log.warning("thread %s stays at normal priority: %s", thread.name, exc.strerror)
-            continue
-        raised += 1
-    return f"SCHED_FIFO {priority}" + (
-        f" (and the driver's {raised} I/O threads)" if raised else ""
-    )
+    return f"SCHED_FIFO {priority}"
 
 
 class WallClock:
@@ -285,7 +271,7 @@ class ServoLoop:
     # --- the control thread --------------------------------------------------------------
 
     def _loop(self) -> None:
-        self.scheduling = realtime_priority(self.priority, self.mc.cell.io_threads())
+        self.scheduling = realtime_priority(self.priority)
         self.mc.rearm_stale_watchdog()
         self._slot = time.perf_counter()
         try:

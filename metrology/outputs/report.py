@@ -138,8 +138,9 @@ SESSION_TOUCHES_SHOWN = 200  # a session report's touch table; the rest are in p
 
 def write_session_report(directory: str | Path, formats=("html", "pdf")) -> list[Path]:
     """An I++ DME session's report (report.html, .pdf) from its record (session.json,
-    points.csv): what served it, what the client asked, the coordinate systems it set, its
-    errors, every point (a 3-D view), each touch against its nominal, each scan."""
+    points.csv, trace.parquet): what served it, what the client asked, the cell's servo and
+    contact force, the coordinate systems it set, its errors, every point (a 3-D view), each
+    touch against its nominal, each scan."""
     import csv
 
     directory = Path(directory)
@@ -158,6 +159,8 @@ def write_session_report(directory: str | Path, formats=("html", "pdf")) -> list
     for r in rows:
         by_method[r["method"]] = by_method.get(r["method"], 0) + 1
     cell = session.get("cell") or ""
+    trace_path = directory / "trace.parquet"
+    trace = _read(trace_path, None) if trace_path.is_file() else None
     html = _render(
         "session.html.j2",
         title=f"I++ DME session — {session.get('job') or directory.name}",
@@ -175,6 +178,7 @@ def write_session_report(directory: str | Path, formats=("html", "pdf")) -> list
         deviations=_touch_deviations(touches),
         scans=list(scans.values()),
         view=_session_view(rows),
+        force=None if trace is None else _force(trace, session.get("f_target_n", 1.0)),
     )
     return _write(html, directory / "report.html", formats)
 

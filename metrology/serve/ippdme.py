@@ -13,7 +13,8 @@ session in the error state. A method the standard has and this server does not i
 `DmeServer` listens on a TCP port (1294 is the standard's; the loopback interface unless told
 otherwise), serves one client's session at a time (a second client is told 0508 and closed),
 and stops the arm when the client goes. Everything the session says and hears is written to its
-directory: session.log (every line in and out, timed) and points.csv (every measured point).
+directory: session.log (every line in and out, timed), points.csv (every measured point) and
+trace.parquet (every motion's cycles, as a run's trace, with the tag of the command it ran for).
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ import numpy as np
 
 from metrology import __version__
 from metrology.config import Job
+from metrology.control import MotionController
 from metrology.errors import MetrologyError
 from metrology.files import atomic_write_text, utc_now
 from metrology.outputs import write_session_report
@@ -55,6 +57,7 @@ from metrology.serve.protocol import (
     parse_line,
     text,
 )
+from metrology.serve.trace import TRACE_EVERY, SessionTrace
 
 DME_VERSION = "1.4"
 DEFAULT_PORT = 1294
@@ -114,9 +117,10 @@ REFUSED = (
 class SessionLog:
     """A session's record in its directory: session.log, every line in (<) and out (>) with the
     time since the session began; points.csv, every measured point (with a PtMeas's nominal and
-    its deviation along the nominal normal); session.json at the end, what served it (software,
-    commit, job, cell, the calibration used), when, and what it did (commands, errors, points);
-    then report.html (and .pdf, as `formats` ask) from those."""
+    its deviation along the nominal normal); trace.parquet, the servo trace (`SessionTrace`);
+    session.json at the end, what served it (software, commit, job, cell, the calibration used),
+    when, and what it did (commands, errors, points, each cell's servo figures); then report.html
+    (and .pdf, as `formats` ask) from those."""
 
     directory: Path
     formats: tuple[str, ...] = ("html", "pdf")  # the session's report, as the job's [report] asks
@@ -132,6 +136,9 @@ class SessionLog:
         self.errors: list[dict[str, str]] = []
         self.points = 0
         self.coordinate_systems: list[dict[str, Any]] = []  # each change, in the order made
+        self.trace: SessionTrace | None = None  # the servo trace, once a cell opens
+        self.running = SERVER_TAG  # the tag of the command the cell runs for
+        self.servo: list[dict[str, Any]] = []  # each cell's servo figures, as it closed
         self._log = (self.directory / "session.log").open("a", encoding="ascii", errors="replace")
         self._log.write(f"# I++ DME {DME_VERSION} session, {self.began_utc}\n")
         path = self.directory / "points.csv"
@@ -168,6 +175,14 @@ class SessionLog:
                 }
             )
 
+    def watch(self, mc: MotionController, contact_threshold_n: float) -> None:
+        """Every motion of a cell just opened into the trace, with its command's tag."""
+        if self.trace is None:
+            self.trace = SessionTrace(self.directory, contact_threshold_n)
+        trace = self.trace
+        trace.cell_opened()
+        mc.on_chunk = lambda chunk: trace.chunk(chunk, self.running)
+
     def point(self, tag: str, method: str, touch: Touch, nominal=None, direction=None) -> None:
         """One measured point; a PtMeas's with its nominal point and direction (IJK), whose
         deviation is the measured point's distance from the nominal along it (mm, + outward)."""
@@ -187,6 +202,8 @@ class SessionLog:
         with self._lock:
             self._log.close()
             self._points.close()
+            if self.trace is not None:
+                self.trace.close()
             record = {
                 "protocol": f"I++ DME {DME_VERSION}",
                 "software_version": __version__,
@@ -199,6 +216,9 @@ class SessionLog:
                 "points_csy": MACHINE,
                 "coordinate_systems": self.coordinate_systems,
                 "errors": self.errors,
+                "trace_rows": 0 if self.trace is None else self.trace.rows,
+                "trace_every": TRACE_EVERY,
+                "servo": self.servo,
             }
             atomic_write_text(
                 self.directory / "session.json", json.dumps(record, indent=2, default=str) + "\n"
@@ -309,6 +329,8 @@ class Session:
                     )
             if not self.started and name != "StartSession" and not command.event:
                 raise DmeError("0508", name, "no session: send StartSession() first")
+            if not command.event:  # an event runs beside the command the cell runs for
+                self.record.running = tag
             handler = HANDLERS.get(name)
             if handler is None:
                 why = (
@@ -346,6 +368,7 @@ class Session:
                 machine.close()
             except MetrologyError:
                 self.log.exception("closing the cell")
+            self.record.servo.append(machine.mc.servo_stats())
 
     def _machine(self, cause: str) -> Machine:
         assert self.machine is not None, cause
@@ -397,12 +420,14 @@ def _start_session(s: Session, command: Command) -> list[str]:
         raise DmeError("0503", "StartSession", f"the cell did not open: {exc}") from exc
     s.started = True
     s.frame = ClientFrame()
+    s.record.watch(s.machine.mc, s.job.exploration.contact_threshold_n)
     s.record.summary = {
         "job": s.job.name,
         "job_file": str(s.job.source),
         "cell": s.machine.description,
         "probe": s.job.probe_spec.name,
         "tip_radius_mm": s.machine.radius_mm,
+        "f_target_n": s.job.exploration.f_target_n,
         "calibration": s.machine.calibration.summary,
     }
     s.log.info("session started on %s", s.machine.description)
