@@ -94,7 +94,12 @@ def test_the_cell_opens_at_the_start_in_servo_mode_and_reads_the_sensor(emulated
         start = np.asarray(job.part.start_mm)
         assert emulator.mode == 1 and emulator.state in (1, 2) and emulator.enabled
         assert emulator.tcp_offset[:3] == pytest.approx([0.0, 0.0, 120.0])  # the probe's stylus
-        # moved in from 5 mm above, jerk-free; the arm's 0.05 mm repeatability shows in the pose
+        # moved in from 5 mm above, jerk-free; the arm's 0.05 mm repeatability shows in the pose.
+        # The controller takes the last setpoint up at its next physics tick, which a loaded
+        # machine may delay past the opening's return: wait for it (not a timing check)
+        deadline = time.monotonic() + 2.0
+        while np.abs(emulator.setpoint - start).max() > 1e-4 and time.monotonic() < deadline:
+            time.sleep(PERIOD)
         np.testing.assert_allclose(emulator.setpoint, start, atol=1e-4)
         np.testing.assert_allclose(cell.read_pose()[:3, 3], start, atol=0.3)
         np.testing.assert_allclose(cell.read_pose()[:3, :3], np.diag([1.0, -1.0, -1.0]), atol=1e-6)
@@ -279,7 +284,9 @@ def test_orient_turns_the_tool_where_it_stands(emulated):
             before = emulator.setpoint.copy()
         turned = Rotation.from_euler("x", 15, degrees=True).as_matrix() @ np.diag([1.0, -1, -1])
         cell.orient(turned)
-        time.sleep(0.05)
+        deadline = time.monotonic() + 2.0  # the last setpoint is taken up at the next tick
+        while np.abs(emulator.rotation - turned).max() > 1e-6 and time.monotonic() < deadline:
+            time.sleep(PERIOD)
         np.testing.assert_allclose(emulator.rotation, turned, atol=1e-6)
         np.testing.assert_allclose(emulator.setpoint, before, atol=1e-4)  # it did not move
         np.testing.assert_allclose(cell.tool_rotation, turned, atol=1e-12)
