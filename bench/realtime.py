@@ -15,6 +15,8 @@ diameter error. Run it on a quiet machine, one run at a time, with one torch thr
 With --gp-load N: the control thread alone, holding a probe in free space, first idle, then while
 the planner thread makes ER-GPIS updates (20 contacts + 10 void points, and the next query) on
 models of N contacts (+ N/2 void points) — does the servo keep its period while an update runs?
+With --xarm-load N: the same over the xArm backend and its emulator, then with the planner's
+thread in pure Python (holding the GIL but at the switch interval, `--switch` to set it).
 
 Usage: OMP_NUM_THREADS=1 python -u bench/realtime.py [--only obj1 obj6] [--seeds 7] [--out DIR]
            [--modes clock realtime xarm] [--run-period 0.004]
@@ -120,8 +122,28 @@ def servo_idle_then_loaded(servo, er, rng, updates: int, idle_s: float) -> list:
     return rows
 
 
+def python_load(servo, seconds: float) -> tuple:
+    """The servo's figures while the planner's thread runs pure Python for `seconds` (the
+    explorer's and the planner's own code between the kernels: it holds the GIL throughout), and
+    how many loops of it ran a second (the planner's pace under the switch interval)."""
+    from metrology.control.servo import DeadlineMonitor
+
+    servo.monitor = DeadlineMonitor(servo.period_s, 10**9)
+    loops, end = 0, time.monotonic() + seconds
+    while time.monotonic() < end:
+        total = 0
+        for i in range(10_000):
+            total += i * i
+        loops += 1
+    return (
+        f"pure Python, {seconds:g} s",
+        servo.monitor.summary(),
+        f"{loops / seconds:.0f} loops/s",
+    )
+
+
 def print_servo_rows(rows: list) -> None:
-    print("| servo while | cycles | jitter p50 / p99 / max ms | late cycles | update time |")
+    print("| servo while | cycles | jitter p50 / p99 / max ms | late cycles | planner |")
     print("|---|---|---|---|---|")
     for what, sv, upd in rows:
         rate = sv["late_cycles"] / sv["slots"]
@@ -186,7 +208,7 @@ def xarm_load(n: int, port: int, updates: int, switch_s: float | None, priority:
             er.update(contacts[i : i + 200], void[i // 2 : (i + 200) // 2])
         cell = open_cell(job, np.asarray(job.part.start_mm, float), rng, None)
         mc = open_motion(job, cell, np.asarray(job.part.start_mm, float))
-        if switch_s is not None:  # the servo loop takes the smaller of this and its own
+        if switch_s is not None:  # after the loop started: it replaces the loop's own
             sys.setswitchinterval(switch_s)
         mc.start_realtime(max_late_cycles=10**9, priority=priority)
         servo = mc.servo
@@ -198,6 +220,7 @@ def xarm_load(n: int, port: int, updates: int, switch_s: float | None, priority:
             f"ms; E-GPIS {er.egpis.n} points; servo thread: {servo.scheduling}"
         )
         rows = servo_idle_then_loaded(servo, er, rng, updates, idle_s=10.0)
+        rows.append(python_load(servo, 20.0))
         mc.close()
         cell.close()
     print_servo_rows(rows)

@@ -20,17 +20,40 @@ from metrology.errors import MetrologyError
 from metrology.files import atomic_write_bytes
 from metrology.outputs import RunDirectory
 
-# trace.parquet: one row per kept control cycle (Explorer.TRACE_EVERY), arm time across resumes
-TRACE_COLUMNS = (
+# the columns every servo trace starts with (a run's, an I++ DME session's): one control cycle
+MOTION_COLUMNS = (
     "t_s",
     *(f"commanded_{a}_mm" for a in "xyz"),
     *(f"reported_{a}_mm" for a in "xyz"),
     *(f"f{a}_n" for a in "xyz"),
     "fresh",
     "contact",
-    "policy",
-    "update",
 )
+# trace.parquet: one row per kept control cycle (Explorer.TRACE_EVERY), arm time across resumes
+TRACE_COLUMNS = (*MOTION_COLUMNS, "policy", "update")
+
+
+def motion_columns(
+    t_s: np.ndarray,
+    commanded_mm: np.ndarray,
+    reported_mm: np.ndarray,
+    force_n: np.ndarray,
+    fresh: np.ndarray,
+    contact_threshold_n: float,
+) -> dict[str, np.ndarray]:
+    """MOTION_COLUMNS of kept control cycles: time s, commanded and reported tip centre (n, 3)
+    mm, force (n, 3) N, fresh; `contact` where the force exceeds the threshold."""
+    columns = {
+        "t_s": np.asarray(t_s),
+        **{f"commanded_{a}_mm": commanded_mm[:, i] for i, a in enumerate("xyz")},
+        **{f"reported_{a}_mm": reported_mm[:, i] for i, a in enumerate("xyz")},
+        **{f"f{a}_n": force_n[:, i] for i, a in enumerate("xyz")},
+        "fresh": np.asarray(fresh),
+        "contact": np.linalg.norm(force_n, axis=1) > contact_threshold_n,
+    }
+    assert tuple(columns) == MOTION_COLUMNS
+    return columns
+
 
 # The model arrays every checkpoint holds (ERGPIS.state()); an ER-GPIS one adds R_GPIS_KEYS.
 CHECKPOINT_MODEL_KEYS = ("contacts", "void", "e_X", "e_y", "updates")
@@ -101,14 +124,15 @@ class Recorder:
         t = rec.trace
         if not t:
             return
-        contact = np.linalg.norm(t["force_n"], axis=1) > self.contact_threshold_n
         columns = {
-            "t_s": t["t_s"] + arm_time_before_s,
-            **{f"commanded_{a}_mm": t["commanded_mm"][:, i] for i, a in enumerate("xyz")},
-            **{f"reported_{a}_mm": t["reported_mm"][:, i] for i, a in enumerate("xyz")},
-            **{f"f{a}_n": t["force_n"][:, i] for i, a in enumerate("xyz")},
-            "fresh": t["fresh"],
-            "contact": contact,
+            **motion_columns(
+                t["t_s"] + arm_time_before_s,
+                t["commanded_mm"],
+                t["reported_mm"],
+                t["force_n"],
+                t["fresh"],
+                self.contact_threshold_n,
+            ),
             "policy": t["policy"].astype(np.int8),
             "update": t["update"].astype(np.int32),
         }

@@ -15,17 +15,10 @@ import pyarrow.parquet as pq
 from metrology.control import MotionChunk
 from metrology.control.explore import TRACE_EVERY
 from metrology.files import atomic_write_bytes
+from metrology.run.recorder import MOTION_COLUMNS, motion_columns
 
 # one row per kept control cycle; t_s: the cell's time, continued across StartSessions
-SESSION_TRACE_COLUMNS = (
-    "t_s",
-    *(f"commanded_{a}_mm" for a in "xyz"),
-    *(f"reported_{a}_mm" for a in "xyz"),
-    *(f"f{a}_n" for a in "xyz"),
-    "fresh",
-    "contact",
-    "tag",
-)
+SESSION_TRACE_COLUMNS = (*MOTION_COLUMNS, "tag")
 PART_ROWS = 20_000  # rows held in memory before they go to a part file
 
 
@@ -52,14 +45,15 @@ class SessionTrace:
         t = motion.t_s[keep] + self._offset_s
         if not len(t):
             return
-        force = motion.force_n[keep]
         columns = {
-            "t_s": t,
-            **{f"commanded_{a}_mm": motion.commanded_mm[keep, i] for i, a in enumerate("xyz")},
-            **{f"reported_{a}_mm": motion.reported_mm[keep, i] for i, a in enumerate("xyz")},
-            **{f"f{a}_n": force[:, i] for i, a in enumerate("xyz")},
-            "fresh": motion.fresh[keep],
-            "contact": np.linalg.norm(force, axis=1) > self.contact_threshold_n,
+            **motion_columns(
+                t,
+                motion.commanded_mm[keep],
+                motion.reported_mm[keep],
+                motion.force_n[keep],
+                motion.fresh[keep],
+                self.contact_threshold_n,
+            ),
             "tag": np.full(len(t), tag),
         }
         for name, values in columns.items():
