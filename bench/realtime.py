@@ -208,9 +208,9 @@ def xarm_load(n: int, port: int, updates: int, switch_s: float | None, priority:
             er.update(contacts[i : i + 200], void[i // 2 : (i + 200) // 2])
         cell = open_cell(job, np.asarray(job.part.start_mm, float), rng, None)
         mc = open_motion(job, cell, np.asarray(job.part.start_mm, float))
+        mc.start_realtime(max_late_cycles=10**9, priority=priority)
         if switch_s is not None:  # after the loop started: it replaces the loop's own
             sys.setswitchinterval(switch_s)
-        mc.start_realtime(max_late_cycles=10**9, priority=priority)
         servo = mc.servo
         assert servo is not None
         time.sleep(0.5)

@@ -228,6 +228,8 @@ def test_an_error_holds_the_session_until_clear_all_errors(client):
 
 def test_a_command_before_start_session_is_bad_context(client):
     assert error_of(client.call("00001", "Home()")[1])[1] == "0508"
+    # no session, so no error state to hold: the client starts one next (it could not before)
+    assert client.data("00002", "StartSession()") == []
 
 
 def test_malformed_lines_are_answered_and_the_server_serves_on(client):
@@ -563,3 +565,94 @@ def test_named_coordinate_systems_outlive_the_session(tmp_path):
     assert error_of(answers(s, "00008")[1]) == (3, "1007")
     s.close()
     assert set(json.loads(path.read_text())) == {"fixture A"}
+
+
+def _reports(c: Client, tag: str, until: str) -> tuple[list[np.ndarray], list[str]]:
+    """The daemon's reports under `tag` (as points) while `until`'s command runs, and its lines."""
+    points, mine = [], []
+    while True:
+        line = c.line()
+        if line.startswith(tag + " # "):
+            points.append(np.array([float(v) for v in re.findall(r"\(([-\d.eE+]+)\)", line)]))
+        elif line.startswith(until):
+            mine.append(line[6:])
+            if line[6:] == "%" or line[6:].startswith("!"):
+                return points, mine
+
+
+@pytest.fixture
+def realtime_server(tmp_path):
+    """A server on the simulator in real time (`[cell] realtime`): a move takes its arm time in
+    wall time, as on an arm, so reports by time come as a client sees them."""
+    project = copy_project(tmp_path)
+    job = load_job(project / "jobs" / "obj1-cylindrical-hole.toml")
+    cell = job.cell.model_copy(update={"realtime": True})
+    report = job.report.model_copy(update={"formats": []})
+    dme = DmeServer(
+        job.model_copy(update={"cell": cell, "report": report}), tmp_path / "runs", "127.0.0.1", 0
+    )
+    thread = threading.Thread(target=dme.serve, daemon=True)
+    thread.start()
+    yield dme
+    dme.shutdown()
+    thread.join(timeout=30)
+
+
+def test_on_move_report_reports_the_tip_while_it_moves_until_stopped(realtime_server):
+    c = Client(realtime_server.address)
+    assert error_of(c.call("E0001", "OnMoveReportE(Time(0.2), X())")[1])[1] == "0508"
+    _session(c)
+    assert c.data("00003", "SetProp(Tool.GoToPar.Speed(4))") == []
+    assert c.call("E0001", "OnMoveReportE(Time(0.2), X(), Y(), Z())") == ["&", "%"]
+    assert error_of(c.call("E0002", "OnMoveReportE(Dis(1), X())")[1]) == (2, "0515")
+    assert c.data("00004", "ClearAllErrors()") == []
+    c.send("00005 GoTo(X(4), Y(0), Z(-15))")  # about 1.2 s, accelerating and braking
+    points, answer = _reports(c, "E0001", "00005")
+    assert answer == ["&", "%"]
+    assert 3 <= len(points) <= 7, points  # Time(0.2): one each 0.2 s of the move
+    xyz = np.array(points)
+    assert xyz.shape[1] == 3 and (np.diff(xyz[:, 0]) > -0.2).all()  # on its way out along X
+    assert (-0.3 < xyz[:, 0]).all() and (xyz[:, 0] < 4.3).all()
+    assert np.allclose(xyz[:, 1:], [0.0, -15.0], atol=0.3)
+    assert c.data("00006", "GetDMEVersion()") == ['DMEVersion("1.4")']  # no report: not moving
+    assert c.call("00007", "StopDaemon(E0001)") == ["&", "%"]
+    c.send("00008 GoTo(X(0))")
+    points, answer = _reports(c, "E0001", "00008")
+    assert answer == ["&", "%"] and points == []  # stopped: the move is not reported
+    assert error_of(c.call("00009", "StopDaemon(E0001)")[1]) == (2, "0513")
+    assert c.data("00010", "ClearAllErrors()") == []
+    stop_all = c.call("00011", "StopAllDaemons()")  # none runs: a warning, then done
+    assert error_of(stop_all[1]) == (1, "0512") and c.line() == "00011 %"
+    # by distance: each report at least Dis from the one before, along the straight line
+    assert c.call("E0003", "OnMoveReportE(Dis(1.5), X(), Y())") == ["&", "%"]
+    c.send("00012 GoTo(X(4))")
+    points, answer = _reports(c, "E0003", "00012")
+    assert answer == ["&", "%"] and 1 <= len(points) <= 2, points
+    xy = np.array([[0.0, 0.0], *points])
+    assert (np.linalg.norm(np.diff(xy, axis=0), axis=1) >= 1.5 - 0.1).all()  # the arm's noise
+    assert error_of(c.call("E0004", "OnMoveReportE(Time(1), X())")[1])[1] == "0515"
+    assert c.data("00013", "ClearAllErrors()") == []
+    assert c.data("00014", "EndSession()") == []  # every daemon stopped with it
+    _session(c)
+    assert error_of(c.call("E0005", "OnMoveReportE(Time(0.05), X())")[1])[1] == "0509"
+    assert c.data("00015", "ClearAllErrors()") == []
+    assert error_of(c.call("E0006", "OnMoveReportE(X())")[1])[1] == "0502"  # when to report?
+    assert c.data("00016", "ClearAllErrors()") == []
+    assert error_of(c.call("E0007", "OnMoveReportE(Time(1), R())")[1])[1] == "0506"
+    c.close()
+
+
+def test_enum_all_prop_lists_every_property_at_every_depth(client):
+    c = client
+    _session(c)
+    rows = c.data("00003", "EnumAllProp(Tool())")
+    names = dict(tuple(v.strip().strip('"') for v in row.split(",")) for row in rows)
+    assert names["Name"] == "String" and names["AvrRadius"] == "Number"
+    assert names["PtMeasPar"] == "Property" and names["PtMeasPar.Approach"] == "Number"
+    assert names["GoToPar"] == "Property" and names["GoToPar.Speed"] == "Number"
+    assert set(names) >= {"PtMeasPar.Search", "PtMeasPar.Retract", "PtMeasPar.Speed"}
+    assert c.data("00004", "EnumAllProp(Tool.GoToPar())") == ['"Speed", "Number"']
+    for key in names:  # every property it names, GetProp reads
+        if names[key] != "Property":
+            assert c.data("00005", f"GetProp(Tool.{key}())")
+    assert error_of(c.call("00006", "EnumAllProp(Tool.Colour())")[1])[1] == "0510"

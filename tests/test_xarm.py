@@ -231,6 +231,41 @@ def test_a_client_quiet_past_the_sdks_default_timeout_keeps_its_connection(proje
     assert reply[:4] == struct.pack(">HH", 7, 2) and reply[6] == 13 and reply[8] == 4
 
 
+@pytest.mark.parametrize("stop", ["SIGINT", "SIGTERM"])
+def test_emulate_xarm_serves_until_ctrl_c_or_sigterm(project, stop):
+    """`metrology emulate xarm` (the bench's controller, in its own process) says where it
+    serves and the job settings that reach it; Ctrl-C, or SIGTERM (a service manager, `kill`),
+    stops it cleanly. A shell's background job (CI's `... &`) starts with SIGINT ignored, and a
+    Python started so leaves it ignored: the child gets Ctrl-C's default back, as a terminal's
+    foreground process has it (without that, the Ctrl-C of this test never arrived in CI)."""
+    import signal
+    import subprocess
+    import sys
+
+    host = loopback_address()
+    job = project / "jobs" / "demo.toml"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "metrology", "emulate", "xarm", "--host", host, "--port", "0"]
+        + [str(job)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
+    try:
+        said = [proc.stdout.readline()]
+        assert f"xArm controller on {host}:" in said[0], said
+        while "serving; Ctrl-C stops" not in said[-1]:
+            said.append(proc.stdout.readline())
+            assert said[-1], said  # it ended before serving
+        assert any(f'[cell.xarm] host = "{host}"' in line for line in said)
+        proc.send_signal(getattr(signal, stop))
+        rest = proc.communicate(timeout=60)[0]
+    finally:
+        proc.kill()
+    assert proc.returncode == 0 and "stopped after 0 servo setpoints" in rest, rest
+
+
 def test_no_controller_at_the_address_is_a_clear_error(project):
     host = loopback_address()
     with socket.socket() as s:

@@ -18,12 +18,11 @@ counts as a late cycle: a stall of 200 ms at 4 ms is 50 late cycles in a row, no
 longest stalls are kept with the time they came, for the run's figures.
 
 torch and numpy release the GIL in their kernels; the planner's Python between them is cut into
-slices of at most SWITCH_S while the loop runs (`sys.setswitchinterval`): a thread that wants the
-GIL waits that long before the holder is asked to drop it, and a cycle over a real controller
-takes it several times (the control thread at its slot, the driver's receive thread with the
-reply, the control thread again) — at a 1 ms interval (a quarter of 4 ms) a planner in pure
-Python made 7.7 % of the xArm backend's cycles late, at 0.1 ms none (bench/realtime.py
---xarm-load --python-load), the planner's own pace unchanged. On Linux the
+slices of at most a quarter period while the loop runs (`sys.setswitchinterval`). (0.1 ms was
+tried: a planner in pure Python then made none of the xArm backend's cycles late against 7.7 %
+at 1 ms — `bench/realtime.py --xarm-load`'s last row — but OBJ.6 end to end over the emulator
+went from 0.44 % to 1.54 % late and stopped on a stale F/T sample: more hand-overs of the GIL,
+each a chance to land on a thread the OS then preempts. BENCHMARKS.md says more.) On Linux the
 control thread runs under the real-time scheduler (SCHED_FIFO at `[motion] servo_priority`), so
 it wakes at its slot and takes the GIL at the next switch instead of queueing behind the planner's
 threads and the OS's; where that is not allowed (no root, no CAP_SYS_NICE) it runs at the normal
@@ -59,7 +58,7 @@ if TYPE_CHECKING:
 
 LATE_FRACTION = 0.5  # a cycle starting this much of a period after its slot is late
 WAIT_POLL_S = 0.1  # the planner's wait wakes this often (Ctrl-C is seen within it)
-SWITCH_S = 1e-4  # the planner holds the GIL at most this long at a time while the loop runs
+SWITCH_FRACTION = 0.25  # the planner holds the GIL at most this much of a period at a time
 JOIN_TIMEOUT_S = 5.0
 STALLS = 5  # the longest stalls kept for the run's figures
 
@@ -211,7 +210,7 @@ class ServoLoop:
         self._running = True
         self._slot = 0.0
         self._switch = sys.getswitchinterval()
-        sys.setswitchinterval(min(self._switch, SWITCH_S))
+        sys.setswitchinterval(min(self._switch, self.period_s * SWITCH_FRACTION))
         gc.collect()  # before the loop runs: what is garbage now costs no stall later
         gc.freeze()
         motion.pace = self._next_slot  # the safety layer's retraction keeps the period too

@@ -3,9 +3,11 @@ drives the cell over TCP as it would a CMM.
 
 `Session` is the protocol's state machine for one client, apart from the socket: every line is
 acknowledged (`&`) as it arrives; ordinary commands run in order on the session's worker thread,
-each ending with `%` or an error; event commands (E tags: AbortE, GetErrStatusE, GetPropE) run at
-once on the reader's thread, ahead of the queue. An error of severity 2 or more puts the session
-in the error state: every command after it is answered 0514 until ClearAllErrors(). AbortE()
+each ending with `%` or an error; event commands (E tags: AbortE, GetErrStatusE, GetPropE,
+OnMoveReportE) run at once on the reader's thread, ahead of the queue; an OnMoveReportE daemon
+(`MoveReports`) sends the tip's position under its event tag while the arm moves. An error of
+severity 2 or more in a session puts it in the error state: every command after it is answered
+0514 until ClearAllErrors(). AbortE()
 stops the running motion where it is, answers it and everything queued with 0006, and leaves the
 session in the error state. A method the standard has and this server does not is refused with
 0501 (unsupported command) — never a silent success.
@@ -61,7 +63,11 @@ from metrology.serve.trace import TRACE_EVERY, SessionTrace
 
 DME_VERSION = "1.4"
 DEFAULT_PORT = 1294
-EVENT_METHODS = ("AbortE", "GetErrStatusE", "GetPropE")
+EVENT_METHODS = ("AbortE", "GetErrStatusE", "GetPropE", "OnMoveReportE")
+# the methods that move the arm: while one runs, an OnMoveReportE daemon reports
+MOTION_METHODS = ("Home", "GoTo", "PtMeas", "ScanOnLine", "ScanOnCircle", "ScanUnknownHint")
+MOVE_REPORT_MIN_S = 0.1  # OnMoveReportE's Time(): no shorter (the standard's least)
+MOVE_POLL_S = 0.02  # the daemon looks at the arm this often
 ABORT_WAIT_S = 10.0  # AbortE waits this long for the running motion to stop before it answers
 REPORTABLE = ("X", "Y", "Z", "IJK", "ER")  # what OnPtMeasReport / OnScanReport may ask for
 CSY_STORE = "coordinate_systems.json"  # the server's named part coordinate systems, in --out
@@ -83,9 +89,7 @@ PROPERTY_RANGES = {
 READ_ONLY = ("Tool.Name", "Tool.AvrRadius")
 # The methods of I++ DME this server does not carry out: refused with 0501, saying so.
 REFUSED = (
-    "EnumAllProp",
     "EnableUser",
-    "OnMoveReportE",
     "AlignTool",
     "AlignPart",
     "LockAxis",
@@ -261,6 +265,8 @@ class Session:
             "Tool.PtMeasPar.Speed": job.motion.approach_speed_mm_s,
             "Tool.GoToPar.Speed": job.motion.max_velocity_mm_s,
         }
+        self.moving = False  # a method of MOTION_METHODS runs
+        self.daemon: MoveReports | None = None  # the OnMoveReportE daemon, while one runs
         self._queue: queue.Queue[Command | None] = queue.Queue()
         self._idle = threading.Event()
         self._idle.set()
@@ -302,9 +308,17 @@ class Session:
         """The client has gone: stop the arm, end the worker, close the cell."""
         if self.machine is not None:
             self.machine.abort.set()
+        self.stop_daemon()
         self._queue.put(None)
         self._worker.join(timeout=ABORT_WAIT_S + 5)
         self._end()
+
+    def stop_daemon(self) -> bool:
+        """The OnMoveReportE daemon stopped, if one runs (whether one did)."""
+        daemon, self.daemon = self.daemon, None
+        if daemon is not None:
+            daemon.stop()
+        return daemon is not None
 
     # --- running commands ----------------------------------------------------------------
 
@@ -339,7 +353,13 @@ class Session:
                     else f"{name} is not a method of I++ DME {DME_VERSION}"
                 )
                 raise DmeError("0501", name, why)
-            for data in handler(self, command) or []:
+            moves = name in MOTION_METHODS
+            self.moving = self.moving or moves
+            try:
+                answer = handler(self, command) or []
+            finally:
+                self.moving = self.moving and not moves
+            for data in answer:
                 self.send(f"{tag} # {data}")
             self.send(f"{tag} %")
         except Aborted:
@@ -350,7 +370,8 @@ class Session:
             for data in exc.data:
                 self.send(f"{tag} # {data}")
             self.send(exc.line(tag))
-            if exc.severity >= 2 and exc.number != "0514":
+            # the error state is a session's: before StartSession there is none to hold
+            if exc.severity >= 2 and exc.number != "0514" and self.started:
                 self.failed = self.failed or exc
             if exc.severity < 2:
                 self.send(f"{tag} %")
@@ -361,6 +382,7 @@ class Session:
             self.send(error.line(tag))
 
     def _end(self) -> None:
+        self.stop_daemon()  # EndSession stops every daemon
         machine, self.machine = self.machine, None
         self.started = False
         if machine is not None:
@@ -392,7 +414,63 @@ class Session:
                 break
             self.send(DmeError("0006", waiting.line).line(waiting.tag))
         self._idle.wait(ABORT_WAIT_S)
+        self.stop_daemon()
         self.failed = self.failed or DmeError("0006", "AbortE", "aborted by the client")
+
+
+class MoveReports:
+    """An OnMoveReportE daemon: while the arm moves for a command (MOTION_METHODS), the tip
+    centre's X(), Y(), Z() as asked, in the client's coordinates, under the daemon's event tag,
+    each time `every_s` seconds of motion have passed or the tip stands `every_mm` from where
+    the last report had it (either, as given; the distance a straight line, so that the arm's
+    noise adds no phantom path). Its own thread looks every MOVE_POLL_S: the control thread is
+    never asked for anything."""
+
+    def __init__(
+        self,
+        session: Session,
+        tag: str,
+        axes: tuple[str, ...],
+        every_s: float | None,
+        every_mm: float | None,
+    ):
+        self.session, self.tag, self.axes = session, tag, axes
+        self.every_s, self.every_mm = every_s, every_mm
+        self.reports = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, name="ippdme-move-report", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not threading.current_thread():
+            self._thread.join(timeout=2.0)
+
+    def _loop(self) -> None:
+        s = self.session
+        last: np.ndarray | None = None  # where the last report had the tip (machine csy)
+        moved_s = 0.0  # time in motion since the last report
+        before = time.monotonic()
+        while not self._stop.wait(MOVE_POLL_S):
+            now = time.monotonic()
+            step, before = now - before, now
+            machine = s.machine
+            if machine is None or not s.moving:
+                continue
+            here = machine.position
+            if last is None:
+                last = here
+            moved_s += step
+            due = self.every_s is not None and moved_s >= self.every_s
+            far = self.every_mm is not None and np.linalg.norm(here - last) >= self.every_mm
+            if due or far:
+                out = s.frame.point_out(here)
+                values = ", ".join(group(k, float(out["XYZ".index(k)])) for k in self.axes)
+                if self._stop.is_set():
+                    return
+                s.send(f"{self.tag} # {values}")
+                self.reports += 1
+                last, moved_s = here, 0.0
 
 
 # --- the methods ------------------------------------------------------------------------------
@@ -586,6 +664,78 @@ def _enum_prop(s: Session, command: Command) -> list[str]:
         raise DmeError("0510", "EnumProp", f"{args[0].name} has no properties here")
     kinds = {"Name": "String", "PtMeasPar": "Property", "GoToPar": "Property"}
     return [f"{text(c)}, {text(kinds.get(c, 'Number'))}" for c in children]
+
+
+def _enum_all_prop(s: Session, command: Command) -> list[str]:
+    """EnumAllProp(Tool()): every property under the one given, at every depth, by its name
+    relative to it (PtMeasPar.Approach), with its type."""
+    args = command.method.args
+    if len(args) != 1 or not isinstance(args[0], Call) or args[0].args:
+        raise DmeError("0502", "EnumAllProp", "takes one property: EnumAllProp(Tool())")
+    prefix = args[0].name + "."
+    leaves = [n for n in (*READ_ONLY, *PROPERTY_RANGES) if n.startswith(prefix)]
+    if not leaves:
+        raise DmeError("0510", "EnumAllProp", f"{args[0].name} has no properties here")
+    out: dict[str, str] = {}
+    for leaf in leaves:
+        parts = leaf[len(prefix) :].split(".")
+        for depth in range(1, len(parts)):
+            out.setdefault(".".join(parts[:depth]), "Property")
+        out[".".join(parts)] = "String" if leaf == "Tool.Name" else "Number"
+    return [f"{text(name)}, {text(kind)}" for name, kind in out.items()]
+
+
+def _on_move_report(s: Session, command: Command) -> list[str]:
+    """OnMoveReportE(Time(s), Dis(mm), X(), Y(), Z()): a daemon that reports the tip centre
+    while the arm moves, every Time seconds or every Dis millimetres (one or both given), under
+    this command's event tag; answered at once (the reports follow), one daemon at a time."""
+    cause = "OnMoveReportE"
+    if not s.started:
+        raise DmeError("0508", cause, "no session: send StartSession() first")
+    if s.daemon is not None:
+        raise DmeError("0515", cause, f"{s.daemon.tag} reports already: StopDaemon({s.daemon.tag})")
+    every: dict[str, float] = {}
+    axes: list[str] = []
+    for a in command.method.args:
+        if not isinstance(a, Call):
+            raise DmeError("0502", cause, "takes Time(s), Dis(mm) and X(), Y(), Z()")
+        if a.name in ("Time", "Dis"):
+            if a.name in every:
+                raise DmeError("0509", cause, f"{a.name} given twice")
+            every[a.name] = a.number(cause)
+        elif a.name in ("X", "Y", "Z"):
+            if a.args or a.name in axes:
+                raise DmeError("0509", cause, f"{a.name}() is an empty group, given once")
+            axes.append(a.name)
+        else:
+            raise DmeError("0506", cause, f"{a.name}: this cell reports X, Y, Z")
+    if not every:
+        raise DmeError("0502", cause, "needs Time(s) or Dis(mm), or both: when to report")
+    if not axes:
+        raise DmeError("0502", cause, "needs what to report: X(), Y(), Z()")
+    if "Time" in every and every["Time"] < MOVE_REPORT_MIN_S:
+        raise DmeError("0509", cause, f"Time({every['Time']:g}) is under {MOVE_REPORT_MIN_S:g} s")
+    if "Dis" in every and not every["Dis"] > 0:
+        raise DmeError("0509", cause, f"Dis({every['Dis']:g}) must be positive (mm)")
+    s.daemon = MoveReports(s, command.tag, tuple(axes), every.get("Time"), every.get("Dis"))
+    return []
+
+
+def _stop_daemon(s: Session, command: Command) -> list[str]:
+    args = command.method.args
+    if len(args) != 1 or not isinstance(args[0], Name) or not args[0].value.startswith("E"):
+        raise DmeError("0502", "StopDaemon", "takes the daemon's event tag: StopDaemon(E0001)")
+    if s.daemon is None or s.daemon.tag != args[0].value:
+        raise DmeError("0513", "StopDaemon", f"no daemon reports under {args[0].value}")
+    s.stop_daemon()
+    return []
+
+
+def _stop_all_daemons(s: Session, command: Command) -> list[str]:
+    _no_args(command)
+    if not s.stop_daemon():
+        raise DmeError("0512", "StopAllDaemons", "none runs")
+    return []
 
 
 def _report_format(command: Command) -> tuple[str, ...]:
@@ -945,10 +1095,6 @@ def _enum_coord_systems(s: Session, command: Command) -> list[str]:
     return [text(name) for name in s.store.names()]
 
 
-def _stop_daemons(s: Session, command: Command) -> list[str]:
-    raise DmeError("0512", command.method.name, "this server runs no daemons")
-
-
 def _scan_unknown_hint(s: Session, command: Command) -> list[str]:
     """ScanUnknownHint(MinRadiusOfCurvature): in the standard, a hint for the scans of unknown
     contours; on this cell, the scan of the unknown itself: the ER-GPIS exploration of the job's
@@ -986,6 +1132,7 @@ HANDLERS: dict[str, Callable[[Session, Command], list[str] | None]] = {
     "GetPropE": _get_prop,
     "SetProp": _set_prop,
     "EnumProp": _enum_prop,
+    "EnumAllProp": _enum_all_prop,
     "OnPtMeasReport": _on_pt_meas_report,
     "OnScanReport": _on_scan_report,
     "ScanOnLine": _scan_on_line,
@@ -1004,8 +1151,9 @@ HANDLERS: dict[str, Callable[[Session, Command], list[str] | None]] = {
     "GetNamedCsyTransformation": _get_named_csy_transformation,
     "DeleteCoordSystem": _delete_coord_system,
     "EnumCoordSystems": _enum_coord_systems,
-    "StopDaemon": _stop_daemons,
-    "StopAllDaemons": _stop_daemons,
+    "OnMoveReportE": _on_move_report,
+    "StopDaemon": _stop_daemon,
+    "StopAllDaemons": _stop_all_daemons,
 }
 
 
