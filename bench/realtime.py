@@ -19,7 +19,7 @@ With --xarm-load N: the same over the xArm backend and its emulator, then with t
 thread in pure Python (holding the GIL but at the switch interval, `--switch` to set it).
 
 Usage: OMP_NUM_THREADS=1 python -u bench/realtime.py [--only obj1 obj6] [--seeds 7] [--out DIR]
-           [--modes clock realtime xarm] [--run-period 0.004]
+           [--modes clock realtime xarm] [--run-period 0.004] [--emulator-cpus 1]
        OMP_NUM_THREADS=1 python -u bench/realtime.py --gp-load 15000 [--period 0.001]
        OMP_NUM_THREADS=1 python -u bench/realtime.py --xarm-load 15000
 """
@@ -156,7 +156,7 @@ def print_servo_rows(rows: list) -> None:
 class emulator:
     """`metrology emulate xarm` on the job (with the run's overrides) in its own process."""
 
-    def __init__(self, job: Path, overrides: str, port: int):
+    def __init__(self, job: Path, overrides: str, port: int, cpus: list[int] | None = None):
         from _runs import with_overrides
 
         self.copy = with_overrides(job, overrides)
@@ -167,6 +167,8 @@ class emulator:
             stderr=subprocess.STDOUT,
             text=True,
             env=os.environ | {"OMP_NUM_THREADS": "1"},
+            # --emulator-cpus: the controller on cores of its own, as a real one has its computer
+            preexec_fn=(lambda: os.sched_setaffinity(0, cpus)) if cpus else None,
         )
 
     def __enter__(self) -> emulator:
@@ -244,6 +246,13 @@ def main() -> None:
     ap.add_argument("--switch", type=float, default=None, help="thread switch interval (s)")
     ap.add_argument("--port", type=int, default=5020, help="the emulated controller's port")
     ap.add_argument(
+        "--emulator-cpus",
+        nargs="*",
+        type=int,
+        default=None,
+        help="the cores the emulator's process may run on (default: any)",
+    )
+    ap.add_argument(
         "--priority", type=int, default=None, help="[motion] servo_priority (default: the job's)"
     )
     args = ap.parse_args()
@@ -283,7 +292,7 @@ def main() -> None:
                     lines.append(f"motion.servo_priority = {args.priority}")
                 tag = f"{key}-{mode}" + (f"-s{seed}" if seed is not None else "")
                 if mode == "xarm":
-                    with emulator(job, "\n".join(lines), args.port):
+                    with emulator(job, "\n".join(lines), args.port, args.emulator_cpus):
                         r = run(job, out / tag, "\n".join(lines))
                 else:
                     r = run(job, out / tag, "\n".join(lines))

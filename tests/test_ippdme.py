@@ -17,6 +17,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from metrology.config import load_job
+from metrology.errors import ConnectionLost, DeadlineMissed, SafetyStop, StaleSensor
 from metrology.measure import fit_circle
 from metrology.serve import DmeError, DmeServer, Session, SessionLog, parse_line
 from metrology.serve.ippdme import HANDLERS
@@ -311,6 +312,36 @@ def test_scans_slide_round_and_along_the_bore(client):
     assert line[:, 2].max() - line[:, 2].min() > 8.0  # along the wall, down its 10 mm
 
 
+def test_abort_during_a_scan_stops_it_sliding_and_answers_it(client, server):
+    """The standard's dialogue of an AbortE during a scan: the scan is answered 0006, so is what
+    was queued behind it, AbortE itself completes, the session holds until ClearAllErrors, and
+    the probe stands where the scan stopped."""
+    c = client
+    _session(c)
+    c.send("00003 ScanOnCircle(0, 0, -15, 30, 0, -15, 0, 0, 1, 360, 0, 5)")  # seconds of wall
+    c.send("00004 Get(X(), Y())")
+    deadline = time.monotonic() + 30
+    while "00003 &" not in c.lines and time.monotonic() < deadline:
+        c.line()
+    time.sleep(0.5)  # into the slide
+    c.send("E0001 AbortE()")
+    seen = []
+    while "E0001 %" not in seen:
+        seen.append(c.line())
+    errors = {line[:5]: error_of(line) for line in seen if "! Error" in line}
+    assert errors == {"00003": (2, "0006"), "00004": (2, "0006")}, seen
+    assert not any(line.startswith("00003 # ") for line in seen)  # an aborted scan: no data
+    assert error_of(c.call("00005", "Get(X())")[1])[1] == "0514"
+    assert c.data("00006", "ClearAllErrors()") == []
+    [here] = c.data("00007", "Get(X(), Y())")
+    x, y = (float(v) for v in re.findall(r"\(([-\d.eE+]+)\)", here))
+    assert 8.0 < np.hypot(x, y) < 22.0  # stopped at the wall's tip-centre radius, not backed off
+    newest = max(server.out.glob("ippdme-*"), key=lambda d: d.stat().st_mtime)
+    with (newest / "points.csv").open() as fh:
+        kept = [row for row in csv.DictReader(fh) if row["tag"] == "00003"]
+    assert kept and {row["method"] for row in kept} == {"ScanOnCircle (aborted)"}  # not lost
+
+
 def test_scan_unknown_hint_explores_the_bore_and_returns_its_surface(tmp_path):
     project = copy_project(tmp_path)
     job = short_job(project, "obj1-cylindrical-hole.toml", max_updates=6)
@@ -374,6 +405,27 @@ def test_a_fault_in_a_method_is_an_error_and_the_session_serves_on(tmp_path, mon
     assert error_of(fault) == (3, "0511") and "ZeroDivisionError" in fault
     assert "00002 %" in sent and "00003 # GetMachineClass(CartCMM)" in sent
     session.close()
+
+
+@pytest.mark.parametrize(
+    "fault, number",
+    [
+        (SafetyStop("contact force 31 N over the limit 30 N"), "2001"),
+        (StaleSensor("no fresh F/T sample for 61 ms"), "0500"),
+        (DeadlineMissed("50 slots in a row late"), "0500"),
+        (ConnectionLost("the controller stopped answering"), "0503"),
+    ],
+)
+def test_the_cells_faults_are_the_standards_errors(fault, number):
+    """A safety stop is the standard's error with the stop's own words: the force limit a head
+    error (2001), a silent sensor or a missed deadline an emergency stop (0500), not a force."""
+    from metrology.serve.machine import Machine
+
+    machine = Machine.__new__(Machine)  # only its fault mapping
+    with pytest.raises(DmeError) as caught, machine._faults("PtMeas"):
+        raise fault
+    assert caught.value.number == number and str(fault) in caught.value.detail
+    assert caught.value.cause == "PtMeas"
 
 
 # --- the part's coordinate system -------------------------------------------------------------

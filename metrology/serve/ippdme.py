@@ -362,7 +362,9 @@ class Session:
             for data in answer:
                 self.send(f"{tag} # {data}")
             self.send(f"{tag} %")
-        except Aborted:
+        except Aborted as exc:
+            for touch in exc.points:  # measured before the abort: in the record, not lost
+                self.record.point(tag, f"{name} (aborted)", touch)
             self.send(DmeError("0006", command.line).line(tag))
         except DmeError as exc:
             if not exc.cause:

@@ -30,7 +30,13 @@ from metrology.control import (
     open_motion,
     sense_contacts,
 )
-from metrology.errors import CellError, MetrologyError, SafetyStop
+from metrology.errors import (
+    CellError,
+    DeadlineMissed,
+    MetrologyError,
+    SafetyStop,
+    StaleSensor,
+)
 from metrology.geometry import locate_on_sphere
 from metrology.gpis import ERGPIS
 from metrology.measure import reference_mesh
@@ -46,7 +52,12 @@ SCAN_SETTLED = 0.5  # a scan's point is taken only with the force within this sh
 
 
 class Aborted(Exception):
-    """AbortE() arrived while a motion ran: it stopped where it was."""
+    """AbortE() arrived while a motion ran: it stopped where it was. A scan's points measured
+    before it come with it (the client is told 0006; the session's record keeps them)."""
+
+    def __init__(self, points: list[Touch] | None = None):
+        super().__init__("aborted")
+        self.points = list(points or [])
 
 
 @dataclass(frozen=True)
@@ -255,7 +266,7 @@ class Machine:
                 chunk = self.mc.hybrid_step(d, cfg.step_dt)
                 steps += 1
                 if self.abort.is_set():
-                    raise Aborted()
+                    raise Aborted(points)
                 touching = chunk.fresh & (
                     np.linalg.norm(chunk.force_n, axis=1) > cfg.contact_threshold_n
                 )
@@ -322,13 +333,16 @@ class Machine:
 
     @contextlib.contextmanager
     def _faults(self, cause: str) -> Iterator[None]:
-        """The cell's faults as the standard's errors: a safety stop (the force limit) 2001, a
-        cell fault (a lost link, a controller error) 0503, anything else the package raises
-        0511; the arm is stopped where it is."""
+        """The cell's faults as the standard's errors: the force limit 2001; the other safety
+        stops — no fresh F/T sample, the servo loop's deadline missed — 0500 (the machine
+        stopped itself: an emergency stop, not a force); a cell fault (a lost link, a controller
+        error) 0503; anything else the package raises 0511. The arm is stopped where it is."""
         try:
             yield
         except (DmeError, Aborted):
             raise
+        except (StaleSensor, DeadlineMissed) as exc:
+            raise DmeError("0500", cause, str(exc)) from exc
         except SafetyStop as exc:
             raise DmeError("2001", cause, str(exc)) from exc
         except CellError as exc:
