@@ -270,6 +270,7 @@ def main() -> None:
         "p99 / max ms | late cycles | CD mm² | RMSD mm | dia. err. mm |"
     )
     print("|---|---|---|---|---|---|---|---|---|---|---|")
+    notes: list[str] = []
     for job in sorted((ROOT / "jobs").glob("obj*.toml")):
         key = job.name.split("-")[0]
         if key not in args.only:
@@ -310,6 +311,20 @@ def main() -> None:
                     )
                     rate = sv["late_cycles"] / sv["slots"]
                     late = f"{sv['late_cycles']} of {sv['slots']} ({rate:.3%})"
+                    # where the late cycles' time went, each cycle's work, the link's round trip
+                    where = f"after an overrun {sv.get('late_after_overrun', '?')}"
+                    if "work_p99_ms" in sv:
+                        where += (
+                            f"; work p50 / p99 / max {sv['work_p50_ms']:.3f} / "
+                            f"{sv['work_p99_ms']:.3f} / {sv['work_max_ms']:.1f} ms"
+                        )
+                    if "round_trip_p99_ms" in sv:
+                        where += (
+                            f"; round trip p50 / p99 / max {sv['round_trip_p50_ms']:.3f} / "
+                            f"{sv['round_trip_p99_ms']:.3f} / {sv['round_trip_max_ms']:.1f} ms, "
+                            f"{sv['round_trips_over_period']} over the period"
+                        )
+                    notes.append(f"{key} {mode} seed {r.get('seed')}: late cycles {where}")
                 else:
                     waited, jitter, late = "– (arm clock)", "–", "–"
                 print(
@@ -319,6 +334,8 @@ def main() -> None:
                     f"{fmt(m.get('diameter_error_mm'))} |",
                     flush=True,
                 )
+    for note in notes:  # after the table: where the late cycles' time went
+        print(note, flush=True)
 
 
 if __name__ == "__main__":

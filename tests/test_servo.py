@@ -184,6 +184,18 @@ def test_the_deadline_monitor_counts_late_cycles_and_percentiles():
     assert summary["longest_stalls"][0]["late_ms"] == 2.0 and len(summary["longest_stalls"]) == 4
 
 
+def test_the_monitor_says_whether_a_late_cycle_followed_an_overrun_or_a_late_wake():
+    monitor = DeadlineMonitor(0.004, max_late_cycles=50)
+    monitor.cycle(0.003, overran=True)  # the cycle before ran past this one's slot
+    monitor.cycle(0.0025, overran=False)  # the cycle before slept; this one woke late
+    monitor.cycle(0.001, overran=True)  # on time, whatever came before
+    for seconds in (0.0005, 0.001, 0.004):
+        monitor.worked(seconds)
+    summary = monitor.summary()
+    assert summary["late_cycles"] == 2 and summary["late_after_overrun"] == 1
+    assert summary["work_p50_ms"] == 1.0 and summary["work_max_ms"] == 4.0
+
+
 def test_one_long_stall_is_as_many_late_cycles_as_the_slots_it_skipped():
     """A 200 ms stall at 4 ms is 50 missed setpoints: the safety stop's count, not one cycle."""
     monitor = DeadlineMonitor(0.004, max_late_cycles=50)
@@ -205,6 +217,8 @@ def test_a_realtime_run_completes_and_reports_its_servo(project):
     assert servo["scheduling"].startswith(("SCHED_FIFO 50", "normal (SCHED_FIFO 50 refused"))
     for key in ("jitter_p50_ms", "jitter_p99_ms", "jitter_max_ms", "late_cycles", "planner_wait_s"):
         assert key in servo
+    assert servo["work_p50_ms"] <= servo["work_p99_ms"] <= servo["work_max_ms"]
+    assert "round_trip_p50_ms" not in servo  # the simulator has no link to the controller
     assert set(servo["planner_wait_by_policy_s"]) <= {"approach", "slide", "global", "recontact"}
     assert not any(t.name == "metrology-servo" for t in threading.enumerate())
     clock = run_job(

@@ -129,6 +129,11 @@ def test_a_run_on_the_emulator_completes_and_the_arm_holds_for_a_late_planner(
     servo = outcome.results.stats["servo"]
     assert servo["realtime"] and servo["period_ms"] == 4.0
     assert servo["planner_wait_s"] >= 0.6  # the arm held through the slow updates
+    # the link's round trips, each setpoint sent to the reply read, and each cycle's work
+    trips = [servo[f"round_trip_{k}_ms"] for k in ("p50", "p99", "max")]
+    assert 0 < trips[0] <= trips[1] <= trips[2] and servo["round_trips_over_period"] >= 0
+    assert 0 < servo["work_p50_ms"] <= servo["work_max_ms"]
+    assert 0 <= servo["late_after_overrun"] <= servo["late_cycles"]
     assert outcome.results.stats["contacts"] > 0
     assert emulator.servo_commands > 1000 and emulator.state == 4  # stopped when it ended
     assert not emulator.error_code

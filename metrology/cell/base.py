@@ -84,6 +84,11 @@ class Cell(ABC):
         """F/T samples the sensor's driver dropped for arriving after a newer one."""
         return 0
 
+    def link_figures(self) -> dict:
+        """A real-time backend's figures of its link for the run's servo stats (the round trip
+        of a setpoint to the controller); none for a cell without one."""
+        return {}
+
     def close(self) -> None:
         """Release the cell (default: stop)."""
         self.stop()

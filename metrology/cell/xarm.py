@@ -22,6 +22,7 @@ its force describe the same instant (the report runs at 100 Hz, the servo faster
 
 from __future__ import annotations
 
+import array
 import atexit
 import contextlib
 import io
@@ -125,6 +126,7 @@ class XArmCell(Cell):
         self._rotation = TOOL_DOWN.copy()
         self._rpy = rpy_of(self._rotation)
         self._last_command = np.asarray(start_mm, dtype=np.float64).copy()
+        self._round_trips = array.array("d")  # each setpoint's round trip to the controller (s)
         self.api: Any = None
         self.ft: FTSource | None = None
         atexit.register(self.close)  # an exception that ends the process stops the arm too
@@ -295,7 +297,9 @@ class XArmCell(Cell):
         x = np.asarray(position_mm, dtype=np.float64)
         sent = x if self._correction is None else x + self._correction.error(x, self._rotation)
         x_c, y_c, z_c = (sent - self._base).tolist()
+        t0 = time.perf_counter()
         code = self.api.set_servo_cartesian([x_c, y_c, z_c, *self._rpy], is_radian=True)
+        self._round_trips.append(time.perf_counter() - t0)
         if code != 0:
             self._stop_quietly()
             self._raise_controller(f"refused the setpoint {np.round(x, 3).tolist()} mm", code)
@@ -346,6 +350,20 @@ class XArmCell(Cell):
 
     def ft_out_of_order(self) -> int:
         return self.ft.out_of_order if self.ft is not None else 0
+
+    def link_figures(self) -> dict:
+        """The setpoints' round trips to the controller (send to reply, through the SDK's reader
+        thread): p50/p99/max ms, and how many took longer than a period."""
+        ms = np.frombuffer(self._round_trips, dtype=np.float64) * 1000.0
+        if not len(ms):
+            return {}
+        p50, p99 = np.percentile(ms, [50, 99])
+        return {
+            "round_trip_p50_ms": round(float(p50), 4),
+            "round_trip_p99_ms": round(float(p99), 4),
+            "round_trip_max_ms": round(float(ms.max()), 4),
+            "round_trips_over_period": int(np.count_nonzero(ms > self._dt * 1000.0)),
+        }
 
     def close(self) -> None:
         """Stop the arm, the F/T stream and the connection (every exit path comes here)."""

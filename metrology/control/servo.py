@@ -115,7 +115,12 @@ class WallClock:
 class DeadlineMonitor:
     """Every servo cycle's lateness (s) against its slot: p50/p99/max, late cycles (a cycle that
     starts late, and each slot a stall skipped), the longest stalls, and a safety stop after
-    `max_late_cycles` late cycles in a row."""
+    `max_late_cycles` late cycles in a row.
+
+    Where a late cycle's time went: after a cycle that overran its slot (its own work — the
+    cell's round trip, the smoother — took the period), or after one that ended in time and
+    slept, its thread waking late (no core, or the GIL held by another thread); and each cycle's
+    work, from its start to the end of its command, for the same figures."""
 
     def __init__(self, period_s: float, max_late_cycles: int):
         self.period_s = period_s
@@ -126,13 +131,17 @@ class DeadlineMonitor:
         self.in_a_row = 0
         self.longest_run = 0
         self.stalls: list[tuple[float, float]] = []  # the longest: (lateness s, at s), ≤ STALLS
+        self.work = array.array("d")  # each cycle's work (s): its start to its command's end
+        self.late_after_overrun = 0  # late cycles whose previous cycle ran past this one's slot
         self._started = time.perf_counter()
 
-    def cycle(self, lateness_s: float) -> None:
-        """One cycle's lateness; raises DeadlineMissed when too many in a row were late (each
-        slot a stall skipped counts as one)."""
+    def cycle(self, lateness_s: float, overran: bool = False) -> None:
+        """One cycle's lateness (overran: the cycle before it ended after this one's slot, so
+        it never slept); raises DeadlineMissed when too many in a row were late (each slot a
+        stall skipped counts as one)."""
         self.lateness.append(lateness_s)
         if lateness_s > LATE_FRACTION * self.period_s:
+            self.late_after_overrun += int(overran)
             skipped = int(lateness_s // self.period_s)
             self.skipped += skipped
             self.late += 1 + skipped
@@ -153,6 +162,10 @@ class DeadlineMonitor:
         else:
             self.in_a_row = 0
 
+    def worked(self, seconds: float) -> None:
+        """One cycle's work, from its start to the end of its command."""
+        self.work.append(seconds)
+
     def summary(self) -> dict:
         """The figures results.json keeps: cycles, jitter percentiles (ms), late cycles."""
         late = np.maximum(np.frombuffer(self.lateness, dtype=np.float64), 0.0) * 1000.0
@@ -165,13 +178,30 @@ class DeadlineMonitor:
             "jitter_p99_ms": round(float(np.percentile(late, 99)), 4),
             "jitter_max_ms": round(float(late.max()), 4),
             "late_cycles": self.late,
+            # of the late cycles (slots skipped not counted): after a cycle that overran, the
+            # rest after a sleep that woke late
+            "late_after_overrun": self.late_after_overrun,
             "skipped_slots": self.skipped,
             "late_in_a_row_max": self.longest_run,
             "longest_stalls": [
                 {"late_ms": round(lateness * 1000, 2), "at_s": round(at, 2)}
                 for lateness, at in self.stalls
             ],
+            **_percentiles_ms("work", self.work),
         }
+
+
+def _percentiles_ms(name: str, seconds: array.array) -> dict:
+    """p50/p99/max (ms) of a series of durations, as `{name}_p50_ms` …; empty when it is."""
+    ms = np.frombuffer(seconds, dtype=np.float64) * 1000.0
+    if not len(ms):
+        return {}
+    p50, p99 = np.percentile(ms, [50, 99])
+    return {
+        f"{name}_p50_ms": round(float(p50), 4),
+        f"{name}_p99_ms": round(float(p99), 4),
+        f"{name}_max_ms": round(float(ms.max()), 4),
+    }
 
 
 @dataclass
@@ -209,6 +239,7 @@ class ServoLoop:
         self._error: BaseException | None = None
         self._running = True
         self._slot = 0.0
+        self._overran = False  # the last cycle ended after the next one's slot (it never slept)
         self._switch = sys.getswitchinterval()
         sys.setswitchinterval(min(self._switch, self.period_s * SWITCH_FRACTION))
         gc.collect()  # before the loop runs: what is garbage now costs no stall later
@@ -269,6 +300,7 @@ class ServoLoop:
             "period_ms": round(self.period_s * 1000, 6),
             "scheduling": self.scheduling,
             **self.monitor.summary(),
+            **self.mc.cell.link_figures(),
             "planner_wait_s": round(self.waited_s, 3),
         }
 
@@ -280,14 +312,16 @@ class ServoLoop:
         self._slot = time.perf_counter()
         try:
             while self._running:
-                lateness = time.perf_counter() - self._slot
-                self.monitor.cycle(lateness)
+                start = time.perf_counter()
+                lateness = start - self._slot
+                self.monitor.cycle(lateness, self._overran)
                 if lateness > self.period_s:  # the slots it missed are gone: take the current one
                     self._slot += np.floor(lateness / self.period_s) * self.period_s
                 with self._cv:
                     if not self._running:
                         break
                     self._cycle()
+                self.monitor.worked(time.perf_counter() - start)
                 self._next_slot()
         except BaseException as exc:  # noqa: BLE001 - every fault goes to the planner's thread
             try:
@@ -302,6 +336,7 @@ class ServoLoop:
         """Sleep to the next slot on the period's grid."""
         self._slot += self.period_s
         delay = self._slot - time.perf_counter()
+        self._overran = bool(delay <= 0)
         if delay > 0:
             time.sleep(delay)
 
