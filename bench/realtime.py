@@ -18,15 +18,24 @@ models of N contacts (+ N/2 void points) — does the servo keep its period whil
 With --xarm-load N: the same over the xArm backend and its emulator, then with the planner's
 thread in pure Python (holding the GIL but at the switch interval, `--switch` to set it).
 
+Every real-time figure is bounded below by the machine's own floor: a thread under SCHED_FIFO
+that does nothing but sleep to a 4 ms grid, on an otherwise idle machine, wakes late too (on a
+virtual machine the hypervisor may run another guest on its core). The runs' table is framed by
+that floor (`--floor-s` seconds before the first run and after each; 0 leaves it out), and
+`--floor-only` measures it alone, so a late-cycle figure can be read against what the machine
+allowed at the time.
+
 Usage: OMP_NUM_THREADS=1 python -u bench/realtime.py [--only obj1 obj6] [--seeds 7] [--out DIR]
            [--modes clock realtime xarm] [--run-period 0.004] [--emulator-cpus 1]
        OMP_NUM_THREADS=1 python -u bench/realtime.py --gp-load 15000 [--period 0.001]
        OMP_NUM_THREADS=1 python -u bench/realtime.py --xarm-load 15000
+       python bench/realtime.py --floor-only [--floor-s 10]
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import platform
 import subprocess
@@ -89,6 +98,65 @@ def gp_load(n: int, period_s: float, updates: int, priority: int) -> None:
     rows = servo_idle_then_loaded(servo, er, rng, updates, idle_s=5.0)
     mc.close()
     print_servo_rows(rows)
+
+
+def machine_floor(seconds: float, period_s: float, priority: int, stop=None) -> str:
+    """The machine's own floor, as a line: a bare loop under SCHED_FIFO (where allowed) sleeping to
+    a grid of `period_s` for `seconds` (or until the event `stop` is set), each wake's lateness
+    (ms) and the wakes late by more than half a period — what no servo loop on this machine can
+    do better than."""
+    import threading
+
+    from metrology.control.servo import LATE_FRACTION, realtime_priority
+
+    said: dict = {}
+
+    def loop() -> None:
+        said["scheduling"] = realtime_priority(priority)
+        late, slot = [], time.perf_counter()
+        for _ in range(max(1, int(seconds / period_s))):
+            if stop is not None and stop.is_set():
+                break
+            slot += period_s
+            delay = slot - time.perf_counter()
+            if delay > 0:
+                time.sleep(delay)
+            late.append(time.perf_counter() - slot)
+        said["late"] = np.asarray(late) * 1000.0
+
+    started = datetime.now(UTC)
+    thread = threading.Thread(target=loop, name="floor")
+    thread.start()
+    while thread.is_alive():
+        thread.join(0.2)
+    ms = said["late"]
+    over = int(np.count_nonzero(ms > LATE_FRACTION * period_s * 1000.0))
+    return (
+        f"machine floor ({started:%H:%M:%S}-{datetime.now(UTC):%H:%M:%S} UTC, {len(ms)} wakes of "
+        f"a bare {period_s * 1000:g} ms sleep loop, {said['scheduling']}): lateness p50 / p99 / "
+        f"max {np.percentile(ms, 50):.3f} / {np.percentile(ms, 99):.3f} / {ms.max():.2f} ms, "
+        f"{over} late ({over / len(ms):.3%})"
+    )
+
+
+class floor_beside:
+    """The machine's floor measured beside a run, in a process of its own (no GIL shared with
+    anything): what a servo loop that shares neither the planner's interpreter nor the driver's
+    would have met on this machine at the time. Its line is `said` after the block."""
+
+    def __init__(self, period_s: float, priority: int):
+        self.args = [sys.executable, __file__, "--floor-only", "--floor-s", "1e7"]
+        self.args += ["--run-period", str(period_s), "--priority", str(priority)]
+        self.said = ""
+
+    def __enter__(self) -> floor_beside:
+        self.proc = subprocess.Popen(self.args, stdout=subprocess.PIPE, text=True)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.proc.terminate()
+        out, _ = self.proc.communicate(timeout=30)
+        self.said = out.strip()
 
 
 def servo_idle_then_loaded(servo, er, rng, updates: int, idle_s: float) -> list:
@@ -255,8 +323,27 @@ def main() -> None:
     ap.add_argument(
         "--priority", type=int, default=None, help="[motion] servo_priority (default: the job's)"
     )
+    ap.add_argument(
+        "--floor-s",
+        type=float,
+        default=10.0,
+        help="seconds of the machine's floor (a bare sleep loop) before and after each run (0: "
+        "none); it is also measured beside each real-time run, in a process of its own",
+    )
+    ap.add_argument(
+        "--floor-only", action="store_true", help="measure the machine's floor alone, then stop"
+    )
     args = ap.parse_args()
     priority = 50 if args.priority is None else args.priority
+    floor_period = args.run_period or 0.004
+    if args.floor_only:  # SIGTERM ends it early (`floor_beside`), with its line
+        import signal
+        import threading
+
+        stop = threading.Event()
+        signal.signal(signal.SIGTERM, lambda *_: stop.set())
+        print(machine_floor(args.floor_s or 10.0, floor_period, priority, stop), flush=True)
+        return
     if args.gp_load:
         gp_load(args.gp_load, args.period, args.updates, priority)
         return
@@ -271,6 +358,8 @@ def main() -> None:
     )
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     notes: list[str] = []
+    if args.floor_s:
+        notes.append("before the runs: " + machine_floor(args.floor_s, floor_period, priority))
     for job in sorted((ROOT / "jobs").glob("obj*.toml")):
         key = job.name.split("-")[0]
         if key not in args.only:
@@ -292,11 +381,17 @@ def main() -> None:
                 if args.priority is not None:
                     lines.append(f"motion.servo_priority = {args.priority}")
                 tag = f"{key}-{mode}" + (f"-s{seed}" if seed is not None else "")
-                if mode == "xarm":
-                    with emulator(job, "\n".join(lines), args.port, args.emulator_cpus):
-                        r = run(job, out / tag, "\n".join(lines))
-                else:
+                beside = floor_beside(floor_period, priority)
+                with contextlib.ExitStack() as stack:
+                    if args.floor_s and mode != "clock":
+                        stack.enter_context(beside)
+                    if mode == "xarm":
+                        stack.enter_context(
+                            emulator(job, "\n".join(lines), args.port, args.emulator_cpus)
+                        )
                     r = run(job, out / tag, "\n".join(lines))
+                if beside.said:
+                    notes.append(f"beside {key} {mode}: {beside.said}")
                 if "error" in r:
                     print(f"| {key} | {seed} | {mode} | failed: {r['error']} |", flush=True)
                     continue
@@ -334,6 +429,11 @@ def main() -> None:
                     f"{fmt(m.get('diameter_error_mm'))} |",
                     flush=True,
                 )
+                if args.floor_s:
+                    notes.append(
+                        f"after {key} {mode}: "
+                        + machine_floor(args.floor_s, floor_period, priority)
+                    )
     for note in notes:  # after the table: where the late cycles' time went
         print(note, flush=True)
 
