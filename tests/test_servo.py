@@ -196,6 +196,34 @@ def test_the_monitor_says_whether_a_late_cycle_followed_an_overrun_or_a_late_wak
     assert summary["work_p50_ms"] == 1.0 and summary["work_max_ms"] == 4.0
 
 
+def test_a_stall_says_where_the_planner_s_thread_was():
+    from metrology.control.servo import thread_at
+
+    release = threading.Event()
+
+    def a_long_planner_call():
+        release.wait(5.0)
+
+    planner = threading.Thread(target=a_long_planner_call)
+    planner.start()
+    try:
+        time.sleep(0.05)
+        monitor = DeadlineMonitor(0.004, max_late_cycles=50)
+        monitor.where = lambda: thread_at(planner.ident)
+        monitor.cycle(0.010)
+    finally:
+        release.set()
+        planner.join()
+    (stall,) = monitor.summary()["longest_stalls"]
+    # innermost first: the wait inside the threading module, then the planner's own function
+    assert "threading.py" in stall["planner_at"].split(" < ")[0]
+    assert (
+        "tests/test_servo.py" in stall["planner_at"]
+        and "a_long_planner_call" in stall["planner_at"]
+    )
+    assert thread_at(-1) == "(gone)"
+
+
 def test_one_long_stall_is_as_many_late_cycles_as_the_slots_it_skipped():
     """A 200 ms stall at 4 ms is 50 missed setpoints: the safety stop's count, not one cycle."""
     monitor = DeadlineMonitor(0.004, max_late_cycles=50)

@@ -15,7 +15,9 @@ more than LATE_FRACTION of a period after its slot is late, and `max_late_cycles
 a row stop the arm (DeadlineMissed, a safety stop). A cycle more than a period behind skips the
 slots it missed (a real controller gets no burst of catch-up setpoints), and each slot skipped
 counts as a late cycle: a stall of 200 ms at 4 ms is 50 late cycles in a row, not one. The
-longest stalls are kept with the time they came, for the run's figures.
+longest stalls are kept with the time they came and where the planner's thread was when the
+loop got going again (its innermost frames: a stall is most often the planner's thread holding
+the GIL in one long call that does not release it), for the run's figures.
 
 torch and numpy release the GIL in their kernels; the planner's Python between them is cut into
 slices of at most a quarter period while the loop runs (`sys.setswitchinterval`). (0.1 ms was
@@ -44,8 +46,10 @@ import os
 import sys
 import threading
 import time
+import traceback
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -84,6 +88,22 @@ def realtime_priority(priority: int) -> str:
         )
         return f"normal (SCHED_FIFO {priority} refused: {exc.strerror or exc})"
     return f"SCHED_FIFO {priority}"
+
+
+def thread_at(ident: int, depth: int = 3) -> str:
+    """Where a thread is now, as its innermost `depth` frames ("file:line function", innermost
+    first, paths from the package or the library's folder)."""
+    frame = sys._current_frames().get(ident)
+    if frame is None:
+        return "(gone)"
+    out = []
+    for summary in reversed(traceback.extract_stack(frame)[-depth:]):
+        path = summary.filename.replace(os.sep, "/")
+        short = path.split("/site-packages/")[-1] if "/site-packages/" in path else path
+        if "/metrology/" in short:
+            short = "metrology/" + short.rsplit("/metrology/", 1)[-1]
+        out.append(f"{short}:{summary.lineno} {summary.name}")
+    return " < ".join(out)
 
 
 class WallClock:
@@ -130,7 +150,9 @@ class DeadlineMonitor:
         self.skipped = 0  # slots no cycle ran in (a stall longer than a period)
         self.in_a_row = 0
         self.longest_run = 0
-        self.stalls: list[tuple[float, float]] = []  # the longest: (lateness s, at s), ≤ STALLS
+        # the longest, ≤ STALLS: (lateness s, at s, where the planner's thread was)
+        self.stalls: list[tuple[float, float, str]] = []
+        self.where: Callable[[], str] | None = None  # where the planner's thread is now
         self.work = array.array("d")  # each cycle's work (s): its start to its command's end
         self.late_after_overrun = 0  # late cycles whose previous cycle ran past this one's slot
         self._started = time.perf_counter()
@@ -149,7 +171,9 @@ class DeadlineMonitor:
             self.longest_run = max(self.longest_run, self.in_a_row)
             if len(self.stalls) < STALLS or lateness_s > self.stalls[-1][0]:
                 at = time.perf_counter() - self._started
-                self.stalls = sorted([*self.stalls, (lateness_s, at)], reverse=True)[:STALLS]
+                where = self.where() if self.where is not None else ""
+                self.stalls = sorted([*self.stalls, (lateness_s, at, where)], reverse=True)
+                del self.stalls[STALLS:]
             if self.in_a_row >= self.max_late_cycles:
                 raise DeadlineMissed(
                     f"the servo loop missed its {self.period_s * 1000:g} ms period for "
@@ -184,8 +208,8 @@ class DeadlineMonitor:
             "skipped_slots": self.skipped,
             "late_in_a_row_max": self.longest_run,
             "longest_stalls": [
-                {"late_ms": round(lateness * 1000, 2), "at_s": round(at, 2)}
-                for lateness, at in self.stalls
+                {"late_ms": round(lateness * 1000, 2), "at_s": round(at, 2), "planner_at": where}
+                for lateness, at, where in self.stalls
             ],
             **_percentiles_ms("work", self.work),
         }
@@ -230,6 +254,7 @@ class ServoLoop:
         self.priority = priority
         self.scheduling = "not started"  # what the control thread runs under, once it runs
         self.monitor = DeadlineMonitor(self.period_s, max_late_cycles)
+        self.monitor.where = partial(thread_at, threading.get_ident())  # the planner's thread
         self.waited_s = 0.0  # the whole run's time holding for the planner
         self._cv = threading.Condition()
         self._request: _Request | None = None
