@@ -16,8 +16,9 @@ a row stop the arm (DeadlineMissed, a safety stop). A cycle more than a period b
 slots it missed (a real controller gets no burst of catch-up setpoints), and each slot skipped
 counts as a late cycle: a stall of 200 ms at 4 ms is 50 late cycles in a row, not one. The
 longest stalls are kept with the time they came and where the planner's thread was when the
-loop got going again (its innermost frames: a stall is most often the planner's thread holding
-the GIL in one long call that does not release it), for the run's figures.
+loop got going again (its innermost frames: one long call holding the GIL shows there; a planner
+found waiting for the loop says the stall was someone else's — the driver's threads, the
+machine), for the run's figures.
 
 torch and numpy release the GIL in their kernels; the planner's Python between them is cut into
 slices of at most a quarter period while the loop runs (`sys.setswitchinterval`). (0.1 ms was
