@@ -203,8 +203,8 @@ class DeadlineMonitor:
             "jitter_p99_ms": round(float(np.percentile(late, 99)), 4),
             "jitter_max_ms": round(float(late.max()), 4),
             "late_cycles": self.late,
-            # of the late cycles (slots skipped not counted): after a cycle that overran, the
-            # rest after a sleep that woke late
+            # of the late cycles run (late_cycles less skipped_slots): after a cycle that
+            # overran; the others after a sleep that woke late
             "late_after_overrun": self.late_after_overrun,
             "skipped_slots": self.skipped,
             "late_in_a_row_max": self.longest_run,
