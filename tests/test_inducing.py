@@ -11,7 +11,7 @@ import torch
 
 from metrology.config import GpisSection
 from metrology.gpis import ERGPIS, ExactGP, GPError, InducingGP, make_kernel
-from metrology.gpis.inducing import MOVE_ROWS, SquareBuffer
+from metrology.gpis.inducing import UPDATE_BLOCK, LowerTriangular
 from tests.samples import bore_data, explore, labelled
 
 SPACING = 2.5
@@ -164,7 +164,7 @@ def test_er_gpis_on_inducing_points_finds_the_same_bore_surface_and_uncertainty(
     assert np.dot(q_i.toward_surface, q_e.toward_surface) > np.cos(np.radians(0.5))
 
 
-def test_auto_stays_exact_while_small_then_scales_up_and_a_checkpoint_does_the_same():
+def test_auto_stays_exact_while_small_then_scales_up_and_a_checkpoint_does_the_same(monkeypatch):
     contacts, void = bore_data(900, np.random.default_rng(8), noise=0.02)
     small = explore(contacts[:200], void[:400], cfg=GpisSection(device="cpu", solver="auto"))
     assert isinstance(small.egpis, ExactGP) and isinstance(small.rgpis, ExactGP)
@@ -180,23 +180,47 @@ def test_auto_stays_exact_while_small_then_scales_up_and_a_checkpoint_does_the_s
     p = exact.rgpis.predict(x, gradients=True)
     off = np.abs(er.rgpis.predict(x)["mean"] - p["mean"]) / np.linalg.norm(p["mean_grad"], axis=1)
     assert off.max() < 0.002
+    exact_adds, add = [], ExactGP.add
+    monkeypatch.setattr(
+        ExactGP, "add", lambda gp, X, *a, **k: exact_adds.append(len(X)) or add(gp, X, *a, **k)
+    )
     again = ERGPIS.from_state(cfg, np.random.default_rng(0), er.state())
-    assert isinstance(again.rgpis, InducingGP)
+    assert isinstance(again.egpis, InducingGP) and isinstance(again.rgpis, InducingGP)
+    assert exact_adds == []  # straight onto inducing points: no exact factor of every point first
+    assert again.egpis.m == er.egpis.m and again.rgpis.m == er.rgpis.m
     np.testing.assert_allclose(
         again.rgpis.predict(x)["mean"], er.rgpis.predict(x)["mean"], atol=1e-6
     )
 
 
-def test_a_growing_square_buffer_keeps_its_entries():
-    """Grown in place (a few rows, then past a move block, then past its room), the matrix keeps
-    its old entries in the top-left block."""
-    buf, rng = SquareBuffer(torch.device("cpu")), np.random.default_rng(4)
-    ref = np.empty((0, 0))
-    for m in (1, 3, 40, 43, MOVE_ROWS + 7, 3 * MOVE_ROWS + 11, 3 * MOVE_ROWS + 12):
+def test_a_panelled_triangle_grows_solves_multiplies_and_updates_as_the_square_does():
+    """Grown in steps across panels (a few rows, a panel's edge, several panels), the panelled
+    factor holds its rows; its solves, products and rank-k update equal the dense square's."""
+    rng = np.random.default_rng(4)
+    L = LowerTriangular(torch.device("cpu"), rows=UPDATE_BLOCK)
+    ref = np.zeros((0, 0))
+    for m in (1, 3, UPDATE_BLOCK, UPDATE_BLOCK + 5, 3 * UPDATE_BLOCK + 11):
         k = len(ref)
-        grown = buf.grow(m)
-        assert torch.equal(grown[:k, :k], torch.as_tensor(ref))
-        new = rng.normal(size=(m, m))
-        new[:k, :k] = ref
-        grown.copy_(torch.as_tensor(new))
-        ref = new
+        rows = np.tril(rng.normal(size=(m - k, m)), k)  # rows k..m, lower triangular
+        rows[:, k:] += np.eye(m - k) * 3 * np.sqrt(m)  # well conditioned
+        L.grow(m)
+        L.set_rows(k, torch.as_tensor(rows))
+        grown = np.zeros((m, m))
+        grown[:k, :k], grown[k:] = ref, rows
+        ref = grown
+        np.testing.assert_array_equal(L.dense().numpy(), ref)
+    m, rows = len(ref), UPDATE_BLOCK
+    # half the square, a half panel's strip along the diagonal and the last panel's unused rows
+    assert sum(p.numel() for p in L.panels) <= m * m / 2 + m * rows / 2 + rows * (m + rows)
+    b, X = rng.normal(size=(len(ref), 3)), rng.normal(size=(2, len(ref)))
+    t = torch.as_tensor
+    np.testing.assert_allclose(L.solve(t(b)).numpy(), np.linalg.solve(ref, b), rtol=1e-10)
+    np.testing.assert_allclose(L.solve_t(t(b)).numpy(), np.linalg.solve(ref.T, b), rtol=1e-10)
+    np.testing.assert_allclose(L.left(t(X)).numpy(), X @ ref, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(L.left_t(t(X)).numpy(), X @ ref.T, rtol=1e-12, atol=1e-12)
+    V = rng.normal(size=(len(ref), 7))
+    L.update(t(V))
+    expected = np.linalg.cholesky(ref @ ref.T + V @ V.T)
+    np.testing.assert_allclose(L.dense().numpy(), expected, rtol=1e-9, atol=1e-9)
+    L.identity(5)
+    np.testing.assert_array_equal(L.dense().numpy(), np.eye(5))

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from metrology.config import GpisSection
+from metrology.gpis.model import ParkedGP
 from tests.samples import bore_data, explore
 
 
@@ -90,3 +91,20 @@ def test_growing_index_counts_like_brute_force_as_the_set_grows():
         x = rng.uniform(-10, 10, (50, 3))
         brute = (np.linalg.norm(x[:, None] - points[None], axis=-1) <= 2.0).sum(1)
         np.testing.assert_array_equal(index.count_within(points, x, 2.0), brute)
+
+
+def test_a_parked_e_gpis_keeps_its_training_set_and_comes_back_the_same():
+    """After the exploration the E-GPIS's posterior is dropped (memory); its training set stays
+    for the checkpoint and the stats, and a later query rebuilds it to the same answers."""
+    contacts, void = bore_data(300, np.random.default_rng(8))
+    for solver in ("exact", "inducing"):
+        er = explore(contacts, void, cfg=GpisSection(device="cpu", solver=solver))
+        x = contacts[:20] + 1.0
+        before, n, X = er.exploration_variance(x), er.egpis.n, er.egpis.X.copy()
+        er.park_exploration()
+        assert isinstance(er.egpis, ParkedGP) and er.egpis.n == n
+        np.testing.assert_array_equal(er.state()["e_X"], X)
+        # built at once against step by step: the same to rounding (1e-10 of the prior variance)
+        prior = er.cfg.signal_variance
+        np.testing.assert_allclose(er.exploration_variance(x), before, rtol=0, atol=1e-8 * prior)
+        assert not isinstance(er.egpis, ParkedGP)  # rebuilt by the query

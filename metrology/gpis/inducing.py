@@ -11,12 +11,12 @@ Nyström projection Q = k(x, Z) K_ZZ⁻¹ k(Z, x'):
     σ²(x) = k(x, x) - Q(x, x) + k(x, Z) Σ⁻¹ k(Z, x)
 
 Held in the stable form Σ = L_Z B L_Zᵀ, B = I + A Aᵀ, A = L_Z⁻¹ K_ZX / σ (L_Z the Cholesky factor
-of K_ZZ + jitter): B ≥ I, so it factorises however close the
-inducing points lie. A query solves L_Z and L_B (O(M²)). An update borders L_Z and L_B with the
-new inducing points' rows and adds the new points' A Aᵀ to B by rotating L_B (O(M² m); B itself
-is never held);
-neither reads the N points, except that new inducing points need their kernel against the data
-within the kernel's reach (O(M N) kernel values, the one cost that still sees N).
+of K_ZZ + jitter): B ≥ I, so it factorises however close the inducing points lie. Both factors are
+`LowerTriangular`s (the lower triangle in panels of rows: half a square's memory, grown without
+moving anything). A query solves L_Z and L_B (O(M²)). An update borders L_Z and L_B with the new
+inducing points' rows and adds the new points' A Aᵀ to B by rotating L_B (O(M² m); B itself is
+never held); neither reads the N points, except that new inducing points need their kernel against
+the data within the kernel's reach (O(M N) kernel values, the one cost that still sees N).
 
 The inducing points are a Poisson-disc subsample of the data: a point becomes one when it lies
 farther than `spacing_mm` from every inducing point before it, in the order the data came, so Z
@@ -50,66 +50,131 @@ DATA_CHUNK_ELEMENTS = 4_000_000  # M x chunk of data points per kernel block (32
 # ... where new inducing points sum over the data: 2 MB blocks stay in cache between the kernel's
 # passes and the product (1.6 times faster than 32 MB ones at the end of OBJ.6)
 GROWTH_CHUNK_ELEMENTS = 250_000
-MOVE_ROWS = 256  # a growing SquareBuffer moves its rows apart this many at a time
+PANEL_ROWS = 512  # a LowerTriangular's rows per panel (a multiple of UPDATE_BLOCK)
 QUERY_CHUNK_ELEMENTS = 2_000_000
 UPDATE_RANK_MAX = 256  # up to this many new points update L_B in place (O(M² m)); more refactorise
 UPDATE_BLOCK = 64  # the columns of L_B a step of the rank-m update rotates at once
 
 
-class SquareBuffer:
-    """An m x m row-major matrix at the start of a flat buffer with room to grow into: growing moves
-    its rows apart in place, and a new buffer (a tenth larger) comes only when the room is spent.
-    Allocated afresh at every size, the matrices freed on the way stayed in glibc's heap (past its
-    mmap threshold) and the run's memory grew with them (BENCHMARKS.md "Scale")."""
+class LowerTriangular:
+    """A lower-triangular m x m matrix held as panels of PANEL_ROWS rows, panel k (rows kP … kP + P)
+    with only the columns up to its last row, (k + 1)P: half the square's memory, and it grows by
+    filling the last panel's rows or adding a panel, nothing moved. (A square grown in place moved
+    every row; one reallocated held the old and the new a while, and kept a tenth of room spare:
+    2.4 times the triangle's memory in all, 0.9 GB of the large dome's 1.7 GB.)
 
-    def __init__(self, device: torch.device):
-        self.flat = torch.empty(0, dtype=DTYPE, device=device)
+    The products a factor takes part in (solves with it and its transpose, products from the left,
+    its rank-k update) go a panel at a time; entries above the diagonal stay zero."""
+
+    def __init__(self, device: torch.device, rows: int = PANEL_ROWS):
+        if rows % UPDATE_BLOCK:
+            raise ValueError(f"panel rows ({rows}) must be a multiple of {UPDATE_BLOCK}")
+        self.device, self.rows = device, rows
+        self.panels: list[torch.Tensor] = []
         self.m = 0
 
-    @property
-    def matrix(self) -> torch.Tensor:
-        return self.flat[: self.m * self.m].view(self.m, self.m)
+    def blocks(self):
+        """(r0, r1, the panel's rows r0:r1 with their columns :r1) for every panel in use."""
+        for k, panel in enumerate(self.panels):
+            r0 = k * self.rows
+            r1 = min(r0 + self.rows, self.m)
+            if r1 > r0:
+                yield r0, r1, panel[: r1 - r0, :r1]
 
-    def grow(self, m: int) -> torch.Tensor:
-        """The matrix at size m >= the present one, its old entries in the top-left block (the
-        rest uninitialised)."""
-        old, k = self.matrix, self.m
-        if self.flat.numel() < m * m:
-            cap = int(1.1 * m) + 64
-            flat = torch.empty(cap * cap, dtype=DTYPE, device=self.flat.device)
-            flat[: m * m].view(m, m)[:k, :k] = old
-            self.flat = flat
-        elif m > k and k > 1:
-            # The last rows first, a block at a time through a copy: a block's new place begins
-            # past the old place of every row above it, so nothing not yet moved is overwritten
-            # (row by row, a copy call each, this cost a tenth of an update at M ≈ 1,900).
-            stage = torch.empty(min(MOVE_ROWS, k) * k, dtype=DTYPE, device=self.flat.device)
-            for i1 in range(k, 0, -MOVE_ROWS):
-                i0 = max(i1 - MOVE_ROWS, 0)
-                rows = stage[: (i1 - i0) * k].view(i1 - i0, k)
-                rows.copy_(self.flat[i0 * k : i1 * k].view(i1 - i0, k))
-                self.flat[i0 * m : i1 * m].view(i1 - i0, m)[:, :k] = rows
+    def grow(self, m: int) -> None:
+        """Size m >= the present one; the new rows zero until written."""
+        while len(self.panels) * self.rows < m:
+            k = len(self.panels)
+            width = (k + 1) * self.rows
+            self.panels.append(torch.zeros((self.rows, width), dtype=DTYPE, device=self.device))
         self.m = m
-        return self.matrix
 
+    def set_rows(self, r0: int, values: torch.Tensor) -> None:
+        """Rows r0 … r0 + k from values (k, r0 + k), lower triangular in its last k columns."""
+        for k in range(r0 // self.rows, len(self.panels)):
+            a, b = max(r0, k * self.rows), min((k + 1) * self.rows, r0 + len(values))
+            if a >= b:
+                break
+            self.panels[k][a - k * self.rows : b - k * self.rows, :b] = values[a - r0 : b - r0, :b]
 
-def cholesky_update(L: torch.Tensor, V: torch.Tensor, block: int = UPDATE_BLOCK) -> None:
-    """Overwrite the lower Cholesky factor L (M, M) of A with that of A + V Vᵀ (V: M x m), in
-    O(M² m): a block of b columns at a time, the orthogonal Q of an LQ factorisation of
-    [L_jj V_j] (b x (b + m)) rotates the rows below, [L_ij V_i] Q, and what it leaves in V's
-    columns carries on to the next block (the blocked form of the rank-1 update by rotations)."""
-    V = V.clone()
-    M = len(L)
-    for j in range(0, M, block):
-        e = min(j + block, M)
-        b = e - j
-        Q, R = torch.linalg.qr(torch.cat([L[j:e, j:e], V[j:e]], 1).T, mode="complete")
-        sign = torch.where(R.diagonal() < 0, -1.0, 1.0).to(L.dtype)
-        L[j:e, j:e] = R[:b].T * sign
-        if e < M:
-            rotated = torch.cat([L[e:, j:e], V[e:]], 1) @ Q
-            L[e:, j:e] = rotated[:, :b] * sign
-            V[e:] = rotated[:, b:]
+    def identity(self, m: int) -> None:
+        """The m x m identity."""
+        self.panels, self.m = [], 0
+        self.grow(m)
+        for r0, r1, panel in self.blocks():
+            panel[:, r0:r1].diagonal().fill_(1.0)
+
+    def dense(self) -> torch.Tensor:
+        """The square (m, m): for tests and refactorisation."""
+        out = torch.zeros((self.m, self.m), dtype=DTYPE, device=self.device)
+        for r0, r1, panel in self.blocks():
+            out[r0:r1, :r1] = panel
+        return out
+
+    def assign(self, L: torch.Tensor) -> None:
+        """Hold the lower triangle of the square L (m, m)."""
+        self.panels, self.m = [], 0
+        self.grow(len(L))
+        self.set_rows(0, torch.tril(L) if len(L) else L)
+
+    def solve(self, b: torch.Tensor) -> torch.Tensor:
+        """L⁻¹ b for b (m, q): forward, a panel at a time."""
+        x = b.clone()
+        for r0, r1, panel in self.blocks():
+            if r0:
+                x[r0:r1] -= panel[:, :r0] @ x[:r0]
+            x[r0:r1] = torch.linalg.solve_triangular(panel[:, r0:r1], x[r0:r1], upper=False)
+        return x
+
+    def solve_t(self, b: torch.Tensor) -> torch.Tensor:
+        """L⁻ᵀ b for b (m, q): backward, a panel at a time (the panel's product as rows, which MKL
+        does ten times faster than a transposed panel into a few columns on this AMD VM)."""
+        x = b.clone()
+        for r0, r1, panel in reversed(list(self.blocks())):
+            x[r0:r1] = torch.linalg.solve_triangular(panel[:, r0:r1].T, x[r0:r1], upper=True)
+            if r0:
+                x[:r0] -= (x[r0:r1].T @ panel[:, :r0]).T
+        return x
+
+    def left(self, X: torch.Tensor) -> torch.Tensor:
+        """X L for X (q, m)."""
+        out = torch.zeros((len(X), self.m), dtype=DTYPE, device=self.device)
+        for r0, r1, panel in self.blocks():
+            out[:, :r1].addmm_(X[:, r0:r1], panel)
+        return out
+
+    def left_t(self, Y: torch.Tensor) -> torch.Tensor:
+        """Y Lᵀ for Y (q, m)."""
+        out = torch.empty((len(Y), self.m), dtype=DTYPE, device=self.device)
+        for r0, r1, panel in self.blocks():
+            out[:, r0:r1] = Y[:, :r1] @ panel.T
+        return out
+
+    def update(self, V: torch.Tensor, block: int = UPDATE_BLOCK) -> None:
+        """Become the factor of L Lᵀ + V Vᵀ (V: m x k), in O(m² k): a block of b columns at a time,
+        the orthogonal Q of an LQ factorisation of [L_jj V_j] (b x (b + k)) rotates the rows below,
+        [L_ij V_i] Q, and what it leaves in V's columns carries on to the next block (the blocked
+        form of the rank-1 update by rotations), the rows below a panel at a time."""
+        V = V.clone()
+        P = self.rows
+        parts = list(self.blocks())
+        for j in range(0, self.m, block):
+            e = min(j + block, self.m)
+            b, k = e - j, j // P
+            r0, r1, panel = parts[k]
+            Q, R = torch.linalg.qr(
+                torch.cat([panel[j - r0 : e - r0, j:e], V[j:e]], 1).T, mode="complete"
+            )
+            sign = torch.where(R.diagonal() < 0, -1.0, 1.0).to(DTYPE)
+            panel[j - r0 : e - r0, j:e] = R[:b].T * sign
+            below = [(panel[e - r0 :, j:e], e, r1)] + [
+                (p[:, j:e], a, z) for a, z, p in parts[k + 1 :]
+            ]
+            for rows, a, z in below:
+                if z > a:
+                    rotated = torch.cat([rows, V[a:z]], 1) @ Q
+                    rows.copy_(rotated[:, :b] * sign)
+                    V[a:z] = rotated[:, b:]
 
 
 class InducingGP(TrainingSet):
@@ -137,13 +202,13 @@ class InducingGP(TrainingSet):
     def _reset(self) -> None:
         """No data and no inducing points."""
         self._Z = torch.empty((0, 3), dtype=DTYPE, device=self.device)
-        self._LZbuf = SquareBuffer(self.device)
-        self._LZ = self._LZbuf.matrix  # the Cholesky factor of K_ZZ + jitter I, bordered as Z grows
+        self._LZ = LowerTriangular(
+            self.device
+        )  # the factor of K_ZZ + jitter I, bordered as Z grows
         self._cells: dict[tuple[int, int, int], list[np.ndarray]] = {}  # inducing points by voxel
         self._X = torch.empty((0, 3), dtype=DTYPE, device=self.device)
         self._y = torch.empty(0, dtype=DTYPE, device=self.device)
-        self._LBbuf = SquareBuffer(self.device)
-        self._LB = self._LBbuf.matrix  # the Cholesky factor of B = I + A Aᵀ
+        self._LB = LowerTriangular(self.device)  # the Cholesky factor of B = I + A Aᵀ
         self._c = torch.empty(0, dtype=DTYPE, device=self.device)  # A (y - m) / σ
         self._beta = self._c  # L_B⁻¹ c
         self._w: torch.Tensor | None = None  # Σ⁻¹ K_ZX (y - m) / σ² = L_Z⁻ᵀ L_B⁻ᵀ β
@@ -161,11 +226,11 @@ class InducingGP(TrainingSet):
 
     def _solve_L(self, b: torch.Tensor) -> torch.Tensor:
         """L_Z⁻¹ b for b (M, k)."""
-        return torch.linalg.solve_triangular(self._LZ, b, upper=False)
+        return self._LZ.solve(b)
 
     def _solve_Lt(self, b: torch.Tensor) -> torch.Tensor:
         """L_Z⁻ᵀ b for b (M, k)."""
-        return torch.linalg.solve_triangular(self._LZ.T, b, upper=True)
+        return self._LZ.solve_t(b)
 
     def add(self, points, values, next_query=None) -> None:
         """Append points (m, 3) with targets (m,): those farther than the spacing from every
@@ -181,9 +246,7 @@ class InducingGP(TrainingSet):
             self._grow(self._t(fresh))
         self._absorb(Xn, yn - self.prior_mean)
         self._X, self._y = torch.cat([self._X, Xn]), torch.cat([self._y, yn])
-        self._beta = torch.linalg.solve_triangular(
-            self._LB, self._c.unsqueeze(1), upper=False
-        ).squeeze(1)
+        self._beta = self._LB.solve(self._c.unsqueeze(1)).squeeze(1)
         self._w = None
 
     def remove(self, indices) -> None:
@@ -244,8 +307,7 @@ class InducingGP(TrainingSet):
         if m1 == 0:
             assert self.n == 0, "data without inducing points"
             self._border_LZ(Z2, L21t, L22)
-            self._LB = self._LBbuf.grow(m2)
-            self._LB.copy_(eye2)  # B = I: no data yet
+            self._LB.identity(m2)  # B = I: no data yet
             self._c = torch.zeros(m2, dtype=DTYPE, device=self.device)
             return
         # The sums over the data: only the points within the kernel's reach of a new inducing point
@@ -271,7 +333,7 @@ class InducingGP(TrainingSet):
         H = self._solve_L(T) / sigma  # (M1, M')
         # E L21ᵀ, E = B11 - I = A1 A1ᵀ: (M1, M'). As rows (L21 L_B) L_Bᵀ: MKL multiplies a
         # transposed M x M matrix into a few columns ten times slower than this on AMD (BENCHMARKS)
-        EL = ((L21t.T @ self._LB) @ self._LB.T - L21t.T).T
+        EL = (self._LB.left_t(self._LB.left(L21t.T)) - L21t.T).T
         B21 = torch.linalg.solve_triangular(L22, H.T / sigma - EL.T, upper=False)
         inner = PPt / self.noise_var - (H.T @ L21t + L21t.T @ H) / sigma + L21t.T @ EL
         B22 = torch.linalg.solve_triangular(
@@ -282,19 +344,19 @@ class InducingGP(TrainingSet):
             L22, (Pe / self.noise_var - L21t.T @ self._c).unsqueeze(1), upper=False
         ).squeeze(1)
         # border L_B: [[L11, 0], [B21 L11⁻ᵀ, chol(B22 - L21 L21ᵀ)]]
-        LB21 = torch.linalg.solve_triangular(self._LB, B21.T, upper=False).T
+        LB21 = self._LB.solve(B21.T).T
         LB22 = self._cholesky(B22 - LB21 @ LB21.T, "adding inducing points")
-        LB = self._LBbuf.grow(m1 + m2)
-        LB[:m1, m1:], LB[m1:, :m1], LB[m1:, m1:] = 0.0, LB21, LB22
-        self._LB, self._c = LB, torch.cat([self._c, c2])
+        self._LB.grow(m1 + m2)
+        self._LB.set_rows(m1, torch.cat([LB21, LB22], 1))
+        self._c = torch.cat([self._c, c2])
         self._border_LZ(Z2, L21t, L22)
 
     def _border_LZ(self, Z2: torch.Tensor, L21t: torch.Tensor, L22: torch.Tensor) -> None:
         """Z += Z2 and L_Z = [[L11, 0], [L21, L22]]."""
         m1 = self.m
-        LZ = self._LZbuf.grow(m1 + len(Z2))
-        LZ[:m1, m1:], LZ[m1:, :m1], LZ[m1:, m1:] = 0.0, L21t.T, L22
-        self._Z, self._LZ = torch.cat([self._Z, Z2]), LZ
+        self._LZ.grow(m1 + len(Z2))
+        self._LZ.set_rows(m1, torch.cat([L21t.T, L22], 1))
+        self._Z = torch.cat([self._Z, Z2])
 
     def _absorb(self, Xn: torch.Tensor, en: torch.Tensor) -> None:
         """B += A_n A_nᵀ and c += A_n e_n / σ for new data (A_n = L_Z⁻¹ K_Zn / σ): a few points
@@ -304,26 +366,23 @@ class InducingGP(TrainingSet):
         if len(Xn) <= UPDATE_RANK_MAX:
             An = self._solve_L(self.kernel(self._Z, Xn)) / sigma
             self._c.addmv_(An, en / sigma)
-            cholesky_update(self._LB, An)
+            self._LB.update(An)
             return
-        B = self._LB @ self._LB.T
+        L = self._LB.dense()
+        B = L @ L.T
+        del L
         step = max(1, DATA_CHUNK_ELEMENTS // max(self.m, 1))
         for i in range(0, len(Xn), step):
             An = self._solve_L(self.kernel(self._Z, Xn[i : i + step])) / sigma
             B.addmm_(An, An.T)
             self._c.addmv_(An, en[i : i + step] / sigma)
-        self._LB = self._cholesky(B, "factorising the inducing points' B", out=self._LB)
+        L = self._cholesky(B, "factorising the inducing points' B")
+        del B
+        self._LB.assign(L)
 
-    def _cholesky(
-        self, A: torch.Tensor, doing: str, out: torch.Tensor | None = None
-    ) -> torch.Tensor:
-        """The lower Cholesky factor of A (into out, a contiguous buffer, where given)."""
-        if out is None:
-            L, info = torch.linalg.cholesky_ex(A)
-        else:
-            L, info = torch.linalg.cholesky_ex(
-                A, out=(out, torch.empty((), dtype=torch.int32, device=A.device))
-            )
+    def _cholesky(self, A: torch.Tensor, doing: str) -> torch.Tensor:
+        """The lower Cholesky factor of A."""
+        L, info = torch.linalg.cholesky_ex(A)
         if int(info) != 0:
             raise GPError(
                 f"{self.kernel!r}: a matrix of the inducing-point GP is not positive definite "
@@ -336,7 +395,7 @@ class InducingGP(TrainingSet):
     def weights(self) -> torch.Tensor:
         """w = Σ⁻¹ K_ZX (y - m) / σ²: the mean is m + k(x, Z) w."""
         if self._w is None:
-            v = torch.linalg.solve_triangular(self._LB.T, self._beta.unsqueeze(1), upper=True)
+            v = self._LB.solve_t(self._beta.unsqueeze(1))
             self._w = self._solve_Lt(v).squeeze(1)
         return self._w
 
@@ -365,7 +424,7 @@ class InducingGP(TrainingSet):
             # -2 ∂aᵀa + 2 ∂bᵀb from the same two solves; the mean from bᵀβ
             dK = G.unsqueeze(0) * (Xq.T.unsqueeze(2) - Z.T.unsqueeze(1))  # (3, q, M)
             a = self._solve_L(torch.cat([K, dK.reshape(-1, len(Z))]).T)  # (M, 4q)
-            b = torch.linalg.solve_triangular(self._LB, a, upper=False)
+            b = self._LB.solve(a)
             mb = b.T @ self._beta
             aa = (a[:, q:].reshape(-1, 3, q) * a[:, :q].unsqueeze(1)).sum(0)  # (3, q)
             bb = (b[:, q:].reshape(-1, 3, q) * b[:, :q].unsqueeze(1)).sum(0)
@@ -384,11 +443,11 @@ class InducingGP(TrainingSet):
             out["mean_grad"] = Xq * Gw.sum(1, keepdim=True) - Gw @ Z
         if variance:
             a = self._solve_L(K.T)  # (M, q)
-            b = torch.linalg.solve_triangular(self._LB, a, upper=False)
+            b = self._LB.solve(a)
             out["var"] = (self.kernel.variance - (a * a).sum(0) + (b * b).sum(0)).clamp_min_(0.0)
             if gradients:
                 # ∇σ² = -2 ∇kᵀ v, v = K_ZZ⁻¹ k - Σ⁻¹ k = L_Z⁻ᵀ (a - L_B⁻ᵀ b)
-                v = self._solve_Lt(a - torch.linalg.solve_triangular(self._LB.T, b, upper=True))
+                v = self._solve_Lt(a - self._LB.solve_t(b))
                 Gv = G * v.T
                 out["var_grad"] = -2.0 * (Xq * Gv.sum(1, keepdim=True) - Gv @ Z)
         return out
@@ -401,5 +460,5 @@ class InducingGP(TrainingSet):
         if self.n == 0:
             return prior.cpu().numpy()
         a = self._solve_L(self.kernel(self._Z, Xq))
-        b = torch.linalg.solve_triangular(self._LB, a, upper=False)
+        b = self._LB.solve(a)
         return (prior - a.T @ a + b.T @ b).cpu().numpy()

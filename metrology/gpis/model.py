@@ -100,6 +100,31 @@ def make_gp(cfg: GpisSection, prior_mean: float, spacing_mm: float) -> GaussianP
     return ExactGP(kernel, cfg.noise_std, prior_mean=prior_mean, device=cfg.device)
 
 
+class ParkedGP:
+    """A GP's training set without its posterior: what the E-GPIS keeps once the exploration is
+    over (`ERGPIS.park_exploration`), for the checkpoint and the stats. `restore` builds the GP
+    again from it (on the same inducing points: they are picked in the data's order)."""
+
+    def __init__(self, gp: GaussianProcess):
+        self.kernel, self.prior_mean, self.noise_var = gp.kernel, gp.prior_mean, gp.noise_var
+        self.device = gp.device
+        self.X, self.y = gp.X, gp.y
+        self.n = len(self.X)
+        self.m = gp.m if isinstance(gp, InducingGP) else 0  # its inducing points, 0 when exact
+        self._spacing_mm = gp.spacing_mm if isinstance(gp, InducingGP) else None
+
+    def restore(self) -> GaussianProcess:
+        """The GP again, factorised from the training set."""
+        noise, device = self.noise_var**0.5, str(self.device)
+        gp: GaussianProcess = (
+            ExactGP(self.kernel, noise, prior_mean=self.prior_mean, device=device)
+            if self._spacing_mm is None
+            else InducingGP(self.kernel, noise, self.prior_mean, device, self._spacing_mm)
+        )
+        gp.add(self.X, self.y)
+        return gp
+
+
 class ERGPIS:
     """The two GPs over one set of contacts and void points; model = 'er' or 'single'."""
 
@@ -107,7 +132,7 @@ class ERGPIS:
         self.cfg = cfg
         self.rng = rng
         er = cfg.model == "er"  # then E-GPIS only explores; else it is the surface GP as well
-        self.egpis = make_gp(
+        self.egpis: GaussianProcess | ParkedGP = make_gp(
             cfg, 1.0, cfg.exploration_spacing_mm if er else cfg.inducing_spacing_mm
         )
         self.rgpis = make_gp(cfg, 0.0, cfg.inducing_spacing_mm) if er else None
@@ -129,6 +154,19 @@ class ERGPIS:
     @property
     def device(self):
         return self.egpis.device
+
+    def park_exploration(self) -> None:
+        """In the er model, once the exploration is over: the E-GPIS's posterior dropped (nothing
+        after the exploration asks σ²_E, and its factors are a tenth to a third of a large part's
+        memory), its training set kept; whatever asks it again rebuilds it first."""
+        if self.rgpis is not None and not isinstance(self.egpis, ParkedGP):
+            self.egpis = ParkedGP(self.egpis)
+
+    def _explorer(self) -> GaussianProcess:
+        """The E-GPIS, rebuilt first if it was parked."""
+        if isinstance(self.egpis, ParkedGP):
+            self.egpis = self.egpis.restore()
+        return self.egpis
 
     # --- training ---------------------------------------------------------------------
 
@@ -164,7 +202,7 @@ class ERGPIS:
         ahead = (
             None if next_query is None else np.asarray(next_query, dtype=np.float64).reshape(1, 3)
         )
-        self.egpis.add(
+        self._explorer().add(
             np.r_[contacts, void], np.r_[np.zeros(len(contacts)), np.ones(len(void))], ahead
         )
         self.contacts = np.r_[self.contacts, contacts]
@@ -177,7 +215,7 @@ class ERGPIS:
                 np.r_[contacts, aux], np.r_[np.ones(len(contacts)), np.zeros(len(aux))], ahead
             )
         if self.cfg.max_points is not None:
-            self._bound(self.egpis)
+            self._bound(self._explorer())
             if self.rgpis is not None:
                 self._bound(self.rgpis)
         self.scale_up()
@@ -190,17 +228,11 @@ class ERGPIS:
         that the exact GP's query and update cost milliseconds and the run is the exact run."""
         if self.cfg.solver != "auto":
             return
-        er = self.rgpis is not None
-        for name, spacing in (
-            ("egpis", self.cfg.exploration_spacing_mm if er else self.cfg.inducing_spacing_mm),
-            ("rgpis", self.cfg.inducing_spacing_mm),
-        ):
+        for name in ("egpis", "rgpis"):
             gp = getattr(self, name)
             if isinstance(gp, ExactGP) and gp.n > self.cfg.exact_max_points:
                 started = time.perf_counter()
-                scaled = InducingGP(
-                    gp.kernel, gp.noise_var**0.5, gp.prior_mean, str(gp.device), spacing
-                )
+                scaled = self._on_inducing(name)
                 scaled.add(gp.X, gp.y)
                 setattr(self, name, scaled)
                 self.scaled_up.append(
@@ -208,6 +240,18 @@ class ERGPIS:
                     f"points ({gp.n:,}): on {scaled.m:,} inducing points from here "
                     f"({time.perf_counter() - started:.1f} s)"
                 )
+
+    def _on_inducing(self, name: str) -> InducingGP:
+        """An empty inducing-point GP for 'egpis' or 'rgpis', with that GP's kernel, noise and prior
+        mean, at its spacing."""
+        gp = getattr(self, name)
+        er = self.rgpis is not None
+        spacing = (
+            self.cfg.exploration_spacing_mm
+            if name == "egpis" and er
+            else self.cfg.inducing_spacing_mm
+        )
+        return InducingGP(gp.kernel, gp.noise_var**0.5, gp.prior_mean, str(gp.device), spacing)
 
     def _auxiliary(self, n: int) -> np.ndarray:
         """n R-GPIS auxiliary points drawn uniformly from the explored void volume.
@@ -241,7 +285,7 @@ class ERGPIS:
         contact the model is still unsure about, or one
         whose measured force normal disagrees with the surface the model predicts there by more
         than FILTER_NORMAL_DEG."""
-        var = self.egpis.predict(contacts)["var"]
+        var = self._explorer().predict(contacts)["var"]
         keep = var > 0.01 * self.cfg.signal_variance
         known = np.linalg.norm(normals, axis=1) > 0
         if np.any(~keep & known):
@@ -300,9 +344,16 @@ class ERGPIS:
         )
         model._contact_voxels.novel(model.contacts)
         model._void_voxels.novel(model.void)
-        model.egpis.add(state["e_X"], state["e_y"])
-        if model.rgpis is not None and "r_X" in state:
-            model.rgpis.add(state["r_X"], state["r_y"])
+        for name, key in (("egpis", "e"), ("rgpis", "r")):
+            if getattr(model, name) is None or f"{key}_X" not in state:
+                continue
+            X, y = np.asarray(state[f"{key}_X"]), np.asarray(state[f"{key}_y"])
+            if cfg.solver == "auto" and len(X) > cfg.exact_max_points:
+                # straight onto inducing points, as the run had scaled up: the same inducing
+                # points (picked in the data's order), and no exact factor of every point first
+                # (9.6 GB for the large dome's E-GPIS)
+                setattr(model, name, model._on_inducing(name))
+            getattr(model, name).add(X, y)
         model.scale_up()
         model.updates = int(state["updates"])
         return model
@@ -312,12 +363,12 @@ class ERGPIS:
     def _surface_gp(self) -> tuple[GaussianProcess, float]:
         """The GP whose mean defines the surface, and the sign making its gradient point to the
         material."""
-        return (self.rgpis, 1.0) if self.rgpis is not None else (self.egpis, -1.0)
+        return (self.rgpis, 1.0) if self.rgpis is not None else (self._explorer(), -1.0)
 
     def query(self, x) -> ProbeQuery:
         """What the planner needs at the probe-centre position x (3,) mm (see ProbeQuery)."""
         x = np.asarray(x, dtype=np.float64).reshape(1, 3)
-        e = self.egpis.predict(x, gradients=True)
+        e = self._explorer().predict(x, gradients=True)
         gp, sign = self._surface_gp()
         r = gp.predict(x, variance=False, gradients=True) if gp is not self.egpis else e
         grad = r["mean_grad"][0]
@@ -443,7 +494,7 @@ class ERGPIS:
 
     def exploration_variance(self, points) -> np.ndarray:
         """σ²_E (n,) at points (n, 3) mm: the global policy's utility before the penalty."""
-        return self.egpis.predict(check_points(points))["var"]
+        return self._explorer().predict(check_points(points))["var"]
 
     def _contact_levels(self) -> np.ndarray:
         """The surface GP's mean at every contact."""

@@ -862,6 +862,7 @@ class Run:
         reconstruction metrics and surface_mesh.ply."""
         assert self.model is not None and self.mesh is not None
         job, model = self.job, self.model
+        model.park_exploration()  # the surface is the R-GPIS's: the E-GPIS's memory goes back
         t0 = time.perf_counter()
         radius = self.calibration.tip_radius_mm
         source = (
