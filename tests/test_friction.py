@@ -10,6 +10,7 @@ import pytest
 from metrology.config import CellSection, FrictionRegion
 from metrology.control import ExplorerState, TipSensing, sense_contacts
 from metrology.gpis import FrictionMap, strokes
+from metrology.gpis.friction import FRICTION_PRIOR_SD, FRICTION_TILE_TOLERANCE
 from metrology.outputs.rundir import RunDirectory
 from metrology.run import run_job
 from metrology.run.recorder import Checkpoint, Recorder
@@ -64,6 +65,24 @@ def test_the_map_recovers_two_frictions_and_knows_where_it_has_not_been():
     assert np.median(sd[seen]) < 0.03 and np.median(sd[q[:, 1] > 40]) > 0.12  # the prior's 0.15
     with pytest.raises(ValueError, match="no sliding contact"):
         FrictionMap(x[:3], np.full(3, np.nan))
+
+
+def test_a_map_of_many_voxels_answered_by_tiles_is_the_one_gps_within_the_tolerance():
+    """Past its exact size the map is answered tile by tile (bounded memory on a large part): its μ
+    and sd within FRICTION_TILE_TOLERANCE of the one GP's on the same voxels, the prior far away."""
+    rng = np.random.default_rng(3)
+    xy = rng.uniform(-40, 40, (6000, 2))
+    x = np.c_[xy, 20 * np.exp(-(xy**2).sum(1) / (2 * 25**2))]
+    truth = 0.3 + 0.15 * np.sin(xy[:, 0] / 12) * np.cos(xy[:, 1] / 9) + 0.1 * (xy[:, 0] > 10)
+    mu = truth + rng.normal(scale=0.04, size=len(x))
+    tiled, one = FrictionMap(x, mu, exact_max=300), FrictionMap(x, mu)
+    assert tiled.tiled and not one.tiled and len(one.points) > 1000
+    qxy = rng.uniform(-45, 45, (3000, 2))
+    q = np.r_[np.c_[qxy, 20 * np.exp(-(qxy**2).sum(1) / (2 * 25**2))], [[0.0, 0.0, 500.0]]]
+    (m1, s1), (m0, s0) = tiled.predict(q), one.predict(q)
+    assert np.abs(m1 - m0).max() <= FRICTION_TILE_TOLERANCE
+    assert np.abs(s1 - s0).max() <= FRICTION_TILE_TOLERANCE
+    assert m1[-1] == pytest.approx(one.median) and s1[-1] == pytest.approx(FRICTION_PRIOR_SD)
 
 
 def test_strokes_break_where_the_probe_jumps_or_stops_sliding():
