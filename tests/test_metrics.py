@@ -66,6 +66,18 @@ def test_reference_excludes_surfaces_the_probe_cannot_get_to():
     assert np.linalg.norm(reachable[:, :2], axis=1).max() < 61  # pocket walls only (ears reach 60)
 
 
+def test_the_reachable_space_asked_in_slabs_is_the_same(monkeypatch):
+    """The free space's voxels go to the mesh a few x-slabs at a time (bounded memory on a large
+    workspace): the same reference points as asked all at once."""
+    import metrology.measure.metrics as metrics
+
+    mesh = PARTS["obj4"].mesh()
+    box = ([-65, -65, -8], [65, 65, -2])
+    whole = reference_samples(mesh, *box, 10.0, start_mm=[0, 0, -5])
+    monkeypatch.setattr(metrics, "REACH_QUERY_POINTS", 1000)  # one x-slab at a time, and less
+    np.testing.assert_array_equal(reference_samples(mesh, *box, 10.0, start_mm=[0, 0, -5]), whole)
+
+
 def test_section_of_a_sloped_flank_is_taken_at_the_plane():
     """A 45° cone: the band ±0.5 mm spans ±0.5 mm of radius; with normals the section is exact."""
     rng = np.random.default_rng(3)

@@ -22,6 +22,7 @@ from metrology.geometry import ClosestPoints, carry_to_z, check_points, min_encl
 REFERENCE_SAMPLES = 2000
 REACH_TOLERANCE_MM = 0.05
 REACH_VOXEL_MM = 1.0
+REACH_QUERY_POINTS = 500_000  # voxel centres asked of the mesh at once
 
 
 @dataclass(frozen=True)
@@ -105,8 +106,14 @@ def _connected_free_space(surface, lo, hi, radius, start_mm):
     step = REACH_VOXEL_MM
     shape = np.maximum(np.ceil((hi - lo) / step).astype(int) + 1, 1)
     axes = [lo[i] + step * np.arange(shape[i]) for i in range(3)]
-    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-    free = (surface.distances(grid) >= radius).reshape(shape)
+    free = np.empty(shape, dtype=bool)
+    # a few x-slabs at a time: the whole grid at once took 0.4 GB on the large dome's workspace
+    slabs = max(1, REACH_QUERY_POINTS // int(shape[1] * shape[2]))
+    for i in range(0, shape[0], slabs):
+        grid = np.stack(np.meshgrid(axes[0][i : i + slabs], *axes[1:], indexing="ij"), axis=-1)
+        free[i : i + slabs] = (surface.distances(grid.reshape(-1, 3)) >= radius).reshape(
+            grid.shape[:3]
+        )
     labels, _ = ndimage.label(free)
     index = tuple(
         np.clip(np.round((np.asarray(start_mm, float) - lo) / step).astype(int), 0, shape - 1)
