@@ -312,8 +312,8 @@ def reevaluate(
             "-j",
             exists=True,
             dir_okay=False,
-            help="The job whose [[features]], [[alignments]], [measure], [surface] and [report] "
-            "to measure the run by; its [part] and probe must be the run's.",
+            help="The job whose \\[\\[features]], \\[\\[alignments]], \\[measure], \\[surface] and "
+            "\\[report] to measure the run by; its \\[part] and probe must be the run's.",
         ),
     ],
     out: Annotated[

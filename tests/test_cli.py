@@ -192,3 +192,25 @@ def test_progress_off_a_terminal_is_plain_lines_on_stderr_then_each_stage(capsys
     assert lines[0] == "exploring: 0 of 20 updates done" and len(lines) == 12
     assert "uncertainty at the probe 1.50e-03" in lines[-2] and " left" in lines[-2]
     assert lines[-1] == "reconstructing the surface …"
+
+
+def test_every_commands_help_keeps_its_bracketed_job_tables(capsys, monkeypatch):
+    """Help texts name job tables in brackets ([part], [[features]]); rich takes an unescaped
+    bracket for markup and drops it, leaving "its  and probe"."""
+    import click
+    import typer
+
+    from metrology.cli import app
+
+    monkeypatch.setenv("COLUMNS", "300")
+    root = typer.main.get_command(app)
+
+    def commands(group, path):
+        for name, command in getattr(group, "commands", {}).items():
+            yield [*path, name]
+            yield from commands(command, [*path, name])
+
+    for path in commands(root, []):
+        assert main([*path, "--help"]) == 0
+        out = click.unstyle(capsys.readouterr().out)
+        assert "[]" not in out and "its  and" not in out, (path, out)
