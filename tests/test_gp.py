@@ -223,3 +223,18 @@ def test_covariance_is_the_joint_posterior_of_a_fit_from_scratch():
     cov = gp.covariance(q)
     np.testing.assert_allclose(cov, expected, atol=1e-10)
     np.testing.assert_allclose(np.diag(cov), gp.predict(q)["var"], atol=1e-12)
+
+
+def test_returning_freed_memory_is_safe_without_glibc(monkeypatch):
+    """malloc_trim where glibc has it; elsewhere (no such library or function) nothing happens."""
+    import ctypes
+
+    from metrology.gpis.gp import return_freed_memory
+
+    return_freed_memory()  # this machine's glibc
+
+    def missing(name):
+        raise OSError(f"{name}: cannot open shared object file")
+
+    monkeypatch.setattr(ctypes, "CDLL", missing)
+    return_freed_memory()

@@ -28,6 +28,8 @@ rides on the append's (`add(..., next_query=x)`): one pass over the factor serve
 
 from __future__ import annotations
 
+import ctypes
+import sys
 from typing import Protocol
 
 import numpy as np
@@ -83,6 +85,19 @@ class GaussianProcess(Protocol):
     ) -> dict[str, np.ndarray]: ...
 
     def covariance(self, points) -> np.ndarray: ...
+
+
+def return_freed_memory() -> None:
+    """Give the C heap's free pages back to the system (glibc's malloc_trim) after a large GP's
+    factors are dropped: blocks under glibc's mmap threshold (which rises as large blocks are freed)
+    stay in its heap when freed, and the process's memory reads as if they were still held. A
+    no-op where the C library has no malloc_trim."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):  # not glibc (musl, …): nothing to trim with
+        pass
 
 
 def resolve_device(name: str = "auto") -> torch.device:

@@ -20,7 +20,7 @@ from metrology.config import GpisSection
 from metrology.geometry import check_points
 from metrology.gpis import extraction
 from metrology.gpis.extraction import SurfaceMesh, SurfacePoints
-from metrology.gpis.gp import ExactGP, GaussianProcess
+from metrology.gpis.gp import ExactGP, GaussianProcess, return_freed_memory
 from metrology.gpis.inducing import InducingGP
 from metrology.gpis.kernels import make_kernel
 from metrology.gpis.uncertainty import RHO_CAP, ContactScatter, PosteriorErrors
@@ -161,6 +161,7 @@ class ERGPIS:
         memory), its training set kept; whatever asks it again rebuilds it first."""
         if self.rgpis is not None and not isinstance(self.egpis, ParkedGP):
             self.egpis = ParkedGP(self.egpis)
+            return_freed_memory()
 
     def _explorer(self) -> GaussianProcess:
         """The E-GPIS, rebuilt first if it was parked."""
@@ -232,12 +233,14 @@ class ERGPIS:
             gp = getattr(self, name)
             if isinstance(gp, ExactGP) and gp.n > self.cfg.exact_max_points:
                 started = time.perf_counter()
-                scaled = self._on_inducing(name)
+                scaled, n = self._on_inducing(name), gp.n
                 scaled.add(gp.X, gp.y)
                 setattr(self, name, scaled)
+                del gp  # the exact factor: its memory goes back
+                return_freed_memory()
                 self.scaled_up.append(
                     f"{'E' if name == 'egpis' else 'R'}-GPIS past {self.cfg.exact_max_points:,} "
-                    f"points ({gp.n:,}): on {scaled.m:,} inducing points from here "
+                    f"points ({n:,}): on {scaled.m:,} inducing points from here "
                     f"({time.perf_counter() - started:.1f} s)"
                 )
 

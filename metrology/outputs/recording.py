@@ -16,7 +16,7 @@ import numpy as np
 import trimesh
 
 from metrology.control import POLICY_CODES, POLICY_COLOURS, IterationRecord
-from metrology.outputs.report import FRICTION_MAP_SD, FRICTION_MAP_SPAN
+from metrology.outputs.report import FRICTION_MAP_SD, FRICTION_MAP_SPAN, read_trace
 from metrology.outputs.rundir import RunDirectory
 
 FORCE_ARROW_EVERY = 50  # trace rows between force arrows
@@ -39,7 +39,6 @@ def write_recording(
     each surface point's signed deviation from it, coloured over ±limit_mm; friction: (points,
     μ, sd) — the friction map at the measured surface's points, coloured as the report's map
     where its sd is below FRICTION_MAP_SD, grey elsewhere."""
-    import pyarrow.parquet as pq
     import rerun as rr
 
     rec = rr.RecordingStream("metrology")
@@ -58,7 +57,7 @@ def write_recording(
     )
     trace_file = run_dir.file("trace.parquet")
     if trace_file.exists():
-        t = pq.read_table(trace_file).to_pydict()
+        t = read_trace(trace_file)
         pos = np.c_[t["reported_x_mm"], t["reported_y_mm"], t["reported_z_mm"]]
         policy = np.asarray(t["policy"])
         names = {code: name for name, code in POLICY_CODES.items()}

@@ -359,14 +359,21 @@ def build_context(
 # --- data ----------------------------------------------------------------------------------
 
 
+def read_trace(path: Path) -> dict[str, np.ndarray]:
+    """trace.parquet as numpy columns, straight from Arrow's buffers (through Python lists, the
+    large dome's 250,000 rows took 0.15 GB for a moment)."""
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(path)
+    return {name: table.column(name).to_numpy() for name in table.column_names}
+
+
 def _read(path: Path, parse: Callable[[str], Any] | None) -> Any:
     """A run file, parsed: text by `parse`, trace.parquet as columns, surface.ply as its points;
     a damaged one is a MetrologyError naming it (the report cannot be made without it)."""
     try:
         if path.suffix == ".parquet":
-            import pyarrow.parquet as pq
-
-            return {k: np.asarray(v) for k, v in pq.read_table(path).to_pydict().items()}
+            return read_trace(path)
         if path.suffix == ".ply":
             return read_points(path)[0]
         assert parse is not None
