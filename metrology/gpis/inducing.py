@@ -202,9 +202,8 @@ class InducingGP(TrainingSet):
     def _reset(self) -> None:
         """No data and no inducing points."""
         self._Z = torch.empty((0, 3), dtype=DTYPE, device=self.device)
-        self._LZ = LowerTriangular(
-            self.device
-        )  # the factor of K_ZZ + jitter I, bordered as Z grows
+        # the Cholesky factor of K_ZZ + jitter I, bordered as Z grows
+        self._LZ = LowerTriangular(self.device)
         self._cells: dict[tuple[int, int, int], list[np.ndarray]] = {}  # inducing points by voxel
         self._X = torch.empty((0, 3), dtype=DTYPE, device=self.device)
         self._y = torch.empty(0, dtype=DTYPE, device=self.device)

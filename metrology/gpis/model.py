@@ -102,8 +102,7 @@ def make_gp(cfg: GpisSection, prior_mean: float, spacing_mm: float) -> GaussianP
 
 class ParkedGP:
     """A GP's training set without its posterior: what the E-GPIS keeps once the exploration is
-    over (`ERGPIS.park_exploration`), for the checkpoint and the stats. `restore` builds the GP
-    again from it (on the same inducing points: they are picked in the data's order)."""
+    over (`ERGPIS.park_exploration`), for the checkpoint and the stats."""
 
     def __init__(self, gp: GaussianProcess):
         self.kernel, self.prior_mean, self.noise_var = gp.kernel, gp.prior_mean, gp.noise_var
@@ -111,18 +110,6 @@ class ParkedGP:
         self.X, self.y = gp.X, gp.y
         self.n = len(self.X)
         self.m = gp.m if isinstance(gp, InducingGP) else 0  # its inducing points, 0 when exact
-        self._spacing_mm = gp.spacing_mm if isinstance(gp, InducingGP) else None
-
-    def restore(self) -> GaussianProcess:
-        """The GP again, factorised from the training set."""
-        noise, device = self.noise_var**0.5, str(self.device)
-        gp: GaussianProcess = (
-            ExactGP(self.kernel, noise, prior_mean=self.prior_mean, device=device)
-            if self._spacing_mm is None
-            else InducingGP(self.kernel, noise, self.prior_mean, device, self._spacing_mm)
-        )
-        gp.add(self.X, self.y)
-        return gp
 
 
 class ERGPIS:
@@ -164,9 +151,17 @@ class ERGPIS:
             return_freed_memory()
 
     def _explorer(self) -> GaussianProcess:
-        """The E-GPIS, rebuilt first if it was parked."""
+        """The E-GPIS, rebuilt from its training set first if it was parked (on inducing points
+        where it had been: the same ones, picked in the data's order)."""
         if isinstance(self.egpis, ParkedGP):
-            self.egpis = self.egpis.restore()
+            parked = self.egpis
+            gp = (
+                self._on_inducing("egpis")
+                if parked.m
+                else make_gp(self.cfg, parked.prior_mean, self.cfg.exploration_spacing_mm)
+            )
+            gp.add(parked.X, parked.y)
+            self.egpis = gp
         return self.egpis
 
     # --- training ---------------------------------------------------------------------
