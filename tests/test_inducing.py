@@ -121,19 +121,25 @@ def test_bad_spacing_is_refused():
         GpisSection(solver="inducing", inducing_spacing_mm=0.1)
 
 
-def test_an_unfactorisable_b_names_the_way_out(monkeypatch):
+def test_an_unfactorisable_matrix_names_the_way_out(monkeypatch):
+    """A factorisation that fails (in place through SciPy on the CPU, or torch's) is a GPError that
+    says what to change, not LAPACK's message."""
+    import scipy.linalg
+
     X, y = labelled(np.random.default_rng(6), n=100)
+
+    def fails(*args, **kwargs):
+        raise scipy.linalg.LinAlgError("2-th leading minor of the array is not positive definite")
+
+    monkeypatch.setattr(scipy.linalg, "cholesky", fails)
     ind = InducingGP(make_kernel("se", 10.0), 0.05, 1.0, "cpu", SPACING)
-    real = torch.linalg.cholesky_ex  # K_ZZ's (into a column-major buffer) goes through; B's fails
-
-    def cholesky_ex(A, **kw):
-        if kw and kw["out"][0].stride(0) == 1:
-            return real(A, **kw)
-        return A, torch.tensor(1, dtype=torch.int32)
-
-    monkeypatch.setattr(torch.linalg, "cholesky_ex", cholesky_ex)
     with pytest.raises(GPError, match="solver = 'exact'"):
         ind.add(X, y)
+    monkeypatch.setattr(
+        torch.linalg, "cholesky_ex", lambda A, **kw: (A, torch.tensor(1, dtype=torch.int32))
+    )
+    with pytest.raises(GPError, match="raise gpis.inducing_spacing_mm"):
+        ind._cholesky(torch.eye(3, dtype=torch.float64), "testing")
 
 
 def test_er_gpis_on_inducing_points_finds_the_same_bore_surface_and_uncertainty():
@@ -224,3 +230,24 @@ def test_a_panelled_triangle_grows_solves_multiplies_and_updates_as_the_square_d
     np.testing.assert_allclose(L.dense().numpy(), expected, rtol=1e-9, atol=1e-9)
     L.identity(5)
     np.testing.assert_array_equal(L.dense().numpy(), np.eye(5))
+
+
+def test_the_panelled_triangle_borders_and_squares_as_the_dense_one():
+    """LowerTriangular.border writes new rows where they go; gram() is L Lᵀ block by block; the
+    in-place factorisation gives torch's factor and leaves zeros above the diagonal."""
+    rng = np.random.default_rng(3)
+    L = LowerTriangular(torch.device("cpu"), rows=64)
+    dense = np.zeros((0, 0))
+    for k in (50, 1, 90, 64):  # across panel boundaries
+        m = len(dense)
+        left, corner = rng.normal(size=(k, m)), np.tril(rng.normal(size=(k, k)))
+        L.border(torch.from_numpy(left), torch.from_numpy(corner))
+        dense = np.block([[dense, np.zeros((m, k))], [left, corner]])
+        np.testing.assert_array_equal(L.dense().numpy(), dense)
+    np.testing.assert_allclose(L.gram().numpy(), dense @ dense.T, rtol=0, atol=1e-12)
+    ind = InducingGP(make_kernel("se", 10.0), 0.05, 0.0, "cpu", SPACING)
+    A = torch.from_numpy(dense @ dense.T + np.eye(len(dense)))
+    expected = torch.linalg.cholesky(A)
+    got = ind._cholesky(A.clone(), "testing", overwrite=True)
+    np.testing.assert_allclose(got.numpy(), expected.numpy(), rtol=0, atol=1e-10)
+    assert np.all(np.triu(got.numpy(), 1) == 0)

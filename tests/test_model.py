@@ -108,3 +108,25 @@ def test_a_parked_e_gpis_keeps_its_training_set_and_comes_back_the_same():
         prior = er.cfg.signal_variance
         np.testing.assert_allclose(er.exploration_variance(x), before, rtol=0, atol=1e-8 * prior)
         assert not isinstance(er.egpis, ParkedGP)  # rebuilt by the query
+
+
+def test_a_parked_model_keeps_its_surface_errors_and_frees_its_factors():
+    """Once the part is measured both GPs are parked (the run's files come from its results); a
+    PosteriorErrors made before holds no GP of its own, so it neither keeps the factors alive nor
+    draws differently afterwards: the surface GP is rebuilt to the same posterior."""
+    import weakref
+
+    contacts, void = bore_data(300, np.random.default_rng(8))
+    for solver in ("exact", "inducing"):
+        er = explore(contacts, void, cfg=GpisSection(device="cpu", solver=solver))
+        points = contacts[:30] + 0.01
+        errors = er.surface_errors(points)
+        before = errors.draws(np.arange(30), 4, np.random.default_rng(2))
+        surface = weakref.ref(er.rgpis)
+        er.park()
+        assert isinstance(er.egpis, ParkedGP) and isinstance(er.rgpis, ParkedGP)
+        assert surface() is None  # nothing holds the old posterior
+        after = errors.draws(np.arange(30), 4, np.random.default_rng(2))
+        # rebuilt at once against grown step by step: the same to a nanometre (draws ~0.1 mm)
+        np.testing.assert_allclose(after, before, rtol=0, atol=1e-6)
+        assert not isinstance(er.rgpis, ParkedGP)  # rebuilt by the draw

@@ -373,11 +373,11 @@ def test_a_full_disk_is_an_error_naming_the_file_not_a_crash(
     import metrology.run.recorder as recorder
     import metrology.run.runner as runner
 
-    def full(path, data):
+    def full(path):
         raise OSError(errno.ENOSPC, "No space left on device", str(path))
 
     path = str(write_job(project, exploration={**SHORT, "max_updates": 2}))
-    monkeypatch.setattr(recorder, "atomic_write_bytes", full)
+    monkeypatch.setattr(recorder, "atomic_writer", full)
     run = tmp_path / "run"
     argv = ["run", path, "--out", str(run), "--quiet", "--db", str(tmp_path / "db")]
     assert main(argv) == 1

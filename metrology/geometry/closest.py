@@ -5,6 +5,7 @@ Open3D's stubs lack its Tensor-from-numpy constructor: those calls carry a type:
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -28,16 +29,21 @@ class ClosestPoints:
         n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
         self.face_normals = n / np.linalg.norm(n, axis=1, keepdims=True)
         self.face_offsets = np.einsum("ij,ij->i", self.face_normals, tri[:, 0])
-        # The same as Python floats: the control loop's scalar path reads these per query.
-        self._face_planes = [
+        # Query buffers shared with Open3D: building a tensor per call costs more than the query.
+        self._buffers = {m: np.zeros((m, 3), dtype=np.float32) for m in (1, 2)}
+        self._queries = {m: o3d.core.Tensor.from_numpy(b) for m, b in self._buffers.items()}
+
+    @functools.cached_property
+    def _face_planes(self) -> list[tuple[float, float, float, float]]:
+        """The faces' planes (unit normal, offset) as Python floats: the control loop's scalar
+        path reads these per query. Built on its first call only (0.3 kB a face: 51 MB for the
+        large dome's 175,000, which the reports' and metrics' queries never read)."""
+        return [
             (a, b, c, o)
             for (a, b, c), o in zip(
                 self.face_normals.tolist(), self.face_offsets.tolist(), strict=True
             )
         ]
-        # Query buffers shared with Open3D: building a tensor per call costs more than the query.
-        self._buffers = {m: np.zeros((m, 3), dtype=np.float32) for m in (1, 2)}
-        self._queries = {m: o3d.core.Tensor.from_numpy(b) for m, b in self._buffers.items()}
 
     def closest(self, x: np.ndarray) -> tuple[float, np.ndarray]:
         """Unsigned distance from x (3,) to the surface and the unit direction surface -> x."""

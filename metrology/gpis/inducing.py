@@ -97,6 +97,31 @@ class LowerTriangular:
                 break
             self.panels[k][a - k * self.rows : b - k * self.rows, :b] = values[a - r0 : b - r0, :b]
 
+    def border(self, left: torch.Tensor, corner: torch.Tensor) -> None:
+        """Add k rows [left corner]: left (k, m) the new rows' columns below the present ones,
+        corner (k, k) lower triangular (written where they go, not joined first)."""
+        r0, k = self.m, len(corner)
+        self.grow(r0 + k)
+        for p in range(r0 // self.rows, len(self.panels)):
+            a, b = max(r0, p * self.rows), min((p + 1) * self.rows, r0 + k)
+            if a >= b:
+                break
+            rows = self.panels[p][a - p * self.rows : b - p * self.rows]
+            rows[:, :r0] = left[a - r0 : b - r0]
+            rows[:, r0:b] = corner[a - r0 : b - r0, : b - r0]
+
+    def gram(self) -> torch.Tensor:
+        """The square L Lᵀ (m, m), block by block from the panels (no dense L beside it): for
+        refactorising, where B is the one square held."""
+        out = torch.empty((self.m, self.m), dtype=DTYPE, device=self.device)
+        parts = list(self.blocks())
+        for i, (a0, a1, Pi) in enumerate(parts):
+            for b0, b1, Pj in parts[: i + 1]:
+                out[a0:a1, b0:b1] = Pi[:, :b1] @ Pj.T  # L_j's columns stop at b1
+                if b0 != a0:
+                    out[b0:b1, a0:a1] = out[a0:a1, b0:b1].T
+        return out
+
     def identity(self, m: int) -> None:
         """The m x m identity."""
         self.panels, self.m = [], 0
@@ -112,10 +137,10 @@ class LowerTriangular:
         return out
 
     def assign(self, L: torch.Tensor) -> None:
-        """Hold the lower triangle of the square L (m, m)."""
+        """Hold the square L (m, m), lower triangular (zero above the diagonal)."""
         self.panels, self.m = [], 0
         self.grow(len(L))
-        self.set_rows(0, torch.tril(L) if len(L) else L)
+        self.set_rows(0, L)
 
     def solve(self, b: torch.Tensor) -> torch.Tensor:
         """L⁻¹ b for b (m, q): forward, a panel at a time."""
@@ -300,9 +325,12 @@ class InducingGP(TrainingSet):
         eye2 = torch.eye(m2, dtype=DTYPE, device=self.device)
         Z1 = self._Z
         L21t = self._solve_L(self.kernel(Z1, Z2))  # (M1, M')
-        S22 = self.kernel(Z2, Z2) - L21t.T @ L21t
+        S22 = self.kernel(Z2, Z2)
+        if m1:
+            S22.addmm_(L21t.T, L21t, alpha=-1.0)
         S22.diagonal().add_(JITTER * self.kernel.variance)
-        L22 = self._cholesky(S22, "adding inducing points")
+        L22 = self._cholesky(S22, "adding inducing points", overwrite=True)
+        del S22  # L22 may be its storage (factorised in place on the CPU)
         if m1 == 0:
             assert self.n == 0, "data without inducing points"
             self._border_LZ(Z2, L21t, L22)
@@ -344,17 +372,15 @@ class InducingGP(TrainingSet):
         ).squeeze(1)
         # border L_B: [[L11, 0], [B21 L11⁻ᵀ, chol(B22 - L21 L21ᵀ)]]
         LB21 = self._LB.solve(B21.T).T
-        LB22 = self._cholesky(B22 - LB21 @ LB21.T, "adding inducing points")
-        self._LB.grow(m1 + m2)
-        self._LB.set_rows(m1, torch.cat([LB21, LB22], 1))
+        B22.addmm_(LB21, LB21.T, alpha=-1.0)
+        LB22 = self._cholesky(B22, "adding inducing points", overwrite=True)
+        self._LB.border(LB21, LB22)
         self._c = torch.cat([self._c, c2])
         self._border_LZ(Z2, L21t, L22)
 
     def _border_LZ(self, Z2: torch.Tensor, L21t: torch.Tensor, L22: torch.Tensor) -> None:
         """Z += Z2 and L_Z = [[L11, 0], [L21, L22]]."""
-        m1 = self.m
-        self._LZ.grow(m1 + len(Z2))
-        self._LZ.set_rows(m1, torch.cat([L21t.T, L22], 1))
+        self._LZ.border(L21t.T, L22)
         self._Z = torch.cat([self._Z, Z2])
 
     def _absorb(self, Xn: torch.Tensor, en: torch.Tensor) -> None:
@@ -367,22 +393,37 @@ class InducingGP(TrainingSet):
             self._c.addmv_(An, en / sigma)
             self._LB.update(An)
             return
-        L = self._LB.dense()
-        B = L @ L.T
-        del L
+        B = self._LB.gram()
         step = max(1, DATA_CHUNK_ELEMENTS // max(self.m, 1))
         for i in range(0, len(Xn), step):
             An = self._solve_L(self.kernel(self._Z, Xn[i : i + step])) / sigma
             B.addmm_(An, An.T)
             self._c.addmv_(An, en[i : i + step] / sigma)
-        L = self._cholesky(B, "factorising the inducing points' B")
-        del B
-        self._LB.assign(L)
+        del An
+        self._LB.assign(self._cholesky(B, "factorising the inducing points' B", overwrite=True))
 
-    def _cholesky(self, A: torch.Tensor, doing: str) -> torch.Tensor:
-        """The lower Cholesky factor of A."""
-        L, info = torch.linalg.cholesky_ex(A)
-        if int(info) != 0:
+    def _cholesky(self, A: torch.Tensor, doing: str, overwrite: bool = False) -> torch.Tensor:
+        """The lower Cholesky factor of the symmetric A. overwrite: A is not needed after, and on
+        the CPU the factor is computed in A's own storage (LAPACK's potrf through SciPy: torch's
+        factorisation, even with out=A, holds a second square a while — 0.23 GB at M = 5,384)."""
+        if overwrite and A.device.type == "cpu" and A.is_contiguous() and len(A):
+            from scipy.linalg import LinAlgError, cholesky
+
+            a = A.numpy().T  # A row-major is Aᵀ column-major: its upper factor is our lower one
+            try:
+                U = cholesky(a, lower=False, overwrite_a=True, check_finite=False)
+            except LinAlgError:
+                info = 1
+            else:  # (the other triangle zeroed); written in place, as a column-major a allows
+                if not np.shares_memory(U, a):
+                    A.copy_(torch.from_numpy(U.T))
+                return A
+        else:
+            L, info_t = torch.linalg.cholesky_ex(A)
+            info = int(info_t)
+            if info == 0:
+                return L
+        if info != 0:
             raise GPError(
                 f"{self.kernel!r}: a matrix of the inducing-point GP is not positive definite "
                 f"while {doing} (M = {self.m}, spacing {self.spacing_mm:g} mm); raise "

@@ -102,7 +102,8 @@ def make_gp(cfg: GpisSection, prior_mean: float, spacing_mm: float) -> GaussianP
 
 class ParkedGP:
     """A GP's training set without its posterior: what the E-GPIS keeps once the exploration is
-    over (`ERGPIS.park_exploration`), for the checkpoint and the stats."""
+    over (`ERGPIS.park_exploration`), and both GPs once the part is measured (`ERGPIS.park`), for
+    the checkpoint and the stats."""
 
     def __init__(self, gp: GaussianProcess):
         self.kernel, self.prior_mean, self.noise_var = gp.kernel, gp.prior_mean, gp.noise_var
@@ -122,7 +123,9 @@ class ERGPIS:
         self.egpis: GaussianProcess | ParkedGP = make_gp(
             cfg, 1.0, cfg.exploration_spacing_mm if er else cfg.inducing_spacing_mm
         )
-        self.rgpis = make_gp(cfg, 0.0, cfg.inducing_spacing_mm) if er else None
+        self.rgpis: GaussianProcess | ParkedGP | None = (
+            make_gp(cfg, 0.0, cfg.inducing_spacing_mm) if er else None
+        )
         self.contacts = np.empty((0, 3))
         self.normals = np.empty(
             (0, 3)
@@ -146,23 +149,42 @@ class ERGPIS:
         """In the er model, once the exploration is over: the E-GPIS's posterior dropped (nothing
         after the exploration asks σ²_E, and its factors are a tenth to a third of a large part's
         memory), its training set kept; whatever asks it again rebuilds it first."""
-        if self.rgpis is not None and not isinstance(self.egpis, ParkedGP):
-            self.egpis = ParkedGP(self.egpis)
+        if self.rgpis is not None:
+            self._park("egpis")
+
+    def park(self) -> None:
+        """Once the part is measured: both GPs' posteriors dropped (the run's files are written
+        from its results, not from the GPs), their training sets kept for the checkpoint and the
+        stats; whatever asks either again rebuilds it first."""
+        self._park("egpis")
+        if self.rgpis is not None:
+            self._park("rgpis")
+
+    def _park(self, name: str) -> None:
+        gp = getattr(self, name)
+        if not isinstance(gp, ParkedGP):
+            setattr(self, name, ParkedGP(gp))
+            del gp
             return_freed_memory()
 
-    def _explorer(self) -> GaussianProcess:
-        """The E-GPIS, rebuilt from its training set first if it was parked (on inducing points
-        where it had been: the same ones, picked in the data's order)."""
-        if isinstance(self.egpis, ParkedGP):
-            parked = self.egpis
+    def _active(self, name: str) -> GaussianProcess:
+        """The GP 'egpis' or 'rgpis', rebuilt from its training set first if it was parked (on
+        inducing points where it had been: the same ones, picked in the data's order)."""
+        gp = getattr(self, name)
+        if isinstance(gp, ParkedGP):
+            parked = gp
             gp = (
-                self._on_inducing("egpis")
+                self._on_inducing(name)
                 if parked.m
-                else make_gp(self.cfg, parked.prior_mean, self.cfg.exploration_spacing_mm)
+                else make_gp(self.cfg, parked.prior_mean, self._spacing(name))
             )
             gp.add(parked.X, parked.y)
-            self.egpis = gp
-        return self.egpis
+            setattr(self, name, gp)
+        return gp
+
+    def _explorer(self) -> GaussianProcess:
+        """The E-GPIS, rebuilt first if it was parked."""
+        return self._active("egpis")
 
     # --- training ---------------------------------------------------------------------
 
@@ -207,13 +229,13 @@ class ERGPIS:
         self.void = np.r_[self.void, void]
         if self.rgpis is not None and len(contacts):
             aux = self._auxiliary(int(round(self.cfg.aux_per_contact * len(contacts))))
-            self.rgpis.add(
+            self._active("rgpis").add(
                 np.r_[contacts, aux], np.r_[np.ones(len(contacts)), np.zeros(len(aux))], ahead
             )
         if self.cfg.max_points is not None:
             self._bound(self._explorer())
             if self.rgpis is not None:
-                self._bound(self.rgpis)
+                self._bound(self._active("rgpis"))
         self.scale_up()
         self.updates += 1
         return len(contacts), len(void)
@@ -243,13 +265,19 @@ class ERGPIS:
         """An empty inducing-point GP for 'egpis' or 'rgpis', with that GP's kernel, noise and prior
         mean, at its spacing."""
         gp = getattr(self, name)
+        return InducingGP(
+            gp.kernel, gp.noise_var**0.5, gp.prior_mean, str(gp.device), self._spacing(name)
+        )
+
+    def _spacing(self, name: str) -> float:
+        """The inducing-point spacing of 'egpis' (the exploration's, in the er model) or
+        'rgpis'."""
         er = self.rgpis is not None
-        spacing = (
+        return (
             self.cfg.exploration_spacing_mm
             if name == "egpis" and er
             else self.cfg.inducing_spacing_mm
         )
-        return InducingGP(gp.kernel, gp.noise_var**0.5, gp.prior_mean, str(gp.device), spacing)
 
     def _auxiliary(self, n: int) -> np.ndarray:
         """n R-GPIS auxiliary points drawn uniformly from the explored void volume.
@@ -361,7 +389,7 @@ class ERGPIS:
     def _surface_gp(self) -> tuple[GaussianProcess, float]:
         """The GP whose mean defines the surface, and the sign making its gradient point to the
         material."""
-        return (self.rgpis, 1.0) if self.rgpis is not None else (self._explorer(), -1.0)
+        return (self._active("rgpis"), 1.0) if self.rgpis is not None else (self._explorer(), -1.0)
 
     def query(self, x) -> ProbeQuery:
         """What the planner needs at the probe-centre position x (3,) mm (see ProbeQuery)."""
@@ -415,9 +443,10 @@ class ERGPIS:
         """Samples of the surface's position error at points of S_recon, for the features'
         uncertainty: the joint posterior, inflated by the contacts' autocorrelation
         (`contact_scatter`, computed here unless given)."""
-        gp, _ = self._surface_gp()
         scatter = scatter if scatter is not None else self.contact_scatter()
-        return PosteriorErrors(gp, check_points(points), scatter.inflation)
+        return PosteriorErrors(
+            lambda: self._surface_gp()[0], check_points(points), scatter.inflation
+        )
 
     def contact_scatter(self) -> ContactScatter:
         """The contacts' errors along the strokes (runs of consecutive contacts each less than a

@@ -3,6 +3,7 @@ contacts' own correlated errors along the strokes that inflate them."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -24,19 +25,25 @@ class PosteriorErrors:
 
     inflation multiplies every draw: the GP's noise model is independent from contact to contact,
     and where the contacts' errors are correlated along the probe's path (a robot arm's position
-    noise is) the posterior is too sure by that factor (see ERGPIS.contact_scatter)."""
+    noise is) the posterior is too sure by that factor (see ERGPIS.contact_scatter).
 
-    def __init__(self, gp: GaussianProcess, points: np.ndarray, inflation: float = 1.0):
-        self.gp, self.points, self.inflation = gp, points, float(inflation)
+    surface gives the surface GP, asked at each draw: holding the GP itself would keep its
+    factors in memory after the model has parked it (`ERGPIS.park`)."""
+
+    def __init__(
+        self, surface: Callable[[], GaussianProcess], points: np.ndarray, inflation: float = 1.0
+    ):
+        self.surface, self.points, self.inflation = surface, points, float(inflation)
 
     def draws(self, indices: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
         """(n, len(indices)) displacements along the normals (mm), one joint sample per row."""
         x = self.points[np.asarray(indices, dtype=np.int64)]
         if not len(x):
             return np.zeros((n, 0))
-        grad = self.gp.predict(x, variance=False, gradients=True)["mean_grad"]
+        gp = self.surface()
+        grad = gp.predict(x, variance=False, gradients=True)["mean_grad"]
         scale = 1.0 / np.maximum(np.linalg.norm(grad, axis=1), 1e-12)
-        cov = torch.as_tensor(self.gp.covariance(x) * np.outer(scale, scale))
+        cov = torch.as_tensor(gp.covariance(x) * np.outer(scale, scale))
         # Points far closer than a length scale make the covariance all but singular: a jitter of at
         # most 1e-6 of the mean variance (1e-3 of σ) lets it factorise.
         mean_var = float(cov.diagonal().mean())

@@ -3,7 +3,6 @@ the checkpoint it resumes from. The trace's columns are defined here and nowhere
 
 from __future__ import annotations
 
-import io
 import json
 import shutil
 import zipfile
@@ -17,7 +16,7 @@ import pyarrow.parquet as pq
 
 from metrology.control import ExplorerState, IterationRecord, TipSensing
 from metrology.errors import MetrologyError
-from metrology.files import atomic_write_bytes
+from metrology.files import atomic_writer
 from metrology.outputs import RunDirectory
 
 # the columns every servo trace starts with (a run's, an I++ DME session's): one control cycle
@@ -137,10 +136,9 @@ class Recorder:
             "update": t["update"].astype(np.int32),
         }
         assert tuple(columns) == TRACE_COLUMNS
-        sink = pa.BufferOutputStream()
-        pq.write_table(pa.table(columns), sink)
         name = f"part-{rec.update:05d}-{int(t['t_s'][0] * 1000):09d}.parquet"
-        atomic_write_bytes(self.run_dir.file("trace") / name, sink.getvalue().to_pybytes())
+        with atomic_writer(self.run_dir.file("trace") / name) as fh:
+            pq.write_table(pa.table(columns), fh)
 
     def save(self, checkpoint: Checkpoint) -> None:
         """The checkpoint, replacing the last one atomically."""
@@ -161,9 +159,8 @@ class Recorder:
             f"sensing_{name}": column
             for name, column in zip(SENSING_KEYS, checkpoint.sensing.columns(), strict=True)
         }
-        buf = io.BytesIO()
-        np.savez(buf, **state)
-        atomic_write_bytes(self.checkpoint_path, buf.getvalue())
+        with atomic_writer(self.checkpoint_path) as fh:
+            np.savez(fh, **state)
 
     def load(self, with_rgpis: bool = True) -> Checkpoint:
         """The last checkpoint saved; a damaged one (truncated, a key missing) is refused by name.
@@ -229,10 +226,9 @@ class Recorder:
         parts = sorted(self.run_dir.file("trace").glob("part-*.parquet"))
         if not parts:
             return
-        table = pa.concat_tables([pq.read_table(p) for p in parts])
-        sink = pa.BufferOutputStream()
-        pq.write_table(table.sort_by("t_s"), sink)
-        atomic_write_bytes(self.run_dir.file("trace.parquet"), sink.getvalue().to_pybytes())
+        table = pa.concat_tables([pq.read_table(p) for p in parts]).sort_by("t_s")
+        with atomic_writer(self.run_dir.file("trace.parquet")) as fh:
+            pq.write_table(table, fh)  # streamed: no copy of the file in memory first
 
     def drop_trace_parts(self) -> None:
         """After a complete run trace.parquet holds every row; the per-update parts go."""

@@ -1072,6 +1072,8 @@ class Run:
             self.log.info("alignment %s", _alignment_line(record))
         results.features = self.measure_features(rec, frames)
         results.verdict = part_verdict(results.features)
+        if self.model is not None:  # the run's files are written from the results: the GPs'
+            self.model.park()  # memory goes back first (rebuilt if anything asks again)
 
     def measure_features(
         self, rec: Reconstruction, frames: dict[str, Frame | str] | None = None
