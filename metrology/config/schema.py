@@ -520,7 +520,7 @@ class GpisSection(Section):
         "auto", description="auto: CUDA when present, else CPU."
     )
     solver: Literal["auto", "exact", "inducing"] = Field(
-        "exact",
+        "auto",
         description="exact: the full GP posterior (O(N²) a query and an update); inducing: the "
         "projected process on inducing points a spacing apart on the data (O(M²), M the inducing "
         'points; BENCHMARKS.md "Scale"); auto: exact until a GP holds exact_max_points, '
