@@ -217,7 +217,8 @@ def test_a_panelled_triangle_grows_solves_multiplies_and_updates_as_the_square_d
         np.testing.assert_array_equal(L.dense().numpy(), ref)
     m, rows = len(ref), UPDATE_BLOCK
     # half the square, a half panel's strip along the diagonal and the last panel's unused rows
-    assert sum(p.numel() for p in L.panels) <= m * m / 2 + m * rows / 2 + rows * (m + rows)
+    held = sum(p.numel() for p in L.offs + L.diags)
+    assert held <= m * m / 2 + m * rows / 2 + rows * (m + rows)
     b, X = rng.normal(size=(len(ref), 3)), rng.normal(size=(2, len(ref)))
     t = torch.as_tensor
     np.testing.assert_allclose(L.solve(t(b)).numpy(), np.linalg.solve(ref, b), rtol=1e-10)

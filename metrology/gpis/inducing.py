@@ -63,6 +63,12 @@ class LowerTriangular:
     every row; one reallocated held the old and the new a while, and kept a tenth of room spare:
     2.4 times the triangle's memory in all, 0.9 GB of the large dome's 1.7 GB.)
 
+    A panel is two tensors: its rows left of its diagonal block (P x kP) and the diagonal block
+    (P x P), each contiguous — a triangular solve with a block sliced out of a wider panel made
+    torch copy it first, which made a planner query at M = 1,813 2.5 times dearer — and the
+    diagonal block is the identity's past row m, so the last panel's solves go through the
+    whole block (the unused rows padded with zeros) without slicing it either.
+
     The products a factor takes part in (solves with it and its transpose, products from the left,
     its rank-k update) go a panel at a time; entries above the diagonal stay zero."""
 
@@ -70,109 +76,143 @@ class LowerTriangular:
         if rows % UPDATE_BLOCK:
             raise ValueError(f"panel rows ({rows}) must be a multiple of {UPDATE_BLOCK}")
         self.device, self.rows = device, rows
-        self.panels: list[torch.Tensor] = []
+        self.offs: list[torch.Tensor] = []  # panel k's rows left of its diagonal block (P, kP)
+        self.diags: list[torch.Tensor] = []  # panel k's diagonal block (P, P)
         self.m = 0
 
     def blocks(self):
-        """(r0, r1, the panel's rows r0:r1 with their columns :r1) for every panel in use."""
-        for k, panel in enumerate(self.panels):
+        """(r0, r1, the panel's rows r0:r1 left of the diagonal block (r1 - r0, r0), its diagonal
+        block (P, P): the identity's past row r1) for every panel in use."""
+        for k, (off, diag) in enumerate(zip(self.offs, self.diags, strict=True)):
             r0 = k * self.rows
             r1 = min(r0 + self.rows, self.m)
             if r1 > r0:
-                yield r0, r1, panel[: r1 - r0, :r1]
+                yield r0, r1, off[: r1 - r0], diag
 
     def grow(self, m: int) -> None:
-        """Size m >= the present one; the new rows zero until written."""
-        while len(self.panels) * self.rows < m:
-            k = len(self.panels)
-            width = (k + 1) * self.rows
-            self.panels.append(torch.zeros((self.rows, width), dtype=DTYPE, device=self.device))
+        """Size m >= the present one; the new rows the identity's until written."""
+        while len(self.diags) * self.rows < m:
+            k = len(self.diags)
+            self.offs.append(
+                torch.zeros((self.rows, k * self.rows), dtype=DTYPE, device=self.device)
+            )
+            self.diags.append(torch.eye(self.rows, dtype=DTYPE, device=self.device))
         self.m = m
+
+    def _write(self, a: int, b: int, c0: int, values: torch.Tensor) -> None:
+        """Rows a … b (within one panel), columns c0 … c0 + w, from values (b - a, w)."""
+        k = a // self.rows
+        r0, c1 = k * self.rows, c0 + values.shape[1]
+        if c0 < r0:
+            self.offs[k][a - r0 : b - r0, c0 : min(c1, r0)] = values[:, : min(c1, r0) - c0]
+        if c1 > r0:
+            lo = max(c0, r0)
+            self.diags[k][a - r0 : b - r0, lo - r0 : c1 - r0] = values[:, lo - c0 :]
+
+    def _panels_of(self, r0: int, k: int):
+        """(a, b) for each panel's share of rows r0 … r0 + k."""
+        for p in range(r0 // self.rows, len(self.diags)):
+            a, b = max(r0, p * self.rows), min((p + 1) * self.rows, r0 + k)
+            if a >= b:
+                break
+            yield a, b
 
     def set_rows(self, r0: int, values: torch.Tensor) -> None:
         """Rows r0 … r0 + k from values (k, r0 + k), lower triangular in its last k columns."""
-        for k in range(r0 // self.rows, len(self.panels)):
-            a, b = max(r0, k * self.rows), min((k + 1) * self.rows, r0 + len(values))
-            if a >= b:
-                break
-            self.panels[k][a - k * self.rows : b - k * self.rows, :b] = values[a - r0 : b - r0, :b]
+        for a, b in self._panels_of(r0, len(values)):
+            self._write(a, b, 0, values[a - r0 : b - r0, :b])
 
     def border(self, left: torch.Tensor, corner: torch.Tensor) -> None:
         """Add k rows [left corner]: left (k, m) the new rows' columns below the present ones,
         corner (k, k) lower triangular (written where they go, not joined first)."""
         r0, k = self.m, len(corner)
         self.grow(r0 + k)
-        for p in range(r0 // self.rows, len(self.panels)):
-            a, b = max(r0, p * self.rows), min((p + 1) * self.rows, r0 + k)
-            if a >= b:
-                break
-            rows = self.panels[p][a - p * self.rows : b - p * self.rows]
-            rows[:, :r0] = left[a - r0 : b - r0]
-            rows[:, r0:b] = corner[a - r0 : b - r0, : b - r0]
+        for a, b in self._panels_of(r0, k):
+            if r0:
+                self._write(a, b, 0, left[a - r0 : b - r0])
+            self._write(a, b, r0, corner[a - r0 : b - r0, : b - r0])
 
     def gram(self) -> torch.Tensor:
         """The square L Lᵀ (m, m), block by block from the panels (no dense L beside it): for
         refactorising, where B is the one square held."""
         out = torch.empty((self.m, self.m), dtype=DTYPE, device=self.device)
         parts = list(self.blocks())
-        for i, (a0, a1, Pi) in enumerate(parts):
-            for b0, b1, Pj in parts[: i + 1]:
-                out[a0:a1, b0:b1] = Pi[:, :b1] @ Pj.T  # L_j's columns stop at b1
+        for i, (a0, a1, Oi, Di) in enumerate(parts):
+            for b0, b1, Oj, Dj in parts[: i + 1]:
+                kj = b1 - b0
+                Lij = Oi[:, b0:b1] if b0 < a0 else Di[: a1 - a0, :kj]  # L_i's columns b0:b1
+                block = Lij @ Dj[:kj, :kj].T  # L_j's columns stop at b1
+                if b0:
+                    block.addmm_(Oi[:, :b0], Oj.T)
+                out[a0:a1, b0:b1] = block
                 if b0 != a0:
-                    out[b0:b1, a0:a1] = out[a0:a1, b0:b1].T
+                    out[b0:b1, a0:a1] = block.T
         return out
 
     def identity(self, m: int) -> None:
         """The m x m identity."""
-        self.panels, self.m = [], 0
+        self.offs, self.diags, self.m = [], [], 0
         self.grow(m)
-        for r0, r1, panel in self.blocks():
-            panel[:, r0:r1].diagonal().fill_(1.0)
 
     def dense(self) -> torch.Tensor:
         """The square (m, m): for tests and refactorisation."""
         out = torch.zeros((self.m, self.m), dtype=DTYPE, device=self.device)
-        for r0, r1, panel in self.blocks():
-            out[r0:r1, :r1] = panel
+        for r0, r1, off, diag in self.blocks():
+            out[r0:r1, :r0] = off
+            out[r0:r1, r0:r1] = diag[: r1 - r0, : r1 - r0]
         return out
 
     def assign(self, L: torch.Tensor) -> None:
         """Hold the square L (m, m), lower triangular (zero above the diagonal)."""
-        self.panels, self.m = [], 0
+        self.offs, self.diags, self.m = [], [], 0
         self.grow(len(L))
         self.set_rows(0, L)
+
+    def _diagonal_solve(self, diag: torch.Tensor, x: torch.Tensor, transposed: bool):
+        """diag⁻¹ x (or diag⁻ᵀ x) for the first len(x) rows: a last panel's rows padded with
+        zeros to the whole block, whose unused rows are the identity's."""
+        k = len(x)
+        if k < self.rows:
+            x = torch.cat([x, x.new_zeros((self.rows - k, x.shape[1]))])
+        A = diag.T if transposed else diag
+        return torch.linalg.solve_triangular(A, x, upper=transposed)[:k]
 
     def solve(self, b: torch.Tensor) -> torch.Tensor:
         """L⁻¹ b for b (m, q): forward, a panel at a time."""
         x = b.clone()
-        for r0, r1, panel in self.blocks():
+        for r0, r1, off, diag in self.blocks():
             if r0:
-                x[r0:r1] -= panel[:, :r0] @ x[:r0]
-            x[r0:r1] = torch.linalg.solve_triangular(panel[:, r0:r1], x[r0:r1], upper=False)
+                x[r0:r1] -= off @ x[:r0]
+            x[r0:r1] = self._diagonal_solve(diag, x[r0:r1], transposed=False)
         return x
 
     def solve_t(self, b: torch.Tensor) -> torch.Tensor:
         """L⁻ᵀ b for b (m, q): backward, a panel at a time (the panel's product as rows, which MKL
         does ten times faster than a transposed panel into a few columns on this AMD VM)."""
         x = b.clone()
-        for r0, r1, panel in reversed(list(self.blocks())):
-            x[r0:r1] = torch.linalg.solve_triangular(panel[:, r0:r1].T, x[r0:r1], upper=True)
+        for r0, r1, off, diag in reversed(list(self.blocks())):
+            x[r0:r1] = self._diagonal_solve(diag, x[r0:r1], transposed=True)
             if r0:
-                x[:r0] -= (x[r0:r1].T @ panel[:, :r0]).T
+                x[:r0] -= (x[r0:r1].T @ off).T
         return x
 
     def left(self, X: torch.Tensor) -> torch.Tensor:
         """X L for X (q, m)."""
         out = torch.zeros((len(X), self.m), dtype=DTYPE, device=self.device)
-        for r0, r1, panel in self.blocks():
-            out[:, :r1].addmm_(X[:, r0:r1], panel)
+        for r0, r1, off, diag in self.blocks():
+            if r0:
+                out[:, :r0].addmm_(X[:, r0:r1], off)
+            out[:, r0:r1].addmm_(X[:, r0:r1], diag[: r1 - r0, : r1 - r0])
         return out
 
     def left_t(self, Y: torch.Tensor) -> torch.Tensor:
         """Y Lᵀ for Y (q, m)."""
         out = torch.empty((len(Y), self.m), dtype=DTYPE, device=self.device)
-        for r0, r1, panel in self.blocks():
-            out[:, r0:r1] = Y[:, :r1] @ panel.T
+        for r0, r1, off, diag in self.blocks():
+            block = Y[:, r0:r1] @ diag[: r1 - r0, : r1 - r0].T
+            if r0:
+                block.addmm_(Y[:, :r0], off.T)
+            out[:, r0:r1] = block
         return out
 
     def update(self, V: torch.Tensor, block: int = UPDATE_BLOCK) -> None:
@@ -186,14 +226,13 @@ class LowerTriangular:
         for j in range(0, self.m, block):
             e = min(j + block, self.m)
             b, k = e - j, j // P
-            r0, r1, panel = parts[k]
-            Q, R = torch.linalg.qr(
-                torch.cat([panel[j - r0 : e - r0, j:e], V[j:e]], 1).T, mode="complete"
-            )
+            r0, r1, _, diag = parts[k]
+            jj, ee = j - r0, e - r0  # the columns j:e are in panel k's diagonal block
+            Q, R = torch.linalg.qr(torch.cat([diag[jj:ee, jj:ee], V[j:e]], 1).T, mode="complete")
             sign = torch.where(R.diagonal() < 0, -1.0, 1.0).to(DTYPE)
-            panel[j - r0 : e - r0, j:e] = R[:b].T * sign
-            below = [(panel[e - r0 :, j:e], e, r1)] + [
-                (p[:, j:e], a, z) for a, z, p in parts[k + 1 :]
+            diag[jj:ee, jj:ee] = R[:b].T * sign
+            below = [(diag[ee : r1 - r0, jj:ee], e, r1)] + [
+                (off[:, j:e], a, z) for a, z, off, _ in parts[k + 1 :]
             ]
             for rows, a, z in below:
                 if z > a:
