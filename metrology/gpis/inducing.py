@@ -452,23 +452,20 @@ class InducingGP(TrainingSet):
             try:
                 U = cholesky(a, lower=False, overwrite_a=True, check_finite=False)
             except LinAlgError:
-                info = 1
+                pass
             else:  # (the other triangle zeroed); written in place, as a column-major a allows
                 if not np.shares_memory(U, a):
                     A.copy_(torch.from_numpy(U.T))
                 return A
         else:
-            L, info_t = torch.linalg.cholesky_ex(A)
-            info = int(info_t)
-            if info == 0:
+            L, info = torch.linalg.cholesky_ex(A)
+            if int(info) == 0:
                 return L
-        if info != 0:
-            raise GPError(
-                f"{self.kernel!r}: a matrix of the inducing-point GP is not positive definite "
-                f"while {doing} (M = {self.m}, spacing {self.spacing_mm:g} mm); raise "
-                "gpis.inducing_spacing_mm or use gpis.solver = 'exact'"
-            )
-        return L
+        raise GPError(
+            f"{self.kernel!r}: a matrix of the inducing-point GP is not positive definite "
+            f"while {doing} (M = {self.m}, spacing {self.spacing_mm:g} mm); raise "
+            "gpis.inducing_spacing_mm or use gpis.solver = 'exact'"
+        )
 
     @property
     def weights(self) -> torch.Tensor:

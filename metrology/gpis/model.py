@@ -164,7 +164,7 @@ class ERGPIS:
         gp = getattr(self, name)
         if not isinstance(gp, ParkedGP):
             setattr(self, name, ParkedGP(gp))
-            del gp
+            del gp  # the last reference to the posterior, before its memory is trimmed
             return_freed_memory()
 
     def _active(self, name: str) -> GaussianProcess:
