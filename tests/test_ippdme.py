@@ -19,7 +19,7 @@ import pytest
 from metrology.config import load_job
 from metrology.errors import ConnectionLost, DeadlineMissed, SafetyStop, StaleSensor
 from metrology.measure import fit_circle
-from metrology.serve import DmeError, DmeServer, Session, SessionLog, parse_line
+from metrology.serve import DmeError, DmeServer, Session, SessionLog, machine, parse_line
 from metrology.serve.ippdme import HANDLERS
 from metrology.serve.protocol import Call, Name, Text
 from tests.jobs import copy_project, short_job
@@ -312,18 +312,25 @@ def test_scans_slide_round_and_along_the_bore(client):
     assert line[:, 2].max() - line[:, 2].min() > 8.0  # along the wall, down its 10 mm
 
 
-def test_abort_during_a_scan_stops_it_sliding_and_answers_it(client, server):
+def test_abort_during_a_scan_stops_it_sliding_and_answers_it(client, server, monkeypatch):
     """The standard's dialogue of an AbortE during a scan: the scan is answered 0006, so is what
     was queued behind it, AbortE itself completes, the session holds until ClearAllErrors, and
     the probe stands where the scan stopped."""
     c = client
     _session(c)
+    slid = threading.Event()  # the scan's first point taken: the tip is sliding along the wall
+
+    class Sliding(machine.Touch):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            slid.set()
+
+    monkeypatch.setattr(machine, "Touch", Sliding)
     c.send("00003 ScanOnCircle(0, 0, -15, 30, 0, -15, 0, 0, 1, 360, 0, 5)")  # seconds of wall
     c.send("00004 Get(X(), Y())")
-    deadline = time.monotonic() + 30
-    while "00003 &" not in c.lines and time.monotonic() < deadline:
-        c.line()
-    time.sleep(0.5)  # into the slide
+    # into the slide, however long a loaded machine takes to get there (an abort in the approach
+    # is another case: no point to keep)
+    assert slid.wait(60), "the scan took no point within 60 s"
     c.send("E0001 AbortE()")
     seen = []
     while "E0001 %" not in seen:

@@ -101,6 +101,9 @@ def test_the_cell_opens_at_the_start_in_servo_mode_and_reads_the_sensor(emulated
         while np.abs(emulator.setpoint - start).max() > 1e-4 and time.monotonic() < deadline:
             time.sleep(PERIOD)
         np.testing.assert_allclose(emulator.setpoint, start, atol=1e-4)
+        # and the report socket's next frame (100 Hz) brings it back, however late
+        while np.abs(cell.read_pose()[:3, 3] - start).max() > 0.3 and time.monotonic() < deadline:
+            time.sleep(PERIOD)
         np.testing.assert_allclose(cell.read_pose()[:3, 3], start, atol=0.3)
         np.testing.assert_allclose(cell.read_pose()[:3, :3], np.diag([1.0, -1.0, -1.0]), atol=1e-6)
         w = cell.read_wrench()  # the tool's weight and the bias, in N and N·mm
