@@ -28,7 +28,7 @@ allowed at the time.
 Usage: OMP_NUM_THREADS=1 python -u bench/realtime.py [--only obj1 obj6] [--seeds 7] [--out DIR]
            [--modes clock realtime xarm] [--run-period 0.004] [--emulator-cpus 1]
        OMP_NUM_THREADS=1 python -u bench/realtime.py --gp-load 15000 [--period 0.001]
-       OMP_NUM_THREADS=1 python -u bench/realtime.py --xarm-load 15000
+       OMP_NUM_THREADS=1 python -u bench/realtime.py --xarm-load 15000 [--in-process]
        python bench/realtime.py --floor-only [--floor-s 10]
 """
 
@@ -161,16 +161,14 @@ class floor_beside:
 
 def servo_idle_then_loaded(servo, er, rng, updates: int, idle_s: float) -> list:
     """The servo's figures idle for idle_s, then while `updates` ER-GPIS updates (20 contacts +
-    10 void points, each with its next query) run on the planner's thread."""
+    10 void points, each with its next query) run on the planner's thread. `servo`: the control
+    thread (`ServoLoop`) or a servo process (`ServoProcess`)."""
     from gpis_speed import bore
 
-    from metrology.control.servo import DeadlineMonitor
-
     rows = []
-    servo.monitor = DeadlineMonitor(servo.period_s, 10**9)
+    servo.restart_figures()
     time.sleep(idle_s)
-    rows.append((f"idle, {idle_s:g} s", servo.monitor.summary(), ""))
-    servo.monitor = DeadlineMonitor(servo.period_s, 10**9)
+    rows.append((f"idle, {idle_s:g} s", servo.restart_figures(), ""))
     spent = []
     more, more_void = bore(20 * updates, rng)
     for k in range(updates):
@@ -183,7 +181,7 @@ def servo_idle_then_loaded(servo, er, rng, updates: int, idle_s: float) -> list:
     rows.append(
         (
             f"{updates} updates + queries",
-            servo.monitor.summary(),
+            servo.restart_figures(),
             f"{np.median(spent) * 1000:.0f} ms median, {max(spent) * 1000:.0f} max",
         )
     )
@@ -194,9 +192,7 @@ def python_load(servo, seconds: float) -> tuple:
     """The servo's figures while the planner's thread runs pure Python for `seconds` (the
     explorer's and the planner's own code between the kernels: it holds the GIL throughout), and
     how many loops of it ran a second (the planner's pace under the switch interval)."""
-    from metrology.control.servo import DeadlineMonitor
-
-    servo.monitor = DeadlineMonitor(servo.period_s, 10**9)
+    servo.restart_figures()
     loops, end = 0, time.monotonic() + seconds
     while time.monotonic() < end:
         total = 0
@@ -205,7 +201,7 @@ def python_load(servo, seconds: float) -> tuple:
         loops += 1
     return (
         f"pure Python, {seconds:g} s",
-        servo.monitor.summary(),
+        servo.restart_figures(),
         f"{loops / seconds:.0f} loops/s",
     )
 
@@ -257,14 +253,18 @@ class emulator:
         self.copy.unlink(missing_ok=True)
 
 
-def xarm_load(n: int, port: int, updates: int, switch_s: float | None, priority: int) -> None:
-    """The xArm backend's control thread over the emulator (its own process), holding the probe
-    in free space: idle, then while the planner thread makes ER-GPIS updates at N contacts."""
+def xarm_load(
+    n: int, port: int, updates: int, switch_s: float | None, priority: int, in_process: bool
+) -> None:
+    """The xArm backend's control loop over the emulator (its own process), holding the probe
+    in free space: idle, then while the planner thread makes ER-GPIS updates at N contacts, then
+    in pure Python. The loop in a servo process of its own (a run's), or with `in_process` a
+    thread of the planner's process (the loop before 2026-12-25, and off POSIX)."""
     from gpis_speed import bore
 
     from metrology.cell import open_cell
     from metrology.config import GpisSection, load_job
-    from metrology.control import open_motion
+    from metrology.control import open_motion, open_servo_process
     from metrology.gpis import ERGPIS
 
     path = ROOT / "jobs" / "xarm-obj1-emulated.toml"
@@ -276,9 +276,18 @@ def xarm_load(n: int, port: int, updates: int, switch_s: float | None, priority:
         contacts, void = bore(n, rng)
         for i in range(0, n, 200):
             er.update(contacts[i : i + 200], void[i // 2 : (i + 200) // 2])
-        cell = open_cell(job, np.asarray(job.part.start_mm, float), rng, None)
-        mc = open_motion(job, cell, np.asarray(job.part.start_mm, float))
-        mc.start_realtime(max_late_cycles=10**9, priority=priority)
+        start = np.asarray(job.part.start_mm, float)
+        job = job.model_copy(
+            update={"motion": job.motion.model_copy(update={"max_late_cycles": 10**9})}
+        )
+        if in_process:
+            cell = open_cell(job, start, rng, None)
+            mc = open_motion(job, cell, start)
+            mc.start_realtime(max_late_cycles=10**9, priority=priority)
+            where = "a thread of the planner's process"
+        else:
+            mc = open_servo_process(job, start, rng, None)
+            cell, where = mc.cell, "a servo process of its own"
         if switch_s is not None:  # after the loop started: it replaces the loop's own
             sys.setswitchinterval(switch_s)
         servo = mc.servo
@@ -287,7 +296,8 @@ def xarm_load(n: int, port: int, updates: int, switch_s: float | None, priority:
         print(
             f"# xArm backend over the emulator — {datetime.now(UTC):%Y-%m-%d %H:%M} UTC: period "
             f"{servo.period_s * 1000:g} ms, switch interval {sys.getswitchinterval() * 1000:g} "
-            f"ms; E-GPIS {er.egpis.n} points; servo thread: {servo.scheduling}"
+            f"ms; E-GPIS {er.egpis.n} points; the loop in {where}, under "
+            f"{servo.summary()['scheduling']}"
         )
         rows = servo_idle_then_loaded(servo, er, rng, updates, idle_s=10.0)
         rows.append(python_load(servo, 20.0))
@@ -312,6 +322,11 @@ def main() -> None:
         "--run-period", type=float, default=None, help="[motion] control_period_s of the runs (s)"
     )
     ap.add_argument("--switch", type=float, default=None, help="thread switch interval (s)")
+    ap.add_argument(
+        "--in-process",
+        action="store_true",
+        help="--xarm-load with the loop a thread of the planner's process, not a servo process",
+    )
     ap.add_argument("--port", type=int, default=5020, help="the emulated controller's port")
     ap.add_argument(
         "--emulator-cpus",
@@ -348,7 +363,9 @@ def main() -> None:
         gp_load(args.gp_load, args.period, args.updates, priority)
         return
     if args.xarm_load:
-        xarm_load(args.xarm_load, args.port + 1, args.updates, args.switch, priority)
+        xarm_load(
+            args.xarm_load, args.port + 1, args.updates, args.switch, priority, args.in_process
+        )
         return
     out = args.out or Path(tempfile.mkdtemp(prefix="realtime-"))
     print(f"# Real time — {datetime.now(UTC):%Y-%m-%d %H:%M} UTC, {platform.machine()}, in {out}")

@@ -243,6 +243,7 @@ def test_a_realtime_run_completes_and_reports_its_servo(project):
     servo = outcome.results.stats["servo"]
     assert servo["realtime"] and servo["period_ms"] == 1.0 and servo["cycles"] > 1000
     assert servo["scheduling"].startswith(("SCHED_FIFO 50", "normal (SCHED_FIFO 50 refused"))
+    assert servo["servo_process"] is True  # the loop in a process of its own
     for key in ("jitter_p50_ms", "jitter_p99_ms", "jitter_max_ms", "late_cycles", "planner_wait_s"):
         assert key in servo
     assert servo["work_p50_ms"] <= servo["work_p99_ms"] <= servo["work_max_ms"]

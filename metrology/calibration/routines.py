@@ -27,7 +27,7 @@ from metrology.cell import (
     rigid_residuals,
 )
 from metrology.config import Job, load_artefact
-from metrology.control import MotionController, WallClock, open_motion
+from metrology.control import ForceAbove, MotionController, WallClock, open_motion
 from metrology.errors import CalibrationError, JobError
 from metrology.files import utc_now
 from metrology.measure import fit_sphere, reference_mesh
@@ -299,9 +299,7 @@ def _touch(mc: MotionController, centre, u, big_r, r, cfg, threshold, force, sti
     mc.move_to([*mc.setpoint[:2], safe_z])
     mc.move_to([standoff[0], standoff[1], safe_z])
     mc.move_to(standoff)
-    chunk = mc.move_to(
-        centre + (big_r + r - 2.0) * u, until=lambda f: np.linalg.norm(f) > threshold
-    )
+    chunk = mc.move_to(centre + (big_r + r - 2.0) * u, until=ForceAbove(threshold))
     if np.linalg.norm(chunk.last_force_n) <= threshold:
         raise CalibrationError(
             f"no contact touching the artefact at {np.round(centre, 2).tolist()} mm along "

@@ -15,7 +15,7 @@ import numpy as np
 
 from metrology.config import Job, StepSection
 from metrology.control.chunks import MotionChunk
-from metrology.control.motion import MotionController
+from metrology.control.motion import ForceAbove, MotionController
 from metrology.control.planner import (
     APPROACH,
     GEODESIC,
@@ -240,6 +240,8 @@ class Explorer:
     def __init__(self, job: Job, motion: MotionController, model: ERGPIS, rng: np.random.Generator):
         self.job = job
         self.cfg = job.exploration
+        # whether a contact force (3,) N exceeds the contact threshold (a motion's `until` too)
+        self.in_contact = ForceAbove(self.cfg.contact_threshold_n)
         self.mc = motion
         self.model = model
         self.rng = rng
@@ -288,10 +290,6 @@ class Explorer:
         return explorer
 
     # --- observation --------------------------------------------------------------------
-
-    def in_contact(self, force) -> bool:
-        """Whether a contact force (3,) N exceeds the contact threshold."""
-        return float(np.linalg.norm(force)) > self.cfg.contact_threshold_n
 
     def centre(self) -> np.ndarray:
         """The tip centre: the arm's reported position plus the probe's deflection f/k."""

@@ -8,9 +8,10 @@ and a contact force above the limit retracts the probe along the force and raise
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
@@ -20,6 +21,9 @@ from metrology.control.chunks import FixedRows, GrowingRows, MotionChunk
 from metrology.control.servo import ServoLoop, WallClock
 from metrology.errors import ArmStalled, MetrologyError, SafetyStop, StaleSensor
 from metrology.geometry import norm3
+
+if TYPE_CHECKING:
+    from metrology.control.servo_process import ServoProcess
 
 RETRACT_MM = 5.0
 NUDGE_MM = 1e-7
@@ -32,6 +36,34 @@ TARE_CYCLES = 200  # free-space samples a tare averages
 SPIKE_FRICTION_JUMP = 1.0  # 2 μ_max: a friction flip moves the force by up to this times |F|
 SPIKE_RATE_MARGIN = 2.0  # times stiffness × the velocity limit
 SPIKE_STEP_CYCLES = 5  # rejected samples in a row that agree are a new level, not a spike
+
+
+class Aim(NamedTuple):
+    """A motion's target for the smoother (`Smoother.set_target`'s arguments): data, so that a
+    servo loop in another process can be handed it."""
+
+    position_mm: np.ndarray
+    velocity_mm_s: np.ndarray | tuple[float, float, float] = (0.0, 0.0, 0.0)
+    minimum_duration_s: float | None = None
+    max_velocity: float | None = None
+
+
+@dataclass(frozen=True)
+class ForceAbove:
+    """A motion's `until`: the contact force's magnitude above `threshold_n` (N), or `abort` set
+    (the I++ DME server's AbortE). Data, for a servo loop in another process: the abort stays
+    with the planner, which stops the motion through the servo process's stop flag."""
+
+    threshold_n: float
+    abort: threading.Event | None = field(default=None, compare=False)
+
+    def __call__(self, force) -> bool:
+        if self.abort is not None and self.abort.is_set():
+            return True
+        return norm3(force) > self.threshold_n
+
+    def __reduce__(self):
+        return (ForceAbove, (self.threshold_n,))
 
 
 def hybrid_step_mm(d: np.ndarray, step_dt: float) -> np.ndarray:
@@ -316,7 +348,8 @@ class MotionController:
         self.out_of_order = 0  # samples older than the one before: dropped, counted
         self._stall_count = 0
         self.interrupted: MotionChunk | None = None  # the cycles of a motion a fault stopped
-        self.servo: ServoLoop | None = None  # the control thread of a real-time run
+        # the control loop of a real-time run: a thread here, or a servo process of its own
+        self.servo: ServoLoop | ServoProcess | None = None
         self.pace: Callable[[], None] | None = None  # sleeps to the next period, in real time
         self.wall_clock = WallClock.of(cell)  # a real cell's cycles outside the servo loop
         # told every motion's cycles (a fault's too), in the planner's thread: a session's trace
@@ -348,6 +381,13 @@ class MotionController:
             return {"realtime": False, "period_ms": round(self.cell.control_period_s * 1000, 6)}
         return self.servo.summary()
 
+    def reported_now(self) -> np.ndarray:
+        """Where the arm says the tip centre is now (mm): while a real-time motion runs, at the
+        control loop's last cycle; else at the last cycle run."""
+        if self.servo is not None:
+            return self.servo.reported_now()
+        return np.array(self.reported_mm, dtype=np.float64)
+
     @property
     def planning_period_s(self) -> float:
         return 1.0 / self.cfg.planning_rate_hz
@@ -364,11 +404,8 @@ class MotionController:
             0.0  # never aim out of the box
         )
         self.target = new_target
-
-        def aim() -> None:
-            self.smoother.set_target(new_target, velocity, self.planning_period_s)
-
-        return self._track(aim, self.planning_period_s)
+        period = self.planning_period_s
+        return self._track(Aim(new_target, velocity, period), period)
 
     def move_to(
         self,
@@ -385,15 +422,12 @@ class MotionController:
         target = self.target = self.clamp(target_mm)
         if speed_mm_s is None and until is not None:
             speed_mm_s = self.cfg.approach_speed_mm_s
-
-        def aim() -> None:
-            self.smoother.set_target(target, max_velocity=speed_mm_s)
-
+        aim = Aim(target, max_velocity=speed_mm_s)
         return self._track(aim, timeout_s, until=until, stop_when_reached=True)
 
     def _track(
         self,
-        aim: Callable[[], None] | None,
+        aim: Aim | None,
         duration_s: float,
         until: Callable[[np.ndarray], bool] | None = None,
         stop_when_reached: bool = False,
@@ -413,7 +447,7 @@ class MotionController:
 
     def _cycles(
         self,
-        aim: Callable[[], None] | None,
+        aim: Aim | None,
         duration_s: float,
         until: Callable[[np.ndarray], bool] | None,
         stop_when_reached: bool,
@@ -423,7 +457,7 @@ class MotionController:
             return self.servo.run(aim, n, until, stop_when_reached)
         self.interrupted = None
         if aim is not None:
-            aim()
+            self.smoother.set_target(*aim)
         rows = FixedRows(n)
         try:
             for _ in range(n):

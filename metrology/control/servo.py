@@ -59,7 +59,7 @@ from metrology.control.chunks import GrowingRows, MotionChunk
 from metrology.errors import DeadlineMissed
 
 if TYPE_CHECKING:
-    from metrology.control.motion import MotionController
+    from metrology.control.motion import Aim, MotionController
 
 LATE_FRACTION = 0.5  # a cycle starting this much of a period after its slot is late
 WAIT_POLL_S = 0.1  # the planner's wait wakes this often (Ctrl-C is seen within it)
@@ -233,7 +233,7 @@ def _percentiles_ms(name: str, seconds: array.array) -> dict:
 class _Request:
     """One motion the planner hands the loop."""
 
-    aim: Callable[[], None] | None  # sets the smoother's target, in the loop's cycle
+    aim: Aim | None  # the smoother's new target, set in the loop's cycle
     cycles: int
     until: Callable[[np.ndarray], bool] | None
     stop_when_reached: bool
@@ -266,6 +266,7 @@ class ServoLoop:
         self._running = True
         self._slot = 0.0
         self._overran = False  # the last cycle ended after the next one's slot (it never slept)
+        self.on_cycle: Callable[[], None] | None = None  # told after each cycle (the servo process)
         self._switch = sys.getswitchinterval()
         sys.setswitchinterval(min(self._switch, self.period_s * SWITCH_FRACTION))
         gc.collect()  # before the loop runs: what is garbage now costs no stall later
@@ -278,7 +279,7 @@ class ServoLoop:
 
     def run(
         self,
-        aim: Callable[[], None] | None,
+        aim: Aim | None,
         cycles: int,
         until: Callable[[np.ndarray], bool] | None = None,
         stop_when_reached: bool = False,
@@ -319,12 +320,26 @@ class ServoLoop:
         gc.unfreeze()
         self.mc.pace = None
 
+    def restart_figures(self) -> dict:
+        """The figures so far, and a fresh deadline monitor from now (bench/realtime.py's idle
+        and loaded phases)."""
+        out = self.summary()
+        where = self.monitor.where
+        self.monitor = DeadlineMonitor(self.period_s, self.monitor.max_late_cycles)
+        self.monitor.where = where
+        return out
+
+    def reported_now(self) -> np.ndarray:
+        """Where the arm said it was at the loop's last cycle (mm), while a motion runs."""
+        return np.array(self.mc.reported_mm, dtype=np.float64)
+
     def summary(self) -> dict:
         """The servo figures of results.json's stats."""
         return {
             "realtime": True,
             "period_ms": round(self.period_s * 1000, 6),
             "scheduling": self.scheduling,
+            "servo_process": False,  # a thread of the planner's process (ServoProcess: True)
             **self.monitor.summary(),
             **self.mc.cell.link_figures(),
             "planner_wait_s": round(self.waited_s, 3),
@@ -347,6 +362,8 @@ class ServoLoop:
                     if not self._running:
                         break
                     self._cycle()
+                if self.on_cycle is not None:
+                    self.on_cycle()
                 self.monitor.worked(time.perf_counter() - start)
                 self._next_slot()
         except BaseException as exc:  # noqa: BLE001 - every fault goes to the planner's thread
@@ -379,7 +396,7 @@ class ServoLoop:
             return
         if not request.started:
             if request.aim is not None:
-                request.aim()
+                mc.smoother.set_target(*request.aim)
             request.started, self._holding = True, False
             request.waited_s, self._pending_wait_s = self._pending_wait_s, 0.0
             self.waited_s += request.waited_s

@@ -37,6 +37,7 @@ from metrology.control import (
     MotionController,
     TipSensing,
     open_motion,
+    open_servo_process,
 )
 from metrology.errors import (
     CalibrationError,
@@ -660,11 +661,15 @@ class Run:
     def _open(self, start: np.ndarray, rng: np.random.Generator) -> MotionController:
         assert self.mesh is not None
         cal = self.calibration
-        self.cell = open_cell(self.job, start, rng, self.mesh, arm_model=cal.arm_model)
+        if self.job.cell.realtime:  # the cycles in a servo process of their own, at the period
+            mc = open_servo_process(
+                self.job, start, rng, self.mesh, cal.arm_model, compensator=cal.compensator
+            )
+            self.cell = mc.cell
+        else:
+            self.cell = open_cell(self.job, start, rng, self.mesh, arm_model=cal.arm_model)
+            mc = open_motion(self.job, self.cell, start, compensator=cal.compensator)
         self.cell_description = self.cell.describe()
-        mc = open_motion(self.job, self.cell, start, compensator=cal.compensator)
-        if self.job.cell.realtime:  # the cycles on a control thread at the servo period
-            mc.start_realtime(self.job.motion.max_late_cycles, self.job.motion.servo_priority)
         self.motion = mc
         how = (
             "F/T calibration record"

@@ -25,9 +25,11 @@ from metrology.cell import Cell, open_cell
 from metrology.config import Job
 from metrology.control import (
     Explorer,
+    ForceAbove,
     MotionController,
     local_direction,
     open_motion,
+    open_servo_process,
     sense_contacts,
 )
 from metrology.errors import (
@@ -83,22 +85,28 @@ class Machine:
         self.lo = np.asarray(job.part.workspace_min_mm, dtype=np.float64)
         self.hi = np.asarray(job.part.workspace_max_mm, dtype=np.float64)
         self.abort = threading.Event()  # set by AbortE(): the running motion stops
+        threshold = job.exploration.contact_threshold_n
+        self._in_contact = ForceAbove(threshold)
+        self._stopping = ForceAbove(threshold, abort=self.abort)  # a probing motion's `until`
         self.homed = False
         self.touches = 0
         rng = np.random.default_rng(job.seed)
-        self.cell: Cell = open_cell(
-            job, self.home_mm, rng, reference_mesh(job.part), arm_model=self.calibration.arm_model
-        )
-        self.description = self.cell.describe()
-        try:
-            self.mc: MotionController = open_motion(
-                job, self.cell, self.home_mm, compensator=self.calibration.compensator
+        mesh, arm_model = reference_mesh(job.part), self.calibration.arm_model
+        if job.cell.realtime:  # the cycles in a servo process at the period, as a run's
+            self.mc: MotionController = open_servo_process(
+                job, self.home_mm, rng, mesh, arm_model, self.calibration.compensator
             )
-            if job.cell.realtime:  # the cycles on a control thread at the servo period, as a run's
-                self.mc.start_realtime(job.motion.max_late_cycles, job.motion.servo_priority)
-        except BaseException:
-            self.cell.close()
-            raise
+            self.cell: Cell = self.mc.cell
+        else:
+            self.cell = open_cell(job, self.home_mm, rng, mesh, arm_model=arm_model)
+            try:
+                self.mc = open_motion(
+                    job, self.cell, self.home_mm, compensator=self.calibration.compensator
+                )
+            except BaseException:
+                self.cell.close()
+                raise
+        self.description = self.cell.describe()
 
     def close(self) -> None:
         """Stop the arm where it is and close the cell (every session's end, however it ends)."""
@@ -111,13 +119,7 @@ class Machine:
     @property
     def position(self) -> np.ndarray:
         """Where the arm says the tip centre is (mm)."""
-        return np.asarray(self.mc.reported_mm, dtype=np.float64).copy()
-
-    def _in_contact(self, force) -> bool:
-        return float(np.linalg.norm(force)) > self.job.exploration.contact_threshold_n
-
-    def _stopping(self, force) -> bool:
-        return self.abort.is_set() or self._in_contact(force)
+        return self.mc.reported_now()
 
     def _checked(self, point, cause: str) -> np.ndarray:
         p = np.asarray(point, dtype=np.float64)
