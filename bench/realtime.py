@@ -251,6 +251,12 @@ class emulator:
         self.proc.terminate()
         self.proc.wait(10)
         self.copy.unlink(missing_ok=True)
+        assert self.proc.stdout is not None
+        # its last line: the setpoints it served, its physics thread's longest lateness and its
+        # slowest reply (a stall of the run's that was the emulator's shows there)
+        self.said = next(
+            (line.strip() for line in self.proc.stdout if line.startswith("stopped after")), ""
+        )
 
 
 def xarm_load(
@@ -402,13 +408,15 @@ def main() -> None:
                 with contextlib.ExitStack() as stack:
                     if args.floor_s and mode != "clock":
                         stack.enter_context(beside)
+                    emu = None
                     if mode == "xarm":
-                        stack.enter_context(
-                            emulator(job, "\n".join(lines), args.port, args.emulator_cpus)
-                        )
+                        emu = emulator(job, "\n".join(lines), args.port, args.emulator_cpus)
+                        stack.enter_context(emu)
                     r = run(job, out / tag, "\n".join(lines))
                 if beside.said:
                     notes.append(f"beside {key} {mode}: {beside.said}")
+                if emu is not None:
+                    notes.append(f"the emulator of {key} {mode}: {emu.said}")
                 if "error" in r:
                     print(f"| {key} | {seed} | {mode} | failed: {r['error']} |", flush=True)
                     continue

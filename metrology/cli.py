@@ -695,6 +695,7 @@ def emulate_xarm(
     """An xArm controller (UFACTORY's protocol, real-time report on port 30003) with the job's
     simulated part, probe, noise, faults and xArm 6 kinematics behind it; with --ft netft an ATI
     Net F/T beside it. Serves until Ctrl-C."""
+    import gc
     import time
 
     from metrology.emulate import XArmEmulator
@@ -706,6 +707,11 @@ def emulate_xarm(
         emulator = XArmEmulator(loaded, port, ft, rdt_port, http_port, host)
     except (OSError, ValueError) as exc:
         raise MetrologyError(f"emulate xarm: {exc}") from exc
+    # A controller has no garbage collector: what the emulator holds once it is built (the
+    # job's modules, the part, the simulator) is left out of every later collection, which then
+    # walks only what serving makes, so that no collection of it stalls a client's setpoint.
+    gc.collect()
+    gc.freeze()
     with emulator:
         typer.echo(
             f"xArm controller on {host}:{emulator.control_port} (real-time report "
@@ -731,7 +737,10 @@ def emulate_xarm(
             while True:
                 time.sleep(1.0)
         except KeyboardInterrupt:
-            typer.echo(f"stopped after {emulator.servo_commands} servo setpoints")
+            typer.echo(
+                f"stopped after {emulator.servo_commands} servo setpoints; "
+                + emulator.stall_figures()
+            )
 
 
 @serve_app.command("ippdme")

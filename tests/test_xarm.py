@@ -272,6 +272,7 @@ def test_emulate_xarm_serves_until_ctrl_c_or_sigterm(project, stop):
     finally:
         proc.kill()
     assert proc.returncode == 0 and "stopped after 0 servo setpoints" in rest, rest
+    assert "its physics thread at most" in rest and "the slowest reply" in rest, rest
 
 
 def test_no_controller_at_the_address_is_a_clear_error(project):

@@ -111,6 +111,10 @@ class XArmEmulator:
         self._ft_fresh_at = time.monotonic()
         self._silent = False
         self.servo_commands = 0
+        # where a client's stall was the emulator's: its physics thread's longest lateness on
+        # its period, and the longest from a command frame read to its reply sent (s)
+        self.physics_late_max_s = 0.0
+        self.reply_max_s = 0.0
         self.unknown_registers: set[int] = set()
         self._running = False
         self._clients: list[socket.socket] = []
@@ -194,8 +198,18 @@ class XArmEmulator:
             delay = slot - time.perf_counter()
             if delay > 0:
                 time.sleep(delay)
-            elif delay < -self.dt:
-                slot = time.perf_counter()
+            else:
+                self.physics_late_max_s = max(self.physics_late_max_s, -delay)
+                if delay < -self.dt:
+                    slot = time.perf_counter()
+
+    def stall_figures(self) -> str:
+        """In words: the physics thread's longest lateness and the slowest reply, for the
+        emulator's last line (a client's stall that was the emulator's shows here)."""
+        return (
+            f"its physics thread at most {self.physics_late_max_s * 1000:.1f} ms late, the "
+            f"slowest reply {self.reply_max_s * 1000:.1f} ms after its command was read"
+        )
 
     def _tick(self) -> None:
         if self._target is not None and self._moving():
@@ -250,9 +264,11 @@ class XArmEmulator:
                     if len(buffer) < length:
                         break
                     frame, buffer = buffer[:length], buffer[length:]
+                    began = time.perf_counter()
                     reply = self._handle(frame)
                     if reply is not None:
                         conn.sendall(reply)
+                        self.reply_max_s = max(self.reply_max_s, time.perf_counter() - began)
         except OSError:
             return
         finally:
