@@ -226,3 +226,10 @@ def test_same_seed_same_trace():
 
     np.testing.assert_array_equal(trace(5), trace(5))
     assert not np.array_equal(trace(5), trace(6))
+
+
+def test_the_contact_query_s_face_planes_are_built_when_the_cell_opens():
+    """Built at the first contact instead, they stalled a real-time loop 2 s into OBJ.6 (131,040
+    faces: 0.1-0.45 s holding the GIL); the cell builds them before any cycle runs."""
+    cell = make(trimesh.creation.icosphere(subdivisions=3, radius=20.0))
+    assert "_face_planes" in cell.surface.__dict__

@@ -61,6 +61,11 @@ class SimCell(Cell):
         arm_model=None,
     ):
         self.surface = ClosestPoints(mesh)
+        # The faces' planes as Python floats, built now: the contact query reads them from the
+        # first contact on, and building them there stalled a real-time loop (OBJ.6's 131,040
+        # faces: 112 ms in the control thread, and 454 ms in the xArm emulator's physics thread,
+        # 2 s into the run; BENCHMARKS.md, 2026-12-25).
+        self.surface.prepare_scalar_queries()
         self.probe = probe
         self.cfg = cell_cfg
         self.faults = cell_cfg.faults

@@ -45,6 +45,11 @@ class ClosestPoints:
             )
         ]
 
+    def prepare_scalar_queries(self) -> None:
+        """Build what `closest_scalar` reads (the faces' planes) now, not at its first use: a
+        control loop's first contact must not pay for it (0.2 s for 131,040 faces)."""
+        self._face_planes  # noqa: B018 - the cached property's first call builds it
+
     def closest(self, x: np.ndarray) -> tuple[float, np.ndarray]:
         """Unsigned distance from x (3,) to the surface and the unit direction surface -> x."""
         return self.closest_many(x)[0]
