@@ -13,6 +13,13 @@ from pathlib import Path
 import tomli_w
 
 ROOT = Path(__file__).resolve().parents[1]
+# This checkout's metrology, not whichever one the virtual environment installed (an editable
+# install points at another checkout when a benchmark runs from a snapshot of it): first on this
+# process's path and on its children's (the runs, the emulator, their servo processes).
+sys.path.insert(0, str(ROOT))
+os.environ["PYTHONPATH"] = os.pathsep.join(
+    p for p in (str(ROOT), os.environ.get("PYTHONPATH", "")) if p
+)
 
 
 def run(job_path: Path, out_root: Path, overrides: str = "") -> dict:

@@ -9,6 +9,7 @@ import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -38,6 +39,10 @@ def test_motions_run_in_the_servo_process_and_come_back_whole(served):
     assert isinstance(mc.cell, ProcessCell) and mc.cell.describe() == "sim"
     assert not any(t.name == "metrology-servo" for t in threading.enumerate())  # not here
     assert mc.servo.opened["pose"].shape == (4, 4)
+    # the planner's own code there, wherever it came from (a checkout, a benchmark's snapshot)
+    import metrology
+
+    assert mc.servo.opened["package"] == str(Path(metrology.__file__).resolve().parent)
     t0 = mc.cell.time_s
     up = mc.move_to(start + [0.0, 0.0, 5.0], timeout_s=3.0)  # free space
     assert np.allclose(mc.setpoint, start + [0.0, 0.0, 5.0], atol=1e-6)

@@ -45,6 +45,7 @@ import time
 import traceback
 from collections.abc import Callable
 from multiprocessing.connection import Connection
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -150,10 +151,14 @@ class ServoProcess:
             end.setblocking(True)  # non-blocking, which multiprocessing's Connection is not for
         self._conn = Connection(ours.detach())
         fds = (theirs.fileno(), self._file.fileno())
+        # the planner's own metrology, wherever it was imported from (a checkout, a snapshot)
+        root = str(Path(__file__).resolve().parents[2])
+        path = os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH", "")) if p)
         self._child = subprocess.Popen(
             [sys.executable, "-m", "metrology.control.servo_process", *map(str, fds)],
             pass_fds=fds,
             stdin=subprocess.DEVNULL,
+            env=os.environ | {"PYTHONPATH": path},
         )
         theirs.close()
         self.mc: MotionController | None = None
@@ -464,6 +469,7 @@ def serve(sender: _Sender, state: np.ndarray, opening: dict) -> int:
             "opened",
             {
                 "description": cell.describe(),
+                "package": str(Path(__file__).resolve().parents[1]),  # the metrology it runs
                 "period_s": cell.control_period_s,
                 "pose": cell.read_pose(),
                 "compensator": mc.compensator,
