@@ -308,7 +308,7 @@ def test_a_run_killed_while_finishing_is_not_complete_and_resume_finishes_it(
         assert database.query("SELECT count(*) FROM runs") == [(0,)]
 
     monkeypatch.setattr(*target, real)
-    monkeypatch.setattr(runner, "open_cell", killed)  # the exploration is done: no cell
+    monkeypatch.setattr(runner, "open_controlled_cell", killed)  # the exploration is done: no cell
     outcome = run_job(job, resume=run, db=db, progress=False)
     assert outcome.results.status == "complete" and outcome.results.stats["updates"] == 3
     assert (run / "report.pdf").is_file() and not (run / "trace").exists()

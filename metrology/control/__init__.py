@@ -38,7 +38,7 @@ if TYPE_CHECKING:
         local_direction,
     )
     from metrology.control.servo import WallClock
-    from metrology.control.servo_process import open_servo_process
+    from metrology.control.servo_process import open_controlled_cell, open_servo_process
 
 _MODULE_OF = {
     **dict.fromkeys(
@@ -71,6 +71,7 @@ _MODULE_OF = {
         "planner",
     ),
     "WallClock": "servo",
+    "open_controlled_cell": "servo_process",
     "open_servo_process": "servo_process",
 }
 
@@ -95,6 +96,7 @@ __all__ = [
     "WrenchCompensator",
     "hybrid_step_mm",
     "local_direction",
+    "open_controlled_cell",
     "open_motion",
     "open_servo_process",
     "sense_contacts",

@@ -80,6 +80,28 @@ SERVO_PROCESS = os.name == "posix"  # an inherited socket and file descriptor
 log = logging.getLogger(__name__)
 
 
+def open_controlled_cell(
+    job: Job,
+    start_mm: np.ndarray,
+    rng: np.random.Generator,
+    mesh: trimesh.Trimesh | None,
+    arm_model: ArmModel | None = None,
+    compensator: WrenchCompensator | None = None,
+) -> MotionController:
+    """The job's cell with the probe at `start_mm` and the MotionController that drives it (its
+    `cell`): on the arm clock, both here (`open_cell` + `open_motion`; the cell closed again if
+    the motion cannot open); with `[cell] realtime`, the cell and its control loop in a servo
+    process (`open_servo_process`). What a run and the I++ DME server open."""
+    if job.cell.realtime:
+        return open_servo_process(job, start_mm, rng, mesh, arm_model, compensator)
+    cell = open_cell(job, start_mm, rng, mesh, arm_model=arm_model)
+    try:
+        return open_motion(job, cell, start_mm, compensator=compensator)
+    except BaseException:
+        cell.close()
+        raise
+
+
 def open_servo_process(
     job: Job,
     start_mm: np.ndarray,

@@ -28,7 +28,7 @@ import trimesh
 
 from metrology import __version__
 from metrology.calibration import CalibrationInUse, calibration_in_use
-from metrology.cell import Cell, open_cell
+from metrology.cell import Cell
 from metrology.config import PROFILES, Job, StepSection, job_to_toml
 from metrology.control import (
     TARE_CYCLES,
@@ -36,8 +36,7 @@ from metrology.control import (
     IterationRecord,
     MotionController,
     TipSensing,
-    open_motion,
-    open_servo_process,
+    open_controlled_cell,
 )
 from metrology.errors import (
     CalibrationError,
@@ -661,14 +660,9 @@ class Run:
     def _open(self, start: np.ndarray, rng: np.random.Generator) -> MotionController:
         assert self.mesh is not None
         cal = self.calibration
-        if self.job.cell.realtime:  # the cycles in a servo process of their own, at the period
-            mc = open_servo_process(
-                self.job, start, rng, self.mesh, cal.arm_model, compensator=cal.compensator
-            )
-            self.cell = mc.cell
-        else:
-            self.cell = open_cell(self.job, start, rng, self.mesh, arm_model=cal.arm_model)
-            mc = open_motion(self.job, self.cell, start, compensator=cal.compensator)
+        # in real time the cycles run in a servo process of their own, at the period
+        mc = open_controlled_cell(self.job, start, rng, self.mesh, cal.arm_model, cal.compensator)
+        self.cell = mc.cell
         self.cell_description = self.cell.describe()
         self.motion = mc
         how = (

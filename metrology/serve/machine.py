@@ -21,15 +21,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from metrology.calibration import calibration_in_use
-from metrology.cell import Cell, open_cell
+from metrology.cell import Cell
 from metrology.config import Job
 from metrology.control import (
     Explorer,
     ForceAbove,
     MotionController,
     local_direction,
-    open_motion,
-    open_servo_process,
+    open_controlled_cell,
     sense_contacts,
 )
 from metrology.errors import (
@@ -91,21 +90,16 @@ class Machine:
         self.homed = False
         self.touches = 0
         rng = np.random.default_rng(job.seed)
-        mesh, arm_model = reference_mesh(job.part), self.calibration.arm_model
-        if job.cell.realtime:  # the cycles in a servo process at the period, as a run's
-            self.mc: MotionController = open_servo_process(
-                job, self.home_mm, rng, mesh, arm_model, self.calibration.compensator
-            )
-            self.cell: Cell = self.mc.cell
-        else:
-            self.cell = open_cell(job, self.home_mm, rng, mesh, arm_model=arm_model)
-            try:
-                self.mc = open_motion(
-                    job, self.cell, self.home_mm, compensator=self.calibration.compensator
-                )
-            except BaseException:
-                self.cell.close()
-                raise
+        # in real time the cycles run in a servo process at the period, as a run's
+        self.mc: MotionController = open_controlled_cell(
+            job,
+            self.home_mm,
+            rng,
+            reference_mesh(job.part),
+            self.calibration.arm_model,
+            self.calibration.compensator,
+        )
+        self.cell: Cell = self.mc.cell
         self.description = self.cell.describe()
 
     def close(self) -> None:
