@@ -27,6 +27,7 @@ allowed at the time.
 
 Usage: OMP_NUM_THREADS=1 python -u bench/realtime.py [--only obj1 obj6] [--seeds 7] [--out DIR]
            [--modes clock realtime xarm] [--run-period 0.004] [--emulator-cpus 1]
+           [--emulator-priority 40]
        OMP_NUM_THREADS=1 python -u bench/realtime.py --gp-load 15000 [--period 0.001]
        OMP_NUM_THREADS=1 python -u bench/realtime.py --xarm-load 15000 [--in-process]
        python bench/realtime.py --floor-only [--floor-s 10]
@@ -220,10 +221,24 @@ def print_servo_rows(rows: list) -> None:
 class emulator:
     """`metrology emulate xarm` on the job (with the run's overrides) in its own process."""
 
-    def __init__(self, job: Path, overrides: str, port: int, cpus: list[int] | None = None):
+    def __init__(
+        self,
+        job: Path,
+        overrides: str,
+        port: int,
+        cpus: list[int] | None = None,
+        priority: int | None = None,
+    ):
         from _runs import with_overrides
 
         self.copy = with_overrides(job, overrides)
+
+        def place() -> None:  # in the child, before it runs: its threads inherit both
+            if cpus:
+                os.sched_setaffinity(0, cpus)
+            if priority:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "metrology", "emulate", "xarm", "--port", str(port)]
             + [str(self.copy)],
@@ -231,8 +246,9 @@ class emulator:
             stderr=subprocess.STDOUT,
             text=True,
             env=os.environ | {"OMP_NUM_THREADS": "1"},
-            # --emulator-cpus: the controller on cores of its own, as a real one has its computer
-            preexec_fn=(lambda: os.sched_setaffinity(0, cpus)) if cpus else None,
+            # --emulator-cpus, --emulator-priority: the controller on cores of its own, or ahead
+            # of the planner's threads, as a real one answers from a computer of its own
+            preexec_fn=place if cpus or priority else None,
         )
 
     def __enter__(self) -> emulator:
@@ -342,6 +358,13 @@ def main() -> None:
         help="the cores the emulator's process may run on (default: any)",
     )
     ap.add_argument(
+        "--emulator-priority",
+        type=int,
+        default=None,
+        metavar="P",
+        help="the emulator's process (all its threads) under SCHED_FIFO P (default: normal)",
+    )
+    ap.add_argument(
         "--priority", type=int, default=None, help="[motion] servo_priority (default: the job's)"
     )
     ap.add_argument(
@@ -410,7 +433,13 @@ def main() -> None:
                         stack.enter_context(beside)
                     emu = None
                     if mode == "xarm":
-                        emu = emulator(job, "\n".join(lines), args.port, args.emulator_cpus)
+                        emu = emulator(
+                            job,
+                            "\n".join(lines),
+                            args.port,
+                            args.emulator_cpus,
+                            args.emulator_priority,
+                        )
                         stack.enter_context(emu)
                     r = run(job, out / tag, "\n".join(lines))
                 if beside.said:
