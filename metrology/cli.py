@@ -698,7 +698,6 @@ def emulate_xarm(
     import gc
     import time
 
-    from metrology.control.servo import SWITCH_FRACTION
     from metrology.emulate import XArmEmulator
 
     if ft not in ("xarm", "netft"):
@@ -713,17 +712,10 @@ def emulate_xarm(
     # walks only what serving makes, so that no collection of it stalls a client's setpoint.
     gc.collect()
     gc.freeze()
-    # Nor does it keep a command waiting while its physics or its report computes: a thread
-    # holding the interpreter lock hands it over within a quarter period (Python's default,
-    # 5 ms, is longer than the 4 ms period a setpoint's reply must come back in).
-    sys.setswitchinterval(
-        min(sys.getswitchinterval(), loaded.motion.control_period_s * SWITCH_FRACTION)
-    )
     with emulator:
         typer.echo(
             f"xArm controller on {host}:{emulator.control_port} (real-time report "
-            f"{host}:30003), part {loaded.part.name or loaded.part.generator}; its threads hand "
-            f"the interpreter lock over within {sys.getswitchinterval() * 1000:g} ms"
+            f"{host}:30003), part {loaded.part.name or loaded.part.generator}"
         )
         if emulator.netft is not None:
             typer.echo(

@@ -287,8 +287,6 @@ def test_emulate_xarm_serves_until_ctrl_c_or_sigterm(project, stop):
     try:
         said = [proc.stdout.readline()]
         assert f"xArm controller on {host}:" in said[0], said
-        # a quarter of the job's period, not Python's 5 ms: no reply waits a period for a thread
-        assert "hand the interpreter lock over within 0.25 ms" in said[0], said
         while "serving; Ctrl-C stops" not in said[-1]:
             said.append(proc.stdout.readline())
             assert said[-1], said  # it ended before serving
