@@ -167,8 +167,6 @@ def test_a_refused_real_time_priority_is_said_and_the_loop_runs_on(monkeypatch, 
     assert said == "normal (SCHED_FIFO 50 refused: Operation not permitted)"
     assert "CAP_SYS_NICE" in caplog.text and "late cycles" in caplog.text
     assert servo.realtime_priority(0) == "normal ([motion] servo_priority = 0)"
-    assert servo.helpers_priority(50) == "normal (SCHED_FIFO 49 refused: Operation not permitted)"
-    assert servo.helpers_priority(1) == "normal (SCHED_FIFO 1 refused: Operation not permitted)"
     monkeypatch.delattr(os, "sched_setscheduler")
     assert servo.realtime_priority(50).startswith("normal (no real-time scheduler on")
 

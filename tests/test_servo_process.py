@@ -60,28 +60,6 @@ def test_motions_run_in_the_servo_process_and_come_back_whole(served):
     assert figures["realtime"] and figures["servo_process"] and figures["cycles"] > 100
 
 
-@pytest.mark.skipif(not hasattr(os, "sched_getscheduler"), reason="no real-time scheduler")
-def test_the_servo_process_s_other_threads_run_one_below_the_loop(served):
-    """The loop at [motion] servo_priority; every other thread of the servo process (the
-    relay, the cell driver's threads, started after it asked) one below, inherited."""
-    mc, start = served
-    mc.move_to(start + [0.0, 0.0, 2.0], timeout_s=3.0)
-    figures = mc.servo_stats()
-    pid = mc.servo._child.pid
-    threads = {
-        int(tid): (os.sched_getscheduler(int(tid)), os.sched_getparam(int(tid)).sched_priority)
-        for tid in os.listdir(f"/proc/{pid}/task")
-    }
-    if figures["scheduling"] == "SCHED_FIFO 50":
-        assert figures["others_scheduling"] == "SCHED_FIFO 49"
-        assert all(policy == os.SCHED_FIFO for policy, _ in threads.values())
-        priorities = sorted(p for _, p in threads.values())
-        assert priorities[-1] == 50 and priorities.count(50) == 1 and len(priorities) >= 2
-        assert set(priorities[:-1]) == {49}
-    else:  # refused (no root, no CAP_SYS_NICE): said, and everything runs at normal priority
-        assert figures["others_scheduling"].startswith("normal (SCHED_FIFO 49 refused")
-
-
 def test_an_abort_in_the_planner_stops_the_motion_there(served):
     mc, start = served
     abort = threading.Event()

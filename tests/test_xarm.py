@@ -5,7 +5,6 @@ error, a dropped connection, a silent F/T, a late planner, Ctrl-C. Each emulator
 127.x.y.z address (the SDK reads its real-time report from port 30003 only); every test stops its
 servers. Timings belong to bench/realtime.py."""
 
-import os
 import random
 import socket
 import struct
@@ -86,29 +85,6 @@ class TestXArmCellContract(CellContract):
     def make_cell(self):
         self.cells.append(_open(self.job))
         return self.cells[-1]
-
-
-@pytest.mark.skipif(not hasattr(os, "sched_getscheduler"), reason="no real-time scheduler")
-def test_the_sdk_s_threads_run_one_below_the_loop_in_the_servo_process(emulated):
-    """The SDK's socket readers carry each cycle's reply: in the servo process they inherit
-    SCHED_FIFO one below the loop, asked before the cell opened."""
-    from metrology.control import open_servo_process
-
-    job, _ = emulated()
-    start = np.asarray(job.part.start_mm, dtype=np.float64)
-    mc = open_servo_process(job, start, np.random.default_rng(0), None)
-    try:
-        figures, pid = mc.servo_stats(), mc.servo._child.pid
-        tids = [int(tid) for tid in os.listdir(f"/proc/{pid}/task")]
-        threads = [(os.sched_getscheduler(t), os.sched_getparam(t).sched_priority) for t in tids]
-    finally:
-        mc.close()
-    assert len(threads) >= 4  # the relay, the loop, the SDK's readers and heartbeat
-    if figures["scheduling"] == "SCHED_FIFO 50":
-        assert all(policy == os.SCHED_FIFO for policy, _ in threads)
-        assert sorted(p for _, p in threads) == [49] * (len(threads) - 1) + [50]
-    else:  # refused: said, and all of it at normal priority
-        assert figures["others_scheduling"].startswith("normal (SCHED_FIFO 49 refused")
 
 
 def test_the_cell_opens_at_the_start_in_servo_mode_and_reads_the_sensor(emulated):

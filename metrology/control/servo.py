@@ -91,23 +91,6 @@ def realtime_priority(priority: int) -> str:
     return f"SCHED_FIFO {priority}"
 
 
-def helpers_priority(priority: int) -> str:
-    """Put the calling thread under SCHED_FIFO one below the servo thread's `priority` (at
-    least 1), so the threads it starts next inherit it — in the servo process, the cell's
-    driver threads (the xArm SDK's socket readers, which carry each cycle's reply) — and say
-    what they run under. Quiet when refused: the servo thread's own refusal warns."""
-    if priority == 0:
-        return "normal ([motion] servo_priority = 0)"
-    if not hasattr(os, "sched_setscheduler"):
-        return f"normal (no real-time scheduler on {sys.platform})"
-    below = max(priority - 1, 1)
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(below))
-    except OSError as exc:
-        return f"normal (SCHED_FIFO {below} refused: {exc.strerror or exc})"
-    return f"SCHED_FIFO {below}"
-
-
 def thread_at(ident: int, depth: int = 3) -> str:
     """Where a thread is now, as its innermost `depth` frames ("file:line function", innermost
     first, paths from the package or the library's folder)."""
@@ -271,7 +254,6 @@ class ServoLoop:
         self.period_s = motion.cell.control_period_s
         self.priority = priority
         self.scheduling = "not started"  # what the control thread runs under, once it runs
-        self.others_scheduling: str | None = None  # the servo process's other threads' (there)
         self.monitor = DeadlineMonitor(self.period_s, max_late_cycles)
         self.monitor.where = partial(thread_at, threading.get_ident())  # the planner's thread
         self.waited_s = 0.0  # the whole run's time holding for the planner
@@ -358,7 +340,6 @@ class ServoLoop:
             "period_ms": round(self.period_s * 1000, 6),
             "scheduling": self.scheduling,
             "servo_process": False,  # a thread of the planner's process (ServoProcess: True)
-            **({"others_scheduling": self.others_scheduling} if self.others_scheduling else {}),
             **self.monitor.summary(),
             **self.mc.cell.link_figures(),
             "planner_wait_s": round(self.waited_s, 3),

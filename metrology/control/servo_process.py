@@ -61,7 +61,7 @@ from metrology.control.motion import (
     WrenchCompensator,
     open_motion,
 )
-from metrology.control.servo import ServoLoop, helpers_priority
+from metrology.control.servo import ServoLoop
 from metrology.errors import CellError
 
 if TYPE_CHECKING:
@@ -159,11 +159,6 @@ def open_servo_process(
     return mc
 
 
-# the servo process's numpy on one thread: its arrays are a cycle's few numbers, and a BLAS pool
-# (started at import, before the process asks for SCHED_FIFO) would be threads at normal priority
-ONE_THREAD_BLAS = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-
-
 class ServoProcess:
     """The planner's end of a servo process: starts it, hands it motions, reads the shared page,
     closes it. `run` and `summary` have the control thread's signatures (`servo.ServoLoop`)."""
@@ -185,7 +180,7 @@ class ServoProcess:
             [sys.executable, "-m", "metrology.control.servo_process", *map(str, fds)],
             pass_fds=fds,
             stdin=subprocess.DEVNULL,
-            env=os.environ | {"PYTHONPATH": path, **ONE_THREAD_BLAS},
+            env=os.environ | {"PYTHONPATH": path},
         )
         theirs.close()
         self.mc: MotionController | None = None
@@ -465,8 +460,6 @@ def serve(sender: _Sender, state: np.ndarray, opening: dict) -> int:
     """The servo process: open the cell and its loop, then relay the planner's motions until it
     closes it (or its end of the socket closes)."""
     job: Job = opening["job"]
-    # before the cell opens: the driver's threads it starts inherit this (one below the loop's)
-    helpers = helpers_priority(job.motion.servo_priority)
     try:
         cell = open_cell(
             job, opening["start_mm"], opening["rng"], opening["mesh"], opening["arm_model"]
@@ -484,7 +477,6 @@ def serve(sender: _Sender, state: np.ndarray, opening: dict) -> int:
     servo = mc.servo
     assert isinstance(servo, ServoLoop)
     servo.monitor.where = lambda: "(the planner: its own process)"
-    servo.others_scheduling = helpers
 
     def publish() -> None:
         state[T_S] = cell.time_s
