@@ -94,12 +94,29 @@ def open_controlled_cell(
     process (`open_servo_process`). What a run and the I++ DME server open."""
     if job.cell.realtime:
         return open_servo_process(job, start_mm, rng, mesh, arm_model, compensator)
+    return _open_here(job, start_mm, rng, mesh, arm_model, compensator, loop=False)
+
+
+def _open_here(
+    job: Job,
+    start_mm: np.ndarray,
+    rng: np.random.Generator,
+    mesh: trimesh.Trimesh | None,
+    arm_model: ArmModel | None,
+    compensator: WrenchCompensator | None,
+    loop: bool,
+) -> MotionController:
+    """The cell and its MotionController in this process (with `loop`, its control loop started
+    as a thread here); the cell closed again if the rest cannot open."""
     cell = open_cell(job, start_mm, rng, mesh, arm_model=arm_model)
     try:
-        return open_motion(job, cell, start_mm, compensator=compensator)
+        mc = open_motion(job, cell, start_mm, compensator=compensator)
+        if loop:
+            mc.start_realtime(job.motion.max_late_cycles, job.motion.servo_priority)
     except BaseException:
         cell.close()
         raise
+    return mc
 
 
 def open_servo_process(
@@ -119,14 +136,7 @@ def open_servo_process(
             "the servo loop runs as a thread of the planner's process (no servo process on %s)",
             sys.platform,
         )
-        cell = open_cell(job, start_mm, rng, mesh, arm_model=arm_model)
-        try:
-            mc = open_motion(job, cell, start_mm, compensator=compensator)
-            mc.start_realtime(job.motion.max_late_cycles, job.motion.servo_priority)
-        except BaseException:
-            cell.close()
-            raise
-        return mc
+        return _open_here(job, start_mm, rng, mesh, arm_model, compensator, loop=True)
     process = ServoProcess(
         {
             "job": job,
