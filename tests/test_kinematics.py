@@ -20,6 +20,24 @@ def test_inverse_kinematics_reaches_the_pose_it_is_asked_for():
     np.testing.assert_allclose(arm.tip(q), target, atol=1e-6)
 
 
+def test_the_inverse_kinematics_jacobian_is_the_pose_errors_derivative():
+    # the analytic Jacobian (one forward-kinematics pass) against central differences, on a
+    # perturbed model with a tool offset, at joints far from the target's solution
+    rng = np.random.default_rng(3)
+    arm = ArmModel(tool_mm=np.array([3.0, -2.0, 120.0]), base=base_pose((-400.0, 0.0, -250.0)))
+    arm = arm.perturbed(rng.normal(0.0, 1e-2, len(PARAMETERS)))
+    target_p, q = np.array([10.0, -20.0, 30.0]), np.radians([12.0, -27.0, -51.0, 8.0, 75.0, -6.0])
+    numeric, h = np.empty((6, 6)), 1e-6
+    for j in range(6):
+        dq = np.zeros(6)
+        dq[j] = h
+        numeric[:, j] = (
+            arm._pose_error(q + dq, target_p, TOOL_DOWN)
+            - arm._pose_error(q - dq, target_p, TOOL_DOWN)
+        ) / (2 * h)
+    np.testing.assert_allclose(arm._jacobian(q, TOOL_DOWN), numeric, atol=1e-4, rtol=1e-6)
+
+
 def test_parameters_round_trip_and_a_perturbation_moves_the_tip():
     arm = ArmModel(base=base_pose((-400.0, 0.0, -250.0)))
     assert len(arm.parameters()) == len(PARAMETERS) == 27

@@ -108,7 +108,7 @@ class ArmModel:
         for _ in range(IK_ITERATIONS):
             if np.abs(err).max() < IK_TOLERANCE_MM:
                 return q
-            jac = self._jacobian(q, target_p, target_r, err)
+            jac = self._jacobian(q, target_r)
             jtj, jte = jac.T @ jac, jac.T @ err
             while True:  # Levenberg-Marquardt: damp harder until the step helps
                 step = np.linalg.solve(jtj + lam * np.diag(np.diag(jtj) + 1e-9), jte)
@@ -136,12 +136,20 @@ class ArmModel:
         w = 0.5 * np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
         return np.r_[p - target_p, 1000.0 * w]
 
-    def _jacobian(self, q, target_p, target_r, err, h: float = 1e-7) -> np.ndarray:
+    def _jacobian(self, q, target_r) -> np.ndarray:
+        """d(_pose_error)/dq (6, 6), from one pass of the forward kinematics: joint j turns about
+        its frame's z axis z_j through its origin o_j, so the tip moves z_j × (p − o_j) and the
+        orientation error w = vee(R − Rᵀ)/2 of R = F·R_targetᵀ by ½(tr R·I − R)·z_j."""
+        frames = self.base @ np.array(
+            self.chain.forward_kinematics([0.0, *np.asarray(q, dtype=np.float64)], True)
+        )
+        flange = frames[-1]
+        tip = flange[:3, :3] @ self.tool_mm + flange[:3, 3]
+        r = flange[:3, :3] @ target_r.T
+        axes, origins = frames[1:, :3, 2], frames[1:, :3, 3]  # (6, 3) each
         jac = np.empty((6, 6))
-        for j in range(6):
-            dq = q.copy()
-            dq[j] += h
-            jac[:, j] = (self._pose_error(dq, target_p, target_r) - err) / h
+        jac[:3] = np.cross(axes, tip - origins).T
+        jac[3:] = 500.0 * (np.trace(r) * np.eye(3) - r) @ axes.T
         return jac
 
 

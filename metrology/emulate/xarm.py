@@ -21,6 +21,7 @@ last is refused with error C24 (speed exceeds limit), as the controller refuses 
 from __future__ import annotations
 
 import contextlib
+import math
 import socket
 import struct
 import threading
@@ -111,6 +112,9 @@ class XArmEmulator:
         self._ft_fresh_at = time.monotonic()
         self._silent = False
         self.servo_commands = 0
+        # each servo reply sent (its count and time), for the report to follow: see _in_slack()
+        self._served = threading.Condition()
+        self._served_n, self._served_at = 0, -math.inf
         # where a client's stall was the emulator's: its physics thread's longest lateness on
         # its period, and the longest from a command frame read to its reply sent (s)
         self.physics_late_max_s = 0.0
@@ -268,7 +272,12 @@ class XArmEmulator:
                     reply = self._handle(frame)
                     if reply is not None:
                         conn.sendall(reply)
-                        self.reply_max_s = max(self.reply_max_s, time.perf_counter() - began)
+                        sent = time.perf_counter()
+                        self.reply_max_s = max(self.reply_max_s, sent - began)
+                        if frame[6] == MOVE_SERVO_CART:
+                            with self._served:
+                                self._served_n, self._served_at = self._served_n + 1, sent
+                                self._served.notify_all()
         except OSError:
             return
         finally:
@@ -388,6 +397,17 @@ class XArmEmulator:
                 self._exact = (key, self._joints_of.joints(x, rotation).copy())
             return self._exact[1]
 
+    def _in_slack(self) -> None:
+        """While servo setpoints stream, wait (at most two servo periods) for the next one's
+        reply to be sent: the report's inverse kinematics (~1 ms of the interpreter while the arm
+        moves) then runs in the slack before the setpoint after, not in the way of its reply — as
+        a controller's report task runs in its servo cycle's idle time."""
+        with self._served:
+            if time.perf_counter() - self._served_at > 2 * self.dt:
+                return
+            n = self._served_n
+            self._served.wait_for(lambda: self._served_n != n, timeout=2 * self.dt)
+
     def _raw_ft(self) -> np.ndarray:
         """The sensor's wrench (sensor frame) in the xArm's units, N and N·m."""
         w = self.sim.read_wrench()
@@ -398,6 +418,7 @@ class XArmEmulator:
         slot = time.perf_counter()
         try:
             while self._running:
+                self._in_slack()
                 with self._lock:
                     setpoint, rotation = self.setpoint.copy(), self.rotation.copy()
                     pose6 = self._pose6()
