@@ -239,6 +239,33 @@ def test_a_client_quiet_past_the_sdks_default_timeout_keeps_its_connection(proje
     assert reply[:4] == struct.pack(">HH", 7, 2) and reply[6] == 13 and reply[8] == 4
 
 
+def test_while_setpoints_stream_the_report_waits_for_the_next_servo_reply(project):
+    """The emulator's report (whose inverse kinematics holds the interpreter ~1 ms while the arm
+    moves) goes out in the slack after a servo reply, not in the way of the next one's; with no
+    setpoint for two periods it keeps its own 100 Hz clock."""
+    period = 0.05
+    job = short_job(project, tables={"motion": {"control_period_s": period}})
+    emulator = XArmEmulator(job, 0, "xarm", 0, 0, loopback_address())
+    try:
+        began = time.perf_counter()
+        emulator._in_slack()  # no setpoint yet: no wait
+        assert time.perf_counter() - began < period
+        emulator._servo_replied()
+        sent = threading.Event()
+        report = threading.Thread(target=lambda: (emulator._in_slack(), sent.set()))
+        report.start()
+        assert not sent.wait(0.02)  # streaming: it waits for the next reply...
+        emulator._servo_replied()
+        assert sent.wait(1.0)  # ...and goes out once it is sent
+        report.join(1.0)
+        time.sleep(2.5 * period)
+        began = time.perf_counter()
+        emulator._in_slack()  # the stream stopped: its own clock again
+        assert time.perf_counter() - began < period
+    finally:
+        emulator.close()
+
+
 @pytest.mark.parametrize("stop", ["SIGINT", "SIGTERM"])
 def test_emulate_xarm_serves_until_ctrl_c_or_sigterm(project, stop):
     """`metrology emulate xarm` (the bench's controller, in its own process) says where it

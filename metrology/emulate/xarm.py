@@ -11,7 +11,9 @@ are big-endian, floats little-endian. Registers: the version and serial, motion 
 mode, command count, error and warning codes and their clearing, servo-Cartesian setpoints, the
 TCP offset, pose and joint reads, and the F/T sensor's enable, mode, zero and data. The real-time
 report (its own port) sends a 135-byte frame at 100 Hz: length, state | mode << 4, command count,
-7 joint angles, the TCP pose, 7 joint torques, the F/T sensor's external and raw wrenches.
+7 joint angles, the TCP pose, 7 joint torques, the F/T sensor's external and raw wrenches. While
+servo setpoints stream, a frame waits for the next setpoint's reply and goes out after it, in the
+servo cycle's slack, so that its joint solution (~1 ms of the interpreter) never delays a reply.
 
 Like the controller, it moves only when enabled, in servo-Cartesian mode (1) and state 0–2; an
 error sets state 4 and stops it until cleared. A servo setpoint farther than MAX_STEP_MM from the
@@ -272,12 +274,9 @@ class XArmEmulator:
                     reply = self._handle(frame)
                     if reply is not None:
                         conn.sendall(reply)
-                        sent = time.perf_counter()
-                        self.reply_max_s = max(self.reply_max_s, sent - began)
+                        self.reply_max_s = max(self.reply_max_s, time.perf_counter() - began)
                         if frame[6] == MOVE_SERVO_CART:
-                            with self._served:
-                                self._served_n, self._served_at = self._served_n + 1, sent
-                                self._served.notify_all()
+                            self._servo_replied()
         except OSError:
             return
         finally:
@@ -396,6 +395,11 @@ class XArmEmulator:
             if self._exact is None or self._exact[0] != key:
                 self._exact = (key, self._joints_of.joints(x, rotation).copy())
             return self._exact[1]
+
+    def _servo_replied(self) -> None:
+        with self._served:
+            self._served_n, self._served_at = self._served_n + 1, time.perf_counter()
+            self._served.notify_all()
 
     def _in_slack(self) -> None:
         """While servo setpoints stream, wait (at most two servo periods) for the next one's
