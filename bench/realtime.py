@@ -17,6 +17,9 @@ the planner thread makes ER-GPIS updates (20 contacts + 10 void points, and the 
 models of N contacts (+ N/2 void points) — does the servo keep its period while an update runs?
 With --xarm-load N: the same over the xArm backend and its emulator, then with the planner's
 thread in pure Python (holding the GIL but at the switch interval, `--switch` to set it).
+With --xarm-stream S: S seconds of the xArm backend's setpoints over the emulator with the arm
+moving in free space and a core kept busy — each setpoint's round trip to the emulated controller,
+the part of a whole run over it that makes its late cycles, in seconds instead of half an hour.
 
 Every real-time figure is bounded below by the machine's own floor: a thread under SCHED_FIFO
 that does nothing but sleep to a 4 ms grid, on an otherwise idle machine, wakes late too (on a
@@ -30,6 +33,7 @@ Usage: OMP_NUM_THREADS=1 python -u bench/realtime.py [--only obj1 obj6] [--seeds
            [--emulator-priority 40]
        OMP_NUM_THREADS=1 python -u bench/realtime.py --gp-load 15000 [--period 0.001]
        OMP_NUM_THREADS=1 python -u bench/realtime.py --xarm-load 15000 [--in-process]
+       OMP_NUM_THREADS=1 python -u bench/realtime.py --xarm-stream 30
        python bench/realtime.py --floor-only [--floor-s 10]
 """
 
@@ -328,6 +332,68 @@ def xarm_load(
     print_servo_rows(rows)
 
 
+def xarm_stream(seconds: float, port: int, priority: int) -> None:
+    """The xArm backend's setpoints over the emulator (its own process) with the arm moving —
+    a 3 mm circle in free space, one turn in 4 s (4.7 mm/s), at 4 ms — while a process in pure
+    Python keeps a core busy (the planner's stand-in): each setpoint's round trip, what a run's
+    late cycles over the emulator follow. (--xarm-load holds the arm still, which hides the
+    emulated controller's joint solution for its report: it runs only while the arm moves.)
+    Also the time of one inverse-kinematics solve a step of 0.02 mm away, the report's cost."""
+    from metrology.cell import TOOL_DOWN, ArmModel, KinematicArm, open_cell
+    from metrology.config import load_job
+
+    model = ArmModel()
+    arm, x0, solves = KinematicArm(model, model), np.array([350.0, 0.0, 200.0]), []
+    arm.joints(x0, TOOL_DOWN)
+    for i in range(200):
+        t0 = time.perf_counter()
+        arm.joints(x0 + [0.02 * i, 0.0, 0.0], TOOL_DOWN)
+        solves.append(time.perf_counter() - t0)
+    period = 0.004
+    overrides = "\n".join(
+        [
+            'cell.backend = "xarm"',
+            'cell.xarm.host = "127.0.0.1"',
+            f"cell.xarm.control_port = {port}",
+            f"motion.control_period_s = {period}",
+        ]
+    )
+    burner = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    try:
+        with emulator(ROOT / "jobs" / "obj6-hemispherical-bump.toml", overrides, port) as emu:
+            job = load_job(emu.copy)
+            start = np.asarray(job.part.start_mm, dtype=np.float64)
+            cell = open_cell(job, start, np.random.default_rng(0), None)
+            with contextlib.suppress(PermissionError):
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+            n, late = int(seconds / period), 0
+            t0 = time.perf_counter()
+            for k in range(n):
+                a = 2.0 * np.pi * k * period / 4.0
+                cell.command(start + [3.0 * np.cos(a) - 3.0, 3.0 * np.sin(a), 0.0])
+                delay = t0 + (k + 1) * period - time.perf_counter()
+                if delay > 0:
+                    time.sleep(delay)
+                elif delay < -period / 2:
+                    late += 1
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+            link = cell.link_figures()  # with the move to the start, before the stream
+            cell.close()
+    finally:
+        burner.kill()
+    p50, p99 = np.percentile(np.array(solves) * 1000.0, [50, 99])
+    print(
+        f"# xArm setpoints over the emulator, the arm moving — {datetime.now(UTC):%Y-%m-%d %H:%M} "
+        f"UTC: {n} setpoints at {period * 1000:g} ms, a busy core beside\n"
+        f"round trip p50 / p99 / max {link['round_trip_p50_ms']:.3f} / "
+        f"{link['round_trip_p99_ms']:.3f} / {link['round_trip_max_ms']:.2f} ms, "
+        f"{link['round_trips_over_period']} over the period (with the move to the start); "
+        f"{late} cycles more than half a period late\n"
+        f"the emulator: {emu.said}\n"
+        f"an inverse-kinematics solve 0.02 mm on: p50 / p99 {p50:.2f} / {p99:.2f} ms"
+    )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--only", nargs="*", default=["obj1", "obj6"])
@@ -337,6 +403,13 @@ def main() -> None:
     ap.add_argument("--gp-load", type=int, default=None, metavar="N")
     ap.add_argument(
         "--xarm-load", type=int, default=None, metavar="N", help="--gp-load on the xArm backend"
+    )
+    ap.add_argument(
+        "--xarm-stream",
+        type=float,
+        default=None,
+        metavar="S",
+        help="S seconds of xArm setpoints over the emulator, the arm moving, a core kept busy",
     )
     ap.add_argument("--period", type=float, default=0.001, help="servo period for --gp-load (s)")
     ap.add_argument("--updates", type=int, default=20, help="updates timed with --gp-load")
@@ -395,6 +468,9 @@ def main() -> None:
         xarm_load(
             args.xarm_load, args.port + 1, args.updates, args.switch, priority, args.in_process
         )
+        return
+    if args.xarm_stream:
+        xarm_stream(args.xarm_stream, args.port + 2, priority)
         return
     out = args.out or Path(tempfile.mkdtemp(prefix="realtime-"))
     print(f"# Real time — {datetime.now(UTC):%Y-%m-%d %H:%M} UTC, {platform.machine()}, in {out}")

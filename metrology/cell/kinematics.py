@@ -1,7 +1,8 @@
 """The arm's 6-DoF serial kinematics: the UFACTORY xArm 6 in modified Denavit-Hartenberg form.
 
 Forward kinematics is ikpy's (a chain of modified-DH links); inverse kinematics is damped least
-squares on that chain from a warm start, which is what a controller does between nearby poses.
+squares on that chain from a warm start, which is what a controller does between nearby poses,
+with the Jacobian from the same pass of the forward kinematics (each joint's axis and origin).
 Lengths are mm, angles rad. A model is its DH table (α, a, d, θ-offset per joint, Craig's
 convention), the tool vector (flange to tip centre, flange frame) and the base pose in the cell.
 """
