@@ -64,8 +64,10 @@ def test_a_late_planner_finds_the_arm_braked_along_its_path(realtime):
     target = mc.target.copy()
     time.sleep(0.3)  # a slow GP update: the control thread runs on alone
     chunk = mc.hybrid_step([2.0, 0.0, 0.0], 0.001)
-    assert chunk.waited_s >= 0.25
-    held = chunk.commanded_mm[: int(round(chunk.waited_s / PERIOD))]  # the cycles it held
+    assert chunk.waited_s >= 0.25 and chunk.held >= 0.1 / PERIOD
+    # the cycles it held (waited_s / PERIOD overcounts them where a loaded machine's stall
+    # skipped slots: CI of 2026-12-25 took the next motion's first rows for held ones)
+    held = chunk.commanded_mm[: chunk.held]
     assert np.all(held[:, 1:] == target[1:])  # nothing along the normal: never into the part
     # braked along the path at the jerk and acceleration limits (from 20 mm/s: under 1 mm past
     # the target), never turning back (friction would reverse), then at rest
