@@ -32,10 +32,12 @@ def test_the_inverse_kinematics_jacobian_is_the_pose_errors_derivative():
         dq = np.zeros(6)
         dq[j] = h
         numeric[:, j] = (
-            arm._pose_error(q + dq, target_p, TOOL_DOWN)
-            - arm._pose_error(q - dq, target_p, TOOL_DOWN)
+            arm._pose_error(arm._frames(q + dq), target_p, TOOL_DOWN)
+            - arm._pose_error(arm._frames(q - dq), target_p, TOOL_DOWN)
         ) / (2 * h)
-    np.testing.assert_allclose(arm._jacobian(q, TOOL_DOWN), numeric, atol=1e-4, rtol=1e-6)
+    np.testing.assert_allclose(
+        arm._jacobian(arm._frames(q), TOOL_DOWN), numeric, atol=1e-4, rtol=1e-6
+    )
 
 
 def test_parameters_round_trip_and_a_perturbation_moves_the_tip():

@@ -104,22 +104,25 @@ class ArmModel:
             np.asarray(rotation, dtype=np.float64),
         )
         q = np.array(q0, dtype=np.float64)
-        err = self._pose_error(q, target_p, target_r)
+        frames = self._frames(q)
+        err = self._pose_error(frames, target_p, target_r)
         cost, lam = float(err @ err), 1e-3
         for _ in range(IK_ITERATIONS):
             if np.abs(err).max() < IK_TOLERANCE_MM:
                 return q
-            jac = self._jacobian(q, target_r)
+            jac = self._jacobian(frames, target_r)  # the frames the error was found from
             jtj, jte = jac.T @ jac, jac.T @ err
             while True:  # Levenberg-Marquardt: damp harder until the step helps
                 step = np.linalg.solve(jtj + lam * np.diag(np.diag(jtj) + 1e-9), jte)
                 trial = q - step
-                trial_err = self._pose_error(trial, target_p, target_r)
+                trial_frames = self._frames(trial)
+                trial_err = self._pose_error(trial_frames, target_p, target_r)
                 if float(trial_err @ trial_err) < cost or lam > 1e8:
                     break
                 lam *= 10.0
-            q, err, cost, lam = (
+            q, frames, err, cost, lam = (
                 trial,
+                trial_frames,
                 trial_err,
                 float(trial_err @ trial_err),
                 max(lam / 10.0, 1e-9),
@@ -129,21 +132,25 @@ class ArmModel:
             "arm's reach, or too far from the last pose)"
         )
 
-    def _pose_error(self, q, target_p, target_r) -> np.ndarray:
+    def _frames(self, q) -> np.ndarray:
+        """Every link's frame (7, 4, 4) in the cell frame for joints q, the base's first and the
+        flange's last: one forward-kinematics pass, for the pose error and its Jacobian both."""
+        return self.base @ np.array(
+            self.chain.forward_kinematics([0.0, *np.asarray(q, dtype=np.float64)], True)
+        )
+
+    def _pose_error(self, frames, target_p, target_r) -> np.ndarray:
         """Position error (mm) and orientation error (rad, ×1000 so both weigh like mm at 1 m)."""
-        f = self.flange(q)
+        f = frames[-1]
         p = f[:3, :3] @ self.tool_mm + f[:3, 3]
         r = f[:3, :3] @ target_r.T
         w = 0.5 * np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
         return np.r_[p - target_p, 1000.0 * w]
 
-    def _jacobian(self, q, target_r) -> np.ndarray:
-        """d(_pose_error)/dq (6, 6), from one pass of the forward kinematics: joint j turns about
-        its frame's z axis z_j through its origin o_j, so the tip moves z_j × (p − o_j) and the
-        orientation error w = vee(R − Rᵀ)/2 of R = F·R_targetᵀ by ½(tr R·I − R)·z_j."""
-        frames = self.base @ np.array(
-            self.chain.forward_kinematics([0.0, *np.asarray(q, dtype=np.float64)], True)
-        )
+    def _jacobian(self, frames, target_r) -> np.ndarray:
+        """d(_pose_error)/dq (6, 6) at the joints of `frames`: joint j turns about its frame's z
+        axis z_j through its origin o_j, so the tip moves z_j × (p − o_j) and the orientation
+        error w = vee(R − Rᵀ)/2 of R = F·R_targetᵀ by ½(tr R·I − R)·z_j."""
         flange = frames[-1]
         tip = flange[:3, :3] @ self.tool_mm + flange[:3, 3]
         r = flange[:3, :3] @ target_r.T
